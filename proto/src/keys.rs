@@ -1,0 +1,112 @@
+//! Zenoh key expressions and iceoryx2 service names, built in one place.
+//!
+//! Layout: `wmwatch/<fleet>/<robot>/<leaf>` for per-robot data (`frames`, `status`, `score`,
+//! `alarm`), and `wmwatch/<fleet>/<robot>/alive/<service>` for liveliness tokens. Ids are
+//! validated ([`crate::ids`]), so every string built here is a valid key expression.
+
+use crate::ids::{FleetId, RobotId};
+
+/// Root segment of every key.
+pub const ROOT: &str = "wmwatch";
+
+/// The processes of the pipeline, as they name themselves in liveliness tokens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum ServiceKind {
+    /// Camera ingest.
+    Ingest,
+    /// Image tokenizer.
+    Tokenizer,
+    /// World-model scorer.
+    Scorer,
+    /// Conformal alerter.
+    Alerter,
+}
+
+impl ServiceKind {
+    /// The key segment.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ServiceKind::Ingest => "ingest",
+            ServiceKind::Tokenizer => "tokenizer",
+            ServiceKind::Scorer => "scorer",
+            ServiceKind::Alerter => "alerter",
+        }
+    }
+}
+
+/// Per-robot data streams.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum Leaf {
+    /// [`crate::messages::Frame`] messages.
+    Frames,
+    /// [`crate::messages::StreamStatus`] messages.
+    Status,
+    /// Score samples.
+    Score,
+    /// Alarms.
+    Alarm,
+}
+
+impl Leaf {
+    /// The key segment.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Leaf::Frames => "frames",
+            Leaf::Status => "status",
+            Leaf::Score => "score",
+            Leaf::Alarm => "alarm",
+        }
+    }
+}
+
+/// `wmwatch/<fleet>/<robot>/<leaf>`.
+pub fn robot_key(fleet: &FleetId, robot: &RobotId, leaf: Leaf) -> String {
+    format!("{ROOT}/{fleet}/{robot}/{}", leaf.as_str())
+}
+
+/// `wmwatch/<fleet>/*/<leaf>`: the leaf for every robot of a fleet.
+pub fn fleet_key(fleet: &FleetId, leaf: Leaf) -> String {
+    format!("{ROOT}/{fleet}/*/{}", leaf.as_str())
+}
+
+/// `wmwatch/<fleet>/<robot>/alive/<service>`: a liveliness token.
+pub fn liveliness_key(fleet: &FleetId, robot: &RobotId, service: ServiceKind) -> String {
+    format!("{ROOT}/{fleet}/{robot}/alive/{}", service.as_str())
+}
+
+/// `wmwatch/<fleet>/*/alive/**`: every liveliness token of a fleet.
+pub fn fleet_liveliness(fleet: &FleetId) -> String {
+    format!("{ROOT}/{fleet}/*/alive/**")
+}
+
+/// Robot id from a key built by [`robot_key`] or [`liveliness_key`], if it is one.
+pub fn robot_of(key: &str) -> Option<RobotId> {
+    let mut parts = key.split('/');
+    (parts.next()? == ROOT).then_some(())?;
+    parts.next()?;
+    parts.next()?.parse().ok()
+}
+
+/// iceoryx2 service carrying the fleet's frames (one publisher per robot stream).
+pub fn shm_frames_service(fleet: &FleetId) -> String {
+    format!("{ROOT}/{fleet}/frames")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_have_the_documented_shape() {
+        let f: FleetId = "site-a".parse().unwrap();
+        let r: RobotId = "wr1-07".parse().unwrap();
+        assert_eq!(robot_key(&f, &r, Leaf::Alarm), "wmwatch/site-a/wr1-07/alarm");
+        assert_eq!(fleet_key(&f, Leaf::Score), "wmwatch/site-a/*/score");
+        assert_eq!(liveliness_key(&f, &r, ServiceKind::Ingest), "wmwatch/site-a/wr1-07/alive/ingest");
+        assert_eq!(robot_of("wmwatch/site-a/wr1-07/alive/ingest"), Some(r));
+        assert_eq!(robot_of("other/site-a/wr1-07"), None);
+        assert_eq!(shm_frames_service(&f), "wmwatch/site-a/frames");
+    }
+}

@@ -1,0 +1,175 @@
+//! Messages that travel over Zenoh.
+//!
+//! Each message is a plain struct with a [`MessageKind`] and a [`WireMessage::validate`] that
+//! the codec runs on both sides. Fields are encoded in declaration order (see [`crate::codec`]
+//! for the byte rules); reordering or retyping a field is a wire-version bump.
+
+use serde::{Deserialize, Serialize};
+
+use crate::ids::{EpisodeId, RobotId};
+use crate::shm::{FrameShape, FrameView, ShapeError};
+
+/// The kind byte of the envelope. May grow; numbers are never reused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+#[non_exhaustive]
+pub enum MessageKind {
+    /// [`Frame`].
+    Frame = 1,
+    /// [`StreamStatus`].
+    StreamStatus = 2,
+}
+
+/// A message's sizes or values break its limits.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ValidationError {
+    /// The declared frame shape is out of range.
+    #[error(transparent)]
+    Shape(#[from] ShapeError),
+    /// A vector's length does not match what the shape declares.
+    #[error("{field} has {found} elements, the shape declares {expected}")]
+    LengthMismatch {
+        /// The field.
+        field: &'static str,
+        /// Declared length.
+        expected: usize,
+        /// Actual length.
+        found: usize,
+    },
+    /// A float is NaN or infinite.
+    #[error("{field}[{index}] is not finite")]
+    NonFinite {
+        /// The field.
+        field: &'static str,
+        /// Element index (0 for scalars).
+        index: usize,
+    },
+    /// A quantity that cannot be negative is.
+    #[error("{field} is negative")]
+    Negative {
+        /// The field.
+        field: &'static str,
+    },
+}
+
+/// A message type with an envelope kind and limits.
+pub trait WireMessage {
+    /// The envelope kind byte.
+    const KIND: MessageKind;
+    /// Checks sizes and values; run before encoding and after decoding.
+    fn validate(&self) -> Result<(), ValidationError>;
+    /// Expected body size, to size the output buffer.
+    fn size_hint(&self) -> usize {
+        64
+    }
+}
+
+fn finite(field: &'static str, values: &[f32]) -> Result<(), ValidationError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(ValidationError::NonFinite { field, index }),
+        None => Ok(()),
+    }
+}
+
+fn length(field: &'static str, expected: usize, found: usize) -> Result<(), ValidationError> {
+    if expected == found { Ok(()) } else { Err(ValidationError::LengthMismatch { field, expected, found }) }
+}
+
+/// One multi-view frame, for the Zenoh path (a remote robot, a replay, a remote inspector).
+///
+/// The same content as the shared-memory frame: `images` is `views` images of
+/// `height x width` RGB u8, view-major, HWC.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Frame {
+    /// Robot that captured it.
+    pub robot: RobotId,
+    /// Episode it belongs to.
+    pub episode: EpisodeId,
+    /// Stream sequence number.
+    pub sequence: u64,
+    /// Step within the episode.
+    pub step: u64,
+    /// Capture time, ns since the Unix epoch.
+    pub capture_time_ns: u64,
+    /// Dimensions.
+    pub shape: FrameShape,
+    /// Pixels (`shape.images_len()` bytes).
+    #[serde(with = "serde_bytes")]
+    pub images: Vec<u8>,
+    /// Proprioceptive state (`shape.state_dim` floats).
+    pub state: Vec<f32>,
+    /// Action (`shape.action_dim` floats).
+    pub action: Vec<f32>,
+}
+
+impl Frame {
+    /// Copies a shared-memory frame into an owned message (for forwarding to Zenoh).
+    pub fn from_view(view: &FrameView<'_>) -> Self {
+        let h = view.header();
+        let shape = view.shape();
+        Frame {
+            robot: h.robot().expect("FrameView validated the robot id"),
+            episode: h.episode().expect("FrameView validated the episode id"),
+            sequence: h.sequence,
+            step: h.step,
+            capture_time_ns: h.capture_time_ns,
+            shape,
+            images: view.payload()[..shape.images_len()].to_vec(),
+            state: view.state().collect(),
+            action: view.action().collect(),
+        }
+    }
+}
+
+impl WireMessage for Frame {
+    const KIND: MessageKind = MessageKind::Frame;
+
+    fn validate(&self) -> Result<(), ValidationError> {
+        self.shape.validate()?;
+        length("images", self.shape.images_len(), self.images.len())?;
+        length("state", self.shape.state_dim as usize, self.state.len())?;
+        length("action", self.shape.action_dim as usize, self.action.len())?;
+        finite("state", &self.state)?;
+        finite("action", &self.action)
+    }
+
+    fn size_hint(&self) -> usize {
+        256 + self.images.len() + 4 * (self.state.len() + self.action.len())
+    }
+}
+
+/// Once a second, per robot stream: what a publishing service has done so far.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StreamStatus {
+    /// The robot.
+    pub robot: RobotId,
+    /// Time of the report, ns since the Unix epoch.
+    pub time_ns: u64,
+    /// Frames published since start.
+    pub frames_published: u64,
+    /// Payload bytes published since start.
+    pub bytes_published: u64,
+    /// Frames dropped since start, for any reason.
+    pub frames_dropped: u64,
+    /// Frames per second over the last report interval.
+    pub rate_hz: f64,
+    /// How far the source is behind its schedule, in seconds (0 when on time).
+    pub source_lag_seconds: f64,
+}
+
+impl WireMessage for StreamStatus {
+    const KIND: MessageKind = MessageKind::StreamStatus;
+
+    fn validate(&self) -> Result<(), ValidationError> {
+        for (field, v) in [("rate_hz", self.rate_hz), ("source_lag_seconds", self.source_lag_seconds)] {
+            if !v.is_finite() {
+                return Err(ValidationError::NonFinite { field, index: 0 });
+            }
+            if v < 0.0 {
+                return Err(ValidationError::Negative { field });
+            }
+        }
+        Ok(())
+    }
+}

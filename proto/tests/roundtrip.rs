@@ -1,0 +1,177 @@
+//! Property tests: every message survives encode -> decode unchanged, every corruption of the
+//! envelope is refused, and a decoded message re-encodes to the very same bytes.
+
+use proptest::prelude::*;
+use wmwatch_proto::codec::{ENVELOPE_LEN, MAGIC};
+use wmwatch_proto::messages::{Frame, StreamStatus};
+use wmwatch_proto::shm::FrameShape;
+use wmwatch_proto::{DecodeError, EpisodeId, RobotId, WIRE_VERSION, decode, encode};
+
+fn id_string() -> impl Strategy<Value = String> {
+    "[A-Za-z0-9_][A-Za-z0-9_.-]{0,47}"
+}
+
+fn finite_f32() -> impl Strategy<Value = f32> {
+    any::<f32>().prop_filter("finite", |v| v.is_finite())
+}
+
+fn frame() -> impl Strategy<Value = Frame> {
+    (1u32..=3, 1u32..=6, 1u32..=6, 0u32..=5, 0u32..=5)
+        .prop_flat_map(|(views, height, width, state_dim, action_dim)| {
+            let shape = FrameShape { views, height, width, state_dim, action_dim };
+            (
+                id_string(),
+                id_string(),
+                any::<(u64, u64, u64)>(),
+                proptest::collection::vec(any::<u8>(), shape.images_len()),
+                proptest::collection::vec(finite_f32(), state_dim as usize),
+                proptest::collection::vec(finite_f32(), action_dim as usize),
+                Just(shape),
+            )
+        })
+        .prop_map(|(r, e, (sequence, step, capture_time_ns), images, state, action, shape)| Frame {
+            robot: RobotId::new(r).unwrap(),
+            episode: EpisodeId::new(e).unwrap(),
+            sequence,
+            step,
+            capture_time_ns,
+            shape,
+            images,
+            state,
+            action,
+        })
+}
+
+fn status() -> impl Strategy<Value = StreamStatus> {
+    (id_string(), any::<(u64, u64, u64, u64)>(), 0.0f64..1e6, 0.0f64..1e3).prop_map(
+        |(r, (time_ns, frames_published, bytes_published, frames_dropped), rate_hz, lag)| StreamStatus {
+            robot: RobotId::new(r).unwrap(),
+            time_ns,
+            frames_published,
+            bytes_published,
+            frames_dropped,
+            rate_hz,
+            source_lag_seconds: lag,
+        },
+    )
+}
+
+proptest! {
+    #[test]
+    fn frame_round_trips(f in frame()) {
+        let bytes = encode(&f).unwrap();
+        prop_assert_eq!(&bytes[..4], &MAGIC);
+        prop_assert_eq!(bytes[4], WIRE_VERSION);
+        let back: Frame = decode(&bytes).unwrap();
+        prop_assert_eq!(&back, &f);
+        prop_assert_eq!(encode(&back).unwrap(), bytes);
+    }
+
+    #[test]
+    fn status_round_trips(s in status()) {
+        let bytes = encode(&s).unwrap();
+        let back: StreamStatus = decode(&bytes).unwrap();
+        prop_assert_eq!(back, s);
+    }
+
+    #[test]
+    fn trailing_bytes_are_refused(s in status(), extra in proptest::collection::vec(any::<u8>(), 1..8)) {
+        let mut bytes = encode(&s).unwrap();
+        bytes.extend_from_slice(&extra);
+        let err = decode::<StreamStatus>(&bytes).unwrap_err();
+        prop_assert!(matches!(err, DecodeError::TrailingBytes { .. }), "{err}");
+    }
+
+    #[test]
+    fn truncation_is_refused(f in frame(), cut in 1usize..64) {
+        let bytes = encode(&f).unwrap();
+        let keep = bytes.len().saturating_sub(cut);
+        prop_assert!(decode::<Frame>(&bytes[..keep]).is_err());
+    }
+
+    #[test]
+    fn any_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..256)) {
+        let _ = decode::<Frame>(&bytes);
+        let _ = decode::<StreamStatus>(&bytes);
+    }
+}
+
+fn sample_status() -> StreamStatus {
+    StreamStatus {
+        robot: "r".parse().unwrap(),
+        time_ns: 1,
+        frames_published: 2,
+        bytes_published: 3,
+        frames_dropped: 0,
+        rate_hz: 60.0,
+        source_lag_seconds: 0.0,
+    }
+}
+
+#[test]
+fn envelope_errors_are_specific() {
+    let good = encode(&sample_status()).unwrap();
+    let mut b = good.clone();
+    b[0] = b'X';
+    assert_eq!(decode::<StreamStatus>(&b).unwrap_err().reason(), "bad_magic");
+    let mut b = good.clone();
+    b[4] = 2;
+    assert!(matches!(decode::<StreamStatus>(&b), Err(DecodeError::UnsupportedVersion { found: 2 })));
+    assert!(matches!(decode::<Frame>(&good), Err(DecodeError::WrongKind { found: 2, .. })));
+    let mut b = good.clone();
+    b[7] = 1;
+    assert_eq!(decode::<StreamStatus>(&b).unwrap_err().reason(), "reserved");
+    assert_eq!(decode::<StreamStatus>(&good[..ENVELOPE_LEN - 1]).unwrap_err().reason(), "too_short");
+}
+
+/// The documented byte layout, checked field by field so that a non-Rust client can rely on it.
+#[test]
+fn status_bytes_match_the_documented_layout() {
+    let b = encode(&sample_status()).unwrap();
+    let mut want = b"WMWT\x01\x02\x00\x00".to_vec();
+    want.extend_from_slice(&1u64.to_le_bytes()); // robot: u64 length
+    want.push(b'r');
+    for v in [1u64, 2, 3, 0] {
+        want.extend_from_slice(&v.to_le_bytes());
+    }
+    want.extend_from_slice(&60f64.to_le_bytes());
+    want.extend_from_slice(&0f64.to_le_bytes());
+    assert_eq!(b, want);
+}
+
+#[test]
+fn out_of_range_sizes_are_refused_on_decode() {
+    // A frame whose declared shape disagrees with its pixel count: build a valid one, then
+    // patch the encoded `views` field (after robot, episode, three u64s).
+    let f = Frame {
+        robot: "r".parse().unwrap(),
+        episode: "e".parse().unwrap(),
+        sequence: 0,
+        step: 0,
+        capture_time_ns: 0,
+        shape: FrameShape { views: 1, height: 1, width: 2, state_dim: 1, action_dim: 0 },
+        images: vec![0; 6],
+        state: vec![0.5],
+        action: vec![],
+    };
+    let mut b = encode(&f).unwrap();
+    let views_at = ENVELOPE_LEN + 9 + 9 + 24;
+    assert_eq!(&b[views_at..views_at + 4], &1u32.to_le_bytes());
+    b[views_at..views_at + 4].copy_from_slice(&2u32.to_le_bytes());
+    let err = decode::<Frame>(&b).unwrap_err();
+    assert!(matches!(err, DecodeError::Invalid { .. }), "{err}");
+    b[views_at..views_at + 4].copy_from_slice(&9u32.to_le_bytes());
+    assert!(err.to_string().contains("images"), "{err}");
+    assert!(decode::<Frame>(&b).unwrap_err().to_string().contains("views"));
+}
+
+#[test]
+fn nan_state_is_refused_both_ways() {
+    let mut s = sample_status();
+    s.rate_hz = f64::NAN;
+    assert!(encode(&s).is_err());
+    let mut b = encode(&sample_status()).unwrap();
+    let at = b.len() - 16;
+    b[at..at + 8].copy_from_slice(&f64::NAN.to_le_bytes());
+    assert_eq!(decode::<StreamStatus>(&b).unwrap_err().reason(), "invalid");
+}
