@@ -126,11 +126,17 @@ impl FrameShape {
 }
 
 /// A fixed-size, length-prefixed id for shared memory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ZeroCopySend)]
 #[repr(C)]
 pub struct ShmId {
     len: u8,
     bytes: [u8; MAX_ID_LEN],
+}
+
+impl Default for ShmId {
+    fn default() -> Self {
+        Self { len: 0, bytes: [0; MAX_ID_LEN] }
+    }
 }
 
 impl ShmId {
@@ -157,7 +163,7 @@ impl ShmId {
 }
 
 /// The iceoryx2 user header of a frame sample. Fixed size, `#[repr(C)]`.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[type_name("wmwatch.FrameHeader.v1")]
 #[repr(C)]
 pub struct FrameHeader {

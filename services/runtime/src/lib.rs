@@ -1,1 +1,31 @@
-//! x
+//! Runtime glue shared by every wmwatch process: shutdown, tracing, metrics, configuration
+//! layering, the Zenoh session, and the iceoryx2 frame path.
+//!
+//! Algorithms do not live here; this crate only moves data and reports on it.
+
+pub mod config;
+pub mod frames;
+pub mod metrics;
+pub mod procstat;
+pub mod shutdown;
+pub mod telemetry;
+pub mod zenoh_session;
+
+pub use metrics::SharedRegistry;
+pub use shutdown::Shutdown;
+
+/// Nanoseconds since the Unix epoch (CLOCK_REALTIME).
+pub fn unix_time_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// Nanoseconds of CLOCK_MONOTONIC: comparable between processes of one host.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
