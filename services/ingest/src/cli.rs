@@ -1,0 +1,116 @@
+//! Command-line flags of the ingest service, shared by `wmwatch-ingest` and `wmwatch ingest`.
+
+use wmwatch_proto::RobotId;
+use wmwatch_proto::shm::FrameShape;
+use wmwatch_runtime::config::CommonArgs;
+
+use crate::config::{IngestConfig, Pacing, SourceSpec, StreamConfig};
+
+/// Built-in sources selectable from the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SourceArg {
+    /// WR1-shaped load: 8 views of 1280x720, P = 52, A = 41.
+    Wr1,
+    /// Moving patterns at --views/--height/--width/--state-dim/--action-dim.
+    Pattern,
+}
+
+/// Runs the ingest service: frame sources into iceoryx2 shared memory.
+///
+/// Layering: built-in defaults, then --config FILE, then WMWATCH_* variables, then flags.
+/// Stream flags (--source, --robots, ...) replace the config's streams when --source or
+/// --robots is given, and otherwise adjust every configured stream.
+#[derive(Debug, Clone, clap::Args)]
+pub struct IngestArgs {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Source for generated streams.
+    #[arg(long, value_enum)]
+    pub source: Option<SourceArg>,
+    /// Number of robot streams to generate (ids <robot-prefix>-0, -1, ...).
+    #[arg(long, value_name = "N")]
+    pub robots: Option<usize>,
+    /// Prefix of generated robot ids (default: the source's name).
+    #[arg(long, value_name = "PREFIX")]
+    pub robot_prefix: Option<String>,
+    /// Frames per second of every stream.
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// Pacing of every stream.
+    #[arg(long, value_enum)]
+    pub pacing: Option<Pacing>,
+    /// Stop each stream after N frames.
+    #[arg(long, value_name = "N")]
+    pub max_frames: Option<u64>,
+    /// New episode every N steps (0: never).
+    #[arg(long, value_name = "N")]
+    pub episode_steps: Option<u64>,
+    /// Pattern source: views.
+    #[arg(long, default_value_t = 1)]
+    pub views: u32,
+    /// Pattern source: image height.
+    #[arg(long, default_value_t = 128)]
+    pub height: u32,
+    /// Pattern source: image width.
+    #[arg(long, default_value_t = 128)]
+    pub width: u32,
+    /// Pattern source: state dimension.
+    #[arg(long, default_value_t = 2)]
+    pub state_dim: u32,
+    /// Pattern source: action dimension.
+    #[arg(long, default_value_t = 2)]
+    pub action_dim: u32,
+}
+
+impl IngestArgs {
+    /// The layered, validated config.
+    pub fn into_config(self) -> anyhow::Result<IngestConfig> {
+        let mut cfg: IngestConfig = self.common.load()?;
+        if self.source.is_some() || self.robots.is_some() {
+            let source = self.source.unwrap_or(SourceArg::Wr1);
+            let spec = match source {
+                SourceArg::Wr1 => SourceSpec::Wr1 {},
+                SourceArg::Pattern => SourceSpec::pattern(FrameShape {
+                    views: self.views,
+                    height: self.height,
+                    width: self.width,
+                    state_dim: self.state_dim,
+                    action_dim: self.action_dim,
+                }),
+            };
+            let prefix = self.robot_prefix.clone().unwrap_or_else(|| match source {
+                SourceArg::Wr1 => "wr1".into(),
+                SourceArg::Pattern => "pattern".into(),
+            });
+            let n = self.robots.unwrap_or(1);
+            anyhow::ensure!(n >= 1, "--robots must be at least 1");
+            cfg.streams = (0..n)
+                .map(|i| {
+                    let robot = RobotId::new(format!("{prefix}-{i}")).map_err(|e| anyhow::anyhow!("--robot-prefix: {e}"))?;
+                    Ok(StreamConfig { robot, source: spec.clone(), ..StreamConfig::default() })
+                })
+                .collect::<anyhow::Result<_>>()?;
+            if source == SourceArg::Pattern && self.fps.is_none() {
+                for s in &mut cfg.streams {
+                    s.fps = 10.0;
+                }
+            }
+        }
+        for s in &mut cfg.streams {
+            if let Some(f) = self.fps {
+                s.fps = f;
+            }
+            if let Some(p) = self.pacing {
+                s.pacing = p;
+            }
+            if let Some(m) = self.max_frames {
+                s.max_frames = Some(m);
+            }
+            if let Some(e) = self.episode_steps {
+                s.episode_steps = e;
+            }
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}

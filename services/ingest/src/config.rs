@@ -1,0 +1,240 @@
+//! The ingest service's configuration.
+
+use std::collections::HashSet;
+
+use serde::{Deserialize, Serialize};
+use wmwatch_proto::RobotId;
+use wmwatch_proto::shm::FrameShape;
+use wmwatch_runtime::config::{HasCommon, ServiceCommon};
+use wmwatch_runtime::frames::ShmConfig;
+
+/// How a stream is paced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Pacing {
+    /// One frame every 1/fps seconds, like a camera; frames whose time has passed are skipped
+    /// and counted as `source_behind` drops.
+    #[default]
+    Realtime,
+    /// As fast as the source and the transport allow.
+    Fast,
+}
+
+/// Where a stream's frames come from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+#[non_exhaustive]
+pub enum SourceSpec {
+    /// The synthetic WR1-shaped load source: 8 views of 1280x720, P = 52, A = 41, moving
+    /// patterns that cost little to draw.
+    Wr1 {},
+    /// The same moving patterns at any shape.
+    Pattern {
+        /// Camera views.
+        views: u32,
+        /// Image height.
+        height: u32,
+        /// Image width.
+        width: u32,
+        /// State dimension.
+        state_dim: u32,
+        /// Action dimension.
+        action_dim: u32,
+    },
+}
+
+impl SourceSpec {
+    /// Moving patterns at `shape`.
+    pub fn pattern(shape: FrameShape) -> Self {
+        SourceSpec::Pattern {
+            views: shape.views,
+            height: shape.height,
+            width: shape.width,
+            state_dim: shape.state_dim,
+            action_dim: shape.action_dim,
+        }
+    }
+
+    /// The frame shape the source produces.
+    pub fn shape(&self) -> FrameShape {
+        match self {
+            SourceSpec::Wr1 {} => FrameShape::WR1,
+            SourceSpec::Pattern { views, height, width, state_dim, action_dim } => FrameShape {
+                views: *views,
+                height: *height,
+                width: *width,
+                state_dim: *state_dim,
+                action_dim: *action_dim,
+            },
+        }
+    }
+}
+
+/// One robot's stream.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StreamConfig {
+    /// Robot id; unique within the service.
+    pub robot: RobotId,
+    /// Frame source.
+    pub source: SourceSpec,
+    /// Frames per second (the WR1 cameras run at 60).
+    pub fps: f64,
+    /// Real-time or as fast as possible.
+    pub pacing: Pacing,
+    /// Stop after this many frames (absent: run until shut down or the source ends).
+    pub max_frames: Option<u64>,
+    /// Start a new episode every this many steps (0: one endless episode).
+    pub episode_steps: u64,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        Self {
+            robot: RobotId::new("wr1-0").expect("valid"),
+            source: SourceSpec::Wr1 {},
+            fps: 60.0,
+            pacing: Pacing::Realtime,
+            max_frames: None,
+            episode_steps: 0,
+        }
+    }
+}
+
+/// The ingest service.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IngestConfig {
+    /// Fleet, metrics endpoint, Zenoh.
+    pub service: ServiceCommon,
+    /// Shared-memory frame service limits.
+    pub shm: ShmConfig,
+    /// How often each stream's status is published on Zenoh, in milliseconds.
+    pub status_interval_ms: u64,
+    /// The robot streams.
+    pub streams: Vec<StreamConfig>,
+}
+
+impl Default for IngestConfig {
+    fn default() -> Self {
+        Self {
+            service: ServiceCommon::with_metrics_port(9101),
+            shm: ShmConfig::default(),
+            status_interval_ms: 1000,
+            streams: vec![StreamConfig::default()],
+        }
+    }
+}
+
+impl HasCommon for IngestConfig {
+    fn common_mut(&mut self) -> &mut ServiceCommon {
+        &mut self.service
+    }
+}
+
+/// Free bytes of the file system behind `/dev/shm`, where iceoryx2 segments live.
+pub fn shm_free_bytes() -> Option<u64> {
+    let path = std::ffi::CString::new("/dev/shm").ok()?;
+    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: statvfs writes into the struct we own; the path is NUL-terminated.
+    let rc = unsafe { libc::statvfs(path.as_ptr(), &mut s) };
+    (rc == 0).then(|| s.f_bavail as u64 * s.f_frsize as u64)
+}
+
+impl IngestConfig {
+    /// Checks everything that can be checked before a port or segment is opened.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        self.service.zenoh.validate()?;
+        self.shm.validate()?;
+        anyhow::ensure!(!self.streams.is_empty(), "streams: at least one stream is needed");
+        anyhow::ensure!(
+            self.streams.len() <= self.shm.max_publishers,
+            "streams: {} streams but shm.max_publishers = {}",
+            self.streams.len(),
+            self.shm.max_publishers
+        );
+        anyhow::ensure!(
+            (10..=3_600_000).contains(&self.status_interval_ms),
+            "status_interval_ms = {} is out of range 10..=3600000",
+            self.status_interval_ms
+        );
+        let mut seen = HashSet::new();
+        let mut shm_bytes = 0u64;
+        for (i, s) in self.streams.iter().enumerate() {
+            let at = format!("streams[{i}] (robot {})", s.robot);
+            anyhow::ensure!(seen.insert(s.robot.clone()), "{at}: robot id is used by another stream");
+            anyhow::ensure!(s.fps.is_finite() && s.fps > 0.0 && s.fps <= 10_000.0, "{at}: fps = {} is out of range (0, 10000]", s.fps);
+            let shape = s.source.shape();
+            shape.validate().map_err(|e| anyhow::anyhow!("{at}: {e}"))?;
+            shm_bytes += self.shm.publisher_segment_bytes(&shape);
+        }
+        if let Some(free) = shm_free_bytes() {
+            anyhow::ensure!(
+                shm_bytes <= free,
+                "streams need up to {:.2} GiB of shared memory but /dev/shm has {:.2} GiB free; \
+                 reduce streams, views or resolution, or shm.max_subscribers / shm.subscriber_buffer",
+                shm_bytes as f64 / (1u64 << 30) as f64,
+                free as f64 / (1u64 << 30) as f64
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_a_documented_example() {
+        let text = r#"
+            status_interval_ms = 500
+            [service]
+            fleet = "site-a"
+            metrics_listen = "127.0.0.1:9301"
+            [[streams]]
+            robot = "wr1-0"
+            source = { kind = "wr1" }
+            [[streams]]
+            robot = "pusht-1"
+            fps = 10
+            pacing = "fast"
+            max_frames = 100
+            source = { kind = "pattern", views = 1, height = 128, width = 128, state_dim = 2, action_dim = 2 }
+        "#;
+        let c: IngestConfig = wmwatch_runtime::config::parse_toml(text, "example").unwrap();
+        c.validate().unwrap();
+        assert_eq!(c.streams[1].source.shape(), FrameShape::PUSH_T);
+        assert_eq!(c.streams[0].source.shape(), FrameShape::WR1);
+        assert_eq!(c.streams[1].pacing, Pacing::Fast);
+    }
+
+    #[test]
+    fn impossible_sizes_are_refused_with_the_stream_named() {
+        let mut c = IngestConfig::default();
+        c.streams[0].source =
+            SourceSpec::pattern(FrameShape { views: 1, height: 100_000, width: 10, state_dim: 2, action_dim: 2 });
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.starts_with("streams[0] (robot wr1-0): frame height = 100000 is out of range"), "{e}");
+
+        let mut c = IngestConfig::default();
+        c.streams = (0..20).map(|i| StreamConfig { robot: RobotId::new(format!("r{i}")).unwrap(), ..Default::default() }).collect();
+        c.shm.max_subscribers = 64;
+        c.shm.subscriber_buffer = 64;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("GiB of shared memory"), "{e}");
+
+        let mut c = IngestConfig::default();
+        c.streams.push(StreamConfig::default());
+        assert!(c.validate().unwrap_err().to_string().contains("used by another stream"));
+
+        let mut c = IngestConfig::default();
+        c.streams[0].fps = 0.0;
+        assert!(c.validate().unwrap_err().to_string().contains("fps = 0"));
+
+        let e = wmwatch_runtime::config::parse_toml::<IngestConfig>("[[streams]]\nsource = { kind = \"cam\" }\n", "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("f.toml:2:"), "{e}");
+    }
+}

@@ -1,0 +1,151 @@
+//! One robot stream: pace the source, publish in place, account for every frame.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use wmwatch_proto::FleetId;
+use wmwatch_runtime::Shutdown;
+use wmwatch_runtime::frames::{FramePublisher, PublishError, RobotLabels, ShmConfig};
+
+use crate::config::{Pacing, StreamConfig};
+use crate::metrics::IngestMetrics;
+use crate::source::{FrameSource, SourceError};
+
+/// Live counters of a stream, read by the status task.
+#[derive(Debug, Default)]
+pub struct StreamCounters {
+    /// Frames published.
+    pub published: AtomicU64,
+    /// Bytes published.
+    pub bytes: AtomicU64,
+    /// Frames dropped, any reason.
+    pub dropped: AtomicU64,
+    /// Lag of the last frame, ns.
+    pub lag_ns: AtomicU64,
+}
+
+/// What a stream did, when it ends.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct StreamReport {
+    /// The robot.
+    pub robot: String,
+    /// Frames published.
+    pub published: u64,
+    /// Bytes published.
+    pub bytes: u64,
+    /// Drops by reason.
+    pub dropped: BTreeMap<String, u64>,
+    /// Why the stream ended: `shutdown`, `max_frames`, `source_ended` or `error: ...`.
+    pub ended: String,
+}
+
+/// Runs a stream on the calling thread until shutdown, `max_frames`, or the source ends.
+pub fn run_stream(
+    fleet: &FleetId,
+    shm: &ShmConfig,
+    cfg: &StreamConfig,
+    mut source: Box<dyn FrameSource>,
+    metrics: &IngestMetrics,
+    counters: &Arc<StreamCounters>,
+    shutdown: &Shutdown,
+) -> StreamReport {
+    let robot = cfg.robot.to_string();
+    let mut report = StreamReport { robot: robot.clone(), ..Default::default() };
+    let mut publisher = match FramePublisher::create(fleet, &cfg.robot, source.shape(), shm) {
+        Ok(p) => p,
+        Err(e) => {
+            tracing::error!(robot, error = %e, "cannot create the frame publisher");
+            report.ended = format!("error: {e}");
+            return report;
+        }
+    };
+    let labels = RobotLabels { robot: robot.clone() };
+    let (published, bytes) = (metrics.frames_published.get_or_create(&labels).clone(), metrics.published_bytes.get_or_create(&labels).clone());
+    let (lag_gauge, fill_hist) = (metrics.source_lag_seconds.get_or_create(&labels).clone(), metrics.fill_seconds.get_or_create(&labels).clone());
+    let count_drop = |report: &mut StreamReport, reason: &str, n: u64| {
+        metrics.drop(&robot, reason, n);
+        counters.dropped.fetch_add(n, Ordering::Relaxed);
+        *report.dropped.entry(reason.to_string()).or_default() += n;
+    };
+
+    let period = Duration::from_secs_f64(1.0 / cfg.fps);
+    let start = Instant::now();
+    let mut slot: u64 = 0;
+    tracing::info!(robot, shape = ?source.shape(), fps = cfg.fps, pacing = ?cfg.pacing, "stream started");
+    report.ended = loop {
+        if shutdown.is_triggered() {
+            break "shutdown".into();
+        }
+        if cfg.max_frames.is_some_and(|m| report.published >= m) {
+            break "max_frames".into();
+        }
+        let mut lag = Duration::ZERO;
+        if cfg.pacing == Pacing::Realtime {
+            let due = start + period.mul_f64(slot as f64);
+            let now = Instant::now();
+            if now < due {
+                sleep_until(due, shutdown);
+                if shutdown.is_triggered() {
+                    break "shutdown".into();
+                }
+            } else {
+                lag = now - due;
+                // A camera does not wait: slots whose time has fully passed are lost.
+                let missed = (lag.as_secs_f64() / period.as_secs_f64()) as u64;
+                if missed > 0 {
+                    count_drop(&mut report, "source_behind", missed);
+                    slot += missed;
+                    lag = now.saturating_duration_since(start + period.mul_f64(slot as f64));
+                }
+            }
+        }
+        let fill_start = Instant::now();
+        let result = publisher.publish_with(|w| source.fill(w));
+        match result {
+            Ok(Some(sent)) => {
+                fill_hist.observe(fill_start.elapsed().as_secs_f64());
+                published.inc();
+                bytes.inc_by(sent.bytes as u64);
+                lag_gauge.set(lag.as_secs_f64());
+                report.published += 1;
+                report.bytes += sent.bytes as u64;
+                counters.published.fetch_add(1, Ordering::Relaxed);
+                counters.bytes.fetch_add(sent.bytes as u64, Ordering::Relaxed);
+                counters.lag_ns.store(lag.as_nanos() as u64, Ordering::Relaxed);
+            }
+            Ok(None) => break "source_ended".into(),
+            Err(PublishError::Loan(e)) => {
+                count_drop(&mut report, "no_free_slot", 1);
+                tracing::debug!(robot, error = %e, "no free slot");
+            }
+            Err(PublishError::Source(SourceError::BadInput { reason, source })) => {
+                count_drop(&mut report, reason, 1);
+                tracing::warn!(robot, reason, error = %source, "dropping one bad input");
+            }
+            Err(PublishError::Source(SourceError::Fatal { source })) => {
+                tracing::error!(robot, error = %source, "source failed; stream stops");
+                break format!("error: {source}");
+            }
+            Err(PublishError::Send(e)) => {
+                count_drop(&mut report, "send_failed", 1);
+                tracing::warn!(robot, error = %e, "send failed");
+            }
+        }
+        slot += 1;
+    };
+    tracing::info!(robot, published = report.published, dropped = ?report.dropped, ended = report.ended, "stream stopped");
+    report
+}
+
+/// Sleeps until `due`, waking at least every 50 ms to notice shutdown.
+fn sleep_until(due: Instant, shutdown: &Shutdown) {
+    loop {
+        let now = Instant::now();
+        if now >= due || shutdown.is_triggered() {
+            return;
+        }
+        std::thread::sleep((due - now).min(Duration::from_millis(50)));
+    }
+}

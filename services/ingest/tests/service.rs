@@ -1,0 +1,187 @@
+//! Black-box tests of the ingest service: `run` on loopback ports and a unique fleet.
+
+use std::time::Duration;
+
+use wmwatch_ingest::source::{FrameSource, SourceError};
+use wmwatch_ingest::{FrameSubscriber, IngestConfig, Pacing, SourceSpec, StreamConfig};
+use wmwatch_proto::keys::{self, Leaf};
+use wmwatch_proto::messages::StreamStatus;
+use wmwatch_proto::shm::{FrameShape, FrameWriter};
+use wmwatch_proto::{FleetId, RobotId};
+use wmwatch_runtime::config::free_port;
+use wmwatch_runtime::frames::FrameMeta;
+use wmwatch_runtime::metrics::{new_registry, render, sample};
+use wmwatch_runtime::{Shutdown, zenoh_session};
+
+const SMALL: FrameShape = FrameShape { views: 2, height: 32, width: 48, state_dim: 3, action_dim: 2 };
+
+fn fleet(tag: &str) -> FleetId {
+    FleetId::new(format!("it{}-{tag}-{}", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000)).unwrap()
+}
+
+fn config(fleet: &FleetId, zenoh_port: u16, streams: Vec<StreamConfig>) -> IngestConfig {
+    let mut c = IngestConfig { streams, status_interval_ms: 100, ..IngestConfig::default() };
+    c.service.fleet = fleet.clone();
+    c.service.metrics_listen = None;
+    c.service.zenoh = zenoh_session::loopback(None, &[zenoh_port]);
+    c
+}
+
+fn stream(robot: &str, fps: f64, max_frames: u64) -> StreamConfig {
+    StreamConfig {
+        robot: robot.parse().unwrap(),
+        source: SourceSpec::pattern(SMALL),
+        fps,
+        pacing: Pacing::Realtime,
+        max_frames: Some(max_frames),
+        episode_steps: 0,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_robots_at_their_own_rates_reach_a_subscriber_with_status_and_liveliness() {
+    let fleet = fleet("two");
+    let port = free_port();
+    let observer = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
+    let status_sub = observer.declare_subscriber(keys::fleet_key(&fleet, Leaf::Status)).await.unwrap();
+    let alive_sub = observer.liveliness().declare_subscriber(keys::fleet_liveliness(&fleet)).history(true).await.unwrap();
+
+    // Subscriber first, on its own thread (iceoryx2 ports are not Send).
+    let sub_fleet = fleet.clone();
+    let reader = std::thread::spawn(move || {
+        let mut sub = FrameSubscriber::open(&sub_fleet, &Default::default(), None).unwrap();
+        let mut per_robot = std::collections::BTreeMap::<String, Vec<u64>>::new();
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        while per_robot.values().map(Vec::len).sum::<usize>() < 60 && std::time::Instant::now() < deadline {
+            if let Some(r) = sub.receive_timeout(Duration::from_millis(50), Duration::from_micros(200)).unwrap() {
+                let v = r.view();
+                assert_eq!(v.shape(), SMALL);
+                per_robot.entry(r.header().robot().unwrap().to_string()).or_default().push(r.header().sequence);
+            }
+        }
+        (per_robot, sub.counts().clone())
+    });
+    std::thread::sleep(Duration::from_millis(200));
+
+    let registry = new_registry();
+    let cfg = config(&fleet, port, vec![stream("fast-bot", 100.0, 40), stream("slow-bot", 25.0, 20)]);
+    let report = tokio::time::timeout(Duration::from_secs(60), wmwatch_ingest::run(cfg, registry.clone(), Shutdown::new()))
+        .await
+        .unwrap()
+        .unwrap();
+    let (per_robot, counts) = reader.join().unwrap();
+
+    assert_eq!(report.streams.len(), 2);
+    for s in &report.streams {
+        assert_eq!(s.ended, "max_frames", "{s:?}");
+        assert!(s.dropped.is_empty(), "{s:?}");
+    }
+    assert_eq!(per_robot["fast-bot"], (0..40).collect::<Vec<_>>());
+    assert_eq!(per_robot["slow-bot"], (0..20).collect::<Vec<_>>());
+    assert!(counts.values().all(|c| c.overflow == 0 && c.invalid == 0), "{counts:?}");
+
+    let text = render(&registry);
+    assert_eq!(sample(&text, r#"wmwatch_ingest_frames_published_total{robot="fast-bot"}"#), Some(40.0), "{text}");
+    assert_eq!(
+        sample(&text, r#"wmwatch_ingest_published_bytes_total{robot="slow-bot"}"#),
+        Some(20.0 * SMALL.payload_len() as f64)
+    );
+
+    // Liveliness: both robots announced themselves.
+    let mut alive = std::collections::BTreeSet::new();
+    while alive.len() < 2 {
+        let s = tokio::time::timeout(Duration::from_secs(10), alive_sub.recv_async()).await.unwrap().unwrap();
+        alive.insert(keys::robot_of(s.key_expr().as_str()).unwrap().to_string());
+    }
+    assert_eq!(alive.into_iter().collect::<Vec<_>>(), vec!["fast-bot", "slow-bot"]);
+
+    // Status: decodable, and the last one per robot has the final counts.
+    let mut last = std::collections::BTreeMap::new();
+    while let Ok(Some(s)) = status_sub.try_recv() {
+        let st: StreamStatus = wmwatch_proto::decode(&s.payload().to_bytes()).unwrap();
+        last.insert(st.robot.to_string(), st);
+    }
+    assert!(!last.is_empty(), "no status message arrived");
+    for st in last.values() {
+        assert!(st.frames_published > 0 && st.frames_dropped == 0, "{st:?}");
+    }
+}
+
+/// A source that refuses every third input, as a replay of a corrupt file would.
+struct Flaky {
+    n: u64,
+}
+
+impl FrameSource for Flaky {
+    fn shape(&self) -> FrameShape {
+        SMALL
+    }
+
+    fn fill(&mut self, out: &mut FrameWriter<'_>) -> Result<Option<FrameMeta>, SourceError> {
+        self.n += 1;
+        if self.n % 3 == 0 {
+            return Err(SourceError::BadInput { reason: "wrong_size", source: format!("record {} has a 10x10 image", self.n).into() });
+        }
+        for v in 0..2 {
+            wmwatch_runtime::frames::fill_uninit(out.view_mut(v), 7);
+        }
+        out.write_vectors(&[0.0; 3], &[0.0; 2]);
+        Ok(Some(FrameMeta { episode: "ep".parse().unwrap(), step: self.n, capture_time_ns: 0 }))
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_inputs_are_counted_and_the_stream_keeps_going_and_shutdown_stops_it() {
+    let fleet = fleet("bad");
+    let registry = new_registry();
+    let mut s = stream("flaky", 1000.0, 1_000_000);
+    s.pacing = Pacing::Fast;
+    let mut good = stream("steady", 50.0, 1_000_000);
+    good.max_frames = None;
+    let cfg = config(&fleet, free_port(), vec![s, good]);
+    let robot: RobotId = "steady".parse().unwrap();
+    let sources: Vec<Box<dyn FrameSource>> = vec![
+        Box::new(Flaky { n: 0 }),
+        Box::new(wmwatch_ingest::source::PatternSource::new(&robot, SMALL, 0)),
+    ];
+    let shutdown = Shutdown::new();
+    let run = tokio::spawn(wmwatch_ingest::run_with_sources(cfg, sources, registry.clone(), shutdown.clone()));
+    // Let both streams publish a while, judged by the metrics, not by the clock.
+    tokio::time::timeout(Duration::from_secs(30), async {
+        while sample(&render(&registry), r#"wmwatch_ingest_frames_published_total{robot="steady"}"#).unwrap_or(0.0) < 10.0 {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .unwrap();
+    shutdown.trigger();
+    let report = tokio::time::timeout(Duration::from_secs(30), run).await.unwrap().unwrap().unwrap();
+    let flaky = &report.streams[0];
+    let steady = &report.streams[1];
+    assert_eq!(flaky.ended, "shutdown");
+    assert!(flaky.published > 10, "{flaky:?}");
+    let bad = flaky.dropped["wrong_size"];
+    assert!(bad * 2 >= flaky.published - 1 && bad * 2 <= flaky.published + 2, "{flaky:?}");
+    assert!(steady.published >= 10 && steady.dropped.is_empty(), "{steady:?}");
+    let text = render(&registry);
+    assert_eq!(
+        sample(&text, r#"wmwatch_ingest_frames_dropped_total{robot="flaky",reason="wrong_size"}"#),
+        Some(bad as f64)
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bad_config_fails_before_anything_is_opened() {
+    let fleet = fleet("cfg");
+    let mut s = stream("huge", 10.0, 1);
+    s.source = SourceSpec::pattern(FrameShape { views: 9, ..SMALL });
+    let err = wmwatch_ingest::run(config(&fleet, free_port(), vec![s]), new_registry(), Shutdown::new())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("views = 9"), "{err}");
+    // Nothing was created for this fleet.
+    let name = keys::shm_frames_service(&fleet);
+    let leaked = std::fs::read_dir("/dev/shm").unwrap().filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().contains(&name));
+    assert!(!leaked);
+}
