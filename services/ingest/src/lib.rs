@@ -107,7 +107,8 @@ pub async fn run_with_sources(
 
     // Status: one StreamStatus per stream per interval, until every stream has ended.
     let interval = Duration::from_millis(config.status_interval_ms);
-    let mut last: Vec<(u64, Instant)> = all_counters.iter().map(|_| (0, Instant::now())).collect();
+    // Per stream: frames and time at the last rate sample, and that rate.
+    let mut last: Vec<(u64, Instant, f64)> = all_counters.iter().map(|_| (0, Instant::now(), 0.0)).collect();
     let mut ticker = tokio::time::interval(interval);
     ticker.tick().await;
     while !handles.iter().all(|h| h.is_finished()) {
@@ -118,8 +119,12 @@ pub async fn run_with_sources(
         for (i, (robot, c)) in all_counters.iter().enumerate() {
             let published = c.published.load(Ordering::Relaxed);
             let now = Instant::now();
-            let rate = (published - last[i].0) as f64 / now.duration_since(last[i].1).as_secs_f64().max(1e-9);
-            last[i] = (published, now);
+            let dt = now.duration_since(last[i].1);
+            // The final report after a stop comes early: keep the last full-interval rate.
+            if dt >= interval / 2 {
+                last[i] = (published, now, (published - last[i].0) as f64 / dt.as_secs_f64());
+            }
+            let rate = last[i].2;
             let status = StreamStatus {
                 robot: robot.clone(),
                 time_ns: wmwatch_runtime::unix_time_ns(),
