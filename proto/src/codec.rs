@@ -39,10 +39,7 @@ pub const ENVELOPE_LEN: usize = 8;
 pub const MAX_BODY_LEN: usize = 64 << 20;
 
 fn config() -> impl bincode::config::Config {
-    bincode::config::standard()
-        .with_little_endian()
-        .with_fixed_int_encoding()
-        .with_limit::<MAX_BODY_LEN>()
+    bincode::config::standard().with_little_endian().with_fixed_int_encoding().with_limit::<MAX_BODY_LEN>()
 }
 
 /// Why a message could not be encoded.
@@ -176,8 +173,8 @@ pub fn decode<M: WireMessage + DeserializeOwned>(bytes: &[u8]) -> Result<M, Deco
         return Err(DecodeError::Reserved { found: [bytes[6], bytes[7]] });
     }
     let body = &bytes[ENVELOPE_LEN..];
-    let (msg, read): (M, usize) = bincode::serde::decode_from_slice(body, config())
-        .map_err(|source| DecodeError::Body { kind, source })?;
+    let (msg, read): (M, usize) =
+        bincode::serde::decode_from_slice(body, config()).map_err(|source| DecodeError::Body { kind, source })?;
     if read != body.len() {
         return Err(DecodeError::TrailingBytes { kind, count: body.len() - read });
     }

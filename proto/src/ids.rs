@@ -160,10 +160,7 @@ mod tests {
         for s in ["", "a/b", "*", "a*", "$x", "a b", "-lead", ".lead", "é", "a?", "a#", "@x"] {
             assert!(RobotId::new(s).is_err(), "{s:?} should be rejected");
         }
-        assert!(matches!(
-            RobotId::new("x".repeat(MAX_ID_LEN + 1)),
-            Err(IdError::TooLong { len: 49, .. })
-        ));
+        assert!(matches!(RobotId::new("x".repeat(MAX_ID_LEN + 1)), Err(IdError::TooLong { len: 49, .. })));
     }
 
     #[test]

@@ -74,21 +74,15 @@ pub struct FrameShape {
 
 impl FrameShape {
     /// The paper's WR1 robot: 8 views of 1280x720, P = 52, A = 41.
-    pub const WR1: FrameShape =
-        FrameShape { views: 8, height: 720, width: 1280, state_dim: 52, action_dim: 41 };
+    pub const WR1: FrameShape = FrameShape { views: 8, height: 720, width: 1280, state_dim: 52, action_dim: 41 };
 
     /// Push-T as in the paper: one 128x128 view, the agent's (x, y), the target (x, y).
-    pub const PUSH_T: FrameShape =
-        FrameShape { views: 1, height: 128, width: 128, state_dim: 2, action_dim: 2 };
+    pub const PUSH_T: FrameShape = FrameShape { views: 1, height: 128, width: 128, state_dim: 2, action_dim: 2 };
 
     /// Checks every dimension against the limits above.
     pub fn validate(&self) -> Result<(), ShapeError> {
         let check = |field, value: u64, min, max| {
-            if (min..=max).contains(&value) {
-                Ok(())
-            } else {
-                Err(ShapeError { field, value, min, max })
-            }
+            if (min..=max).contains(&value) { Ok(()) } else { Err(ShapeError { field, value, min, max }) }
         };
         check("views", self.views.into(), 1, MAX_VIEWS.into())?;
         check("height", self.height.into(), 1, MAX_SIDE.into())?;
@@ -154,10 +148,8 @@ impl ShmId {
     }
 
     fn parse<T>(&self, field: &'static str, f: impl FnOnce(String) -> Result<T, IdError>) -> Result<T, FrameError> {
-        let s = core::str::from_utf8(self.as_bytes()).map_err(|_| FrameError::BadId {
-            field,
-            source: IdError::Empty { kind: field },
-        })?;
+        let s = core::str::from_utf8(self.as_bytes())
+            .map_err(|_| FrameError::BadId { field, source: IdError::Empty { kind: field } })?;
         f(s.to_owned()).map_err(|source| FrameError::BadId { field, source })
     }
 }
@@ -469,10 +461,7 @@ mod tests {
         let (r, e) = ids();
         let bytes = written(s, &[0.0, f32::NAN], &[1.0]);
         let mut h = FrameHeader::new(&r, &e, 0, 0, s);
-        assert!(matches!(
-            FrameView::parse(&h, &bytes),
-            Err(FrameError::NonFinite { field: "state", index: 1, .. })
-        ));
+        assert!(matches!(FrameView::parse(&h, &bytes), Err(FrameError::NonFinite { field: "state", index: 1, .. })));
         h.height = 5;
         let err = FrameView::parse(&h, &bytes).unwrap_err();
         assert_eq!(err, FrameError::SizeMismatch { declared: 5 * 4 * 3 + 12, slot: 60 });

@@ -6,7 +6,11 @@ mod run;
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(name = "wmwatch", version, about = "Runtime failure detection for robot manipulators with a foundational world model")]
+#[command(
+    name = "wmwatch",
+    version,
+    about = "Runtime failure detection for robot manipulators with a foundational world model"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

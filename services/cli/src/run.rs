@@ -37,9 +37,10 @@ pub struct RunArgs {
 
 /// Runs the pipeline.
 pub async fn run(args: RunArgs) -> anyhow::Result<()> {
-    let fleet = args.fleet.clone().unwrap_or_else(|| {
-        FleetId::new(format!("run-{}", std::process::id())).expect("valid fleet id")
-    });
+    let fleet = args
+        .fleet
+        .clone()
+        .unwrap_or_else(|| FleetId::new(format!("run-{}", std::process::id())).expect("valid fleet id"));
     // The host's Zenoh rendezvous: services connect here and find each other by gossip. If a
     // router (zenohd) already holds the port, join it instead.
     let rendezvous = match (wmwatch_runtime::zenoh_session::ZenohConfig {

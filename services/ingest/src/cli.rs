@@ -86,7 +86,8 @@ impl IngestArgs {
             anyhow::ensure!(n >= 1, "--robots must be at least 1");
             cfg.streams = (0..n)
                 .map(|i| {
-                    let robot = RobotId::new(format!("{prefix}-{i}")).map_err(|e| anyhow::anyhow!("--robot-prefix: {e}"))?;
+                    let robot =
+                        RobotId::new(format!("{prefix}-{i}")).map_err(|e| anyhow::anyhow!("--robot-prefix: {e}"))?;
                     Ok(StreamConfig { robot, source: spec.clone(), ..StreamConfig::default() })
                 })
                 .collect::<anyhow::Result<_>>()?;

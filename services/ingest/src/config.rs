@@ -163,7 +163,11 @@ impl IngestConfig {
         for (i, s) in self.streams.iter().enumerate() {
             let at = format!("streams[{i}] (robot {})", s.robot);
             anyhow::ensure!(seen.insert(s.robot.clone()), "{at}: robot id is used by another stream");
-            anyhow::ensure!(s.fps.is_finite() && s.fps > 0.0 && s.fps <= 10_000.0, "{at}: fps = {} is out of range (0, 10000]", s.fps);
+            anyhow::ensure!(
+                s.fps.is_finite() && s.fps > 0.0 && s.fps <= 10_000.0,
+                "{at}: fps = {} is out of range (0, 10000]",
+                s.fps
+            );
             let shape = s.source.shape();
             shape.validate().map_err(|e| anyhow::anyhow!("{at}: {e}"))?;
             shm_bytes += self.shm.publisher_segment_bytes(&shape);
@@ -217,8 +221,10 @@ mod tests {
         let e = c.validate().unwrap_err().to_string();
         assert!(e.starts_with("streams[0] (robot wr1-0): frame height = 100000 is out of range"), "{e}");
 
-        let mut c = IngestConfig::default();
-        c.streams = (0..20).map(|i| StreamConfig { robot: RobotId::new(format!("r{i}")).unwrap(), ..Default::default() }).collect();
+        let streams = (0..20)
+            .map(|i| StreamConfig { robot: RobotId::new(format!("r{i}")).unwrap(), ..Default::default() })
+            .collect();
+        let mut c = IngestConfig { streams, ..IngestConfig::default() };
         c.shm.max_subscribers = 64;
         c.shm.subscriber_buffer = 64;
         let e = c.validate().unwrap_err().to_string();
@@ -232,9 +238,10 @@ mod tests {
         c.streams[0].fps = 0.0;
         assert!(c.validate().unwrap_err().to_string().contains("fps = 0"));
 
-        let e = wmwatch_runtime::config::parse_toml::<IngestConfig>("[[streams]]\nsource = { kind = \"cam\" }\n", "f.toml")
-            .unwrap_err()
-            .to_string();
+        let e =
+            wmwatch_runtime::config::parse_toml::<IngestConfig>("[[streams]]\nsource = { kind = \"cam\" }\n", "f.toml")
+                .unwrap_err()
+                .to_string();
         assert!(e.starts_with("f.toml:2:"), "{e}");
     }
 }

@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::messages::StreamStatus;
-use wmwatch_runtime::{Shutdown, SharedRegistry};
+use wmwatch_runtime::{SharedRegistry, Shutdown};
 
 pub use config::{IngestConfig, Pacing, SourceSpec, StreamConfig};
 pub use source::{FrameSource, SourceError};
@@ -58,7 +58,12 @@ pub async fn run_with_sources(
     shutdown: Shutdown,
 ) -> anyhow::Result<IngestReport> {
     config.validate()?;
-    anyhow::ensure!(sources.len() == config.streams.len(), "{} sources for {} streams", sources.len(), config.streams.len());
+    anyhow::ensure!(
+        sources.len() == config.streams.len(),
+        "{} sources for {} streams",
+        sources.len(),
+        config.streams.len()
+    );
     for (i, (s, src)) in config.streams.iter().zip(&sources).enumerate() {
         anyhow::ensure!(
             src.shape() == s.source.shape(),
@@ -91,9 +96,22 @@ pub async fn run_with_sources(
     let mut all_counters = Vec::new();
     for (stream_cfg, source) in config.streams.iter().cloned().zip(sources) {
         let live = keys::liveliness_key(&fleet, &stream_cfg.robot, ServiceKind::Ingest);
-        tokens.push(session.liveliness().declare_token(live.clone()).await.map_err(|e| anyhow::anyhow!("{e}")).with_context(|| format!("liveliness token {live}"))?);
+        tokens.push(
+            session
+                .liveliness()
+                .declare_token(live.clone())
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("liveliness token {live}"))?,
+        );
         let status_key = keys::robot_key(&fleet, &stream_cfg.robot, Leaf::Status);
-        status_publishers.push(session.declare_publisher(status_key.clone()).await.map_err(|e| anyhow::anyhow!("{e}")).with_context(|| format!("publisher {status_key}"))?);
+        status_publishers.push(
+            session
+                .declare_publisher(status_key.clone())
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("publisher {status_key}"))?,
+        );
         let counters = Arc::new(stream::StreamCounters::default());
         all_counters.push((stream_cfg.robot.clone(), counters.clone()));
         let (fleet, shm, metrics, stop) = (fleet.clone(), config.shm.clone(), metrics.clone(), streams_stop.clone());

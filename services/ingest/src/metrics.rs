@@ -43,7 +43,11 @@ impl IngestMetrics {
              bad_input: the source refused one input; send_failed)",
             m.frames_dropped.clone(),
         );
-        r.register("source_lag_seconds", "Delay of the last published frame behind its schedule", m.source_lag_seconds.clone());
+        r.register(
+            "source_lag_seconds",
+            "Delay of the last published frame behind its schedule",
+            m.source_lag_seconds.clone(),
+        );
         r.register("fill_seconds", "Time for the source to write one frame in place", m.fill_seconds.clone());
         m
     }

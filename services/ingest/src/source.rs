@@ -172,7 +172,13 @@ mod tests {
         }
         assert_eq!(
             episodes,
-            vec![("r-ep000000".into(), 0), ("r-ep000000".into(), 1), ("r-ep000001".into(), 0), ("r-ep000001".into(), 1), ("r-ep000002".into(), 0)]
+            vec![
+                ("r-ep000000".into(), 0),
+                ("r-ep000000".into(), 1),
+                ("r-ep000001".into(), 0),
+                ("r-ep000001".into(), 1),
+                ("r-ep000002".into(), 0)
+            ]
         );
     }
 }

@@ -62,8 +62,14 @@ pub fn run_stream(
         }
     };
     let labels = RobotLabels { robot: robot.clone() };
-    let (published, bytes) = (metrics.frames_published.get_or_create(&labels).clone(), metrics.published_bytes.get_or_create(&labels).clone());
-    let (lag_gauge, fill_hist) = (metrics.source_lag_seconds.get_or_create(&labels).clone(), metrics.fill_seconds.get_or_create(&labels).clone());
+    let (published, bytes) = (
+        metrics.frames_published.get_or_create(&labels).clone(),
+        metrics.published_bytes.get_or_create(&labels).clone(),
+    );
+    let (lag_gauge, fill_hist) = (
+        metrics.source_lag_seconds.get_or_create(&labels).clone(),
+        metrics.fill_seconds.get_or_create(&labels).clone(),
+    );
     let count_drop = |report: &mut StreamReport, reason: &str, n: u64| {
         metrics.drop(&robot, reason, n);
         counters.dropped.fetch_add(n, Ordering::Relaxed);

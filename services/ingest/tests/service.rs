@@ -44,7 +44,8 @@ async fn two_robots_at_their_own_rates_reach_a_subscriber_with_status_and_liveli
     let port = free_port();
     let observer = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
     let status_sub = observer.declare_subscriber(keys::fleet_key(&fleet, Leaf::Status)).await.unwrap();
-    let alive_sub = observer.liveliness().declare_subscriber(keys::fleet_liveliness(&fleet)).history(true).await.unwrap();
+    let alive_sub =
+        observer.liveliness().declare_subscriber(keys::fleet_liveliness(&fleet)).history(true).await.unwrap();
 
     // Subscriber first, on its own thread (iceoryx2 ports are not Send).
     let sub_fleet = fleet.clone();
@@ -65,10 +66,11 @@ async fn two_robots_at_their_own_rates_reach_a_subscriber_with_status_and_liveli
 
     let registry = new_registry();
     let cfg = config(&fleet, port, vec![stream("fast-bot", 100.0, 40), stream("slow-bot", 25.0, 20)]);
-    let report = tokio::time::timeout(Duration::from_secs(60), wmwatch_ingest::run(cfg, registry.clone(), Shutdown::new()))
-        .await
-        .unwrap()
-        .unwrap();
+    let report =
+        tokio::time::timeout(Duration::from_secs(60), wmwatch_ingest::run(cfg, registry.clone(), Shutdown::new()))
+            .await
+            .unwrap()
+            .unwrap();
     let (per_robot, counts) = reader.join().unwrap();
 
     assert_eq!(report.streams.len(), 2);
@@ -119,8 +121,11 @@ impl FrameSource for Flaky {
 
     fn fill(&mut self, out: &mut FrameWriter<'_>) -> Result<Option<FrameMeta>, SourceError> {
         self.n += 1;
-        if self.n % 3 == 0 {
-            return Err(SourceError::BadInput { reason: "wrong_size", source: format!("record {} has a 10x10 image", self.n).into() });
+        if self.n.is_multiple_of(3) {
+            return Err(SourceError::BadInput {
+                reason: "wrong_size",
+                source: format!("record {} has a 10x10 image", self.n).into(),
+            });
         }
         for v in 0..2 {
             wmwatch_runtime::frames::fill_uninit(out.view_mut(v), 7);
@@ -140,15 +145,15 @@ async fn bad_inputs_are_counted_and_the_stream_keeps_going_and_shutdown_stops_it
     good.max_frames = None;
     let cfg = config(&fleet, free_port(), vec![s, good]);
     let robot: RobotId = "steady".parse().unwrap();
-    let sources: Vec<Box<dyn FrameSource>> = vec![
-        Box::new(Flaky { n: 0 }),
-        Box::new(wmwatch_ingest::source::PatternSource::new(&robot, SMALL, 0)),
-    ];
+    let sources: Vec<Box<dyn FrameSource>> =
+        vec![Box::new(Flaky { n: 0 }), Box::new(wmwatch_ingest::source::PatternSource::new(&robot, SMALL, 0))];
     let shutdown = Shutdown::new();
     let run = tokio::spawn(wmwatch_ingest::run_with_sources(cfg, sources, registry.clone(), shutdown.clone()));
     // Let both streams publish a while, judged by the metrics, not by the clock.
     tokio::time::timeout(Duration::from_secs(30), async {
-        while sample(&render(&registry), r#"wmwatch_ingest_frames_published_total{robot="steady"}"#).unwrap_or(0.0) < 10.0 {
+        while sample(&render(&registry), r#"wmwatch_ingest_frames_published_total{robot="steady"}"#).unwrap_or(0.0)
+            < 10.0
+        {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
     })
@@ -182,6 +187,9 @@ async fn a_bad_config_fails_before_anything_is_opened() {
     assert!(err.contains("views = 9"), "{err}");
     // Nothing was created for this fleet.
     let name = keys::shm_frames_service(&fleet);
-    let leaked = std::fs::read_dir("/dev/shm").unwrap().filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().contains(&name));
+    let leaked = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .any(|e| e.file_name().to_string_lossy().contains(&name));
     assert!(!leaked);
 }

@@ -33,11 +33,7 @@ impl ServiceCommon {
 
 impl Default for ServiceCommon {
     fn default() -> Self {
-        Self {
-            fleet: FleetId::new("default").expect("valid"),
-            metrics_listen: None,
-            zenoh: ZenohConfig::default(),
-        }
+        Self { fleet: FleetId::new("default").expect("valid"), metrics_listen: None, zenoh: ZenohConfig::default() }
     }
 }
 
@@ -104,8 +100,8 @@ pub trait HasCommon {
 
 /// Reads and parses a TOML config file; errors are one line naming the file, line and column.
 pub fn load_toml<T: DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| anyhow::anyhow!("cannot read config {}: {e}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("cannot read config {}: {e}", path.display()))?;
     parse_toml(&text, &path.display().to_string())
 }
 

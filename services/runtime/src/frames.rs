@@ -144,7 +144,11 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
     b.create::<ipc::Service>().map_err(|source| ShmError::Node { source })
 }
 
-fn open_service(node: &Node<ipc::Service>, fleet: &FleetId, cfg: &ShmConfig) -> Result<(FrameService, String), ShmError> {
+fn open_service(
+    node: &Node<ipc::Service>,
+    fleet: &FleetId,
+    cfg: &ShmConfig,
+) -> Result<(FrameService, String), ShmError> {
     let name = keys::shm_frames_service(fleet);
     let service_name: ServiceName =
         name.as_str().try_into().map_err(|_| ShmError::ServiceName { name: name.clone() })?;
@@ -324,7 +328,11 @@ impl SubscriberMetrics {
     /// Registers the counters as `<prefix>_frames_received_total` and `<prefix>_frames_dropped_total`.
     pub fn register(registry: &mut Registry, prefix: &str) -> Self {
         let m = Self::default();
-        registry.register(format!("{prefix}_frames_received"), "Frames received from shared memory", m.received.clone());
+        registry.register(
+            format!("{prefix}_frames_received"),
+            "Frames received from shared memory",
+            m.received.clone(),
+        );
         registry.register(
             format!("{prefix}_frames_dropped"),
             "Frames lost (overflow: overwritten before read) or refused (invalid header or size), by reason",
@@ -436,15 +444,18 @@ impl FrameSubscriber {
             if gap > 0 {
                 counts.overflow += gap;
                 if counts.overflow == gap || counts.overflow.is_power_of_two() {
-                    tracing::warn!(robot, lost = gap, total_lost = counts.overflow, "subscriber fell behind: frames overwritten before read");
+                    tracing::warn!(
+                        robot,
+                        lost = gap,
+                        total_lost = counts.overflow,
+                        "subscriber fell behind: frames overwritten before read"
+                    );
                 }
             }
             if let Some(m) = &self.metrics {
                 m.received.get_or_create(&RobotLabels { robot: robot.clone() }).inc();
                 if gap > 0 {
-                    m.dropped
-                        .get_or_create(&RobotReasonLabels { robot, reason: "overflow".into() })
-                        .inc_by(gap);
+                    m.dropped.get_or_create(&RobotReasonLabels { robot, reason: "overflow".into() }).inc_by(gap);
                 }
             }
             return Ok(Some(Received { sample, gap }));
@@ -458,9 +469,7 @@ impl FrameSubscriber {
             tracing::warn!(robot, sequence = header.sequence, reason = e.reason(), error = %e, total = counts.invalid, "dropping malformed frame");
         }
         if let Some(m) = &self.metrics {
-            m.dropped
-                .get_or_create(&RobotReasonLabels { robot: robot.to_string(), reason: e.reason().into() })
-                .inc();
+            m.dropped.get_or_create(&RobotReasonLabels { robot: robot.to_string(), reason: e.reason().into() }).inc();
         }
     }
 

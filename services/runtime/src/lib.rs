@@ -16,10 +16,7 @@ pub use shutdown::Shutdown;
 
 /// Nanoseconds since the Unix epoch (CLOCK_REALTIME).
 pub fn unix_time_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
 }
 
 /// Nanoseconds of CLOCK_MONOTONIC: comparable between processes of one host.

@@ -77,8 +77,7 @@ impl ZenohConfig {
             }
         }
         if let Some(path) = &self.config_file {
-            zenoh::Config::from_file(path)
-                .map_err(|e| anyhow::anyhow!("zenoh.config_file {}: {e}", path.display()))?;
+            zenoh::Config::from_file(path).map_err(|e| anyhow::anyhow!("zenoh.config_file {}: {e}", path.display()))?;
         }
         Ok(())
     }
@@ -113,10 +112,9 @@ impl ZenohConfig {
     /// Opens the session.
     pub async fn open(&self) -> anyhow::Result<zenoh::Session> {
         let cfg = self.to_zenoh()?;
-        zenoh::open(cfg)
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("cannot open the Zenoh session (listen {:?}, connect {:?})", self.listen, self.connect))
+        zenoh::open(cfg).await.map_err(|e| anyhow::anyhow!("{e}")).with_context(|| {
+            format!("cannot open the Zenoh session (listen {:?}, connect {:?})", self.listen, self.connect)
+        })
     }
 }
 

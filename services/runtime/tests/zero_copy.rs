@@ -102,7 +102,10 @@ fn subscriber_reads_the_publishers_bytes_in_place() {
         }
     }
     let out = child.stdout.take().unwrap();
-    let lines: Vec<String> = BufReader::new(out).lines().map(|l| l.unwrap()).filter_map(|l| l.find("SENT ").map(|at| l[at..].to_string()))
+    let lines: Vec<String> = BufReader::new(out)
+        .lines()
+        .map(|l| l.unwrap())
+        .filter_map(|l| l.find("SENT ").map(|at| l[at..].to_string()))
         .collect();
     assert!(child.wait().unwrap().success());
     assert_eq!(lines.len(), 5, "child output: {lines:?}");
