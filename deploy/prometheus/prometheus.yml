@@ -1,0 +1,17 @@
+# Scrape every wmwatch process of a host. Ports are the services' metrics_listen defaults.
+global:
+  scrape_interval: 5s
+scrape_configs:
+  - job_name: wmwatch-ingest
+    static_configs:
+      - targets: ["127.0.0.1:9101"]
+        labels: { site: "site-a" }
+  - job_name: wmwatch-tokenizer
+    static_configs:
+      - targets: ["127.0.0.1:9102"]
+  - job_name: wmwatch-scorer
+    static_configs:
+      - targets: ["127.0.0.1:9103"]
+  - job_name: wmwatch-alerter
+    static_configs:
+      - targets: ["127.0.0.1:9104"]
