@@ -156,7 +156,6 @@ fn open_service(
         .service_builder(&service_name)
         .publish_subscribe::<[u8]>()
         .user_header::<FrameHeader>()
-        .payload_alignment(Alignment::new(8).expect("8 is a power of two"))
         .enable_safe_overflow(true)
         .history_size(0)
         .subscriber_max_buffer_size(cfg.subscriber_buffer)
@@ -232,6 +231,11 @@ impl FramePublisher {
             .max_loaned_samples(2)
             .create()
             .map_err(|source| ShmError::CreatePublisher { service: name, source })?;
+        // Fault the data segment in now: first-touch page faults on a 22 MB slot cost about as
+        // long as a 60 fps frame period, so the first frames would otherwise miss their time.
+        if let Ok(sample) = publisher.loan_slice_uninit(shape.payload_len()) {
+            prefault_mapping(sample.payload().as_ptr() as usize);
+        }
         Ok(Self {
             publisher,
             _service: service,
@@ -487,6 +491,26 @@ impl FrameSubscriber {
             if self.node.wait(poll).is_err() {
                 return Err(ShmError::Interrupted);
             }
+        }
+    }
+}
+
+/// Populates (write-faults) every page of the memory mapping that contains `addr`, so that
+/// later writes into it take no page faults. Best effort: does nothing where unsupported.
+fn prefault_mapping(addr: usize) {
+    let Ok(maps) = std::fs::read_to_string("/proc/self/maps") else { return };
+    let range = maps.lines().find_map(|l| {
+        let (a, b) = l.split_whitespace().next()?.split_once('-')?;
+        let (a, b) = (usize::from_str_radix(a, 16).ok()?, usize::from_str_radix(b, 16).ok()?);
+        (a..b).contains(&addr).then_some((a, b))
+    });
+    if let Some((a, b)) = range {
+        const MADV_POPULATE_WRITE: libc::c_int = 23; // Linux 5.14+
+        // SAFETY: [a, b) is a whole mapping of this process, as listed by the kernel; populating
+        // it changes no contents (pages of a shared mapping are zero or keep their data).
+        let rc = unsafe { libc::madvise(a as *mut libc::c_void, b - a, MADV_POPULATE_WRITE) };
+        if rc != 0 {
+            tracing::debug!(error = %std::io::Error::last_os_error(), "could not prefault the frame segment");
         }
     }
 }

@@ -181,3 +181,28 @@ fn slow_subscriber_counts_overflow_and_malformed_frames_are_dropped() {
     assert!(text.contains(r#"wmwatch_test_frames_dropped_total{robot="of-robot",reason="size_mismatch"} 1"#), "{text}");
     assert!(text.contains(r#"wmwatch_test_frames_dropped_total{robot="of-robot",reason="overflow"} 3"#), "{text}");
 }
+
+/// The shared memory a publisher reserves is what `ShmConfig::publisher_segment_bytes` says
+/// (the config validation relies on that estimate), plus a small management overhead.
+#[test]
+fn publisher_segment_is_the_estimated_size() {
+    let shape = FrameShape { views: 1, height: 100, width: 100, state_dim: 0, action_dim: 0 };
+    for (max_subscribers, subscriber_buffer, subscriber_max_borrowed) in [(4, 4, 2), (1, 1, 1), (2, 8, 2)] {
+        let fleet = unique_fleet("seg");
+        let cfg = ShmConfig { max_subscribers, subscriber_buffer, subscriber_max_borrowed, ..ShmConfig::default() };
+        let before: std::collections::HashSet<_> =
+            std::fs::read_dir("/dev/shm").unwrap().map(|e| e.unwrap().file_name()).collect();
+        let _p = FramePublisher::create(&fleet, &"seg".parse().unwrap(), shape, &cfg).unwrap();
+        let sizes: Vec<u64> = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .map(|e| e.unwrap())
+            .filter(|e| !before.contains(&e.file_name()) && e.file_name().to_string_lossy().ends_with(".data"))
+            .map(|e| e.metadata().unwrap().len())
+            .collect();
+        let want = cfg.publisher_segment_bytes(&shape);
+        assert!(
+            sizes.iter().any(|&s| s >= want && s < want + 64 * 1024),
+            "expected one new segment of about {want} bytes, found {sizes:?}"
+        );
+    }
+}

@@ -1,0 +1,16 @@
+//! Fuzz the one decode entry point: arbitrary bytes never panic, and whatever decodes
+//! re-encodes to exactly the same bytes (the encoding is canonical).
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use wmwatch_proto::messages::{Frame, StreamStatus};
+use wmwatch_proto::{decode, encode};
+
+fuzz_target!(|data: &[u8]| {
+    if let Ok(f) = decode::<Frame>(data) {
+        assert_eq!(encode(&f).expect("a decoded frame is valid"), data);
+    }
+    if let Ok(s) = decode::<StreamStatus>(data) {
+        assert_eq!(encode(&s).expect("a decoded status is valid"), data);
+    }
+});
