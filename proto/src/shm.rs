@@ -477,6 +477,20 @@ mod tests {
         assert_eq!(FrameView::parse(&h, &bytes).unwrap_err().reason(), "bad_id");
     }
 
+    /// The offsets documented in docs/protocol.md.
+    #[test]
+    fn header_layout_matches_the_document() {
+        use core::mem::{offset_of, size_of};
+        assert_eq!(offset_of!(FrameHeader, sequence), 0);
+        assert_eq!(offset_of!(FrameHeader, publish_mono_ns), 24);
+        assert_eq!(offset_of!(FrameHeader, layout_version), 32);
+        assert_eq!(offset_of!(FrameHeader, views), 40);
+        assert_eq!(offset_of!(FrameHeader, action_dim), 56);
+        assert_eq!(offset_of!(FrameHeader, robot), 60);
+        assert_eq!(offset_of!(FrameHeader, episode), 109);
+        assert_eq!(size_of::<FrameHeader>(), 160);
+    }
+
     #[test]
     fn shape_limits() {
         assert!(FrameShape::WR1.validate().is_ok());
