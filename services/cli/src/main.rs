@@ -1,5 +1,6 @@
 //! `wmwatch`: the command-line tool. Thin: each subcommand parses its flags and calls library code.
 
+mod dataset;
 mod frames;
 mod run;
 
@@ -24,6 +25,9 @@ enum Command {
     Ingest(Box<wmwatch_ingest::cli::IngestArgs>),
     /// Print what arrives on the shared-memory frame path: rate, sizes, lag, losses.
     Frames(frames::FramesArgs),
+    /// Data sets: summarise, index, split.
+    #[command(subcommand)]
+    Dataset(dataset::DatasetCmd),
 }
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
@@ -34,6 +38,7 @@ async fn main() -> std::process::ExitCode {
         Command::Run(a) => run::run(a).await,
         Command::Ingest(a) => ingest(*a).await,
         Command::Frames(a) => frames::frames(a).await,
+        Command::Dataset(c) => dataset::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

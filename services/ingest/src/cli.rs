@@ -91,15 +91,10 @@ impl IngestArgs {
                     Ok(StreamConfig { robot, source: spec.clone(), ..StreamConfig::default() })
                 })
                 .collect::<anyhow::Result<_>>()?;
-            if source == SourceArg::Pattern && self.fps.is_none() {
-                for s in &mut cfg.streams {
-                    s.fps = 10.0;
-                }
-            }
         }
         for s in &mut cfg.streams {
             if let Some(f) = self.fps {
-                s.fps = f;
+                s.fps = Some(f);
             }
             if let Some(p) = self.pacing {
                 s.pacing = p;

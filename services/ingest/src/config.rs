@@ -1,6 +1,7 @@
 //! The ingest service's configuration.
 
 use std::collections::HashSet;
+use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 use wmwatch_proto::RobotId;
@@ -28,6 +29,17 @@ pub enum SourceSpec {
     /// The synthetic WR1-shaped load source: 8 views of 1280x720, P = 52, A = 41, moving
     /// patterns that cost little to draw.
     Wr1 {},
+    /// Replay of a recorded episode (an `.mcap` file) or of a data set folder, in order.
+    Replay {
+        /// An episode file or a data set folder.
+        path: PathBuf,
+        /// Only this split of a data set (absent: every episode).
+        #[serde(default)]
+        split: Option<wmwatch_dataset::Split>,
+        /// Start again from the first episode after the last.
+        #[serde(default)]
+        repeat: bool,
+    },
     /// The same moving patterns at any shape.
     Pattern {
         /// Camera views.
@@ -55,17 +67,19 @@ impl SourceSpec {
         }
     }
 
-    /// The frame shape the source produces.
-    pub fn shape(&self) -> FrameShape {
+    /// The frame shape the source produces, when it is known without opening anything
+    /// (a replay learns it from its first episode).
+    pub fn shape(&self) -> Option<FrameShape> {
         match self {
-            SourceSpec::Wr1 {} => FrameShape::WR1,
-            SourceSpec::Pattern { views, height, width, state_dim, action_dim } => FrameShape {
+            SourceSpec::Wr1 {} => Some(FrameShape::WR1),
+            SourceSpec::Pattern { views, height, width, state_dim, action_dim } => Some(FrameShape {
                 views: *views,
                 height: *height,
                 width: *width,
                 state_dim: *state_dim,
                 action_dim: *action_dim,
-            },
+            }),
+            SourceSpec::Replay { .. } => None,
         }
     }
 }
@@ -78,8 +92,9 @@ pub struct StreamConfig {
     pub robot: RobotId,
     /// Frame source.
     pub source: SourceSpec,
-    /// Frames per second (the WR1 cameras run at 60).
-    pub fps: f64,
+    /// Frames per second; absent: the source's own rate (60 for wr1, 10 for pattern, the
+    /// recording's for replay).
+    pub fps: Option<f64>,
     /// Real-time or as fast as possible.
     pub pacing: Pacing,
     /// Stop after this many frames (absent: run until shut down or the source ends).
@@ -93,7 +108,7 @@ impl Default for StreamConfig {
         Self {
             robot: RobotId::new("wr1-0").expect("valid"),
             source: SourceSpec::Wr1 {},
-            fps: 60.0,
+            fps: None,
             pacing: Pacing::Realtime,
             max_frames: None,
             episode_steps: 0,
@@ -163,15 +178,22 @@ impl IngestConfig {
         for (i, s) in self.streams.iter().enumerate() {
             let at = format!("streams[{i}] (robot {})", s.robot);
             anyhow::ensure!(seen.insert(s.robot.clone()), "{at}: robot id is used by another stream");
-            anyhow::ensure!(
-                s.fps.is_finite() && s.fps > 0.0 && s.fps <= 10_000.0,
-                "{at}: fps = {} is out of range (0, 10000]",
-                s.fps
-            );
-            let shape = s.source.shape();
-            shape.validate().map_err(|e| anyhow::anyhow!("{at}: {e}"))?;
-            shm_bytes += self.shm.publisher_segment_bytes(&shape);
+            if let Some(fps) = s.fps {
+                anyhow::ensure!(fps.is_finite() && fps > 0.0 && fps <= 10_000.0, "{at}: fps = {fps} is out of range (0, 10000]");
+            }
+            if let SourceSpec::Replay { path, .. } = &s.source {
+                anyhow::ensure!(path.exists(), "{at}: replay path {} does not exist", path.display());
+            }
+            if let Some(shape) = s.source.shape() {
+                shape.validate().map_err(|e| anyhow::anyhow!("{at}: {e}"))?;
+                shm_bytes += self.shm.publisher_segment_bytes(&shape);
+            }
         }
+        self.check_shm_budget(shm_bytes)
+    }
+
+    /// Refuses streams that would need more shared memory than `/dev/shm` has free.
+    pub fn check_shm_budget(&self, shm_bytes: u64) -> anyhow::Result<()> {
         if let Some(free) = shm_free_bytes() {
             anyhow::ensure!(
                 shm_bytes <= free,
@@ -208,8 +230,8 @@ mod tests {
         "#;
         let c: IngestConfig = wmwatch_runtime::config::parse_toml(text, "example").unwrap();
         c.validate().unwrap();
-        assert_eq!(c.streams[1].source.shape(), FrameShape::PUSH_T);
-        assert_eq!(c.streams[0].source.shape(), FrameShape::WR1);
+        assert_eq!(c.streams[1].source.shape(), Some(FrameShape::PUSH_T));
+        assert_eq!(c.streams[0].source.shape(), Some(FrameShape::WR1));
         assert_eq!(c.streams[1].pacing, Pacing::Fast);
     }
 
@@ -235,7 +257,7 @@ mod tests {
         assert!(c.validate().unwrap_err().to_string().contains("used by another stream"));
 
         let mut c = IngestConfig::default();
-        c.streams[0].fps = 0.0;
+        c.streams[0].fps = Some(0.0);
         assert!(c.validate().unwrap_err().to_string().contains("fps = 0"));
 
         let e =

@@ -13,6 +13,7 @@
 pub mod cli;
 pub mod config;
 pub mod metrics;
+pub mod replay;
 pub mod source;
 pub mod stream;
 
@@ -64,15 +65,20 @@ pub async fn run_with_sources(
         sources.len(),
         config.streams.len()
     );
+    let mut shm_bytes = 0;
     for (i, (s, src)) in config.streams.iter().zip(&sources).enumerate() {
-        anyhow::ensure!(
-            src.shape() == s.source.shape(),
-            "streams[{i}] (robot {}): the source produces {:?}, the config declares {:?}",
-            s.robot,
-            src.shape(),
-            s.source.shape()
-        );
+        if let Some(declared) = s.source.shape() {
+            anyhow::ensure!(
+                src.shape() == declared,
+                "streams[{i}] (robot {}): the source produces {:?}, the config declares {declared:?}",
+                s.robot,
+                src.shape(),
+            );
+        }
+        src.shape().validate().map_err(|e| anyhow::anyhow!("streams[{i}] (robot {}): {e}", s.robot))?;
+        shm_bytes += config.shm.publisher_segment_bytes(&src.shape());
     }
+    config.check_shm_budget(shm_bytes)?;
     let metrics = metrics::IngestMetrics::register(&mut registry.lock().unwrap_or_else(|p| p.into_inner()));
     if let Some(addr) = config.service.metrics_listen {
         wmwatch_runtime::metrics::serve(addr, registry.clone(), shutdown.clone()).await?;

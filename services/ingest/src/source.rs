@@ -39,6 +39,9 @@ pub trait FrameSource: Send {
     /// The shape of every frame it writes.
     fn shape(&self) -> FrameShape;
 
+    /// The rate the source runs at when the stream's config gives none.
+    fn native_fps(&self) -> f64;
+
     /// Writes the next frame into `out`: every byte of every view via `out.view_mut(v)`, then
     /// `out.write_vectors(state, action)`. Returns `Ok(None)` when there are no more frames.
     fn fill(&mut self, out: &mut FrameWriter<'_>) -> Result<Option<FrameMeta>, SourceError>;
@@ -47,8 +50,15 @@ pub trait FrameSource: Send {
 /// Builds the source a stream's config names.
 pub fn build(stream: &StreamConfig) -> Result<Box<dyn FrameSource>, BoxError> {
     match &stream.source {
-        SourceSpec::Wr1 {} | SourceSpec::Pattern { .. } => {
-            Ok(Box::new(PatternSource::new(&stream.robot, stream.source.shape(), stream.episode_steps)))
+        SourceSpec::Wr1 {} => {
+            Ok(Box::new(PatternSource::new(&stream.robot, FrameShape::WR1, stream.episode_steps).with_fps(60.0)))
+        }
+        SourceSpec::Pattern { .. } => {
+            let shape = stream.source.shape().expect("a pattern's shape is in its config");
+            Ok(Box::new(PatternSource::new(&stream.robot, shape, stream.episode_steps)))
+        }
+        SourceSpec::Replay { path, split, repeat } => {
+            Ok(Box::new(crate::replay::ReplaySource::open(path, *split, *repeat)?))
         }
     }
 }
@@ -67,9 +77,16 @@ pub struct PatternSource {
     t: u64,
     state: Vec<f32>,
     action: Vec<f32>,
+    fps: f64,
 }
 
 impl PatternSource {
+    /// Sets the native rate (default 10 fps).
+    pub fn with_fps(mut self, fps: f64) -> Self {
+        self.fps = fps;
+        self
+    }
+
     /// A generator for `robot` at `shape`; a new episode every `episode_steps` (0 = never).
     pub fn new(robot: &RobotId, shape: FrameShape, episode_steps: u64) -> Self {
         Self {
@@ -82,6 +99,7 @@ impl PatternSource {
             t: 0,
             state: vec![0.0; shape.state_dim as usize],
             action: vec![0.0; shape.action_dim as usize],
+            fps: 10.0,
         }
     }
 }
@@ -95,6 +113,10 @@ fn episode_id(robot: &RobotId, index: u64) -> EpisodeId {
 impl FrameSource for PatternSource {
     fn shape(&self) -> FrameShape {
         self.shape
+    }
+
+    fn native_fps(&self) -> f64 {
+        self.fps
     }
 
     fn fill(&mut self, out: &mut FrameWriter<'_>) -> Result<Option<FrameMeta>, SourceError> {

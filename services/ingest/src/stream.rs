@@ -76,10 +76,11 @@ pub fn run_stream(
         *report.dropped.entry(reason.to_string()).or_default() += n;
     };
 
-    let period = Duration::from_secs_f64(1.0 / cfg.fps);
+    let fps = cfg.fps.unwrap_or_else(|| source.native_fps());
+    let period = Duration::from_secs_f64(1.0 / fps);
     let start = Instant::now();
     let mut slot: u64 = 0;
-    tracing::info!(robot, shape = ?source.shape(), fps = cfg.fps, pacing = ?cfg.pacing, "stream started");
+    tracing::info!(robot, shape = ?source.shape(), fps, pacing = ?cfg.pacing, "stream started");
     report.ended = loop {
         if shutdown.is_triggered() {
             break "shutdown".into();

@@ -31,7 +31,7 @@ fn stream(robot: &str, fps: f64, max_frames: u64) -> StreamConfig {
     StreamConfig {
         robot: robot.parse().unwrap(),
         source: SourceSpec::pattern(SMALL),
-        fps,
+        fps: Some(fps),
         pacing: Pacing::Realtime,
         max_frames: Some(max_frames),
         episode_steps: 0,
@@ -117,6 +117,10 @@ struct Flaky {
 impl FrameSource for Flaky {
     fn shape(&self) -> FrameShape {
         SMALL
+    }
+
+    fn native_fps(&self) -> f64 {
+        1000.0
     }
 
     fn fill(&mut self, out: &mut FrameWriter<'_>) -> Result<Option<FrameMeta>, SourceError> {

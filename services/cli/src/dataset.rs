@@ -1,0 +1,110 @@
+//! `wmwatch dataset`: summarise, index and split data sets.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use wmwatch_dataset::manifest::PAPER_PROPORTIONS;
+use wmwatch_dataset::{Dataset, Label, Split};
+
+/// `wmwatch dataset ...`
+#[derive(Debug, clap::Subcommand)]
+pub enum DatasetCmd {
+    /// Summarise a data set: episodes per split, label and fault mode; steps; success rates.
+    Info {
+        /// Data set folder.
+        dir: PathBuf,
+    },
+    /// Write a manifest for a folder of episodes (e.g. written by another tool), keeping the
+    /// splits of episodes an existing manifest already lists.
+    Index {
+        /// Data set folder (episodes in DIR/episodes/*.mcap).
+        dir: PathBuf,
+    },
+    /// Assign splits: nominal episodes by weights, failures to evaluation.
+    Split {
+        /// Data set folder.
+        dir: PathBuf,
+        /// Weights train:val:calibration:evaluation for nominal episodes (default: the paper's
+        /// Push-T proportions 1028:128:256:256).
+        #[arg(long, value_name = "T:V:C:E")]
+        weights: Option<String>,
+        /// Shuffle seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+}
+
+/// Runs a dataset subcommand.
+pub fn run(cmd: DatasetCmd) -> anyhow::Result<()> {
+    match cmd {
+        DatasetCmd::Info { dir } => {
+            let ds = Dataset::open(&dir)?;
+            print!("{}", info(&ds));
+        }
+        DatasetCmd::Index { dir } => {
+            let (mut ds, errors) = Dataset::index(&dir)?;
+            for e in &errors {
+                eprintln!("skipped: {e}");
+            }
+            ds.save()?;
+            println!("indexed {} episodes into {} ({} skipped)", ds.manifest.episodes.len(), dir.join("manifest.json").display(), errors.len());
+        }
+        DatasetCmd::Split { dir, weights, seed } => {
+            let w = match weights {
+                Some(s) => parse_weights(&s)?,
+                None => PAPER_PROPORTIONS,
+            };
+            let mut ds = Dataset::open(&dir)?;
+            ds.assign_splits(w, seed);
+            ds.save()?;
+            print!("{}", info(&ds));
+        }
+    }
+    Ok(())
+}
+
+fn parse_weights(s: &str) -> anyhow::Result<[f64; 4]> {
+    let parts: Vec<f64> = s
+        .split(':')
+        .map(|p| p.trim().parse::<f64>().map_err(|_| anyhow::anyhow!("--weights {s:?}: {p:?} is not a number")))
+        .collect::<anyhow::Result<_>>()?;
+    anyhow::ensure!(parts.len() == 4, "--weights {s:?}: give four weights, train:val:calibration:evaluation");
+    anyhow::ensure!(parts.iter().all(|w| w.is_finite() && *w >= 0.0) && parts.iter().sum::<f64>() > 0.0, "--weights {s:?}: weights must be >= 0 and not all 0");
+    Ok([parts[0], parts[1], parts[2], parts[3]])
+}
+
+/// The summary table of a data set.
+pub fn info(ds: &Dataset) -> String {
+    let mut out = format!("data set {} ({} episodes)\n", ds.dir().display(), ds.manifest.episodes.len());
+    // (split, mode) -> (count, success count, known success, steps min, max, sum)
+    let mut rows: BTreeMap<(String, String), (u64, u64, u64, u64, u64, u64)> = BTreeMap::new();
+    for e in &ds.manifest.episodes {
+        let split = e.split.map(Split::as_str).unwrap_or("unassigned").to_string();
+        let mode = if e.label == Label::Nominal { "nominal".to_string() } else { e.fault_mode.clone() };
+        let r = rows.entry((split, mode)).or_insert((0, 0, 0, u64::MAX, 0, 0));
+        r.0 += 1;
+        if let Some(s) = e.success {
+            r.2 += 1;
+            r.1 += s as u64;
+        }
+        r.3 = r.3.min(e.steps);
+        r.4 = r.4.max(e.steps);
+        r.5 += e.steps;
+    }
+    out.push_str(&format!("{:<12} {:<16} {:>8} {:>9} {:>16}\n", "split", "mode", "episodes", "success", "steps min/mean/max"));
+    for ((split, mode), (n, ok, known, lo, hi, sum)) in rows {
+        let success = if known > 0 { format!("{:.1}%", 100.0 * ok as f64 / known as f64) } else { "-".into() };
+        out.push_str(&format!("{split:<12} {mode:<16} {n:>8} {success:>9} {:>6}/{:.0}/{}\n", lo, sum as f64 / n as f64, hi));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn weights_parse_or_say_why() {
+        assert_eq!(super::parse_weights("1:1:2:2").unwrap(), [1.0, 1.0, 2.0, 2.0]);
+        assert!(super::parse_weights("1:1:2").unwrap_err().to_string().contains("four weights"));
+        assert!(super::parse_weights("1:x:2:2").unwrap_err().to_string().contains("\"x\""));
+    }
+}

@@ -1,0 +1,184 @@
+//! Replay of recordings: an episode file, or every episode of a data set (optionally one
+//! split), in order, as one robot stream.
+//!
+//! Bad input never stops a replay: an episode that cannot be opened, a step that is malformed
+//! (wrong image size, NaN in a state, corrupt message) and the tail of a truncated file are
+//! each reported as one dropped input naming the file, channel and message index; the replay
+//! goes on with the next step or episode.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+
+use wmwatch_dataset::{Dataset, EpisodeError, EpisodeReader, Split, Step};
+use wmwatch_proto::shm::{FrameShape, FrameWriter, write_bytes};
+use wmwatch_proto::EpisodeId;
+use wmwatch_runtime::frames::FrameMeta;
+
+use crate::source::{BoxError, FrameSource, SourceError};
+
+/// Why a replay cannot start.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The data set's manifest is unreadable.
+    #[error(transparent)]
+    Dataset(#[from] wmwatch_dataset::DatasetError),
+    /// No episode to replay.
+    #[error("{}: no episodes to replay{}", path.display(), split.map(|s| format!(" in split {}", s.as_str())).unwrap_or_default())]
+    Empty {
+        /// The path.
+        path: PathBuf,
+        /// The split asked for.
+        split: Option<Split>,
+    },
+    /// No episode could be opened to learn the frame shape.
+    #[error("{}: none of the episodes can be read; first error: {first}", path.display())]
+    Unreadable {
+        /// The path.
+        path: PathBuf,
+        /// The first episode's error.
+        first: EpisodeError,
+    },
+}
+
+/// Frames from recorded episodes.
+#[derive(Debug)]
+pub struct ReplaySource {
+    files: Vec<PathBuf>,
+    next_file: usize,
+    repeat: bool,
+    shape: FrameShape,
+    fps: f64,
+    current: Option<(EpisodeId, VecDeque<Result<Step, EpisodeError>>)>,
+    pass: u64,
+}
+
+/// Episode files of a path: the file itself, a data set's manifest (one split or all), or
+/// every `*.mcap` under `episodes/` or the folder itself.
+pub fn episode_files(path: &Path, split: Option<Split>) -> Result<Vec<PathBuf>, ReplayError> {
+    if path.is_file() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    if path.join(wmwatch_dataset::manifest::MANIFEST_FILE).exists() {
+        let ds = Dataset::open(path)?;
+        return Ok(ds
+            .manifest
+            .episodes
+            .iter()
+            .filter(|e| split.is_none() || e.split == split)
+            .map(|e| ds.path_of(e))
+            .collect());
+    }
+    let dir = if path.join(wmwatch_dataset::manifest::EPISODES_DIR).is_dir() { path.join("episodes") } else { path.to_path_buf() };
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map_err(|source| wmwatch_dataset::DatasetError::Io { file: dir.clone(), source })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
+impl ReplaySource {
+    /// Opens a replay; the frame shape and rate come from the first readable episode.
+    pub fn open(path: &Path, split: Option<Split>, repeat: bool) -> Result<Self, BoxError> {
+        let files = episode_files(path, split)?;
+        if files.is_empty() {
+            return Err(ReplayError::Empty { path: path.to_path_buf(), split }.into());
+        }
+        let mut first_err = None;
+        for f in &files {
+            match EpisodeReader::open(f) {
+                Ok(r) => {
+                    let m = r.meta();
+                    let shape = FrameShape {
+                        views: m.cameras.len() as u32,
+                        height: m.image_height,
+                        width: m.image_width,
+                        state_dim: m.state_dim,
+                        action_dim: m.action_dim,
+                    };
+                    return Ok(Self { files, next_file: 0, repeat, shape, fps: m.fps, current: None, pass: 0 });
+                }
+                Err(e) => {
+                    first_err.get_or_insert(e);
+                }
+            }
+        }
+        Err(ReplayError::Unreadable { path: path.to_path_buf(), first: first_err.expect("files is not empty") }.into())
+    }
+
+    /// Loads the next episode; `Ok(false)` at the end.
+    fn advance(&mut self) -> Result<bool, SourceError> {
+        if self.next_file == self.files.len() {
+            if !self.repeat {
+                return Ok(false);
+            }
+            self.next_file = 0;
+            self.pass += 1;
+        }
+        let file = self.files[self.next_file].clone();
+        self.next_file += 1;
+        let reader = EpisodeReader::open(&file).map_err(|e| SourceError::BadInput { reason: e.reason(), source: e.into() })?;
+        let m = reader.meta();
+        let shape = FrameShape {
+            views: m.cameras.len() as u32,
+            height: m.image_height,
+            width: m.image_width,
+            state_dim: m.state_dim,
+            action_dim: m.action_dim,
+        };
+        if shape != self.shape {
+            return Err(SourceError::BadInput {
+                reason: "shape_mismatch",
+                source: format!("{}: episode shape {shape:?} differs from the replay's {:?}; skipped", file.display(), self.shape).into(),
+            });
+        }
+        // A repeated pass gets fresh episode ids so that downstream state resets.
+        let id = if self.pass == 0 { m.episode_id.clone() } else { suffixed(&m.episode_id, self.pass) };
+        let steps: VecDeque<_> = reader.steps().collect();
+        self.current = Some((id, steps));
+        Ok(true)
+    }
+}
+
+fn suffixed(id: &EpisodeId, pass: u64) -> EpisodeId {
+    let suffix = format!(".r{pass}");
+    let mut s = id.to_string();
+    s.truncate(wmwatch_proto::ids::MAX_ID_LEN - suffix.len());
+    EpisodeId::new(s + &suffix).expect("an id plus a suffix of valid characters")
+}
+
+impl FrameSource for ReplaySource {
+    fn shape(&self) -> FrameShape {
+        self.shape
+    }
+
+    fn native_fps(&self) -> f64 {
+        self.fps
+    }
+
+    fn fill(&mut self, out: &mut FrameWriter<'_>) -> Result<Option<FrameMeta>, SourceError> {
+        loop {
+            let next = self.current.as_mut().and_then(|(id, steps)| steps.pop_front().map(|s| (id.clone(), s)));
+            match next {
+                Some((episode, Ok(step))) => {
+                    for (v, img) in step.images.iter().enumerate() {
+                        write_bytes(out.view_mut(v), img);
+                    }
+                    out.write_vectors(&step.state, &step.action);
+                    return Ok(Some(FrameMeta {
+                        episode,
+                        step: step.index,
+                        capture_time_ns: wmwatch_runtime::unix_time_ns(),
+                    }));
+                }
+                Some((_, Err(e))) => return Err(SourceError::BadInput { reason: e.reason(), source: e.into() }),
+                None => {
+                    if !self.advance()? {
+                        return Ok(None);
+                    }
+                }
+            }
+        }
+    }
+}
