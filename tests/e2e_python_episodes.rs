@@ -55,7 +55,12 @@ fn python_written_episodes_are_indexed_read_and_replayed() {
                 // The red square moves right one pixel per step: find its left edge on row 45.
                 let row = &v.image(0)[45 * 96 * 3..46 * 96 * 3];
                 let left = row.chunks(3).position(|p| p == [220, 30, 30]).unwrap();
-                frames.push((r.header().episode().unwrap().to_string(), r.header().step, left, v.state().next().unwrap()));
+                frames.push((
+                    r.header().episode().unwrap().to_string(),
+                    r.header().step,
+                    left,
+                    v.state().next().unwrap(),
+                ));
             }
         }
         frames

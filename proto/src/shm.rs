@@ -365,6 +365,14 @@ pub fn write_bytes(dst: &mut [MaybeUninit<u8>], src: &[u8]) {
     }
 }
 
+/// Zeroes uninitialised bytes and returns them as an ordinary slice, for sources that draw
+/// with APIs that take `&mut [u8]` (a memset: cheap next to drawing).
+pub fn zeroed(dst: &mut [MaybeUninit<u8>]) -> &mut [u8] {
+    dst.fill(MaybeUninit::new(0));
+    // SAFETY: every element was just initialised; MaybeUninit<u8> has the layout of u8.
+    unsafe { &mut *(dst as *mut [MaybeUninit<u8>] as *mut [u8]) }
+}
+
 /// Writes a frame payload in place, into memory loaned from the shared segment.
 ///
 /// The source writes every byte of every view through [`FrameWriter::view_mut`];

@@ -47,7 +47,12 @@ pub fn run(cmd: DatasetCmd) -> anyhow::Result<()> {
                 eprintln!("skipped: {e}");
             }
             ds.save()?;
-            println!("indexed {} episodes into {} ({} skipped)", ds.manifest.episodes.len(), dir.join("manifest.json").display(), errors.len());
+            println!(
+                "indexed {} episodes into {} ({} skipped)",
+                ds.manifest.episodes.len(),
+                dir.join("manifest.json").display(),
+                errors.len()
+            );
         }
         DatasetCmd::Split { dir, weights, seed } => {
             let w = match weights {
@@ -69,32 +74,53 @@ fn parse_weights(s: &str) -> anyhow::Result<[f64; 4]> {
         .map(|p| p.trim().parse::<f64>().map_err(|_| anyhow::anyhow!("--weights {s:?}: {p:?} is not a number")))
         .collect::<anyhow::Result<_>>()?;
     anyhow::ensure!(parts.len() == 4, "--weights {s:?}: give four weights, train:val:calibration:evaluation");
-    anyhow::ensure!(parts.iter().all(|w| w.is_finite() && *w >= 0.0) && parts.iter().sum::<f64>() > 0.0, "--weights {s:?}: weights must be >= 0 and not all 0");
+    anyhow::ensure!(
+        parts.iter().all(|w| w.is_finite() && *w >= 0.0) && parts.iter().sum::<f64>() > 0.0,
+        "--weights {s:?}: weights must be >= 0 and not all 0"
+    );
     Ok([parts[0], parts[1], parts[2], parts[3]])
+}
+
+/// One line of the summary: a split and a mode.
+#[derive(Debug, Default)]
+struct Row {
+    episodes: u64,
+    successes: u64,
+    known: u64,
+    min_steps: u64,
+    max_steps: u64,
+    sum_steps: u64,
 }
 
 /// The summary table of a data set.
 pub fn info(ds: &Dataset) -> String {
     let mut out = format!("data set {} ({} episodes)\n", ds.dir().display(), ds.manifest.episodes.len());
-    // (split, mode) -> (count, success count, known success, steps min, max, sum)
-    let mut rows: BTreeMap<(String, String), (u64, u64, u64, u64, u64, u64)> = BTreeMap::new();
+    let mut rows: BTreeMap<(String, String), Row> = BTreeMap::new();
     for e in &ds.manifest.episodes {
         let split = e.split.map(Split::as_str).unwrap_or("unassigned").to_string();
         let mode = if e.label == Label::Nominal { "nominal".to_string() } else { e.fault_mode.clone() };
-        let r = rows.entry((split, mode)).or_insert((0, 0, 0, u64::MAX, 0, 0));
-        r.0 += 1;
+        let r = rows.entry((split, mode)).or_insert(Row { min_steps: u64::MAX, ..Row::default() });
+        r.episodes += 1;
         if let Some(s) = e.success {
-            r.2 += 1;
-            r.1 += s as u64;
+            r.known += 1;
+            r.successes += s as u64;
         }
-        r.3 = r.3.min(e.steps);
-        r.4 = r.4.max(e.steps);
-        r.5 += e.steps;
+        r.min_steps = r.min_steps.min(e.steps);
+        r.max_steps = r.max_steps.max(e.steps);
+        r.sum_steps += e.steps;
     }
-    out.push_str(&format!("{:<12} {:<16} {:>8} {:>9} {:>16}\n", "split", "mode", "episodes", "success", "steps min/mean/max"));
-    for ((split, mode), (n, ok, known, lo, hi, sum)) in rows {
-        let success = if known > 0 { format!("{:.1}%", 100.0 * ok as f64 / known as f64) } else { "-".into() };
-        out.push_str(&format!("{split:<12} {mode:<16} {n:>8} {success:>9} {:>6}/{:.0}/{}\n", lo, sum as f64 / n as f64, hi));
+    out.push_str(&format!(
+        "{:<12} {:<16} {:>8} {:>9} {:>16}\n",
+        "split", "mode", "episodes", "success", "steps min/mean/max"
+    ));
+    for ((split, mode), r) in rows {
+        let success =
+            if r.known > 0 { format!("{:.1}%", 100.0 * r.successes as f64 / r.known as f64) } else { "-".into() };
+        let mean = r.sum_steps as f64 / r.episodes as f64;
+        out.push_str(&format!(
+            "{split:<12} {mode:<16} {:>8} {success:>9} {:>6}/{mean:.0}/{}\n",
+            r.episodes, r.min_steps, r.max_steps
+        ));
     }
     out
 }

@@ -1,8 +1,10 @@
 //! `wmwatch`: the command-line tool. Thin: each subcommand parses its flags and calls library code.
 
+mod bitmap_font;
 mod dataset;
 mod frames;
 mod run;
+mod sim;
 
 use clap::{Parser, Subcommand};
 
@@ -25,6 +27,9 @@ enum Command {
     Ingest(Box<wmwatch_ingest::cli::IngestArgs>),
     /// Print what arrives on the shared-memory frame path: rate, sizes, lag, losses.
     Frames(frames::FramesArgs),
+    /// The Push-T simulator: record data sets, check the expert and faults, contact sheets.
+    #[command(subcommand)]
+    Sim(sim::SimCmd),
     /// Data sets: summarise, index, split.
     #[command(subcommand)]
     Dataset(dataset::DatasetCmd),
@@ -39,6 +44,7 @@ async fn main() -> std::process::ExitCode {
         Command::Ingest(a) => ingest(*a).await,
         Command::Frames(a) => frames::frames(a).await,
         Command::Dataset(c) => dataset::run(c),
+        Command::Sim(c) => sim::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -27,6 +27,12 @@ pub struct RunArgs {
     /// Frames per second per robot (default: 60 for wr1, 10 for pattern).
     #[arg(long)]
     pub fps: Option<f64>,
+    /// Simulator source: inject a fault into the running stream, MODE[@SECONDS].
+    #[arg(long, value_name = "MODE[@SECONDS]")]
+    pub fault: Option<String>,
+    /// Simulator source: camera frame side in pixels.
+    #[arg(long, default_value_t = 96)]
+    pub image_size: u32,
     /// Fleet name (default: a fresh one per run, so runs never share segments).
     #[arg(long)]
     pub fleet: Option<FleetId>,
@@ -62,6 +68,7 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
     let source = match args.source {
         SourceArg::Wr1 => "wr1",
         SourceArg::Pattern => "pattern",
+        SourceArg::Sim => "sim",
     };
     let mut cmd = tokio::process::Command::new(exe);
     cmd.args(["ingest", "--source", source, "--robots", &args.robots.to_string()])
@@ -71,6 +78,10 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
     if let Some(f) = args.fps {
         cmd.args(["--fps", &f.to_string()]);
     }
+    if let Some(f) = &args.fault {
+        cmd.args(["--fault", f]);
+    }
+    cmd.args(["--image-size", &args.image_size.to_string()]);
     let mut child = cmd.spawn()?;
     let child_pid = child.id().unwrap_or(0);
     println!(

@@ -33,3 +33,53 @@ fn bad_config_is_one_line_naming_file_and_field() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("views = 9 is out of range 1..=8"), "{err}");
 }
+
+fn tmp(tag: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("wmwatch-cli-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = vec![];
+    for sub in ["", "episodes"] {
+        for e in std::fs::read_dir(dir.join(sub)).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_file() {
+                out.push((p.strip_prefix(dir).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn sim_record_twice_gives_byte_identical_data_sets() {
+    let (a, b) = (tmp("rec-a"), tmp("rec-b"));
+    for dir in [&a, &b] {
+        let out = wmwatch()
+            .args(["sim", "record", "--nominal", "3", "--fault", "friction-zero:1@10", "--fault", "camera-freeze:1"])
+            .args(["--steps", "40", "--size", "64", "--seed", "5", "--out"])
+            .arg(dir)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("recorded 5 episodes of 40 steps"), "{text}");
+    }
+    let (fa, fb) = (files(&a), files(&b));
+    assert_eq!(fa.len(), 6, "manifest + 5 episodes: {:?}", fa.iter().map(|f| &f.0).collect::<Vec<_>>());
+    for (x, y) in fa.iter().zip(&fb) {
+        assert_eq!(x.0, y.0);
+        assert!(x.1 == y.1, "{} differs between the two runs", x.0);
+    }
+    // And the data set reads back: info names every mode.
+    let out = wmwatch().args(["dataset", "info"]).arg(&a).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("friction-zero") && text.contains("camera-freeze") && text.contains("nominal"), "{text}");
+    // A second record into the same folder is refused.
+    let out = wmwatch().args(["sim", "record", "--nominal", "1", "--out"]).arg(&a).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("already holds a data set"));
+}

@@ -58,7 +58,10 @@ impl Split {
 impl std::str::FromStr for Split {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Split::ALL.into_iter().find(|x| x.as_str() == s).ok_or_else(|| format!("unknown split {s:?} (train, val, calibration, evaluation)"))
+        Split::ALL
+            .into_iter()
+            .find(|x| x.as_str() == s)
+            .ok_or_else(|| format!("unknown split {s:?} (train, val, calibration, evaluation)"))
     }
 }
 
@@ -149,7 +152,9 @@ pub enum DatasetError {
         episode_file: PathBuf,
     },
     /// A failure episode is in a training split.
-    #[error("episode {id:?} is a failure ({fault_mode}) but is in the {split} split; train and val must be nominal only")]
+    #[error(
+        "episode {id:?} is a failure ({fault_mode}) but is in the {split} split; train and val must be nominal only"
+    )]
     FailureInTraining {
         /// The episode.
         id: String,
@@ -176,7 +181,8 @@ impl Dataset {
     pub fn open(dir: &Path) -> Result<Self, DatasetError> {
         let file = dir.join(MANIFEST_FILE);
         let text = std::fs::read_to_string(&file).map_err(|source| DatasetError::Io { file: file.clone(), source })?;
-        let manifest: Manifest = serde_json::from_str(&text).map_err(|source| DatasetError::Json { file: file.clone(), source })?;
+        let manifest: Manifest =
+            serde_json::from_str(&text).map_err(|source| DatasetError::Json { file: file.clone(), source })?;
         if manifest.format_version != MANIFEST_VERSION {
             return Err(DatasetError::Version { file, found: manifest.format_version });
         }
@@ -269,10 +275,12 @@ impl Dataset {
     /// Refuses a data set with a failure episode in train or val.
     pub fn check_training_splits(&self) -> Result<(), DatasetError> {
         for e in &self.manifest.episodes {
-            if e.label == Label::Failure {
-                if let Some(s @ (Split::Train | Split::Val)) = e.split {
-                    return Err(DatasetError::FailureInTraining { id: e.id.clone(), fault_mode: e.fault_mode.clone(), split: s.as_str() });
-                }
+            if let (Label::Failure, Some(s @ (Split::Train | Split::Val))) = (e.label, e.split) {
+                return Err(DatasetError::FailureInTraining {
+                    id: e.id.clone(),
+                    fault_mode: e.fault_mode.clone(),
+                    split: s.as_str(),
+                });
             }
         }
         Ok(())
@@ -281,7 +289,8 @@ impl Dataset {
     /// Assigns splits: nominal episodes in the proportions `weights` (train, val, calibration,
     /// evaluation), shuffled by `seed`; failures to evaluation. Deterministic.
     pub fn assign_splits(&mut self, weights: [f64; 4], seed: u64) {
-        let mut nominal: Vec<usize> = (0..self.manifest.episodes.len()).filter(|&i| self.manifest.episodes[i].label == Label::Nominal).collect();
+        let mut nominal: Vec<usize> =
+            (0..self.manifest.episodes.len()).filter(|&i| self.manifest.episodes[i].label == Label::Nominal).collect();
         // Fisher-Yates with splitmix64: the same seed and ids give the same split.
         let mut state = seed;
         for i in (1..nominal.len()).rev() {
@@ -394,7 +403,8 @@ mod tests {
         assert_eq!(a.manifest, b.manifest);
         a.check_training_splits().unwrap();
         assert_eq!(a.split(Split::Evaluation).filter(|e| e.label == Label::Failure).count(), 10);
-        let counts: Vec<usize> = Split::ALL.iter().map(|s| a.split(*s).filter(|e| e.label == Label::Nominal).count()).collect();
+        let counts: Vec<usize> =
+            Split::ALL.iter().map(|s| a.split(*s).filter(|e| e.label == Label::Nominal).count()).collect();
         assert_eq!(counts, apportion(40, PAPER_PROPORTIONS).to_vec());
         let mut c = ds(40, 10);
         c.assign_splits(PAPER_PROPORTIONS, 4);

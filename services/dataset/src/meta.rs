@@ -136,12 +136,18 @@ impl EpisodeMeta {
         };
         let dim = |key: &'static str, min: u32, max: u32| -> Result<u32, MetaError> {
             let v = required(key)?;
-            v.parse::<u32>().ok().filter(|x| (min..=max).contains(x)).ok_or_else(|| bad(key, v, "not an integer in range"))
+            v.parse::<u32>()
+                .ok()
+                .filter(|x| (min..=max).contains(x))
+                .ok_or_else(|| bad(key, v, "not an integer in range"))
         };
         let cams = required("cameras")?;
         let cameras = cams
             .split(',')
-            .map(|c| CameraId::new(c.trim()).map_err(|_| bad("cameras", cams, "comma-separated camera ids (A-Z a-z 0-9 _ . -)")))
+            .map(|c| {
+                CameraId::new(c.trim())
+                    .map_err(|_| bad("cameras", cams, "comma-separated camera ids (A-Z a-z 0-9 _ . -)"))
+            })
             .collect::<Result<Vec<_>, _>>()?;
         if cameras.is_empty() || cameras.len() > wmwatch_proto::shm::MAX_VIEWS as usize {
             return Err(bad("cameras", cams, "between 1 and 8 cameras"));
@@ -151,7 +157,12 @@ impl EpisodeMeta {
         let state_dim = dim("state_dim", 0, wmwatch_proto::shm::MAX_STATE_DIM)?;
         let action_dim = dim("action_dim", 0, wmwatch_proto::shm::MAX_ACTION_DIM)?;
         let fault_strength = get("fault_strength")
-            .map(|v| v.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| bad("fault_strength", v, "not a finite number")))
+            .map(|v| {
+                v.parse::<f64>()
+                    .ok()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| bad("fault_strength", v, "not a finite number"))
+            })
             .transpose()?;
         let success = get("success")
             .map(|v| match v {

@@ -191,9 +191,9 @@ impl EpisodeError {
             EpisodeError::MissingChannel { .. } => "missing_channel",
             EpisodeError::Truncated { .. } => "truncated",
             EpisodeError::BadMessage { problem, .. } => match problem {
-                MessageProblem::ImageSize { .. } | MessageProblem::RawLength { .. } | MessageProblem::VectorLength { .. } => {
-                    "wrong_size"
-                }
+                MessageProblem::ImageSize { .. }
+                | MessageProblem::RawLength { .. }
+                | MessageProblem::VectorLength { .. } => "wrong_size",
                 MessageProblem::NonFinite { .. } => "non_finite",
                 _ => "corrupt",
             },
@@ -273,7 +273,8 @@ impl EpisodeReader {
     pub fn from_bytes(file: PathBuf, bytes: Vec<u8>) -> Result<Self, EpisodeError> {
         let mut meta_map: Option<BTreeMap<String, String>> = None;
         let mut topics = std::collections::BTreeSet::new();
-        let reader = mcap::read::LinearReader::new(&bytes).map_err(|source| EpisodeError::NotMcap { file: file.clone(), source })?;
+        let reader = mcap::read::LinearReader::new(&bytes)
+            .map_err(|source| EpisodeError::NotMcap { file: file.clone(), source })?;
         let mut first_error = None;
         for record in reader {
             match record {
@@ -307,7 +308,8 @@ impl EpisodeReader {
                 _ => EpisodeError::NoMetadata { file },
             });
         };
-        let meta = EpisodeMeta::from_map(&map).map_err(|source| EpisodeError::Metadata { file: file.clone(), source })?;
+        let meta =
+            EpisodeMeta::from_map(&map).map_err(|source| EpisodeError::Metadata { file: file.clone(), source })?;
         let mut required: Vec<String> = meta.cameras.iter().map(|c| format!("{CAMERA_PREFIX}{c}")).collect();
         required.push(STATE_TOPIC.into());
         required.push(ACTION_TOPIC.into());
@@ -378,7 +380,10 @@ impl EpisodeReader {
             }
             return Ok(buf);
         }
-        let r: Raw = serde_json::from_slice(data).map_err(|source| MessageProblem::Json { schema: "foxglove.CompressedImage or foxglove.RawImage", source })?;
+        let r: Raw = serde_json::from_slice(data).map_err(|source| MessageProblem::Json {
+            schema: "foxglove.CompressedImage or foxglove.RawImage",
+            source,
+        })?;
         if r.encoding != "rgb8" {
             return Err(MessageProblem::RawEncoding { encoding: r.encoding });
         }
@@ -414,9 +419,17 @@ impl EpisodeReader {
     }
 }
 
+/// One message of a step being gathered.
+struct PendingMessage {
+    topic: String,
+    index: usize,
+    data: Vec<u8>,
+    encoding: String,
+}
+
 struct Pending {
     log_time: u64,
-    messages: Vec<(String, usize, Vec<u8>, String)>,
+    messages: Vec<PendingMessage>,
 }
 
 struct StepIter<'a> {
@@ -446,13 +459,13 @@ impl<'a> StepIter<'a> {
         let ep = self.ep;
         let index = self.step;
         self.step += 1;
-        let mut by_topic: BTreeMap<&str, Vec<(usize, &[u8], &str)>> = BTreeMap::new();
-        for (topic, i, data, enc) in &p.messages {
-            by_topic.entry(topic.as_str()).or_default().push((*i, data, enc));
+        let mut by_topic: BTreeMap<&str, Vec<&PendingMessage>> = BTreeMap::new();
+        for m in &p.messages {
+            by_topic.entry(m.topic.as_str()).or_default().push(m);
         }
         let one = |topic: &str| -> Result<(usize, &[u8], &str), EpisodeError> {
             match by_topic.get(topic).map(Vec::as_slice) {
-                Some([m]) => Ok(*m),
+                Some([m]) => Ok((m.index, m.data.as_slice(), m.encoding.as_str())),
                 other => Err(EpisodeError::IncompleteStep {
                     file: ep.file.clone(),
                     step: index,
@@ -469,7 +482,11 @@ impl<'a> StepIter<'a> {
             problem,
         };
         let check_encoding = |topic: &str, i: usize, enc: &str| {
-            if enc == MESSAGE_ENCODING { Ok(()) } else { Err(bad(topic, i, MessageProblem::Encoding { encoding: enc.into() })) }
+            if enc == MESSAGE_ENCODING {
+                Ok(())
+            } else {
+                Err(bad(topic, i, MessageProblem::Encoding { encoding: enc.into() }))
+            }
         };
         let mut images = Vec::with_capacity(ep.meta.cameras.len());
         for cam in &ep.meta.cameras {
@@ -509,7 +526,12 @@ impl Iterator for StepIter<'_> {
                     if !known {
                         continue; // other channels (annotations, logs) are allowed and ignored
                     }
-                    let entry = (topic, i, m.data.into_owned(), m.channel.message_encoding.clone());
+                    let entry = PendingMessage {
+                        topic,
+                        index: i,
+                        data: m.data.into_owned(),
+                        encoding: m.channel.message_encoding.clone(),
+                    };
                     match &mut self.pending {
                         Some(p) if p.log_time == m.log_time => p.messages.push(entry),
                         _ => {
@@ -524,10 +546,8 @@ impl Iterator for StepIter<'_> {
                 Some(Err(source)) => {
                     self.done = true;
                     // The last step before the break may be incomplete: report it only if whole.
-                    if let Some(p) = self.pending.take() {
-                        if let Ok(step) = self.finish_step(p) {
-                            self.queued.push_back(Ok(step));
-                        }
+                    if let Some(Ok(step)) = self.pending.take().map(|p| self.finish_step(p)) {
+                        self.queued.push_back(Ok(step));
                     }
                     self.queued.push_back(Err(EpisodeError::Truncated {
                         file: self.ep.file.clone(),

@@ -123,7 +123,8 @@ impl EpisodeWriter {
         }
         let s = writer.add_schema(STATE_SCHEMA, SCHEMA_ENCODING, vector_schema(STATE_SCHEMA).as_bytes()).map_err(mc)?;
         let state_channel = writer.add_channel(s, STATE_TOPIC, MESSAGE_ENCODING, &BTreeMap::new()).map_err(mc)?;
-        let a = writer.add_schema(ACTION_SCHEMA, SCHEMA_ENCODING, vector_schema(ACTION_SCHEMA).as_bytes()).map_err(mc)?;
+        let a =
+            writer.add_schema(ACTION_SCHEMA, SCHEMA_ENCODING, vector_schema(ACTION_SCHEMA).as_bytes()).map_err(mc)?;
         let action_channel = writer.add_channel(a, ACTION_TOPIC, MESSAGE_ENCODING, &BTreeMap::new()).map_err(mc)?;
         Ok(Self {
             writer,
@@ -146,7 +147,13 @@ impl EpisodeWriter {
 
     /// Writes one step at `time_ns` (ns since the Unix epoch): one RGB image (H*W*3, HWC) per
     /// camera in the metadata's order, the state and the action.
-    pub fn write_step(&mut self, time_ns: u64, images: &[&[u8]], state: &[f32], action: &[f32]) -> Result<(), WriteError> {
+    pub fn write_step(
+        &mut self,
+        time_ns: u64,
+        images: &[&[u8]],
+        state: &[f32],
+        action: &[f32],
+    ) -> Result<(), WriteError> {
         let (w, h) = (self.meta.image_width, self.meta.image_height);
         let shape = |field, expected: usize, found: usize| {
             if expected == found {
@@ -179,13 +186,23 @@ impl EpisodeWriter {
                     "encoding": "rgb8", "step": w * 3, "data": B64.encode(img),
                 }),
             };
-            let header = mcap::records::MessageHeader { channel_id: channel, sequence, log_time: time_ns, publish_time: time_ns };
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence,
+                log_time: time_ns,
+                publish_time: time_ns,
+            };
             self.writer.write_to_known_channel(&header, msg.to_string().as_bytes()).map_err(mc)?;
             sequence += 1;
         }
         for (channel, values) in [(self.state_channel, state), (self.action_channel, action)] {
             let msg = serde_json::json!({ "timestamp": stamp(time_ns), "values": values });
-            let header = mcap::records::MessageHeader { channel_id: channel, sequence, log_time: time_ns, publish_time: time_ns };
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence,
+                log_time: time_ns,
+                publish_time: time_ns,
+            };
             self.writer.write_to_known_channel(&header, msg.to_string().as_bytes()).map_err(mc)?;
             sequence += 1;
         }

@@ -82,7 +82,10 @@ fn nan_in_state_names_file_channel_and_message_and_later_steps_survive() {
     assert_eq!(e.reason(), "non_finite");
     // Messages per step: 2 images, state, action -> step 2's state is message 2*4 + 2.
     let text = e.to_string();
-    assert!(text.contains("nan.mcap") && text.contains("\"/proprio\" message 10") && text.contains("[0] is not finite"), "{text}");
+    assert!(
+        text.contains("nan.mcap") && text.contains("\"/proprio\" message 10") && text.contains("[0] is not finite"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -120,7 +123,8 @@ fn hand_written(path: &Path, meta_map: BTreeMap<String, String>, topics: &[&str]
     }
     for step in 0..3u64 {
         for (t, &c) in topics.iter().zip(&channels) {
-            let data = if t.starts_with("/camera/") { image_json.to_string() } else { r#"{"values":[1.0,2.0]}"#.to_string() };
+            let data =
+                if t.starts_with("/camera/") { image_json.to_string() } else { r#"{"values":[1.0,2.0]}"#.to_string() };
             let h = mcap::records::MessageHeader { channel_id: c, sequence: 0, log_time: step, publish_time: step };
             w.write_to_known_channel(&h, data.as_bytes()).unwrap();
         }
@@ -149,7 +153,11 @@ fn missing_channel_and_wrong_image_size_are_named() {
     let (steps, errs) = r.read_all();
     assert!(steps.is_empty());
     assert_eq!(errs.len(), 3);
-    assert!(matches!(&errs[1], EpisodeError::BadMessage { topic, message_index: 3, problem: MessageProblem::ImageSize { width: 4, .. }, .. } if topic == "/camera/top"), "{:?}", errs[1]);
+    assert!(
+        matches!(&errs[1], EpisodeError::BadMessage { topic, message_index: 3, problem: MessageProblem::ImageSize { width: 4, .. }, .. } if topic == "/camera/top"),
+        "{:?}",
+        errs[1]
+    );
     assert_eq!(errs[0].reason(), "wrong_size");
 
     // No metadata record at all.

@@ -13,6 +13,8 @@ pub enum SourceArg {
     Wr1,
     /// Moving patterns at --views/--height/--width/--state-dim/--action-dim.
     Pattern,
+    /// The live Push-T simulator at --image-size, with an optional --fault.
+    Sim,
 }
 
 /// Runs the ingest service: frame sources into iceoryx2 shared memory.
@@ -60,6 +62,25 @@ pub struct IngestArgs {
     /// Pattern source: action dimension.
     #[arg(long, default_value_t = 2)]
     pub action_dim: u32,
+    /// Simulator: camera frame side in pixels.
+    #[arg(long, default_value_t = 96)]
+    pub image_size: u32,
+    /// Simulator: seed of the first episode (robot i adds 1000 * i).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Simulator: inject a fault into the running stream, MODE[@SECONDS] (e.g. friction-zero@30).
+    #[arg(long, value_name = "MODE[@SECONDS]")]
+    pub fault: Option<String>,
+}
+
+/// Parses `MODE[@SECONDS]`.
+pub fn parse_scheduled_fault(s: &str) -> anyhow::Result<crate::sim::ScheduledFault> {
+    let (mode, at) = s.split_once('@').unwrap_or((s, "0"));
+    let mode = mode.parse().map_err(|e| anyhow::anyhow!("--fault {s:?}: {e}"))?;
+    let at_seconds: f64 =
+        at.parse().map_err(|_| anyhow::anyhow!("--fault {s:?}: {at:?} is not a number of seconds"))?;
+    anyhow::ensure!(at_seconds.is_finite() && at_seconds >= 0.0, "--fault {s:?}: the time must be >= 0");
+    Ok(crate::sim::ScheduledFault { mode, at_seconds, strength: None, persist: true })
 }
 
 impl IngestArgs {
@@ -68,7 +89,14 @@ impl IngestArgs {
         let mut cfg: IngestConfig = self.common.load()?;
         if self.source.is_some() || self.robots.is_some() {
             let source = self.source.unwrap_or(SourceArg::Wr1);
+            let fault = self.fault.as_deref().map(parse_scheduled_fault).transpose()?;
             let spec = match source {
+                SourceArg::Sim => SourceSpec::Sim(crate::sim::SimSourceConfig {
+                    image_size: self.image_size,
+                    seed: self.seed,
+                    fault: fault.clone(),
+                    ..Default::default()
+                }),
                 SourceArg::Wr1 => SourceSpec::Wr1 {},
                 SourceArg::Pattern => SourceSpec::pattern(FrameShape {
                     views: self.views,
@@ -81,6 +109,7 @@ impl IngestArgs {
             let prefix = self.robot_prefix.clone().unwrap_or_else(|| match source {
                 SourceArg::Wr1 => "wr1".into(),
                 SourceArg::Pattern => "pattern".into(),
+                SourceArg::Sim => "pusht".into(),
             });
             let n = self.robots.unwrap_or(1);
             anyhow::ensure!(n >= 1, "--robots must be at least 1");
@@ -88,7 +117,11 @@ impl IngestArgs {
                 .map(|i| {
                     let robot =
                         RobotId::new(format!("{prefix}-{i}")).map_err(|e| anyhow::anyhow!("--robot-prefix: {e}"))?;
-                    Ok(StreamConfig { robot, source: spec.clone(), ..StreamConfig::default() })
+                    let mut source = spec.clone();
+                    if let SourceSpec::Sim(c) = &mut source {
+                        c.seed += 1000 * i as u64;
+                    }
+                    Ok(StreamConfig { robot, source, ..StreamConfig::default() })
                 })
                 .collect::<anyhow::Result<_>>()?;
         }

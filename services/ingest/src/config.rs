@@ -29,6 +29,8 @@ pub enum SourceSpec {
     /// The synthetic WR1-shaped load source: 8 views of 1280x720, P = 52, A = 41, moving
     /// patterns that cost little to draw.
     Wr1 {},
+    /// The live Push-T simulator (one 96 or 128 px camera), optionally with a scheduled fault.
+    Sim(crate::sim::SimSourceConfig),
     /// Replay of a recorded episode (an `.mcap` file) or of a data set folder, in order.
     Replay {
         /// An episode file or a data set folder.
@@ -79,6 +81,7 @@ impl SourceSpec {
                 state_dim: *state_dim,
                 action_dim: *action_dim,
             }),
+            SourceSpec::Sim(c) => Some(c.shape()),
             SourceSpec::Replay { .. } => None,
         }
     }
@@ -179,7 +182,10 @@ impl IngestConfig {
             let at = format!("streams[{i}] (robot {})", s.robot);
             anyhow::ensure!(seen.insert(s.robot.clone()), "{at}: robot id is used by another stream");
             if let Some(fps) = s.fps {
-                anyhow::ensure!(fps.is_finite() && fps > 0.0 && fps <= 10_000.0, "{at}: fps = {fps} is out of range (0, 10000]");
+                anyhow::ensure!(
+                    fps.is_finite() && fps > 0.0 && fps <= 10_000.0,
+                    "{at}: fps = {fps} is out of range (0, 10000]"
+                );
             }
             if let SourceSpec::Replay { path, .. } = &s.source {
                 anyhow::ensure!(path.exists(), "{at}: replay path {} does not exist", path.display());
@@ -227,12 +233,18 @@ mod tests {
             pacing = "fast"
             max_frames = 100
             source = { kind = "pattern", views = 1, height = 128, width = 128, state_dim = 2, action_dim = 2 }
+            [[streams]]
+            robot = "pusht-0"
+            source = { kind = "sim", image_size = 128, fault = { mode = "friction-zero", at_seconds = 30 } }
         "#;
         let c: IngestConfig = wmwatch_runtime::config::parse_toml(text, "example").unwrap();
         c.validate().unwrap();
         assert_eq!(c.streams[1].source.shape(), Some(FrameShape::PUSH_T));
         assert_eq!(c.streams[0].source.shape(), Some(FrameShape::WR1));
         assert_eq!(c.streams[1].pacing, Pacing::Fast);
+        let SourceSpec::Sim(sim) = &c.streams[2].source else { panic!("{:?}", c.streams[2].source) };
+        assert_eq!((sim.image_size, sim.steps, sim.fault.as_ref().unwrap().at_seconds), (128, 300, 30.0));
+        assert!(sim.fault.as_ref().unwrap().persist);
     }
 
     #[test]

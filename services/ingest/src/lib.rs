@@ -14,6 +14,7 @@ pub mod cli;
 pub mod config;
 pub mod metrics;
 pub mod replay;
+pub mod sim;
 pub mod source;
 pub mod stream;
 

@@ -10,8 +10,8 @@ use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
 use wmwatch_dataset::{Dataset, EpisodeError, EpisodeReader, Split, Step};
-use wmwatch_proto::shm::{FrameShape, FrameWriter, write_bytes};
 use wmwatch_proto::EpisodeId;
+use wmwatch_proto::shm::{FrameShape, FrameWriter, write_bytes};
 use wmwatch_runtime::frames::FrameMeta;
 
 use crate::source::{BoxError, FrameSource, SourceError};
@@ -68,7 +68,11 @@ pub fn episode_files(path: &Path, split: Option<Split>) -> Result<Vec<PathBuf>, 
             .map(|e| ds.path_of(e))
             .collect());
     }
-    let dir = if path.join(wmwatch_dataset::manifest::EPISODES_DIR).is_dir() { path.join("episodes") } else { path.to_path_buf() };
+    let dir = if path.join(wmwatch_dataset::manifest::EPISODES_DIR).is_dir() {
+        path.join("episodes")
+    } else {
+        path.to_path_buf()
+    };
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .map_err(|source| wmwatch_dataset::DatasetError::Io { file: dir.clone(), source })?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -118,7 +122,8 @@ impl ReplaySource {
         }
         let file = self.files[self.next_file].clone();
         self.next_file += 1;
-        let reader = EpisodeReader::open(&file).map_err(|e| SourceError::BadInput { reason: e.reason(), source: e.into() })?;
+        let reader =
+            EpisodeReader::open(&file).map_err(|e| SourceError::BadInput { reason: e.reason(), source: e.into() })?;
         let m = reader.meta();
         let shape = FrameShape {
             views: m.cameras.len() as u32,
@@ -130,7 +135,12 @@ impl ReplaySource {
         if shape != self.shape {
             return Err(SourceError::BadInput {
                 reason: "shape_mismatch",
-                source: format!("{}: episode shape {shape:?} differs from the replay's {:?}; skipped", file.display(), self.shape).into(),
+                source: format!(
+                    "{}: episode shape {shape:?} differs from the replay's {:?}; skipped",
+                    file.display(),
+                    self.shape
+                )
+                .into(),
             });
         }
         // A repeated pass gets fresh episode ids so that downstream state resets.

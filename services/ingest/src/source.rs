@@ -57,6 +57,9 @@ pub fn build(stream: &StreamConfig) -> Result<Box<dyn FrameSource>, BoxError> {
             let shape = stream.source.shape().expect("a pattern's shape is in its config");
             Ok(Box::new(PatternSource::new(&stream.robot, shape, stream.episode_steps)))
         }
+        SourceSpec::Sim(c) => {
+            Ok(Box::new(crate::sim::SimSource::new(&stream.robot, c.clone(), stream.fps.unwrap_or(c.fps))?))
+        }
         SourceSpec::Replay { path, split, repeat } => {
             Ok(Box::new(crate::replay::ReplaySource::open(path, *split, *repeat)?))
         }

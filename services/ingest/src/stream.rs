@@ -102,7 +102,12 @@ pub fn run_stream(
                 // A camera does not wait: slots whose time has fully passed are lost.
                 let missed = (lag.as_secs_f64() / period.as_secs_f64()) as u64;
                 if missed > 0 {
-                    tracing::warn!(robot, late_ms = lag.as_secs_f64() * 1e3, skipped = missed, "stream fell behind its schedule");
+                    tracing::warn!(
+                        robot,
+                        late_ms = lag.as_secs_f64() * 1e3,
+                        skipped = missed,
+                        "stream fell behind its schedule"
+                    );
                     count_drop(&mut report, "source_behind", missed);
                     slot += missed;
                     lag = now.saturating_duration_since(start + period.mul_f64(slot as f64));

@@ -197,3 +197,65 @@ async fn a_bad_config_fails_before_anything_is_opened() {
         .any(|e| e.file_name().to_string_lossy().contains(&name));
     assert!(!leaked);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fault_scheduled_into_the_live_simulator_shows_from_its_frame_on() {
+    use wmwatch_ingest::sim::{ScheduledFault, SimSourceConfig};
+    let fleet = fleet("sim");
+    let sub_fleet = fleet.clone();
+    let reader = std::thread::spawn(move || {
+        let mut sub = FrameSubscriber::open(&sub_fleet, &Default::default(), None).unwrap();
+        let mut frames = vec![];
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        while frames.len() < 60 && std::time::Instant::now() < deadline {
+            if let Some(r) = sub.receive_timeout(Duration::from_millis(50), Duration::from_micros(200)).unwrap() {
+                let orange = r.view().image(0).chunks(3).filter(|p| *p == wmwatch_sim::FAULT_ORANGE).count();
+                frames.push((r.header().sequence, r.header().step, r.header().episode().unwrap().to_string(), orange));
+            }
+        }
+        frames
+    });
+    std::thread::sleep(Duration::from_millis(200));
+    let sim = SimSourceConfig {
+        seed: 11,
+        image_size: 64,
+        steps: 25,
+        fault: Some(ScheduledFault {
+            mode: "recolor-orange".parse().unwrap(),
+            at_seconds: 0.3,
+            strength: None,
+            persist: true,
+        }),
+        ..SimSourceConfig::default()
+    };
+    let s = StreamConfig {
+        robot: "pusht-live".parse().unwrap(),
+        source: SourceSpec::Sim(sim),
+        fps: Some(100.0),
+        pacing: Pacing::Realtime,
+        max_frames: Some(60),
+        episode_steps: 0,
+    };
+    let report = tokio::time::timeout(
+        Duration::from_secs(60),
+        wmwatch_ingest::run(config(&fleet, free_port(), vec![s]), new_registry(), Shutdown::new()),
+    )
+    .await
+    .unwrap()
+    .unwrap();
+    assert_eq!(report.streams[0].published, 60);
+    let frames = reader.join().unwrap();
+    assert_eq!(frames.len(), 60);
+    // Frame 30 (0.3 s at 100 fps) is step 5 of the second 25-step episode: the block turns
+    // orange in the frames rendered after that step, and stays orange (persist) in episode 3.
+    for (seq, step, episode, orange) in &frames {
+        if *seq <= 30 {
+            assert_eq!(*orange, 0, "frame {seq} ({episode} step {step}) is before the fault");
+        } else if *seq >= 32 && *step > 0 {
+            assert!(*orange > 0, "frame {seq} ({episode} step {step}) should show the orange block");
+        }
+    }
+    let episodes: std::collections::BTreeSet<_> = frames.iter().map(|f| f.2.clone()).collect();
+    assert_eq!(episodes.len(), 3, "{episodes:?}");
+    assert_eq!(frames[25].1, 0, "a new episode starts at step 0");
+}

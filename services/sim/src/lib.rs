@@ -1,0 +1,46 @@
+//! A deterministic Push-T simulator with a scripted expert and injectable faults.
+//!
+//! Push-T is the paper's manipulation benchmark: a round agent pushes a T-shaped block into a
+//! T-shaped goal on a table, seen from above by one camera. This crate makes such episodes
+//! offline, for training the world model on nominal runs and for testing failure detection on
+//! faulty ones: each [`Episode::step`] lets the [`Expert`] (the nominal policy) act, advances a
+//! rapier2d physics world by one frame period, and renders the camera frame. [`FaultSpec`]
+//! injects the paper's faults (block recoloured, table friction halved or removed) and others on
+//! the camera, the actuator and the proprioceptive state, from a chosen step.
+//!
+//! A pure library: no files, sockets or threads, and no clock or hash-map order anywhere, so one
+//! [`SimConfig`] always gives byte-identical frames and identical numbers.
+//!
+//! ```
+//! use wmwatch_sim::{Episode, FaultMode, FaultSpec, SimConfig};
+//!
+//! let cfg = SimConfig { seed: 7, fault: Some(FaultSpec::new(FaultMode::FrictionZero, 100)), ..SimConfig::default() };
+//! let mut episode = Episode::new(cfg).unwrap();
+//! let mut frame = vec![0u8; episode.frame_len()];
+//! let record = episode.step(&mut frame);
+//! assert_eq!(record.step, 0);
+//! assert!(!record.fault_active);
+//! ```
+
+mod effects;
+mod episode;
+mod expert;
+mod fault;
+mod geometry;
+mod plan;
+mod render;
+mod rng;
+mod world;
+
+pub use effects::{
+    FaultEffect, SUCCESS_COVERAGE, all_faults, fault_effects, first_success, post_contact_travel, run_episode,
+};
+pub use episode::{Episode, SimConfig, SimConfigError, StepRecord};
+pub use expert::{Expert, Observation};
+pub use fault::{FaultMode, FaultSpec, FaultSpecError, ParseFaultModeError, ParseFaultSpecError};
+pub use geometry::{AGENT_RADIUS, GOAL_POSE, T_AREA, WORKSPACE_SIZE, coverage, wrap_angle};
+pub use render::{
+    AGENT_BLUE, BACKGROUND, BLOCK_BLUE, FAULT_GREEN, FAULT_ORANGE, GOAL_GREEN, ImageSizeError, MAX_IMAGE_SIZE,
+    MIN_IMAGE_SIZE, Renderer, Rgb, Scene, frame_len,
+};
+pub use world::{NOMINAL_ANGULAR_DAMPING, NOMINAL_LINEAR_DAMPING, PHYSICS_HZ};
