@@ -322,10 +322,10 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
     for r in &rows {
         let name = r.fault.map(|f| f.mode.name().to_string()).unwrap_or_else(|| "nominal".into());
         println!(
-            "{name:<16} {:>8.1}% {:>9.1}% {:>13.1} {:>15.3} {:>16.1} units ({} releases)",
+            "{name:<16} {:>8.1}% {:>9.1}% {:>13} {:>15.3} {:>16.1} units ({} releases)",
             100.0 * r.success_rate,
             100.0 * r.final_success_rate,
-            r.mean_steps_to_success,
+            if r.mean_steps_to_success.is_finite() { format!("{:.1}", r.mean_steps_to_success) } else { "-".into() },
             r.mean_final_coverage,
             r.mean_post_contact_travel,
             r.release_events
