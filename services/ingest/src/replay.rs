@@ -192,3 +192,71 @@ impl FrameSource for ReplaySource {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::mem::MaybeUninit;
+
+    use wmwatch_dataset::{EpisodeMeta, EpisodeWriter, ImageEncoding, Label};
+
+    use super::*;
+
+    fn write_episode(path: &Path, id: &str, steps: u64) {
+        let meta = EpisodeMeta {
+            episode_id: id.parse().unwrap(),
+            label: Label::Nominal,
+            fault_mode: "none".into(),
+            fault_onset_step: None,
+            fault_strength: None,
+            seed: None,
+            fps: 10.0,
+            cameras: vec!["top".parse().unwrap()],
+            image_width: 16,
+            image_height: 16,
+            state_dim: 2,
+            action_dim: 2,
+            success: None,
+            robot: None,
+            source: None,
+        };
+        let mut w = EpisodeWriter::create(path, &meta, ImageEncoding::Raw).unwrap();
+        for s in 0..steps {
+            w.write_step(s * 100_000_000, &[&vec![s as u8; 16 * 16 * 3]], &[s as f32, 0.0], &[0.0, 0.0]).unwrap();
+        }
+        w.finish().unwrap();
+    }
+
+    /// A folder with a good episode, a truncated one and a file that is not MCAP: the replay
+    /// gives every readable step, reports the two bad inputs with their reasons, and goes on.
+    #[test]
+    fn corrupt_and_truncated_files_are_reported_and_skipped() {
+        let dir = std::env::temp_dir().join(format!("wmwatch-replay-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        write_episode(&dir.join("a-good.mcap"), "a-good", 5);
+        write_episode(&dir.join("b-cut.mcap"), "b-cut", 2000);
+        let bytes = std::fs::read(dir.join("b-cut.mcap")).unwrap();
+        std::fs::write(dir.join("b-cut.mcap"), &bytes[..bytes.len() / 2]).unwrap();
+        std::fs::write(dir.join("c-junk.mcap"), b"not an mcap file at all").unwrap();
+        write_episode(&dir.join("d-good.mcap"), "d-good", 3);
+
+        let mut src = ReplaySource::open(&dir, None, false).unwrap();
+        assert_eq!(src.shape(), FrameShape { views: 1, height: 16, width: 16, state_dim: 2, action_dim: 2 });
+        let mut buf = vec![MaybeUninit::<u8>::uninit(); src.shape().payload_len()];
+        let (mut frames, mut errors) = (Vec::new(), Vec::new());
+        loop {
+            match src.fill(&mut FrameWriter::new(src.shape(), &mut buf)) {
+                Ok(Some(m)) => frames.push((m.episode.to_string(), m.step)),
+                Ok(None) => break,
+                Err(SourceError::BadInput { reason, source }) => errors.push((reason, source.to_string())),
+                Err(SourceError::Fatal { source }) => panic!("{source}"),
+            }
+        }
+        let per = |id: &str| frames.iter().filter(|f| f.0 == id).count();
+        assert_eq!((per("a-good"), per("d-good")), (5, 3));
+        assert!(per("b-cut") > 100 && per("b-cut") < 2000, "{} steps of the cut file", per("b-cut"));
+        let reasons: Vec<&str> = errors.iter().map(|e| e.0).collect();
+        assert_eq!(reasons, vec!["truncated", "not_mcap"], "{errors:?}");
+        assert!(errors[0].1.contains("b-cut.mcap") && errors[1].1.contains("c-junk.mcap"), "{errors:?}");
+    }
+}
