@@ -15,6 +15,7 @@
 pub mod codec;
 pub mod ids;
 pub mod keys;
+pub mod latent;
 pub mod messages;
 pub mod shm;
 

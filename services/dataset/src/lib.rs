@@ -10,6 +10,7 @@
 //! index, and a bad step is reported without hiding the good ones ([`reader`]).
 
 pub mod format;
+pub mod latent_cache;
 pub mod manifest;
 pub mod meta;
 pub mod reader;

@@ -5,8 +5,10 @@
 
 pub mod config;
 pub mod frames;
+pub mod latents;
 pub mod metrics;
 pub mod procstat;
+pub mod shm;
 pub mod shutdown;
 pub mod telemetry;
 pub mod zenoh_session;

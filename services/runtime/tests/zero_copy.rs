@@ -127,7 +127,7 @@ fn slow_subscriber_counts_overflow_and_malformed_frames_are_dropped() {
     let fleet = unique_fleet("of");
     let cfg = ShmConfig { subscriber_buffer: 2, ..ShmConfig::default() };
     let mut registry = prometheus_client::registry::Registry::default();
-    let metrics = SubscriberMetrics::register(&mut registry, "wmwatch_test");
+    let metrics = SubscriberMetrics::register(&mut registry, "wmwatch_test", "frames");
     let mut sub = FrameSubscriber::open(&fleet, &cfg, Some(metrics)).unwrap();
     let robot: RobotId = "of-robot".parse().unwrap();
     let episode: EpisodeId = "ep".parse().unwrap();
