@@ -1,6 +1,5 @@
 //! `wmwatch`: the command-line tool. Thin: each subcommand parses its flags and calls library code.
 
-mod bitmap_font;
 mod dataset;
 mod frames;
 mod run;

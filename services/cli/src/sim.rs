@@ -10,7 +10,7 @@ use wmwatch_dataset::manifest::{PAPER_PROPORTIONS, entry};
 use wmwatch_dataset::{Dataset, EpisodeMeta, EpisodeWriter, ImageEncoding, Label};
 use wmwatch_sim::{Episode, FaultMode, FaultSpec, SUCCESS_COVERAGE, SimConfig};
 
-use crate::bitmap_font::{draw_text, text_width};
+use wmwatch_plot::font::{draw_text, text_width};
 
 /// `wmwatch sim ...`
 #[derive(Debug, clap::Subcommand)]

@@ -62,7 +62,23 @@ pub fn text_width(text: &str, scale: usize) -> usize {
 /// Draws `text` into an RGB image (`width` pixels per row) with its top-left at (x, y),
 /// clipping at the image's edges.
 pub fn draw_text(rgb: &mut [u8], width: usize, x: usize, y: usize, text: &str, scale: usize, color: [u8; 3]) {
-    let height = rgb.len() / (width * 3);
+    draw_text_px(rgb, 3, width, x, y, text, scale, &color);
+}
+
+/// Like [`draw_text`] for images of `channels` bytes per pixel (3 = RGB, 4 = RGBA); `color`
+/// has that many bytes.
+#[allow(clippy::too_many_arguments)]
+pub fn draw_text_px(
+    img: &mut [u8],
+    channels: usize,
+    width: usize,
+    x: usize,
+    y: usize,
+    text: &str,
+    scale: usize,
+    color: &[u8],
+) {
+    let height = img.len() / (width * channels);
     for (i, c) in text.chars().enumerate() {
         let rows = glyph(c);
         for (ry, bits) in rows.iter().enumerate() {
@@ -74,8 +90,8 @@ pub fn draw_text(rgb: &mut [u8], width: usize, x: usize, y: usize, text: &str, s
                     for dx in 0..scale {
                         let (px, py) = (x + (i * 6 + rx) * scale + dx, y + ry * scale + dy);
                         if px < width && py < height {
-                            let at = (py * width + px) * 3;
-                            rgb[at..at + 3].copy_from_slice(&color);
+                            let at = (py * width + px) * channels;
+                            img[at..at + channels].copy_from_slice(color);
                         }
                     }
                 }

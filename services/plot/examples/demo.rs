@@ -1,0 +1,58 @@
+//! Draws one of each chart into the folder given (default /tmp): `cargo run -p wmwatch-plot --example demo -- DIR`.
+use wmwatch_plot::*;
+
+fn main() {
+    let dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "/tmp".into()));
+    let axes = Axes::new("loss per epoch", "epoch", "loss");
+    let train = Series {
+        name: "train".into(),
+        color: PALETTE[0],
+        points: (0..40).map(|i| (i as f64, 2.0 * (-0.1 * i as f64).exp() + 0.1)).collect(),
+    };
+    let val = Series {
+        name: "val".into(),
+        color: PALETTE[1],
+        points: (0..40).map(|i| (i as f64, 2.1 * (-0.09 * i as f64).exp() + 0.15)).collect(),
+    };
+    std::fs::write(
+        dir.join("demo-line.png"),
+        line_chart(
+            &Axes { log_y: true, ..axes },
+            &[train, val],
+            &[Marker { at: 31.0, label: "best".into(), color: PALETTE[3] }],
+            &[],
+        ),
+    )
+    .unwrap();
+    let groups: Vec<BarGroup> = ["wm uncertainty", "wm pred error", "random"]
+        .iter()
+        .enumerate()
+        .map(|(i, m)| BarGroup {
+            label: m.to_string(),
+            bars: (0..3)
+                .map(|j| Bar {
+                    label: String::new(),
+                    value: 0.9 - 0.2 * i as f64 - 0.05 * j as f64,
+                    err: 0.05,
+                    color: PALETTE[j],
+                })
+                .collect(),
+        })
+        .collect();
+    let legend = vec![("nominal".into(), PALETTE[0]), ("failure".into(), PALETTE[1]), ("weighted".into(), PALETTE[2])];
+    std::fs::write(
+        dir.join("demo-bars.png"),
+        bar_chart(&Axes::new("accuracy", "method", "accuracy"), &groups, &legend, Some((0.0, 1.0))),
+    )
+    .unwrap();
+    let h = histograms(
+        &Axes::new("scores", "score", "fraction"),
+        &[
+            ("nominal".into(), PALETTE[0], (0..200).map(|i| (i % 37) as f64 / 37.0).collect()),
+            ("friction-zero".into(), PALETTE[3], (0..200).map(|i| 0.6 + (i % 23) as f64 / 30.0).collect()),
+        ],
+        30,
+        &[Marker { at: 0.9, label: "threshold".into(), color: [200, 0, 0] }],
+    );
+    std::fs::write(dir.join("demo-hist.png"), h).unwrap();
+}
