@@ -1,0 +1,302 @@
+//! Conformal calibration of non-conformity scores (the paper's "Conformal prediction"), as
+//! one small pure library that both the offline evaluation and the live alerter use, so the
+//! two can never disagree.
+//!
+//! - [`TriangularFilter`]: the causal triangular filter (window 50 by default) over a score
+//!   series, heaviest on the most recent sample.
+//! - [`trajectory_statistic`]: the maximum of the filtered series.
+//! - [`conformal_threshold`]: the split-conformal (1 - alpha) quantile of calibration
+//!   statistics with the finite-sample correction.
+//! - [`jackknife`]: the delete-d jackknife over K random half splits of the held-out nominal
+//!   set, reporting nominal, failure and count-weighted accuracy as mean ± std.
+//! - [`auroc`] and [`first_crossing`] for reports.
+
+mod jackknife;
+
+pub use jackknife::{FoldResult, Jackknife, JackknifeConfig, MeanStd, jackknife};
+
+/// The paper's filter window.
+pub const DEFAULT_WINDOW: usize = 50;
+
+/// The causal triangular filter.
+///
+/// With window W, the filtered value at step t is
+/// `sum_{k=0}^{m-1} (W - k) * s[t-k] / sum_{k=0}^{m-1} (W - k)` with `m = min(W, t + 1)`: the
+/// newest sample weighs W, the oldest in the window 1, and at the start of an episode (fewer
+/// than W samples so far) the weights of the samples that exist are renormalised, so the
+/// first filtered value equals the first score. Sums run in f64 in a fixed order, so the
+/// streaming and offline forms give bit-identical results.
+#[derive(Debug, Clone)]
+pub struct TriangularFilter {
+    window: usize,
+    recent: std::collections::VecDeque<f64>,
+}
+
+impl TriangularFilter {
+    /// A filter of `window` samples (at least 1).
+    pub fn new(window: usize) -> Self {
+        let window = window.max(1);
+        Self { window, recent: std::collections::VecDeque::with_capacity(window) }
+    }
+
+    /// The window.
+    pub fn window(&self) -> usize {
+        self.window
+    }
+
+    /// Forgets every sample (a new episode).
+    pub fn reset(&mut self) {
+        self.recent.clear();
+    }
+
+    /// Takes the next score and returns the filtered value.
+    pub fn push(&mut self, score: f64) -> f64 {
+        if self.recent.len() == self.window {
+            self.recent.pop_back();
+        }
+        self.recent.push_front(score);
+        let (mut num, mut den) = (0.0, 0.0);
+        for (k, s) in self.recent.iter().enumerate() {
+            let w = (self.window - k) as f64;
+            num += w * s;
+            den += w;
+        }
+        num / den
+    }
+
+    /// The filtered series of a whole episode.
+    pub fn apply(window: usize, scores: &[f64]) -> Vec<f64> {
+        let mut f = Self::new(window);
+        scores.iter().map(|&s| f.push(s)).collect()
+    }
+}
+
+/// The trajectory-level statistic: the maximum of the filtered series (`-inf` when empty).
+pub fn trajectory_statistic(window: usize, scores: &[f64]) -> f64 {
+    TriangularFilter::apply(window, scores).into_iter().fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// Why a threshold cannot be fitted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum CalibrateError {
+    /// alpha is not in (0, 1).
+    #[error("alpha = {alpha} must be in (0, 1)")]
+    Alpha {
+        /// The alpha given.
+        alpha: f64,
+    },
+    /// Too few calibration trajectories for this alpha: the corrected quantile would be the
+    /// (n+1)-th smallest of n values, an infinite threshold that never alarms.
+    #[error(
+        "{n} calibration trajectories are too few for alpha = {alpha}: ceil((n+1)(1-alpha)) exceeds n; at least {needed} are needed"
+    )]
+    TooFew {
+        /// Trajectories given.
+        n: usize,
+        /// The alpha asked for.
+        alpha: f64,
+        /// The smallest n that works.
+        needed: usize,
+    },
+    /// A calibration statistic is NaN.
+    #[error("calibration statistic {index} is NaN")]
+    NaN {
+        /// Its index.
+        index: usize,
+    },
+}
+
+/// The rank `k = ceil((n + 1)(1 - alpha))` (1-based) of the corrected quantile.
+pub fn conformal_rank(n: usize, alpha: f64) -> usize {
+    // Guard against 0.85 * 21 = 17.849999... style rounding just above an integer.
+    let x = (n as f64 + 1.0) * (1.0 - alpha);
+    let r = x.round();
+    if (x - r).abs() < 1e-9 { r as usize } else { x.ceil() as usize }
+}
+
+/// The smallest calibration set that allows `alpha`.
+pub fn min_calibration_size(alpha: f64) -> usize {
+    (1..100_000).find(|&n| conformal_rank(n, alpha) <= n).unwrap_or(usize::MAX)
+}
+
+/// The split-conformal threshold: the `ceil((n+1)(1-alpha))`-th smallest calibration
+/// statistic. A trajectory whose statistic exceeds it is flagged; for exchangeable
+/// trajectories the false-alarm probability is at most alpha.
+pub fn conformal_threshold(statistics: &[f64], alpha: f64) -> Result<f64, CalibrateError> {
+    if !(alpha > 0.0 && alpha < 1.0) {
+        return Err(CalibrateError::Alpha { alpha });
+    }
+    if let Some(index) = statistics.iter().position(|s| s.is_nan()) {
+        return Err(CalibrateError::NaN { index });
+    }
+    let n = statistics.len();
+    let k = conformal_rank(n, alpha);
+    if k > n || n == 0 {
+        return Err(CalibrateError::TooFew { n, alpha, needed: min_calibration_size(alpha) });
+    }
+    let mut sorted = statistics.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    Ok(sorted[k - 1])
+}
+
+/// Whether a trajectory statistic is flagged against a threshold (strictly above).
+pub fn flagged(statistic: f64, threshold: f64) -> bool {
+    statistic > threshold
+}
+
+/// The first step whose filtered score exceeds `threshold`, if any.
+pub fn first_crossing(window: usize, scores: &[f64], threshold: f64) -> Option<usize> {
+    let mut f = TriangularFilter::new(window);
+    scores.iter().position(|&s| f.push(s) > threshold)
+}
+
+/// Area under the ROC curve of `positive` scores against `negative` ones: the probability
+/// that a random positive scores above a random negative, ties counting one half
+/// (the Mann-Whitney U statistic over n_pos * n_neg). NaN if either set is empty.
+pub fn auroc(negative: &[f64], positive: &[f64]) -> f64 {
+    if negative.is_empty() || positive.is_empty() {
+        return f64::NAN;
+    }
+    let mut neg = negative.to_vec();
+    neg.sort_by(f64::total_cmp);
+    let mut u = 0.0;
+    for &p in positive {
+        let below = neg.partition_point(|&n| n < p);
+        let not_above = neg.partition_point(|&n| n <= p);
+        u += below as f64 + 0.5 * (not_above - below) as f64;
+    }
+    u / (negative.len() as f64 * positive.len() as f64)
+}
+
+/// A small deterministic PRNG (splitmix64) for permutations and simulations.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    /// Seeded.
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Fisher-Yates shuffle.
+    pub fn shuffle<T>(&mut self, v: &mut [T]) {
+        for i in (1..v.len()).rev() {
+            let j = (self.next_u64() % (i as u64 + 1)) as usize;
+            v.swap(i, j);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn filter_by_hand() {
+        // Window 3: weights 3, 2, 1 on the newest, previous, oldest.
+        let f = TriangularFilter::apply(3, &[1.0, 2.0, 3.0, 4.0, 10.0]);
+        let want = [
+            1.0,                                 // only one sample: itself
+            (3.0 * 2.0 + 2.0 * 1.0) / 5.0,       // 8/5 = 1.6
+            (3.0 * 3.0 + 2.0 * 2.0 + 1.0) / 6.0, // 14/6
+            (3.0 * 4.0 + 2.0 * 3.0 + 2.0) / 6.0, // 20/6
+            (30.0 + 8.0 + 3.0) / 6.0,            // 41/6
+        ];
+        for (a, b) in f.iter().zip(want) {
+            assert!((a - b).abs() < 1e-12, "{f:?}");
+        }
+        assert!((trajectory_statistic(3, &[1.0, 2.0, 3.0, 4.0, 10.0]) - 41.0 / 6.0).abs() < 1e-12);
+        // A constant series stays constant, at every length, for the paper's window.
+        assert!(TriangularFilter::apply(DEFAULT_WINDOW, &[0.25; 120]).iter().all(|v| (v - 0.25).abs() < 1e-15));
+        // Streaming after a reset equals a fresh filter.
+        let mut s = TriangularFilter::new(3);
+        s.push(100.0);
+        s.reset();
+        assert_eq!(s.push(1.0), 1.0);
+    }
+
+    #[test]
+    fn quantile_by_hand() {
+        let stats: Vec<f64> = (1..=10).map(f64::from).collect();
+        // n = 10, alpha = 0.15: ceil(11 * 0.85) = ceil(9.35) = 10 -> the 10th smallest.
+        assert_eq!(conformal_rank(10, 0.15), 10);
+        assert_eq!(conformal_threshold(&stats, 0.15).unwrap(), 10.0);
+        // alpha = 0.3: ceil(11 * 0.7) = ceil(7.7) = 8.
+        assert_eq!(conformal_threshold(&stats, 0.3).unwrap(), 8.0);
+        // n = 19, alpha = 0.1: (20)(0.9) = 18 exactly -> rank 18, not 19.
+        assert_eq!(conformal_rank(19, 0.1), 18);
+        // Order of the input does not matter.
+        let mut rev = stats.clone();
+        rev.reverse();
+        assert_eq!(conformal_threshold(&rev, 0.3).unwrap(), 8.0);
+    }
+
+    #[test]
+    fn too_few_and_bad_alpha_are_errors() {
+        // alpha = 0.15 needs n >= 6: at n = 5, ceil(6 * 0.85) = 6 > 5.
+        assert_eq!(min_calibration_size(0.15), 6);
+        assert_eq!(conformal_threshold(&[1.0; 5], 0.15), Err(CalibrateError::TooFew { n: 5, alpha: 0.15, needed: 6 }));
+        assert!(conformal_threshold(&[1.0; 6], 0.15).is_ok());
+        assert_eq!(conformal_threshold(&[1.0; 6], 1.0), Err(CalibrateError::Alpha { alpha: 1.0 }));
+        assert_eq!(conformal_threshold(&[1.0; 6], 0.0), Err(CalibrateError::Alpha { alpha: 0.0 }));
+        assert_eq!(conformal_threshold(&[1.0, f64::NAN], 0.5), Err(CalibrateError::NaN { index: 1 }));
+    }
+
+    /// On exchangeable scores the false-alarm rate of the fitted threshold stays at or below
+    /// alpha: draw n + 1 iid trajectory statistics, fit on n, test the last, many times.
+    #[test]
+    fn coverage_holds_by_simulation() {
+        let mut rng = SplitMix64::new(42);
+        for (n, alpha) in [(7, 0.15), (20, 0.1), (50, 0.15), (13, 0.3)] {
+            let draws = 10_000;
+            let mut alarms = 0;
+            for _ in 0..draws {
+                // Each "trajectory": 12 iid scores through the paper's filter, then the max.
+                let mut stat =
+                    || trajectory_statistic(DEFAULT_WINDOW, &(0..12).map(|_| rng.next_f64()).collect::<Vec<_>>());
+                let cal: Vec<f64> = (0..n).map(|_| stat()).collect();
+                let test = stat();
+                let t = conformal_threshold(&cal, alpha).unwrap();
+                alarms += flagged(test, t) as u32;
+            }
+            let rate = f64::from(alarms) / f64::from(draws);
+            // The guarantee: P(alarm) <= alpha (exactly 1 - k/(n+1)); allow 3 sigma of noise.
+            let sigma = (alpha * (1.0 - alpha) / f64::from(draws)).sqrt();
+            assert!(rate <= alpha + 3.0 * sigma, "n {n} alpha {alpha}: false-alarm rate {rate}");
+            let exact = 1.0 - conformal_rank(n, alpha) as f64 / (n as f64 + 1.0);
+            assert!((rate - exact).abs() < 4.0 * sigma + 1e-9, "n {n} alpha {alpha}: rate {rate}, theory {exact}");
+        }
+    }
+
+    #[test]
+    fn auroc_by_hand() {
+        assert_eq!(auroc(&[1.0, 2.0], &[3.0, 4.0]), 1.0);
+        assert_eq!(auroc(&[3.0, 4.0], &[1.0, 2.0]), 0.0);
+        // One tie of four pairs: (1 + 1 + 0.5 + 0) / 4 with negatives {1, 3}, positives {2, 3}... by hand:
+        // pos 2: above neg 1 (1), below neg 3 (0) -> 1; pos 3: above 1 (1), tie with 3 (0.5) -> 1.5.
+        assert_eq!(auroc(&[1.0, 3.0], &[2.0, 3.0]), 2.5 / 4.0);
+        assert!(auroc(&[], &[1.0]).is_nan());
+    }
+
+    #[test]
+    fn first_crossing_by_hand() {
+        // Window 1 is no smoothing: the first score above 2.5 is at index 2.
+        assert_eq!(first_crossing(1, &[1.0, 2.0, 3.0, 1.0], 2.5), Some(2));
+        assert_eq!(first_crossing(1, &[1.0, 2.0], 2.5), None);
+    }
+}
