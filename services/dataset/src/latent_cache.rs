@@ -287,14 +287,12 @@ impl LatentCache {
         let text = std::fs::read(&file).map_err(|source| CacheError::Io { file: file.clone(), source })?;
         let index: CacheIndex =
             serde_json::from_slice(&text).map_err(|source| CacheError::Header { file: file.clone(), source })?;
-        if let Some(want) = expected {
-            if *want != index.encoder {
-                return Err(CacheError::EncoderMismatch {
-                    file,
-                    expected: Box::new(want.clone()),
-                    found: Box::new(index.encoder),
-                });
-            }
+        if let Some(want) = expected.filter(|w| **w != index.encoder) {
+            return Err(CacheError::EncoderMismatch {
+                file,
+                expected: Box::new(want.clone()),
+                found: Box::new(index.encoder),
+            });
         }
         Ok(Self { dir: dir.to_path_buf(), index })
     }

@@ -1,0 +1,102 @@
+//! The tokenizer service's configuration.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+use wmwatch_runtime::config::{HasCommon, ServiceCommon};
+use wmwatch_runtime::frames::ShmConfig;
+
+/// Which encoder to run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EncoderConfig {
+    /// `bundled` (the shipped 8x8 DCT encoder at `input_size`) or a path to an ONNX encoder
+    /// (e.g. a Cosmos export).
+    pub model: String,
+    /// Input size of the bundled encoder (96 or 128); ignored for a model path with a fixed size.
+    pub input_size: u32,
+    /// ONNX Runtime intra-op threads (0: one per core).
+    pub threads: usize,
+    /// `cpu`, or `cuda` (needs the `cuda` build of wmwatch-encoder).
+    pub provider: String,
+    /// ONNX Runtime library; default: ORT_DYLIB_PATH, then the project's .local/onnxruntime.
+    pub ort_library: Option<PathBuf>,
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        Self { model: "bundled".into(), input_size: 128, threads: 0, provider: "cpu".into(), ort_library: None }
+    }
+}
+
+/// The tokenizer service.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TokenizerConfig {
+    /// Fleet, metrics endpoint, Zenoh.
+    pub service: ServiceCommon,
+    /// Shared-memory limits (same on every process of the host).
+    pub shm: ShmConfig,
+    /// The encoder.
+    pub encoder: EncoderConfig,
+    /// Most camera views per encoder run (frames are batched across views and robots).
+    pub max_batch: usize,
+    /// Longest a view waits for its batch to fill, in milliseconds.
+    pub max_wait_ms: f64,
+}
+
+impl Default for TokenizerConfig {
+    fn default() -> Self {
+        Self {
+            service: ServiceCommon::with_metrics_port(9102),
+            shm: ShmConfig::default(),
+            encoder: EncoderConfig::default(),
+            max_batch: 32,
+            max_wait_ms: 5.0,
+        }
+    }
+}
+
+impl HasCommon for TokenizerConfig {
+    fn common_mut(&mut self) -> &mut ServiceCommon {
+        &mut self.service
+    }
+}
+
+impl TokenizerConfig {
+    /// Checks what can be checked before anything is opened.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        self.service.zenoh.validate()?;
+        self.shm.validate()?;
+        let max_views = wmwatch_proto::shm::MAX_VIEWS as usize;
+        anyhow::ensure!(
+            (max_views..=1024).contains(&self.max_batch),
+            "max_batch = {} is out of range {max_views}..=1024 (a frame's views are encoded together)",
+            self.max_batch
+        );
+        anyhow::ensure!(
+            self.max_wait_ms.is_finite() && (0.0..=10_000.0).contains(&self.max_wait_ms),
+            "max_wait_ms = {} is out of range 0..=10000",
+            self.max_wait_ms
+        );
+        anyhow::ensure!(
+            matches!(self.encoder.provider.as_str(), "cpu" | "cuda"),
+            "encoder.provider = {:?}: expected \"cpu\" or \"cuda\"",
+            self.encoder.provider
+        );
+        if self.encoder.model == "bundled" {
+            anyhow::ensure!(
+                wmwatch_encoder::BUNDLED_ENCODERS.iter().any(|(s, _)| *s as u32 == self.encoder.input_size),
+                "encoder.input_size = {}: the bundled encoder comes in 96 and 128",
+                self.encoder.input_size
+            );
+        } else {
+            anyhow::ensure!(
+                PathBuf::from(&self.encoder.model).exists(),
+                "encoder.model {}: no such file",
+                self.encoder.model
+            );
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,217 @@
+//! The tokenizer's loop, on one thread: take frames from shared memory, pre-process each view
+//! straight into the encoder's input batch (the frame's slot is released at once), run the
+//! encoder when the batch is full or its oldest view has waited `max_wait`, and write each
+//! frame's latents, state and action in place into a latent slot.
+
+use std::time::{Duration, Instant};
+
+use wmwatch_encoder::{Encoder, InputBatch, Latents};
+use wmwatch_proto::FleetId;
+use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, LatentHeader, LatentShape};
+use wmwatch_runtime::Shutdown;
+use wmwatch_runtime::frames::{FrameSubscriber, RobotLabels, ShmConfig};
+use wmwatch_runtime::latents::LatentPublisher;
+use wmwatch_runtime::monotonic_ns;
+
+use crate::metrics::TokenizerMetrics;
+
+/// A frame whose views are in the input batch, waiting for the encoder.
+#[derive(Debug)]
+struct Pending {
+    robot: String,
+    header: LatentHeader,
+    /// First view's slot in the input batch.
+    first: usize,
+    views: usize,
+    state: Vec<f32>,
+    action: Vec<f32>,
+    taken_mono_ns: u64,
+}
+
+/// What the loop did, when it ends.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct WorkerReport {
+    /// Frames encoded and published.
+    pub encoded: u64,
+    /// Encoder runs.
+    pub batches: u64,
+    /// Frames dropped here.
+    pub dropped: u64,
+}
+
+/// Runs until `shutdown`. `new_robot` is called once per robot seen (for liveliness).
+#[allow(clippy::too_many_arguments)]
+pub fn run_worker(
+    fleet: &FleetId,
+    shm: &ShmConfig,
+    mut encoder: Encoder,
+    max_batch: usize,
+    max_wait: Duration,
+    metrics: &TokenizerMetrics,
+    shutdown: &Shutdown,
+    mut new_robot: impl FnMut(&str),
+) -> anyhow::Result<WorkerReport> {
+    let mut frames = FrameSubscriber::open(fleet, shm, Some(metrics.frames.clone()))?;
+    let (c, lh, lw) = encoder.latent_shape();
+    let max_len = LatentShape::max_payload_len(wmwatch_proto::shm::MAX_VIEWS, c as u32, lh as u32, lw as u32);
+    let mut publisher = LatentPublisher::create(fleet, "wmwatch-tokenizer", max_len, shm)?;
+    let capacity = max_batch.min(encoder.max_batch()).max(wmwatch_proto::shm::MAX_VIEWS as usize);
+    let (ih, iw) = encoder.input_size();
+    let mut batch = InputBatch::new(capacity, ih, iw);
+    let mut latents: Latents = encoder.latents();
+    let mut pending: Vec<Pending> = Vec::new();
+    let mut oldest: Option<Instant> = None;
+    let mut seen = std::collections::HashSet::new();
+    let mut report = WorkerReport::default();
+    let encoder_hash = encoder.content_hash();
+    tracing::info!(encoder = encoder.identity(), input = ?(ih, iw), latent = ?(c, lh, lw), capacity, "tokenizer running");
+
+    while !shutdown.is_triggered() {
+        // Take frames while the batch has room for a whole frame.
+        let mut took = false;
+        while batch.len() + wmwatch_proto::shm::MAX_VIEWS as usize <= batch.capacity() {
+            let Some(r) = frames.receive()? else { break };
+            took = true;
+            let taken = monotonic_ns();
+            let view = r.view();
+            let h = view.header();
+            let robot = h.robot().map(|r| r.to_string()).unwrap_or_default();
+            if seen.insert(robot.clone()) {
+                new_robot(&robot);
+            }
+            metrics.stage("frame_hop", taken.saturating_sub(h.publish_mono_ns) as f64 * 1e-9);
+            let shape = view.shape();
+            let t0 = Instant::now();
+            let first = batch.len();
+            let mut ok = true;
+            for v in 0..shape.views as usize {
+                if let Err(e) = batch.push_rgb8(view.image(v), shape.height as usize, shape.width as usize) {
+                    tracing::warn!(robot, error = %e, "cannot pre-process a view; frame dropped");
+                    ok = false;
+                    break;
+                }
+            }
+            if !ok {
+                // The views already pushed stay in the batch unreferenced: a wasted slot, no harm.
+                metrics.drop(&robot, "preprocess_error");
+                report.dropped += 1;
+                continue;
+            }
+            metrics.stage("preprocess", t0.elapsed().as_secs_f64());
+            let latent_shape = LatentShape {
+                views: shape.views,
+                channels: c as u32,
+                height: lh as u32,
+                width: lw as u32,
+                state_dim: shape.state_dim,
+                action_dim: shape.action_dim,
+            };
+            let mut header = LatentHeader {
+                sequence: h.sequence,
+                step: h.step,
+                capture_time_ns: h.capture_time_ns,
+                frame_publish_mono_ns: h.publish_mono_ns,
+                encoder_hash,
+                layout_version: LATENT_LAYOUT_VERSION,
+                flags: h.flags,
+                robot: h.robot,
+                episode: h.episode,
+                ..LatentHeader::default()
+            };
+            header.set_shape(latent_shape);
+            pending.push(Pending {
+                robot,
+                header,
+                first,
+                views: shape.views as usize,
+                state: view.state().collect(),
+                action: view.action().collect(),
+                taken_mono_ns: taken,
+            });
+            oldest.get_or_insert_with(Instant::now);
+        }
+        let due = oldest.is_some_and(|t| t.elapsed() >= max_wait)
+            || batch.len() + wmwatch_proto::shm::MAX_VIEWS as usize > batch.capacity();
+        if !pending.is_empty() && due {
+            encode_and_publish(
+                &mut encoder,
+                &mut batch,
+                &mut latents,
+                &mut pending,
+                &mut publisher,
+                metrics,
+                &mut report,
+            );
+            oldest = None;
+        } else if !took {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+    Ok(report)
+}
+
+fn encode_and_publish(
+    encoder: &mut Encoder,
+    batch: &mut InputBatch,
+    latents: &mut Latents,
+    pending: &mut Vec<Pending>,
+    publisher: &mut LatentPublisher,
+    metrics: &TokenizerMetrics,
+    report: &mut WorkerReport,
+) {
+    let start = monotonic_ns();
+    for p in pending.iter() {
+        metrics.stage("batch_wait", start.saturating_sub(p.taken_mono_ns) as f64 * 1e-9);
+    }
+    let t0 = Instant::now();
+    let result = encoder.encode_batch(batch, latents);
+    let encode_s = t0.elapsed().as_secs_f64();
+    metrics.batch_size.observe(batch.len() as f64);
+    metrics.encode_seconds.observe(encode_s);
+    metrics.stage("encode", encode_s);
+    report.batches += 1;
+    if let Err(e) = result {
+        tracing::warn!(error = %e, frames = pending.len(), "encoder run failed; its frames are dropped");
+        for p in pending.drain(..) {
+            metrics.drop(&p.robot, "encoder_error");
+            report.dropped += 1;
+        }
+        batch.clear();
+        return;
+    }
+    for p in pending.drain(..) {
+        let shape = p.header.shape();
+        let t = Instant::now();
+        let result = publisher.publish_with::<()>(shape.payload_len(), |out, header| {
+            let per_view = shape.view_len();
+            for v in 0..p.views {
+                let src = latents.frame(p.first + v);
+                for (d, s) in out[v * per_view..(v + 1) * per_view].iter_mut().zip(src) {
+                    d.write(*s);
+                }
+            }
+            let tail = &mut out[shape.latents_len()..];
+            for (d, s) in tail.iter_mut().zip(p.state.iter().chain(&p.action)) {
+                d.write(*s);
+            }
+            *header = p.header;
+            header.publish_mono_ns = monotonic_ns();
+            Ok(true)
+        });
+        match result {
+            Ok(_) => {
+                metrics.frames_encoded.get_or_create(&RobotLabels { robot: p.robot.clone() }).inc();
+                metrics.stage("publish", t.elapsed().as_secs_f64());
+                let now = wmwatch_runtime::unix_time_ns();
+                metrics.stage("capture_to_latent", now.saturating_sub(p.header.capture_time_ns) as f64 * 1e-9);
+                report.encoded += 1;
+            }
+            Err(e) => {
+                tracing::debug!(robot = p.robot, error = ?e, "cannot publish latents");
+                metrics.drop(&p.robot, "no_free_slot");
+                report.dropped += 1;
+            }
+        }
+    }
+    batch.clear();
+}

@@ -1,0 +1,200 @@
+//! The tokenizer service between a live ingest and a latent subscriber: every frame's latents
+//! equal an independent encoding of that very frame, state and action pass through, a
+//! malformed frame is dropped with its reason while the other robots go on, and an encoder of
+//! the wrong shape is refused at start.
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use wmwatch_encoder::{Encoder, EncoderOptions};
+use wmwatch_ingest::sim::SimSourceConfig;
+use wmwatch_ingest::{IngestConfig, Pacing, SourceSpec, StreamConfig};
+use wmwatch_proto::shm::{FrameHeader, FrameShape};
+use wmwatch_proto::{FleetId, RobotId};
+use wmwatch_runtime::config::free_port;
+use wmwatch_runtime::frames::{FramePublisher, FrameSubscriber, ShmConfig};
+use wmwatch_runtime::latents::LatentSubscriber;
+use wmwatch_runtime::metrics::{new_registry, render, sample};
+use wmwatch_runtime::{Shutdown, zenoh_session};
+use wmwatch_tokenizer::TokenizerConfig;
+
+fn fleet(tag: &str) -> FleetId {
+    FleetId::new(format!("tk{}-{tag}-{}", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000)).unwrap()
+}
+
+fn tokenizer_config(fleet: &FleetId, port: u16) -> TokenizerConfig {
+    let mut c = TokenizerConfig { max_wait_ms: 2.0, ..TokenizerConfig::default() };
+    c.service.fleet = fleet.clone();
+    c.service.metrics_listen = None;
+    c.service.zenoh = zenoh_session::loopback(None, &[port]);
+    c.encoder.threads = 1;
+    c
+}
+
+/// A frame as the watcher saw it: image, state, action, side.
+type SeenFrame = (Vec<u8>, Vec<f32>, Vec<f32>, u32);
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn latents_equal_an_independent_encoding_of_each_frame() {
+    let fleet = fleet("eq");
+    let port = free_port();
+    let _hub = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
+    let registry = new_registry();
+    let shutdown = Shutdown::new();
+    let tokenizer =
+        tokio::spawn(wmwatch_tokenizer::run(tokenizer_config(&fleet, port), registry.clone(), shutdown.clone()));
+
+    // Watch frames and latents together, on one thread.
+    let f = fleet.clone();
+    let watcher = std::thread::spawn(move || {
+        let mut frames = FrameSubscriber::open(&f, &ShmConfig::default(), None).unwrap();
+        let mut latents = LatentSubscriber::open(&f, &ShmConfig::default(), None).unwrap();
+        let mut seen: HashMap<(String, u64), SeenFrame> = HashMap::new();
+        let mut pairs = vec![];
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        while pairs.len() < 30 && std::time::Instant::now() < deadline {
+            while let Some(r) = frames.receive().unwrap() {
+                let v = r.view();
+                let key = (v.header().robot().unwrap().to_string(), v.header().sequence);
+                seen.insert(key, (v.image(0).to_vec(), v.state().collect(), v.action().collect(), v.shape().height));
+            }
+            while let Some(r) = latents.receive().unwrap() {
+                let v = r.view();
+                let key = (v.header().robot().unwrap().to_string(), v.header().sequence);
+                pairs.push((key, v.latents().to_vec(), v.state().to_vec(), v.action().to_vec()));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        (seen, pairs)
+    });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+
+    let mut ingest = IngestConfig {
+        streams: (0..3)
+            .map(|i| StreamConfig {
+                robot: RobotId::new(format!("pusht-{i}")).unwrap(),
+                source: SourceSpec::Sim(SimSourceConfig {
+                    seed: i,
+                    image_size: if i == 2 { 96 } else { 128 },
+                    ..Default::default()
+                }),
+                fps: Some(20.0),
+                pacing: Pacing::Realtime,
+                max_frames: Some(15),
+                episode_steps: 0,
+            })
+            .collect(),
+        ..IngestConfig::default()
+    };
+    ingest.service.fleet = fleet.clone();
+    ingest.service.metrics_listen = None;
+    ingest.service.zenoh = zenoh_session::loopback(None, &[port]);
+    let report =
+        tokio::time::timeout(Duration::from_secs(60), wmwatch_ingest::run(ingest, new_registry(), Shutdown::new()))
+            .await
+            .unwrap()
+            .unwrap();
+    assert!(report.streams.iter().all(|s| s.published == 15));
+    let (seen, pairs) = watcher.join().unwrap();
+    assert!(pairs.len() >= 30, "{} latents", pairs.len());
+
+    let mut encoder =
+        Encoder::load(wmwatch_tokenizer::model_path(&Default::default()).unwrap(), &EncoderOptions::default()).unwrap();
+    let mut checked = 0;
+    for (key, lat, state, action) in &pairs {
+        let Some((img, fstate, faction, size)) = seen.get(key) else { continue };
+        let expected = encoder.encode(&[img], *size as usize, *size as usize).unwrap();
+        let max_diff = lat.iter().zip(expected.frame(0)).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(max_diff < 1e-4, "{key:?}: latents differ by {max_diff}");
+        assert_eq!((state, action), (fstate, faction), "{key:?}: state and action pass through");
+        checked += 1;
+    }
+    assert!(checked >= 20, "only {checked} frames could be matched");
+
+    let text = render(&registry);
+    assert!(sample(&text, r#"wmwatch_tokenizer_frames_encoded_total{robot="pusht-2"}"#).unwrap() >= 10.0, "{text}");
+    assert!(text.contains(r#"wmwatch_tokenizer_stage_seconds_count{stage="encode"}"#), "{text}");
+    shutdown.trigger();
+    let r = tokio::time::timeout(Duration::from_secs(30), tokenizer).await.unwrap().unwrap().unwrap();
+    assert_eq!(r.dropped, 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_malformed_frame_is_dropped_and_the_other_robots_are_served() {
+    let fleet = fleet("bad");
+    let registry = new_registry();
+    let shutdown = Shutdown::new();
+    let tokenizer =
+        tokio::spawn(wmwatch_tokenizer::run(tokenizer_config(&fleet, free_port()), registry.clone(), shutdown.clone()));
+    // Publish a good and a malformed frame every 20 ms until the tokenizer has served enough.
+    let f = fleet.clone();
+    let stop = Shutdown::new();
+    let publishing = stop.clone();
+    let publisher = std::thread::spawn(move || {
+        let shape = FrameShape { views: 1, height: 64, width: 64, state_dim: 2, action_dim: 2 };
+        let good: RobotId = "good".parse().unwrap();
+        let bad: RobotId = "bad".parse().unwrap();
+        let mut p_good = FramePublisher::create(&f, &good, shape, &ShmConfig::default()).unwrap();
+        let mut p_bad = FramePublisher::create(&f, &bad, shape, &ShmConfig::default()).unwrap();
+        let mut step = 0u64;
+        while !publishing.is_triggered() {
+            let mut h = FrameHeader::new(&bad, &"ep".parse().unwrap(), step, step, shape);
+            h.width = 65; // declares more bytes than the slot holds
+            p_bad.publish_raw_for_tests(h, &vec![0u8; shape.payload_len()]).unwrap();
+            p_good
+                .publish_with::<()>(|w| {
+                    wmwatch_runtime::frames::fill_uninit(w.view_mut(0), step as u8);
+                    w.write_vectors(&[0.0, 1.0], &[2.0, 3.0]);
+                    Ok(Some(wmwatch_runtime::frames::FrameMeta {
+                        episode: "ep".parse().unwrap(),
+                        step,
+                        capture_time_ns: 0,
+                    }))
+                })
+                .unwrap();
+            step += 1;
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    });
+    let text = tokio::time::timeout(Duration::from_secs(30), async {
+        loop {
+            let text = render(&registry);
+            let good = sample(&text, r#"wmwatch_tokenizer_frames_encoded_total{robot="good"}"#).unwrap_or(0.0);
+            let bad = sample(&text, r#"wmwatch_tokenizer_in_frames_dropped_total{robot="bad",reason="size_mismatch"}"#)
+                .unwrap_or(0.0);
+            if good >= 10.0 && bad >= 10.0 {
+                return text;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .unwrap();
+    stop.trigger();
+    publisher.join().unwrap();
+    assert_eq!(sample(&text, r#"wmwatch_tokenizer_frames_encoded_total{robot="bad"}"#), None, "{text}");
+    shutdown.trigger();
+    tokio::time::timeout(Duration::from_secs(30), tokenizer).await.unwrap().unwrap().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_encoder_of_the_wrong_shape_is_refused_at_start() {
+    let fleet = fleet("shape");
+    let mut cfg = tokenizer_config(&fleet, free_port());
+    cfg.encoder.model = wmwatch_encoder::workspace_root()
+        .join("services/encoder/tests/fixtures/wrong-input-channels.onnx")
+        .display()
+        .to_string();
+    let err = wmwatch_tokenizer::run(cfg, new_registry(), Shutdown::new()).await.unwrap_err();
+    let text = format!("{err:#}");
+    assert!(text.contains("wrong-input-channels.onnx") && text.contains("channel"), "{text}");
+    let mut cfg = tokenizer_config(&fleet, free_port());
+    cfg.encoder.model = "/nonexistent/model.onnx".into();
+    assert!(
+        wmwatch_tokenizer::run(cfg, new_registry(), Shutdown::new())
+            .await
+            .unwrap_err()
+            .to_string()
+            .contains("no such file")
+    );
+}
