@@ -1,16 +1,20 @@
-//! `wmwatch run`: the main job on the built-in defaults. Starts the ingest service as a child
-//! process (the WR1-shaped load source, unless told otherwise), watches its frames arrive
-//! through shared memory in this process, and prints a per-second summary with CPU use.
+//! `wmwatch run`: the main job on the built-in defaults. Starts each stage as its own process
+//! (ingest with the Push-T simulator by default, then the tokenizer with the bundled
+//! encoder), holds the host's Zenoh rendezvous, watches frames and latents arrive through
+//! shared memory, and prints a per-second summary with each process's CPU use; at the end,
+//! totals and the tokenizer's per-stage latencies from its /metrics.
 
+use std::collections::BTreeMap;
 use std::process::Stdio;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use wmwatch_ingest::cli::SourceArg;
 use wmwatch_proto::FleetId;
 use wmwatch_runtime::Shutdown;
+use wmwatch_runtime::frames::{FrameSubscriber, ShmConfig};
+use wmwatch_runtime::latents::LatentSubscriber;
+use wmwatch_runtime::metrics::{histogram_quantile, sample};
 use wmwatch_runtime::procstat::CpuMeter;
-
-use crate::frames::{format_line, print_totals, watch};
 
 /// Flags of `wmwatch run`.
 #[derive(Debug, Clone, clap::Args)]
@@ -18,35 +22,62 @@ pub struct RunArgs {
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(long)]
     pub seconds: Option<f64>,
-    /// Frame source.
-    #[arg(long, value_enum, default_value = "wr1")]
+    /// Frame source: the Push-T simulator, the WR1-shaped load (8 x 720p at 60 fps), patterns.
+    #[arg(long, value_enum, default_value = "sim")]
     pub source: SourceArg,
     /// Robot streams.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 4)]
     pub robots: usize,
-    /// Frames per second per robot (default: 60 for wr1, 10 for pattern).
+    /// Frames per second per robot (default: the source's, 10 for sim, 60 for wr1).
     #[arg(long)]
     pub fps: Option<f64>,
-    /// Simulator source: inject a fault into the running stream, MODE[@SECONDS].
+    /// Simulator: inject a fault into the running streams, MODE[@SECONDS].
     #[arg(long, value_name = "MODE[@SECONDS]")]
     pub fault: Option<String>,
-    /// Simulator source: camera frame side in pixels.
-    #[arg(long, default_value_t = 96)]
+    /// Simulator: camera frame side in pixels (the bundled encoder takes 96 or 128).
+    #[arg(long, default_value_t = 128)]
     pub image_size: u32,
+    /// Run only ingest (no tokenizer).
+    #[arg(long)]
+    pub ingest_only: bool,
     /// Fleet name (default: a fresh one per run, so runs never share segments).
     #[arg(long)]
     pub fleet: Option<FleetId>,
-    /// Prometheus endpoint of the ingest child.
-    #[arg(long, default_value = "127.0.0.1:9101")]
-    pub metrics_listen: String,
+    /// First metrics port: ingest on it, the tokenizer on the next.
+    #[arg(long, default_value_t = 9101)]
+    pub metrics_port: u16,
+}
+
+struct Child {
+    name: &'static str,
+    process: tokio::process::Child,
+    cpu: CpuMeter,
+    metrics_port: u16,
+}
+
+fn spawn(name: &'static str, args: &[String], metrics_port: u16) -> anyhow::Result<Child> {
+    let exe = std::env::current_exe()?;
+    let process = tokio::process::Command::new(exe).args(args).stdin(Stdio::null()).kill_on_drop(true).spawn()?;
+    let cpu = CpuMeter::new(process.id().unwrap_or(0));
+    Ok(Child { name, process, cpu, metrics_port })
+}
+
+#[derive(Default)]
+struct Tally {
+    frames: u64,
+    latents: u64,
+    lost: u64,
+    lags: Vec<f64>,
+}
+
+fn pct(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() { f64::NAN } else { sorted[((sorted.len() - 1) as f64 * q).round() as usize] }
 }
 
 /// Runs the pipeline.
 pub async fn run(args: RunArgs) -> anyhow::Result<()> {
-    let fleet = args
-        .fleet
-        .clone()
-        .unwrap_or_else(|| FleetId::new(format!("run-{}", std::process::id())).expect("valid fleet id"));
+    let fleet =
+        args.fleet.clone().unwrap_or_else(|| FleetId::new(format!("run-{}", std::process::id())).expect("valid"));
     // The host's Zenoh rendezvous: services connect here and find each other by gossip. If a
     // router (zenohd) already holds the port, join it instead.
     let rendezvous = match (wmwatch_runtime::zenoh_session::ZenohConfig {
@@ -60,84 +91,240 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
         Ok(s) => s,
         Err(_) => wmwatch_runtime::zenoh_session::ZenohConfig::default().open().await?,
     };
-    let status_sub = rendezvous
-        .declare_subscriber(wmwatch_proto::keys::fleet_key(&fleet, wmwatch_proto::keys::Leaf::Status))
+    let alive = rendezvous
+        .liveliness()
+        .declare_subscriber(wmwatch_proto::keys::fleet_liveliness(&fleet))
+        .history(true)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let exe = std::env::current_exe()?;
+
     let source = match args.source {
         SourceArg::Wr1 => "wr1",
         SourceArg::Pattern => "pattern",
         SourceArg::Sim => "sim",
     };
-    let mut cmd = tokio::process::Command::new(exe);
-    cmd.args(["ingest", "--source", source, "--robots", &args.robots.to_string()])
-        .args(["--fleet", fleet.as_str(), "--metrics-listen", &args.metrics_listen])
-        .stdin(Stdio::null())
-        .kill_on_drop(true);
+    let mut ingest_args: Vec<String> =
+        ["ingest", "--source", source, "--robots", &args.robots.to_string()].iter().map(|s| s.to_string()).collect();
+    ingest_args.extend([
+        "--fleet".into(),
+        fleet.to_string(),
+        "--metrics-listen".into(),
+        format!("127.0.0.1:{}", args.metrics_port),
+    ]);
+    ingest_args.extend(["--image-size".into(), args.image_size.to_string()]);
     if let Some(f) = args.fps {
-        cmd.args(["--fps", &f.to_string()]);
+        ingest_args.extend(["--fps".into(), f.to_string()]);
     }
     if let Some(f) = &args.fault {
-        cmd.args(["--fault", f]);
+        ingest_args.extend(["--fault".into(), f.clone()]);
     }
-    cmd.args(["--image-size", &args.image_size.to_string()]);
-    let mut child = cmd.spawn()?;
-    let child_pid = child.id().unwrap_or(0);
+    let mut children = Vec::new();
+    if !args.ingest_only {
+        // The tokenizer first, so that it sees the first frames.
+        let port = args.metrics_port + 1;
+        let input = if matches!(args.image_size, 96 | 128) { args.image_size } else { 128 };
+        let tok = vec![
+            "tokenizer".to_string(),
+            "--fleet".into(),
+            fleet.to_string(),
+            "--metrics-listen".into(),
+            format!("127.0.0.1:{port}"),
+            "--input-size".into(),
+            input.to_string(),
+            "--threads".into(),
+            "1".into(),
+        ];
+        children.push(spawn("tokenizer", &tok, port)?);
+    }
+    children.insert(0, spawn("ingest", &ingest_args, args.metrics_port)?);
+    let pids: Vec<String> =
+        children.iter().map(|c| format!("{} pid {}", c.name, c.process.id().unwrap_or(0))).collect();
     println!(
-        "wmwatch run: ingest pid {child_pid} ({} x {source}), fleet {fleet}, metrics http://{}/metrics; Ctrl-C to stop",
-        args.robots, args.metrics_listen
+        "wmwatch run: {} x {source}, fleet {fleet}; {}; metrics on 127.0.0.1:{}{}; Ctrl-C to stop",
+        args.robots,
+        pids.join(", "),
+        args.metrics_port,
+        if args.ingest_only { String::new() } else { format!(" and :{}", args.metrics_port + 1) }
     );
 
     let shutdown = Shutdown::new();
     shutdown.trigger_on_signals();
     let limit = args.seconds.map(Duration::from_secs_f64);
-    let watch_fleet = fleet.clone();
-    let stop = shutdown.clone();
-    let watcher = tokio::task::spawn_blocking(move || {
-        let mut child_cpu = CpuMeter::new(child_pid);
-        let mut own_cpu = CpuMeter::new(std::process::id());
-        let mut cpu_sum = (0.0, 0.0, 0u32);
-        let totals = watch(&watch_fleet, None, limit, &stop, |at, tallies| {
-            let (c, o) = (child_cpu.sample().unwrap_or(f64::NAN), own_cpu.sample().unwrap_or(f64::NAN));
-            if at > 1.5 && c.is_finite() && o.is_finite() {
-                cpu_sum = (cpu_sum.0 + c, cpu_sum.1 + o, cpu_sum.2 + 1);
+    let (stop, watch_fleet, with_latents) = (shutdown.clone(), fleet.clone(), !args.ingest_only);
+    let watcher = tokio::task::spawn_blocking(move || watch(&watch_fleet, with_latents, limit, &stop));
+    let mut cpu_ticker = tokio::time::interval(Duration::from_secs(1));
+    let mut cpu_sums: BTreeMap<&str, (f64, u32)> = BTreeMap::new();
+    tokio::pin!(watcher);
+    let totals = loop {
+        tokio::select! {
+            r = &mut watcher => break r??,
+            _ = cpu_ticker.tick() => {
+                let mut line = String::new();
+                for c in &mut children {
+                    if let Some(p) = c.cpu.sample() {
+                        let e = cpu_sums.entry(c.name).or_default();
+                        (e.0, e.1) = (e.0 + p, e.1 + 1);
+                        line.push_str(&format!(" {} {p:.0}%", c.name));
+                    }
+                    if let Ok(Some(status)) = c.process.try_wait() {
+                        shutdown.trigger();
+                        anyhow::bail!("the {} process exited early: {status}", c.name);
+                    }
+                }
+                if !line.is_empty() {
+                    println!("         cpu:{line}");
+                }
             }
-            if tallies.is_empty() {
-                println!("[{at:6.1}s] waiting for frames ...");
-            }
-            for (robot, t) in tallies.iter_mut() {
-                println!("{}  cpu ingest {c:5.1}% watcher {o:5.1}%", format_line(at, robot, t, 1.0));
-            }
-        });
-        (totals, cpu_sum)
-    });
-    let (totals, cpu) = tokio::select! {
-        r = watcher => r?,
-        status = child.wait() => anyhow::bail!("the ingest process exited early: {}", status?),
+        }
     };
-    let totals = totals?;
-    // SAFETY: kill(2) with a pid we spawned; worst case it no longer exists.
-    unsafe { libc::kill(child_pid as i32, libc::SIGTERM) };
-    let status = tokio::time::timeout(Duration::from_secs(10), child.wait()).await;
-    if status.is_err() {
-        child.kill().await.ok();
+    // Scrape before stopping the services.
+    let mut scraped = BTreeMap::new();
+    for c in &children {
+        if let Some(text) = scrape(c.metrics_port).await {
+            scraped.insert(c.name, text);
+        }
     }
-    print_totals(&totals);
-    let mut statuses = 0;
-    let mut last = None;
-    while let Ok(Some(s)) = status_sub.try_recv() {
-        statuses += 1;
-        last = wmwatch_proto::decode::<wmwatch_proto::messages::StreamStatus>(&s.payload().to_bytes()).ok();
+    for c in &mut children {
+        if let Some(pid) = c.process.id() {
+            // SAFETY: kill(2) with the pid of a child we spawned.
+            unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+        }
     }
-    println!("zenoh: {statuses} stream-status messages received; last: {last:?}");
-    if cpu.2 > 0 {
+    for c in &mut children {
+        if tokio::time::timeout(Duration::from_secs(10), c.process.wait()).await.is_err() {
+            c.process.kill().await.ok();
+        }
+    }
+    let mut alive_keys = std::collections::BTreeSet::new();
+    while let Ok(Some(s)) = alive.try_recv() {
+        alive_keys.insert(s.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string());
+    }
+
+    println!("\n{:<14} {:>8} {:>8} {:>8} {:>10} {:>10}", "robot", "frames", "latents", "lost", "fps in", "fps out");
+    for (robot, t) in &totals.robots {
         println!(
-            "mean CPU over {} s (100% = one core): ingest {:.1}%, watcher {:.1}%",
-            cpu.2,
-            cpu.0 / cpu.2 as f64,
-            cpu.1 / cpu.2 as f64
+            "{robot:<14} {:>8} {:>8} {:>8} {:>10.1} {:>10.1}",
+            t.frames,
+            t.latents,
+            t.lost,
+            t.frames as f64 / totals.seconds,
+            t.latents as f64 / totals.seconds
+        );
+    }
+    let cpu: Vec<String> =
+        cpu_sums.iter().map(|(n, (s, k))| format!("{n} {:.1}%", s / f64::from((*k).max(1)))).collect();
+    println!("mean CPU over {:.0} s (100% = one core): {}", totals.seconds, cpu.join(", "));
+    println!("liveliness seen on Zenoh: {}", alive_keys.into_iter().collect::<Vec<_>>().join(", "));
+    if let Some(text) = scraped.get("tokenizer") {
+        let mut parts = vec![];
+        for stage in ["frame_hop", "preprocess", "batch_wait", "encode", "publish", "capture_to_latent"] {
+            let labels = format!("stage=\"{stage}\"");
+            let q = |p| histogram_quantile(text, "wmwatch_tokenizer_stage_seconds", &labels, p).map(|v| v * 1e3);
+            if let (Some(a), Some(b)) = (q(0.5), q(0.99)) {
+                parts.push(format!("{stage} {a:.2}/{b:.2}"));
+            }
+        }
+        println!("tokenizer stage latency p50/p99, ms (from its /metrics): {}", parts.join(", "));
+        let dropped: f64 = text
+            .lines()
+            .filter(|l| {
+                l.starts_with("wmwatch_tokenizer_frames_dropped_total")
+                    || l.starts_with("wmwatch_tokenizer_in_frames_dropped_total")
+            })
+            .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+            .sum::<f64>()
+            + 0.0;
+        let runs = sample(text, "wmwatch_tokenizer_encode_seconds_count").unwrap_or(0.0);
+        let views = sample(text, "wmwatch_tokenizer_batch_size_views_sum").unwrap_or(0.0);
+        println!(
+            "tokenizer: {runs:.0} encoder runs, {:.1} views per run, {dropped:.0} frames dropped",
+            views / runs.max(1.0)
         );
     }
     Ok(())
+}
+
+struct Totals {
+    robots: BTreeMap<String, Tally>,
+    seconds: f64,
+}
+
+/// Receives frames (and latents) until `stop` or `limit`, printing a line per robot per second.
+fn watch(fleet: &FleetId, with_latents: bool, limit: Option<Duration>, stop: &Shutdown) -> anyhow::Result<Totals> {
+    let mut frames = FrameSubscriber::open(fleet, &ShmConfig::default(), None)?;
+    let mut latents =
+        if with_latents { Some(LatentSubscriber::open(fleet, &ShmConfig::default(), None)?) } else { None };
+    let start = Instant::now();
+    let mut next_tick = start + Duration::from_secs(1);
+    let mut second: BTreeMap<String, Tally> = BTreeMap::new();
+    let mut totals: BTreeMap<String, Tally> = BTreeMap::new();
+    loop {
+        let now = Instant::now();
+        if stop.is_triggered() || limit.is_some_and(|l| now.duration_since(start) >= l) {
+            break;
+        }
+        if now >= next_tick {
+            let at = now.duration_since(start).as_secs_f64();
+            if second.is_empty() {
+                println!("[{at:6.1}s] waiting for frames ...");
+            }
+            for (robot, t) in &mut second {
+                t.lags.sort_by(f64::total_cmp);
+                let lag = if with_latents { "capture->latent" } else { "capture->frame" };
+                println!(
+                    "[{at:6.1}s] {robot:<12} frames {:>4}/s  latents {:>4}/s  {lag} p50 {:6.2} ms p99 {:6.2} ms  lost {}",
+                    t.frames,
+                    t.latents,
+                    pct(&t.lags, 0.5) * 1e3,
+                    pct(&t.lags, 0.99) * 1e3,
+                    t.lost
+                );
+            }
+            second.clear();
+            next_tick += Duration::from_secs(1);
+        }
+        let mut idle = true;
+        while let Some(r) = frames.receive()? {
+            idle = false;
+            let h = r.header();
+            let robot = h.robot().map(|r| r.to_string()).unwrap_or_default();
+            let lag = wmwatch_runtime::unix_time_ns().saturating_sub(h.capture_time_ns) as f64 * 1e-9;
+            for t in [second.entry(robot.clone()).or_default(), totals.entry(robot).or_default()] {
+                t.frames += 1;
+                t.lost += r.gap;
+                if !with_latents {
+                    t.lags.push(lag);
+                }
+            }
+        }
+        if let Some(l) = latents.as_mut() {
+            while let Some(r) = l.receive()? {
+                idle = false;
+                let h = r.header();
+                let robot = h.robot().map(|r| r.to_string()).unwrap_or_default();
+                let lag = wmwatch_runtime::unix_time_ns().saturating_sub(h.capture_time_ns) as f64 * 1e-9;
+                let s = second.entry(robot.clone()).or_default();
+                (s.latents, s.lost) = (s.latents + 1, s.lost + r.gap);
+                s.lags.push(lag);
+                let t = totals.entry(robot).or_default();
+                (t.latents, t.lost) = (t.latents + 1, t.lost + r.gap);
+            }
+        }
+        if idle {
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    Ok(Totals { robots: totals, seconds: start.elapsed().as_secs_f64() })
+}
+
+async fn scrape(port: u16) -> Option<String> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let fut = async {
+        let mut s = tokio::net::TcpStream::connect(("127.0.0.1", port)).await.ok()?;
+        s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").await.ok()?;
+        let mut out = String::new();
+        s.read_to_string(&mut out).await.ok()?;
+        Some(out)
+    };
+    tokio::time::timeout(Duration::from_secs(5), fut).await.ok().flatten()
 }

@@ -14,6 +14,7 @@ impl ShmChannel for Latents {
     type Elem = f32;
     type Error = LatentError;
     const LEAF: &'static str = "latents";
+    const FAN_IN: bool = true;
 
     fn check(header: &LatentHeader, payload: &[f32]) -> Result<(), LatentError> {
         LatentView::parse(header, payload).map(|_| ())

@@ -47,6 +47,9 @@ pub trait ShmChannel: 'static {
     fn check(header: &Self::Header, payload: &[Self::Elem]) -> Result<(), Self::Error>;
     /// A short metrics label for a refusal.
     fn reason(error: &Self::Error) -> &'static str;
+    /// Whether one publisher carries many robots (latents, scores): its subscribers then
+    /// queue [`ShmConfig::fan_in_buffer`] samples instead of [`ShmConfig::subscriber_buffer`].
+    const FAN_IN: bool = false;
     /// The robot a header names.
     fn robot(header: &Self::Header) -> ShmId;
     /// The header's stream sequence number.
@@ -66,13 +69,23 @@ pub struct ShmConfig {
     pub subscriber_buffer: usize,
     /// Samples a subscriber may hold at once.
     pub subscriber_max_borrowed: usize,
+    /// Samples a subscriber queues on a channel where one publisher serves many robots
+    /// (the tokenizer's latents, the scorer's scores): a batch for every robot at once.
+    pub fan_in_buffer: usize,
     /// Most iceoryx2 nodes (processes/threads) attached to a service.
     pub max_nodes: usize,
 }
 
 impl Default for ShmConfig {
     fn default() -> Self {
-        Self { max_publishers: 32, max_subscribers: 4, subscriber_buffer: 4, subscriber_max_borrowed: 2, max_nodes: 64 }
+        Self {
+            max_publishers: 32,
+            max_subscribers: 4,
+            subscriber_buffer: 4,
+            subscriber_max_borrowed: 2,
+            fan_in_buffer: 64,
+            max_nodes: 64,
+        }
     }
 }
 
@@ -87,6 +100,7 @@ impl ShmConfig {
             ("shm.max_subscribers", self.max_subscribers, 64),
             ("shm.subscriber_buffer", self.subscriber_buffer, 1024),
             ("shm.subscriber_max_borrowed", self.subscriber_max_borrowed, 64),
+            ("shm.fan_in_buffer", self.fan_in_buffer, 4096),
             ("shm.max_nodes", self.max_nodes, 4096),
         ] {
             anyhow::ensure!((1..=max).contains(&v), "{field} = {v} is out of range 1..={max}");
@@ -94,7 +108,12 @@ impl ShmConfig {
         Ok(())
     }
 
-    /// Slots one publisher reserves: enough for every subscriber to hold its maximum.
+    /// The queue length of a subscriber on channel `C`.
+    pub fn buffer_for<C: ShmChannel>(&self) -> usize {
+        if C::FAN_IN { self.fan_in_buffer } else { self.subscriber_buffer }
+    }
+
+    /// Slots one frame publisher reserves: enough for every subscriber to hold its maximum.
     pub fn slots_per_publisher(&self) -> usize {
         MAX_LOANS + self.max_subscribers * (self.subscriber_buffer + self.subscriber_max_borrowed)
     }
@@ -189,7 +208,7 @@ fn open_service<C: ShmChannel>(
         .user_header::<C::Header>()
         .enable_safe_overflow(true)
         .history_size(0)
-        .subscriber_max_buffer_size(cfg.subscriber_buffer)
+        .subscriber_max_buffer_size(cfg.buffer_for::<C>())
         .subscriber_max_borrowed_samples(cfg.subscriber_max_borrowed)
         .max_publishers(cfg.max_publishers)
         .max_subscribers(cfg.max_subscribers)
@@ -400,7 +419,7 @@ impl<C: ShmChannel> ShmSubscriber<C> {
         let (service, name) = open_service::<C>(&node, fleet, cfg)?;
         let subscriber = service
             .subscriber_builder()
-            .buffer_size(cfg.subscriber_buffer)
+            .buffer_size(cfg.buffer_for::<C>())
             .create()
             .map_err(|source| ShmError::CreateSubscriber { service: name.clone(), source })?;
         Ok(Self {

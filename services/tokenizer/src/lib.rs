@@ -9,6 +9,7 @@
 //! `wmwatch/<fleet>/<robot>/alive/tokenizer` is declared for every robot seen; Prometheus
 //! metrics on `/metrics` (default 127.0.0.1:9102).
 
+pub mod cli;
 pub mod config;
 pub mod metrics;
 pub mod worker;

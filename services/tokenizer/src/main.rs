@@ -1,36 +1,22 @@
 //! `wmwatch-tokenizer`: parses flags, sets up tracing, runs the service.
 
 use clap::Parser;
-use wmwatch_runtime::config::CommonArgs;
 
-/// wmwatch tokenizer: frames from shared memory through the ONNX image encoder into latents.
 #[derive(Debug, Parser)]
-#[command(name = "wmwatch-tokenizer", version)]
+#[command(
+    name = "wmwatch-tokenizer",
+    version,
+    about = "wmwatch tokenizer: frames through the ONNX image encoder into latents"
+)]
 struct Cli {
     #[command(flatten)]
-    common: CommonArgs,
-    /// Encoder: `bundled` or a path to an ONNX encoder (overrides `encoder.model`).
-    #[arg(long, env = "WMWATCH_ENCODER")]
-    encoder: Option<String>,
-    /// Input size of the bundled encoder, 96 or 128 (overrides `encoder.input_size`).
-    #[arg(long)]
-    input_size: Option<u32>,
+    args: wmwatch_tokenizer::cli::TokenizerArgs,
 }
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() -> std::process::ExitCode {
     wmwatch_runtime::telemetry::init_tracing();
-    let cli = Cli::parse();
-    let config = cli.common.load::<wmwatch_tokenizer::TokenizerConfig>().map(|mut c| {
-        if let Some(e) = cli.encoder {
-            c.encoder.model = e;
-        }
-        if let Some(s) = cli.input_size {
-            c.encoder.input_size = s;
-        }
-        c
-    });
-    let config = match config.and_then(|c| c.validate().map(|_| c)) {
+    let config = match Cli::parse().args.into_config() {
         Ok(c) => c,
         Err(e) => {
             eprintln!("wmwatch-tokenizer: {e:#}");

@@ -1,0 +1,52 @@
+//! Command-line flags of the tokenizer, shared by `wmwatch-tokenizer` and `wmwatch tokenizer`.
+
+use wmwatch_runtime::config::CommonArgs;
+
+use crate::TokenizerConfig;
+
+/// Runs the tokenizer service: frames from shared memory through the ONNX image encoder into
+/// latents in shared memory. Layering: defaults, --config FILE, WMWATCH_* variables, flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TokenizerArgs {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Encoder: `bundled` or a path to an ONNX encoder (overrides `encoder.model`).
+    #[arg(long, env = "WMWATCH_ENCODER")]
+    pub encoder: Option<String>,
+    /// Input size of the bundled encoder, 96 or 128 (overrides `encoder.input_size`).
+    #[arg(long)]
+    pub input_size: Option<u32>,
+    /// ONNX Runtime threads, 0 = one per core (overrides `encoder.threads`).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Most views per encoder run (overrides `max_batch`).
+    #[arg(long)]
+    pub max_batch: Option<usize>,
+    /// Longest wait for a batch to fill, ms (overrides `max_wait_ms`).
+    #[arg(long)]
+    pub max_wait_ms: Option<f64>,
+}
+
+impl TokenizerArgs {
+    /// The layered, validated config.
+    pub fn into_config(self) -> anyhow::Result<TokenizerConfig> {
+        let mut c: TokenizerConfig = self.common.load()?;
+        if let Some(e) = self.encoder {
+            c.encoder.model = e;
+        }
+        if let Some(s) = self.input_size {
+            c.encoder.input_size = s;
+        }
+        if let Some(t) = self.threads {
+            c.encoder.threads = t;
+        }
+        if let Some(b) = self.max_batch {
+            c.max_batch = b;
+        }
+        if let Some(w) = self.max_wait_ms {
+            c.max_wait_ms = w;
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
