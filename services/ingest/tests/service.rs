@@ -170,7 +170,8 @@ async fn bad_inputs_are_counted_and_the_stream_keeps_going_and_shutdown_stops_it
     assert_eq!(flaky.ended, "shutdown");
     assert!(flaky.published > 10, "{flaky:?}");
     let bad = flaky.dropped["wrong_size"];
-    assert!(bad * 2 >= flaky.published - 1 && bad * 2 <= flaky.published + 2, "{flaky:?}");
+    // n fills: every third refused, so published = n - floor(n / 3) and bad = floor(n / 3).
+    assert!(bad * 2 + 2 >= flaky.published && bad * 2 <= flaky.published, "{flaky:?}");
     assert!(steady.published >= 10 && steady.dropped.is_empty(), "{steady:?}");
     let text = render(&registry);
     assert_eq!(
