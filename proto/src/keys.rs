@@ -89,6 +89,12 @@ pub fn robot_of(key: &str) -> Option<RobotId> {
     parts.next()?.parse().ok()
 }
 
+/// `wmwatch/<fleet>/alarms/history`: the alerter's queryable for alarm history (selector
+/// parameters `since_seq=N`, `since_ns=T`, `robot=R`).
+pub fn alarm_history_key(fleet: &FleetId) -> String {
+    format!("{ROOT}/{fleet}/alarms/history")
+}
+
 /// iceoryx2 service carrying the fleet's frames (one publisher per robot stream).
 pub fn shm_frames_service(fleet: &FleetId) -> String {
     format!("{ROOT}/{fleet}/frames")

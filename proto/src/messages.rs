@@ -18,6 +18,10 @@ pub enum MessageKind {
     Frame = 1,
     /// [`StreamStatus`].
     StreamStatus = 2,
+    /// [`ScoreSample`].
+    ScoreSample = 3,
+    /// [`Alarm`].
+    Alarm = 4,
 }
 
 /// A message's sizes or values break its limits.
@@ -51,6 +55,37 @@ pub enum ValidationError {
         /// The field.
         field: &'static str,
     },
+    /// A name is empty, too long, or has characters outside `[a-z0-9_]`.
+    #[error("{field} {value:?} must be 1..=64 of a-z 0-9 _")]
+    BadName {
+        /// The field.
+        field: &'static str,
+        /// The value (truncated).
+        value: String,
+    },
+    /// Too many entries.
+    #[error("{field} has {found} entries, at most {max}")]
+    TooMany {
+        /// The field.
+        field: &'static str,
+        /// Entries.
+        found: usize,
+        /// Limit.
+        max: usize,
+    },
+}
+
+/// Most scores in one [`ScoreSample`].
+pub const MAX_SCORES: usize = 16;
+
+fn name(field: &'static str, value: &str) -> Result<(), ValidationError> {
+    let ok = (1..=64).contains(&value.len())
+        && value.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_');
+    if ok { Ok(()) } else { Err(ValidationError::BadName { field, value: value.chars().take(64).collect() }) }
+}
+
+fn finite64(field: &'static str, v: f64) -> Result<(), ValidationError> {
+    if v.is_finite() { Ok(()) } else { Err(ValidationError::NonFinite { field, index: 0 }) }
 }
 
 /// A message type with an envelope kind and limits.
@@ -169,6 +204,114 @@ impl WireMessage for StreamStatus {
             if v < 0.0 {
                 return Err(ValidationError::Negative { field });
             }
+        }
+        Ok(())
+    }
+}
+
+/// One named non-conformity score of one step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Score {
+    /// Score name: `wm_uncertainty`, `wm_prediction_error`, ...
+    pub name: String,
+    /// Its value.
+    pub value: f64,
+}
+
+/// Every configured non-conformity score of one robot's step, from the scorer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoreSample {
+    /// Robot.
+    pub robot: RobotId,
+    /// Episode.
+    pub episode: EpisodeId,
+    /// The frame's sequence number in the robot's stream.
+    pub sequence: u64,
+    /// Step within the episode.
+    pub step: u64,
+    /// Capture time of the frame, ns since the Unix epoch.
+    pub capture_time_ns: u64,
+    /// When the scorer produced the scores, ns since the Unix epoch.
+    pub scored_time_ns: u64,
+    /// Identity of the model that scored (FNV-1a 64 of its weights, hex).
+    pub model: String,
+    /// The scores.
+    pub scores: Vec<Score>,
+}
+
+impl ScoreSample {
+    /// A score by name.
+    pub fn get(&self, name: &str) -> Option<f64> {
+        self.scores.iter().find(|s| s.name == name).map(|s| s.value)
+    }
+}
+
+impl WireMessage for ScoreSample {
+    const KIND: MessageKind = MessageKind::ScoreSample;
+
+    fn validate(&self) -> Result<(), ValidationError> {
+        if self.scores.len() > MAX_SCORES {
+            return Err(ValidationError::TooMany { field: "scores", found: self.scores.len(), max: MAX_SCORES });
+        }
+        if self.model.len() > 64 {
+            return Err(ValidationError::BadName { field: "model", value: self.model.chars().take(64).collect() });
+        }
+        for (i, s) in self.scores.iter().enumerate() {
+            name("scores.name", &s.name)?;
+            if !s.value.is_finite() {
+                return Err(ValidationError::NonFinite { field: "scores.value", index: i });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What an alarm message announces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[non_exhaustive]
+pub enum AlarmKind {
+    /// The filtered score crossed the threshold: the robot left nominal behaviour.
+    Raised,
+    /// The filtered score stayed below the threshold for the configured time after an alarm.
+    Cleared,
+}
+
+/// An alarm (or its clearing) for one robot, episode and score.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Alarm {
+    /// Sequence number in the alerter's journal, from 1, +1 per message, never reused.
+    pub seq: u64,
+    /// Raised or cleared.
+    pub kind: AlarmKind,
+    /// Robot.
+    pub robot: RobotId,
+    /// Episode.
+    pub episode: EpisodeId,
+    /// Score name.
+    pub score: String,
+    /// The filtered (triangular-filter) score at the crossing.
+    pub filtered: f64,
+    /// The conformal threshold.
+    pub threshold: f64,
+    /// The threshold's alpha.
+    pub alpha: f64,
+    /// Step of the crossing within the episode.
+    pub step: u64,
+    /// Capture time of the frame at the crossing, ns since the Unix epoch.
+    pub capture_time_ns: u64,
+    /// When the alerter decided, ns since the Unix epoch.
+    pub time_ns: u64,
+}
+
+impl WireMessage for Alarm {
+    const KIND: MessageKind = MessageKind::Alarm;
+
+    fn validate(&self) -> Result<(), ValidationError> {
+        name("score", &self.score)?;
+        finite64("filtered", self.filtered)?;
+        finite64("threshold", self.threshold)?;
+        if !(self.alpha > 0.0 && self.alpha < 1.0) {
+            return Err(ValidationError::NonFinite { field: "alpha", index: 0 });
         }
         Ok(())
     }

@@ -3,7 +3,7 @@
 
 use proptest::prelude::*;
 use wmwatch_proto::codec::{ENVELOPE_LEN, MAGIC};
-use wmwatch_proto::messages::{Frame, StreamStatus};
+use wmwatch_proto::messages::{Alarm, AlarmKind, Frame, Score, ScoreSample, StreamStatus};
 use wmwatch_proto::shm::FrameShape;
 use wmwatch_proto::{DecodeError, EpisodeId, RobotId, WIRE_VERSION, decode, encode};
 
@@ -56,7 +56,74 @@ fn status() -> impl Strategy<Value = StreamStatus> {
     )
 }
 
+fn score_name() -> impl Strategy<Value = String> {
+    "[a-z0-9_]{1,64}"
+}
+
+fn score_sample() -> impl Strategy<Value = ScoreSample> {
+    (
+        id_string(),
+        id_string(),
+        any::<(u64, u64, u64, u64)>(),
+        "[0-9a-f]{0,16}",
+        proptest::collection::vec((score_name(), -1e9f64..1e9), 0..5),
+    )
+        .prop_map(|(r, e, (sequence, step, capture_time_ns, scored_time_ns), model, scores)| ScoreSample {
+            robot: RobotId::new(r).unwrap(),
+            episode: EpisodeId::new(e).unwrap(),
+            sequence,
+            step,
+            capture_time_ns,
+            scored_time_ns,
+            model,
+            scores: scores.into_iter().map(|(name, value)| Score { name, value }).collect(),
+        })
+}
+
+fn alarm() -> impl Strategy<Value = Alarm> {
+    (
+        id_string(),
+        id_string(),
+        score_name(),
+        any::<(u64, u64, u64, u64, bool)>(),
+        -1e6f64..1e6,
+        -1e6f64..1e6,
+        0.001f64..0.999,
+    )
+        .prop_map(|(r, e, score, (seq, step, capture_time_ns, time_ns, raised), filtered, threshold, alpha)| {
+            Alarm {
+                seq,
+                kind: if raised { AlarmKind::Raised } else { AlarmKind::Cleared },
+                robot: RobotId::new(r).unwrap(),
+                episode: EpisodeId::new(e).unwrap(),
+                score,
+                filtered,
+                threshold,
+                alpha,
+                step,
+                capture_time_ns,
+                time_ns,
+            }
+        })
+}
+
 proptest! {
+    #[test]
+    fn score_sample_round_trips(s in score_sample()) {
+        let bytes = encode(&s).unwrap();
+        let back: ScoreSample = decode(&bytes).unwrap();
+        prop_assert_eq!(&back, &s);
+        prop_assert_eq!(encode(&back).unwrap(), bytes);
+    }
+
+    #[test]
+    fn alarm_round_trips(a in alarm()) {
+        let bytes = encode(&a).unwrap();
+        let back: Alarm = decode(&bytes).unwrap();
+        prop_assert_eq!(&back, &a);
+        prop_assert_eq!(encode(&back).unwrap(), bytes);
+    }
+
     #[test]
     fn frame_round_trips(f in frame()) {
         let bytes = encode(&f).unwrap();
@@ -174,4 +241,39 @@ fn nan_state_is_refused_both_ways() {
     let at = b.len() - 16;
     b[at..at + 8].copy_from_slice(&f64::NAN.to_le_bytes());
     assert_eq!(decode::<StreamStatus>(&b).unwrap_err().reason(), "invalid");
+}
+
+/// The alarm's documented byte layout, field by field (docs/protocol.md).
+#[test]
+fn alarm_bytes_match_the_documented_layout() {
+    let a = Alarm {
+        seq: 7,
+        kind: AlarmKind::Raised,
+        robot: "r".parse().unwrap(),
+        episode: "e".parse().unwrap(),
+        score: "wm_uncertainty".into(),
+        filtered: 1.5,
+        threshold: 1.25,
+        alpha: 0.15,
+        step: 42,
+        capture_time_ns: 1000,
+        time_ns: 2000,
+    };
+    let b = encode(&a).unwrap();
+    let mut want = b"WMWT\x01\x04\x00\x00".to_vec();
+    want.extend_from_slice(&7u64.to_le_bytes());
+    want.extend_from_slice(&0u32.to_le_bytes()); // kind: Raised = variant 0
+    for s in ["r", "e", "wm_uncertainty"] {
+        want.extend_from_slice(&(s.len() as u64).to_le_bytes());
+        want.extend_from_slice(s.as_bytes());
+    }
+    for v in [1.5f64, 1.25, 0.15] {
+        want.extend_from_slice(&v.to_le_bytes());
+    }
+    for v in [42u64, 1000, 2000] {
+        want.extend_from_slice(&v.to_le_bytes());
+    }
+    assert_eq!(b, want);
+    let bad = Alarm { score: "Bad Name".into(), ..a };
+    assert!(encode(&bad).is_err());
 }

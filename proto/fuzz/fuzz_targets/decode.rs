@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use wmwatch_proto::messages::{Frame, StreamStatus};
+use wmwatch_proto::messages::{Alarm, Frame, ScoreSample, StreamStatus};
 use wmwatch_proto::{decode, encode};
 
 fuzz_target!(|data: &[u8]| {
@@ -12,5 +12,11 @@ fuzz_target!(|data: &[u8]| {
     }
     if let Ok(s) = decode::<StreamStatus>(data) {
         assert_eq!(encode(&s).expect("a decoded status is valid"), data);
+    }
+    if let Ok(s) = decode::<ScoreSample>(data) {
+        assert_eq!(encode(&s).expect("a decoded score sample is valid"), data);
+    }
+    if let Ok(a) = decode::<Alarm>(data) {
+        assert_eq!(encode(&a).expect("a decoded alarm is valid"), data);
     }
 });
