@@ -1,0 +1,115 @@
+//! World model benches with the default Push-T config (16x16x16 latents, H = 4, ~0.55 M
+//! parameters): one scoring step for one robot, one batched scoring step for 64 robots
+//! (robots/s), and one training step at batch 64, horizon 1 (samples/s).
+//!
+//! Threads: candle's CPU matmul (gemm, on rayon) reads `RAYON_NUM_THREADS` at every call
+//! (`candle_core::utils::get_num_threads`, default: the CPUs this process may run on); the
+//! other CPU ops used here run on the calling thread. Each bench runs with 1 thread and with
+//! the machine's default, set through that variable.
+//!
+//! ```text
+//! cargo bench -p wmwatch-model --bench world_model
+//! ```
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use wmwatch_dataset::latent_cache::EncoderIdentity;
+use wmwatch_model::synthetic::blob_episode;
+use wmwatch_model::{
+    Curriculum, DataShape, Device, EpisodeSource, ScoreState, StepInput, TrainConfig, TrainData, Trainer, WorldModel,
+    WorldModelConfig, score_batch,
+};
+
+/// Thread counts to run with: 1, and the default.
+fn thread_counts() -> Vec<usize> {
+    let default = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if default > 1 { vec![1, default] } else { vec![1] }
+}
+
+fn set_threads(n: usize) {
+    // SAFETY: the benches are single-threaded between iterations; nothing reads the
+    // environment concurrently.
+    unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
+}
+
+fn episodes(cfg: &WorldModelConfig, n: u64, steps: usize) -> Vec<Box<dyn EpisodeSource>> {
+    let shape = DataShape::of_config(cfg);
+    (0..n).map(|s| Box::new(blob_episode(shape, steps, s)) as Box<dyn EpisodeSource>).collect()
+}
+
+fn input<'a>(id: &'a str, e: &'a dyn EpisodeSource, t: usize) -> StepInput<'a> {
+    StepInput { episode_id: id, step: t as u64, latents: e.latents(t), state: e.state(t), action: e.action(t) }
+}
+
+fn scoring(c: &mut Criterion) {
+    let cfg = WorldModelConfig::default();
+    println!("Push-T world model: {} parameters {:?}", cfg.param_count(), cfg.param_breakdown());
+    let model = WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap();
+    let eps = episodes(&cfg, 64, 2);
+    let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();
+    let mut g = c.benchmark_group("score");
+    for threads in thread_counts() {
+        set_threads(threads);
+        // One robot: a steady stream, alternating two steps so the window stays full.
+        let mut st = ScoreState::new();
+        let mut t = 0u64;
+        g.throughput(Throughput::Elements(1));
+        g.bench_function(BenchmarkId::new("one_robot", format!("{threads}_threads")), |b| {
+            b.iter(|| {
+                let e = eps[0].as_ref();
+                let i = StepInput { step: t, ..input("robot0", e, (t % 2) as usize) };
+                t += 1;
+                st.push(&model, i).unwrap()
+            })
+        });
+        // 64 robots in one forward pass.
+        let mut states: Vec<ScoreState> = (0..64).map(|_| ScoreState::new()).collect();
+        let mut t = 0u64;
+        g.throughput(Throughput::Elements(64));
+        g.bench_function(BenchmarkId::new("batch_64_robots", format!("{threads}_threads")), |b| {
+            b.iter(|| {
+                let inputs: Vec<StepInput<'_>> = (0..64)
+                    .map(|r| StepInput { step: t, ..input(&ids[r], eps[r].as_ref(), (t % 2) as usize) })
+                    .collect();
+                t += 1;
+                let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
+                score_batch(&model, &mut refs, &inputs).unwrap()
+            })
+        });
+    }
+    g.finish();
+}
+
+fn training(c: &mut Criterion) {
+    let model = WorldModelConfig::default();
+    let data = TrainData {
+        train: episodes(&model, 4, 40),
+        val: episodes(&model, 1, 3),
+        dataset: "bench".into(),
+        encoder: EncoderIdentity { name: "bench".into(), hash: "0".into(), input: [128, 128], latent: [16, 16, 16] },
+    };
+    let mut g = c.benchmark_group("train");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(64));
+    for threads in thread_counts() {
+        set_threads(threads);
+        // An "epoch" of one batch of 64 windows at horizon 1, validated on one window (about
+        // 1% of the time): one forward, backward and AdamW step.
+        let cfg = TrainConfig {
+            model: model.clone(),
+            batch_size: 64,
+            samples_per_epoch: Some(64),
+            val_samples: Some(1),
+            max_epochs: u32::MAX,
+            curriculum: Curriculum { double_every: u32::MAX, ..Default::default() },
+            ..Default::default()
+        };
+        let mut trainer = Trainer::new(cfg, &data, &Device::Cpu).unwrap();
+        g.bench_function(BenchmarkId::new("step_batch_64_horizon_1", format!("{threads}_threads")), |b| {
+            b.iter(|| trainer.run_epoch(&mut |_| {}).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, scoring, training);
+criterion_main!(benches);

@@ -1,0 +1,122 @@
+//! Offline, streaming and batched scores of the same episodes agree, on episodes read back from
+//! latent-cache files.
+
+mod common;
+
+use candle_core::Device;
+use common::{cached_episode, scratch, tiny_config};
+use wmwatch_model::{
+    EpisodeSource, ScoreState, StepInput, StepScores, WorldModel, WorldModelConfig, score_batch, score_episode,
+};
+
+fn input<'a>(id: &'a str, e: &'a dyn EpisodeSource, t: usize) -> StepInput<'a> {
+    StepInput { episode_id: id, step: t as u64, latents: e.latents(t), state: e.state(t), action: e.action(t) }
+}
+
+fn assert_agree(a: &[StepScores], b: &[StepScores]) {
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!(x.step, y.step);
+        assert!((x.uncertainty - y.uncertainty).abs() <= 1e-6, "step {}: {x:?} vs {y:?}", x.step);
+        match (x.prediction_error, y.prediction_error) {
+            (Some(p), Some(q)) => assert!((p - q).abs() <= 1e-6, "step {}: {x:?} vs {y:?}", x.step),
+            (p, q) => assert_eq!(p, q),
+        }
+    }
+}
+
+#[test]
+fn offline_streaming_and_batched_scores_agree() {
+    let cfg = tiny_config();
+    let dir = scratch("scores");
+    let eps: Vec<_> = (0..5).map(|i| cached_episode(&cfg, &dir, &format!("ep{i}"), 15 + 3 * i, i as u64)).collect();
+    let model = WorldModel::new(cfg, 11, &Device::Cpu).unwrap();
+    let offline: Vec<Vec<StepScores>> = eps.iter().map(|e| score_episode(&model, e).unwrap()).collect();
+
+    // Every step has scores; the first has no prediction error, the rest do.
+    for (e, s) in eps.iter().zip(&offline) {
+        assert_eq!(s.len(), e.steps());
+        assert!(s[0].prediction_error.is_none());
+        assert!(s[1..].iter().all(|x| x.prediction_error.is_some_and(|p| p.is_finite() && p >= 0.0)));
+        assert!(s.iter().all(|x| x.uncertainty > 0.0));
+    }
+
+    // Streaming, one robot that plays episodes 0 then 1: the window resets at the new episode.
+    let mut st = ScoreState::new();
+    let mut stream = Vec::new();
+    for (i, e) in eps[..2].iter().enumerate() {
+        let id = format!("ep{i}");
+        stream.push((0..e.steps()).map(|t| st.push(&model, input(&id, e, t)).unwrap()).collect::<Vec<_>>());
+    }
+    assert_agree(&stream[0], &offline[0]);
+    assert_agree(&stream[1], &offline[1]);
+
+    // Batched: five robots at once, each on its own episode, starting at different times and
+    // finishing at different times; the batch size changes as robots join and leave.
+    let ids: Vec<String> = (0..5).map(|i| format!("ep{i}")).collect();
+    let mut states: Vec<ScoreState> = (0..5).map(|_| ScoreState::new()).collect();
+    let mut batched: Vec<Vec<StepScores>> = vec![Vec::new(); 5];
+    for clock in 0..40usize {
+        let active: Vec<usize> = (0..5).filter(|&r| clock >= r && clock - r < eps[r].steps()).collect();
+        if active.is_empty() {
+            continue;
+        }
+        let inputs: Vec<StepInput<'_>> = active.iter().map(|&r| input(&ids[r], &eps[r], clock - r)).collect();
+        let mut refs: Vec<&mut ScoreState> =
+            states.iter_mut().enumerate().filter(|(r, _)| active.contains(r)).map(|(_, s)| s).collect();
+        let out = score_batch(&model, &mut refs, &inputs).unwrap();
+        for (&r, s) in active.iter().zip(out) {
+            batched[r].push(s);
+        }
+    }
+    let mut max_diff = 0.0f32;
+    for r in 0..5 {
+        assert_agree(&batched[r], &offline[r]);
+        for (a, b) in batched[r].iter().zip(&offline[r]) {
+            max_diff = max_diff.max((a.uncertainty - b.uncertainty).abs());
+        }
+    }
+    println!("largest batched vs offline uncertainty difference: {max_diff:e}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn a_gap_in_steps_restarts_the_window() {
+    let cfg = tiny_config();
+    let dir = scratch("gap");
+    let e = cached_episode(&cfg, &dir, "ep", 10, 3);
+    let model = WorldModel::new(cfg, 2, &Device::Cpu).unwrap();
+    let mut st = ScoreState::new();
+    for t in 0..4 {
+        st.push(&model, input("ep", &e, t)).unwrap();
+    }
+    let after_gap = st.push(&model, input("ep", &e, 6)).unwrap();
+    assert_eq!(after_gap.prediction_error, None);
+    let mut fresh = ScoreState::new();
+    assert_eq!(fresh.push(&model, input("ep", &e, 6)).unwrap(), after_gap);
+    assert_eq!(st.predicted_latents(&model).unwrap().len(), model.config().latent_len());
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn the_push_t_and_96_px_shapes_score() {
+    // Default Push-T model (16x16x16 latents) and the 96 px input (12x12 latents, patch 4).
+    for cfg in
+        [WorldModelConfig::default(), WorldModelConfig { latent_height: 12, latent_width: 12, ..Default::default() }]
+    {
+        let dir = scratch("shapes");
+        let e = cached_episode(&cfg, &dir, "ep", 6, 1);
+        let model = WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap();
+        let s = score_episode(&model, &e).unwrap();
+        assert_eq!(s.len(), 6);
+        // Sigma starts near 1 (the sigma head's bias puts log-sigma at 0).
+        assert!((s[0].uncertainty - 1.0).abs() < 0.3, "{:?}", s[0]);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+    let bi = WorldModelConfig::bimanual(2);
+    let model = WorldModel::new(bi.clone(), 0, &Device::Cpu).unwrap();
+    let mut st = ScoreState::new();
+    let (lat, state, action) = (vec![0.1; bi.latent_len()], vec![0.0; 52], vec![0.0; 41]);
+    let s = st.push(&model, StepInput { episode_id: "wr1", step: 0, latents: &lat, state: &state, action: &action });
+    assert!(s.unwrap().uncertainty > 0.0);
+}
