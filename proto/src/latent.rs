@@ -299,3 +299,52 @@ mod tests {
         assert_eq!(LatentView::parse(&bad, &p).unwrap_err().reason(), "bad_shape");
     }
 }
+
+/// The iceoryx2 user header of a score sample (scorer to a co-located alerter). The payload
+/// is `[f64]`, one value per score, in the order [`SCORE_ORDER`]; a score that does not exist
+/// at this step (the prediction error at an episode's first step) is NaN there and its bit in
+/// `present` is clear.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("wmwatch.ScoreHeader.v1")]
+#[repr(C)]
+pub struct ScoreHeader {
+    /// The frame's sequence number.
+    pub sequence: u64,
+    /// Step within the episode.
+    pub step: u64,
+    /// Capture time of the frame, ns since the Unix epoch.
+    pub capture_time_ns: u64,
+    /// When the scorer published, CLOCK_MONOTONIC ns.
+    pub publish_mono_ns: u64,
+    /// FNV-1a 64 of the model's weights.
+    pub model_hash: u64,
+    /// Must be [`LATENT_LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// Bit i set: score i is present.
+    pub present: u32,
+    /// Robot id.
+    pub robot: ShmId,
+    /// Episode id.
+    pub episode: ShmId,
+}
+
+/// Names of the scores in a score sample's payload, in order.
+pub const SCORE_ORDER: [&str; 2] = ["wm_uncertainty", "wm_prediction_error"];
+
+/// Checks a score sample: version, length, ids, present values finite.
+pub fn check_scores(header: &ScoreHeader, payload: &[f64]) -> Result<(), LatentError> {
+    if header.layout_version != LATENT_LAYOUT_VERSION {
+        return Err(LatentError::LayoutVersion { found: header.layout_version });
+    }
+    if payload.len() != SCORE_ORDER.len() {
+        return Err(LatentError::SizeMismatch { declared: SCORE_ORDER.len(), slot: payload.len() });
+    }
+    parse_id(&header.robot, "robot", RobotId::new)?;
+    parse_id(&header.episode, "episode", EpisodeId::new)?;
+    for (i, v) in payload.iter().enumerate() {
+        if header.present & (1 << i) != 0 && !v.is_finite() {
+            return Err(LatentError::NonFinite { index: i, value: *v as f32 });
+        }
+    }
+    Ok(())
+}

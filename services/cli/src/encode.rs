@@ -82,7 +82,7 @@ pub fn run(a: EncodeArgs) -> anyhow::Result<()> {
         let reader = match EpisodeReader::open(&ds.path_of(e)) {
             Ok(r) => r,
             Err(err) => {
-                bar.println(format!("skipped {}: {err}", e.id));
+                crate::say(&bar, format!("skipped {}: {err}", e.id));
                 skipped.push(e.id.clone());
                 continue;
             }
@@ -90,7 +90,7 @@ pub fn run(a: EncodeArgs) -> anyhow::Result<()> {
         let (steps, errors) = reader.read_all();
         if let Some(err) = errors.first() {
             // A gap in an episode would break its time series: keep only whole episodes.
-            bar.println(format!("skipped {} ({} bad steps): {err}", e.id, errors.len()));
+            crate::say(&bar, format!("skipped {} ({} bad steps): {err}", e.id, errors.len()));
             skipped.push(e.id.clone());
             continue;
         }

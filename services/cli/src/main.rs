@@ -2,9 +2,11 @@
 
 mod dataset;
 mod encode;
+mod eval;
 mod frames;
 mod run;
 mod sim;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -34,6 +36,14 @@ enum Command {
     Sim(sim::SimCmd),
     /// Encode a data set once into a latent cache (one memory-mappable file per episode).
     Encode(encode::EncodeArgs),
+    /// Train the world model on a data set's nominal train/val splits (from its latent cache).
+    Train(Box<train::TrainArgs>),
+    /// Write every episode's non-conformity score series (offline, the scorer's own code).
+    Score(train::ScoreArgs),
+    /// Fit the conformal thresholds on the calibration split and write a thresholds file.
+    Calibrate(eval::CalibrateArgs),
+    /// The paper's Table I and per-mode figures for every score, with plots, as JSON and Markdown.
+    Eval(eval::EvalArgs),
     /// Data sets: summarise, index, split.
     #[command(subcommand)]
     Dataset(dataset::DatasetCmd),
@@ -51,6 +61,10 @@ async fn main() -> std::process::ExitCode {
         Command::Dataset(c) => dataset::run(c),
         Command::Sim(c) => sim::run(c),
         Command::Encode(a) => encode::run(a),
+        Command::Train(a) => train::train(*a),
+        Command::Score(a) => train::score(a),
+        Command::Calibrate(a) => eval::calibrate(a),
+        Command::Eval(a) => eval::eval(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -59,6 +73,11 @@ async fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// A line above a progress bar, or on stdout when there is no terminal to draw the bar on.
+pub fn say(bar: &indicatif::ProgressBar, line: String) {
+    if bar.is_hidden() { println!("{line}") } else { bar.println(line) }
 }
 
 async fn tokenizer(args: wmwatch_tokenizer::cli::TokenizerArgs) -> anyhow::Result<()> {

@@ -18,6 +18,14 @@ pub struct WorldModelConfig {
     pub views: usize,
     /// Latent channels C of one view's map.
     pub channels: usize,
+    /// Per latent channel of every view (`views * channels` entries, view-major): the mean
+    /// the training split's latents have. Latents are standardised, `(z - mean) / std`, before
+    /// the model sees them, so that the loss's N(0, 1) prior (the KL term) and the scores are
+    /// on a common scale whatever the encoder's output range. Empty: no standardisation;
+    /// training fills it from the training split.
+    pub latent_mean: Vec<f32>,
+    /// Per latent channel: the training split's standard deviation (see `latent_mean`).
+    pub latent_std: Vec<f32>,
     /// Latent map height h.
     pub latent_height: usize,
     /// Latent map width w.
@@ -56,6 +64,8 @@ impl Default for WorldModelConfig {
         Self {
             views: 1,
             channels: 16,
+            latent_mean: Vec::new(),
+            latent_std: Vec::new(),
             latent_height: 16,
             latent_width: 16,
             state_dim: 2,
@@ -147,6 +157,13 @@ impl WorldModelConfig {
         }
         if !self.d_model.is_multiple_of(self.heads) {
             return Err(ConfigError::HeadsDoNotDivide { d_model: self.d_model, heads: self.heads });
+        }
+        let n = self.views * self.channels;
+        let stats_ok = |v: &[f32], positive: bool| {
+            v.is_empty() || (v.len() == n && v.iter().all(|x| x.is_finite() && (!positive || *x > 0.0)))
+        };
+        if !stats_ok(&self.latent_mean, false) || !stats_ok(&self.latent_std, true) || self.latent_mean.len() != self.latent_std.len() {
+            return Err(ConfigError::Standardisation { expected: n, mean: self.latent_mean.len(), std: self.latent_std.len() });
         }
         let (lo, hi) = (self.log_sigma_min, self.log_sigma_max);
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {

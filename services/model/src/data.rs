@@ -309,3 +309,28 @@ mod tests {
         ));
     }
 }
+
+/// Per channel (view-major) mean and standard deviation of the episodes' latents, over every
+/// step and position; a standard deviation below 1e-3 is raised to 1e-3 (a constant channel).
+pub fn latent_statistics(episodes: &[Box<dyn EpisodeSource>], channels: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut sum = vec![0.0f64; channels];
+    let mut sq = vec![0.0f64; channels];
+    let mut count = 0usize;
+    for e in episodes {
+        for t in 0..e.steps() {
+            let map = e.latents(t);
+            let plane = map.len() / channels;
+            for (c, chunk) in map.chunks_exact(plane).enumerate() {
+                for &v in chunk {
+                    sum[c] += f64::from(v);
+                    sq[c] += f64::from(v) * f64::from(v);
+                }
+            }
+            count += plane;
+        }
+    }
+    let n = count.max(1) as f64;
+    let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
+    let std = sum.iter().zip(&sq).map(|(s, q)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-3)) as f32).collect();
+    (mean, std)
+}

@@ -38,6 +38,16 @@ pub enum ConfigError {
         /// Upper bound.
         max: f32,
     },
+    /// The standardisation statistics are not `views * channels` finite values (std > 0).
+    #[error("latent_mean/latent_std must both hold {expected} finite values (std > 0) or be empty; found {mean} and {std}")]
+    Standardisation {
+        /// `views * channels`.
+        expected: usize,
+        /// Means given.
+        mean: usize,
+        /// Standard deviations given.
+        std: usize,
+    },
 }
 
 /// Building, loading, saving or running a [`crate::WorldModel`].

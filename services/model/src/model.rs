@@ -101,6 +101,8 @@ pub struct WorldModel {
     net: Net,
     /// For token-layout position k, the index in the `[V, C, h, w]` map.
     patch_index: Vec<u32>,
+    /// For token-layout position k, the (mean, 1 / std) that standardise it (empty: none).
+    standardise: Vec<(f32, f32)>,
     /// `[T, T]`: 0 where the key's step is at most the query's, -inf elsewhere.
     mask: Tensor,
 }
@@ -173,7 +175,19 @@ impl WorldModel {
             (0..t * t).map(|k| if (k % t) / n <= (k / t) / n { 0.0 } else { f32::NEG_INFINITY }).collect();
         let mask = Tensor::from_vec(mask, (t, t), device)?;
         let patch_index = patch_index(&config);
-        Ok(Self { config, device: device.clone(), specs, tensors, net, patch_index, mask })
+        let plane = config.latent_height * config.latent_width;
+        let standardise = if config.latent_mean.is_empty() {
+            Vec::new()
+        } else {
+            patch_index
+                .iter()
+                .map(|&i| {
+                    let c = i as usize / plane;
+                    (config.latent_mean[c], 1.0 / config.latent_std[c])
+                })
+                .collect()
+        };
+        Ok(Self { config, device: device.clone(), specs, tensors, net, patch_index, standardise, mask })
     }
 
     /// The configuration.
@@ -203,7 +217,11 @@ impl WorldModel {
 
     /// Copies one step's `[V, C, h, w]` latent map into token layout `[N, C p p]`, appending to `out`.
     pub fn patchify_into(&self, map: &[f32], out: &mut Vec<f32>) {
-        out.extend(self.patch_index.iter().map(|&i| map[i as usize]));
+        if self.standardise.is_empty() {
+            out.extend(self.patch_index.iter().map(|&i| map[i as usize]));
+        } else {
+            out.extend(self.patch_index.iter().zip(&self.standardise).map(|(&i, &(m, k))| (map[i as usize] - m) * k));
+        }
     }
 
     /// Token layout `[N, C p p]` back to a `[V, C, h, w]` map.

@@ -247,8 +247,16 @@ pub fn train(
 impl<'a> Trainer<'a> {
     /// A run on `device`: fresh, or continuing `cfg.checkpoint_dir` when `cfg.resume` is set and
     /// a checkpoint is there. Refuses data whose shapes differ from the model config.
-    pub fn new(cfg: TrainConfig, data: &'a TrainData, device: &Device) -> Result<Self, TrainError> {
+    pub fn new(mut cfg: TrainConfig, data: &'a TrainData, device: &Device) -> Result<Self, TrainError> {
         cfg.validate()?;
+        if cfg.model.latent_mean.is_empty() {
+            // Standardisation: the checkpoint's when resuming, else the training split's.
+            let from_card = cfg.checkpoint_dir.as_deref().filter(|d| cfg.resume && card::has_checkpoint(d)).map(ModelCard::read).transpose()?;
+            match from_card {
+                Some(c) => (cfg.model.latent_mean, cfg.model.latent_std) = (c.config.latent_mean, c.config.latent_std),
+                None => (cfg.model.latent_mean, cfg.model.latent_std) = data::latent_statistics(&data.train, cfg.model.views * cfg.model.channels),
+            }
+        }
         cfg.model.validate().map_err(ModelError::from)?;
         for e in data.train.iter().chain(&data.val) {
             cfg.model.check_data(&e.shape())?;

@@ -8,6 +8,7 @@ pub mod frames;
 pub mod latents;
 pub mod metrics;
 pub mod procstat;
+pub mod scores;
 pub mod shm;
 pub mod shutdown;
 pub mod telemetry;

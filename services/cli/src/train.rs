@@ -1,0 +1,298 @@
+//! `wmwatch train` and `wmwatch score`: the world model offline.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use wmwatch_dataset::latent_cache::LatentCache;
+use wmwatch_dataset::{Dataset, Label, Split};
+use wmwatch_model::{Curriculum, TrainConfig, TrainEvent, WorldModel, WorldModelConfig};
+use wmwatch_plot::{Axes, Marker, PALETTE, Series, line_chart};
+
+use crate::say;
+
+/// Flags of `wmwatch train`.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Data set folder (its train and val splits are used; both must be nominal only).
+    pub dataset: PathBuf,
+    /// Latent cache of the data set (`wmwatch encode`).
+    #[arg(long)]
+    pub cache: PathBuf,
+    /// Model folder: checkpoints, model card, loss curve.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue from the checkpoint in --out.
+    #[arg(long)]
+    pub resume: bool,
+    /// Seed of the weights and of the window order.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Most epochs.
+    #[arg(long, default_value_t = 200)]
+    pub epochs: u32,
+    /// Training windows per epoch, drawn at random (default: all).
+    #[arg(long)]
+    pub samples_per_epoch: Option<usize>,
+    /// Validation windows (an evenly spaced subset; default: all).
+    #[arg(long)]
+    pub val_samples: Option<usize>,
+    /// Windows per batch.
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
+    /// AdamW learning rate.
+    #[arg(long, default_value_t = 3e-4)]
+    pub lr: f64,
+    /// Early stopping: epochs without a lower validation loss.
+    #[arg(long, default_value_t = 10)]
+    pub patience: u32,
+    /// Curriculum: epochs between doublings of the rollout horizon (the paper: 16).
+    #[arg(long, default_value_t = 16)]
+    pub double_every: u32,
+    /// Curriculum: largest horizon (the paper: 32).
+    #[arg(long, default_value_t = 32)]
+    pub max_horizon: usize,
+    /// History window H.
+    #[arg(long, default_value_t = 4)]
+    pub history: usize,
+    /// Patch size of the latent tokens.
+    #[arg(long, default_value_t = 4)]
+    pub patch: usize,
+    /// Transformer width.
+    #[arg(long, default_value_t = 128)]
+    pub d_model: usize,
+}
+
+/// Runs `wmwatch train`.
+pub fn train(a: TrainArgs) -> anyhow::Result<()> {
+    let ds = Dataset::open(&a.dataset)?;
+    ds.check_training_splits()?;
+    let cache = LatentCache::open(&a.cache, None)?;
+    let ids = |s: Split| -> Vec<String> { ds.split(s).map(|e| e.id.clone()).collect() };
+    let (train_ids, val_ids) = (ids(Split::Train), ids(Split::Val));
+    anyhow::ensure!(!train_ids.is_empty(), "{}: the train split is empty (wmwatch dataset split)", a.dataset.display());
+    anyhow::ensure!(!val_ids.is_empty(), "{}: the val split is empty (wmwatch dataset split)", a.dataset.display());
+    for id in train_ids.iter().chain(&val_ids) {
+        anyhow::ensure!(
+            cache.index.episodes.contains(id),
+            "{}: episode {id} is not in the cache (re-run wmwatch encode)",
+            a.cache.display()
+        );
+    }
+    let data = wmwatch_model::TrainData::from_cache(&cache, &train_ids, &val_ids)?;
+    let first = cache.episode(&train_ids[0])?;
+    let h = first.header();
+    let [c, lh, lw] = h.encoder.latent;
+    let model = WorldModelConfig {
+        views: h.views as usize,
+        channels: c as usize,
+        latent_height: lh as usize,
+        latent_width: lw as usize,
+        state_dim: h.state_dim as usize,
+        action_dim: h.action_dim as usize,
+        history: a.history,
+        patch: a.patch,
+        d_model: a.d_model,
+        ..WorldModelConfig::default()
+    };
+    model.validate()?;
+    let cfg = TrainConfig {
+        model: model.clone(),
+        seed: a.seed,
+        batch_size: a.batch,
+        lr: a.lr,
+        max_epochs: a.epochs,
+        samples_per_epoch: a.samples_per_epoch,
+        val_samples: a.val_samples,
+        patience: a.patience,
+        curriculum: Curriculum { start_horizon: 1, double_every: a.double_every, max_horizon: a.max_horizon },
+        checkpoint_dir: Some(a.out.clone()),
+        resume: a.resume,
+        ..TrainConfig::default()
+    };
+    println!(
+        "world model: {} trainable parameters ({} views, latent {c}x{lh}x{lw}, P {}, A {}, history {}, patch {}, d {}); \
+         {} train / {} val episodes",
+        model.param_count(),
+        model.views,
+        model.state_dim,
+        model.action_dim,
+        model.history,
+        model.patch,
+        model.d_model,
+        train_ids.len(),
+        val_ids.len()
+    );
+    let bar = indicatif::ProgressBar::new(0).with_style(
+        indicatif::ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {msg}").expect("valid").progress_chars("=> "),
+    );
+    let mut on_event = |e: &TrainEvent| match e {
+        TrainEvent::EpochStarted { epoch, horizon, batches, .. } => {
+            bar.reset();
+            bar.set_length(*batches as u64);
+            bar.set_prefix(format!("{epoch} (horizon {horizon})"));
+        }
+        TrainEvent::Batch { loss, .. } => {
+            bar.inc(1);
+            bar.set_message(format!(
+                "loss {:.4} = 0.1 recon {:.4} + 2 z {:.5} + 0.05 kl {:.4} + nll {:.4}",
+                loss.total, loss.recon, loss.latent, loss.kl, loss.nll
+            ));
+        }
+        TrainEvent::EpochFinished { record, improved } => {
+            say(&bar, format!(
+                "epoch {:>3} horizon {:>2}: train {:.5} val {:.5} (z {:.6} nll {:.4}){} {:.1} s",
+                record.epoch,
+                record.horizon,
+                record.train.total,
+                record.val.total,
+                record.val.latent,
+                record.val.nll,
+                if *improved { " best" } else { "" },
+                record.seconds
+            ));
+        }
+        TrainEvent::Stopped(reason) => say(&bar, format!("stopped: {reason:?}")),
+        _ => {}
+    };
+    let outcome = wmwatch_model::train(cfg, &data, &mut on_event)?;
+    bar.finish_and_clear();
+    let card = &outcome.card;
+    let png = loss_curve(card);
+    std::fs::write(a.out.join("loss-curve.png"), png)?;
+    println!(
+        "best epoch {:?}, val loss {:?}, {} epochs in {:.0} s -> {} (model.safetensors, model.json, loss-curve.png)",
+        card.best_epoch,
+        card.best_val_loss,
+        card.epochs.len(),
+        card.training_seconds,
+        a.out.display()
+    );
+    println!("pixel term: {}; scaled: {}", card.pixel_term, card.scaled.join("; "));
+    Ok(())
+}
+
+/// The loss curve of a model card: train and validation loss per epoch, per term.
+pub fn loss_curve(card: &wmwatch_model::ModelCard) -> Vec<u8> {
+    let pts = |f: &dyn Fn(&wmwatch_model::EpochRecord) -> f64| card.epochs.iter().map(|r| (f64::from(r.epoch), f(r))).collect::<Vec<_>>();
+    let series = vec![
+        Series { name: "train total".into(), color: PALETTE[0], points: pts(&|r| r.train.total) },
+        Series { name: "val total".into(), color: PALETTE[1], points: pts(&|r| r.val.total) },
+        Series { name: "val 2 l_z".into(), color: PALETTE[2], points: pts(&|r| 2.0 * r.val.latent) },
+        Series { name: "val l_nll".into(), color: PALETTE[3], points: pts(&|r| r.val.nll) },
+    ];
+    let marks: Vec<Marker> = card.best_epoch.iter().map(|&e| Marker { at: f64::from(e), label: "best".into(), color: PALETTE[4] }).collect();
+    // NLL goes negative as sigma shrinks: a linear axis.
+    line_chart(&Axes::new("world model loss", "epoch", "loss (paper weights)"), &series, &marks, &[])
+}
+
+/// Flags of `wmwatch score`.
+#[derive(Debug, clap::Args)]
+pub struct ScoreArgs {
+    /// Data set folder.
+    pub dataset: PathBuf,
+    /// Model folder (`wmwatch train`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Latent cache of the data set.
+    #[arg(long)]
+    pub cache: PathBuf,
+    /// Output folder: scores.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Only these splits (default: calibration and evaluation).
+    #[arg(long, value_delimiter = ',', default_value = "calibration,evaluation")]
+    pub splits: Vec<Split>,
+}
+
+/// One episode's score series.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EpisodeScores {
+    /// Episode id.
+    pub id: String,
+    /// Its split.
+    pub split: Option<Split>,
+    /// Nominal or failure.
+    pub label: Label,
+    /// Fault mode.
+    pub fault_mode: String,
+    /// Fault onset step.
+    pub fault_onset_step: Option<u64>,
+    /// Steps per second.
+    pub fps: f64,
+    /// Per score name, one value per step (`null` where the score does not exist, e.g. the
+    /// prediction error at step 0).
+    pub scores: BTreeMap<String, Vec<Option<f64>>>,
+}
+
+/// `scores.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ScoreFile {
+    /// The model folder.
+    pub model: String,
+    /// Hash of the model's weights (hex).
+    pub model_hash: String,
+    /// The data set folder.
+    pub dataset: String,
+    /// The episodes.
+    pub episodes: Vec<EpisodeScores>,
+}
+
+/// Score names, in the order the scorer publishes them.
+pub const SCORE_NAMES: [&str; 2] = ["wm_uncertainty", "wm_prediction_error"];
+
+/// Hash of a model folder's weights.
+pub fn model_hash(dir: &Path) -> anyhow::Result<String> {
+    let bytes = std::fs::read(dir.join("model.safetensors")).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join("model.safetensors").display()))?;
+    Ok(wmwatch_dataset::latent_cache::fnv1a_hex(&bytes))
+}
+
+/// Runs `wmwatch score`.
+pub fn score(a: ScoreArgs) -> anyhow::Result<()> {
+    let ds = Dataset::open(&a.dataset)?;
+    let (model, card) = WorldModel::load(&a.model)?;
+    let cache = LatentCache::open(&a.cache, Some(&card.encoder))?;
+    let episodes: Vec<_> = ds.manifest.episodes.iter().filter(|e| e.split.is_some_and(|s| a.splits.contains(&s))).collect();
+    anyhow::ensure!(!episodes.is_empty(), "no episodes in splits {:?}", a.splits);
+    let bar = indicatif::ProgressBar::new(episodes.len() as u64)
+        .with_style(indicatif::ProgressStyle::with_template("[{bar:40}] {pos}/{len} episodes {msg}").expect("valid").progress_chars("=> "));
+    let start = std::time::Instant::now();
+    let mut out = Vec::new();
+    let mut steps = 0usize;
+    for e in episodes {
+        bar.inc(1);
+        let lat = cache.episode(&e.id)?;
+        let s = wmwatch_model::score_episode(&model, &lat)?;
+        steps += s.len();
+        let mut scores = BTreeMap::new();
+        scores.insert(SCORE_NAMES[0].to_string(), s.iter().map(|x| Some(f64::from(x.uncertainty))).collect());
+        scores.insert(SCORE_NAMES[1].to_string(), s.iter().map(|x| x.prediction_error.map(f64::from)).collect());
+        out.push(EpisodeScores {
+            id: e.id.clone(),
+            split: e.split,
+            label: e.label,
+            fault_mode: e.fault_mode.clone(),
+            fault_onset_step: e.fault_onset_step,
+            fps: e.fps,
+            scores,
+        });
+    }
+    bar.finish_and_clear();
+    std::fs::create_dir_all(&a.out)?;
+    let file = ScoreFile {
+        model: a.model.display().to_string(),
+        model_hash: model_hash(&a.model)?,
+        dataset: a.dataset.display().to_string(),
+        episodes: out,
+    };
+    let path = a.out.join("scores.json");
+    std::fs::write(&path, serde_json::to_vec(&file)?)?;
+    let secs = start.elapsed().as_secs_f64();
+    println!(
+        "scored {} episodes ({steps} steps) in {secs:.1} s ({:.0} steps/s) -> {}",
+        file.episodes.len(),
+        steps as f64 / secs.max(1e-9),
+        path.display()
+    );
+    Ok(())
+}

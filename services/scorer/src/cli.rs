@@ -1,0 +1,45 @@
+//! Command-line flags of the scorer, shared by `wmwatch-scorer` and `wmwatch scorer`.
+
+use std::path::PathBuf;
+
+use wmwatch_runtime::config::CommonArgs;
+
+use crate::ScorerConfig;
+
+/// Runs the scorer service: latents through the world model into non-conformity scores.
+/// Layering: defaults, --config FILE, WMWATCH_* variables, flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ScorerArgs {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// World model folder (overrides `model`).
+    #[arg(long, env = "WMWATCH_MODEL")]
+    pub model: Option<PathBuf>,
+    /// Check at start-up that the model was trained on this encoder: `bundled` or a path.
+    #[arg(long)]
+    pub encoder: Option<String>,
+    /// Input size of the bundled encoder named by --encoder.
+    #[arg(long, default_value_t = 128)]
+    pub input_size: u32,
+    /// Most robots per forward pass (overrides `max_batch`).
+    #[arg(long)]
+    pub max_batch: Option<usize>,
+}
+
+impl ScorerArgs {
+    /// The layered, validated config.
+    pub fn into_config(self) -> anyhow::Result<ScorerConfig> {
+        let mut c: ScorerConfig = self.common.load()?;
+        if let Some(m) = self.model {
+            c.model = m;
+        }
+        if let Some(e) = self.encoder {
+            c.encoder = Some(wmwatch_tokenizer::EncoderConfig { model: e, input_size: self.input_size, ..Default::default() });
+        }
+        if let Some(b) = self.max_batch {
+            c.max_batch = b;
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}

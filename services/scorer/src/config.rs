@@ -1,0 +1,62 @@
+//! The scorer service's configuration.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+use wmwatch_runtime::config::{HasCommon, ServiceCommon};
+use wmwatch_runtime::frames::ShmConfig;
+use wmwatch_tokenizer::EncoderConfig;
+
+/// The scorer service.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScorerConfig {
+    /// Fleet, metrics endpoint, Zenoh.
+    pub service: ServiceCommon,
+    /// Shared-memory limits (same on every process of the host).
+    pub shm: ShmConfig,
+    /// The world model folder (`wmwatch train`).
+    pub model: PathBuf,
+    /// The encoder the tokenizer runs; at start-up its file's hash must equal the one the
+    /// model was trained on (absent: checked only against each latent sample's encoder hash).
+    pub encoder: Option<EncoderConfig>,
+    /// Most robots per world-model forward pass.
+    pub max_batch: usize,
+    /// Longest a latent waits for its batch, in milliseconds.
+    pub max_wait_ms: f64,
+}
+
+impl Default for ScorerConfig {
+    fn default() -> Self {
+        Self {
+            service: ServiceCommon::with_metrics_port(9103),
+            shm: ShmConfig::default(),
+            model: PathBuf::from("model"),
+            encoder: None,
+            max_batch: 64,
+            max_wait_ms: 5.0,
+        }
+    }
+}
+
+impl HasCommon for ScorerConfig {
+    fn common_mut(&mut self) -> &mut ServiceCommon {
+        &mut self.service
+    }
+}
+
+impl ScorerConfig {
+    /// Checks what can be checked before anything is opened.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        self.service.zenoh.validate()?;
+        self.shm.validate()?;
+        anyhow::ensure!((1..=4096).contains(&self.max_batch), "max_batch = {} is out of range 1..=4096", self.max_batch);
+        anyhow::ensure!(
+            self.max_wait_ms.is_finite() && (0.0..=10_000.0).contains(&self.max_wait_ms),
+            "max_wait_ms = {} is out of range 0..=10000",
+            self.max_wait_ms
+        );
+        anyhow::ensure!(self.model.join("model.json").exists(), "model {}: no model.json (train one with wmwatch train)", self.model.display());
+        Ok(())
+    }
+}

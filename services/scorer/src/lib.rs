@@ -1,0 +1,359 @@
+//! `wmwatch-scorer`: latents from shared memory through the world model into the paper's
+//! non-conformity scores, per robot, batched across robots.
+//!
+//! Each robot has a streaming [`ScoreState`] (its history window, reset on a new episode).
+//! Latents of many robots are gathered (one per robot per batch, at most `max_batch`, waiting
+//! at most `max_wait_ms`) and scored in one world-model forward pass; each robot's
+//! [`ScoreSample`] (`wm_uncertainty`, and `wm_prediction_error` from its second step on) goes
+//! out on Zenoh at `wmwatch/<fleet>/<robot>/score` (reliable, blocking) and into iceoryx2 at
+//! `wmwatch/<fleet>/scores`. Latents of another encoder or shape than the model's are dropped
+//! and counted. Metrics on `/metrics` (default 127.0.0.1:9103).
+
+pub mod cli;
+pub mod config;
+
+use std::collections::{HashMap, VecDeque};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
+use prometheus_client::registry::Registry;
+use wmwatch_model::{ScoreState, StepInput, WorldModel, score_batch};
+use wmwatch_proto::keys::{self, Leaf, ServiceKind};
+use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, ScoreHeader};
+use wmwatch_proto::messages::{Score, ScoreSample};
+use wmwatch_proto::shm::ShmId;
+use wmwatch_runtime::frames::{RobotLabels, RobotReasonLabels, SubscriberMetrics};
+use wmwatch_runtime::latents::LatentSubscriber;
+use wmwatch_runtime::scores::ScorePublisher;
+use wmwatch_runtime::{SharedRegistry, Shutdown, monotonic_ns};
+
+pub use config::ScorerConfig;
+
+/// Names of the scores, in publishing order.
+pub const SCORE_NAMES: [&str; 2] = wmwatch_proto::latent::SCORE_ORDER;
+
+/// Every scorer metric.
+#[derive(Debug, Clone)]
+pub struct ScorerMetrics {
+    /// Latents in (received, lost or malformed on the shared-memory path).
+    pub latents: SubscriberMetrics,
+    /// Latents refused here (encoder or shape mismatch, scoring errors).
+    pub latents_dropped: Family<RobotReasonLabels, Counter>,
+    /// Score samples published.
+    pub scores_published: Family<RobotLabels, Counter>,
+    /// Robots per forward pass.
+    pub batch_robots: Histogram,
+    /// Time of one forward pass.
+    pub forward_seconds: Histogram,
+    /// Capture of the frame to its scores published.
+    pub capture_to_score_seconds: Histogram,
+}
+
+impl ScorerMetrics {
+    /// Creates and registers the metrics under `wmwatch_scorer_`.
+    pub fn register(registry: &mut Registry) -> Self {
+        let r = registry.sub_registry_with_prefix("wmwatch_scorer");
+        let m = Self {
+            latents: SubscriberMetrics::register(r, "in", "latents"),
+            latents_dropped: Family::default(),
+            scores_published: Family::default(),
+            batch_robots: Histogram::new(exponential_buckets(1.0, 2.0, 12)),
+            forward_seconds: Histogram::new(exponential_buckets(1e-5, 2.0, 20)),
+            capture_to_score_seconds: Histogram::new(exponential_buckets(1e-5, 2.0, 22)),
+        };
+        r.register("latents_dropped", "Latents refused by the scorer, by reason", m.latents_dropped.clone());
+        r.register("scores_published", "Score samples published", m.scores_published.clone());
+        r.register("batch_robots", "Robots per world-model forward pass", m.batch_robots.clone());
+        r.register("forward_seconds", "Time of one batched world-model forward pass", m.forward_seconds.clone());
+        r.register("capture_to_score_seconds", "Frame capture to its scores published", m.capture_to_score_seconds.clone());
+        m
+    }
+
+    fn drop(&self, robot: &str, reason: &str) {
+        self.latents_dropped.get_or_create(&RobotReasonLabels { robot: robot.into(), reason: reason.into() }).inc();
+    }
+}
+
+/// One latent sample copied out of shared memory, waiting for its batch.
+#[derive(Debug, Clone)]
+struct Pending {
+    robot: String,
+    robot_id: ShmId,
+    episode: String,
+    episode_id: ShmId,
+    sequence: u64,
+    step: u64,
+    capture_time_ns: u64,
+    latents: Vec<f32>,
+    state: Vec<f32>,
+    action: Vec<f32>,
+}
+
+/// What the loop did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ScorerReport {
+    /// Steps scored.
+    pub scored: u64,
+    /// Forward passes.
+    pub batches: u64,
+    /// Latents refused.
+    pub dropped: u64,
+}
+
+fn parse_hash(hex: &str) -> Option<u64> {
+    u64::from_str_radix(hex, 16).ok()
+}
+
+/// The scoring loop, on one thread, until `shutdown`. Every sample goes to `emit`.
+pub fn run_worker(
+    config: &ScorerConfig,
+    model: &WorldModel,
+    encoder_hash: Option<u64>,
+    model_hash: u64,
+    metrics: &ScorerMetrics,
+    shutdown: &Shutdown,
+    mut emit: impl FnMut(ScoreSample),
+) -> anyhow::Result<ScorerReport> {
+    let fleet = &config.service.fleet;
+    let mut latents = LatentSubscriber::open(fleet, &config.shm, Some(metrics.latents.clone()))?;
+    let mut scores = ScorePublisher::create(fleet, "wmwatch-scorer", SCORE_NAMES.len(), &config.shm)?;
+    let c = model.config();
+    let want = (c.views, c.channels, c.latent_height, c.latent_width, c.state_dim, c.action_dim);
+    let model_hex = format!("{model_hash:016x}");
+    let mut states: HashMap<String, ScoreState> = HashMap::new();
+    let mut queue: HashMap<String, VecDeque<Pending>> = HashMap::new();
+    let mut oldest: Option<Instant> = None;
+    let max_wait = Duration::from_secs_f64(config.max_wait_ms / 1e3);
+    let mut report = ScorerReport::default();
+    tracing::info!(model = %config.model.display(), shape = ?want, "scorer running");
+    while !shutdown.is_triggered() {
+        let mut took = false;
+        while let Some(r) = latents.receive()? {
+            took = true;
+            let v = r.view();
+            let h = v.header();
+            let robot = h.robot().map(|r| r.to_string()).unwrap_or_default();
+            if let (Some(want_hash), got) = (encoder_hash, h.encoder_hash) {
+                if want_hash != got {
+                    if metrics.latents_dropped.get_or_create(&RobotReasonLabels { robot: robot.clone(), reason: "encoder_mismatch".into() }).get() == 0 {
+                        tracing::error!(robot, model_encoder = format!("{want_hash:016x}"), latent_encoder = format!("{got:016x}"), "latents of another encoder than the model's; dropping them");
+                    }
+                    metrics.drop(&robot, "encoder_mismatch");
+                    report.dropped += 1;
+                    continue;
+                }
+            }
+            let s = v.shape();
+            let got = (s.views as usize, s.channels as usize, s.height as usize, s.width as usize, s.state_dim as usize, s.action_dim as usize);
+            if got != want {
+                tracing::warn!(robot, expected = ?want, found = ?got, "latents of another shape than the model's; dropped");
+                metrics.drop(&robot, "shape_mismatch");
+                report.dropped += 1;
+                continue;
+            }
+            queue.entry(robot.clone()).or_default().push_back(Pending {
+                robot,
+                robot_id: h.robot,
+                episode: h.episode().map(|e| e.to_string()).unwrap_or_default(),
+                episode_id: h.episode,
+                sequence: h.sequence,
+                step: h.step,
+                capture_time_ns: h.capture_time_ns,
+                latents: v.latents().to_vec(),
+                state: v.state().to_vec(),
+                action: v.action().to_vec(),
+            });
+            oldest.get_or_insert_with(Instant::now);
+        }
+        let robots_waiting = queue.values().filter(|q| !q.is_empty()).count();
+        let due = robots_waiting >= config.max_batch || oldest.is_some_and(|t| t.elapsed() >= max_wait);
+        if robots_waiting > 0 && due {
+            // One step per robot per pass: a robot's next step depends on this one.
+            let mut robots: Vec<String> = queue.iter().filter(|(_, q)| !q.is_empty()).map(|(r, _)| r.clone()).collect();
+            robots.sort();
+            robots.truncate(config.max_batch);
+            let batch: Vec<Pending> = robots.iter().filter_map(|r| queue.get_mut(r).and_then(VecDeque::pop_front)).collect();
+            score_and_emit(model, &batch, &mut states, &mut scores, &model_hex, model_hash, metrics, &mut report, &mut emit);
+            oldest = if queue.values().any(|q| !q.is_empty()) { Some(Instant::now()) } else { None };
+        } else if !took {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+    Ok(report)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn score_and_emit(
+    model: &WorldModel,
+    batch: &[Pending],
+    states: &mut HashMap<String, ScoreState>,
+    scores: &mut ScorePublisher,
+    model_hex: &str,
+    model_hash: u64,
+    metrics: &ScorerMetrics,
+    report: &mut ScorerReport,
+    emit: &mut impl FnMut(ScoreSample),
+) {
+    for p in batch {
+        states.entry(p.robot.clone()).or_default();
+    }
+    // Disjoint mutable borrows of the robots' states, in batch order.
+    let mut picked: Vec<(&String, &mut ScoreState)> = states.iter_mut().filter(|(r, _)| batch.iter().any(|p| &p.robot == *r)).collect();
+    picked.sort_by_key(|(r, _)| batch.iter().position(|p| &p.robot == *r));
+    let mut refs: Vec<&mut ScoreState> = picked.into_iter().map(|(_, s)| s).collect();
+    let inputs: Vec<StepInput<'_>> = batch
+        .iter()
+        .map(|p| StepInput { episode_id: &p.episode, step: p.step, latents: &p.latents, state: &p.state, action: &p.action })
+        .collect();
+    let t = Instant::now();
+    let result = score_batch(model, &mut refs, &inputs);
+    metrics.forward_seconds.observe(t.elapsed().as_secs_f64());
+    metrics.batch_robots.observe(batch.len() as f64);
+    report.batches += 1;
+    let out = match result {
+        Ok(o) => o,
+        Err(e) => {
+            tracing::warn!(error = %e, robots = batch.len(), "scoring failed; the batch is dropped");
+            for p in batch {
+                metrics.drop(&p.robot, "score_error");
+                report.dropped += 1;
+            }
+            return;
+        }
+    };
+    for (p, s) in batch.iter().zip(out) {
+        let values = [Some(f64::from(s.uncertainty)), s.prediction_error.map(f64::from)];
+        let _ = scores.publish_with::<()>(values.len(), |payload, h| {
+            for (d, v) in payload.iter_mut().zip(values) {
+                d.write(v.unwrap_or(f64::NAN));
+            }
+            *h = ScoreHeader {
+                sequence: p.sequence,
+                step: p.step,
+                capture_time_ns: p.capture_time_ns,
+                publish_mono_ns: monotonic_ns(),
+                model_hash,
+                layout_version: LATENT_LAYOUT_VERSION,
+                present: values.iter().enumerate().filter(|(_, v)| v.is_some()).map(|(i, _)| 1 << i).sum(),
+                robot: p.robot_id,
+                episode: p.episode_id,
+            };
+            Ok(true)
+        });
+        let (Ok(robot), Ok(episode)) = (p.robot.parse(), p.episode.parse()) else { continue };
+        let sample = ScoreSample {
+            robot,
+            episode,
+            sequence: p.sequence,
+            step: p.step,
+            capture_time_ns: p.capture_time_ns,
+            scored_time_ns: wmwatch_runtime::unix_time_ns(),
+            model: model_hex.to_string(),
+            scores: SCORE_NAMES
+                .iter()
+                .zip(values)
+                .filter_map(|(n, v)| v.map(|value| Score { name: n.to_string(), value }))
+                .collect(),
+        };
+        metrics.capture_to_score_seconds.observe(sample.scored_time_ns.saturating_sub(p.capture_time_ns) as f64 * 1e-9);
+        metrics.scores_published.get_or_create(&RobotLabels { robot: p.robot.clone() }).inc();
+        report.scored += 1;
+        emit(sample);
+    }
+}
+
+/// Loads the model and checks it against the configured encoder.
+pub fn load(config: &ScorerConfig) -> anyhow::Result<(WorldModel, Option<u64>, u64)> {
+    let (model, card) = WorldModel::load(&config.model).with_context(|| format!("cannot load the model {}", config.model.display()))?;
+    let encoder_hash = parse_hash(&card.encoder.hash);
+    if let Some(enc) = &config.encoder {
+        let path = wmwatch_tokenizer::model_path(enc)?;
+        let bytes = std::fs::read(&path).with_context(|| format!("encoder {}", path.display()))?;
+        let hash = format!("{:016x}", wmwatch_dataset_hash(&bytes));
+        anyhow::ensure!(
+            hash == card.encoder.hash,
+            "model {} was trained on latents of encoder {} ({}), but the tokenizer runs {} ({hash}); retrain or change encoder",
+            config.model.display(),
+            card.encoder.name,
+            card.encoder.hash,
+            path.display()
+        );
+    }
+    let weights = std::fs::read(config.model.join("model.safetensors"))?;
+    Ok((model, encoder_hash, wmwatch_dataset_hash(&weights)))
+}
+
+/// FNV-1a 64, the hash every identity in wmwatch uses.
+fn wmwatch_dataset_hash(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+/// Runs the scorer until `shutdown`.
+pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutdown) -> anyhow::Result<ScorerReport> {
+    config.validate()?;
+    let (model, encoder_hash, model_hash) = load(&config)?;
+    let metrics = ScorerMetrics::register(&mut registry.lock().unwrap_or_else(|p| p.into_inner()));
+    if let Some(addr) = config.service.metrics_listen {
+        wmwatch_runtime::metrics::serve(addr, registry.clone(), shutdown.clone()).await?;
+    }
+    let session = config.service.zenoh.open().await?;
+    let fleet = config.service.fleet.clone();
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<ScoreSample>();
+    let worker = {
+        let (cfg, stop) = (config.clone(), shutdown.clone());
+        std::thread::Builder::new().name("scorer".into()).spawn(move || {
+            let r = run_worker(&cfg, &model, encoder_hash, model_hash, &metrics, &stop, |s| {
+                let _ = tx.send(s);
+            });
+            stop.trigger();
+            r
+        })?
+    };
+    let mut publishers = HashMap::new();
+    let mut tokens = Vec::new();
+    loop {
+        let sample = tokio::select! {
+            _ = shutdown.wait() => None,
+            s = rx.recv() => s,
+        };
+        let Some(sample) = sample else { break };
+        let robot = sample.robot.clone();
+        if !publishers.contains_key(&robot) {
+            let key = keys::robot_key(&fleet, &robot, Leaf::Score);
+            let p = session
+                .declare_publisher(key.clone())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .map_err(|e| anyhow::anyhow!("publisher {key}: {e}"))?;
+            publishers.insert(robot.clone(), p);
+            let live = keys::liveliness_key(&fleet, &robot, ServiceKind::Scorer);
+            match session.liveliness().declare_token(live.clone()).await {
+                Ok(t) => tokens.push(t),
+                Err(e) => tracing::warn!(key = live, error = %e, "cannot declare liveliness"),
+            }
+        }
+        match wmwatch_proto::encode(&sample) {
+            Ok(bytes) => {
+                if let Err(e) = publishers[&robot].put(bytes).await {
+                    tracing::warn!(robot = %robot, error = %e, "cannot publish scores");
+                }
+            }
+            Err(e) => tracing::warn!(robot = %robot, error = %e, "cannot encode scores"),
+        }
+    }
+    // Publish what the worker scored before it stopped.
+    while let Ok(sample) = rx.try_recv() {
+        if let (Some(p), Ok(bytes)) = (publishers.get(&sample.robot), wmwatch_proto::encode(&sample)) {
+            let _ = p.put(bytes).await;
+        }
+    }
+    let report = tokio::task::spawn_blocking(move || worker.join()).await?.map_err(|_| anyhow::anyhow!("the scorer thread panicked"))??;
+    drop(tokens);
+    drop(publishers);
+    session.close().await.ok();
+    tracing::info!(?report, "scorer stopped");
+    Ok(report)
+}
