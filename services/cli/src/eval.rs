@@ -4,11 +4,12 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use wmwatch_conformal::thresholds::{Threshold, ThresholdsFile};
 use wmwatch_conformal::{self as conformal, JackknifeConfig, MeanStd, SplitMix64, TriangularFilter};
 use wmwatch_dataset::{Label, Split};
 use wmwatch_plot::{Axes, Bar, BarGroup, Marker, PALETTE, Series, bar_chart, histograms, line_chart};
 
-use crate::train::{EpisodeScores, ScoreArgs, ScoreFile, model_hash};
+use crate::train::{EpisodeScores, ScoreFile, model_hash};
 
 /// Flags shared by `calibrate` and `eval`.
 #[derive(Debug, Clone, clap::Args)]
@@ -55,52 +56,6 @@ pub struct EvalArgs {
     pub out: PathBuf,
 }
 
-/// One score's calibrated threshold.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Threshold {
-    /// Score name.
-    pub score: String,
-    /// Miscoverage level.
-    pub alpha: f64,
-    /// The threshold on the trajectory statistic (and, live, on the filtered score).
-    pub threshold: f64,
-    /// Calibration trajectories it was fitted on.
-    pub n: usize,
-    /// Triangular filter window.
-    pub window: usize,
-}
-
-/// The thresholds file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ThresholdsFile {
-    /// Format version, 1.
-    pub format_version: u32,
-    /// The data set folder.
-    pub dataset: String,
-    /// The model folder.
-    pub model: String,
-    /// Hash of the model's weights: an alerter refuses scores of another model.
-    pub model_hash: String,
-    /// One entry per score.
-    pub thresholds: Vec<Threshold>,
-}
-
-impl ThresholdsFile {
-    /// Reads and checks a thresholds file.
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let t: Self = serde_json::from_slice(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        anyhow::ensure!(t.format_version == 1, "{}: format_version {} (this build reads 1)", path.display(), t.format_version);
-        for th in &t.thresholds {
-            anyhow::ensure!(th.alpha > 0.0 && th.alpha < 1.0, "{}: score {}: alpha {} must be in (0, 1)", path.display(), th.score, th.alpha);
-            anyhow::ensure!(th.threshold.is_finite(), "{}: score {}: threshold is not finite", path.display(), th.score);
-            anyhow::ensure!(th.window >= 1, "{}: score {}: window must be >= 1", path.display(), th.score);
-        }
-        Ok(t)
-    }
-}
-
 /// A score series without its missing steps.
 fn present(series: &[Option<f64>]) -> Vec<f64> {
     series.iter().flatten().copied().collect()
@@ -110,31 +65,23 @@ fn statistic(e: &EpisodeScores, score: &str, window: usize) -> Option<f64> {
     e.scores.get(score).map(|s| conformal::trajectory_statistic(window, &present(s)))
 }
 
-fn scores_for(i: &Inputs, out: &Path) -> anyhow::Result<ScoreFile> {
-    let args = ScoreArgs {
-        dataset: i.dataset.clone(),
-        model: i.model.clone(),
-        cache: i.cache.clone(),
-        out: out.to_path_buf(),
-        splits: vec![Split::Calibration, Split::Evaluation],
-    };
-    crate::train::score(args)?;
-    let bytes = std::fs::read(out.join("scores.json"))?;
-    Ok(serde_json::from_slice(&bytes)?)
+fn scores_for(i: &Inputs) -> anyhow::Result<ScoreFile> {
+    crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration, Split::Evaluation])
 }
 
 /// Runs `wmwatch calibrate`.
 pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     let i = &a.inputs;
     anyhow::ensure!(i.alpha > 0.0 && i.alpha < 1.0, "--alpha {} must be in (0, 1)", i.alpha);
-    let dir = a.out.parent().filter(|p| !p.as_os_str().is_empty()).map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
-    let file = scores_for(i, &dir)?;
-    let cal: Vec<&EpisodeScores> = file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
+    let file = scores_for(i)?;
+    let cal: Vec<&EpisodeScores> =
+        file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
     let names: Vec<String> = cal.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
     let mut thresholds = Vec::new();
     for name in names {
         let stats: Vec<f64> = cal.iter().filter_map(|e| statistic(e, &name, i.window)).collect();
-        let threshold = conformal::conformal_threshold(&stats, i.alpha).map_err(|e| anyhow::anyhow!("score {name}: {e}"))?;
+        let threshold =
+            conformal::conformal_threshold(&stats, i.alpha).map_err(|e| anyhow::anyhow!("score {name}: {e}"))?;
         thresholds.push(Threshold { score: name, alpha: i.alpha, threshold, n: stats.len(), window: i.window });
     }
     let t = ThresholdsFile {
@@ -146,7 +93,10 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     };
     std::fs::write(&a.out, serde_json::to_string_pretty(&t)? + "\n")?;
     for th in &t.thresholds {
-        println!("{:<22} alpha {:.3}  threshold {:.6}  (n = {} calibration trajectories)", th.score, th.alpha, th.threshold, th.n);
+        println!(
+            "{:<22} alpha {:.3}  threshold {:.6}  (n = {} calibration trajectories)",
+            th.score, th.alpha, th.threshold, th.n
+        );
     }
     println!("-> {}", a.out.display());
     Ok(())
@@ -230,11 +180,14 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let i = &a.inputs;
     anyhow::ensure!(i.alpha > 0.0 && i.alpha < 1.0, "--alpha {} must be in (0, 1)", i.alpha);
     std::fs::create_dir_all(&a.out)?;
-    let mut file = scores_for(i, &a.out)?;
+    let mut file = scores_for(i)?;
+    std::fs::write(a.out.join("scores.json"), serde_json::to_vec(&file)?)?;
     add_random(&mut file, a.seed);
     let nominal: Vec<&EpisodeScores> = file.episodes.iter().filter(|e| e.label == Label::Nominal).collect();
-    let failures: Vec<&EpisodeScores> = file.episodes.iter().filter(|e| e.label == Label::Failure && e.split == Some(Split::Evaluation)).collect();
-    let calibration: Vec<&EpisodeScores> = nominal.iter().copied().filter(|e| e.split == Some(Split::Calibration)).collect();
+    let failures: Vec<&EpisodeScores> =
+        file.episodes.iter().filter(|e| e.label == Label::Failure && e.split == Some(Split::Evaluation)).collect();
+    let calibration: Vec<&EpisodeScores> =
+        nominal.iter().copied().filter(|e| e.split == Some(Split::Calibration)).collect();
     anyhow::ensure!(!failures.is_empty(), "no failure episodes in the evaluation split");
     let mut modes: Vec<String> = failures.iter().map(|e| e.fault_mode.clone()).collect();
     modes.sort();
@@ -247,13 +200,15 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         let jk = conformal::jackknife(&nom, &fail, JackknifeConfig { folds: a.folds, alpha: i.alpha, seed: a.seed })
             .map_err(|e| anyhow::anyhow!("score {name}: {e}"))?;
         let cal: Vec<f64> = calibration.iter().filter_map(|e| statistic(e, name, i.window)).collect();
-        let cal_threshold = conformal::conformal_threshold(&cal, i.alpha).map_err(|e| anyhow::anyhow!("score {name}, calibration split: {e}"))?;
+        let cal_threshold = conformal::conformal_threshold(&cal, i.alpha)
+            .map_err(|e| anyhow::anyhow!("score {name}, calibration split: {e}"))?;
         let mut detection_rate = BTreeMap::new();
         let mut auroc = BTreeMap::new();
         let (mut delay_steps, mut delay_seconds) = (BTreeMap::new(), BTreeMap::new());
         for m in &modes {
             let idx: Vec<usize> = (0..failures.len()).filter(|&k| &failures[k].fault_mode == m).collect();
-            detection_rate.insert(m.clone(), idx.iter().map(|&k| jk.failure_flag_rate[k]).sum::<f64>() / idx.len() as f64);
+            detection_rate
+                .insert(m.clone(), idx.iter().map(|&k| jk.failure_flag_rate[k]).sum::<f64>() / idx.len() as f64);
             auroc.insert(m.clone(), conformal::auroc(&nom, &idx.iter().map(|&k| fail[k]).collect::<Vec<_>>()));
             let mut steps = vec![];
             let mut secs = vec![];
@@ -301,8 +256,10 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         n_failure,
         methods,
         notes: vec![
-            "Baselines logpZO, AE reconstruction, AE z-sim, SPARC and PCA K-means are not implemented; Random is.".into(),
-            "The reconstruction loss's pixel perceptual term was omitted in training (no decoder); see the model card.".into(),
+            "Baselines logpZO, AE reconstruction, AE z-sim, SPARC and PCA K-means are not implemented; Random is."
+                .into(),
+            "The reconstruction loss's pixel perceptual term was omitted in training (no decoder); see the model card."
+                .into(),
         ],
     };
     plot_accuracy(&a.out, &report)?;
@@ -344,7 +301,12 @@ pub fn markdown(r: &Report) -> String {
                 (Some(a), Some(b)) => format!("{a:.0} / {b:.1}"),
                 _ => "-".into(),
             };
-            s.push_str(&format!("| {} | {mode} | {:.3} | {:.1} | {delay} |\n", m.score, m.auroc[*mode], 100.0 * m.detection_rate[*mode]));
+            s.push_str(&format!(
+                "| {} | {mode} | {:.3} | {:.1} | {delay} |\n",
+                m.score,
+                m.auroc[*mode],
+                100.0 * m.detection_rate[*mode]
+            ));
         }
     }
     s.push_str("\n![accuracy](accuracy.png)\n\n");
@@ -372,12 +334,27 @@ fn plot_accuracy(dir: &Path, r: &Report) -> anyhow::Result<()> {
         .collect();
     let legend = vec![("nominal".into(), PALETTE[0]), ("failure".into(), PALETTE[1]), ("weighted".into(), PALETTE[2])];
     let title = format!("accuracy at alpha {} ({} folds)", r.alpha, r.folds);
-    std::fs::write(dir.join("accuracy.png"), bar_chart(&Axes::new(&title, "method", "accuracy"), &groups, &legend, Some((0.0, 1.0))))?;
+    std::fs::write(
+        dir.join("accuracy.png"),
+        bar_chart(&Axes::new(&title, "method", "accuracy"), &groups, &legend, Some((0.0, 1.0))),
+    )?;
     Ok(())
 }
 
-fn plot_histograms(dir: &Path, name: &str, nominal: &[&EpisodeScores], failures: &[&EpisodeScores], modes: &[String], window: usize, threshold: f64) -> anyhow::Result<()> {
-    let mut groups = vec![("nominal".to_string(), PALETTE[0], nominal.iter().filter_map(|e| statistic(e, name, window)).collect::<Vec<_>>())];
+fn plot_histograms(
+    dir: &Path,
+    name: &str,
+    nominal: &[&EpisodeScores],
+    failures: &[&EpisodeScores],
+    modes: &[String],
+    window: usize,
+    threshold: f64,
+) -> anyhow::Result<()> {
+    let mut groups = vec![(
+        "nominal".to_string(),
+        PALETTE[0],
+        nominal.iter().filter_map(|e| statistic(e, name, window)).collect::<Vec<_>>(),
+    )];
     for (k, m) in modes.iter().enumerate() {
         let vals = failures.iter().filter(|e| &e.fault_mode == m).filter_map(|e| statistic(e, name, window)).collect();
         groups.push((m.clone(), PALETTE[(k + 1) % PALETTE.len()], vals));
@@ -391,7 +368,9 @@ fn plot_histograms(dir: &Path, name: &str, nominal: &[&EpisodeScores], failures:
 fn plot_episode(dir: &Path, r: &Report, failures: &[&EpisodeScores], window: usize) -> anyhow::Result<()> {
     let Some(m) = r.methods.first() else { return Ok(()) };
     // The first failure with a mid-episode onset, else the first.
-    let Some(e) = failures.iter().find(|e| e.fault_onset_step.unwrap_or(0) > 0).or(failures.first()) else { return Ok(()) };
+    let Some(e) = failures.iter().find(|e| e.fault_onset_step.unwrap_or(0) > 0).or(failures.first()) else {
+        return Ok(());
+    };
     let raw = &e.scores[&m.score];
     let offset = raw.iter().take_while(|v| v.is_none()).count();
     let series = present(raw);

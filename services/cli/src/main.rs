@@ -1,5 +1,6 @@
 //! `wmwatch`: the command-line tool. Thin: each subcommand parses its flags and calls library code.
 
+mod alarms;
 mod dataset;
 mod encode;
 mod eval;
@@ -29,6 +30,12 @@ enum Command {
     Ingest(Box<wmwatch_ingest::cli::IngestArgs>),
     /// Run the tokenizer service in this process (same as the wmwatch-tokenizer binary).
     Tokenizer(Box<wmwatch_tokenizer::cli::TokenizerArgs>),
+    /// Run the scorer service in this process (same as the wmwatch-scorer binary).
+    Scorer(Box<wmwatch_scorer::cli::ScorerArgs>),
+    /// Run the alerter service in this process (same as the wmwatch-alerter binary).
+    Alerter(Box<wmwatch_alerter::AlerterArgs>),
+    /// The technician's client: alarm history from the alerter's journal, then live alarms.
+    Alarms(Box<alarms::AlarmsArgs>),
     /// Print what arrives on the shared-memory frame path: rate, sizes, lag, losses.
     Frames(frames::FramesArgs),
     /// The Push-T simulator: record data sets, check the expert and faults, contact sheets.
@@ -57,6 +64,9 @@ async fn main() -> std::process::ExitCode {
         Command::Run(a) => run::run(a).await,
         Command::Ingest(a) => ingest(*a).await,
         Command::Tokenizer(a) => tokenizer(*a).await,
+        Command::Scorer(a) => scorer(*a).await,
+        Command::Alerter(a) => alerter(*a).await,
+        Command::Alarms(a) => alarms::run(*a).await,
         Command::Frames(a) => frames::frames(a).await,
         Command::Dataset(c) => dataset::run(c),
         Command::Sim(c) => sim::run(c),
@@ -78,6 +88,22 @@ async fn main() -> std::process::ExitCode {
 /// A line above a progress bar, or on stdout when there is no terminal to draw the bar on.
 pub fn say(bar: &indicatif::ProgressBar, line: String) {
     if bar.is_hidden() { println!("{line}") } else { bar.println(line) }
+}
+
+async fn scorer(args: wmwatch_scorer::cli::ScorerArgs) -> anyhow::Result<()> {
+    let config = args.into_config()?;
+    let shutdown = wmwatch_runtime::Shutdown::new();
+    shutdown.trigger_on_signals();
+    wmwatch_scorer::run(config, wmwatch_runtime::metrics::new_registry(), shutdown).await?;
+    Ok(())
+}
+
+async fn alerter(args: wmwatch_alerter::AlerterArgs) -> anyhow::Result<()> {
+    let config = args.into_config()?;
+    let shutdown = wmwatch_runtime::Shutdown::new();
+    shutdown.trigger_on_signals();
+    wmwatch_alerter::run(config, wmwatch_runtime::metrics::new_registry(), shutdown).await?;
+    Ok(())
 }
 
 async fn tokenizer(args: wmwatch_tokenizer::cli::TokenizerArgs) -> anyhow::Result<()> {

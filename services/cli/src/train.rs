@@ -124,7 +124,9 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         val_ids.len()
     );
     let bar = indicatif::ProgressBar::new(0).with_style(
-        indicatif::ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {msg}").expect("valid").progress_chars("=> "),
+        indicatif::ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {msg}")
+            .expect("valid")
+            .progress_chars("=> "),
     );
     let mut on_event = |e: &TrainEvent| match e {
         TrainEvent::EpochStarted { epoch, horizon, batches, .. } => {
@@ -140,17 +142,20 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             ));
         }
         TrainEvent::EpochFinished { record, improved } => {
-            say(&bar, format!(
-                "epoch {:>3} horizon {:>2}: train {:.5} val {:.5} (z {:.6} nll {:.4}){} {:.1} s",
-                record.epoch,
-                record.horizon,
-                record.train.total,
-                record.val.total,
-                record.val.latent,
-                record.val.nll,
-                if *improved { " best" } else { "" },
-                record.seconds
-            ));
+            say(
+                &bar,
+                format!(
+                    "epoch {:>3} horizon {:>2}: train {:.5} val {:.5} (z {:.6} nll {:.4}){} {:.1} s",
+                    record.epoch,
+                    record.horizon,
+                    record.train.total,
+                    record.val.total,
+                    record.val.latent,
+                    record.val.nll,
+                    if *improved { " best" } else { "" },
+                    record.seconds
+                ),
+            );
         }
         TrainEvent::Stopped(reason) => say(&bar, format!("stopped: {reason:?}")),
         _ => {}
@@ -174,14 +179,17 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
 
 /// The loss curve of a model card: train and validation loss per epoch, per term.
 pub fn loss_curve(card: &wmwatch_model::ModelCard) -> Vec<u8> {
-    let pts = |f: &dyn Fn(&wmwatch_model::EpochRecord) -> f64| card.epochs.iter().map(|r| (f64::from(r.epoch), f(r))).collect::<Vec<_>>();
+    let pts = |f: &dyn Fn(&wmwatch_model::EpochRecord) -> f64| {
+        card.epochs.iter().map(|r| (f64::from(r.epoch), f(r))).collect::<Vec<_>>()
+    };
     let series = vec![
         Series { name: "train total".into(), color: PALETTE[0], points: pts(&|r| r.train.total) },
         Series { name: "val total".into(), color: PALETTE[1], points: pts(&|r| r.val.total) },
         Series { name: "val 2 l_z".into(), color: PALETTE[2], points: pts(&|r| 2.0 * r.val.latent) },
         Series { name: "val l_nll".into(), color: PALETTE[3], points: pts(&|r| r.val.nll) },
     ];
-    let marks: Vec<Marker> = card.best_epoch.iter().map(|&e| Marker { at: f64::from(e), label: "best".into(), color: PALETTE[4] }).collect();
+    let marks: Vec<Marker> =
+        card.best_epoch.iter().map(|&e| Marker { at: f64::from(e), label: "best".into(), color: PALETTE[4] }).collect();
     // NLL goes negative as sigma shrinks: a linear axis.
     line_chart(&Axes::new("world model loss", "epoch", "loss (paper weights)"), &series, &marks, &[])
 }
@@ -243,27 +251,29 @@ pub const SCORE_NAMES: [&str; 2] = ["wm_uncertainty", "wm_prediction_error"];
 
 /// Hash of a model folder's weights.
 pub fn model_hash(dir: &Path) -> anyhow::Result<String> {
-    let bytes = std::fs::read(dir.join("model.safetensors")).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join("model.safetensors").display()))?;
+    let bytes = std::fs::read(dir.join("model.safetensors"))
+        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.join("model.safetensors").display()))?;
     Ok(wmwatch_dataset::latent_cache::fnv1a_hex(&bytes))
 }
 
-/// Runs `wmwatch score`.
-pub fn score(a: ScoreArgs) -> anyhow::Result<()> {
-    let ds = Dataset::open(&a.dataset)?;
-    let (model, card) = WorldModel::load(&a.model)?;
-    let cache = LatentCache::open(&a.cache, Some(&card.encoder))?;
-    let episodes: Vec<_> = ds.manifest.episodes.iter().filter(|e| e.split.is_some_and(|s| a.splits.contains(&s))).collect();
-    anyhow::ensure!(!episodes.is_empty(), "no episodes in splits {:?}", a.splits);
-    let bar = indicatif::ProgressBar::new(episodes.len() as u64)
-        .with_style(indicatif::ProgressStyle::with_template("[{bar:40}] {pos}/{len} episodes {msg}").expect("valid").progress_chars("=> "));
-    let start = std::time::Instant::now();
+/// Scores every episode of `splits` with the model, offline, through the scorer's own code.
+pub fn compute_scores(dataset: &Path, model_dir: &Path, cache: &Path, splits: &[Split]) -> anyhow::Result<ScoreFile> {
+    let ds = Dataset::open(dataset)?;
+    let (model, card) = WorldModel::load(model_dir)?;
+    let cache = LatentCache::open(cache, Some(&card.encoder))?;
+    let episodes: Vec<_> =
+        ds.manifest.episodes.iter().filter(|e| e.split.is_some_and(|s| splits.contains(&s))).collect();
+    anyhow::ensure!(!episodes.is_empty(), "no episodes in splits {splits:?}");
+    let bar = indicatif::ProgressBar::new(episodes.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template("[{bar:40}] {pos}/{len} episodes {msg}")
+            .expect("valid")
+            .progress_chars("=> "),
+    );
     let mut out = Vec::new();
-    let mut steps = 0usize;
     for e in episodes {
         bar.inc(1);
         let lat = cache.episode(&e.id)?;
         let s = wmwatch_model::score_episode(&model, &lat)?;
-        steps += s.len();
         let mut scores = BTreeMap::new();
         scores.insert(SCORE_NAMES[0].to_string(), s.iter().map(|x| Some(f64::from(x.uncertainty))).collect());
         scores.insert(SCORE_NAMES[1].to_string(), s.iter().map(|x| x.prediction_error.map(f64::from)).collect());
@@ -278,13 +288,20 @@ pub fn score(a: ScoreArgs) -> anyhow::Result<()> {
         });
     }
     bar.finish_and_clear();
-    std::fs::create_dir_all(&a.out)?;
-    let file = ScoreFile {
-        model: a.model.display().to_string(),
-        model_hash: model_hash(&a.model)?,
-        dataset: a.dataset.display().to_string(),
+    Ok(ScoreFile {
+        model: model_dir.display().to_string(),
+        model_hash: model_hash(model_dir)?,
+        dataset: dataset.display().to_string(),
         episodes: out,
-    };
+    })
+}
+
+/// Runs `wmwatch score`.
+pub fn score(a: ScoreArgs) -> anyhow::Result<()> {
+    let start = std::time::Instant::now();
+    let file = compute_scores(&a.dataset, &a.model, &a.cache, &a.splits)?;
+    let steps: usize = file.episodes.iter().map(|e| e.scores[SCORE_NAMES[0]].len()).sum();
+    std::fs::create_dir_all(&a.out)?;
     let path = a.out.join("scores.json");
     std::fs::write(&path, serde_json::to_vec(&file)?)?;
     let secs = start.elapsed().as_secs_f64();

@@ -12,6 +12,7 @@
 //! - [`auroc`] and [`first_crossing`] for reports.
 
 mod jackknife;
+pub mod thresholds;
 
 pub use jackknife::{FoldResult, Jackknife, JackknifeConfig, MeanStd, jackknife};
 

@@ -162,8 +162,15 @@ impl WorldModelConfig {
         let stats_ok = |v: &[f32], positive: bool| {
             v.is_empty() || (v.len() == n && v.iter().all(|x| x.is_finite() && (!positive || *x > 0.0)))
         };
-        if !stats_ok(&self.latent_mean, false) || !stats_ok(&self.latent_std, true) || self.latent_mean.len() != self.latent_std.len() {
-            return Err(ConfigError::Standardisation { expected: n, mean: self.latent_mean.len(), std: self.latent_std.len() });
+        if !stats_ok(&self.latent_mean, false)
+            || !stats_ok(&self.latent_std, true)
+            || self.latent_mean.len() != self.latent_std.len()
+        {
+            return Err(ConfigError::Standardisation {
+                expected: n,
+                mean: self.latent_mean.len(),
+                std: self.latent_std.len(),
+            });
         }
         let (lo, hi) = (self.log_sigma_min, self.log_sigma_max);
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {

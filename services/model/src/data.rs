@@ -265,6 +265,31 @@ pub(crate) fn assemble(
     })
 }
 
+/// Per channel (view-major) mean and standard deviation of the episodes' latents, over every
+/// step and position; a standard deviation below 1e-3 is raised to 1e-3 (a constant channel).
+pub fn latent_statistics(episodes: &[Box<dyn EpisodeSource>], channels: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut sum = vec![0.0f64; channels];
+    let mut sq = vec![0.0f64; channels];
+    let mut count = 0usize;
+    for e in episodes {
+        for t in 0..e.steps() {
+            let map = e.latents(t);
+            let plane = map.len() / channels;
+            for (c, chunk) in map.chunks_exact(plane).enumerate() {
+                for &v in chunk {
+                    sum[c] += f64::from(v);
+                    sq[c] += f64::from(v) * f64::from(v);
+                }
+            }
+            count += plane;
+        }
+    }
+    let n = count.max(1) as f64;
+    let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
+    let std = sum.iter().zip(&sq).map(|(s, q)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-3)) as f32).collect();
+    (mean, std)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -308,29 +333,15 @@ mod tests {
                 if what == "state_dim" && expected == &[1] && found == &[2]
         ));
     }
-}
 
-/// Per channel (view-major) mean and standard deviation of the episodes' latents, over every
-/// step and position; a standard deviation below 1e-3 is raised to 1e-3 (a constant channel).
-pub fn latent_statistics(episodes: &[Box<dyn EpisodeSource>], channels: usize) -> (Vec<f32>, Vec<f32>) {
-    let mut sum = vec![0.0f64; channels];
-    let mut sq = vec![0.0f64; channels];
-    let mut count = 0usize;
-    for e in episodes {
-        for t in 0..e.steps() {
-            let map = e.latents(t);
-            let plane = map.len() / channels;
-            for (c, chunk) in map.chunks_exact(plane).enumerate() {
-                for &v in chunk {
-                    sum[c] += f64::from(v);
-                    sq[c] += f64::from(v) * f64::from(v);
-                }
-            }
-            count += plane;
-        }
+    #[test]
+    fn latent_statistics_by_hand() {
+        // One view, two channels of 2 positions, two steps: channel 0 holds 1, 3, 1, 3 (mean 2,
+        // std 1); channel 1 is constant 5 (std floored at 1e-3).
+        let shape = DataShape { views: 1, latent: [2, 1, 2], state_dim: 1, action_dim: 0 };
+        let e = MemoryEpisode::new(shape, vec![1.0, 3.0, 5.0, 5.0, 1.0, 3.0, 5.0, 5.0], vec![0.0, 0.0], vec![]).unwrap();
+        let (mean, std) = latent_statistics(&[Box::new(e) as Box<dyn EpisodeSource>], 2);
+        assert_eq!(mean, vec![2.0, 5.0]);
+        assert_eq!(std, vec![1.0, 1e-3]);
     }
-    let n = count.max(1) as f64;
-    let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
-    let std = sum.iter().zip(&sq).map(|(s, q)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-3)) as f32).collect();
-    (mean, std)
 }

@@ -39,7 +39,9 @@ pub enum ConfigError {
         max: f32,
     },
     /// The standardisation statistics are not `views * channels` finite values (std > 0).
-    #[error("latent_mean/latent_std must both hold {expected} finite values (std > 0) or be empty; found {mean} and {std}")]
+    #[error(
+        "latent_mean/latent_std must both hold {expected} finite values (std > 0) or be empty; found {mean} and {std}"
+    )]
     Standardisation {
         /// `views * channels`.
         expected: usize,

@@ -251,10 +251,18 @@ impl<'a> Trainer<'a> {
         cfg.validate()?;
         if cfg.model.latent_mean.is_empty() {
             // Standardisation: the checkpoint's when resuming, else the training split's.
-            let from_card = cfg.checkpoint_dir.as_deref().filter(|d| cfg.resume && card::has_checkpoint(d)).map(ModelCard::read).transpose()?;
+            let from_card = cfg
+                .checkpoint_dir
+                .as_deref()
+                .filter(|d| cfg.resume && card::has_checkpoint(d))
+                .map(ModelCard::read)
+                .transpose()?;
             match from_card {
                 Some(c) => (cfg.model.latent_mean, cfg.model.latent_std) = (c.config.latent_mean, c.config.latent_std),
-                None => (cfg.model.latent_mean, cfg.model.latent_std) = data::latent_statistics(&data.train, cfg.model.views * cfg.model.channels),
+                None => {
+                    (cfg.model.latent_mean, cfg.model.latent_std) =
+                        data::latent_statistics(&data.train, cfg.model.views * cfg.model.channels)
+                }
             }
         }
         cfg.model.validate().map_err(ModelError::from)?;

@@ -106,7 +106,14 @@ fn resuming_from_a_checkpoint_equals_an_uninterrupted_run() {
     assert_eq!(card.best_epoch, cb.best_epoch);
     // The config is the one asked for, plus the training split's standardisation.
     assert_eq!(m.config().latent_mean.len(), 2);
-    assert_eq!(m.config(), &WorldModelConfig { latent_mean: m.config().latent_mean.clone(), latent_std: m.config().latent_std.clone(), ..tiny_config() });
+    assert_eq!(
+        m.config(),
+        &WorldModelConfig {
+            latent_mean: m.config().latent_mean.clone(),
+            latent_std: m.config().latent_std.clone(),
+            ..tiny_config()
+        }
+    );
     let s = score_episode(&m, data.val[0].as_ref()).unwrap();
     assert_eq!(s.len(), 30);
     // A checkpoint is not overwritten unless resuming is asked for.

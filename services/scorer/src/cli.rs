@@ -34,7 +34,8 @@ impl ScorerArgs {
             c.model = m;
         }
         if let Some(e) = self.encoder {
-            c.encoder = Some(wmwatch_tokenizer::EncoderConfig { model: e, input_size: self.input_size, ..Default::default() });
+            c.encoder =
+                Some(wmwatch_tokenizer::EncoderConfig { model: e, input_size: self.input_size, ..Default::default() });
         }
         if let Some(b) = self.max_batch {
             c.max_batch = b;

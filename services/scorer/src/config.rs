@@ -50,13 +50,21 @@ impl ScorerConfig {
     pub fn validate(&self) -> anyhow::Result<()> {
         self.service.zenoh.validate()?;
         self.shm.validate()?;
-        anyhow::ensure!((1..=4096).contains(&self.max_batch), "max_batch = {} is out of range 1..=4096", self.max_batch);
+        anyhow::ensure!(
+            (1..=4096).contains(&self.max_batch),
+            "max_batch = {} is out of range 1..=4096",
+            self.max_batch
+        );
         anyhow::ensure!(
             self.max_wait_ms.is_finite() && (0.0..=10_000.0).contains(&self.max_wait_ms),
             "max_wait_ms = {} is out of range 0..=10000",
             self.max_wait_ms
         );
-        anyhow::ensure!(self.model.join("model.json").exists(), "model {}: no model.json (train one with wmwatch train)", self.model.display());
+        anyhow::ensure!(
+            self.model.join("model.json").exists(),
+            "model {}: no model.json (train one with wmwatch train)",
+            self.model.display()
+        );
         Ok(())
     }
 }

@@ -68,7 +68,11 @@ impl ScorerMetrics {
         r.register("scores_published", "Score samples published", m.scores_published.clone());
         r.register("batch_robots", "Robots per world-model forward pass", m.batch_robots.clone());
         r.register("forward_seconds", "Time of one batched world-model forward pass", m.forward_seconds.clone());
-        r.register("capture_to_score_seconds", "Frame capture to its scores published", m.capture_to_score_seconds.clone());
+        r.register(
+            "capture_to_score_seconds",
+            "Frame capture to its scores published",
+            m.capture_to_score_seconds.clone(),
+        );
         m
     }
 
@@ -136,18 +140,29 @@ pub fn run_worker(
             let v = r.view();
             let h = v.header();
             let robot = h.robot().map(|r| r.to_string()).unwrap_or_default();
-            if let (Some(want_hash), got) = (encoder_hash, h.encoder_hash) {
-                if want_hash != got {
-                    if metrics.latents_dropped.get_or_create(&RobotReasonLabels { robot: robot.clone(), reason: "encoder_mismatch".into() }).get() == 0 {
-                        tracing::error!(robot, model_encoder = format!("{want_hash:016x}"), latent_encoder = format!("{got:016x}"), "latents of another encoder than the model's; dropping them");
-                    }
-                    metrics.drop(&robot, "encoder_mismatch");
-                    report.dropped += 1;
-                    continue;
+            if let Some(want_hash) = encoder_hash.filter(|w| *w != h.encoder_hash) {
+                let labels = RobotReasonLabels { robot: robot.clone(), reason: "encoder_mismatch".into() };
+                if metrics.latents_dropped.get_or_create(&labels).get() == 0 {
+                    tracing::error!(
+                        robot,
+                        model_encoder = format!("{want_hash:016x}"),
+                        latent_encoder = format!("{:016x}", h.encoder_hash),
+                        "latents of another encoder than the model's; dropping them"
+                    );
                 }
+                metrics.drop(&robot, "encoder_mismatch");
+                report.dropped += 1;
+                continue;
             }
             let s = v.shape();
-            let got = (s.views as usize, s.channels as usize, s.height as usize, s.width as usize, s.state_dim as usize, s.action_dim as usize);
+            let got = (
+                s.views as usize,
+                s.channels as usize,
+                s.height as usize,
+                s.width as usize,
+                s.state_dim as usize,
+                s.action_dim as usize,
+            );
             if got != want {
                 tracing::warn!(robot, expected = ?want, found = ?got, "latents of another shape than the model's; dropped");
                 metrics.drop(&robot, "shape_mismatch");
@@ -175,8 +190,19 @@ pub fn run_worker(
             let mut robots: Vec<String> = queue.iter().filter(|(_, q)| !q.is_empty()).map(|(r, _)| r.clone()).collect();
             robots.sort();
             robots.truncate(config.max_batch);
-            let batch: Vec<Pending> = robots.iter().filter_map(|r| queue.get_mut(r).and_then(VecDeque::pop_front)).collect();
-            score_and_emit(model, &batch, &mut states, &mut scores, &model_hex, model_hash, metrics, &mut report, &mut emit);
+            let batch: Vec<Pending> =
+                robots.iter().filter_map(|r| queue.get_mut(r).and_then(VecDeque::pop_front)).collect();
+            score_and_emit(
+                model,
+                &batch,
+                &mut states,
+                &mut scores,
+                &model_hex,
+                model_hash,
+                metrics,
+                &mut report,
+                &mut emit,
+            );
             oldest = if queue.values().any(|q| !q.is_empty()) { Some(Instant::now()) } else { None };
         } else if !took {
             std::thread::sleep(Duration::from_micros(200));
@@ -201,12 +227,19 @@ fn score_and_emit(
         states.entry(p.robot.clone()).or_default();
     }
     // Disjoint mutable borrows of the robots' states, in batch order.
-    let mut picked: Vec<(&String, &mut ScoreState)> = states.iter_mut().filter(|(r, _)| batch.iter().any(|p| &p.robot == *r)).collect();
+    let mut picked: Vec<(&String, &mut ScoreState)> =
+        states.iter_mut().filter(|(r, _)| batch.iter().any(|p| &p.robot == *r)).collect();
     picked.sort_by_key(|(r, _)| batch.iter().position(|p| &p.robot == *r));
     let mut refs: Vec<&mut ScoreState> = picked.into_iter().map(|(_, s)| s).collect();
     let inputs: Vec<StepInput<'_>> = batch
         .iter()
-        .map(|p| StepInput { episode_id: &p.episode, step: p.step, latents: &p.latents, state: &p.state, action: &p.action })
+        .map(|p| StepInput {
+            episode_id: &p.episode,
+            step: p.step,
+            latents: &p.latents,
+            state: &p.state,
+            action: &p.action,
+        })
         .collect();
     let t = Instant::now();
     let result = score_batch(model, &mut refs, &inputs);
@@ -267,7 +300,8 @@ fn score_and_emit(
 
 /// Loads the model and checks it against the configured encoder.
 pub fn load(config: &ScorerConfig) -> anyhow::Result<(WorldModel, Option<u64>, u64)> {
-    let (model, card) = WorldModel::load(&config.model).with_context(|| format!("cannot load the model {}", config.model.display()))?;
+    let (model, card) =
+        WorldModel::load(&config.model).with_context(|| format!("cannot load the model {}", config.model.display()))?;
     let encoder_hash = parse_hash(&card.encoder.hash);
     if let Some(enc) = &config.encoder {
         let path = wmwatch_tokenizer::model_path(enc)?;
@@ -350,7 +384,9 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
             let _ = p.put(bytes).await;
         }
     }
-    let report = tokio::task::spawn_blocking(move || worker.join()).await?.map_err(|_| anyhow::anyhow!("the scorer thread panicked"))??;
+    let report = tokio::task::spawn_blocking(move || worker.join())
+        .await?
+        .map_err(|_| anyhow::anyhow!("the scorer thread panicked"))??;
     drop(tokens);
     drop(publishers);
     session.close().await.ok();

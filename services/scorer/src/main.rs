@@ -3,7 +3,11 @@
 use clap::Parser;
 
 #[derive(Debug, Parser)]
-#[command(name = "wmwatch-scorer", version, about = "wmwatch scorer: latents through the world model into non-conformity scores")]
+#[command(
+    name = "wmwatch-scorer",
+    version,
+    about = "wmwatch scorer: latents through the world model into non-conformity scores"
+)]
 struct Cli {
     #[command(flatten)]
     args: wmwatch_scorer::cli::ScorerArgs,

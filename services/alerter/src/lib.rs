@@ -1,0 +1,384 @@
+//! `wmwatch-alerter`: turns score streams into alarms that technicians receive anywhere.
+//!
+//! Scores arrive over Zenoh (`wmwatch/<fleet>/*/score`, from any scorer anywhere). Per robot
+//! and score, the [`detector::Detector`] runs the paper's causal triangular filter and
+//! compares it with the conformal threshold from `wmwatch calibrate`; an alarm is raised the
+//! first time the filtered score exceeds it, and cleared once it has stayed below for
+//! `clear_after_s`. Every alarm is appended to the durable [`journal::Journal`] (synced)
+//! before it is published on `wmwatch/<fleet>/<robot>/alarm` (reliable, blocking congestion
+//! control); a queryable on `wmwatch/<fleet>/alarms/history` serves the journal (selector
+//! parameters `since_seq`, `since_ns`, `robot`), so a technician who was away gets what was
+//! missed. Scores of another model than the thresholds' are dropped and counted.
+
+pub mod detector;
+pub mod journal;
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicU64;
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context;
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
+use prometheus_client::registry::Registry;
+use serde::{Deserialize, Serialize};
+use wmwatch_conformal::thresholds::ThresholdsFile;
+use wmwatch_proto::keys::{self, Leaf, ServiceKind};
+use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
+use wmwatch_runtime::config::{HasCommon, ServiceCommon};
+use wmwatch_runtime::frames::{RobotLabels, RobotReasonLabels};
+use wmwatch_runtime::{SharedRegistry, Shutdown};
+
+use crate::detector::{Detector, Rule};
+use crate::journal::Journal;
+
+/// The alerter service.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlerterConfig {
+    /// Fleet, metrics endpoint, Zenoh.
+    pub service: ServiceCommon,
+    /// Thresholds file (`wmwatch calibrate`).
+    pub thresholds: PathBuf,
+    /// Scores to alarm on (default: every score in the thresholds file).
+    pub scores: Vec<String>,
+    /// Seconds the filtered score must stay at or below the threshold before a clear.
+    pub clear_after_s: f64,
+    /// The durable alarm journal.
+    pub journal: PathBuf,
+}
+
+impl Default for AlerterConfig {
+    fn default() -> Self {
+        Self {
+            service: ServiceCommon::with_metrics_port(9104),
+            thresholds: PathBuf::from("thresholds.json"),
+            scores: Vec::new(),
+            clear_after_s: 2.0,
+            journal: PathBuf::from("alarms.journal"),
+        }
+    }
+}
+
+impl HasCommon for AlerterConfig {
+    fn common_mut(&mut self) -> &mut ServiceCommon {
+        &mut self.service
+    }
+}
+
+impl AlerterConfig {
+    /// Checks the config and reads the thresholds, before anything is opened.
+    pub fn validate(&self) -> anyhow::Result<ThresholdsFile> {
+        self.service.zenoh.validate()?;
+        anyhow::ensure!(
+            self.clear_after_s.is_finite() && (0.0..=86_400.0).contains(&self.clear_after_s),
+            "clear_after_s = {} is out of range 0..=86400",
+            self.clear_after_s
+        );
+        let t = ThresholdsFile::load(&self.thresholds)?;
+        for s in &self.scores {
+            anyhow::ensure!(
+                t.thresholds.iter().any(|th| &th.score == s),
+                "scores: {s:?} has no threshold in {}",
+                self.thresholds.display()
+            );
+        }
+        Ok(t)
+    }
+}
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct RobotScoreLabels {
+    robot: String,
+    score: String,
+}
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct ScoreLabels {
+    score: String,
+}
+
+/// Every alerter metric.
+#[derive(Debug, Clone)]
+pub struct AlerterMetrics {
+    filtered: Family<RobotScoreLabels, Gauge<f64, AtomicU64>>,
+    threshold: Family<ScoreLabels, Gauge<f64, AtomicU64>>,
+    alarmed: Family<RobotScoreLabels, Gauge>,
+    raised: Family<RobotScoreLabels, Counter>,
+    cleared: Family<RobotScoreLabels, Counter>,
+    scores_received: Family<RobotLabels, Counter>,
+    scores_dropped: Family<RobotReasonLabels, Counter>,
+    capture_to_alarm_seconds: Histogram,
+}
+
+impl AlerterMetrics {
+    /// Creates and registers the metrics under `wmwatch_alerter_`.
+    pub fn register(registry: &mut Registry) -> Self {
+        let r = registry.sub_registry_with_prefix("wmwatch_alerter");
+        let m = Self {
+            filtered: Family::default(),
+            threshold: Family::default(),
+            alarmed: Family::default(),
+            raised: Family::default(),
+            cleared: Family::default(),
+            scores_received: Family::default(),
+            scores_dropped: Family::default(),
+            capture_to_alarm_seconds: Histogram::new(exponential_buckets(1e-4, 2.0, 20)),
+        };
+        r.register("filtered_score", "Current filtered (triangular) score per robot", m.filtered.clone());
+        r.register("threshold", "Conformal threshold per score", m.threshold.clone());
+        r.register("alarm_active", "1 while an alarm is raised and not cleared", m.alarmed.clone());
+        r.register("alarms_raised", "Alarms raised", m.raised.clone());
+        r.register("alarms_cleared", "Alarms cleared", m.cleared.clone());
+        r.register("scores_received", "Score samples received", m.scores_received.clone());
+        r.register(
+            "scores_dropped",
+            "Score samples refused, by reason (malformed, model_mismatch)",
+            m.scores_dropped.clone(),
+        );
+        r.register(
+            "capture_to_alarm_seconds",
+            "Time from frame capture to the alarm's publication",
+            m.capture_to_alarm_seconds.clone(),
+        );
+        m
+    }
+}
+
+/// What the alerter did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct AlerterReport {
+    /// Alarms raised.
+    pub raised: u64,
+    /// Alarms cleared.
+    pub cleared: u64,
+    /// Score samples refused.
+    pub dropped: u64,
+}
+
+/// Parses `since_seq`, `since_ns` and `robot` from a selector's parameters (`a=1;b=2`).
+pub fn history_params(params: &str) -> (u64, u64, Option<String>) {
+    let (mut seq, mut ns, mut robot) = (0, 0, None);
+    for kv in params.split([';', '&']).filter(|s| !s.is_empty()) {
+        match kv.split_once('=') {
+            Some(("since_seq", v)) => seq = v.parse().unwrap_or(0),
+            Some(("since_ns", v)) => ns = v.parse().unwrap_or(0),
+            Some(("robot", v)) => robot = Some(v.to_string()),
+            _ => {}
+        }
+    }
+    (seq, ns, robot)
+}
+
+/// Runs the alerter until `shutdown`.
+pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shutdown) -> anyhow::Result<AlerterReport> {
+    let thresholds = config.validate()?;
+    let journal = Arc::new(Mutex::new(Journal::open(&config.journal)?));
+    let rules: Vec<Rule> = thresholds
+        .thresholds
+        .iter()
+        .filter(|t| config.scores.is_empty() || config.scores.contains(&t.score))
+        .map(|t| Rule { score: t.score.clone(), threshold: t.threshold, alpha: t.alpha, window: t.window })
+        .collect();
+    let metrics = AlerterMetrics::register(&mut registry.lock().unwrap_or_else(|p| p.into_inner()));
+    for r in &rules {
+        metrics.threshold.get_or_create(&ScoreLabels { score: r.score.clone() }).set(r.threshold);
+    }
+    if let Some(addr) = config.service.metrics_listen {
+        wmwatch_runtime::metrics::serve(addr, registry.clone(), shutdown.clone()).await?;
+    }
+    let session = config.service.zenoh.open().await?;
+    let fleet = config.service.fleet.clone();
+    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
+
+    // History, straight from the journal.
+    let history_key = keys::alarm_history_key(&fleet);
+    let queryable = session
+        .declare_queryable(history_key.clone())
+        .await
+        .map_err(zerr)
+        .with_context(|| format!("queryable {history_key}"))?;
+    let history_task = {
+        let journal = journal.clone();
+        tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let (since_seq, since_ns, robot) = history_params(query.parameters().as_str());
+                let replies: Vec<Vec<u8>> = {
+                    let j = journal.lock().unwrap_or_else(|p| p.into_inner());
+                    j.since(since_seq, since_ns, robot.as_deref())
+                        .filter_map(|a| wmwatch_proto::encode(a).ok())
+                        .collect()
+                };
+                // Replies carry the history key (a reply must match the query); the robot is in
+                // each alarm.
+                for bytes in replies {
+                    if let Err(e) = query.reply(query.key_expr().clone(), bytes).await {
+                        tracing::warn!(error = %e, "cannot reply to a history query");
+                    }
+                }
+            }
+        })
+    };
+    // The alerter serves the whole fleet: its token sits under the pseudo-robot `alerter`.
+    let me: wmwatch_proto::RobotId = "alerter".parse().expect("valid id");
+    let token = session
+        .liveliness()
+        .declare_token(keys::liveliness_key(&fleet, &me, ServiceKind::Alerter))
+        .await
+        .map_err(zerr)?;
+    let scores = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.map_err(zerr)?;
+    let mut detector = Detector::new(rules, config.clear_after_s);
+    let mut publishers = std::collections::HashMap::new();
+    let mut report = AlerterReport::default();
+    let mut warned_model = false;
+    tracing::info!(thresholds = %config.thresholds.display(), journal = %config.journal.display(), "alerter running");
+    loop {
+        let sample = tokio::select! {
+            _ = shutdown.wait() => break,
+            s = scores.recv_async() => match s { Ok(s) => s, Err(_) => break },
+        };
+        let bytes = sample.payload().to_bytes();
+        let robot_hint =
+            keys::robot_of(sample.key_expr().as_str()).map(|r| r.to_string()).unwrap_or_else(|| "unknown".into());
+        let s = match wmwatch_proto::decode::<ScoreSample>(&bytes) {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::warn!(robot = robot_hint, error = %e, "dropping a malformed score message");
+                metrics
+                    .scores_dropped
+                    .get_or_create(&RobotReasonLabels { robot: robot_hint, reason: e.reason().into() })
+                    .inc();
+                report.dropped += 1;
+                continue;
+            }
+        };
+        let robot = s.robot.to_string();
+        if s.model != thresholds.model_hash {
+            if !warned_model {
+                tracing::error!(
+                    robot,
+                    scores_model = s.model,
+                    thresholds_model = thresholds.model_hash,
+                    "scores of another model than the thresholds'; dropping them"
+                );
+                warned_model = true;
+            }
+            metrics.scores_dropped.get_or_create(&RobotReasonLabels { robot, reason: "model_mismatch".into() }).inc();
+            report.dropped += 1;
+            continue;
+        }
+        metrics.scores_received.get_or_create(&RobotLabels { robot: robot.clone() }).inc();
+        let decisions = detector.push(&s);
+        for rule in detector.rules() {
+            if let Some(f) = detector.filtered(&robot, &rule.score).filter(|f| f.is_finite()) {
+                metrics
+                    .filtered
+                    .get_or_create(&RobotScoreLabels { robot: robot.clone(), score: rule.score.clone() })
+                    .set(f);
+            }
+        }
+        for d in decisions {
+            let labels = RobotScoreLabels { robot: robot.clone(), score: d.score.clone() };
+            let alarm = {
+                let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
+                let alarm = Alarm {
+                    seq: j.next_seq(),
+                    kind: d.kind,
+                    robot: s.robot.clone(),
+                    episode: s.episode.clone(),
+                    score: d.score.clone(),
+                    filtered: d.filtered,
+                    threshold: d.threshold,
+                    alpha: d.alpha,
+                    step: s.step,
+                    capture_time_ns: s.capture_time_ns,
+                    time_ns: wmwatch_runtime::unix_time_ns(),
+                };
+                // Durable before anyone is told.
+                j.append(alarm.clone())?;
+                alarm
+            };
+            match d.kind {
+                AlarmKind::Raised => {
+                    metrics.raised.get_or_create(&labels).inc();
+                    metrics.alarmed.get_or_create(&labels).set(1);
+                    report.raised += 1;
+                    tracing::info!(robot, episode = %s.episode, score = d.score, step = s.step, filtered = d.filtered, threshold = d.threshold, seq = alarm.seq, "ALARM raised");
+                }
+                _ => {
+                    metrics.cleared.get_or_create(&labels).inc();
+                    metrics.alarmed.get_or_create(&labels).set(0);
+                    report.cleared += 1;
+                    tracing::info!(robot, score = d.score, step = s.step, seq = alarm.seq, "alarm cleared");
+                }
+            }
+            if !publishers.contains_key(&robot) {
+                let key = keys::robot_key(&fleet, &s.robot, Leaf::Alarm);
+                let p = session
+                    .declare_publisher(key.clone())
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
+                    .await
+                    .map_err(zerr)
+                    .with_context(|| format!("publisher {key}"))?;
+                publishers.insert(robot.clone(), p);
+            }
+            let bytes = wmwatch_proto::encode(&alarm)?;
+            publishers[&robot].put(bytes).await.map_err(zerr)?;
+            metrics
+                .capture_to_alarm_seconds
+                .observe(wmwatch_runtime::unix_time_ns().saturating_sub(s.capture_time_ns) as f64 * 1e-9);
+        }
+    }
+    history_task.abort();
+    drop(token);
+    session.close().await.ok();
+    tracing::info!(?report, "alerter stopped");
+    Ok(report)
+}
+
+/// Command-line flags of the alerter, shared by `wmwatch-alerter` and `wmwatch alerter`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct AlerterArgs {
+    #[command(flatten)]
+    pub common: wmwatch_runtime::config::CommonArgs,
+    /// Thresholds file (overrides `thresholds`).
+    #[arg(long)]
+    pub thresholds: Option<PathBuf>,
+    /// Alarm journal (overrides `journal`).
+    #[arg(long)]
+    pub journal: Option<PathBuf>,
+    /// Seconds below the threshold before a clear (overrides `clear_after_s`).
+    #[arg(long)]
+    pub clear_after: Option<f64>,
+}
+
+impl AlerterArgs {
+    /// The layered config (validated by `run`).
+    pub fn into_config(self) -> anyhow::Result<AlerterConfig> {
+        let mut c: AlerterConfig = self.common.load()?;
+        if let Some(t) = self.thresholds {
+            c.thresholds = t;
+        }
+        if let Some(j) = self.journal {
+            c.journal = j;
+        }
+        if let Some(s) = self.clear_after {
+            c.clear_after_s = s;
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn history_parameters_parse() {
+        assert_eq!(super::history_params("since_seq=3;robot=r1"), (3, 0, Some("r1".into())));
+        assert_eq!(super::history_params("since_ns=99"), (0, 99, None));
+        assert_eq!(super::history_params(""), (0, 0, None));
+    }
+}

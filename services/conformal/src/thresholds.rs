@@ -1,0 +1,105 @@
+//! The thresholds file that `wmwatch calibrate` writes and the alerter reads.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// One score's calibrated threshold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Threshold {
+    /// Score name.
+    pub score: String,
+    /// Miscoverage level.
+    pub alpha: f64,
+    /// The threshold on the trajectory statistic (and, live, on the filtered score).
+    pub threshold: f64,
+    /// Calibration trajectories it was fitted on.
+    pub n: usize,
+    /// Triangular filter window.
+    pub window: usize,
+}
+
+/// The thresholds file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThresholdsFile {
+    /// Format version, 1.
+    pub format_version: u32,
+    /// The data set folder.
+    pub dataset: String,
+    /// The model folder.
+    pub model: String,
+    /// Hash of the model's weights: an alerter refuses scores of another model.
+    pub model_hash: String,
+    /// One entry per score.
+    pub thresholds: Vec<Threshold>,
+}
+
+impl ThresholdsFile {
+    /// Reads and checks a thresholds file.
+    pub fn load(path: &Path) -> Result<Self, ThresholdsError> {
+        let file = path.display().to_string();
+        let text =
+            std::fs::read(path).map_err(|e| ThresholdsError::Read { file: file.clone(), reason: e.to_string() })?;
+        let t: Self = serde_json::from_slice(&text)
+            .map_err(|e| ThresholdsError::Read { file: file.clone(), reason: e.to_string() })?;
+        if t.format_version != 1 {
+            return Err(ThresholdsError::Version { file, found: t.format_version });
+        }
+        if t.thresholds.is_empty() {
+            return Err(ThresholdsError::Empty { file });
+        }
+        for th in &t.thresholds {
+            let bad =
+                |field: &'static str| ThresholdsError::Field { file: file.clone(), score: th.score.clone(), field };
+            if !(th.alpha > 0.0 && th.alpha < 1.0) {
+                return Err(bad("alpha (must be in (0, 1))"));
+            }
+            if !th.threshold.is_finite() {
+                return Err(bad("threshold (must be finite)"));
+            }
+            if th.window == 0 {
+                return Err(bad("window (must be >= 1)"));
+            }
+        }
+        Ok(t)
+    }
+}
+
+/// Why a thresholds file is refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ThresholdsError {
+    /// Unreadable or not the format.
+    #[error("thresholds file {file}: {reason}")]
+    Read {
+        /// The file.
+        file: String,
+        /// The reader's or parser's message.
+        reason: String,
+    },
+    /// Another format version.
+    #[error("thresholds file {file}: format_version {found}, this build reads 1")]
+    Version {
+        /// The file.
+        file: String,
+        /// The version found.
+        found: u32,
+    },
+    /// No thresholds.
+    #[error("thresholds file {file}: no thresholds")]
+    Empty {
+        /// The file.
+        file: String,
+    },
+    /// A field out of range.
+    #[error("thresholds file {file}: score {score}: bad {field}")]
+    Field {
+        /// The file.
+        file: String,
+        /// The score.
+        score: String,
+        /// The field and its rule.
+        field: &'static str,
+    },
+}

@@ -1,0 +1,305 @@
+//! The whole pipeline as separate processes, on a tiny simulator data set:
+//! record -> encode -> train -> score offline -> calibrate; then replay the evaluation split
+//! through ingest -> tokenizer -> scorer -> alerter and check that
+//! - the live scores equal the offline `wmwatch score` for every episode and step (1e-6),
+//! - alarms are raised on exactly the episodes whose trajectory statistic exceeds the
+//!   calibrated threshold (what `wmwatch eval` flags with that threshold),
+//! - a technician's client started after the alarms gets all of them from history and then
+//!   the live ones of a second replay, none twice and none missing,
+//! - killing the alerter with SIGKILL and restarting it loses no journalled alarm.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use wmwatch_proto::keys::{self, Leaf};
+use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
+use wmwatch_runtime::config::free_port;
+use wmwatch_runtime::zenoh_session;
+use wmwatch_tests::{ChildGuard, bin, unique_fleet, wait_for};
+
+fn wm(args: &[&str]) -> String {
+    let out = Command::new(bin("wmwatch")).args(args).output().expect("run wmwatch");
+    assert!(
+        out.status.success(),
+        "wmwatch {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn service(args: &[String]) -> ChildGuard {
+    ChildGuard(Command::new(bin("wmwatch")).args(args).stdin(Stdio::null()).spawn().expect("spawn a service"))
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+#[derive(serde::Deserialize)]
+struct Scores {
+    episodes: Vec<EpisodeScores>,
+}
+
+#[derive(serde::Deserialize)]
+struct EpisodeScores {
+    id: String,
+    scores: BTreeMap<String, Vec<Option<f64>>>,
+}
+
+#[derive(serde::Deserialize)]
+struct Thresholds {
+    thresholds: Vec<Th>,
+}
+
+#[derive(serde::Deserialize)]
+struct Th {
+    score: String,
+    threshold: f64,
+    window: usize,
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
+    let dir = std::env::temp_dir().join(format!("wmwatch-e2e-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (data, cache, model, out) = (dir.join("data"), dir.join("cache"), dir.join("model"), dir.join("out"));
+    std::fs::create_dir_all(&out).unwrap();
+    // Short episodes (60 steps at 96 px) keep the test fast.
+    wm(&[
+        "sim",
+        "record",
+        "--out",
+        &s(&data),
+        "--nominal",
+        "8",
+        "--fault",
+        "friction-zero:3@5",
+        "--fault",
+        "recolor-orange:3",
+        "--steps",
+        "60",
+        "--seed",
+        "3",
+    ]);
+    wm(&["dataset", "split", &s(&data), "--weights", "2:1:3:2"]);
+    wm(&["encode", &s(&data), "--out", &s(&cache), "--threads", "1"]);
+    wm(&[
+        "train",
+        &s(&data),
+        "--cache",
+        &s(&cache),
+        "--out",
+        &s(&model),
+        "--epochs",
+        "2",
+        "--samples-per-epoch",
+        "64",
+        "--val-samples",
+        "16",
+        "--batch",
+        "16",
+        "--d-model",
+        "32",
+    ]);
+    wm(&[
+        "score",
+        &s(&data),
+        "--model",
+        &s(&model),
+        "--cache",
+        &s(&cache),
+        "--out",
+        &s(&out),
+        "--splits",
+        "evaluation",
+    ]);
+    let thresholds = out.join("thresholds.json");
+    wm(&[
+        "calibrate",
+        &s(&data),
+        "--model",
+        &s(&model),
+        "--cache",
+        &s(&cache),
+        "--alpha",
+        "0.3",
+        "--out",
+        &s(&thresholds),
+    ]);
+    let offline: Scores = serde_json::from_slice(&std::fs::read(out.join("scores.json")).unwrap()).unwrap();
+    let th: Thresholds = serde_json::from_slice(&std::fs::read(&thresholds).unwrap()).unwrap();
+    // Episodes the offline evaluation flags with the calibrated thresholds.
+    let mut flagged: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for t in &th.thresholds {
+        for e in &offline.episodes {
+            let series: Vec<f64> = e.scores[&t.score].iter().flatten().copied().collect();
+            if wmwatch_conformal::trajectory_statistic(t.window, &series) > t.threshold {
+                flagged.entry(t.score.clone()).or_default().insert(e.id.clone());
+            }
+        }
+    }
+
+    // The live pipeline: every process connects to this test's Zenoh session.
+    let fleet = unique_fleet("pipe");
+    let port = free_port();
+    let session = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
+    let scores_sub = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.unwrap();
+    let alarms_sub = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.unwrap();
+    let common = |name: &str| -> Vec<String> {
+        vec![
+            name.into(),
+            "--fleet".into(),
+            fleet.to_string(),
+            "--zenoh-connect".into(),
+            format!("tcp/127.0.0.1:{port}"),
+            "--zenoh-listen".into(),
+            "tcp/127.0.0.1:0".into(),
+        ]
+    };
+    let journal = dir.join("alarms.journal");
+    let alerter_args = [
+        common("alerter"),
+        vec![
+            "--thresholds".into(),
+            s(&thresholds),
+            "--journal".into(),
+            s(&journal),
+            "--metrics-listen".into(),
+            format!("127.0.0.1:{}", free_port()),
+        ],
+    ]
+    .concat();
+    let _tokenizer = service(
+        &[
+            common("tokenizer"),
+            vec![
+                "--input-size".into(),
+                "96".into(),
+                "--threads".into(),
+                "1".into(),
+                "--metrics-listen".into(),
+                format!("127.0.0.1:{}", free_port()),
+            ],
+        ]
+        .concat(),
+    );
+    let _scorer = service(
+        &[
+            common("scorer"),
+            vec![
+                "--model".into(),
+                s(&model),
+                "--encoder".into(),
+                "bundled".into(),
+                "--input-size".into(),
+                "96".into(),
+                "--metrics-listen".into(),
+                format!("127.0.0.1:{}", free_port()),
+            ],
+        ]
+        .concat(),
+    );
+    let mut alerter = service(&alerter_args);
+    tokio::time::sleep(Duration::from_secs(3)).await;
+
+    let replay_cfg = dir.join("replay.toml");
+    std::fs::write(
+        &replay_cfg,
+        format!("[[streams]]\nrobot = \"replay-0\"\nfps = 40\nsource = {{ kind = \"replay\", path = \"{}\", split = \"evaluation\" }}\n", s(&data)),
+    )
+    .unwrap();
+    let replay = || {
+        let status = Command::new(bin("wmwatch"))
+            .args(["ingest", "--config", &s(&replay_cfg)])
+            .args(&common("")[1..])
+            .args(["--metrics-listen", &format!("127.0.0.1:{}", free_port())])
+            .status()
+            .unwrap();
+        assert!(status.success());
+    };
+    replay();
+    let n_eval = offline.episodes.len();
+    let expected_scores: usize = offline.episodes.iter().map(|e| e.scores["wm_uncertainty"].len()).sum();
+
+    // Live scores, until every step has arrived.
+    let mut live: BTreeMap<(String, u64), ScoreSample> = BTreeMap::new();
+    tokio::time::timeout(Duration::from_secs(60), async {
+        while live.len() < expected_scores {
+            let s = scores_sub.recv_async().await.unwrap();
+            let sample: ScoreSample = wmwatch_proto::decode(&s.payload().to_bytes()).unwrap();
+            live.insert((sample.episode.to_string(), sample.step), sample);
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("only {} of {expected_scores} live scores arrived", live.len()));
+    let mut max_diff = 0.0f64;
+    for e in &offline.episodes {
+        for (name, series) in &e.scores {
+            for (step, v) in series.iter().enumerate() {
+                let l = live[&(e.id.clone(), step as u64)].get(name);
+                match (v, l) {
+                    (Some(a), Some(b)) => max_diff = max_diff.max((a - b).abs()),
+                    (None, None) => {}
+                    other => panic!("{} step {step} {name}: offline/live presence differs: {other:?}", e.id),
+                }
+            }
+        }
+    }
+    assert!(max_diff <= 1e-6, "live and offline scores differ by up to {max_diff}");
+
+    // Alarms: exactly the flagged episodes, per score.
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let mut alarms: Vec<Alarm> = vec![];
+    while let Ok(Some(s)) = alarms_sub.try_recv() {
+        alarms.push(wmwatch_proto::decode(&s.payload().to_bytes()).unwrap());
+    }
+    let mut raised: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for a in alarms.iter().filter(|a| a.kind == AlarmKind::Raised) {
+        raised.entry(a.score.clone()).or_default().insert(a.episode.to_string());
+    }
+    assert_eq!(raised, flagged, "alarmed episodes (live) vs flagged (offline)");
+    let first_round = alarms.len();
+    assert!(first_round > 0, "the test needs at least one alarm; {n_eval} episodes, flagged {flagged:?}");
+
+    // SIGKILL the alerter and restart it on the same journal: nothing is lost.
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(alerter.0.id() as i32, libc::SIGKILL) };
+    alerter.0.wait().unwrap();
+    let _alerter2 = service(&alerter_args);
+
+    // A technician's client started now: history first, then the live alarms of a second replay.
+    let mut client = ChildGuard(
+        Command::new(bin("wmwatch"))
+            .args(["alarms", "--follow", "--json", "--seconds", "40"])
+            .args(&common("")[1..])
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let stdout = client.0.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for l in BufReader::new(stdout).lines().map_while(Result::ok) {
+            let _ = tx.send(l);
+        }
+    });
+    let mut lines: Vec<String> = vec![];
+    let take_until = |n: usize, what: &str, lines: &mut Vec<String>| {
+        wait_for(what, Duration::from_secs(60), || {
+            while let Ok(l) = rx.try_recv() {
+                lines.push(l);
+            }
+            (lines.len() >= n).then_some(())
+        });
+    };
+    take_until(first_round, "the alarm history", &mut lines);
+    replay();
+    take_until(2 * first_round, "the second replay's alarms", &mut lines);
+    let seqs: Vec<u64> =
+        lines.iter().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["seq"].as_u64().unwrap()).collect();
+    assert_eq!(seqs, (1..=2 * first_round as u64).collect::<Vec<_>>(), "every alarm once, in order: {lines:?}");
+}
