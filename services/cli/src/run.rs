@@ -40,6 +40,15 @@ pub struct RunArgs {
     /// Run only ingest (no tokenizer).
     #[arg(long)]
     pub ingest_only: bool,
+    /// World model folder (`wmwatch train`): adds the scorer stage.
+    #[arg(long)]
+    pub model: Option<std::path::PathBuf>,
+    /// Thresholds file (`wmwatch calibrate`): adds the alerter stage (needs --model).
+    #[arg(long, requires = "model")]
+    pub thresholds: Option<std::path::PathBuf>,
+    /// Alarm journal of the alerter stage.
+    #[arg(long, default_value = "out/run-alarms.journal")]
+    pub journal: std::path::PathBuf,
     /// Fleet name (default: a fresh one per run, so runs never share segments).
     #[arg(long)]
     pub fleet: Option<FleetId>,
@@ -135,16 +144,44 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
             "1".into(),
         ];
         children.push(spawn("tokenizer", &tok, port)?);
+        let zenoh_args = |name: &str, port: u16| -> Vec<String> {
+            vec![
+                name.into(),
+                "--fleet".into(),
+                fleet.to_string(),
+                "--metrics-listen".into(),
+                format!("127.0.0.1:{port}"),
+            ]
+        };
+        if let Some(model) = &args.model {
+            let mut a = zenoh_args("scorer", args.metrics_port + 2);
+            a.extend(["--model".into(), model.display().to_string()]);
+            children.push(spawn("scorer", &a, args.metrics_port + 2)?);
+        }
+        if let Some(t) = &args.thresholds {
+            let mut a = zenoh_args("alerter", args.metrics_port + 3);
+            a.extend([
+                "--thresholds".into(),
+                t.display().to_string(),
+                "--journal".into(),
+                args.journal.display().to_string(),
+            ]);
+            children.push(spawn("alerter", &a, args.metrics_port + 3)?);
+        }
     }
+    let alarms = rendezvous
+        .declare_subscriber(wmwatch_proto::keys::fleet_key(&fleet, wmwatch_proto::keys::Leaf::Alarm))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut alarm_count = 0u64;
     children.insert(0, spawn("ingest", &ingest_args, args.metrics_port)?);
     let pids: Vec<String> =
         children.iter().map(|c| format!("{} pid {}", c.name, c.process.id().unwrap_or(0))).collect();
     println!(
-        "wmwatch run: {} x {source}, fleet {fleet}; {}; metrics on 127.0.0.1:{}{}; Ctrl-C to stop",
+        "wmwatch run: {} x {source}, fleet {fleet}; {}; metrics from 127.0.0.1:{} on, one port per stage; Ctrl-C to stop",
         args.robots,
         pids.join(", "),
         args.metrics_port,
-        if args.ingest_only { String::new() } else { format!(" and :{}", args.metrics_port + 1) }
     );
 
     let shutdown = Shutdown::new();
@@ -158,6 +195,17 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
     let totals = loop {
         tokio::select! {
             r = &mut watcher => break r??,
+            a = alarms.recv_async() => {
+                if let Ok(a) = a {
+                    if let Ok(alarm) = wmwatch_proto::decode::<wmwatch_proto::messages::Alarm>(&a.payload().to_bytes()) {
+                        alarm_count += 1;
+                        println!(
+                            "         ALARM #{} {:?} robot {} episode {} step {}: {} {:.4} > {:.4}",
+                            alarm.seq, alarm.kind, alarm.robot, alarm.episode, alarm.step, alarm.score, alarm.filtered, alarm.threshold
+                        );
+                    }
+                }
+            }
             _ = cpu_ticker.tick() => {
                 let mut line = String::new();
                 for c in &mut children {
@@ -215,6 +263,11 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
         cpu_sums.iter().map(|(n, (s, k))| format!("{n} {:.1}%", s / f64::from((*k).max(1)))).collect();
     println!("mean CPU over {:.0} s (100% = one core): {}", totals.seconds, cpu.join(", "));
     println!("liveliness seen on Zenoh: {}", alive_keys.into_iter().collect::<Vec<_>>().join(", "));
+    if args.thresholds.is_some() {
+        println!("alarms received over Zenoh: {alarm_count} (journal {})", args.journal.display());
+    } else if args.model.is_none() {
+        println!("(no --model/--thresholds: scorer and alerter not started; see the README for training one)");
+    }
     if let Some(text) = scraped.get("tokenizer") {
         let mut parts = vec![];
         for stage in ["frame_hop", "preprocess", "batch_wait", "encode", "publish", "capture_to_latent"] {

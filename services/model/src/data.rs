@@ -339,7 +339,8 @@ mod tests {
         // One view, two channels of 2 positions, two steps: channel 0 holds 1, 3, 1, 3 (mean 2,
         // std 1); channel 1 is constant 5 (std floored at 1e-3).
         let shape = DataShape { views: 1, latent: [2, 1, 2], state_dim: 1, action_dim: 0 };
-        let e = MemoryEpisode::new(shape, vec![1.0, 3.0, 5.0, 5.0, 1.0, 3.0, 5.0, 5.0], vec![0.0, 0.0], vec![]).unwrap();
+        let e =
+            MemoryEpisode::new(shape, vec![1.0, 3.0, 5.0, 5.0, 1.0, 3.0, 5.0, 5.0], vec![0.0, 0.0], vec![]).unwrap();
         let (mean, std) = latent_statistics(&[Box::new(e) as Box<dyn EpisodeSource>], 2);
         assert_eq!(mean, vec![2.0, 5.0]);
         assert_eq!(std, vec![1.0, 1e-3]);
