@@ -62,10 +62,10 @@ async fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(a) => run::run(a).await,
-        Command::Ingest(a) => ingest(*a).await,
-        Command::Tokenizer(a) => tokenizer(*a).await,
-        Command::Scorer(a) => scorer(*a).await,
-        Command::Alerter(a) => alerter(*a).await,
+        Command::Ingest(a) => service(a.into_config(), wmwatch_ingest::run).await,
+        Command::Tokenizer(a) => service(a.into_config(), wmwatch_tokenizer::run).await,
+        Command::Scorer(a) => service(a.into_config(), wmwatch_scorer::run).await,
+        Command::Alerter(a) => service(a.into_config(), wmwatch_alerter::run).await,
         Command::Alarms(a) => alarms::run(*a).await,
         Command::Frames(a) => frames::frames(a).await,
         Command::Dataset(c) => dataset::run(c),
@@ -90,34 +90,13 @@ pub fn say(bar: &indicatif::ProgressBar, line: String) {
     if bar.is_hidden() { println!("{line}") } else { bar.println(line) }
 }
 
-async fn scorer(args: wmwatch_scorer::cli::ScorerArgs) -> anyhow::Result<()> {
-    let config = args.into_config()?;
-    let shutdown = wmwatch_runtime::Shutdown::new();
-    shutdown.trigger_on_signals();
-    wmwatch_scorer::run(config, wmwatch_runtime::metrics::new_registry(), shutdown).await?;
-    Ok(())
-}
-
-async fn alerter(args: wmwatch_alerter::AlerterArgs) -> anyhow::Result<()> {
-    let config = args.into_config()?;
-    let shutdown = wmwatch_runtime::Shutdown::new();
-    shutdown.trigger_on_signals();
-    wmwatch_alerter::run(config, wmwatch_runtime::metrics::new_registry(), shutdown).await?;
-    Ok(())
-}
-
-async fn tokenizer(args: wmwatch_tokenizer::cli::TokenizerArgs) -> anyhow::Result<()> {
-    let config = args.into_config()?;
-    let shutdown = wmwatch_runtime::Shutdown::new();
-    shutdown.trigger_on_signals();
-    wmwatch_tokenizer::run(config, wmwatch_runtime::metrics::new_registry(), shutdown).await?;
-    Ok(())
-}
-
-async fn ingest(args: wmwatch_ingest::cli::IngestArgs) -> anyhow::Result<()> {
-    let config = args.into_config()?;
-    let shutdown = wmwatch_runtime::Shutdown::new();
-    shutdown.trigger_on_signals();
-    wmwatch_ingest::run(config, wmwatch_runtime::metrics::new_registry(), shutdown).await?;
-    Ok(())
+/// Runs a service in this process until a signal.
+async fn service<C, R, Fut>(
+    config: anyhow::Result<C>,
+    run: impl FnOnce(C, wmwatch_runtime::SharedRegistry, wmwatch_runtime::Shutdown) -> Fut,
+) -> anyhow::Result<()>
+where
+    Fut: std::future::Future<Output = anyhow::Result<R>>,
+{
+    wmwatch_runtime::service::run_service(config?, run).await.map(|_| ())
 }

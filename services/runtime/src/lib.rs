@@ -9,6 +9,7 @@ pub mod latents;
 pub mod metrics;
 pub mod procstat;
 pub mod scores;
+pub mod service;
 pub mod shm;
 pub mod shutdown;
 pub mod telemetry;

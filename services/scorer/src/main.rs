@@ -16,20 +16,5 @@ struct Cli {
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() -> std::process::ExitCode {
     wmwatch_runtime::telemetry::init_tracing();
-    let config = match Cli::parse().args.into_config() {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("wmwatch-scorer: {e:#}");
-            return std::process::ExitCode::from(2);
-        }
-    };
-    let shutdown = wmwatch_runtime::Shutdown::new();
-    shutdown.trigger_on_signals();
-    match wmwatch_scorer::run(config, wmwatch_runtime::metrics::new_registry(), shutdown).await {
-        Ok(_) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("wmwatch-scorer: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    wmwatch_runtime::service::main("wmwatch-scorer", Cli::parse().args.into_config(), wmwatch_scorer::run).await
 }
