@@ -196,14 +196,13 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
         tokio::select! {
             r = &mut watcher => break r??,
             a = alarms.recv_async() => {
-                if let Ok(a) = a {
-                    if let Ok(alarm) = wmwatch_proto::decode::<wmwatch_proto::messages::Alarm>(&a.payload().to_bytes()) {
-                        alarm_count += 1;
-                        println!(
-                            "         ALARM #{} {:?} robot {} episode {} step {}: {} {:.4} > {:.4}",
-                            alarm.seq, alarm.kind, alarm.robot, alarm.episode, alarm.step, alarm.score, alarm.filtered, alarm.threshold
-                        );
-                    }
+                let alarm = a.ok().and_then(|a| wmwatch_proto::decode::<wmwatch_proto::messages::Alarm>(&a.payload().to_bytes()).ok());
+                if let Some(alarm) = alarm {
+                    alarm_count += 1;
+                    println!(
+                        "         ALARM #{} {:?} robot {} episode {} step {}: {} {:.4} > {:.4}",
+                        alarm.seq, alarm.kind, alarm.robot, alarm.episode, alarm.step, alarm.score, alarm.filtered, alarm.threshold
+                    );
                 }
             }
             _ = cpu_ticker.tick() => {
