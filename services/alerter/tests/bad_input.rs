@@ -1,0 +1,88 @@
+//! The alerter refuses what it cannot trust and keeps serving: a malformed score message and
+//! scores of another model are dropped and counted; a thresholds file with an alpha outside
+//! (0, 1) stops it at start with the field named.
+
+use std::time::Duration;
+
+use wmwatch_alerter::AlerterConfig;
+use wmwatch_proto::keys::{self, Leaf};
+use wmwatch_proto::messages::{Score, ScoreSample};
+use wmwatch_runtime::config::free_port;
+use wmwatch_runtime::metrics::{new_registry, render, sample};
+use wmwatch_runtime::{Shutdown, zenoh_session};
+
+fn thresholds(dir: &std::path::Path, alpha: f64) -> std::path::PathBuf {
+    let p = dir.join(format!("thresholds-{alpha}.json"));
+    let text = format!(
+        r#"{{"format_version":1,"dataset":"d","model":"m","model_hash":"00000000000000aa","thresholds":[{{"score":"wm_uncertainty","alpha":{alpha},"threshold":0.5,"n":7,"window":1}}]}}"#
+    );
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
+    let dir = std::env::temp_dir().join(format!("wmwatch-alerter-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let port = free_port();
+    let hub = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
+    let fleet: wmwatch_proto::FleetId = format!("ab{}", std::process::id()).parse().unwrap();
+    let mut cfg = AlerterConfig {
+        thresholds: thresholds(&dir, 0.15),
+        journal: dir.join("j.journal"),
+        ..AlerterConfig::default()
+    };
+    cfg.service.fleet = fleet.clone();
+    cfg.service.metrics_listen = None;
+    cfg.service.zenoh = zenoh_session::loopback(None, &[port]);
+    let registry = new_registry();
+    let shutdown = Shutdown::new();
+    let task = tokio::spawn(wmwatch_alerter::run(cfg, registry.clone(), shutdown.clone()));
+    let alarms = hub.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.unwrap();
+    let robot: wmwatch_proto::RobotId = "r1".parse().unwrap();
+    let key = keys::robot_key(&fleet, &robot, Leaf::Score);
+    let sample_of = |model: &str, step: u64, value: f64| ScoreSample {
+        robot: robot.clone(),
+        episode: "e".parse().unwrap(),
+        sequence: step,
+        step,
+        capture_time_ns: step,
+        scored_time_ns: step,
+        model: model.into(),
+        scores: vec![Score { name: "wm_uncertainty".into(), value }],
+    };
+    // Keep sending until the alerter has seen a good alarm-raising sample.
+    let got = tokio::time::timeout(Duration::from_secs(30), async {
+        let mut step = 0;
+        loop {
+            hub.put(&key, b"not a wmwatch message".to_vec()).await.unwrap();
+            hub.put(&key, wmwatch_proto::encode(&sample_of("00000000000000bb", step, 9.0)).unwrap()).await.unwrap();
+            hub.put(&key, wmwatch_proto::encode(&sample_of("00000000000000aa", step, 9.0)).unwrap()).await.unwrap();
+            step += 1;
+            if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_millis(200), alarms.recv_async()).await {
+                return wmwatch_proto::decode::<wmwatch_proto::messages::Alarm>(&s.payload().to_bytes()).unwrap();
+            }
+        }
+    })
+    .await
+    .unwrap();
+    assert_eq!((got.seq, got.score.as_str(), got.threshold), (1, "wm_uncertainty", 0.5));
+    let text = render(&registry);
+    assert!(
+        sample(&text, r#"wmwatch_alerter_scores_dropped_total{robot="r1",reason="model_mismatch"}"#).unwrap() >= 1.0,
+        "{text}"
+    );
+    assert!(
+        sample(&text, r#"wmwatch_alerter_scores_dropped_total{robot="r1",reason="bad_magic"}"#).unwrap() >= 1.0,
+        "{text}"
+    );
+    shutdown.trigger();
+    tokio::time::timeout(Duration::from_secs(20), task).await.unwrap().unwrap().unwrap();
+
+    // An alpha outside (0, 1): refused before anything is opened.
+    let mut bad =
+        AlerterConfig { thresholds: thresholds(&dir, 1.5), journal: dir.join("k.journal"), ..AlerterConfig::default() };
+    bad.service.metrics_listen = None;
+    let e = wmwatch_alerter::run(bad, new_registry(), Shutdown::new()).await.unwrap_err().to_string();
+    assert!(e.contains("alpha"), "{e}");
+}
