@@ -26,6 +26,17 @@ pub struct WorldModelConfig {
     pub latent_mean: Vec<f32>,
     /// Per latent channel: the training split's standard deviation (see `latent_mean`).
     pub latent_std: Vec<f32>,
+    /// Per state element: the training split's mean. States and actions are standardised the
+    /// same way as latents before the model sees them (raw Push-T positions are in the
+    /// hundreds, which would swamp the latent tokens they are added to), and the predicted
+    /// next state is in standardised units. Empty: no standardisation; training fills it.
+    pub state_mean: Vec<f32>,
+    /// Per state element: the training split's standard deviation.
+    pub state_std: Vec<f32>,
+    /// Per action element: the training split's mean (see `state_mean`).
+    pub action_mean: Vec<f32>,
+    /// Per action element: the training split's standard deviation.
+    pub action_std: Vec<f32>,
     /// Latent map height h.
     pub latent_height: usize,
     /// Latent map width w.
@@ -66,6 +77,10 @@ impl Default for WorldModelConfig {
             channels: 16,
             latent_mean: Vec::new(),
             latent_std: Vec::new(),
+            state_mean: Vec::new(),
+            state_std: Vec::new(),
+            action_mean: Vec::new(),
+            action_std: Vec::new(),
             latent_height: 16,
             latent_width: 16,
             state_dim: 2,
@@ -158,19 +173,18 @@ impl WorldModelConfig {
         if !self.d_model.is_multiple_of(self.heads) {
             return Err(ConfigError::HeadsDoNotDivide { d_model: self.d_model, heads: self.heads });
         }
-        let n = self.views * self.channels;
-        let stats_ok = |v: &[f32], positive: bool| {
-            v.is_empty() || (v.len() == n && v.iter().all(|x| x.is_finite() && (!positive || *x > 0.0)))
-        };
-        if !stats_ok(&self.latent_mean, false)
-            || !stats_ok(&self.latent_std, true)
-            || self.latent_mean.len() != self.latent_std.len()
-        {
-            return Err(ConfigError::Standardisation {
-                expected: n,
-                mean: self.latent_mean.len(),
-                std: self.latent_std.len(),
-            });
+        let stats = [
+            ("latent_mean/latent_std", self.views * self.channels, &self.latent_mean, &self.latent_std),
+            ("state_mean/state_std", self.state_dim, &self.state_mean, &self.state_std),
+            ("action_mean/action_std", self.action_dim, &self.action_mean, &self.action_std),
+        ];
+        for (what, n, mean, std) in stats {
+            let ok = |v: &[f32], positive: bool| {
+                v.is_empty() || (v.len() == n && v.iter().all(|x| x.is_finite() && (!positive || *x > 0.0)))
+            };
+            if !ok(mean, false) || !ok(std, true) || mean.len() != std.len() {
+                return Err(ConfigError::Standardisation { what, expected: n, mean: mean.len(), std: std.len() });
+            }
         }
         let (lo, hi) = (self.log_sigma_min, self.log_sigma_max);
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
@@ -313,8 +327,14 @@ mod tests {
         assert!(matches!(bad.validate(), Err(ConfigError::PatchDoesNotDivide { patch: 5, height: 12, width: 12 })));
         let bad = WorldModelConfig { heads: 3, ..c.clone() };
         assert!(matches!(bad.validate(), Err(ConfigError::HeadsDoNotDivide { .. })));
-        let bad = WorldModelConfig { log_sigma_min: 1.0, log_sigma_max: 1.0, ..c };
+        let bad = WorldModelConfig { log_sigma_min: 1.0, log_sigma_max: 1.0, ..c.clone() };
         assert!(matches!(bad.validate(), Err(ConfigError::LogSigmaBounds { .. })));
+        // P = 2: a state std of one entry, or one that is zero, is refused and named.
+        let bad = WorldModelConfig { state_mean: vec![0.0, 0.0], state_std: vec![1.0], ..c.clone() };
+        let e = bad.validate().unwrap_err();
+        assert!(e.to_string().starts_with("state_mean/state_std must both hold 2"), "{e}");
+        let bad = WorldModelConfig { action_mean: vec![0.0, 0.0], action_std: vec![1.0, 0.0], ..c };
+        assert!(matches!(bad.validate(), Err(ConfigError::Standardisation { what: "action_mean/action_std", .. })));
         let bi = WorldModelConfig::bimanual(2);
         bi.validate().unwrap();
         println!("bimanual (2 views) world model: {} parameters", bi.param_count());

@@ -247,13 +247,12 @@ pub(crate) fn assemble(
         for i in 0..hist {
             let s = (w.t + i + 1).saturating_sub(hist);
             model.patchify_into(e.latents(s), &mut tokens);
-            sa.extend_from_slice(e.state(s));
-            sa.extend_from_slice(e.action(s));
+            model.state_action_into(e.state(s), e.action(s), &mut sa);
         }
         for j in 1..=k {
             model.patchify_into(e.latents(w.t + j), &mut tt);
-            ts.extend_from_slice(e.state(w.t + j));
-            na.extend_from_slice(e.action(w.t + j));
+            model.state_into(e.state(w.t + j), &mut ts);
+            model.action_into(e.action(w.t + j), &mut na);
         }
     }
     Ok(Batch {
@@ -286,6 +285,34 @@ pub fn latent_statistics(episodes: &[Box<dyn EpisodeSource>], channels: usize) -
     }
     let n = count.max(1) as f64;
     let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
+    let std = sum.iter().zip(&sq).map(|(s, q)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-3)) as f32).collect();
+    (mean, std)
+}
+
+/// Per element mean and standard deviation of a per-step vector (the state or the action) over
+/// every step of the episodes; a standard deviation below 1e-3 is raised to 1e-3.
+pub fn vector_statistics(
+    episodes: &[Box<dyn EpisodeSource>],
+    get: impl Fn(&dyn EpisodeSource, usize) -> &[f32],
+) -> (Vec<f32>, Vec<f32>) {
+    let mut sum: Vec<f64> = Vec::new();
+    let mut sq: Vec<f64> = Vec::new();
+    let mut count = 0usize;
+    for e in episodes {
+        for t in 0..e.steps() {
+            let v = get(e.as_ref(), t);
+            if sum.is_empty() {
+                (sum, sq) = (vec![0.0; v.len()], vec![0.0; v.len()]);
+            }
+            for ((s, q), &x) in sum.iter_mut().zip(&mut sq).zip(v) {
+                *s += f64::from(x);
+                *q += f64::from(x) * f64::from(x);
+            }
+            count += 1;
+        }
+    }
+    let n = count.max(1) as f64;
+    let mean = sum.iter().map(|s| (s / n) as f32).collect();
     let std = sum.iter().zip(&sq).map(|(s, q)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-3)) as f32).collect();
     (mean, std)
 }
@@ -344,5 +371,20 @@ mod tests {
         let (mean, std) = latent_statistics(&[Box::new(e) as Box<dyn EpisodeSource>], 2);
         assert_eq!(mean, vec![2.0, 5.0]);
         assert_eq!(std, vec![1.0, 1e-3]);
+    }
+
+    #[test]
+    fn vector_statistics_by_hand() {
+        // Two episodes; states (P = 2) 10, 0 | 30, 0 and 20, 0: mean (20, 0), std (sqrt(200/3), 1e-3).
+        let shape = DataShape { views: 1, latent: [1, 1, 1], state_dim: 2, action_dim: 1 };
+        let a = MemoryEpisode::new(shape, vec![0.0, 0.0], vec![10.0, 0.0, 30.0, 0.0], vec![1.0, 3.0]).unwrap();
+        let b = MemoryEpisode::new(shape, vec![0.0], vec![20.0, 0.0], vec![2.0]).unwrap();
+        let eps: Vec<Box<dyn EpisodeSource>> = vec![Box::new(a), Box::new(b)];
+        let (mean, std) = vector_statistics(&eps, |e, t| e.state(t));
+        assert_eq!(mean, vec![20.0, 0.0]);
+        assert!((std[0] - (200.0f32 / 3.0).sqrt()).abs() < 1e-4 && std[1] == 1e-3, "{std:?}");
+        let (mean, std) = vector_statistics(&eps, |e, t| e.action(t));
+        assert_eq!(mean, vec![2.0]);
+        assert!((std[0] - (2.0f32 / 3.0).sqrt()).abs() < 1e-5, "{std:?}");
     }
 }

@@ -38,12 +38,12 @@ pub enum ConfigError {
         /// Upper bound.
         max: f32,
     },
-    /// The standardisation statistics are not `views * channels` finite values (std > 0).
-    #[error(
-        "latent_mean/latent_std must both hold {expected} finite values (std > 0) or be empty; found {mean} and {std}"
-    )]
+    /// Standardisation statistics of the wrong length, or not finite (std > 0).
+    #[error("{what} must both hold {expected} finite values (std > 0) or be empty; found {mean} and {std}")]
     Standardisation {
-        /// `views * channels`.
+        /// Which pair: `latent_mean/latent_std`, `state_mean/state_std` or `action_mean/action_std`.
+        what: &'static str,
+        /// Entries expected (`views * channels`, P or A).
         expected: usize,
         /// Means given.
         mean: usize,

@@ -87,7 +87,7 @@ pub struct Prediction {
     pub log_sigma: Tensor,
     /// Standard deviation `exp(log_sigma)`, `[B, N, C p p]`.
     pub sigma: Tensor,
-    /// Next proprioceptive state, `[B, P]`.
+    /// Next proprioceptive state, `[B, P]`, standardised (see [`WorldModel::state_into`]).
     pub state: Tensor,
 }
 
@@ -103,6 +103,9 @@ pub struct WorldModel {
     patch_index: Vec<u32>,
     /// For token-layout position k, the (mean, 1 / std) that standardise it (empty: none).
     standardise: Vec<(f32, f32)>,
+    /// For each of the P + A state-then-action elements, the (mean, 1 / std) that standardise it
+    /// (empty: none).
+    standardise_state_action: Vec<(f32, f32)>,
     /// `[T, T]`: 0 where the key's step is at most the query's, -inf elsewhere.
     mask: Tensor,
 }
@@ -187,7 +190,31 @@ impl WorldModel {
                 })
                 .collect()
         };
-        Ok(Self { config, device: device.clone(), specs, tensors, net, patch_index, standardise, mask })
+        let pairs = |mean: &[f32], std: &[f32], n: usize| -> Vec<(f32, f32)> {
+            if mean.is_empty() {
+                vec![(0.0, 1.0); n]
+            } else {
+                mean.iter().zip(std).map(|(&m, &s)| (m, 1.0 / s)).collect()
+            }
+        };
+        let standardise_state_action = if config.state_mean.is_empty() && config.action_mean.is_empty() {
+            Vec::new()
+        } else {
+            let mut v = pairs(&config.state_mean, &config.state_std, config.state_dim);
+            v.extend(pairs(&config.action_mean, &config.action_std, config.action_dim));
+            v
+        };
+        Ok(Self {
+            config,
+            device: device.clone(),
+            specs,
+            tensors,
+            net,
+            patch_index,
+            standardise,
+            standardise_state_action,
+            mask,
+        })
     }
 
     /// The configuration.
@@ -224,6 +251,37 @@ impl WorldModel {
         }
     }
 
+    /// Appends one step's state then action `[P + A]`, standardised, in the form
+    /// [`Self::forward`] takes.
+    pub fn state_action_into(&self, state: &[f32], action: &[f32], out: &mut Vec<f32>) {
+        if self.standardise_state_action.is_empty() {
+            out.extend_from_slice(state);
+            out.extend_from_slice(action);
+        } else {
+            let raw = state.iter().chain(action);
+            out.extend(raw.zip(&self.standardise_state_action).map(|(&x, &(m, k))| (x - m) * k));
+        }
+    }
+
+    /// Appends a state `[P]`, standardised: the units of [`Prediction::state`].
+    pub fn state_into(&self, state: &[f32], out: &mut Vec<f32>) {
+        if self.standardise_state_action.is_empty() {
+            out.extend_from_slice(state);
+        } else {
+            out.extend(state.iter().zip(&self.standardise_state_action).map(|(&x, &(m, k))| (x - m) * k));
+        }
+    }
+
+    /// Appends an action `[A]`, standardised (as fed with rolled-out steps).
+    pub fn action_into(&self, action: &[f32], out: &mut Vec<f32>) {
+        if self.standardise_state_action.is_empty() {
+            out.extend_from_slice(action);
+        } else {
+            let k = &self.standardise_state_action[self.config.state_dim..];
+            out.extend(action.iter().zip(k).map(|(&x, &(m, k))| (x - m) * k));
+        }
+    }
+
     /// Token layout `[N, C p p]` back to a `[V, C, h, w]` map.
     pub fn unpatchify(&self, tokens: &[f32]) -> Vec<f32> {
         let mut map = vec![0.0; tokens.len()];
@@ -251,7 +309,8 @@ impl WorldModel {
     ///
     /// `tokens`: `[B, H, N, C p p]` latents in token layout (see [`Self::patchify_into`]);
     /// `state_action`: `[B, H, P + A]`, each step's state followed by its action (the action
-    /// taken at that step, which leads to the predicted one).
+    /// taken at that step, which leads to the predicted one), standardised (see
+    /// [`Self::state_action_into`]).
     pub fn forward(&self, tokens: &Tensor, state_action: &Tensor) -> Result<Prediction, ModelError> {
         let c = &self.config;
         let (hist, n, f, d) = (c.history, c.tokens_per_step(), c.token_features(), c.d_model);
@@ -373,6 +432,29 @@ mod tests {
             mlp_ratio: 2,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn state_and_action_are_standardised_by_the_training_statistics() {
+        let raw = WorldModel::new(tiny(), 0, &Device::Cpu).unwrap();
+        let mut out = Vec::new();
+        raw.state_action_into(&[200.0, 400.0, 1.0], &[3.0, -3.0], &mut out);
+        assert_eq!(out, vec![200.0, 400.0, 1.0, 3.0, -3.0], "no statistics: unchanged");
+        let c = WorldModelConfig {
+            state_mean: vec![100.0, 300.0, 0.0],
+            state_std: vec![50.0, 25.0, 2.0],
+            action_mean: vec![1.0, -1.0],
+            action_std: vec![2.0, 4.0],
+            ..tiny()
+        };
+        let m = WorldModel::new(c, 0, &Device::Cpu).unwrap();
+        out.clear();
+        m.state_action_into(&[200.0, 400.0, 1.0], &[3.0, -3.0], &mut out);
+        assert_eq!(out, vec![2.0, 4.0, 0.5, 1.0, -0.5]);
+        out.clear();
+        m.state_into(&[150.0, 275.0, -2.0], &mut out);
+        m.action_into(&[-1.0, 7.0], &mut out);
+        assert_eq!(out, vec![1.0, -1.0, -1.0, -1.0, 2.0]);
     }
 
     #[test]

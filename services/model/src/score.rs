@@ -97,7 +97,8 @@ impl ScoreState {
             let sum: f64 = mu.iter().zip(&tokens).map(|(m, z)| f64::from(m - z).powi(2)).sum();
             (sum / tokens.len() as f64) as f32
         });
-        let sa = input.state.iter().chain(input.action).copied().collect();
+        let mut sa = Vec::with_capacity(input.state.len() + input.action.len());
+        model.state_action_into(input.state, input.action, &mut sa);
         let hist = model.config().history;
         if self.window.is_empty() {
             // Episode start: pad with the first step.

@@ -249,7 +249,7 @@ impl<'a> Trainer<'a> {
     /// a checkpoint is there. Refuses data whose shapes differ from the model config.
     pub fn new(mut cfg: TrainConfig, data: &'a TrainData, device: &Device) -> Result<Self, TrainError> {
         cfg.validate()?;
-        if cfg.model.latent_mean.is_empty() {
+        if cfg.model.latent_mean.is_empty() || cfg.model.state_mean.is_empty() || cfg.model.action_mean.is_empty() {
             // Standardisation: the checkpoint's when resuming, else the training split's.
             let from_card = cfg
                 .checkpoint_dir
@@ -257,11 +257,23 @@ impl<'a> Trainer<'a> {
                 .filter(|d| cfg.resume && card::has_checkpoint(d))
                 .map(ModelCard::read)
                 .transpose()?;
+            let m = &mut cfg.model;
             match from_card {
-                Some(c) => (cfg.model.latent_mean, cfg.model.latent_std) = (c.config.latent_mean, c.config.latent_std),
+                Some(c) => {
+                    (m.latent_mean, m.latent_std) = (c.config.latent_mean, c.config.latent_std);
+                    (m.state_mean, m.state_std) = (c.config.state_mean, c.config.state_std);
+                    (m.action_mean, m.action_std) = (c.config.action_mean, c.config.action_std);
+                }
                 None => {
-                    (cfg.model.latent_mean, cfg.model.latent_std) =
-                        data::latent_statistics(&data.train, cfg.model.views * cfg.model.channels)
+                    if m.latent_mean.is_empty() {
+                        (m.latent_mean, m.latent_std) = data::latent_statistics(&data.train, m.views * m.channels);
+                    }
+                    if m.state_mean.is_empty() {
+                        (m.state_mean, m.state_std) = data::vector_statistics(&data.train, |e, t| e.state(t));
+                    }
+                    if m.action_mean.is_empty() {
+                        (m.action_mean, m.action_std) = data::vector_statistics(&data.train, |e, t| e.action(t));
+                    }
                 }
             }
         }

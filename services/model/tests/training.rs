@@ -106,11 +106,16 @@ fn resuming_from_a_checkpoint_equals_an_uninterrupted_run() {
     assert_eq!(card.best_epoch, cb.best_epoch);
     // The config is the one asked for, plus the training split's standardisation.
     assert_eq!(m.config().latent_mean.len(), 2);
+    assert_eq!((m.config().state_mean.len(), m.config().action_std.len()), (2, 2));
     assert_eq!(
         m.config(),
         &WorldModelConfig {
             latent_mean: m.config().latent_mean.clone(),
             latent_std: m.config().latent_std.clone(),
+            state_mean: m.config().state_mean.clone(),
+            state_std: m.config().state_std.clone(),
+            action_mean: m.config().action_mean.clone(),
+            action_std: m.config().action_std.clone(),
             ..tiny_config()
         }
     );
