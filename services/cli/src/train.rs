@@ -61,6 +61,9 @@ pub struct TrainArgs {
     /// Transformer width.
     #[arg(long, default_value_t = 128)]
     pub d_model: usize,
+    /// Lower bound of the predicted log-sigma (default: the model config's, -0.5).
+    #[arg(long, allow_hyphen_values = true)]
+    pub log_sigma_min: Option<f32>,
 }
 
 /// Runs `wmwatch train`.
@@ -93,6 +96,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         history: a.history,
         patch: a.patch,
         d_model: a.d_model,
+        log_sigma_min: a.log_sigma_min.unwrap_or(WorldModelConfig::default().log_sigma_min),
         ..WorldModelConfig::default()
     };
     model.validate()?;

@@ -58,10 +58,12 @@ pub struct WorldModelConfig {
     pub blocks: usize,
     /// MLP hidden width as a multiple of `d_model`.
     pub mlp_ratio: usize,
-    /// Lower bound of the predicted log-sigma (sigma = exp of it). The default -3 (sigma >=
-    /// 0.05, for latents of unit scale): with a lower floor the NLL's `1/sigma^2` weight goes
-    /// to near-constant background elements and the mean stops learning (seen on the synthetic
-    /// blobs with -6).
+    /// Lower bound of the predicted log-sigma (sigma = exp of it). The default -0.5 (sigma >=
+    /// 0.61, for standardised latents): the NLL weighs an element's error by `1/sigma^2`, and
+    /// with a low floor the near-constant background, predicted at the floor, outweighs the
+    /// few moving elements so much that the mean stays at "nothing moves". On the Push-T data
+    /// set (README, "Push-T experiment"), 8 epochs of 2048 windows reached a validation latent
+    /// MSE of 0.1592 with -3, 0.1522 with -1.5 and 0.1442 with -0.5 (predicting "no change": 0.162).
     pub log_sigma_min: f32,
     /// Upper bound of the predicted log-sigma.
     pub log_sigma_max: f32,
@@ -91,7 +93,7 @@ impl Default for WorldModelConfig {
             heads: 4,
             blocks: 2,
             mlp_ratio: 4,
-            log_sigma_min: -3.0,
+            log_sigma_min: -0.5,
             log_sigma_max: 2.0,
             residual: true,
         }
