@@ -5,7 +5,10 @@
 //! Dynamics: position `p_{t+1} = clamp(p_t + a_t)` in map cells; the action is a smooth random
 //! walk of speed below one cell per step; the state is the position scaled to `[0, 1]` (its
 //! first two entries; further entries are 0). Channel `c` of view `v` is
-//! `(1 + 0.2 c) exp(-|cell - p - offset_v|^2 / 2)`.
+//! `(1 + 0.2 c) exp(-|cell - p - offset_v|^2 / 2)`, with values below 1e-6 set to 0: far from
+//! the blob the exponential would be an f32 subnormal, and arithmetic on subnormals makes
+//! every matmul of a bench several times slower than on real latents (seen: 2.2 ms against
+//! 1.3 ms for one scoring step).
 
 use crate::data::{DataShape, MemoryEpisode};
 use crate::params::SplitMix64;
@@ -26,7 +29,8 @@ pub fn blob_episode(shape: DataShape, steps: usize, seed: u64) -> MemoryEpisode 
                 for i in 0..h {
                     for j in 0..w {
                         let (dx, dy) = (j as f64 - pos[0] - off, i as f64 - pos[1] - off);
-                        latents.push(((1.0 + 0.2 * ch as f64) * (-(dx * dx + dy * dy) / 2.0).exp()) as f32);
+                        let v = (1.0 + 0.2 * ch as f64) * (-(dx * dx + dy * dy) / 2.0).exp();
+                        latents.push(if v < 1e-6 { 0.0 } else { v as f32 });
                     }
                 }
             }
