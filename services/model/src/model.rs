@@ -11,10 +11,8 @@
 //! last step's tokens give `mu` and `log_sigma = lo + (hi - lo) (tanh(raw) + 1) / 2` per latent
 //! element, and the mean-pooled last-step tokens give the next state.
 //!
-//! A model whose weights are training variables uses only ops with a backward pass (`softmax`
-//! rather than `softmax_last_dim`, a LayerNorm written from `mean`/`sqr`, `silu`); one loaded
-//! or detached for scoring uses candle's fused LayerNorm and softmax, which agree to float
-//! rounding. Every `Linear` runs on 2-D input.
+//! Only ops with a backward pass are used (`softmax` rather than `softmax_last_dim`, a
+//! LayerNorm written from `mean`/`sqr`, `silu`), and every `Linear` runs on 2-D input.
 
 use candle_core::{D, Device, Tensor};
 
@@ -45,12 +43,8 @@ struct Norm {
 }
 
 impl Norm {
-    /// LayerNorm over the last dim of `x [rows, d]`: candle's fused kernel for inference, else
-    /// built from ops that all have a backward.
-    fn forward(&self, x: &Tensor, fused: bool) -> candle_core::Result<Tensor> {
-        if fused {
-            return candle_nn::ops::layer_norm(x, &self.w, &self.b, NORM_EPS as f32);
-        }
+    /// LayerNorm over the last dim of `x [rows, d]`, built from ops that all have a backward.
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let mean = x.mean_keepdim(D::Minus1)?;
         let xc = x.broadcast_sub(&mean)?;
         let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
@@ -114,9 +108,6 @@ pub struct WorldModel {
     standardise_state_action: Vec<(f32, f32)>,
     /// `[T, T]`: 0 where the key's step is at most the query's, -inf elsewhere.
     mask: Tensor,
-    /// No weight is a training variable: use candle's fused LayerNorm and softmax, which have
-    /// no backward pass (`shared/crates.md`) but cost a fraction of the composed ops.
-    fused: bool,
 }
 
 impl WorldModel {
@@ -213,7 +204,6 @@ impl WorldModel {
             v.extend(pairs(&config.action_mean, &config.action_std, config.action_dim));
             v
         };
-        let fused = !tensors.iter().any(Tensor::is_variable);
         Ok(Self {
             config,
             device: device.clone(),
@@ -224,7 +214,6 @@ impl WorldModel {
             standardise,
             standardise_state_action,
             mask,
-            fused,
         })
     }
 
@@ -348,7 +337,7 @@ impl WorldModel {
             x = self.block(blk, &x, i == last)?;
         }
         // x: [B, N, d], the last step's tokens.
-        let y = net.head_norm.forward(&x.reshape((b * n, d))?, self.fused)?;
+        let y = net.head_norm.forward(&x.reshape((b * n, d))?)?;
         let delta = net.mu2.forward(&net.mu1.forward(&y)?.silu()?)?.reshape((b, n, f))?;
         let last_tokens = tokens.narrow(1, hist - 1, 1)?.squeeze(1)?;
         let mu = if c.residual { (last_tokens + delta)? } else { delta };
@@ -373,7 +362,7 @@ impl WorldModel {
         let c = &self.config;
         let (b, t, d) = x.dims3()?;
         let (nh, dh, n) = (c.heads, d / c.heads, c.tokens_per_step());
-        let h = blk.norm1.forward(&x.reshape((b * t, d))?, self.fused)?;
+        let h = blk.norm1.forward(&x.reshape((b * t, d))?)?;
         let split = |y: Tensor, rows: usize, parts: usize| {
             y.reshape((b, rows, parts, nh, dh))?.permute((2, 0, 3, 1, 4))?.contiguous()
         };
@@ -392,16 +381,12 @@ impl WorldModel {
         if !last_only {
             att = att.broadcast_add(&self.mask)?;
         }
-        let att = if self.fused {
-            candle_nn::ops::softmax_last_dim(&att)?
-        } else {
-            candle_nn::ops::softmax(&att, D::Minus1)?
-        };
+        let att = candle_nn::ops::softmax(&att, D::Minus1)?;
         let y = att.matmul(&v)?.transpose(1, 2)?.contiguous()?.reshape((b * tq, d))?;
         let y = blk.out.forward(&y)?.reshape((b, tq, d))?;
         let x = if last_only { x.narrow(1, t - n, n)? } else { x.clone() };
         let x = (x + y)?;
-        let h = blk.norm2.forward(&x.reshape((b * tq, d))?, self.fused)?;
+        let h = blk.norm2.forward(&x.reshape((b * tq, d))?)?;
         let h = blk.fc2.forward(&blk.fc1.forward(&h)?.silu()?)?;
         x + h.reshape((b, tq, d))?
     }
@@ -536,23 +521,5 @@ mod tests {
         assert!(s.iter().all(|&s| s >= (-3f32).exp() && s <= 2f32.exp()));
         let bad = Tensor::zeros((3, h, 4), candle_core::DType::F32, &Device::Cpu).unwrap();
         assert!(matches!(m.forward(&tokens, &bad), Err(ModelError::ShapeMismatch { .. })));
-    }
-
-    #[test]
-    fn fused_inference_kernels_agree_with_the_training_ops() {
-        let c = tiny();
-        let m = WorldModel::new(c.clone(), 9, &Device::Cpu).unwrap();
-        let vars: Vec<Tensor> =
-            m.tensors().iter().map(|t| candle_core::Var::from_tensor(t).unwrap().as_tensor().clone()).collect();
-        let train = WorldModel::from_tensors(c.clone(), vars, &Device::Cpu).unwrap();
-        assert!(m.fused && !train.fused && m.detached().unwrap().fused);
-        let (h, n, f) = (c.history, c.tokens_per_step(), c.token_features());
-        let tokens = Tensor::randn(0f32, 1.0, (2, h, n, f), &Device::Cpu).unwrap();
-        let sa = Tensor::randn(0f32, 1.0, (2, h, 5), &Device::Cpu).unwrap();
-        let (a, b) = (m.forward(&tokens, &sa).unwrap(), train.forward(&tokens, &sa).unwrap());
-        for (x, y) in [(&a.mu, &b.mu), (&a.sigma, &b.sigma), (&a.state, &b.state)] {
-            let d = (x - y).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
-            assert!(d < 1e-5, "fused and composed kernels differ by {d}");
-        }
     }
 }

@@ -6,9 +6,8 @@
 //! walk of speed below one cell per step; the state is the position scaled to `[0, 1]` (its
 //! first two entries; further entries are 0). Channel `c` of view `v` is
 //! `(1 + 0.2 c) exp(-|cell - p - offset_v|^2 / 2)`, with values below 1e-6 set to 0: far from
-//! the blob the exponential would be an f32 subnormal, and arithmetic on subnormals makes
-//! every matmul of a bench several times slower than on real latents (seen: 2.2 ms against
-//! 1.3 ms for one scoring step).
+//! the blob the exponential would be an f32 subnormal, and arithmetic on subnormals slows the
+//! matmuls that read them (one scoring step in the bench: 2.50 ms with them, 1.86 ms without).
 
 use crate::data::{DataShape, MemoryEpisode};
 use crate::params::SplitMix64;
