@@ -199,10 +199,8 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
                 let alarm = a.ok().and_then(|a| wmwatch_proto::decode::<wmwatch_proto::messages::Alarm>(&a.payload().to_bytes()).ok());
                 if let Some(alarm) = alarm {
                     alarm_count += 1;
-                    let rel = match alarm.kind {
-                        wmwatch_proto::messages::AlarmKind::Raised => ">",
-                        wmwatch_proto::messages::AlarmKind::Cleared => "<=",
-                    };
+                    let raised = matches!(alarm.kind, wmwatch_proto::messages::AlarmKind::Raised);
+                    let rel = if raised { ">" } else { "<=" };
                     println!(
                         "         ALARM #{} {:?} robot {} episode {} step {}: {} {:.4} {rel} {:.4}",
                         alarm.seq, alarm.kind, alarm.robot, alarm.episode, alarm.step, alarm.score, alarm.filtered, alarm.threshold
