@@ -34,7 +34,7 @@ pub use data::{DataShape, EpisodeSource, MemoryEpisode, TrainData};
 pub use error::{ConfigError, ModelError, TrainError};
 pub use loss::{LossTerms, PixelDecoder};
 pub use model::{Prediction, WorldModel};
-pub use score::{ScoreState, StepInput, StepScores, score_batch, score_episode};
+pub use score::{FORWARD_ROWS, ScoreState, StepInput, StepScores, score_batch, score_episode};
 pub use train::{Curriculum, FedBackState, TrainConfig, TrainEvent, TrainOutcome, Trainer, train};
 
 /// The device to run on: CUDA device 0 when built with the `cuda` feature and one is present,

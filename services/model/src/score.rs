@@ -129,9 +129,14 @@ fn check_input(model: &WorldModel, input: &StepInput<'_>) -> Result<(), ModelErr
     Ok(())
 }
 
-/// Scores one step for each of many robots with one forward pass: `states[i]` takes
-/// `inputs[i]`. Returns the scores in the same order. A batch row's result does not depend on
-/// the other rows.
+/// Most windows in one forward pass of [`score_batch`] (measured on one core: passes of 8
+/// windows score 1.28x as many robots per second as one pass of 64, and 1.24x as many as
+/// passes of one).
+pub const FORWARD_ROWS: usize = 8;
+
+/// Scores one step for each of many robots, in forward passes of up to [`FORWARD_ROWS`]
+/// windows: `states[i]` takes `inputs[i]`. Returns the scores in the same order. A row's result
+/// does not depend on the other rows.
 pub fn score_batch(
     model: &WorldModel,
     states: &mut [&mut ScoreState],
@@ -164,12 +169,21 @@ pub fn score_batch(
         }
     }
     let dev = model.device();
-    let tokens = Tensor::from_vec(tokens, (b, hist, n, f), dev)?;
-    let sa = Tensor::from_vec(sa, (b, hist, sa_dim), dev)?;
-    let pred = model.forward(&tokens, &sa)?;
-    let mu = pred.mu.flatten_all()?.to_vec1::<f32>()?;
-    let sigma = pred.sigma.flatten_all()?.to_vec1::<f32>()?;
     let l = n * f;
+    let (mut mu, mut sigma) = (Vec::with_capacity(b * l), Vec::with_capacity(b * l));
+    // Forward passes of at most FORWARD_ROWS windows: beyond that the activations leave the
+    // cache and a robot costs more, not less (see the README's world-model bench).
+    for start in (0..b).step_by(FORWARD_ROWS) {
+        let rows = FORWARD_ROWS.min(b - start);
+        let tok = &tokens[start * hist * n * f..(start + rows) * hist * n * f];
+        let sa_rows = &sa[start * hist * sa_dim..(start + rows) * hist * sa_dim];
+        let pred = model.forward(
+            &Tensor::from_slice(tok, (rows, hist, n, f), dev)?,
+            &Tensor::from_slice(sa_rows, (rows, hist, sa_dim), dev)?,
+        )?;
+        mu.extend(pred.mu.flatten_all()?.to_vec1::<f32>()?);
+        sigma.extend(pred.sigma.flatten_all()?.to_vec1::<f32>()?);
+    }
     let mut out = Vec::with_capacity(b);
     for (i, (st, input)) in states.iter_mut().zip(inputs).enumerate() {
         let s: f64 = sigma[i * l..(i + 1) * l].iter().map(|&v| f64::from(v)).sum();

@@ -29,7 +29,11 @@ fn assert_agree(a: &[StepScores], b: &[StepScores]) {
 fn offline_streaming_and_batched_scores_agree() {
     let cfg = tiny_config();
     let dir = scratch("scores");
-    let eps: Vec<_> = (0..5).map(|i| cached_episode(&cfg, &dir, &format!("ep{i}"), 15 + 3 * i, i as u64)).collect();
+    // 12 robots: more than one forward pass holds (FORWARD_ROWS).
+    const ROBOTS: usize = 12;
+    assert!(ROBOTS > wmwatch_model::FORWARD_ROWS);
+    let eps: Vec<_> =
+        (0..ROBOTS).map(|i| cached_episode(&cfg, &dir, &format!("ep{i}"), 15 + 3 * (i % 5), i as u64)).collect();
     let model = WorldModel::new(cfg, 11, &Device::Cpu).unwrap();
     let offline: Vec<Vec<StepScores>> = eps.iter().map(|e| score_episode(&model, e).unwrap()).collect();
 
@@ -51,13 +55,13 @@ fn offline_streaming_and_batched_scores_agree() {
     assert_agree(&stream[0], &offline[0]);
     assert_agree(&stream[1], &offline[1]);
 
-    // Batched: five robots at once, each on its own episode, starting at different times and
+    // Batched: every robot at once, each on its own episode, starting at different times and
     // finishing at different times; the batch size changes as robots join and leave.
-    let ids: Vec<String> = (0..5).map(|i| format!("ep{i}")).collect();
-    let mut states: Vec<ScoreState> = (0..5).map(|_| ScoreState::new()).collect();
-    let mut batched: Vec<Vec<StepScores>> = vec![Vec::new(); 5];
-    for clock in 0..40usize {
-        let active: Vec<usize> = (0..5).filter(|&r| clock >= r && clock - r < eps[r].steps()).collect();
+    let ids: Vec<String> = (0..ROBOTS).map(|i| format!("ep{i}")).collect();
+    let mut states: Vec<ScoreState> = (0..ROBOTS).map(|_| ScoreState::new()).collect();
+    let mut batched: Vec<Vec<StepScores>> = vec![Vec::new(); ROBOTS];
+    for clock in 0..50usize {
+        let active: Vec<usize> = (0..ROBOTS).filter(|&r| clock >= r && clock - r < eps[r].steps()).collect();
         if active.is_empty() {
             continue;
         }
@@ -70,7 +74,8 @@ fn offline_streaming_and_batched_scores_agree() {
         }
     }
     let mut max_diff = 0.0f32;
-    for r in 0..5 {
+    for r in 0..ROBOTS {
+        assert_eq!(batched[r].len(), eps[r].steps());
         assert_agree(&batched[r], &offline[r]);
         for (a, b) in batched[r].iter().zip(&offline[r]) {
             max_diff = max_diff.max((a.uncertainty - b.uncertainty).abs());
