@@ -31,7 +31,7 @@ fn offline_streaming_and_batched_scores_agree() {
     let dir = scratch("scores");
     // 12 robots: more than one forward pass holds (FORWARD_ROWS).
     const ROBOTS: usize = 12;
-    assert!(ROBOTS > wmwatch_model::FORWARD_ROWS);
+    const { assert!(ROBOTS > wmwatch_model::FORWARD_ROWS) };
     let eps: Vec<_> =
         (0..ROBOTS).map(|i| cached_episode(&cfg, &dir, &format!("ep{i}"), 15 + 3 * (i % 5), i as u64)).collect();
     let model = WorldModel::new(cfg, 11, &Device::Cpu).unwrap();
