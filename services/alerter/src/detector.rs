@@ -46,6 +46,20 @@ struct Track {
     last_filtered: f64,
 }
 
+impl Track {
+    /// A fresh track at the start of `episode`: an empty filter, no alarm.
+    fn new(episode: &str, step: u64, window: usize) -> Self {
+        Self {
+            episode: episode.to_string(),
+            last_step: step,
+            filter: TriangularFilter::new(window),
+            alarmed: false,
+            below_since_ns: None,
+            last_filtered: f64::NAN,
+        }
+    }
+}
+
 /// The detector for every robot of a fleet.
 #[derive(Debug)]
 pub struct Detector {
@@ -78,23 +92,9 @@ impl Detector {
         for rule in &self.rules {
             let Some(value) = s.get(&rule.score) else { continue };
             let key = (robot.clone(), rule.score.clone());
-            let track = self.tracks.entry(key).or_insert_with(|| Track {
-                episode: s.episode.to_string(),
-                last_step: s.step,
-                filter: TriangularFilter::new(rule.window),
-                alarmed: false,
-                below_since_ns: None,
-                last_filtered: f64::NAN,
-            });
+            let track = self.tracks.entry(key).or_insert_with(|| Track::new(s.episode.as_str(), s.step, rule.window));
             if track.episode != s.episode.as_str() || s.step < track.last_step {
-                *track = Track {
-                    episode: s.episode.to_string(),
-                    last_step: s.step,
-                    filter: TriangularFilter::new(rule.window),
-                    alarmed: false,
-                    below_since_ns: None,
-                    last_filtered: f64::NAN,
-                };
+                *track = Track::new(s.episode.as_str(), s.step, rule.window);
             }
             track.last_step = s.step;
             let f = track.filter.push(value);

@@ -254,13 +254,8 @@ impl WorldModel {
     /// Appends one step's state then action `[P + A]`, standardised, in the form
     /// [`Self::forward`] takes.
     pub fn state_action_into(&self, state: &[f32], action: &[f32], out: &mut Vec<f32>) {
-        if self.standardise_state_action.is_empty() {
-            out.extend_from_slice(state);
-            out.extend_from_slice(action);
-        } else {
-            let raw = state.iter().chain(action);
-            out.extend(raw.zip(&self.standardise_state_action).map(|(&x, &(m, k))| (x - m) * k));
-        }
+        self.state_into(state, out);
+        self.action_into(action, out);
     }
 
     /// Appends a state `[P]`, standardised: the units of [`Prediction::state`].
