@@ -56,10 +56,23 @@ enum Command {
     Dataset(dataset::DatasetCmd),
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() -> std::process::ExitCode {
-    wmwatch_runtime::telemetry::init_tracing();
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    if matches!(cli.command, Command::Scorer(_)) {
+        wmwatch_scorer::one_matmul_thread_unless_set();
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build();
+    match runtime {
+        Ok(r) => r.block_on(run_command(cli)),
+        Err(e) => {
+            eprintln!("wmwatch: cannot start the async runtime: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run_command(cli: Cli) -> std::process::ExitCode {
+    wmwatch_runtime::telemetry::init_tracing();
     let result = match cli.command {
         Command::Run(a) => run::run(a).await,
         Command::Ingest(a) => service(a.into_config(), wmwatch_ingest::run).await,

@@ -66,14 +66,7 @@ struct Child {
 
 fn spawn(name: &'static str, args: &[String], metrics_port: u16) -> anyhow::Result<Child> {
     let exe = std::env::current_exe()?;
-    let mut command = tokio::process::Command::new(exe);
-    command.args(args).stdin(Stdio::null()).kill_on_drop(true);
-    if name == "scorer" && std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // candle's matmul on one thread: at the world model's sizes a second thread makes a
-        // step slower (README, world-model bench), and it leaves a core to the other stages.
-        command.env("RAYON_NUM_THREADS", "1");
-    }
-    let process = command.spawn()?;
+    let process = tokio::process::Command::new(exe).args(args).stdin(Stdio::null()).kill_on_drop(true).spawn()?;
     let cpu = CpuMeter::new(process.id().unwrap_or(0));
     Ok(Child { name, process, cpu, metrics_port })
 }

@@ -32,6 +32,17 @@ use wmwatch_runtime::{SharedRegistry, Shutdown, monotonic_ns};
 
 pub use config::ScorerConfig;
 
+/// Runs candle's matmul on one thread unless `RAYON_NUM_THREADS` is set: at the world model's
+/// sizes a second thread makes a step slower (README, world-model bench) and it leaves a core to
+/// the other stages. candle reads the variable at every matmul, so this must run at the top of
+/// `main`, before any other thread exists.
+pub fn one_matmul_thread_unless_set() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: called first thing in `main`, while the process has one thread.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+}
+
 /// Names of the scores, in publishing order.
 pub const SCORE_NAMES: [&str; 2] = wmwatch_proto::latent::SCORE_ORDER;
 

@@ -13,8 +13,18 @@ struct Cli {
     args: wmwatch_scorer::cli::ScorerArgs,
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() -> std::process::ExitCode {
-    wmwatch_runtime::telemetry::init_tracing();
-    wmwatch_runtime::service::main("wmwatch-scorer", Cli::parse().args.into_config(), wmwatch_scorer::run).await
+fn main() -> std::process::ExitCode {
+    wmwatch_scorer::one_matmul_thread_unless_set();
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build();
+    let runtime = match runtime {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("wmwatch-scorer: cannot start the async runtime: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    runtime.block_on(async {
+        wmwatch_runtime::telemetry::init_tracing();
+        wmwatch_runtime::service::main("wmwatch-scorer", Cli::parse().args.into_config(), wmwatch_scorer::run).await
+    })
 }
