@@ -25,14 +25,37 @@ const NORM_EPS: f64 = 1e-5;
 
 #[derive(Debug, Clone)]
 struct Linear {
+    /// `[out, in]`, as stored.
     w: Tensor,
     b: Tensor,
+    /// `w` transposed into a contiguous `[in, out]`, for weights that do not change (not a
+    /// training variable): gemm then reads it in place instead of repacking `w` at every call,
+    /// which for the few rows of a scoring step costs about as much as the product (see the
+    /// README's world-model bench).
+    wt: Option<Tensor>,
 }
 
 impl Linear {
+    fn new(w: Tensor, b: Tensor) -> candle_core::Result<Self> {
+        let wt = if w.is_variable() { None } else { Some(w.t()?.contiguous()?) };
+        Ok(Self { w, b, wt })
+    }
+
+    /// Rows `[from, from + len)` of the output only (a slice of the layer).
+    fn rows(&self, from: usize, len: usize) -> candle_core::Result<Self> {
+        Ok(Self {
+            w: self.w.narrow(0, from, len)?,
+            b: self.b.narrow(0, from, len)?,
+            wt: self.wt.as_ref().map(|wt| wt.narrow(1, from, len)).transpose()?,
+        })
+    }
+
     /// `x [rows, in] -> [rows, out]`.
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        x.matmul(&self.w.t()?)?.broadcast_add(&self.b)
+        match &self.wt {
+            Some(wt) => x.matmul(wt)?.broadcast_add(&self.b),
+            None => x.matmul(&self.w.t()?)?.broadcast_add(&self.b),
+        }
     }
 }
 
@@ -147,30 +170,32 @@ impl WorldModel {
             let i = specs.iter().position(|s| s.name == name).expect("a name from param_specs");
             tensors[i].clone()
         };
-        let lin = |name: &str| Linear { w: get(&format!("{name}.weight")), b: get(&format!("{name}.bias")) };
+        let lin = |name: &str| Linear::new(get(&format!("{name}.weight")), get(&format!("{name}.bias")));
         let norm = |name: &str| Norm { w: get(&format!("{name}.weight")), b: get(&format!("{name}.bias")) };
         let net = Net {
-            patch: lin("embed.patch"),
-            state_action: lin("embed.state_action"),
+            patch: lin("embed.patch")?,
+            state_action: lin("embed.state_action")?,
             pos_space: get("embed.pos_space"),
             pos_time: get("embed.pos_time"),
             blocks: (0..config.blocks)
-                .map(|b| Block {
-                    norm1: norm(&format!("blocks.{b}.norm1")),
-                    qkv: lin(&format!("blocks.{b}.attn.qkv")),
-                    out: lin(&format!("blocks.{b}.attn.out")),
-                    norm2: norm(&format!("blocks.{b}.norm2")),
-                    fc1: lin(&format!("blocks.{b}.mlp.fc1")),
-                    fc2: lin(&format!("blocks.{b}.mlp.fc2")),
+                .map(|b| {
+                    Ok(Block {
+                        norm1: norm(&format!("blocks.{b}.norm1")),
+                        qkv: lin(&format!("blocks.{b}.attn.qkv"))?,
+                        out: lin(&format!("blocks.{b}.attn.out"))?,
+                        norm2: norm(&format!("blocks.{b}.norm2")),
+                        fc1: lin(&format!("blocks.{b}.mlp.fc1"))?,
+                        fc2: lin(&format!("blocks.{b}.mlp.fc2"))?,
+                    })
                 })
-                .collect(),
+                .collect::<candle_core::Result<Vec<_>>>()?,
             head_norm: norm("head.norm"),
-            mu1: lin("head.mu.fc1"),
-            mu2: lin("head.mu.fc2"),
-            sigma1: lin("head.sigma.fc1"),
-            sigma2: lin("head.sigma.fc2"),
-            state1: lin("head.state.fc1"),
-            state2: lin("head.state.fc2"),
+            mu1: lin("head.mu.fc1")?,
+            mu2: lin("head.mu.fc2")?,
+            sigma1: lin("head.sigma.fc1")?,
+            sigma2: lin("head.sigma.fc2")?,
+            state1: lin("head.state.fc1")?,
+            state2: lin("head.state.fc2")?,
         };
         let n = config.tokens_per_step();
         let t = config.tokens();
@@ -237,9 +262,11 @@ impl WorldModel {
         &self.tensors
     }
 
-    /// A copy whose weights are cut from any autograd graph (for evaluation and scoring).
+    /// A copy of the weights as they are now, cut from any autograd graph (for evaluation and
+    /// scoring; later training steps do not change it).
     pub fn detached(&self) -> Result<Self, ModelError> {
-        Self::from_tensors(self.config.clone(), self.tensors.iter().map(Tensor::detach).collect(), &self.device)
+        let tensors = self.tensors.iter().map(|t| t.detach().copy()).collect::<candle_core::Result<Vec<_>>>()?;
+        Self::from_tensors(self.config.clone(), tensors, &self.device)
     }
 
     /// Copies one step's `[V, C, h, w]` latent map into token layout `[N, C p p]`, appending to `out`.
@@ -319,11 +346,62 @@ impl WorldModel {
                 return Err(ModelError::ShapeMismatch { what: what.into(), expected: want, found: t.dims().to_vec() });
             }
         }
+        let embedded = self
+            .embed_steps(&tokens.reshape((b * hist, n, f))?, &state_action.reshape((b * hist, sa_dim))?)?
+            .reshape((b, hist, n, d))?;
+        let last_tokens = tokens.narrow(1, hist - 1, 1)?.squeeze(1)?;
+        let last_state_action = state_action.narrow(1, hist - 1, 1)?.squeeze(1)?;
+        self.forward_embedded(&embedded, &last_tokens, &last_state_action)
+    }
+
+    /// The part of the input that depends on one step alone, `Linear(patch) +
+    /// Linear([state, action])` for each token: `tokens [R, N, C p p]` and `state_action
+    /// [R, P + A]` of R steps give `[R, N, d]`. A stream computes it once a step and keeps it for
+    /// the H windows the step is in (see [`crate::score`]).
+    pub fn embed_steps(&self, tokens: &Tensor, state_action: &Tensor) -> Result<Tensor, ModelError> {
+        let c = &self.config;
+        let (n, f, d) = (c.tokens_per_step(), c.token_features(), c.d_model);
+        let sa_dim = c.state_dim + c.action_dim;
+        let r = tokens.dim(0)?;
+        for (what, t, want) in [
+            ("step tokens [R, N, C p p]", tokens, vec![r, n, f]),
+            ("step state-action [R, P + A]", state_action, vec![r, sa_dim]),
+        ] {
+            if t.dims() != want.as_slice() {
+                return Err(ModelError::ShapeMismatch { what: what.into(), expected: want, found: t.dims().to_vec() });
+            }
+        }
         let net = &self.net;
-        let x = net.patch.forward(&tokens.reshape((b * hist * n, f))?)?.reshape((b, hist, n, d))?;
-        let sa = net.state_action.forward(&state_action.reshape((b * hist, sa_dim))?)?.reshape((b, hist, 1, d))?;
-        let mut x = x
-            .broadcast_add(&sa)?
+        let x = net.patch.forward(&tokens.reshape((r * n, f))?)?.reshape((r, n, d))?;
+        let sa = net.state_action.forward(state_action)?.reshape((r, 1, d))?;
+        Ok(x.broadcast_add(&sa)?)
+    }
+
+    /// Predicts the step after a batch of windows given as step embeddings: `embedded [B, H, N,
+    /// d]` from [`Self::embed_steps`], and each window's last step as tokens `[B, N, C p p]` and
+    /// state-action `[B, P + A]` (the residual heads add to them). [`Self::forward`] is
+    /// [`Self::embed_steps`] then this.
+    pub fn forward_embedded(
+        &self,
+        embedded: &Tensor,
+        last_tokens: &Tensor,
+        last_state_action: &Tensor,
+    ) -> Result<Prediction, ModelError> {
+        let c = &self.config;
+        let (hist, n, f, d) = (c.history, c.tokens_per_step(), c.token_features(), c.d_model);
+        let sa_dim = c.state_dim + c.action_dim;
+        let b = embedded.dim(0)?;
+        for (what, t, want) in [
+            ("window embeddings [B, H, N, d]", embedded, vec![b, hist, n, d]),
+            ("last step tokens [B, N, C p p]", last_tokens, vec![b, n, f]),
+            ("last step state-action [B, P + A]", last_state_action, vec![b, sa_dim]),
+        ] {
+            if t.dims() != want.as_slice() {
+                return Err(ModelError::ShapeMismatch { what: what.into(), expected: want, found: t.dims().to_vec() });
+            }
+        }
+        let net = &self.net;
+        let mut x = embedded
             .broadcast_add(&net.pos_space.reshape((1, 1, n, d))?)?
             .broadcast_add(&net.pos_time.reshape((1, hist, 1, d))?)?
             .reshape((b, hist * n, d))?;
@@ -334,7 +412,6 @@ impl WorldModel {
         // x: [B, N, d], the last step's tokens.
         let y = net.head_norm.forward(&x.reshape((b * n, d))?)?;
         let delta = net.mu2.forward(&net.mu1.forward(&y)?.silu()?)?.reshape((b, n, f))?;
-        let last_tokens = tokens.narrow(1, hist - 1, 1)?.squeeze(1)?;
         let mu = if c.residual { (last_tokens + delta)? } else { delta };
         let raw = net.sigma2.forward(&net.sigma1.forward(&y)?.silu()?)?.reshape((b, n, f))?;
         let (lo, hi) = (c.log_sigma_min as f64, c.log_sigma_max as f64);
@@ -342,12 +419,7 @@ impl WorldModel {
         let sigma = log_sigma.exp()?;
         let pooled = y.reshape((b, n, d))?.mean(1)?;
         let ds = net.state2.forward(&net.state1.forward(&pooled)?.silu()?)?;
-        let state = if c.residual {
-            let last_state = state_action.narrow(1, hist - 1, 1)?.squeeze(1)?.narrow(1, 0, c.state_dim)?;
-            (last_state + ds)?
-        } else {
-            ds
-        };
+        let state = if c.residual { (last_state_action.narrow(1, 0, c.state_dim)? + ds)? } else { ds };
         Ok(Prediction { mu, log_sigma, sigma, state })
     }
 
@@ -363,8 +435,7 @@ impl WorldModel {
         };
         let (q, kv, tq) = if last_only {
             let hq = h.reshape((b, t, d))?.narrow(1, t - n, n)?.contiguous()?.reshape((b * n, d))?;
-            let wq = Linear { w: blk.qkv.w.narrow(0, 0, d)?, b: blk.qkv.b.narrow(0, 0, d)? };
-            let wkv = Linear { w: blk.qkv.w.narrow(0, d, 2 * d)?, b: blk.qkv.b.narrow(0, d, 2 * d)? };
+            let (wq, wkv) = (blk.qkv.rows(0, d)?, blk.qkv.rows(d, 2 * d)?);
             (split(wq.forward(&hq)?, n, 1)?.squeeze(0)?, split(wkv.forward(&h)?, t, 2)?, n)
         } else {
             let qkv = split(blk.qkv.forward(&h)?, t, 3)?;

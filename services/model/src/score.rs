@@ -55,8 +55,9 @@ pub struct StepInput<'a> {
 pub struct ScoreState {
     episode: Option<String>,
     last_step: Option<u64>,
-    /// Up to H steps, oldest first: (tokens `[N, F]`, state then action `[P + A]`).
-    window: VecDeque<(Vec<f32>, Vec<f32>)>,
+    /// Up to H steps, oldest first, as step embeddings `[N, d]` ([`WorldModel::embed_steps`]):
+    /// each step is embedded once, not once for each of the H windows it is in.
+    window: VecDeque<Vec<f32>>,
     /// `mu` predicted for the next step, token layout.
     predicted: Option<Vec<f32>>,
 }
@@ -82,8 +83,9 @@ impl ScoreState {
         Ok(score_batch(model, &mut [self], &[input])?[0])
     }
 
-    /// Takes in a step; returns the prediction error against the last prediction, if any.
-    fn advance(&mut self, model: &WorldModel, input: &StepInput<'_>) -> Option<f32> {
+    /// Takes in a step's tokens; restarts the window if the step does not follow the last one,
+    /// and returns the prediction error against the last prediction, if any.
+    fn begin_step(&mut self, input: &StepInput<'_>, tokens: &[f32]) -> Option<f32> {
         let follows = self.episode.as_deref() == Some(input.episode_id)
             && self.last_step.is_some_and(|s| s.checked_add(1) == Some(input.step));
         if !follows {
@@ -91,26 +93,24 @@ impl ScoreState {
             self.episode = Some(input.episode_id.to_string());
         }
         self.last_step = Some(input.step);
-        let mut tokens = Vec::with_capacity(input.latents.len());
-        model.patchify_into(input.latents, &mut tokens);
-        let error = self.predicted.take().map(|mu| {
-            let sum: f64 = mu.iter().zip(&tokens).map(|(m, z)| f64::from(m - z).powi(2)).sum();
+        self.predicted.take().map(|mu| {
+            let sum: f64 = mu.iter().zip(tokens).map(|(m, z)| f64::from(m - z).powi(2)).sum();
             (sum / tokens.len() as f64) as f32
-        });
-        let mut sa = Vec::with_capacity(input.state.len() + input.action.len());
-        model.state_action_into(input.state, input.action, &mut sa);
-        let hist = model.config().history;
+        })
+    }
+
+    /// Appends the step's embedding to the window; at an episode's start the window is padded
+    /// with it (the first step repeated, as the model is trained).
+    fn push_embedding(&mut self, embedding: &[f32], hist: usize) {
         if self.window.is_empty() {
-            // Episode start: pad with the first step.
             for _ in 0..hist - 1 {
-                self.window.push_back((tokens.clone(), Vec::clone(&sa)));
+                self.window.push_back(embedding.to_vec());
             }
         }
-        self.window.push_back((tokens, sa));
+        self.window.push_back(embedding.to_vec());
         while self.window.len() > hist {
             self.window.pop_front();
         }
-        error
     }
 }
 
@@ -156,39 +156,40 @@ pub fn score_batch(
         check_input(model, input)?;
     }
     let c = model.config();
-    let (hist, n, f, sa_dim) = (c.history, c.tokens_per_step(), c.token_features(), c.state_dim + c.action_dim);
-    let b = inputs.len();
-    let mut errors = Vec::with_capacity(b);
-    let mut tokens = Vec::with_capacity(b * hist * n * f);
-    let mut sa = Vec::with_capacity(b * hist * sa_dim);
-    for (st, input) in states.iter_mut().zip(inputs) {
-        errors.push(st.advance(model, input));
-        for (t, s) in &st.window {
-            tokens.extend_from_slice(t);
-            sa.extend_from_slice(s);
-        }
-    }
+    let (hist, n, f, d) = (c.history, c.tokens_per_step(), c.token_features(), c.d_model);
+    let sa_dim = c.state_dim + c.action_dim;
     let dev = model.device();
     let l = n * f;
-    let (mut mu, mut sigma) = (Vec::with_capacity(b * l), Vec::with_capacity(b * l));
+    let mut out = Vec::with_capacity(inputs.len());
     // Forward passes of at most FORWARD_ROWS windows: beyond that the activations leave the
     // cache and a robot costs more, not less (see the README's world-model bench).
-    for start in (0..b).step_by(FORWARD_ROWS) {
-        let rows = FORWARD_ROWS.min(b - start);
-        let tok = &tokens[start * hist * n * f..(start + rows) * hist * n * f];
-        let sa_rows = &sa[start * hist * sa_dim..(start + rows) * hist * sa_dim];
-        let pred = model.forward(
-            &Tensor::from_slice(tok, (rows, hist, n, f), dev)?,
-            &Tensor::from_slice(sa_rows, (rows, hist, sa_dim), dev)?,
-        )?;
-        mu.extend(pred.mu.flatten_all()?.to_vec1::<f32>()?);
-        sigma.extend(pred.sigma.flatten_all()?.to_vec1::<f32>()?);
-    }
-    let mut out = Vec::with_capacity(b);
-    for (i, (st, input)) in states.iter_mut().zip(inputs).enumerate() {
-        let s: f64 = sigma[i * l..(i + 1) * l].iter().map(|&v| f64::from(v)).sum();
-        st.predicted = Some(mu[i * l..(i + 1) * l].to_vec());
-        out.push(StepScores { step: input.step, uncertainty: (s / l as f64) as f32, prediction_error: errors[i] });
+    for (states, inputs) in states.chunks_mut(FORWARD_ROWS).zip(inputs.chunks(FORWARD_ROWS)) {
+        let rows = inputs.len();
+        let mut tokens = Vec::with_capacity(rows * l);
+        let mut sa = Vec::with_capacity(rows * sa_dim);
+        let mut errors = Vec::with_capacity(rows);
+        for (st, input) in states.iter_mut().zip(inputs) {
+            let from = tokens.len();
+            model.patchify_into(input.latents, &mut tokens);
+            errors.push(st.begin_step(input, &tokens[from..]));
+            model.state_action_into(input.state, input.action, &mut sa);
+        }
+        let tokens = Tensor::from_vec(tokens, (rows, n, f), dev)?;
+        let sa = Tensor::from_vec(sa, (rows, sa_dim), dev)?;
+        let embedded = model.embed_steps(&tokens, &sa)?.flatten_all()?.to_vec1::<f32>()?;
+        let mut windows: Vec<f32> = Vec::with_capacity(rows * hist * n * d);
+        for (st, e) in states.iter_mut().zip(embedded.chunks_exact(n * d)) {
+            st.push_embedding(e, hist);
+            windows.extend(st.window.iter().flatten().copied());
+        }
+        let pred = model.forward_embedded(&Tensor::from_vec(windows, (rows, hist, n, d), dev)?, &tokens, &sa)?;
+        let mu = pred.mu.flatten_all()?.to_vec1::<f32>()?;
+        let sigma = pred.sigma.flatten_all()?.to_vec1::<f32>()?;
+        for (i, (st, input)) in states.iter_mut().zip(inputs).enumerate() {
+            let s: f64 = sigma[i * l..(i + 1) * l].iter().map(|&v| f64::from(v)).sum();
+            st.predicted = Some(mu[i * l..(i + 1) * l].to_vec());
+            out.push(StepScores { step: input.step, uncertainty: (s / l as f64) as f32, prediction_error: errors[i] });
+        }
     }
     Ok(out)
 }

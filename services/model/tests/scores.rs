@@ -3,7 +3,7 @@
 
 mod common;
 
-use candle_core::Device;
+use candle_core::{Device, Tensor};
 use common::{cached_episode, scratch, tiny_config};
 use wmwatch_model::{
     EpisodeSource, ScoreState, StepInput, StepScores, WorldModel, WorldModelConfig, score_batch, score_episode,
@@ -82,6 +82,48 @@ fn offline_streaming_and_batched_scores_agree() {
         }
     }
     println!("largest batched vs offline uncertainty difference: {max_diff:e}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn streamed_scores_equal_the_training_forward_pass() {
+    // The stream embeds each step once and keeps the embedding for the H windows the step is
+    // in; the training path (`WorldModel::forward`) embeds whole windows. Same scores.
+    let cfg = tiny_config();
+    let dir = scratch("forward");
+    let e = cached_episode(&cfg, &dir, "ep", 9, 5);
+    let model = WorldModel::new(cfg.clone(), 7, &Device::Cpu).unwrap();
+    let streamed = score_episode(&model, &e).unwrap();
+    let (hist, n, f, sa_dim) = (cfg.history, cfg.tokens_per_step(), cfg.token_features(), cfg.state_dim + cfg.action_dim);
+    let mut predicted: Option<Vec<f32>> = None;
+    for t in 0..e.steps() {
+        let (mut tokens, mut sa) = (Vec::new(), Vec::new());
+        // The window ending at t, padded at the episode's start with step 0.
+        for k in 0..hist {
+            let step = (t + k).saturating_sub(hist - 1);
+            model.patchify_into(e.latents(step), &mut tokens);
+            model.state_action_into(e.state(step), e.action(step), &mut sa);
+        }
+        let p = model
+            .forward(
+                &Tensor::from_vec(tokens, (1, hist, n, f), &Device::Cpu).unwrap(),
+                &Tensor::from_vec(sa, (1, hist, sa_dim), &Device::Cpu).unwrap(),
+            )
+            .unwrap();
+        let sigma = p.sigma.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let uncertainty = sigma.iter().map(|&s| f64::from(s)).sum::<f64>() / sigma.len() as f64;
+        assert!((streamed[t].uncertainty as f64 - uncertainty).abs() <= 1e-6, "step {t}");
+        let mut now = Vec::new();
+        model.patchify_into(e.latents(t), &mut now);
+        let error = predicted.map(|mu| {
+            mu.iter().zip(&now).map(|(m, z)| f64::from(m - z).powi(2)).sum::<f64>() / now.len() as f64
+        });
+        match (streamed[t].prediction_error, error) {
+            (Some(a), Some(b)) => assert!((a as f64 - b).abs() <= 1e-6, "step {t}: {a} vs {b}"),
+            (a, b) => assert_eq!(a.is_none(), b.is_none(), "step {t}"),
+        }
+        predicted = Some(p.mu.flatten_all().unwrap().to_vec1::<f32>().unwrap());
+    }
     std::fs::remove_dir_all(dir).unwrap();
 }
 
