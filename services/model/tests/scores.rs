@@ -94,9 +94,11 @@ fn streamed_scores_equal_the_training_forward_pass() {
     let e = cached_episode(&cfg, &dir, "ep", 9, 5);
     let model = WorldModel::new(cfg.clone(), 7, &Device::Cpu).unwrap();
     let streamed = score_episode(&model, &e).unwrap();
-    let (hist, n, f, sa_dim) = (cfg.history, cfg.tokens_per_step(), cfg.token_features(), cfg.state_dim + cfg.action_dim);
+    let (hist, n, f, sa_dim) =
+        (cfg.history, cfg.tokens_per_step(), cfg.token_features(), cfg.state_dim + cfg.action_dim);
     let mut predicted: Option<Vec<f32>> = None;
-    for t in 0..e.steps() {
+    assert_eq!(streamed.len(), e.steps());
+    for (t, scores) in streamed.iter().enumerate() {
         let (mut tokens, mut sa) = (Vec::new(), Vec::new());
         // The window ending at t, padded at the episode's start with step 0.
         for k in 0..hist {
@@ -112,13 +114,12 @@ fn streamed_scores_equal_the_training_forward_pass() {
             .unwrap();
         let sigma = p.sigma.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         let uncertainty = sigma.iter().map(|&s| f64::from(s)).sum::<f64>() / sigma.len() as f64;
-        assert!((streamed[t].uncertainty as f64 - uncertainty).abs() <= 1e-6, "step {t}");
+        assert!((scores.uncertainty as f64 - uncertainty).abs() <= 1e-6, "step {t}");
         let mut now = Vec::new();
         model.patchify_into(e.latents(t), &mut now);
-        let error = predicted.map(|mu| {
-            mu.iter().zip(&now).map(|(m, z)| f64::from(m - z).powi(2)).sum::<f64>() / now.len() as f64
-        });
-        match (streamed[t].prediction_error, error) {
+        let error = predicted
+            .map(|mu| mu.iter().zip(&now).map(|(m, z)| f64::from(m - z).powi(2)).sum::<f64>() / now.len() as f64);
+        match (scores.prediction_error, error) {
             (Some(a), Some(b)) => assert!((a as f64 - b).abs() <= 1e-6, "step {t}: {a} vs {b}"),
             (a, b) => assert_eq!(a.is_none(), b.is_none(), "step {t}"),
         }
