@@ -59,7 +59,7 @@ enum Command {
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     if matches!(cli.command, Command::Scorer(_)) {
-        wmwatch_scorer::one_matmul_thread_unless_set();
+        wmwatch_scorer::prepare_scoring_process();
     }
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build();
     match runtime {

@@ -41,6 +41,9 @@ fn input<'a>(id: &'a str, e: &'a dyn EpisodeSource, t: usize) -> StepInput<'a> {
 }
 
 fn scoring(c: &mut Criterion) {
+    // As the scorer process runs (`wmwatch_scorer::prepare_scoring_process`); the thread count
+    // is set per case below.
+    assert!(wmwatch_model::retain_freed_memory(), "mallopt refused");
     let cfg = WorldModelConfig::default();
     println!("Push-T world model: {} parameters {:?}", cfg.param_count(), cfg.param_breakdown());
     let model = WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap();

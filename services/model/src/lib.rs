@@ -37,6 +37,27 @@ pub use model::{Prediction, WorldModel};
 pub use score::{FORWARD_ROWS, ScoreState, StepInput, StepScores, score_batch, score_episode};
 pub use train::{Curriculum, FedBackState, TrainConfig, TrainEvent, TrainOutcome, Trainer, train};
 
+/// Makes glibc's allocator keep memory it gets back instead of returning it to the kernel
+/// (trim threshold 256 MiB, allocations below 32 MiB from the heap). Each candle op allocates
+/// its output; with the default dynamic thresholds a scoring step's activations were handed
+/// back at the end of every step and page-faulted in again at the next (~150 faults a step).
+/// Measured in the world-model bench (README). Process-wide: call it at the top of a scoring
+/// process's `main`. Returns whether both settings took (always false off glibc).
+pub fn retain_freed_memory() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: mallopt only changes allocator parameters; it takes the arena lock itself.
+        unsafe {
+            libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20) == 1
+                && libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20) == 1
+        }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
+
 /// The device to run on: CUDA device 0 when built with the `cuda` feature and one is present,
 /// else the CPU. (Bit-reproducible training is promised on the CPU only.)
 pub fn best_device() -> Device {
@@ -45,4 +66,13 @@ pub fn best_device() -> Device {
         return d;
     }
     Device::Cpu
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    fn glibc_takes_the_allocator_settings() {
+        assert!(super::retain_freed_memory());
+    }
 }

@@ -32,15 +32,19 @@ use wmwatch_runtime::{SharedRegistry, Shutdown, monotonic_ns};
 
 pub use config::ScorerConfig;
 
-/// Runs candle's matmul on one thread unless `RAYON_NUM_THREADS` is set: at the world model's
-/// sizes a second thread makes a step slower (README, world-model bench) and it leaves a core to
-/// the other stages. candle reads the variable at every matmul, so this must run at the top of
-/// `main`, before any other thread exists.
-pub fn one_matmul_thread_unless_set() {
+/// Sets up a scoring process; call it at the top of `main`, before any other thread exists.
+///
+/// - candle's matmul runs on one thread unless `RAYON_NUM_THREADS` is set: at the world model's
+///   sizes a second thread makes a step slower (README, world-model bench) and it leaves a core
+///   to the other stages. candle reads the variable at every matmul.
+/// - the allocator keeps freed memory ([`wmwatch_model::retain_freed_memory`]), so a step's
+///   activations are not page-faulted in afresh at every step.
+pub fn prepare_scoring_process() {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         // SAFETY: called first thing in `main`, while the process has one thread.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
+    wmwatch_model::retain_freed_memory();
 }
 
 /// Names of the scores, in publishing order.

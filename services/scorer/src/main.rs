@@ -14,7 +14,7 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
-    wmwatch_scorer::one_matmul_thread_unless_set();
+    wmwatch_scorer::prepare_scoring_process();
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build();
     let runtime = match runtime {
         Ok(r) => r,
