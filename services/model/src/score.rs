@@ -129,9 +129,8 @@ fn check_input(model: &WorldModel, input: &StepInput<'_>) -> Result<(), ModelErr
     Ok(())
 }
 
-/// Most windows in one forward pass of [`score_batch`] (measured on one core: passes of 8
-/// windows score 1.28x as many robots per second as one pass of 64, and 1.24x as many as
-/// passes of one).
+/// Most windows in one forward pass of [`score_batch`] (measured on one core for 64 robots:
+/// passes of 8 took 54.8 ms, of 4 54.4 ms, of 16 57.2 ms, one pass of 64 66.4 ms; README).
 pub const FORWARD_ROWS: usize = 8;
 
 /// Scores one step for each of many robots, in forward passes of up to [`FORWARD_ROWS`]
