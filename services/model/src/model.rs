@@ -338,14 +338,10 @@ impl WorldModel {
         let (hist, n, f, d) = (c.history, c.tokens_per_step(), c.token_features(), c.d_model);
         let sa_dim = c.state_dim + c.action_dim;
         let b = tokens.dim(0)?;
-        for (what, t, want) in [
+        check_shapes(&[
             ("window tokens [B, H, N, C p p]", tokens, vec![b, hist, n, f]),
             ("window state-action [B, H, P + A]", state_action, vec![b, hist, sa_dim]),
-        ] {
-            if t.dims() != want.as_slice() {
-                return Err(ModelError::ShapeMismatch { what: what.into(), expected: want, found: t.dims().to_vec() });
-            }
-        }
+        ])?;
         let embedded = self
             .embed_steps(&tokens.reshape((b * hist, n, f))?, &state_action.reshape((b * hist, sa_dim))?)?
             .reshape((b, hist, n, d))?;
@@ -363,14 +359,10 @@ impl WorldModel {
         let (n, f, d) = (c.tokens_per_step(), c.token_features(), c.d_model);
         let sa_dim = c.state_dim + c.action_dim;
         let r = tokens.dim(0)?;
-        for (what, t, want) in [
+        check_shapes(&[
             ("step tokens [R, N, C p p]", tokens, vec![r, n, f]),
             ("step state-action [R, P + A]", state_action, vec![r, sa_dim]),
-        ] {
-            if t.dims() != want.as_slice() {
-                return Err(ModelError::ShapeMismatch { what: what.into(), expected: want, found: t.dims().to_vec() });
-            }
-        }
+        ])?;
         let net = &self.net;
         let x = net.patch.forward(&tokens.reshape((r * n, f))?)?.reshape((r, n, d))?;
         let sa = net.state_action.forward(state_action)?.reshape((r, 1, d))?;
@@ -391,15 +383,11 @@ impl WorldModel {
         let (hist, n, f, d) = (c.history, c.tokens_per_step(), c.token_features(), c.d_model);
         let sa_dim = c.state_dim + c.action_dim;
         let b = embedded.dim(0)?;
-        for (what, t, want) in [
+        check_shapes(&[
             ("window embeddings [B, H, N, d]", embedded, vec![b, hist, n, d]),
             ("last step tokens [B, N, C p p]", last_tokens, vec![b, n, f]),
             ("last step state-action [B, P + A]", last_state_action, vec![b, sa_dim]),
-        ] {
-            if t.dims() != want.as_slice() {
-                return Err(ModelError::ShapeMismatch { what: what.into(), expected: want, found: t.dims().to_vec() });
-            }
-        }
+        ])?;
         let net = &self.net;
         let mut x = embedded
             .broadcast_add(&net.pos_space.reshape((1, 1, n, d))?)?
@@ -456,6 +444,20 @@ impl WorldModel {
         let h = blk.fc2.forward(&blk.fc1.forward(&h)?.silu()?)?;
         x + h.reshape((b, tq, d))?
     }
+}
+
+/// Checks each `(what, tensor, expected dims)`; the first mismatch is the error, naming `what`.
+fn check_shapes(checks: &[(&str, &Tensor, Vec<usize>)]) -> Result<(), ModelError> {
+    for (what, t, want) in checks {
+        if t.dims() != want.as_slice() {
+            return Err(ModelError::ShapeMismatch {
+                what: (*what).into(),
+                expected: want.clone(),
+                found: t.dims().to_vec(),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// For each token-layout position, its index in the `[V, C, h, w]` map.
