@@ -61,16 +61,10 @@ fn main() -> std::process::ExitCode {
     if matches!(cli.command, Command::Scorer(_)) {
         wmwatch_scorer::prepare_scoring_process();
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build();
-    match runtime {
-        Ok(r) => r.block_on(run_command(cli)),
-        Err(e) => {
-            eprintln!("wmwatch: cannot start the async runtime: {e}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    run_command(cli)
 }
 
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn run_command(cli: Cli) -> std::process::ExitCode {
     wmwatch_runtime::telemetry::init_tracing();
     let result = match cli.command {

@@ -268,8 +268,12 @@ impl EpisodeLatents {
 
 /// FNV-1a 64 of bytes, as hex: a stable content hash for identities.
 pub fn fnv1a_hex(bytes: &[u8]) -> String {
-    let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3));
-    format!("{h:016x}")
+    format!("{:016x}", fnv1a(bytes))
+}
+
+/// FNV-1a 64 of `bytes`, as a number (what [`fnv1a_hex`] writes in hex).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 /// A cache folder.

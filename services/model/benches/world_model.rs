@@ -64,7 +64,7 @@ fn scoring(c: &mut Criterion) {
                 st.push(&model, i).unwrap()
             })
         });
-        // 64 robots in one forward pass.
+        // 64 robots in one score_batch call (forward passes of FORWARD_ROWS).
         let mut states: Vec<ScoreState> = (0..64).map(|_| ScoreState::new()).collect();
         let mut t = 0u64;
         g.throughput(Throughput::Elements(64));

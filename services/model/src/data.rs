@@ -283,10 +283,7 @@ pub fn latent_statistics(episodes: &[Box<dyn EpisodeSource>], channels: usize) -
             count += plane;
         }
     }
-    let n = count.max(1) as f64;
-    let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
-    let std = sum.iter().zip(&sq).map(|(s, q)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-3)) as f32).collect();
-    (mean, std)
+    mean_std(&sum, &sq, count)
 }
 
 /// Per element mean and standard deviation of a per-step vector (the state or the action) over
@@ -311,9 +308,15 @@ pub fn vector_statistics(
             count += 1;
         }
     }
+    mean_std(&sum, &sq, count)
+}
+
+/// Mean and standard deviation from sums and sums of squares over `count` values each; a
+/// standard deviation below 1e-3 is raised to 1e-3 (a constant element).
+fn mean_std(sum: &[f64], sq: &[f64], count: usize) -> (Vec<f32>, Vec<f32>) {
     let n = count.max(1) as f64;
     let mean = sum.iter().map(|s| (s / n) as f32).collect();
-    let std = sum.iter().zip(&sq).map(|(s, q)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-3)) as f32).collect();
+    let std = sum.iter().zip(sq).map(|(s, q)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-3)) as f32).collect();
     (mean, std)
 }
 

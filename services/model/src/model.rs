@@ -586,7 +586,7 @@ mod tests {
         assert_eq!(p.mu.dims(), &[3, n, f]);
         assert_eq!(p.state.dims(), &[3, 3]);
         let s = p.sigma.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        assert!(s.iter().all(|&s| s >= (-3f32).exp() && s <= 2f32.exp()));
+        assert!(s.iter().all(|&s| s >= c.log_sigma_min.exp() && s <= c.log_sigma_max.exp()));
         let bad = Tensor::zeros((3, h, 4), candle_core::DType::F32, &Device::Cpu).unwrap();
         assert!(matches!(m.forward(&tokens, &bad), Err(ModelError::ShapeMismatch { .. })));
     }

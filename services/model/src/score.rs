@@ -10,7 +10,8 @@
 //! Episode start: before `H` steps exist, the window is padded by repeating the episode's
 //! first step (the same padding the model is trained with), so every step has a score.
 //!
-//! [`ScoreState`] is one robot's stream; [`score_batch`] runs one forward pass for many robots;
+//! [`ScoreState`] is one robot's stream; [`score_batch`] scores many robots at once (in forward
+//! passes of at most [`FORWARD_ROWS`]);
 //! [`ScoreState::push`] and [`score_episode`] are [`score_batch`] with one robot, so offline
 //! and online scores come from the same code.
 
@@ -129,8 +130,8 @@ fn check_input(model: &WorldModel, input: &StepInput<'_>) -> Result<(), ModelErr
     Ok(())
 }
 
-/// Most windows in one forward pass of [`score_batch`] (measured on one core for 64 robots:
-/// passes of 8 took 54.8 ms, of 4 54.4 ms, of 16 57.2 ms, one pass of 64 66.4 ms; README).
+/// Most windows in one forward pass of [`score_batch`]; chosen by the sweep in the README's
+/// world-model bench.
 pub const FORWARD_ROWS: usize = 8;
 
 /// Scores one step for each of many robots, in forward passes of up to [`FORWARD_ROWS`]

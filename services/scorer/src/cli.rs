@@ -21,7 +21,7 @@ pub struct ScorerArgs {
     /// Input size of the bundled encoder named by --encoder.
     #[arg(long, default_value_t = 128)]
     pub input_size: u32,
-    /// Most robots per forward pass (overrides `max_batch`).
+    /// Most robots per scoring batch (overrides `max_batch`).
     #[arg(long)]
     pub max_batch: Option<usize>,
 }

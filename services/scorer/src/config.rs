@@ -20,7 +20,8 @@ pub struct ScorerConfig {
     /// The encoder the tokenizer runs; at start-up its file's hash must equal the one the
     /// model was trained on (absent: checked only against each latent sample's encoder hash).
     pub encoder: Option<EncoderConfig>,
-    /// Most robots per world-model forward pass.
+    /// Most robots per scoring batch (scored in world-model forward passes of at most
+    /// `wmwatch_model::FORWARD_ROWS`).
     pub max_batch: usize,
     /// Longest a latent waits for its batch, in milliseconds.
     pub max_wait_ms: f64,

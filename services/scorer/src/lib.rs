@@ -3,7 +3,7 @@
 //!
 //! Each robot has a streaming [`ScoreState`] (its history window, reset on a new episode).
 //! Latents of many robots are gathered (one per robot per batch, at most `max_batch`, waiting
-//! at most `max_wait_ms`) and scored in one world-model forward pass; each robot's
+//! at most `max_wait_ms`) and scored together (`score_batch`); each robot's
 //! [`ScoreSample`] (`wm_uncertainty`, and `wm_prediction_error` from its second step on) goes
 //! out on Zenoh at `wmwatch/<fleet>/<robot>/score` (reliable, blocking) and into iceoryx2 at
 //! `wmwatch/<fleet>/scores`. Latents of another encoder or shape than the model's are dropped
@@ -20,6 +20,7 @@ use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
+use wmwatch_dataset::latent_cache;
 use wmwatch_model::{ScoreState, StepInput, WorldModel, score_batch};
 use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, ScoreHeader};
@@ -59,9 +60,9 @@ pub struct ScorerMetrics {
     pub latents_dropped: Family<RobotReasonLabels, Counter>,
     /// Score samples published.
     pub scores_published: Family<RobotLabels, Counter>,
-    /// Robots per forward pass.
+    /// Robots per scoring batch.
     pub batch_robots: Histogram,
-    /// Time of one forward pass.
+    /// Time to score one batch.
     pub forward_seconds: Histogram,
     /// Capture of the frame to its scores published.
     pub capture_to_score_seconds: Histogram,
@@ -81,8 +82,8 @@ impl ScorerMetrics {
         };
         r.register("latents_dropped", "Latents refused by the scorer, by reason", m.latents_dropped.clone());
         r.register("scores_published", "Score samples published", m.scores_published.clone());
-        r.register("batch_robots", "Robots per world-model forward pass", m.batch_robots.clone());
-        r.register("forward_seconds", "Time of one batched world-model forward pass", m.forward_seconds.clone());
+        r.register("batch_robots", "Robots per scoring batch", m.batch_robots.clone());
+        r.register("forward_seconds", "Time to score one batch through the world model", m.forward_seconds.clone());
         r.register(
             "capture_to_score_seconds",
             "Frame capture to its scores published",
@@ -116,7 +117,7 @@ struct Pending {
 pub struct ScorerReport {
     /// Steps scored.
     pub scored: u64,
-    /// Forward passes.
+    /// Scoring batches (`score_batch` calls).
     pub batches: u64,
     /// Latents refused.
     pub dropped: u64,
@@ -321,7 +322,7 @@ pub fn load(config: &ScorerConfig) -> anyhow::Result<(WorldModel, Option<u64>, u
     if let Some(enc) = &config.encoder {
         let path = wmwatch_tokenizer::model_path(enc)?;
         let bytes = std::fs::read(&path).with_context(|| format!("encoder {}", path.display()))?;
-        let hash = format!("{:016x}", wmwatch_dataset_hash(&bytes));
+        let hash = latent_cache::fnv1a_hex(&bytes);
         anyhow::ensure!(
             hash == card.encoder.hash,
             "model {} was trained on latents of encoder {} ({}), but the tokenizer runs {} ({hash}); retrain or change encoder",
@@ -332,12 +333,7 @@ pub fn load(config: &ScorerConfig) -> anyhow::Result<(WorldModel, Option<u64>, u
         );
     }
     let weights = std::fs::read(config.model.join("model.safetensors"))?;
-    Ok((model, encoder_hash, wmwatch_dataset_hash(&weights)))
-}
-
-/// FNV-1a 64, the hash every identity in wmwatch uses.
-fn wmwatch_dataset_hash(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3))
+    Ok((model, encoder_hash, latent_cache::fnv1a(&weights)))
 }
 
 /// Runs the scorer until `shutdown`.

@@ -14,17 +14,13 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
+    // Before the async runtime starts its threads.
     wmwatch_scorer::prepare_scoring_process();
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build();
-    let runtime = match runtime {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("wmwatch-scorer: cannot start the async runtime: {e}");
-            return std::process::ExitCode::FAILURE;
-        }
-    };
-    runtime.block_on(async {
-        wmwatch_runtime::telemetry::init_tracing();
-        wmwatch_runtime::service::main("wmwatch-scorer", Cli::parse().args.into_config(), wmwatch_scorer::run).await
-    })
+    serve(Cli::parse())
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn serve(cli: Cli) -> std::process::ExitCode {
+    wmwatch_runtime::telemetry::init_tracing();
+    wmwatch_runtime::service::main("wmwatch-scorer", cli.args.into_config(), wmwatch_scorer::run).await
 }
