@@ -50,18 +50,6 @@ struct EpisodeScores {
     scores: BTreeMap<String, Vec<Option<f64>>>,
 }
 
-#[derive(serde::Deserialize)]
-struct Thresholds {
-    thresholds: Vec<Th>,
-}
-
-#[derive(serde::Deserialize)]
-struct Th {
-    score: String,
-    threshold: f64,
-    window: usize,
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
     let dir = std::env::temp_dir().join(format!("wmwatch-e2e-{}", std::process::id()));
@@ -131,13 +119,13 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         &s(&thresholds),
     ]);
     let offline: Scores = serde_json::from_slice(&std::fs::read(out.join("scores.json")).unwrap()).unwrap();
-    let th: Thresholds = serde_json::from_slice(&std::fs::read(&thresholds).unwrap()).unwrap();
+    let th = wmwatch_conformal::thresholds::ThresholdsFile::load(&thresholds).unwrap();
     // Episodes the offline evaluation flags with the calibrated thresholds.
     let mut flagged: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for t in &th.thresholds {
         for e in &offline.episodes {
             let series: Vec<f64> = e.scores[&t.score].iter().flatten().copied().collect();
-            if wmwatch_conformal::trajectory_statistic(t.window, &series) > t.threshold {
+            if wmwatch_conformal::flagged(wmwatch_conformal::trajectory_statistic(t.window, &series), t.threshold) {
                 flagged.entry(t.score.clone()).or_default().insert(e.id.clone());
             }
         }

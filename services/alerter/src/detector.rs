@@ -5,34 +5,18 @@
 use std::collections::HashMap;
 
 use wmwatch_conformal::TriangularFilter;
+use wmwatch_conformal::thresholds::Threshold;
 use wmwatch_proto::messages::{AlarmKind, ScoreSample};
 
-/// One score's threshold as the detector uses it.
+/// One score of one sample, through its rule's filter.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Rule {
-    /// Score name.
-    pub score: String,
-    /// Threshold on the filtered score.
-    pub threshold: f64,
-    /// Its alpha.
-    pub alpha: f64,
-    /// Filter window.
-    pub window: usize,
-}
-
-/// A decision to announce.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Decision {
-    /// Raised or cleared.
-    pub kind: AlarmKind,
-    /// Score name.
-    pub score: String,
-    /// Filtered value at the decision.
-    pub filtered: f64,
-    /// Threshold.
-    pub threshold: f64,
-    /// Alpha.
-    pub alpha: f64,
+pub struct Filtered<'a> {
+    /// The threshold (score name, alpha, window) it was judged by.
+    pub rule: &'a Threshold,
+    /// The filtered score.
+    pub value: f64,
+    /// An alarm raised or cleared by this sample, if any.
+    pub change: Option<AlarmKind>,
 }
 
 #[derive(Debug)]
@@ -43,7 +27,6 @@ struct Track {
     alarmed: bool,
     /// Capture time since which the filtered score has been at or below the threshold.
     below_since_ns: Option<u64>,
-    last_filtered: f64,
 }
 
 impl Track {
@@ -55,7 +38,6 @@ impl Track {
             filter: TriangularFilter::new(window),
             alarmed: false,
             below_since_ns: None,
-            last_filtered: f64::NAN,
         }
     }
 }
@@ -63,63 +45,51 @@ impl Track {
 /// The detector for every robot of a fleet.
 #[derive(Debug)]
 pub struct Detector {
-    rules: Vec<Rule>,
+    rules: Vec<Threshold>,
     clear_after_ns: u64,
-    tracks: HashMap<(String, String), Track>,
+    /// Per robot, one track per rule (`None` until the robot sends that score).
+    tracks: HashMap<String, Vec<Option<Track>>>,
 }
 
 impl Detector {
     /// A detector for `rules`; an alarm clears after `clear_after_s` below its threshold.
-    pub fn new(rules: Vec<Rule>, clear_after_s: f64) -> Self {
+    pub fn new(rules: Vec<Threshold>, clear_after_s: f64) -> Self {
         Self { rules, clear_after_ns: (clear_after_s.max(0.0) * 1e9) as u64, tracks: HashMap::new() }
     }
 
-    /// The rules.
-    pub fn rules(&self) -> &[Rule] {
-        &self.rules
-    }
-
-    /// The current filtered value of a robot's score, if it has one.
-    pub fn filtered(&self, robot: &str, score: &str) -> Option<f64> {
-        self.tracks.get(&(robot.to_string(), score.to_string())).map(|t| t.last_filtered)
-    }
-
-    /// Takes one score sample; returns the alarms and clears it causes. A new episode (or a
-    /// step that goes back) resets the robot's filters and alarm state.
-    pub fn push(&mut self, s: &ScoreSample) -> Vec<Decision> {
+    /// Takes one score sample; returns, for each rule whose score it carries, the filtered
+    /// value and the alarm it raises or clears. A new episode (or a step that goes back) resets
+    /// the robot's filters and alarm state.
+    pub fn push(&mut self, s: &ScoreSample) -> Vec<Filtered<'_>> {
+        let tracks = match self.tracks.get_mut(s.robot.as_str()) {
+            Some(t) => t,
+            None => self.tracks.entry(s.robot.to_string()).or_insert_with(|| self.rules.iter().map(|_| None).collect()),
+        };
         let mut out = Vec::new();
-        let robot = s.robot.to_string();
-        for rule in &self.rules {
+        for (rule, slot) in self.rules.iter().zip(tracks.iter_mut()) {
             let Some(value) = s.get(&rule.score) else { continue };
-            let key = (robot.clone(), rule.score.clone());
-            let track = self.tracks.entry(key).or_insert_with(|| Track::new(s.episode.as_str(), s.step, rule.window));
+            let track = slot.get_or_insert_with(|| Track::new(s.episode.as_str(), s.step, rule.window));
             if track.episode != s.episode.as_str() || s.step < track.last_step {
                 *track = Track::new(s.episode.as_str(), s.step, rule.window);
             }
             track.last_step = s.step;
             let f = track.filter.push(value);
-            track.last_filtered = f;
-            let decision = |kind| Decision {
-                kind,
-                score: rule.score.clone(),
-                filtered: f,
-                threshold: rule.threshold,
-                alpha: rule.alpha,
-            };
-            if f > rule.threshold {
+            let mut change = None;
+            if wmwatch_conformal::flagged(f, rule.threshold) {
                 track.below_since_ns = None;
                 if !track.alarmed {
                     track.alarmed = true;
-                    out.push(decision(AlarmKind::Raised));
+                    change = Some(AlarmKind::Raised);
                 }
             } else if track.alarmed {
                 let since = *track.below_since_ns.get_or_insert(s.capture_time_ns);
                 if s.capture_time_ns.saturating_sub(since) >= self.clear_after_ns {
                     track.alarmed = false;
                     track.below_since_ns = None;
-                    out.push(decision(AlarmKind::Cleared));
+                    change = Some(AlarmKind::Cleared);
                 }
             }
+            out.push(Filtered { rule, value: f, change });
         }
         out
     }
@@ -147,10 +117,14 @@ mod tests {
     #[test]
     fn raises_once_clears_after_the_hold_and_resets_per_episode() {
         // Window 1 (no smoothing) to make the arithmetic plain; clear after 0.3 s.
-        let rules = vec![Rule { score: "s".into(), threshold: 1.0, alpha: 0.15, window: 1 }];
+        let rules = vec![Threshold { score: "s".into(), threshold: 1.0, alpha: 0.15, n: 0, window: 1 }];
         let mut d = Detector::new(rules, 0.3);
         let kinds = |d: &mut Detector, ep: &str, vals: &[(u64, f64)]| -> Vec<(u64, AlarmKind)> {
-            vals.iter().flat_map(|&(t, v)| d.push(&sample(ep, t, v)).into_iter().map(move |x| (t, x.kind))).collect()
+            let mut out = Vec::new();
+            for &(t, v) in vals {
+                out.extend(d.push(&sample(ep, t, v)).into_iter().filter_map(|x| x.change).map(|k| (t, k)));
+            }
+            out
         };
         let got = kinds(&mut d, "a", &[(0, 0.5), (1, 2.0), (2, 3.0), (3, 0.5), (4, 0.5), (5, 0.5), (6, 0.5), (7, 2.0)]);
         // Raised at 1; below from 3 (t = 0.3 s); cleared at 6 (0.3 s later); raised again at 7.
@@ -161,13 +135,13 @@ mod tests {
 
     #[test]
     fn the_live_filter_is_the_offline_filter() {
-        let rules = vec![Rule { score: "s".into(), threshold: f64::INFINITY, alpha: 0.15, window: 50 }];
+        let rules = vec![Threshold { score: "s".into(), threshold: f64::INFINITY, alpha: 0.15, n: 0, window: 50 }];
         let mut d = Detector::new(rules, 1.0);
         let vals: Vec<f64> = (0..120).map(|i| ((i * 37) % 11) as f64 / 10.0).collect();
         let offline = TriangularFilter::apply(50, &vals);
         for (t, v) in vals.iter().enumerate() {
-            d.push(&sample("a", t as u64, *v));
-            assert_eq!(d.filtered("r", "s"), Some(offline[t]));
+            let filtered = d.push(&sample("a", t as u64, *v)).first().map(|f| f.value);
+            assert_eq!(filtered, Some(offline[t]));
         }
     }
 }

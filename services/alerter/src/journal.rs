@@ -75,12 +75,11 @@ impl Journal {
             alarms.push(alarm);
             at += 4 + n;
         }
-        let file = OpenOptions::new().create(true).append(false).write(true).truncate(false).open(path).map_err(io)?;
+        let mut file = OpenOptions::new().create(true).write(true).truncate(false).open(path).map_err(io)?;
         if at != bytes.len() {
             tracing::warn!(journal = %path.display(), kept = at, dropped = bytes.len() - at, "cutting a torn record off the journal's end");
         }
         file.set_len(at as u64).map_err(io)?;
-        let mut file = file;
         std::io::Seek::seek(&mut file, std::io::SeekFrom::End(0)).map_err(io)?;
         Ok(Self { file, path: path.to_path_buf(), alarms })
     }
@@ -95,8 +94,8 @@ impl Journal {
         self.alarms.last().map_or(1, |a| a.seq + 1)
     }
 
-    /// Appends an alarm and syncs it to disk.
-    pub fn append(&mut self, alarm: Alarm) -> Result<(), JournalError> {
+    /// Appends an alarm and syncs it to disk; returns its encoding (what the alerter publishes).
+    pub fn append(&mut self, alarm: Alarm) -> Result<Vec<u8>, JournalError> {
         let body = wmwatch_proto::encode(&alarm).map_err(|source| JournalError::Encode { seq: alarm.seq, source })?;
         let mut rec = Vec::with_capacity(4 + body.len());
         rec.extend_from_slice(&(body.len() as u32).to_le_bytes());
@@ -105,7 +104,8 @@ impl Journal {
         self.file.write_all(&rec).map_err(io)?;
         self.file.sync_data().map_err(io)?;
         self.alarms.push(alarm);
-        Ok(())
+        rec.drain(..4);
+        Ok(rec)
     }
 
     /// Alarms with `seq > since_seq` and `time_ns >= since_ns`, optionally of one robot.
@@ -159,8 +159,11 @@ mod tests {
         j.append(alarm(4)).unwrap();
         assert_eq!(j.since(2, 0, None).map(|a| a.seq).collect::<Vec<_>>(), vec![3, 4]);
         assert_eq!(j.since(0, 30, Some("r")).count(), 2);
+        // Another robot's alarm is not "r"'s.
+        j.append(Alarm { robot: "other".parse().unwrap(), ..alarm(5) }).unwrap();
+        assert_eq!(j.since(0, 30, Some("r")).count(), 2);
         drop(j);
-        assert_eq!(Journal::open(&path).unwrap().next_seq(), 5);
+        assert_eq!(Journal::open(&path).unwrap().next_seq(), 6);
         // A corrupt record in the middle is an error, not silently skipped.
         let mut bytes = std::fs::read(&path).unwrap();
         bytes[5] ^= 0xff;

@@ -32,7 +32,7 @@ use wmwatch_runtime::config::{HasCommon, ServiceCommon};
 use wmwatch_runtime::frames::{RobotLabels, RobotReasonLabels};
 use wmwatch_runtime::{SharedRegistry, Shutdown};
 
-use crate::detector::{Detector, Rule};
+use crate::detector::Detector;
 use crate::journal::Journal;
 
 /// The alerter service.
@@ -177,11 +177,11 @@ pub fn history_params(params: &str) -> (u64, u64, Option<String>) {
 pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shutdown) -> anyhow::Result<AlerterReport> {
     let thresholds = config.validate()?;
     let journal = Arc::new(Mutex::new(Journal::open(&config.journal)?));
-    let rules: Vec<Rule> = thresholds
+    let rules: Vec<_> = thresholds
         .thresholds
         .iter()
         .filter(|t| config.scores.is_empty() || config.scores.contains(&t.score))
-        .map(|t| Rule { score: t.score.clone(), threshold: t.threshold, alpha: t.alpha, window: t.window })
+        .cloned()
         .collect();
     let metrics = AlerterMetrics::register(&mut registry.lock().unwrap_or_else(|p| p.into_inner()));
     for r in &rules {
@@ -241,11 +241,12 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             s = scores.recv_async() => match s { Ok(s) => s, Err(_) => break },
         };
         let bytes = sample.payload().to_bytes();
-        let robot_hint =
-            keys::robot_of(sample.key_expr().as_str()).map(|r| r.to_string()).unwrap_or_else(|| "unknown".into());
         let s = match wmwatch_proto::decode::<ScoreSample>(&bytes) {
             Ok(s) => s,
             Err(e) => {
+                let robot_hint = keys::robot_of(sample.key_expr().as_str())
+                    .map(|r| r.to_string())
+                    .unwrap_or_else(|| "unknown".into());
                 tracing::warn!(robot = robot_hint, error = %e, "dropping a malformed score message");
                 metrics
                     .scores_dropped
@@ -271,26 +272,22 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             continue;
         }
         metrics.scores_received.get_or_create(&RobotLabels { robot: robot.clone() }).inc();
-        let decisions = detector.push(&s);
-        for rule in detector.rules() {
-            if let Some(f) = detector.filtered(&robot, &rule.score).filter(|f| f.is_finite()) {
-                metrics
-                    .filtered
-                    .get_or_create(&RobotScoreLabels { robot: robot.clone(), score: rule.score.clone() })
-                    .set(f);
+        for f in detector.push(&s) {
+            let labels = RobotScoreLabels { robot: robot.clone(), score: f.rule.score.clone() };
+            if f.value.is_finite() {
+                metrics.filtered.get_or_create(&labels).set(f.value);
             }
-        }
-        for d in decisions {
-            let labels = RobotScoreLabels { robot: robot.clone(), score: d.score.clone() };
-            let alarm = {
+            let Some(kind) = f.change else { continue };
+            let d = f.rule;
+            let (alarm, bytes) = {
                 let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
                 let alarm = Alarm {
                     seq: j.next_seq(),
-                    kind: d.kind,
+                    kind,
                     robot: s.robot.clone(),
                     episode: s.episode.clone(),
                     score: d.score.clone(),
-                    filtered: d.filtered,
+                    filtered: f.value,
                     threshold: d.threshold,
                     alpha: d.alpha,
                     step: s.step,
@@ -298,15 +295,15 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
                     time_ns: wmwatch_runtime::unix_time_ns(),
                 };
                 // Durable before anyone is told.
-                j.append(alarm.clone())?;
-                alarm
+                let bytes = j.append(alarm.clone())?;
+                (alarm, bytes)
             };
-            match d.kind {
+            match kind {
                 AlarmKind::Raised => {
                     metrics.raised.get_or_create(&labels).inc();
                     metrics.alarmed.get_or_create(&labels).set(1);
                     report.raised += 1;
-                    tracing::info!(robot, episode = %s.episode, score = d.score, step = s.step, filtered = d.filtered, threshold = d.threshold, seq = alarm.seq, "ALARM raised");
+                    tracing::info!(robot, episode = %s.episode, score = d.score, step = s.step, filtered = f.value, threshold = d.threshold, seq = alarm.seq, "ALARM raised");
                 }
                 _ => {
                     metrics.cleared.get_or_create(&labels).inc();
@@ -325,7 +322,6 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
                     .with_context(|| format!("publisher {key}"))?;
                 publishers.insert(robot.clone(), p);
             }
-            let bytes = wmwatch_proto::encode(&alarm)?;
             publishers[&robot].put(bytes).await.map_err(zerr)?;
             metrics
                 .capture_to_alarm_seconds
@@ -356,7 +352,8 @@ pub struct AlerterArgs {
 }
 
 impl AlerterArgs {
-    /// The layered config (validated by `run`).
+    /// The layered config, validated (so a bad thresholds file fails at the command line; `run`
+    /// validates again for callers that build the config themselves).
     pub fn into_config(self) -> anyhow::Result<AlerterConfig> {
         let mut c: AlerterConfig = self.common.load()?;
         if let Some(t) = self.thresholds {

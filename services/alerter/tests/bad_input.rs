@@ -83,6 +83,11 @@ async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
     let mut bad =
         AlerterConfig { thresholds: thresholds(&dir, 1.5), journal: dir.join("k.journal"), ..AlerterConfig::default() };
     bad.service.metrics_listen = None;
-    let e = wmwatch_alerter::run(bad, new_registry(), Shutdown::new()).await.unwrap_err().to_string();
+    // (A timeout, so that an alpha let through fails the test instead of serving forever.)
+    let e = tokio::time::timeout(Duration::from_secs(20), wmwatch_alerter::run(bad, new_registry(), Shutdown::new()))
+        .await
+        .expect("the bad alpha was not refused")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("alpha"), "{e}");
 }

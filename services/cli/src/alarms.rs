@@ -58,11 +58,7 @@ fn line(a: &Alarm, json: bool) -> String {
 
 /// Runs the client.
 pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
-    let mut common = wmwatch_runtime::config::ServiceCommon::default();
-    if let Some(path) = &a.common.config {
-        common = wmwatch_runtime::config::load_toml::<wmwatch_runtime::config::ServiceCommon>(path)?;
-    }
-    a.common.apply(&mut common);
+    let common: wmwatch_runtime::config::ServiceCommon = a.common.load()?;
     common.zenoh.validate()?;
     let fleet: FleetId = common.fleet.clone();
     let session = common.zenoh.open().await?;

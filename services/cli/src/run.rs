@@ -112,14 +112,12 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
         SourceArg::Pattern => "pattern",
         SourceArg::Sim => "sim",
     };
-    let mut ingest_args: Vec<String> =
-        ["ingest", "--source", source, "--robots", &args.robots.to_string()].iter().map(|s| s.to_string()).collect();
-    ingest_args.extend([
-        "--fleet".into(),
-        fleet.to_string(),
-        "--metrics-listen".into(),
-        format!("127.0.0.1:{}", args.metrics_port),
-    ]);
+    // Every stage's command line starts with its subcommand, the fleet and its metrics address.
+    let stage_args = |name: &str, port: u16| -> Vec<String> {
+        vec![name.into(), "--fleet".into(), fleet.to_string(), "--metrics-listen".into(), format!("127.0.0.1:{port}")]
+    };
+    let mut ingest_args = stage_args("ingest", args.metrics_port);
+    ingest_args.extend(["--source".into(), source.into(), "--robots".into(), args.robots.to_string()]);
     ingest_args.extend(["--image-size".into(), args.image_size.to_string()]);
     if let Some(f) = args.fps {
         ingest_args.extend(["--fps".into(), f.to_string()]);
@@ -132,34 +130,16 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
         // The tokenizer first, so that it sees the first frames.
         let port = args.metrics_port + 1;
         let input = if matches!(args.image_size, 96 | 128) { args.image_size } else { 128 };
-        let tok = vec![
-            "tokenizer".to_string(),
-            "--fleet".into(),
-            fleet.to_string(),
-            "--metrics-listen".into(),
-            format!("127.0.0.1:{port}"),
-            "--input-size".into(),
-            input.to_string(),
-            "--threads".into(),
-            "1".into(),
-        ];
+        let mut tok = stage_args("tokenizer", port);
+        tok.extend(["--input-size".into(), input.to_string(), "--threads".into(), "1".into()]);
         children.push(spawn("tokenizer", &tok, port)?);
-        let zenoh_args = |name: &str, port: u16| -> Vec<String> {
-            vec![
-                name.into(),
-                "--fleet".into(),
-                fleet.to_string(),
-                "--metrics-listen".into(),
-                format!("127.0.0.1:{port}"),
-            ]
-        };
         if let Some(model) = &args.model {
-            let mut a = zenoh_args("scorer", args.metrics_port + 2);
+            let mut a = stage_args("scorer", args.metrics_port + 2);
             a.extend(["--model".into(), model.display().to_string()]);
             children.push(spawn("scorer", &a, args.metrics_port + 2)?);
         }
         if let Some(t) = &args.thresholds {
-            let mut a = zenoh_args("alerter", args.metrics_port + 3);
+            let mut a = stage_args("alerter", args.metrics_port + 3);
             a.extend([
                 "--thresholds".into(),
                 t.display().to_string(),

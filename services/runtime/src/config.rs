@@ -98,6 +98,13 @@ pub trait HasCommon {
     fn common_mut(&mut self) -> &mut ServiceCommon;
 }
 
+/// A client that needs only the shared fields loads a [`ServiceCommon`] itself.
+impl HasCommon for ServiceCommon {
+    fn common_mut(&mut self) -> &mut ServiceCommon {
+        self
+    }
+}
+
 /// Reads and parses a TOML config file; errors are one line naming the file, line and column.
 pub fn load_toml<T: DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
     let text =
