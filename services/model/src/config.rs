@@ -63,7 +63,7 @@ pub struct WorldModelConfig {
     /// with a low floor the near-constant background, predicted at the floor, outweighs the
     /// few moving elements so much that the mean stays at "nothing moves". On the Push-T data
     /// set (README, "Push-T experiment"), 8 epochs of 2048 windows reached a validation latent
-    /// MSE of 0.1592 with -3, 0.1522 with -1.5 and 0.1442 with -0.5 (predicting "no change": 0.162).
+    /// MSE of 0.1592 with -3, 0.1499 with -1.5 and 0.1442 with -0.5 (predicting "no change": 0.162).
     pub log_sigma_min: f32,
     /// Upper bound of the predicted log-sigma.
     pub log_sigma_max: f32,
