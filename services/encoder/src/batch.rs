@@ -140,7 +140,8 @@ pub(crate) fn check_view(rgb: &[u8], src_h: usize, src_w: usize, index: usize) -
     Ok(())
 }
 
-/// Encoder output: `[B, C, h, w]` float32 latents (C = 16), flattened in that order.
+/// Encoder output: `[B, C, h, w]` float32 latents (C the encoder's channel count), flattened in
+/// that order.
 ///
 /// The floats live either in a `Vec` or, straight from a run, in ONNX Runtime's output buffer
 /// (no copy); [`as_slice`](Self::as_slice) reads both, [`into_vec`](Self::into_vec) copies only

@@ -9,7 +9,9 @@ use ort::value::{DynValue, TensorRef};
 use crate::batch::{INPUT_CHANNELS, InputBatch, Latents, check_view};
 use crate::error::{EncodeError, EncoderLoadError, OptionsError};
 use crate::runtime::runtime;
-use crate::validate::{LATENT_CHANNELS, LatentGeometry, check_declared, check_latent, check_model_proto, is_static};
+use crate::validate::{
+    LatentGeometry, MAX_LATENT_CHANNELS, check_declared, check_latent, check_model_proto, is_static,
+};
 
 /// Frames per run when neither the model nor the options fix the batch.
 pub const DEFAULT_MAX_BATCH: usize = 32;
@@ -47,12 +49,16 @@ pub struct EncoderOptions {
     pub input_size: Option<(usize, usize)>,
     /// Expected downsampling factor. `None`: 8 or 16, read from the model.
     pub downsample: Option<usize>,
+    /// Expected latent channels. `None`: any count in 1..=[`MAX_LATENT_CHANNELS`], read from the
+    /// model (16 for Cosmos CI8x8 and the bundled encoder, 32 for the MobileNetV2 trunk).
+    pub latent_channels: Option<usize>,
     /// ONNX Runtime library to load, overriding `ORT_DYLIB_PATH` and the workspace search (see
     /// [`runtime`](crate::runtime)).
     pub ort_library: Option<PathBuf>,
 }
 
-/// An image encoder: `[B,3,H,W]` f32 RGB in [-1, 1] to `[B,16,H/f,W/f]` f32 latents.
+/// An image encoder: `[B,3,H,W]` f32 RGB in [-1, 1] to `[B,C,H/f,W/f]` f32 latents, C read
+/// from the model.
 pub struct Encoder {
     session: Session,
     file: PathBuf,
@@ -98,6 +104,11 @@ impl Encoder {
         if options.downsample == Some(0) {
             return Err(OptionsError::ZeroDownsample.into());
         }
+        if let Some(channels) = options.latent_channels
+            && !(1..=MAX_LATENT_CHANNELS).contains(&channels)
+        {
+            return Err(OptionsError::LatentChannels { channels }.into());
+        }
         let bytes = match std::fs::read(&file) {
             Ok(bytes) => bytes,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
@@ -137,7 +148,7 @@ impl Encoder {
         } else {
             trial_run(&mut session, &file, input_size, model_batch.unwrap_or(1))?
         };
-        let latent = check_latent(&file, &latent_shape, input_size, options.downsample)?;
+        let latent = check_latent(&file, &latent_shape, input_size, options.latent_channels, options.downsample)?;
         Ok(Self {
             session,
             file,
@@ -162,9 +173,14 @@ impl Encoder {
         self.input_size
     }
 
-    /// One frame's latent shape `(channels, height / f, width / f)`; channels is always 16.
+    /// One frame's latent shape `(channels, height / f, width / f)`.
     pub fn latent_shape(&self) -> (usize, usize, usize) {
-        (LATENT_CHANNELS, self.latent.height, self.latent.width)
+        (self.latent.channels, self.latent.height, self.latent.width)
+    }
+
+    /// Latent channels C, as the model declares (or, if dynamic, produces) them: 1..=64.
+    pub fn latent_channels(&self) -> usize {
+        self.latent.channels
     }
 
     /// The downsampling factor `f` (8 or 16 for the contract's encoders).
@@ -278,7 +294,7 @@ impl Encoder {
     }
 
     /// One ONNX Runtime run over the frames of `inputs`: the output value, its shape checked
-    /// (`[run frames, 16, h, w]`, where a fixed-batch model's run frames may exceed
+    /// (`[run frames, C, h, w]`, where a fixed-batch model's run frames may exceed
     /// `inputs.len()`).
     fn run(&mut self, inputs: &mut InputBatch) -> Result<DynValue, EncodeError> {
         let frames = inputs.len();

@@ -113,8 +113,8 @@ pub enum EncoderLoadError {
         /// The declared shape.
         found: Vec<i64>,
     },
-    /// The output is not a rank-4 `[B,16,h,w]` tensor.
-    #[error("output of encoder {} has shape {found:?}, expected rank 4 [B,16,h,w]", file.display())]
+    /// The output is not a rank-4 `[B,C,h,w]` tensor.
+    #[error("output of encoder {} has shape {found:?}, expected rank 4 [B,C,h,w]", file.display())]
     WrongOutputRank {
         /// The model file.
         file: PathBuf,
@@ -129,13 +129,14 @@ pub enum EncoderLoadError {
         /// The declared shape.
         found: Vec<i64>,
     },
-    /// The output does not have 16 latent channels.
-    #[error("output of encoder {} has shape {found:?}: {} channels, expected {expected}", file.display(), found[1])]
+    /// The output's latent channel count is outside 1..=[`MAX_LATENT_CHANNELS`](crate::MAX_LATENT_CHANNELS),
+    /// or not the configured one ([`EncoderOptions::latent_channels`](crate::EncoderOptions::latent_channels)).
+    #[error("output of encoder {} has shape {found:?}: {} channels, expected {}", file.display(), found[1], expected.map_or_else(|| format!("1 to {}", crate::MAX_LATENT_CHANNELS), |c| format!("{c} (configured)")))]
     WrongOutputChannels {
         /// The model file.
         file: PathBuf,
-        /// The channel count the contract requires.
-        expected: usize,
+        /// The configured channel count, if any (else the range 1..=64 applies).
+        expected: Option<usize>,
         /// The declared (or produced) shape.
         found: Vec<i64>,
     },
@@ -221,6 +222,12 @@ pub enum OptionsError {
     /// A downsampling factor of zero was configured.
     #[error("downsample factor must be at least 1")]
     ZeroDownsample,
+    /// The configured latent channel count is outside 1..=[`MAX_LATENT_CHANNELS`](crate::MAX_LATENT_CHANNELS).
+    #[error("latent_channels = {channels} is out of range 1..={}", crate::MAX_LATENT_CHANNELS)]
+    LatentChannels {
+        /// The configured count.
+        channels: usize,
+    },
     /// The CUDA provider was asked for but this build has no `cuda` feature.
     #[error("the CUDA execution provider needs wmwatch-encoder built with the `cuda` feature")]
     CudaNotBuilt,
@@ -276,7 +283,7 @@ pub enum EncodeError {
     /// The model produced a latent of another shape than it was validated for.
     #[error("encoder produced a latent of shape {found:?}, expected {expected:?}")]
     WrongLatentShape {
-        /// `[B, 16, h, w]`.
+        /// `[B, C, h, w]`.
         expected: [usize; 4],
         /// What the model produced.
         found: Vec<i64>,

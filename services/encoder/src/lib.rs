@@ -5,8 +5,11 @@
 //! runs any encoder that honours the same contract:
 //!
 //! - input `[B, 3, H, W]` float32 RGB in [-1, 1], H and W multiples of 16;
-//! - output `[B, 16, H/f, W/f]` float32 latents, f = 8 (the bundled encoder, Cosmos CI8x8) or
-//!   16 (Cosmos CI16x16).
+//! - output `[B, C, H/f, W/f]` float32 latents, f = 8 (the bundled encoder, Cosmos CI8x8) or
+//!   16 (Cosmos CI16x16); C is the model's own, 1 to [`MAX_LATENT_CHANNELS`] (64, the latent
+//!   layout's limit): 16 for Cosmos and the bundled encoder, 32 for the MobileNetV2 trunk.
+//!   [`Encoder::latent_channels`] reports it and every latent shape carries it; a caller that
+//!   needs a particular C says so in [`EncoderOptions::latent_channels`].
 //!
 //! [`Encoder::load`] checks a model against the contract (and [`EncoderOptions`]) before any
 //! frame is encoded; [`InputBatch`] pre-processes 8-bit RGB views of any size straight into the
@@ -14,8 +17,10 @@
 //! ONNX Runtime is a shared library found and loaded at run time ([`runtime`]).
 //!
 //! The repository ships a bundled encoder, `models/bundled-dct8-128.onnx` (and `-96`): a fixed
-//! 8x8 block DCT of YCbCr with the same contract, see `models/README.md`. Real Cosmos encoders
-//! are exported to ONNX with `scripts/export_cosmos_encoder.py`.
+//! 8x8 block DCT of YCbCr with the same contract, see `models/README.md`; and a pretrained one,
+//! `models/mobilenetv2-s8-128.onnx` (and `-96`): the stride-8, 32-channel trunk of an ImageNet
+//! MobileNetV2 ([`PRETRAINED_ENCODERS`], written by `scripts/make_mobilenet_encoder.py`). Real
+//! Cosmos encoders are exported to ONNX with `scripts/export_cosmos_encoder.py`.
 //!
 //! Tools around it:
 //! - `cargo run -p wmwatch-encoder --example check_encoder -- MODEL --height H --width W`
@@ -47,7 +52,7 @@ pub use batch::{INPUT_CHANNELS, InputBatch, Latents};
 pub use encoder::{DEFAULT_MAX_BATCH, Encoder, EncoderOptions, ExecutionProvider, fnv1a64};
 pub use error::{EncodeError, EncoderLoadError, OptionsError};
 pub use runtime::{Runtime, RuntimeError};
-pub use validate::LATENT_CHANNELS;
+pub use validate::MAX_LATENT_CHANNELS;
 
 /// Tensor element types, as load errors report them (ONNX Runtime's own enum).
 pub use ort::value::TensorElementType;
@@ -55,6 +60,11 @@ pub use ort::value::TensorElementType;
 /// The bundled encoders shipped in `models/`, by input size, relative to the workspace root.
 pub const BUNDLED_ENCODERS: [(usize, &str); 2] =
     [(128, "models/bundled-dct8-128.onnx"), (96, "models/bundled-dct8-96.onnx")];
+
+/// The pretrained encoders shipped in `models/` (ImageNet MobileNetV2, features[0..7]: 32
+/// latent channels at 1/8 resolution), by input size, relative to the workspace root.
+pub const PRETRAINED_ENCODERS: [(usize, &str); 2] =
+    [(128, "models/mobilenetv2-s8-128.onnx"), (96, "models/mobilenetv2-s8-96.onnx")];
 
 /// The workspace root this crate was built in (for tests, examples and benches that load the
 /// bundled encoders).

@@ -1,5 +1,5 @@
 //! Load-time checks of a model's inputs and outputs against the encoder contract:
-//! one input `[B,3,H,W]` f32, one output `[B,16,H/f,W/f]` f32.
+//! one input `[B,3,H,W]` f32, one output `[B,C,H/f,W/f]` f32 with C in 1..=[`MAX_LATENT_CHANNELS`].
 //!
 //! Dynamic (symbolic) dimensions are `-1` here. The batch may be dynamic; H and W may be
 //! dynamic or equal to the configured input size; the output's channels, height and width may
@@ -57,8 +57,10 @@ pub(crate) fn check_model_proto(bytes: &[u8]) -> Result<(), usize> {
     if has_graph { Ok(()) } else { Err(bytes.len()) }
 }
 
-/// Latent channels of every encoder in the contract.
-pub const LATENT_CHANNELS: usize = 16;
+/// Most latent channels an encoder may have: the latent layout's limit
+/// (`wmwatch_proto::latent::MAX_CHANNELS`; the tokenizer checks the two agree at compile time).
+/// Cosmos CI8x8 and the bundled DCT encoder have 16, the MobileNetV2 trunk 32.
+pub const MAX_LATENT_CHANNELS: usize = 64;
 
 /// What the declared input and output say, once checked.
 #[derive(Debug, Clone, PartialEq)]
@@ -76,6 +78,7 @@ pub(crate) struct Declared {
 /// The checked latent geometry.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct LatentGeometry {
+    pub channels: usize,
     pub height: usize,
     pub width: usize,
     pub downsample: usize,
@@ -173,21 +176,28 @@ pub(crate) fn is_static(shape: &[i64]) -> bool {
 }
 
 /// Checks a (declared or produced) rank-4 latent shape for channels and downsampling; the
-/// batch dimension is not looked at. `downsample` is the configured factor, if any; without
-/// one, the factor must be 8 or 16.
+/// batch dimension is not looked at. `channels` is the configured channel count, if any;
+/// without one, any count in 1..=[`MAX_LATENT_CHANNELS`] is taken from the model.
+/// `downsample` is the configured factor, if any; without one, the factor must be 8 or 16.
 pub(crate) fn check_latent(
     file: &Path,
     latent: &[i64],
     input_size: (usize, usize),
+    channels: Option<usize>,
     downsample: Option<usize>,
 ) -> Result<LatentGeometry, EncoderLoadError> {
     if latent.len() != 4 {
         return Err(EncoderLoadError::WrongOutputRank { file: file.to_path_buf(), found: latent.to_vec() });
     }
-    if latent[1] != LATENT_CHANNELS as i64 {
+    let c = latent[1];
+    let channels_ok = match channels {
+        Some(expected) => c == expected as i64,
+        None => (1..=MAX_LATENT_CHANNELS as i64).contains(&c),
+    };
+    if !channels_ok {
         return Err(EncoderLoadError::WrongOutputChannels {
             file: file.to_path_buf(),
-            expected: LATENT_CHANNELS,
+            expected: channels,
             found: latent.to_vec(),
         });
     }
@@ -200,7 +210,9 @@ pub(crate) fn check_latent(
         (None, _) => false,
     };
     match factor {
-        Some(f) if ok => Ok(LatentGeometry { height: h as usize, width: w as usize, downsample: f }),
+        Some(f) if ok => {
+            Ok(LatentGeometry { channels: c as usize, height: h as usize, width: w as usize, downsample: f })
+        }
         _ => Err(EncoderLoadError::WrongDownsample {
             file: file.to_path_buf(),
             input: input_size,
@@ -215,7 +227,7 @@ mod tests {
     use super::*;
 
     fn geometry(latent: [i64; 4], input: (usize, usize), f: Option<usize>) -> Result<LatentGeometry, EncoderLoadError> {
-        check_latent(Path::new("m.onnx"), &latent, input, f)
+        check_latent(Path::new("m.onnx"), &latent, input, None, f)
     }
 
     #[test]
@@ -244,9 +256,30 @@ mod tests {
         assert!(geometry([1, 16, 32, 32], (128, 128), Some(4)).is_ok());
         assert!(geometry([1, 16, 16, 8], (128, 128), None).is_err());
         assert!(geometry([1, 16, -1, 16], (128, 128), None).is_err());
-        assert!(matches!(
-            geometry([1, 8, 16, 16], (128, 128), None),
-            Err(EncoderLoadError::WrongOutputChannels { expected: 16, .. })
-        ));
+    }
+
+    #[test]
+    fn latent_channels_come_from_the_model_within_the_layout_limit() {
+        for c in [1, 8, 16, 32, 64] {
+            let g = geometry([-1, c, 16, 16], (128, 128), None).unwrap();
+            assert_eq!((g.channels, g.height, g.width), (c as usize, 16, 16));
+        }
+        for c in [0, 65, 1024, -1] {
+            let err = geometry([-1, c, 16, 16], (128, 128), None).unwrap_err();
+            assert!(matches!(err, EncoderLoadError::WrongOutputChannels { expected: None, .. }), "{c}: {err:?}");
+            let message = err.to_string();
+            assert!(message.contains("m.onnx") && message.contains("1 to 64"), "{message}");
+        }
+        // A configured count must be met exactly.
+        let check = |c: i64, expected: usize| {
+            check_latent(Path::new("m.onnx"), &[1, c, 16, 16], (128, 128), Some(expected), None)
+        };
+        assert_eq!(check(32, 32).unwrap().channels, 32);
+        let err = check(32, 16).unwrap_err();
+        assert!(matches!(err, EncoderLoadError::WrongOutputChannels { expected: Some(16), .. }), "{err:?}");
+        assert_eq!(
+            err.to_string(),
+            "output of encoder m.onnx has shape [1, 32, 16, 16]: 32 channels, expected 16 (configured)"
+        );
     }
 }

@@ -61,9 +61,24 @@ fn wrong_input_channels() {
 
 #[test]
 fn wrong_output_channels() {
-    let err = load(fixture("wrong-output-channels.onnx")).unwrap_err();
-    let EncoderLoadError::WrongOutputChannels { expected: 16, found, .. } = &err else { panic!("{err:?}") };
+    // The fixture has 8 latent channels: within the contract's 1..=64, so it loads and says so...
+    let encoder = load(fixture("wrong-output-channels.onnx")).unwrap();
+    assert_eq!((encoder.latent_channels(), encoder.latent_shape()), (8, (8, 16, 16)));
+    // ...but not where 16 are asked for: a one-line error naming the file and both counts.
+    let options = EncoderOptions { latent_channels: Some(16), ..EncoderOptions::default() };
+    let err = Encoder::load(fixture("wrong-output-channels.onnx"), &options).unwrap_err();
+    let EncoderLoadError::WrongOutputChannels { expected: Some(16), found, .. } = &err else { panic!("{err:?}") };
     assert_eq!(found, &[-1, 8, 16, 16]);
+    let message = err.to_string();
+    assert!(message.contains("wrong-output-channels.onnx"), "{message}");
+    assert!(message.contains("8 channels, expected 16"), "{message}");
+    assert!(!message.contains('\n'), "one line: {message}");
+    // A configured count outside the layout's limit is refused before the model is read.
+    for channels in [0, 65] {
+        let options = EncoderOptions { latent_channels: Some(channels), ..EncoderOptions::default() };
+        let err = Encoder::load(bundled(128), &options).unwrap_err();
+        assert!(matches!(err, EncoderLoadError::Options(OptionsError::LatentChannels { .. })), "{err:?}");
+    }
 }
 
 #[test]
