@@ -4,8 +4,8 @@
 //! Frames of every robot of the fleet are taken from `wmwatch/<fleet>/frames`, each view is
 //! resized to the encoder's input and converted to f32 CHW in [-1, 1] straight into the input
 //! tensor, views of several frames and robots are batched (up to `max_batch` views, waiting at
-//! most `max_wait_ms`), and each frame's `[V, 16, h, w]` latents, with its state and action,
-//! are written in place into `wmwatch/<fleet>/latents`. A liveliness token
+//! most `max_wait_ms`), and each frame's `[V, C, h, w]` latents (C: the encoder's channel
+//! count), with its state and action, are written in place into `wmwatch/<fleet>/latents`. A liveliness token
 //! `wmwatch/<fleet>/<robot>/alive/tokenizer` is declared for every robot seen; Prometheus
 //! metrics on `/metrics` (default 127.0.0.1:9102).
 
@@ -24,6 +24,9 @@ use wmwatch_runtime::{SharedRegistry, Shutdown};
 
 pub use config::{EncoderConfig, TokenizerConfig};
 pub use worker::WorkerReport;
+
+// Every channel count an encoder may have fits the latent header and layout.
+const _: () = assert!(wmwatch_encoder::MAX_LATENT_CHANNELS == wmwatch_proto::latent::MAX_CHANNELS as usize);
 
 /// Where the bundled models are: `$WMWATCH_MODELS`, `./models`, next to the executable's
 /// workspace (`<exe>/../../models`), or the source tree this was built from.
