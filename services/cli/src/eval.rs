@@ -192,7 +192,13 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let mut modes: Vec<String> = failures.iter().map(|e| e.fault_mode.clone()).collect();
     modes.sort();
     modes.dedup();
-    let names = ["wm_uncertainty", "wm_prediction_error", "random"];
+    // Every score the model provides, in the scorer's order, then Random.
+    let names: Vec<&str> = crate::train::SCORE_NAMES
+        .iter()
+        .copied()
+        .filter(|n| file.episodes.iter().all(|e| e.scores.contains_key(*n)))
+        .chain(["random"])
+        .collect();
     let mut methods = Vec::new();
     for name in names {
         let nom: Vec<f64> = nominal.iter().filter_map(|e| statistic(e, name, i.window)).collect();

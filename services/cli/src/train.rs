@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use wmwatch_dataset::latent_cache::LatentCache;
 use wmwatch_dataset::{Dataset, Label, Split};
-use wmwatch_model::{Curriculum, TrainConfig, TrainEvent, WorldModel, WorldModelConfig};
+use wmwatch_model::{Curriculum, Ensemble, TrainConfig, TrainEvent, VarianceLoss, WorldModelConfig};
 use wmwatch_plot::{Axes, Marker, PALETTE, Series, line_chart};
 
 use crate::say;
@@ -64,6 +64,32 @@ pub struct TrainArgs {
     /// Lower bound of the predicted log-sigma (default: the model config's, -0.5).
     #[arg(long, allow_hyphen_values = true)]
     pub log_sigma_min: Option<f32>,
+    /// Ensemble members, each trained from its own seed (seed, seed + 1, ...) into
+    /// OUT/member-<k>; 1 trains one model into OUT itself (the paper's setting).
+    #[arg(long, default_value_t = 1)]
+    pub members: usize,
+    /// How the NLL term trains mean and variance: `coupled` (the paper's), `beta-nll` (with
+    /// --beta) or `faithful` (mu by the MSE only, sigma head on stop-gradient features).
+    #[arg(long, value_enum, default_value_t = VarianceArg::Coupled)]
+    pub variance_loss: VarianceArg,
+    /// beta of --variance-loss beta-nll.
+    #[arg(long, default_value_t = 0.5)]
+    pub beta: f64,
+    /// Training windows the nominal statistics (feature distance, sigma deviation) are fitted
+    /// on after training; 0 fits none.
+    #[arg(long, default_value_t = 8192)]
+    pub nominal_windows: usize,
+}
+
+/// `--variance-loss`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum VarianceArg {
+    /// The paper's NLL, gradients to mean and variance.
+    Coupled,
+    /// beta-NLL (Seitzer et al. 2022).
+    BetaNll,
+    /// The faithful split (Stirn et al. 2023).
+    Faithful,
 }
 
 /// Runs `wmwatch train`.
@@ -112,8 +138,14 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         curriculum: Curriculum { start_horizon: 1, double_every: a.double_every, max_horizon: a.max_horizon },
         checkpoint_dir: Some(a.out.clone()),
         resume: a.resume,
+        variance_loss: match a.variance_loss {
+            VarianceArg::Coupled => VarianceLoss::Coupled,
+            VarianceArg::BetaNll => VarianceLoss::BetaNll { beta: a.beta },
+            VarianceArg::Faithful => VarianceLoss::Faithful,
+        },
         ..TrainConfig::default()
     };
+    anyhow::ensure!(a.members >= 1, "--members must be at least 1");
     println!(
         "world model: {} trainable parameters ({} views, latent {c}x{lh}x{lw}, P {}, A {}, history {}, patch {}, d {}); \
          {} train / {} val episodes",
@@ -127,6 +159,68 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         train_ids.len(),
         val_ids.len()
     );
+    let start = std::time::Instant::now();
+    if a.members == 1 {
+        train_one(cfg, &data, "")?;
+    } else {
+        let ensemble_file = a.out.join(wmwatch_model::ensemble::ENSEMBLE_FILE);
+        anyhow::ensure!(
+            a.resume || !ensemble_file.exists(),
+            "{}: already holds an ensemble; pass --resume to continue it or choose another folder",
+            a.out.display()
+        );
+        std::fs::create_dir_all(&a.out)?;
+        let mut members = Vec::new();
+        for k in 0..a.members {
+            let dir = format!("member-{k}");
+            let seed = a.seed + k as u64;
+            let out = a.out.join(&dir);
+            let done = wmwatch_model::ModelCard::read(&out).is_ok_and(|c| c.stopped.is_some());
+            if done && a.resume {
+                println!("member {k} (seed {seed}): already trained, kept");
+            } else {
+                println!("member {k} of {} (seed {seed}) -> {}", a.members, out.display());
+                let member = TrainConfig { seed, checkpoint_dir: Some(out), ..cfg.clone() };
+                train_one(member, &data, &format!("member {k}: "))?;
+            }
+            members.push(wmwatch_model::MemberEntry { dir, seed });
+        }
+        wmwatch_model::EnsembleCard { format_version: 1, members }.write(&a.out)?;
+        let cards: Vec<_> = wmwatch_model::ensemble::member_dirs(&a.out)?
+            .iter()
+            .map(|d| wmwatch_model::ModelCard::read(d))
+            .collect::<Result<_, _>>()?;
+        std::fs::write(a.out.join("loss-curve.png"), ensemble_loss_curve(&cards))?;
+        let secs: f64 = cards.iter().map(|c| c.training_seconds).sum();
+        println!("ensemble of {} members ({secs:.0} s of training in all) -> {}", cards.len(), a.out.display());
+    }
+    if a.nominal_windows > 0 {
+        let (model, _) = Ensemble::load(&a.out)?;
+        let bar = indicatif::ProgressBar::new(0).with_style(
+            indicatif::ProgressStyle::with_template("nominal statistics [{bar:30}] {pos}/{len} windows")
+                .expect("valid")
+                .progress_chars("=> "),
+        );
+        let t = std::time::Instant::now();
+        let stats = wmwatch_model::nominal::fit_and_save(&a.out, &model, &data.train, a.nominal_windows, &mut |done, of| {
+            bar.set_length(of as u64);
+            bar.set_position(done.min(of) as u64);
+        })?;
+        bar.finish_and_clear();
+        println!(
+            "nominal statistics on {} training windows in {:.1} s -> {}",
+            stats.windows,
+            t.elapsed().as_secs_f64(),
+            a.out.join(wmwatch_model::nominal::NOMINAL_FILE).display()
+        );
+    }
+    println!("done in {:.0} s", start.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// Trains one model (or ensemble member) into `cfg.checkpoint_dir`, with a progress bar.
+fn train_one(cfg: TrainConfig, data: &wmwatch_model::TrainData, label: &str) -> anyhow::Result<()> {
+    let out = cfg.checkpoint_dir.clone().expect("train sets a checkpoint folder");
     let bar = indicatif::ProgressBar::new(0).with_style(
         indicatif::ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {msg}")
             .expect("valid")
@@ -136,7 +230,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         TrainEvent::EpochStarted { epoch, horizon, batches, .. } => {
             bar.reset();
             bar.set_length(*batches as u64);
-            bar.set_prefix(format!("{epoch} (horizon {horizon})"));
+            bar.set_prefix(format!("{label}{epoch} (horizon {horizon})"));
         }
         TrainEvent::Batch { loss, .. } => {
             bar.inc(1);
@@ -149,7 +243,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             say(
                 &bar,
                 format!(
-                    "epoch {:>3} horizon {:>2}: train {:.5} val {:.5} (z {:.6} nll {:.4}){} {:.1} s",
+                    "{label}epoch {:>3} horizon {:>2}: train {:.5} val {:.5} (z {:.6} nll {:.4}){} {:.1} s",
                     record.epoch,
                     record.horizon,
                     record.train.total,
@@ -161,24 +255,38 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
                 ),
             );
         }
-        TrainEvent::Stopped(reason) => say(&bar, format!("stopped: {reason:?}")),
+        TrainEvent::Stopped(reason) => say(&bar, format!("{label}stopped: {reason:?}")),
         _ => {}
     };
-    let outcome = wmwatch_model::train(cfg, &data, &mut on_event)?;
+    let outcome = wmwatch_model::train(cfg, data, &mut on_event)?;
     bar.finish_and_clear();
     let card = &outcome.card;
     let png = loss_curve(card);
-    std::fs::write(a.out.join("loss-curve.png"), png)?;
+    std::fs::write(out.join("loss-curve.png"), png)?;
     println!(
-        "best epoch {:?}, val loss {:?}, {} epochs in {:.0} s -> {} (model.safetensors, model.json, loss-curve.png)",
+        "{label}best epoch {:?}, val loss {:?}, {} epochs in {:.0} s -> {} (model.safetensors, model.json, loss-curve.png)",
         card.best_epoch,
         card.best_val_loss,
         card.epochs.len(),
         card.training_seconds,
-        a.out.display()
+        out.display()
     );
-    println!("pixel term: {}; scaled: {}", card.pixel_term, card.scaled.join("; "));
+    println!("{label}pixel term: {}; scaled: {}", card.pixel_term, card.scaled.join("; "));
     Ok(())
+}
+
+/// Every member's validation loss per epoch, one line each.
+fn ensemble_loss_curve(cards: &[wmwatch_model::ModelCard]) -> Vec<u8> {
+    let series: Vec<Series> = cards
+        .iter()
+        .enumerate()
+        .map(|(k, c)| Series {
+            name: format!("member {k} val total"),
+            color: PALETTE[k % PALETTE.len()],
+            points: c.epochs.iter().map(|r| (f64::from(r.epoch), r.val.total)).collect(),
+        })
+        .collect();
+    line_chart(&Axes::new("ensemble members' validation loss", "epoch", "loss (paper weights)"), &series, &[], &[])
 }
 
 /// The loss curve of a model card: train and validation loss per epoch, per term.
@@ -251,20 +359,18 @@ pub struct ScoreFile {
 }
 
 /// Score names, in the order the scorer publishes them.
-pub const SCORE_NAMES: [&str; 2] = ["wm_uncertainty", "wm_prediction_error"];
+pub const SCORE_NAMES: [&str; 6] = wmwatch_model::SCORE_NAMES;
 
-/// Hash of a model folder's weights.
+/// Hash of a model folder's weights (every member's, and its nominal statistics), hex.
 pub fn model_hash(dir: &Path) -> anyhow::Result<String> {
-    let bytes = std::fs::read(dir.join("model.safetensors"))
-        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.join("model.safetensors").display()))?;
-    Ok(wmwatch_dataset::latent_cache::fnv1a_hex(&bytes))
+    Ok(format!("{:016x}", wmwatch_model::model_hash(dir)?))
 }
 
 /// Scores every episode of `splits` with the model, offline, through the scorer's own code.
 pub fn compute_scores(dataset: &Path, model_dir: &Path, cache: &Path, splits: &[Split]) -> anyhow::Result<ScoreFile> {
     let ds = Dataset::open(dataset)?;
-    let (model, card) = WorldModel::load(model_dir)?;
-    let cache = LatentCache::open(cache, Some(&card.encoder))?;
+    let (model, cards) = Ensemble::load(model_dir)?;
+    let cache = LatentCache::open(cache, Some(&cards[0].encoder))?;
     let episodes: Vec<_> =
         ds.manifest.episodes.iter().filter(|e| e.split.is_some_and(|s| splits.contains(&s))).collect();
     anyhow::ensure!(!episodes.is_empty(), "no episodes in splits {splits:?}");
@@ -279,8 +385,14 @@ pub fn compute_scores(dataset: &Path, model_dir: &Path, cache: &Path, splits: &[
         let lat = cache.episode(&e.id)?;
         let s = wmwatch_model::score_episode(&model, &lat)?;
         let mut scores = BTreeMap::new();
-        scores.insert(SCORE_NAMES[0].to_string(), s.iter().map(|x| Some(f64::from(x.uncertainty))).collect());
-        scores.insert(SCORE_NAMES[1].to_string(), s.iter().map(|x| x.prediction_error.map(f64::from)).collect());
+        for (i, name) in SCORE_NAMES.iter().enumerate() {
+            let series: Vec<Option<f64>> = s.iter().map(|x| x.values()[i]).collect();
+            // A score the model does not provide at all (an ensemble score of one model, a
+            // nominal one without statistics) is left out rather than written as all-null.
+            if series.iter().any(Option::is_some) {
+                scores.insert(name.to_string(), series);
+            }
+        }
         out.push(EpisodeScores {
             id: e.id.clone(),
             split: e.split,

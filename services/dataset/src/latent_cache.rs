@@ -273,7 +273,13 @@ pub fn fnv1a_hex(bytes: &[u8]) -> String {
 
 /// FNV-1a 64 of `bytes`, as a number (what [`fnv1a_hex`] writes in hex).
 pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3))
+    fnv1a_extend(0xcbf2_9ce4_8422_2325, bytes)
+}
+
+/// Continues an FNV-1a 64 hash `h` over more bytes: `fnv1a_extend(fnv1a(a), b)` is the hash of
+/// `a` followed by `b`.
+pub fn fnv1a_extend(h: u64, bytes: &[u8]) -> u64 {
+    bytes.iter().fold(h, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 /// A cache folder.

@@ -15,7 +15,7 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use wmwatch_dataset::latent_cache::EncoderIdentity;
 use wmwatch_model::synthetic::blob_episode;
 use wmwatch_model::{
-    Curriculum, DataShape, Device, EpisodeSource, ScoreState, StepInput, TrainConfig, TrainData, Trainer, WorldModel,
+    Curriculum, DataShape, Device, Ensemble, EpisodeSource, ScoreState, StepInput, TrainConfig, TrainData, Trainer, WorldModel,
     WorldModelConfig, score_batch,
 };
 
@@ -46,7 +46,7 @@ fn scoring(c: &mut Criterion) {
     assert!(wmwatch_model::retain_freed_memory(), "mallopt refused");
     let cfg = WorldModelConfig::default();
     println!("Push-T world model: {} parameters {:?}", cfg.param_count(), cfg.param_breakdown());
-    let model = WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap();
+    let model = Ensemble::single(WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap()).unwrap();
     let eps = episodes(&cfg, 64, 2);
     let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();
     let mut g = c.benchmark_group("score");

@@ -109,6 +109,28 @@ pub enum ModelError {
         /// The caller's.
         found: Box<wmwatch_dataset::latent_cache::EncoderIdentity>,
     },
+    /// An `ensemble.json` that lists no member.
+    #[error("{}: the ensemble lists no member", file.display())]
+    EmptyEnsemble {
+        /// The file.
+        file: PathBuf,
+    },
+    /// An ensemble member whose config (shape or standardisation) differs from the first's.
+    #[error("ensemble member {member} has another config than member 0")]
+    MemberConfig {
+        /// The member's index.
+        member: usize,
+    },
+    /// Nominal statistics fitted for another ensemble (members, width or latent size).
+    #[error("nominal statistics: {what} is {found}, the model has {expected}")]
+    NominalShape {
+        /// Which size.
+        what: &'static str,
+        /// The model's.
+        expected: usize,
+        /// The statistics'.
+        found: usize,
+    },
     /// A tensor operation failed (a bug, or out of memory).
     #[error("tensor operation: {0}")]
     Tensor(#[from] candle_core::Error),

@@ -19,9 +19,12 @@ pub mod adamw;
 pub mod card;
 pub mod config;
 pub mod data;
+pub mod ensemble;
 pub mod error;
 pub mod loss;
 pub mod model;
+pub mod net;
+pub mod nominal;
 mod params;
 pub mod score;
 pub mod synthetic;
@@ -32,9 +35,12 @@ pub use card::{EpochRecord, ModelCard, StopReason};
 pub use config::WorldModelConfig;
 pub use data::{DataShape, EpisodeSource, MemoryEpisode, TrainData};
 pub use error::{ConfigError, ModelError, TrainError};
-pub use loss::{LossTerms, PixelDecoder};
+pub use ensemble::{Ensemble, EnsembleCard, MemberEntry, model_hash};
+pub use loss::{LossTerms, PixelDecoder, VarianceLoss};
 pub use model::{Prediction, WorldModel};
-pub use score::{FORWARD_ROWS, ScoreState, StepInput, StepScores, score_batch, score_episode};
+pub use net::MemberPredictions;
+pub use nominal::NominalStats;
+pub use score::{FORWARD_ROWS, SCORE_NAMES, ScoreState, StepInput, StepScores, score_batch, score_episode};
 pub use train::{Curriculum, FedBackState, TrainConfig, TrainEvent, TrainOutcome, Trainer, train};
 
 /// Makes glibc's allocator keep memory it gets back instead of returning it to the kernel

@@ -1,17 +1,30 @@
-//! The paper's non-conformity scores from the world model, one value per step.
+//! The world model's non-conformity scores, one value per step, from one model or an
+//! ensemble ([`Ensemble`]; one model is an ensemble of one). For the step after `t` the members
+//! predict `N(mu_k, sigma_k^2)` per latent element; their equal mixture is the predictive
+//! distribution.
 //!
-//! - **WM uncertainty** at step `t`: the mean of `sigma` over every element `[V, C, h, w]` of
-//!   the distribution the model predicts for step `t+1` from the window ending at `t` (which
-//!   includes the action taken at `t`).
-//! - **WM prediction error** at step `t`: the latent MSE between the mean `mu` predicted for
-//!   step `t` (at `t-1`) and the latents observed at `t`. It is `None` at an episode's first
-//!   step, where nothing was predicted.
+//! - **WM uncertainty** (the paper's) at step `t`: the mean over every element `[V, C, h, w]` of
+//!   the predictive standard deviation `sqrt(mean_k sigma_k^2 + var_k mu_k)` for step `t+1`, from
+//!   the window ending at `t` (which includes the action taken at `t`). With one member: the
+//!   mean predicted sigma.
+//! - **WM prediction error** (the paper's) at step `t`: the latent MSE between the mixture mean
+//!   `mean_k mu_k` predicted for step `t` (at `t-1`) and the latents observed at `t`.
+//! - **WM disagreement** (ensembles only): the mean over elements of `std_k mu_k`, the epistemic
+//!   part alone.
+//! - **WM surprise**: the negative log-likelihood of the latents observed at `t` under the
+//!   mixture predicted at `t-1`, `-ln((1/K) sum_k N(z; mu_k, sigma_k^2))`, averaged over elements:
+//!   the two paper scores read together.
+//! - **WM feature distance** and **WM sigma deviation**: from the model's nominal statistics, when
+//!   it has them ([`crate::nominal`]).
+//!
+//! Scores that need a previous prediction are `None` at an episode's first step; the ensemble
+//! ones are `None` for a single model, the nominal ones without statistics.
 //!
 //! Episode start: before `H` steps exist, the window is padded by repeating the episode's
 //! first step (the same padding the model is trained with), so every step has a score.
 //!
 //! [`ScoreState`] is one robot's stream; [`score_batch`] scores many robots at once (in forward
-//! passes of at most [`FORWARD_ROWS`]);
+//! passes of at most [`FORWARD_ROWS`], every member in the same pass);
 //! [`ScoreState::push`] and [`score_episode`] are [`score_batch`] with one robot, so offline
 //! and online scores come from the same code.
 
@@ -20,19 +33,58 @@ use std::collections::VecDeque;
 use candle_core::Tensor;
 
 use crate::data::EpisodeSource;
+use crate::ensemble::Ensemble;
 use crate::error::ModelError;
-use crate::model::WorldModel;
+
+/// The score names, in the order of [`StepScores::values`] (and of the scorer's messages).
+pub const SCORE_NAMES: [&str; 6] = [
+    "wm_uncertainty",
+    "wm_prediction_error",
+    "wm_disagreement",
+    "wm_surprise",
+    "wm_feature_distance",
+    "wm_sigma_deviation",
+];
+
+/// `0.5 ln(2 pi)`.
+const HALF_LN_TAU: f64 = 0.918_938_533_204_672_8;
 
 /// One step's scores.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepScores {
     /// The step.
     pub step: u64,
-    /// WM uncertainty: mean predicted sigma for the next step's latents.
+    /// WM uncertainty: mean predictive standard deviation for the next step's latents.
     pub uncertainty: f32,
     /// WM prediction error: latent MSE of this step's prediction (made at the previous step);
     /// `None` at the first step of an episode or after a gap.
     pub prediction_error: Option<f32>,
+    /// WM disagreement: mean over elements of the members' standard deviation of mu for the next
+    /// step (`None` for a single model).
+    pub disagreement: Option<f32>,
+    /// WM surprise: mean negative log-likelihood of this step's latents under the previous
+    /// step's predictive mixture (`None` where the prediction error is).
+    pub surprise: Option<f32>,
+    /// WM feature distance: squared Mahalanobis distance of the last hidden features over d,
+    /// averaged over members (`None` without nominal statistics).
+    pub feature_distance: Option<f32>,
+    /// WM sigma deviation: mean standardised deviation of the predictive log-std from its
+    /// nominal value per element (`None` without nominal statistics).
+    pub sigma_deviation: Option<f32>,
+}
+
+impl StepScores {
+    /// The values in [`SCORE_NAMES`] order.
+    pub fn values(&self) -> [Option<f64>; SCORE_NAMES.len()] {
+        [
+            Some(f64::from(self.uncertainty)),
+            self.prediction_error.map(f64::from),
+            self.disagreement.map(f64::from),
+            self.surprise.map(f64::from),
+            self.feature_distance.map(f64::from),
+            self.sigma_deviation.map(f64::from),
+        ]
+    }
 }
 
 /// One robot's step as the scorer receives it.
@@ -51,16 +103,28 @@ pub struct StepInput<'a> {
     pub action: &'a [f32],
 }
 
+/// What the members predicted for the next step, token layout.
+#[derive(Debug, Clone)]
+struct Predicted {
+    /// `mean_k mu_k`, `[L]`.
+    mean: Vec<f32>,
+    /// `mu_k`, `[K, L]`.
+    mu: Vec<f32>,
+    /// `sigma_k`, `[K, L]`.
+    sigma: Vec<f32>,
+}
+
 /// One robot's scoring stream: the history window and the last prediction.
 #[derive(Debug, Clone, Default)]
 pub struct ScoreState {
     episode: Option<String>,
     last_step: Option<u64>,
-    /// Up to H steps, oldest first, as step embeddings `[N, d]` ([`WorldModel::embed_steps`]):
-    /// each step is embedded once, not once for each of the H windows it is in.
+    /// Up to H steps, oldest first, as every member's step embeddings `[K, N, d]`
+    /// ([`Ensemble::embed_steps`]): each step is embedded once, not once for each of the H
+    /// windows it is in.
     window: VecDeque<Vec<f32>>,
-    /// `mu` predicted for the next step, token layout.
-    predicted: Option<Vec<f32>>,
+    /// The prediction for the next step.
+    predicted: Option<Predicted>,
 }
 
 impl ScoreState {
@@ -74,19 +138,19 @@ impl ScoreState {
         *self = Self::default();
     }
 
-    /// The latents predicted for the step after the last one pushed, `[V, C, h, w]`.
-    pub fn predicted_latents(&self, model: &WorldModel) -> Option<Vec<f32>> {
-        self.predicted.as_ref().map(|t| model.unpatchify(t))
+    /// The latents predicted (the mixture mean) for the step after the last one pushed, `[V, C, h, w]`.
+    pub fn predicted_latents(&self, model: &Ensemble) -> Option<Vec<f32>> {
+        self.predicted.as_ref().map(|p| model.layout().unpatchify(&p.mean))
     }
 
     /// Scores one step of this robot (one forward pass with batch 1).
-    pub fn push(&mut self, model: &WorldModel, input: StepInput<'_>) -> Result<StepScores, ModelError> {
+    pub fn push(&mut self, model: &Ensemble, input: StepInput<'_>) -> Result<StepScores, ModelError> {
         Ok(score_batch(model, &mut [self], &[input])?[0])
     }
 
     /// Takes in a step's tokens; restarts the window if the step does not follow the last one,
-    /// and returns the prediction error against the last prediction, if any.
-    fn begin_step(&mut self, input: &StepInput<'_>, tokens: &[f32]) -> Option<f32> {
+    /// and returns the prediction error and surprise against the last prediction, if any.
+    fn begin_step(&mut self, input: &StepInput<'_>, tokens: &[f32]) -> (Option<f32>, Option<f32>) {
         let follows = self.episode.as_deref() == Some(input.episode_id)
             && self.last_step.is_some_and(|s| s.checked_add(1) == Some(input.step));
         if !follows {
@@ -94,29 +158,55 @@ impl ScoreState {
             self.episode = Some(input.episode_id.to_string());
         }
         self.last_step = Some(input.step);
-        self.predicted.take().map(|mu| {
-            let sum: f64 = mu.iter().zip(tokens).map(|(m, z)| f64::from(m - z).powi(2)).sum();
-            (sum / tokens.len() as f64) as f32
-        })
+        match self.predicted.take() {
+            Some(p) => (Some(mse(&p.mean, tokens)), Some(surprise(&p.mu, &p.sigma, tokens))),
+            None => (None, None),
+        }
     }
 
     /// Appends the step's embedding to the window; at an episode's start the window is padded
     /// with it (the first step repeated, as the model is trained).
-    fn push_embedding(&mut self, embedding: &[f32], hist: usize) {
+    fn push_embedding(&mut self, embedding: Vec<f32>, hist: usize) {
         if self.window.is_empty() {
             for _ in 0..hist - 1 {
-                self.window.push_back(embedding.to_vec());
+                self.window.push_back(embedding.clone());
             }
         }
-        self.window.push_back(embedding.to_vec());
+        self.window.push_back(embedding);
         while self.window.len() > hist {
             self.window.pop_front();
         }
     }
 }
 
+/// Mean of `(a - b)^2`.
+fn mse(a: &[f32], b: &[f32]) -> f32 {
+    let sum: f64 = a.iter().zip(b).map(|(m, z)| f64::from(m - z).powi(2)).sum();
+    (sum / b.len() as f64) as f32
+}
+
+/// Mean over elements of `-ln((1/K) sum_k N(z; mu_k, sigma_k^2))`, `mu` and `sigma` `[K, L]`.
+pub fn surprise(mu: &[f32], sigma: &[f32], z: &[f32]) -> f32 {
+    let l = z.len();
+    let k = mu.len() / l;
+    let ln_k = (k as f64).ln();
+    let mut total = 0.0f64;
+    let mut logs = vec![0.0f64; k];
+    for (e, &ze) in z.iter().enumerate() {
+        for (m, out) in logs.iter_mut().enumerate() {
+            let (mu, s) = (f64::from(mu[m * l + e]), f64::from(sigma[m * l + e]));
+            let r = (f64::from(ze) - mu) / s;
+            *out = -HALF_LN_TAU - s.ln() - 0.5 * r * r;
+        }
+        let top = logs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let lse = if k == 1 { top } else { top + logs.iter().map(|v| (v - top).exp()).sum::<f64>().ln() };
+        total -= lse - ln_k;
+    }
+    (total / l as f64) as f32
+}
+
 /// Checks one input's sizes against the model.
-fn check_input(model: &WorldModel, input: &StepInput<'_>) -> Result<(), ModelError> {
+fn check_input(model: &Ensemble, input: &StepInput<'_>) -> Result<(), ModelError> {
     let c = model.config();
     for (what, expected, found) in [
         ("step latents [V C h w]", c.latent_len(), input.latents.len()),
@@ -135,10 +225,10 @@ fn check_input(model: &WorldModel, input: &StepInput<'_>) -> Result<(), ModelErr
 pub const FORWARD_ROWS: usize = 8;
 
 /// Scores one step for each of many robots, in forward passes of up to [`FORWARD_ROWS`]
-/// windows: `states[i]` takes `inputs[i]`. Returns the scores in the same order. A row's result
-/// does not depend on the other rows.
+/// windows (every member in the same pass): `states[i]` takes `inputs[i]`. Returns the scores
+/// in the same order. A row's result does not depend on the other rows.
 pub fn score_batch(
-    model: &WorldModel,
+    model: &Ensemble,
     states: &mut [&mut ScoreState],
     inputs: &[StepInput<'_>],
 ) -> Result<Vec<StepScores>, ModelError> {
@@ -156,9 +246,10 @@ pub fn score_batch(
         check_input(model, input)?;
     }
     let c = model.config();
-    let (hist, n, f, d) = (c.history, c.tokens_per_step(), c.token_features(), c.d_model);
+    let (hist, n, f, d, k) = (c.history, c.tokens_per_step(), c.token_features(), c.d_model, model.members());
     let sa_dim = c.state_dim + c.action_dim;
     let dev = model.device();
+    let layout = model.layout();
     let l = n * f;
     let mut out = Vec::with_capacity(inputs.len());
     // Forward passes of at most FORWARD_ROWS windows: beyond that the activations leave the
@@ -170,32 +261,101 @@ pub fn score_batch(
         let mut errors = Vec::with_capacity(rows);
         for (st, input) in states.iter_mut().zip(inputs) {
             let from = tokens.len();
-            model.patchify_into(input.latents, &mut tokens);
+            layout.patchify_into(input.latents, &mut tokens);
             errors.push(st.begin_step(input, &tokens[from..]));
-            model.state_action_into(input.state, input.action, &mut sa);
+            layout.state_action_into(input.state, input.action, &mut sa);
         }
         let tokens = Tensor::from_vec(tokens, (rows, n, f), dev)?;
         let sa = Tensor::from_vec(sa, (rows, sa_dim), dev)?;
+        // [K, rows, N, d]: row r's embedding is member-major [K, N, d] in its window.
         let embedded = model.embed_steps(&tokens, &sa)?.flatten_all()?.to_vec1::<f32>()?;
-        let mut windows: Vec<f32> = Vec::with_capacity(rows * hist * n * d);
-        for (st, e) in states.iter_mut().zip(embedded.chunks_exact(n * d)) {
+        let nd = n * d;
+        for (r, st) in states.iter_mut().enumerate() {
+            let e: Vec<f32> = (0..k).flat_map(|m| &embedded[(m * rows + r) * nd..(m * rows + r + 1) * nd]).copied().collect();
             st.push_embedding(e, hist);
-            windows.extend(st.window.iter().flatten().copied());
         }
-        let pred = model.forward_embedded(&Tensor::from_vec(windows, (rows, hist, n, d), dev)?, &tokens, &sa)?;
+        // [K, rows, H, N, d].
+        let mut windows: Vec<f32> = Vec::with_capacity(k * rows * hist * nd);
+        for m in 0..k {
+            for st in states.iter() {
+                for step in &st.window {
+                    windows.extend_from_slice(&step[m * nd..(m + 1) * nd]);
+                }
+            }
+        }
+        let windows = Tensor::from_vec(windows, (k, rows, hist, n, d), dev)?;
+        let pred = model.forward_embedded(&windows, &tokens, &sa)?;
         let mu = pred.mu.flatten_all()?.to_vec1::<f32>()?;
         let sigma = pred.sigma.flatten_all()?.to_vec1::<f32>()?;
-        for (i, (st, input)) in states.iter_mut().zip(inputs).enumerate() {
-            let s: f64 = sigma[i * l..(i + 1) * l].iter().map(|&v| f64::from(v)).sum();
-            st.predicted = Some(mu[i * l..(i + 1) * l].to_vec());
-            out.push(StepScores { step: input.step, uncertainty: (s / l as f64) as f32, prediction_error: errors[i] });
+        let features = model.nominal().map(|_| pred.features.flatten_all()?.to_vec1::<f32>()).transpose()?;
+        for (r, (st, input)) in states.iter_mut().zip(inputs).enumerate() {
+            let member = |v: &[f32], m: usize| -> Vec<f32> { v[(m * rows + r) * l..(m * rows + r + 1) * l].to_vec() };
+            let p = Predicted {
+                mean: vec![0.0; l],
+                mu: (0..k).flat_map(|m| member(&mu, m)).collect(),
+                sigma: (0..k).flat_map(|m| member(&sigma, m)).collect(),
+            };
+            let scores = step_scores(model, input.step, p, errors[r], features.as_deref().map(|fv| (fv, rows, r)));
+            st.predicted = Some(scores.1);
+            out.push(scores.0);
         }
     }
     Ok(out)
 }
 
+/// The scores of one row from its members' prediction (whose mixture mean it fills in), and
+/// the prediction to keep for the next step.
+fn step_scores(
+    model: &Ensemble,
+    step: u64,
+    mut p: Predicted,
+    (prediction_error, surprise): (Option<f32>, Option<f32>),
+    features: Option<(&[f32], usize, usize)>,
+) -> (StepScores, Predicted) {
+    let l = p.mean.len();
+    let k = p.mu.len() / l;
+    let kf = k as f64;
+    let nominal = model.nominal();
+    let (mut std_sum, mut spread_sum) = (0.0f64, 0.0f64);
+    let mut log_std = nominal.map(|_| Vec::with_capacity(l));
+    for e in 0..l {
+        let mean = (0..k).map(|m| f64::from(p.mu[m * l + e])).sum::<f64>() / kf;
+        let spread = (0..k).map(|m| (f64::from(p.mu[m * l + e]) - mean).powi(2)).sum::<f64>() / kf;
+        let aleatoric = (0..k).map(|m| f64::from(p.sigma[m * l + e]).powi(2)).sum::<f64>() / kf;
+        let var = aleatoric + spread;
+        p.mean[e] = mean as f32;
+        std_sum += var.sqrt();
+        spread_sum += spread.sqrt();
+        if let Some(v) = log_std.as_mut() {
+            v.push(0.5 * var.ln());
+        }
+    }
+    let feature_distance = match (nominal, features) {
+        (Some(stats), Some((fv, rows, r))) => {
+            let d = model.config().d_model;
+            let sum: f64 = (0..k).map(|m| stats.feature_distance(m, &fv[(m * rows + r) * d..(m * rows + r + 1) * d])).sum();
+            Some((sum / kf) as f32)
+        }
+        _ => None,
+    };
+    let sigma_deviation = match (nominal, log_std) {
+        (Some(stats), Some(v)) => Some(stats.sigma_deviation(v.into_iter()) as f32),
+        _ => None,
+    };
+    let scores = StepScores {
+        step,
+        uncertainty: (std_sum / l as f64) as f32,
+        prediction_error,
+        disagreement: (k > 1).then_some((spread_sum / l as f64) as f32),
+        surprise,
+        feature_distance,
+        sigma_deviation,
+    };
+    (scores, p)
+}
+
 /// Scores every step of a recorded episode, in order, through [`ScoreState::push`].
-pub fn score_episode(model: &WorldModel, episode: &dyn EpisodeSource) -> Result<Vec<StepScores>, ModelError> {
+pub fn score_episode(model: &Ensemble, episode: &dyn EpisodeSource) -> Result<Vec<StepScores>, ModelError> {
     model.config().check_data(&episode.shape())?;
     let mut st = ScoreState::new();
     (0..episode.steps())
@@ -212,4 +372,25 @@ pub fn score_episode(model: &WorldModel, episode: &dyn EpisodeSource) -> Result<
             )
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn surprise_by_hand() {
+        // One member, one element: mu 0, sigma 2, z 1: 0.5 ln(2 pi) + ln 2 + 1/8.
+        let s = surprise(&[0.0], &[2.0], &[1.0]);
+        assert!((f64::from(s) - (HALF_LN_TAU + 2f64.ln() + 0.125)).abs() < 1e-6, "{s}");
+        // Two members at mu -1 and 1, sigma 1, z 0: each density exp(-1/2)/sqrt(2 pi); their mean
+        // is the same, so the NLL is 0.5 ln(2 pi) + 1/2.
+        let s = surprise(&[-1.0, 1.0], &[1.0, 1.0], &[0.0]);
+        assert!((f64::from(s) - (HALF_LN_TAU + 0.5)).abs() < 1e-6, "{s}");
+        // Two members, z at the first's mean: -ln((N(0; 0, 1) + N(0; 4, 1)) / 2)
+        // = -ln((0.398942 + 0.000134) / 2) = 1.611750; two elements averaged with one of 0.5 ln(2 pi).
+        let s = surprise(&[0.0, 0.0, 4.0, 0.0], &[1.0; 4], &[0.0, 0.0]);
+        let want = (1.611_750 + HALF_LN_TAU) / 2.0;
+        assert!((f64::from(s) - want).abs() < 1e-5, "{s} vs {want}");
+    }
 }

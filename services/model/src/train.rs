@@ -26,7 +26,7 @@ use crate::card::{self, EpochRecord, ModelCard, PIXEL_TERM_OMITTED, StopReason};
 use crate::config::WorldModelConfig;
 use crate::data::{self, Batch, TrainData, Window};
 use crate::error::{ModelError, TrainError};
-use crate::loss::{self, LossTensors, LossTerms, PixelDecoder};
+use crate::loss::{self, LossTensors, LossTerms, PixelDecoder, VarianceLoss};
 use crate::model::WorldModel;
 use crate::params::{SplitMix64, stream_seed};
 
@@ -101,11 +101,19 @@ pub struct TrainConfig {
     pub curriculum: Curriculum,
     /// What state is fed back in the autoregressive rollout.
     pub fed_back_state: FedBackState,
+    /// How the NLL term trains mean and variance. A card written before this setting existed
+    /// trained with the paper's coupled NLL, hence that default when the field is absent.
+    #[serde(default = "coupled")]
+    pub variance_loss: VarianceLoss,
     /// Where to write a checkpoint after every epoch (none: no files).
     pub checkpoint_dir: Option<PathBuf>,
     /// Continue from the checkpoint in `checkpoint_dir` if there is one; without this, an
     /// existing checkpoint there is an error rather than overwritten.
     pub resume: bool,
+}
+
+fn coupled() -> VarianceLoss {
+    VarianceLoss::Coupled
 }
 
 impl Default for TrainConfig {
@@ -127,6 +135,7 @@ impl Default for TrainConfig {
             patience: 10,
             curriculum: Curriculum::default(),
             fed_back_state: FedBackState::Predicted,
+            variance_loss: VarianceLoss::Coupled,
             checkpoint_dir: None,
             resume: false,
         }
@@ -320,8 +329,9 @@ impl<'a> Trainer<'a> {
         best: Vec<Tensor>,
         mut card: ModelCard,
     ) -> Result<Self, TrainError> {
-        let model =
+        let mut model =
             WorldModel::from_tensors(cfg.model.clone(), vars.iter().map(|v| v.as_tensor().clone()).collect(), device)?;
+        model.set_sigma_stop_gradient(cfg.variance_loss == VarianceLoss::Faithful);
         let mut val_windows = data::windows(&data.val, 1);
         if val_windows.is_empty() {
             return Err(TrainError::NoWindows { split: "val", needed: 2, horizon: 1 });
@@ -403,7 +413,7 @@ impl<'a> Trainer<'a> {
         let mut train = LossTerms::default();
         for (batch, chunk) in ws.chunks(self.cfg.batch_size).enumerate() {
             let b = data::assemble(&self.model, &self.data.train, chunk, horizon, &self.device)?;
-            let loss = rollout(&self.model, &b, horizon, self.cfg.fed_back_state, self.decoder)?;
+            let loss = rollout(&self.model, &b, horizon, &self.cfg, self.decoder)?;
             let terms = LossTerms::from_tensors(&loss)?;
             if !terms.total.is_finite() {
                 return Err(TrainError::NonFinite { epoch, batch });
@@ -439,7 +449,7 @@ impl<'a> Trainer<'a> {
         let n = self.val_windows.len() as f64;
         for chunk in self.val_windows.chunks(self.cfg.batch_size) {
             let b = data::assemble(&model, &self.data.val, chunk, 1, &self.device)?;
-            let loss = rollout(&model, &b, 1, self.cfg.fed_back_state, self.decoder)?;
+            let loss = rollout(&model, &b, 1, &self.cfg, self.decoder)?;
             val.add_scaled(&LossTerms::from_tensors(&loss)?, chunk.len() as f64 / n);
         }
         Ok(val)
@@ -467,7 +477,7 @@ fn rollout(
     model: &WorldModel,
     b: &Batch,
     k: usize,
-    fed_back: FedBackState,
+    cfg: &TrainConfig,
     decoder: Option<&dyn PixelDecoder>,
 ) -> Result<LossTensors, ModelError> {
     let hist = model.config().history;
@@ -481,9 +491,9 @@ fn rollout(
             Some(d) => Some(d.perceptual_loss(&model.tokens_to_maps(&pred.mu)?, &model.tokens_to_maps(&target)?)?),
             None => None,
         };
-        steps.push(loss::step_loss(&pred, &target, &target_state, pixel)?);
+        steps.push(loss::step_loss(&pred, &target, &target_state, pixel, cfg.variance_loss)?);
         if j + 1 < k {
-            let state = match fed_back {
+            let state = match cfg.fed_back_state {
                 FedBackState::Predicted => pred.state.clone(),
                 FedBackState::True => target_state,
             };
@@ -517,9 +527,13 @@ fn new_card(cfg: &TrainConfig, data: &TrainData) -> ModelCard {
             .into_iter()
             .map(|(k, v)| (k.to_string(), v))
             .collect::<BTreeMap<_, _>>(),
-        loss: "L = 1/10 L_recon + 2 L_z + 1/20 L_KL + L_NLL; L_recon = 1/2 state MSE + pixel term; \
-               every term a mean over elements and batch, and over the rollout steps; L_z on mu"
-            .into(),
+        loss: format!(
+            "L = 1/10 L_recon + 2 L_z + 1/20 L_KL + L_NLL; L_recon = 1/2 state MSE + pixel term; \
+             every term a mean over elements and batch, and over the rollout steps; L_z on mu; \
+             L_NLL of the observed next latent (not the literal expectation under the model's own \
+             distribution, which is its entropy), trained as {:?}",
+            cfg.variance_loss
+        ),
         pixel_term: PIXEL_TERM_OMITTED.into(),
         scaled: Vec::new(),
         epochs: Vec::new(),
@@ -589,11 +603,18 @@ mod tests {
     fn every_variable_receives_a_gradient() {
         // The candle trap: ops without a backward pass leave layers silently frozen.
         let (model, data) = tiny_data();
-        let t = Trainer::new(TrainConfig { model, ..Default::default() }, &data, &Device::Cpu).unwrap();
-        for fed_back in [FedBackState::Predicted, FedBackState::True] {
+        let variants = [
+            (FedBackState::Predicted, VarianceLoss::Coupled),
+            (FedBackState::True, VarianceLoss::Coupled),
+            (FedBackState::Predicted, VarianceLoss::BetaNll { beta: 0.5 }),
+            (FedBackState::Predicted, VarianceLoss::Faithful),
+        ];
+        for (fed_back_state, variance_loss) in variants {
+            let cfg = TrainConfig { model: model.clone(), fed_back_state, variance_loss, ..Default::default() };
+            let t = Trainer::new(cfg.clone(), &data, &Device::Cpu).unwrap();
             let ws = data::windows(&data.train, 2);
             let b = data::assemble(&t.model, &data.train, &ws[..6], 2, &Device::Cpu).unwrap();
-            let loss = rollout(&t.model, &b, 2, fed_back, None).unwrap();
+            let loss = rollout(&t.model, &b, 2, &cfg, None).unwrap();
             let grads = loss.total.backward().unwrap();
             for (s, v) in t.model.specs().iter().zip(&t.vars) {
                 let g = grads.get(v.as_tensor()).unwrap_or_else(|| panic!("no gradient for {}", s.name));

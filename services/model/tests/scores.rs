@@ -6,7 +6,7 @@ mod common;
 use candle_core::{Device, Tensor};
 use common::{cached_episode, scratch, tiny_config};
 use wmwatch_model::{
-    EpisodeSource, ScoreState, StepInput, StepScores, WorldModel, WorldModelConfig, score_batch, score_episode,
+    Ensemble, EpisodeSource, ScoreState, StepInput, StepScores, WorldModel, WorldModelConfig, score_batch, score_episode,
 };
 
 fn input<'a>(id: &'a str, e: &'a dyn EpisodeSource, t: usize) -> StepInput<'a> {
@@ -34,7 +34,7 @@ fn offline_streaming_and_batched_scores_agree() {
     const { assert!(ROBOTS > wmwatch_model::FORWARD_ROWS) };
     let eps: Vec<_> =
         (0..ROBOTS).map(|i| cached_episode(&cfg, &dir, &format!("ep{i}"), 15 + 3 * (i % 5), i as u64)).collect();
-    let model = WorldModel::new(cfg, 11, &Device::Cpu).unwrap();
+    let model = Ensemble::single(WorldModel::new(cfg, 11, &Device::Cpu).unwrap()).unwrap();
     let offline: Vec<Vec<StepScores>> = eps.iter().map(|e| score_episode(&model, e).unwrap()).collect();
 
     // Every step has scores; the first has no prediction error, the rest do.
@@ -93,7 +93,7 @@ fn streamed_scores_equal_the_training_forward_pass() {
     let dir = scratch("forward");
     let e = cached_episode(&cfg, &dir, "ep", 9, 5);
     let model = WorldModel::new(cfg.clone(), 7, &Device::Cpu).unwrap();
-    let streamed = score_episode(&model, &e).unwrap();
+    let streamed = score_episode(&Ensemble::single(model.clone()).unwrap(), &e).unwrap();
     let (hist, n, f, sa_dim) =
         (cfg.history, cfg.tokens_per_step(), cfg.token_features(), cfg.state_dim + cfg.action_dim);
     let mut predicted: Option<Vec<f32>> = None;
@@ -133,7 +133,7 @@ fn a_gap_in_steps_restarts_the_window() {
     let cfg = tiny_config();
     let dir = scratch("gap");
     let e = cached_episode(&cfg, &dir, "ep", 10, 3);
-    let model = WorldModel::new(cfg, 2, &Device::Cpu).unwrap();
+    let model = Ensemble::single(WorldModel::new(cfg, 2, &Device::Cpu).unwrap()).unwrap();
     let mut st = ScoreState::new();
     for t in 0..4 {
         st.push(&model, input("ep", &e, t)).unwrap();
@@ -154,7 +154,7 @@ fn the_push_t_and_96_px_shapes_score() {
     {
         let dir = scratch("shapes");
         let e = cached_episode(&cfg, &dir, "ep", 6, 1);
-        let model = WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap();
+        let model = Ensemble::single(WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap()).unwrap();
         let s = score_episode(&model, &e).unwrap();
         assert_eq!(s.len(), 6);
         // Sigma starts near 1 (the sigma head's bias puts log-sigma at 0).
@@ -162,7 +162,7 @@ fn the_push_t_and_96_px_shapes_score() {
         std::fs::remove_dir_all(dir).unwrap();
     }
     let bi = WorldModelConfig::bimanual(2);
-    let model = WorldModel::new(bi.clone(), 0, &Device::Cpu).unwrap();
+    let model = Ensemble::single(WorldModel::new(bi.clone(), 0, &Device::Cpu).unwrap()).unwrap();
     let mut st = ScoreState::new();
     let (lat, state, action) = (vec![0.1; bi.latent_len()], vec![0.0; 52], vec![0.0; 41]);
     let s = st.push(&model, StepInput { episode_id: "wr1", step: 0, latents: &lat, state: &state, action: &action });

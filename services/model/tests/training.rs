@@ -8,7 +8,7 @@ use common::{blob_data, scratch, tiny_config, tiny_train};
 use wmwatch_model::card::{self, ModelCard};
 use wmwatch_model::{
     Curriculum, DataShape, EpisodeSource, MemoryEpisode, ModelError, StopReason, TrainError, TrainEvent, Trainer,
-    WorldModel, WorldModelConfig, score_episode, synthetic::blob_episode, train,
+    Ensemble, WorldModel, WorldModelConfig, score_episode, synthetic::blob_episode, train,
 };
 
 #[test]
@@ -55,8 +55,9 @@ fn a_tiny_model_learns_the_blob_dynamics() {
         let e: Vec<f32> = s.iter().filter_map(|x| x.prediction_error).collect();
         (e.iter().sum::<f32>() / e.len() as f32, s.iter().map(|x| x.uncertainty).sum::<f32>() / s.len() as f32)
     };
-    let (err_nominal, unc_nominal) = mean(&score_episode(&out.model, nominal).unwrap());
-    let (err_faulty, unc_faulty) = mean(&score_episode(&out.model, &faulty).unwrap());
+    let model = Ensemble::single(out.model.clone()).unwrap();
+    let (err_nominal, unc_nominal) = mean(&score_episode(&model, nominal).unwrap());
+    let (err_faulty, unc_faulty) = mean(&score_episode(&model, &faulty).unwrap());
     println!(
         "prediction error nominal {err_nominal:.6} faulty {err_faulty:.6}; uncertainty {unc_nominal:.4} vs {unc_faulty:.4}"
     );
@@ -119,7 +120,7 @@ fn resuming_from_a_checkpoint_equals_an_uninterrupted_run() {
             ..tiny_config()
         }
     );
-    let s = score_episode(&m, data.val[0].as_ref()).unwrap();
+    let s = score_episode(&Ensemble::single(m).unwrap(), data.val[0].as_ref()).unwrap();
     assert_eq!(s.len(), 30);
     // A checkpoint is not overwritten unless resuming is asked for.
     let cfg = wmwatch_model::TrainConfig { checkpoint_dir: Some(b.clone()), ..tiny_train(tiny_config()) };
@@ -156,7 +157,7 @@ fn shapes_that_do_not_match_are_refused() {
     let cfg =
         wmwatch_model::TrainConfig { max_epochs: 1, checkpoint_dir: Some(dir.clone()), ..tiny_train(model.clone()) };
     train(cfg, &data, &mut |_| {}).unwrap();
-    let (m, _) = WorldModel::load(&dir).unwrap();
+    let (m, _) = Ensemble::load(&dir).unwrap();
 
     // Data with a 3-d state against a model of 2.
     let other = DataShape { state_dim: 3, ..DataShape::of_config(&model) };

@@ -21,7 +21,7 @@ use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 use wmwatch_dataset::latent_cache;
-use wmwatch_model::{ScoreState, StepInput, WorldModel, score_batch};
+use wmwatch_model::{Ensemble, ScoreState, StepInput, score_batch};
 use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, ScoreHeader};
 use wmwatch_proto::messages::{Score, ScoreSample};
@@ -49,7 +49,7 @@ pub fn prepare_scoring_process() {
 }
 
 /// Names of the scores, in publishing order.
-pub const SCORE_NAMES: [&str; 2] = wmwatch_proto::latent::SCORE_ORDER;
+pub const SCORE_NAMES: [&str; 6] = wmwatch_proto::latent::SCORE_ORDER;
 
 /// Every scorer metric.
 #[derive(Debug, Clone)]
@@ -130,7 +130,7 @@ fn parse_hash(hex: &str) -> Option<u64> {
 /// The scoring loop, on one thread, until `shutdown`. Every sample goes to `emit`.
 pub fn run_worker(
     config: &ScorerConfig,
-    model: &WorldModel,
+    model: &Ensemble,
     encoder_hash: Option<u64>,
     model_hash: u64,
     metrics: &ScorerMetrics,
@@ -229,7 +229,7 @@ pub fn run_worker(
 
 #[allow(clippy::too_many_arguments)]
 fn score_and_emit(
-    model: &WorldModel,
+    model: &Ensemble,
     batch: &[Pending],
     states: &mut HashMap<String, ScoreState>,
     scores: &mut ScorePublisher,
@@ -274,7 +274,7 @@ fn score_and_emit(
         }
     };
     for (p, s) in batch.iter().zip(out) {
-        let values = [Some(f64::from(s.uncertainty)), s.prediction_error.map(f64::from)];
+        let values = s.values();
         let _ = scores.publish_with::<()>(values.len(), |payload, h| {
             for (d, v) in payload.iter_mut().zip(values) {
                 d.write(v.unwrap_or(f64::NAN));
@@ -314,10 +314,11 @@ fn score_and_emit(
     }
 }
 
-/// Loads the model and checks it against the configured encoder.
-pub fn load(config: &ScorerConfig) -> anyhow::Result<(WorldModel, Option<u64>, u64)> {
-    let (model, card) =
-        WorldModel::load(&config.model).with_context(|| format!("cannot load the model {}", config.model.display()))?;
+/// Loads the model (one or an ensemble) and checks it against the configured encoder.
+pub fn load(config: &ScorerConfig) -> anyhow::Result<(Ensemble, Option<u64>, u64)> {
+    let (model, cards) =
+        Ensemble::load(&config.model).with_context(|| format!("cannot load the model {}", config.model.display()))?;
+    let card = &cards[0];
     let encoder_hash = parse_hash(&card.encoder.hash);
     if let Some(enc) = &config.encoder {
         let path = wmwatch_tokenizer::model_path(enc)?;
@@ -332,8 +333,9 @@ pub fn load(config: &ScorerConfig) -> anyhow::Result<(WorldModel, Option<u64>, u
             path.display()
         );
     }
-    let weights = std::fs::read(config.model.join("model.safetensors"))?;
-    Ok((model, encoder_hash, latent_cache::fnv1a(&weights)))
+    let hash = wmwatch_model::model_hash(&config.model)
+        .with_context(|| format!("cannot hash the model {}", config.model.display()))?;
+    Ok((model, encoder_hash, hash))
 }
 
 /// Runs the scorer until `shutdown`.

@@ -1,0 +1,379 @@
+//! Nominal statistics of a trained model, fitted once on the nominal training split, for two
+//! scores that read the model's reaction to an input rather than its prediction:
+//!
+//! - **WM feature distance** (after DDU, Mukhoti et al., CVPR 2023): a Gaussian fitted on each
+//!   member's last hidden features (the normalised last-step tokens, mean-pooled, `[d]`) over
+//!   the training windows; the score is the squared Mahalanobis distance of a step's features,
+//!   divided by `d` (about 1 on nominal data), averaged over members. Almost free at scoring time:
+//!   one triangular solve of size `d` per member.
+//! - **WM sigma deviation** (two-sided): for every latent element, the mean and standard
+//!   deviation over the training windows of the predictive log standard deviation
+//!   `0.5 ln(mean_k sigma_k^2 + var_k mu_k)`; the score is the mean over elements of
+//!   `|log_std - mean| / std`. It reads a reaction of sigma in either direction, so it is not the
+//!   paper's WM uncertainty and is reported beside it, never in its place.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use crate::config::WorldModelConfig;
+use crate::data::{self, EpisodeSource};
+use crate::ensemble::Ensemble;
+use crate::error::ModelError;
+use crate::params;
+
+/// File name of the nominal statistics in a model directory.
+pub const NOMINAL_FILE: &str = "nominal.safetensors";
+
+/// Ridge added to the feature covariance's diagonal, relative to its mean variance, so that a
+/// direction the training features never moved in does not make the inverse explode.
+pub const COVARIANCE_RIDGE: f64 = 1e-3;
+
+/// A standard deviation of the log-std below this is raised to it (an element whose sigma never
+/// moves on nominal data).
+pub const MIN_LOG_STD_STD: f64 = 1e-3;
+
+/// The fitted statistics (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NominalStats {
+    /// Members K.
+    members: usize,
+    /// Feature width d.
+    width: usize,
+    /// Per member, the feature mean `[d]`.
+    feature_mean: Vec<Vec<f64>>,
+    /// Per member, the lower Cholesky factor of the (ridged) feature covariance, row-major `[d, d]`.
+    feature_chol: Vec<Vec<f64>>,
+    /// Per latent element (token layout), the mean of the predictive log-std.
+    log_std_mean: Vec<f64>,
+    /// Per latent element, its standard deviation (at least [`MIN_LOG_STD_STD`]).
+    log_std_std: Vec<f64>,
+    /// Training windows the statistics were fitted on.
+    pub windows: usize,
+}
+
+/// Running sums for [`NominalStats::fit`].
+#[derive(Debug)]
+struct Accumulator {
+    width: usize,
+    n: usize,
+    sum: Vec<Vec<f64>>,
+    /// Per member, the upper triangle and diagonal of `sum x x^T`, row-major `[d, d]`.
+    outer: Vec<Vec<f64>>,
+    ls_sum: Vec<f64>,
+    ls_sq: Vec<f64>,
+}
+
+impl Accumulator {
+    fn new(members: usize, width: usize, elements: usize) -> Self {
+        Self {
+            width,
+            n: 0,
+            sum: vec![vec![0.0; width]; members],
+            outer: vec![vec![0.0; width * width]; members],
+            ls_sum: vec![0.0; elements],
+            ls_sq: vec![0.0; elements],
+        }
+    }
+
+    /// One window: each member's features `[d]` and the predictive log-std per element.
+    fn add(&mut self, features: &[&[f32]], log_std: &[f64]) {
+        let d = self.width;
+        for (k, x) in features.iter().enumerate() {
+            for i in 0..d {
+                let xi = f64::from(x[i]);
+                self.sum[k][i] += xi;
+                let row = &mut self.outer[k][i * d..(i + 1) * d];
+                for j in i..d {
+                    row[j] += xi * f64::from(x[j]);
+                }
+            }
+        }
+        for ((s, q), &v) in self.ls_sum.iter_mut().zip(&mut self.ls_sq).zip(log_std) {
+            *s += v;
+            *q += v * v;
+        }
+        self.n += 1;
+    }
+
+    fn finish(self) -> NominalStats {
+        let (d, n) = (self.width, self.n.max(1) as f64);
+        let mut feature_mean = Vec::new();
+        let mut feature_chol = Vec::new();
+        for (sum, outer) in self.sum.iter().zip(&self.outer) {
+            let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+            let mut cov = vec![0.0; d * d];
+            for i in 0..d {
+                for j in i..d {
+                    let c = outer[i * d + j] / n - mean[i] * mean[j];
+                    cov[i * d + j] = c;
+                    cov[j * d + i] = c;
+                }
+            }
+            let mean_var = (0..d).map(|i| cov[i * d + i]).sum::<f64>() / d as f64;
+            let ridge = COVARIANCE_RIDGE * mean_var.max(1e-12);
+            for i in 0..d {
+                cov[i * d + i] += ridge;
+            }
+            feature_chol.push(cholesky(&cov, d).expect("a ridged covariance is positive definite"));
+            feature_mean.push(mean);
+        }
+        let log_std_mean: Vec<f64> = self.ls_sum.iter().map(|s| s / n).collect();
+        let log_std_std = self
+            .ls_sq
+            .iter()
+            .zip(&log_std_mean)
+            .map(|(q, m)| (q / n - m * m).max(0.0).sqrt().max(MIN_LOG_STD_STD))
+            .collect();
+        NominalStats {
+            members: self.sum.len(),
+            width: d,
+            feature_mean,
+            feature_chol,
+            log_std_mean,
+            log_std_std,
+            windows: self.n,
+        }
+    }
+}
+
+impl NominalStats {
+    /// Fits the statistics on up to `max_windows` horizon-1 windows of `episodes` (evenly spaced
+    /// over all of them), scored by `model` in batches of `batch`.
+    pub fn fit(
+        model: &Ensemble,
+        episodes: &[Box<dyn EpisodeSource>],
+        max_windows: usize,
+        batch: usize,
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<Self, ModelError> {
+        let c = model.config();
+        let all = data::windows(episodes, 1);
+        let cap = max_windows.clamp(1, all.len().max(1));
+        let ws: Vec<_> = (0..cap.min(all.len())).map(|i| all[i * all.len() / cap]).collect();
+        let elements = c.tokens_per_step() * c.token_features();
+        let mut acc = Accumulator::new(model.members(), c.d_model, elements);
+        let k = model.members();
+        for (i, chunk) in ws.chunks(batch.max(1)).enumerate() {
+            let b = data::assemble(model.layout(), episodes, chunk, 1, model.device())?;
+            let p = model.forward(&b.tokens, &b.state_action)?;
+            let rows = chunk.len();
+            let mu = p.mu.flatten_all()?.to_vec1::<f32>()?;
+            let sigma = p.sigma.flatten_all()?.to_vec1::<f32>()?;
+            let feats = p.features.flatten_all()?.to_vec1::<f32>()?;
+            let d = c.d_model;
+            let mut log_std = vec![0.0; elements];
+            for r in 0..rows {
+                let at = |m: usize| (m * rows + r) * elements;
+                let mus: Vec<&[f32]> = (0..k).map(|m| &mu[at(m)..at(m) + elements]).collect();
+                let sigmas: Vec<&[f32]> = (0..k).map(|m| &sigma[at(m)..at(m) + elements]).collect();
+                for (e, out) in log_std.iter_mut().enumerate() {
+                    *out = 0.5 * mixture_variance(&mus, &sigmas, e).ln();
+                }
+                let f: Vec<&[f32]> = (0..k).map(|m| &feats[(m * rows + r) * d..(m * rows + r + 1) * d]).collect();
+                acc.add(&f, &log_std);
+            }
+            progress((i + 1) * batch.max(1), ws.len());
+        }
+        Ok(acc.finish())
+    }
+
+    /// Checks the statistics fit an ensemble of `members` of `config`.
+    pub fn check(&self, members: usize, config: &WorldModelConfig) -> Result<(), ModelError> {
+        let elements = config.tokens_per_step() * config.token_features();
+        for (what, expected, found) in [
+            ("members", members, self.members),
+            ("feature width", config.d_model, self.width),
+            ("latent elements", elements, self.log_std_mean.len()),
+        ] {
+            if expected != found {
+                return Err(ModelError::NominalShape { what, expected, found });
+            }
+        }
+        Ok(())
+    }
+
+    /// The squared Mahalanobis distance of member `k`'s features `[d]`, divided by `d`.
+    pub fn feature_distance(&self, k: usize, features: &[f32]) -> f64 {
+        let d = self.width;
+        let diff: Vec<f64> = features.iter().zip(&self.feature_mean[k]).map(|(&x, m)| f64::from(x) - m).collect();
+        let y = forward_substitute(&self.feature_chol[k], d, &diff);
+        y.iter().map(|v| v * v).sum::<f64>() / d as f64
+    }
+
+    /// Mean over elements of `|log_std - nominal mean| / nominal std`.
+    pub fn sigma_deviation(&self, log_std: impl Iterator<Item = f64>) -> f64 {
+        let mut s = 0.0;
+        let mut n = 0usize;
+        for ((v, m), sd) in log_std.zip(&self.log_std_mean).zip(&self.log_std_std) {
+            s += (v - m).abs() / sd;
+            n += 1;
+        }
+        s / n.max(1) as f64
+    }
+
+    /// Writes the statistics to a safetensors file.
+    pub fn save(&self, path: &Path) -> Result<(), ModelError> {
+        let (k, d, l) = (self.members, self.width, self.log_std_mean.len());
+        let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+        let flat = |vs: &[Vec<f64>]| vs.iter().flat_map(|v| f32s(v)).collect::<Vec<f32>>();
+        let tensors = vec![
+            ("feature_mean".to_string(), vec![k, d], flat(&self.feature_mean)),
+            ("feature_chol".to_string(), vec![k, d, d], flat(&self.feature_chol)),
+            ("log_std_mean".to_string(), vec![l], f32s(&self.log_std_mean)),
+            ("log_std_std".to_string(), vec![l], f32s(&self.log_std_std)),
+        ];
+        let meta = HashMap::from([
+            ("format".to_string(), "wmwatch-nominal-statistics-1".to_string()),
+            ("windows".to_string(), self.windows.to_string()),
+        ]);
+        params::write_f32(path, &tensors, meta)
+    }
+
+    /// Reads statistics written by [`Self::save`].
+    pub fn load(path: &Path) -> Result<Self, ModelError> {
+        let (mut t, meta) = params::read_f32(path)?;
+        let bad = |what: String| ModelError::Safetensors { file: path.to_path_buf(), what };
+        let mut take = |name: &str, rank: usize| {
+            let (shape, v) = t.remove(name).ok_or_else(|| ModelError::MissingTensor {
+                file: path.to_path_buf(),
+                name: name.to_string(),
+            })?;
+            if shape.len() != rank {
+                return Err(bad(format!("tensor {name} has shape {shape:?}, expected rank {rank}")));
+            }
+            Ok((shape, v.into_iter().map(f64::from).collect::<Vec<f64>>()))
+        };
+        let (ms, mean) = take("feature_mean", 2)?;
+        let (cs, chol) = take("feature_chol", 3)?;
+        let (ls, ls_mean) = take("log_std_mean", 1)?;
+        let (ss, ls_std) = take("log_std_std", 1)?;
+        let (k, d) = (ms[0], ms[1]);
+        if cs != [k, d, d] || ss != ls || k == 0 || d == 0 {
+            return Err(bad(format!("inconsistent shapes {ms:?}, {cs:?}, {ls:?}, {ss:?}")));
+        }
+        if chol.iter().chain(&mean).chain(&ls_mean).chain(&ls_std).any(|v| !v.is_finite())
+            || (0..k).any(|m| (0..d).any(|i| chol[m * d * d + i * d + i] <= 0.0))
+            || ls_std.iter().any(|&s| s <= 0.0)
+        {
+            return Err(bad("non-finite values, or a non-positive diagonal or std".into()));
+        }
+        Ok(Self {
+            members: k,
+            width: d,
+            feature_mean: mean.chunks(d).map(<[f64]>::to_vec).collect(),
+            feature_chol: chol.chunks(d * d).map(<[f64]>::to_vec).collect(),
+            log_std_mean: ls_mean,
+            log_std_std: ls_std,
+            windows: meta.get("windows").and_then(|w| w.parse().ok()).unwrap_or(0),
+        })
+    }
+}
+
+/// `mean_k sigma_k^2 + var_k mu_k` of element `e` (population variance over the K members):
+/// the variance of the members' equal mixture.
+pub fn mixture_variance(mu: &[&[f32]], sigma: &[&[f32]], e: usize) -> f64 {
+    let k = mu.len() as f64;
+    let mean = mu.iter().map(|m| f64::from(m[e])).sum::<f64>() / k;
+    let spread = mu.iter().map(|m| (f64::from(m[e]) - mean).powi(2)).sum::<f64>() / k;
+    let aleatoric = sigma.iter().map(|s| f64::from(s[e]).powi(2)).sum::<f64>() / k;
+    aleatoric + spread
+}
+
+/// The lower Cholesky factor `L` (`L L^T = a`) of a symmetric positive definite row-major
+/// `[n, n]` matrix; `None` if it is not positive definite.
+pub fn cholesky(a: &[f64], n: usize) -> Option<Vec<f64>> {
+    let mut l = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let s: f64 = (0..j).map(|k| l[i * n + k] * l[j * n + k]).sum();
+            if i == j {
+                let v = a[i * n + i] - s;
+                if v <= 0.0 || !v.is_finite() {
+                    return None;
+                }
+                l[i * n + i] = v.sqrt();
+            } else {
+                l[i * n + j] = (a[i * n + j] - s) / l[j * n + j];
+            }
+        }
+    }
+    Some(l)
+}
+
+/// Solves `L y = b` for a lower triangular row-major `[n, n]` `L`.
+pub fn forward_substitute(l: &[f64], n: usize, b: &[f64]) -> Vec<f64> {
+    let mut y = vec![0.0; n];
+    for i in 0..n {
+        let s: f64 = (0..i).map(|k| l[i * n + k] * y[k]).sum();
+        y[i] = (b[i] - s) / l[i * n + i];
+    }
+    y
+}
+
+/// Fits and writes a model directory's nominal statistics from its training episodes.
+pub fn fit_and_save(
+    dir: &Path,
+    model: &Ensemble,
+    episodes: &[Box<dyn EpisodeSource>],
+    max_windows: usize,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<NominalStats, ModelError> {
+    let stats = NominalStats::fit(model, episodes, max_windows, 64, progress)?;
+    stats.save(&dir.join(NOMINAL_FILE))?;
+    Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cholesky_and_solve_by_hand() {
+        // a = [[4, 2], [2, 3]]: L = [[2, 0], [1, sqrt(2)]].
+        let l = cholesky(&[4.0, 2.0, 2.0, 3.0], 2).unwrap();
+        assert!((l[0] - 2.0).abs() < 1e-12 && l[1] == 0.0);
+        assert!((l[2] - 1.0).abs() < 1e-12 && (l[3] - 2f64.sqrt()).abs() < 1e-12);
+        // L y = (2, 3): y0 = 1, y1 = (3 - 1) / sqrt 2 = sqrt 2.
+        let y = forward_substitute(&l, 2, &[2.0, 3.0]);
+        assert!((y[0] - 1.0).abs() < 1e-12 && (y[1] - 2f64.sqrt()).abs() < 1e-12);
+        // ||y||^2 = 3 = b^T a^-1 b: a^-1 = [[3, -2], [-2, 4]] / 8; b = (2, 3): (12 - 24 + 36) / 8 = 3.
+        assert!((y.iter().map(|v| v * v).sum::<f64>() - 3.0).abs() < 1e-12);
+        assert!(cholesky(&[1.0, 2.0, 2.0, 1.0], 2).is_none(), "indefinite");
+    }
+
+    #[test]
+    fn mixture_variance_by_hand() {
+        // Two members: mu 1 and 3 (mean 2, population variance 1), sigma 1 and 2 (mean sigma^2 2.5).
+        let (m1, m2, s1, s2) = ([1.0f32], [3.0f32], [1.0f32], [2.0f32]);
+        assert!((mixture_variance(&[&m1, &m2], &[&s1, &s2], 0) - 3.5).abs() < 1e-12);
+        // One member: its own sigma^2.
+        assert!((mixture_variance(&[&m1], &[&s2], 0) - 4.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn feature_distance_and_sigma_deviation_by_hand() {
+        // Windows with features (0, 0), (2, 0), (0, 2), (2, 2): mean (1, 1), covariance I, ridged
+        // by 1e-3 -> 1.001 I. A point at (3, 1): squared distance 4 / 1.001, over d = 2.
+        let mut acc = Accumulator::new(1, 2, 2);
+        for (f, ls) in [([0.0f32, 0.0], [0.0, 1.0]), ([2.0, 0.0], [2.0, 1.0]), ([0.0, 2.0], [0.0, 1.0]), ([2.0, 2.0], [2.0, 1.0])] {
+            acc.add(&[&f], &ls);
+        }
+        let s = acc.finish();
+        assert_eq!(s.windows, 4);
+        let d = s.feature_distance(0, &[3.0, 1.0]);
+        assert!((d - 4.0 / 1.001 / 2.0).abs() < 1e-9, "{d}");
+        // log-std element 0: mean 1, std 1; element 1: constant 1, std floored at 1e-3.
+        // (3, 1.001): |3 - 1| / 1 = 2 and |1.001 - 1| / 1e-3 = 1; mean 1.5.
+        let dev = s.sigma_deviation([3.0, 1.001].into_iter());
+        assert!((dev - 1.5).abs() < 1e-6, "{dev}");
+        // Save and load keep them (as f32).
+        let dir = std::env::temp_dir().join(format!("wmwatch-nominal-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join(NOMINAL_FILE);
+        s.save(&p).unwrap();
+        let back = NominalStats::load(&p).unwrap();
+        assert!((back.feature_distance(0, &[3.0, 1.0]) - d).abs() < 1e-5);
+        assert_eq!(back.windows, 4);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
