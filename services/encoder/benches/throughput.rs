@@ -1,5 +1,6 @@
-//! Encoder throughput on CPU: the bundled 128x128 encoder at batch 1, 8 and 32, in frames/s,
-//! and pre-processing alone (a 1280x720 camera view, a 128x128 one) per frame.
+//! Encoder throughput on CPU: the bundled 128x128 encoder and the MobileNetV2 one at batch 1, 8
+//! and 32, in frames/s, and pre-processing alone (a 1280x720 camera view, a 128x128 one) per
+//! frame.
 //!
 //! The inputs are pre-processed once; the bench measures ONNX Runtime runs (plus the latent
 //! copy), the same work `benches/ort_python.py` times in Python. Threads: `WMWATCH_BENCH_THREADS`
@@ -19,11 +20,19 @@ fn threads() -> usize {
 }
 
 fn throughput(c: &mut Criterion) {
-    let model = workspace_root().join("models/bundled-dct8-128.onnx");
-    let mut group = c.benchmark_group("bundled_dct8_128_cpu");
+    for (name, file) in [
+        ("bundled_dct8_128_cpu", "models/bundled-dct8-128.onnx"),
+        ("mobilenetv2_s8_128_cpu", "models/mobilenetv2-s8-128.onnx"),
+    ] {
+        encoder_runs(c, name, &workspace_root().join(file));
+    }
+}
+
+fn encoder_runs(c: &mut Criterion, name: &str, model: &std::path::Path) {
+    let mut group = c.benchmark_group(name);
     for batch in [1usize, 8, 32] {
         let options = EncoderOptions { threads: threads(), batch: Some(batch), ..EncoderOptions::default() };
-        let mut encoder = Encoder::load(&model, &options).expect("load the bundled encoder (run scripts/setup)");
+        let mut encoder = Encoder::load(model, &options).expect("load the encoder (run scripts/setup)");
         let mut inputs = encoder.input_batch();
         for i in 0..batch {
             let frame: Vec<u8> = (0..128 * 128 * 3).map(|p| ((p * 7 + i * 13) % 251) as u8).collect();
