@@ -1,7 +1,8 @@
 //! The whole pipeline as separate processes, on a tiny simulator data set:
 //! record -> encode -> train -> score offline -> calibrate; then replay the evaluation split
 //! through ingest -> tokenizer -> scorer -> alerter and check that
-//! - the live scores equal the offline `wmwatch score` for every episode and step (1e-6),
+//! - the live scores equal the offline `wmwatch score` for every episode, step and score of a
+//!   two-member ensemble with nominal statistics (1e-6),
 //! - alarms are raised on exactly the episodes whose trajectory statistic exceeds the
 //!   calibrated threshold (what `wmwatch eval` flags with that threshold),
 //! - a technician's client started after the alarms gets all of them from history and then
@@ -92,6 +93,11 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         "16",
         "--d-model",
         "32",
+        // Two members: every score, the ensemble's included, crosses the processes.
+        "--members",
+        "2",
+        "--nominal-windows",
+        "256",
     ]);
     wm(&[
         "score",
@@ -119,6 +125,9 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         &s(&thresholds),
     ]);
     let offline: Scores = serde_json::from_slice(&std::fs::read(out.join("scores.json")).unwrap()).unwrap();
+    for name in wmwatch_model::SCORE_NAMES {
+        assert!(offline.episodes.iter().all(|e| e.scores.contains_key(name)), "offline scores lack {name}");
+    }
     let th = wmwatch_conformal::thresholds::ThresholdsFile::load(&thresholds).unwrap();
     // Episodes the offline evaluation flags with the calibrated thresholds.
     let mut flagged: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();

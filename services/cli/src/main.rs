@@ -58,7 +58,9 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    if matches!(cli.command, Command::Scorer(_)) {
+    // The scorer, and the offline commands that score episodes on one worker per core: one
+    // matmul thread each (see `wmwatch_scorer::prepare_scoring_process`).
+    if matches!(cli.command, Command::Scorer(_) | Command::Score(_) | Command::Calibrate(_) | Command::Eval(_)) {
         wmwatch_scorer::prepare_scoring_process();
     }
     run_command(cli)

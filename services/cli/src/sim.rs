@@ -129,6 +129,9 @@ fn jobs(a: &RecordArgs) -> anyhow::Result<Vec<Job>> {
     let mut jobs: Vec<Job> = (0..a.nominal)
         .map(|i| Job { id: format!("nominal-{i:05}"), cfg: SimConfig { seed: a.seed + i as u64, ..base.clone() } })
         .collect();
+    // A mode given more than once (e.g. at two onsets) numbers its episodes on from where its
+    // previous --fault left off, so ids and seeds stay distinct.
+    let mut next: std::collections::HashMap<FaultMode, usize> = std::collections::HashMap::new();
     for f in &a.faults {
         let (mode, count, onset) = parse_fault_arg(f)?;
         anyhow::ensure!(
@@ -137,7 +140,9 @@ fn jobs(a: &RecordArgs) -> anyhow::Result<Vec<Job>> {
             a.steps
         );
         let m = FaultMode::ALL.iter().position(|x| *x == mode).expect("ALL lists every mode") as u64;
-        for j in 0..count {
+        let first = next.get(&mode).copied().unwrap_or(0);
+        next.insert(mode, first + count);
+        for j in first..first + count {
             let cfg = SimConfig {
                 seed: a.seed + 1_000_000 * (m + 1) + j as u64,
                 fault: Some(FaultSpec::new(mode, onset)),

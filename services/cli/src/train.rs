@@ -379,36 +379,66 @@ pub fn compute_scores(dataset: &Path, model_dir: &Path, cache: &Path, splits: &[
             .expect("valid")
             .progress_chars("=> "),
     );
-    let mut out = Vec::new();
-    for e in episodes {
-        bar.inc(1);
-        let lat = cache.episode(&e.id)?;
-        let s = wmwatch_model::score_episode(&model, &lat)?;
-        let mut scores = BTreeMap::new();
-        for (i, name) in SCORE_NAMES.iter().enumerate() {
-            let series: Vec<Option<f64>> = s.iter().map(|x| x.values()[i]).collect();
-            // A score the model does not provide at all (an ensemble score of one model, a
-            // nominal one without statistics) is left out rather than written as all-null.
-            if series.iter().any(Option::is_some) {
-                scores.insert(name.to_string(), series);
-            }
-        }
-        out.push(EpisodeScores {
-            id: e.id.clone(),
-            split: e.split,
-            label: e.label,
-            fault_mode: e.fault_mode.clone(),
-            fault_onset_step: e.fault_onset_step,
-            fps: e.fps,
-            scores,
-        });
+    // Episodes are independent: one worker per core, each scoring whole episodes with candle's
+    // matmul on its own thread (the scoring process's setting; `main` sets it for this command).
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).min(episodes.len());
+    let results: Vec<(usize, anyhow::Result<EpisodeScores>)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(e) = episodes.get(i) else { break };
+                        done.push((i, score_one(&model, &cache, e)));
+                        bar.inc(1);
+                    }
+                    done
+                })
+            })
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().expect("a scoring worker panicked")).collect()
+    });
+    let mut out: Vec<Option<EpisodeScores>> = (0..episodes.len()).map(|_| None).collect();
+    for (i, r) in results {
+        out[i] = Some(r?);
     }
+    let out: Vec<EpisodeScores> = out.into_iter().map(|e| e.expect("every episode scored")).collect();
     bar.finish_and_clear();
     Ok(ScoreFile {
         model: model_dir.display().to_string(),
         model_hash: model_hash(model_dir)?,
         dataset: dataset.display().to_string(),
         episodes: out,
+    })
+}
+
+/// One episode's score series.
+fn score_one(
+    model: &Ensemble,
+    cache: &LatentCache,
+    e: &wmwatch_dataset::manifest::EpisodeEntry,
+) -> anyhow::Result<EpisodeScores> {
+    let lat = cache.episode(&e.id)?;
+    let s = wmwatch_model::score_episode(model, &lat).map_err(|err| anyhow::anyhow!("episode {}: {err}", e.id))?;
+    let mut scores = BTreeMap::new();
+    for (i, name) in SCORE_NAMES.iter().enumerate() {
+        let series: Vec<Option<f64>> = s.iter().map(|x| x.values()[i]).collect();
+        // A score the model does not provide at all (an ensemble score of one model, a
+        // nominal one without statistics) is left out rather than written as all-null.
+        if series.iter().any(Option::is_some) {
+            scores.insert(name.to_string(), series);
+        }
+    }
+    Ok(EpisodeScores {
+        id: e.id.clone(),
+        split: e.split,
+        label: e.label,
+        fault_mode: e.fault_mode.clone(),
+        fault_onset_step: e.fault_onset_step,
+        fps: e.fps,
+        scores,
     })
 }
 

@@ -19,6 +19,9 @@ use wmwatch_model::{
     WorldModelConfig, score_batch,
 };
 
+/// Members of the ensemble cases.
+const ENSEMBLE: usize = 5;
+
 /// Thread counts to run with: 1, and the default.
 fn thread_counts() -> Vec<usize> {
     let default = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -47,6 +50,8 @@ fn scoring(c: &mut Criterion) {
     let cfg = WorldModelConfig::default();
     println!("Push-T world model: {} parameters {:?}", cfg.param_count(), cfg.param_breakdown());
     let model = Ensemble::single(WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap()).unwrap();
+    let ensemble = Ensemble::new((0..ENSEMBLE).map(|s| WorldModel::new(cfg.clone(), s as u64, &Device::Cpu).unwrap()).collect())
+        .unwrap();
     let eps = episodes(&cfg, 64, 2);
     let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();
     let mut g = c.benchmark_group("score");
@@ -62,6 +67,17 @@ fn scoring(c: &mut Criterion) {
                 let i = StepInput { step: t, ..input("robot0", e, (t % 2) as usize) };
                 t += 1;
                 st.push(&model, i).unwrap()
+            })
+        });
+        // The same with an ensemble of ENSEMBLE members in one batched pass.
+        let mut st = ScoreState::new();
+        let mut t = 0u64;
+        g.bench_function(BenchmarkId::new(format!("one_robot_ensemble_{ENSEMBLE}"), format!("{threads}_threads")), |b| {
+            b.iter(|| {
+                let e = eps[0].as_ref();
+                let i = StepInput { step: t, ..input("robot0", e, (t % 2) as usize) };
+                t += 1;
+                st.push(&ensemble, i).unwrap()
             })
         });
         // 64 robots in one score_batch call (forward passes of FORWARD_ROWS).
