@@ -18,10 +18,13 @@ pub enum MessageKind {
     Frame = 1,
     /// [`StreamStatus`].
     StreamStatus = 2,
-    /// [`ScoreSample`].
-    ScoreSample = 3,
     /// [`Alarm`].
     Alarm = 4,
+    /// [`ScoreSample`], version 2: the model hash as a number, the ensemble size, and the
+    /// scores of [`crate::latent::SCORE_ORDER`]. Kind 3 was version 1 (a hex string hash, two
+    /// scores); it is never reused, so a reader of either version refuses the other with a
+    /// wrong-kind error rather than misreading it.
+    ScoreSample = 5,
 }
 
 /// A message's sizes or values break its limits.
@@ -62,6 +65,12 @@ pub enum ValidationError {
         field: &'static str,
         /// The value (truncated).
         value: String,
+    },
+    /// A count that must be at least 1 is 0.
+    #[error("{field} must be at least 1")]
+    Zero {
+        /// The field.
+        field: &'static str,
     },
     /// Too many entries.
     #[error("{field} has {found} entries, at most {max}")]
@@ -233,8 +242,11 @@ pub struct ScoreSample {
     pub capture_time_ns: u64,
     /// When the scorer produced the scores, ns since the Unix epoch.
     pub scored_time_ns: u64,
-    /// Identity of the model that scored (FNV-1a 64 of its weights, hex).
-    pub model: String,
+    /// Identity of the model that scored (FNV-1a 64 of its weights, `wmwatch_model::model_hash`).
+    pub model: u64,
+    /// Ensemble members the scores come from (1: one model, the paper's setting; the WM
+    /// uncertainty is then the mean predicted sigma, else the mixture's standard deviation).
+    pub members: u32,
     /// The scores.
     pub scores: Vec<Score>,
 }
@@ -253,8 +265,8 @@ impl WireMessage for ScoreSample {
         if self.scores.len() > MAX_SCORES {
             return Err(ValidationError::TooMany { field: "scores", found: self.scores.len(), max: MAX_SCORES });
         }
-        if self.model.len() > 64 {
-            return Err(ValidationError::BadName { field: "model", value: self.model.chars().take(64).collect() });
+        if self.members == 0 {
+            return Err(ValidationError::Zero { field: "members" });
         }
         for (i, s) in self.scores.iter().enumerate() {
             name("scores.name", &s.name)?;

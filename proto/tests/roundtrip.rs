@@ -65,10 +65,10 @@ fn score_sample() -> impl Strategy<Value = ScoreSample> {
         id_string(),
         id_string(),
         any::<(u64, u64, u64, u64)>(),
-        "[0-9a-f]{0,16}",
+        (any::<u64>(), 1u32..64),
         proptest::collection::vec((score_name(), -1e9f64..1e9), 0..5),
     )
-        .prop_map(|(r, e, (sequence, step, capture_time_ns, scored_time_ns), model, scores)| ScoreSample {
+        .prop_map(|(r, e, (sequence, step, capture_time_ns, scored_time_ns), (model, members), scores)| ScoreSample {
             robot: RobotId::new(r).unwrap(),
             episode: EpisodeId::new(e).unwrap(),
             sequence,
@@ -76,6 +76,7 @@ fn score_sample() -> impl Strategy<Value = ScoreSample> {
             capture_time_ns,
             scored_time_ns,
             model,
+            members,
             scores: scores.into_iter().map(|(name, value)| Score { name, value }).collect(),
         })
 }
@@ -276,4 +277,30 @@ fn alarm_bytes_match_the_documented_layout() {
     assert_eq!(b, want);
     let bad = Alarm { score: "Bad Name".into(), ..a };
     assert!(encode(&bad).is_err());
+}
+
+#[test]
+fn a_version_1_score_sample_is_refused_by_its_kind() {
+    // Version 1 of ScoreSample travelled as kind 3 (a hex-string model hash, no members): a
+    // reader of version 2 says so instead of misreading its body, and the other way round.
+    let s = ScoreSample {
+        robot: "r".parse().unwrap(),
+        episode: "e".parse().unwrap(),
+        sequence: 1,
+        step: 1,
+        capture_time_ns: 0,
+        scored_time_ns: 0,
+        model: 0xab,
+        members: 5,
+        scores: vec![Score { name: "wm_uncertainty".into(), value: 0.5 }],
+    };
+    let mut bytes = encode(&s).unwrap();
+    assert_eq!(bytes[5], 5, "version 2 is kind 5");
+    bytes[5] = 3;
+    match decode::<ScoreSample>(&bytes) {
+        Err(DecodeError::WrongKind { found: 3, .. }) => {}
+        other => panic!("expected a wrong-kind error, got {other:?}"),
+    }
+    let zero = ScoreSample { members: 0, ..s };
+    assert!(encode(&zero).is_err(), "members must be at least 1");
 }

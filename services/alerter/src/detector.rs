@@ -109,7 +109,8 @@ mod tests {
             step,
             capture_time_ns: step * 100_000_000,
             scored_time_ns: 0,
-            model: String::new(),
+            model: 0,
+            members: 1,
             scores: vec![Score { name: "s".into(), value }],
         }
     }

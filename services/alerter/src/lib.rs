@@ -234,6 +234,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     let mut publishers = std::collections::HashMap::new();
     let mut report = AlerterReport::default();
     let mut warned_model = false;
+    let want_model = thresholds.model_hash();
     tracing::info!(thresholds = %config.thresholds.display(), journal = %config.journal.display(), "alerter running");
     loop {
         let sample = tokio::select! {
@@ -257,11 +258,11 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             }
         };
         let robot = s.robot.to_string();
-        if s.model != thresholds.model_hash {
+        if Some(s.model) != want_model {
             if !warned_model {
                 tracing::error!(
                     robot,
-                    scores_model = s.model,
+                    scores_model = format!("{:016x}", s.model),
                     thresholds_model = thresholds.model_hash,
                     "scores of another model than the thresholds'; dropping them"
                 );

@@ -41,14 +41,15 @@ async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
     let alarms = hub.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.unwrap();
     let robot: wmwatch_proto::RobotId = "r1".parse().unwrap();
     let key = keys::robot_key(&fleet, &robot, Leaf::Score);
-    let sample_of = |model: &str, step: u64, value: f64| ScoreSample {
+    let sample_of = |model: u64, step: u64, value: f64| ScoreSample {
         robot: robot.clone(),
         episode: "e".parse().unwrap(),
         sequence: step,
         step,
         capture_time_ns: step,
         scored_time_ns: step,
-        model: model.into(),
+        model,
+        members: 1,
         scores: vec![Score { name: "wm_uncertainty".into(), value }],
     };
     // Keep sending until the alerter has seen a good alarm-raising sample.
@@ -56,8 +57,8 @@ async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
         let mut step = 0;
         loop {
             hub.put(&key, b"not a wmwatch message".to_vec()).await.unwrap();
-            hub.put(&key, wmwatch_proto::encode(&sample_of("00000000000000bb", step, 9.0)).unwrap()).await.unwrap();
-            hub.put(&key, wmwatch_proto::encode(&sample_of("00000000000000aa", step, 9.0)).unwrap()).await.unwrap();
+            hub.put(&key, wmwatch_proto::encode(&sample_of(0xbb, step, 9.0)).unwrap()).await.unwrap();
+            hub.put(&key, wmwatch_proto::encode(&sample_of(0xaa, step, 9.0)).unwrap()).await.unwrap();
             step += 1;
             if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_millis(200), alarms.recv_async()).await {
                 return wmwatch_proto::decode::<wmwatch_proto::messages::Alarm>(&s.payload().to_bytes()).unwrap();

@@ -36,6 +36,11 @@ pub struct ThresholdsFile {
 }
 
 impl ThresholdsFile {
+    /// The model hash as the number score samples carry (`None` if `model_hash` is not hex).
+    pub fn model_hash(&self) -> Option<u64> {
+        u64::from_str_radix(&self.model_hash, 16).ok()
+    }
+
     /// Reads and checks a thresholds file.
     pub fn load(path: &Path) -> Result<Self, ThresholdsError> {
         let file = path.display().to_string();
@@ -48,6 +53,9 @@ impl ThresholdsFile {
         }
         if t.thresholds.is_empty() {
             return Err(ThresholdsError::Empty { file });
+        }
+        if t.model_hash().is_none() {
+            return Err(ThresholdsError::Field { file, score: String::new(), field: "model_hash (must be hex, at most 16 digits)" });
         }
         for th in &t.thresholds {
             let bad =

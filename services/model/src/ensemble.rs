@@ -145,7 +145,7 @@ impl Ensemble {
 
     /// Members K.
     pub fn members(&self) -> usize {
-        self.members.len()
+        self.net.members()
     }
 
     /// Member `k`.

@@ -62,8 +62,8 @@ impl ScorerConfig {
             self.max_wait_ms
         );
         anyhow::ensure!(
-            self.model.join("model.json").exists(),
-            "model {}: no model.json (train one with wmwatch train)",
+            self.model.join("model.json").exists() || self.model.join(wmwatch_model::ensemble::ENSEMBLE_FILE).exists(),
+            "model {}: no model.json or ensemble.json (train one with wmwatch train)",
             self.model.display()
         );
         Ok(())

@@ -142,7 +142,6 @@ pub fn run_worker(
     let mut scores = ScorePublisher::create(fleet, "wmwatch-scorer", SCORE_NAMES.len(), &config.shm)?;
     let c = model.config();
     let want = (c.views, c.channels, c.latent_height, c.latent_width, c.state_dim, c.action_dim);
-    let model_hex = format!("{model_hash:016x}");
     let mut states: HashMap<String, ScoreState> = HashMap::new();
     let mut queue: HashMap<String, VecDeque<Pending>> = HashMap::new();
     let mut oldest: Option<Instant> = None;
@@ -213,7 +212,6 @@ pub fn run_worker(
                 &batch,
                 &mut states,
                 &mut scores,
-                &model_hex,
                 model_hash,
                 metrics,
                 &mut report,
@@ -233,7 +231,6 @@ fn score_and_emit(
     batch: &[Pending],
     states: &mut HashMap<String, ScoreState>,
     scores: &mut ScorePublisher,
-    model_hex: &str,
     model_hash: u64,
     metrics: &ScorerMetrics,
     report: &mut ScorerReport,
@@ -300,7 +297,8 @@ fn score_and_emit(
             step: p.step,
             capture_time_ns: p.capture_time_ns,
             scored_time_ns: wmwatch_runtime::unix_time_ns(),
-            model: model_hex.to_string(),
+            model: model_hash,
+            members: model.members() as u32,
             scores: SCORE_NAMES
                 .iter()
                 .zip(values)
