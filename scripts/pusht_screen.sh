@@ -36,6 +36,7 @@ vl = sum(c["best_val_loss"] for c in vals) / len(vals)
 modes = sorted(r["n_failure"])
 print(f"## {name}  (flags: {flags or '-'}; train {tt} s, eval {et} s; val loss {vl:.4f}, val latent MSE {vz:.4f})")
 print("| score | " + " | ".join(modes) + " | nominal | failure | weighted |")
+print("|---|" + "---:|" * (len(modes) + 3))
 for m in r["methods"]:
     au = " | ".join(f"{m['auroc'][k]:.3f}" for k in modes)
     f = lambda x: f"{100*x['mean']:.1f} ± {100*x['std']:.1f}"

@@ -38,6 +38,10 @@ pub struct CalibrateArgs {
     /// Output thresholds file.
     #[arg(long, default_value = "thresholds.json")]
     pub out: PathBuf,
+    /// Scores to calibrate (the alerter raises alarms on each); default: every score the model
+    /// provides.
+    #[arg(long, value_delimiter = ',')]
+    pub scores: Vec<String>,
 }
 
 /// Flags of `wmwatch eval`.
@@ -76,7 +80,15 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     let file = scores_for(i)?;
     let cal: Vec<&EpisodeScores> =
         file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
-    let names: Vec<String> = cal.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
+    let provided: Vec<String> = cal.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
+    let names: Vec<String> = if a.scores.is_empty() {
+        provided
+    } else {
+        for n in &a.scores {
+            anyhow::ensure!(provided.contains(n), "--scores {n}: the model does not provide it (it has {})", provided.join(", "));
+        }
+        a.scores.clone()
+    };
     let mut thresholds = Vec::new();
     for name in names {
         let stats: Vec<f64> = cal.iter().filter_map(|e| statistic(e, &name, i.window)).collect();
