@@ -31,19 +31,30 @@ pub struct RunArgs {
     /// Frames per second per robot (default: the source's, 10 for sim, 60 for wr1).
     #[arg(long)]
     pub fps: Option<f64>,
-    /// Simulator: inject a fault into the running streams, MODE[@SECONDS].
-    #[arg(long, value_name = "MODE[@SECONDS]")]
-    pub fault: Option<String>,
+    /// Simulator: inject a fault, `MODE[@SECONDS]` into every robot or `ROBOT=MODE[@SECONDS]`
+    /// into one (e.g. pusht-1=recolor-orange@10); repeatable. With the scorer and alerter
+    /// running and no --fault, every robot but pusht-0 gets one of the paper's faults at 10 s
+    /// (see --no-faults).
+    #[arg(long, value_name = "[ROBOT=]MODE[@SECONDS]")]
+    pub fault: Vec<String>,
+    /// No faults at all (not even the default plan of the detection run).
+    #[arg(long, conflicts_with = "fault")]
+    pub no_faults: bool,
+    /// Run without the scorer and alerter even where the default model is at hand.
+    #[arg(long, conflicts_with_all = ["model", "thresholds"])]
+    pub no_detection: bool,
     /// Simulator: camera frame side in pixels (the bundled encoder takes 96 or 128).
     #[arg(long, default_value_t = 128)]
     pub image_size: u32,
     /// Run only ingest (no tokenizer).
     #[arg(long)]
     pub ingest_only: bool,
-    /// World model folder (`wmwatch train`): adds the scorer stage.
+    /// World model folder (`wmwatch train`): adds the scorer stage. Default: the shipped
+    /// models/pusht-wm when run from the repository (and the frames are 128 px Push-T).
     #[arg(long)]
     pub model: Option<std::path::PathBuf>,
-    /// Thresholds file (`wmwatch calibrate`): adds the alerter stage (needs --model).
+    /// Thresholds file (`wmwatch calibrate`): adds the alerter stage (needs --model). Default
+    /// with the shipped model: its thresholds.json.
     #[arg(long, requires = "model")]
     pub thresholds: Option<std::path::PathBuf>,
     /// Alarm journal of the alerter stage.
@@ -83,8 +94,54 @@ fn pct(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() { f64::NAN } else { sorted[((sorted.len() - 1) as f64 * q).round() as usize] }
 }
 
+/// The world model that ships with the repository, and its thresholds, relative to the
+/// repository root (where `scripts/run` runs).
+pub const DEFAULT_MODEL: &str = "models/pusht-wm";
+
+/// Faults of the default detection run, given in turn to robots pusht-1, pusht-2, ...
+const DEMO_FAULTS: [&str; 4] = ["recolor-orange", "friction-zero", "recolor-green", "friction-half"];
+
+/// When the default plan's faults start, in seconds.
+const DEMO_ONSET_S: f64 = 10.0;
+
+/// One robot's fault in this run.
+#[derive(Debug, Clone)]
+struct PlannedFault {
+    mode: String,
+    at_seconds: f64,
+}
+
+/// Fills in the shipped model, the default fault plan, and returns the fault of each robot.
+fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
+    let default = std::path::Path::new(DEFAULT_MODEL);
+    let sim = matches!(args.source, SourceArg::Sim) && args.image_size == 128;
+    if args.model.is_none() && !args.no_detection && !args.ingest_only && sim && default.is_dir() {
+        args.model = Some(default.to_path_buf());
+        args.thresholds = Some(default.join("thresholds.json"));
+        println!("wmwatch run: the shipped world model {DEFAULT_MODEL} and its thresholds (--no-detection to leave them out)");
+    }
+    if args.fault.is_empty() && !args.no_faults && args.thresholds.is_some() && sim {
+        args.fault = (1..args.robots)
+            .map(|i| format!("pusht-{i}={}@{DEMO_ONSET_S}", DEMO_FAULTS[(i - 1) % DEMO_FAULTS.len()]))
+            .collect();
+    }
+    let mut out = BTreeMap::new();
+    for f in &args.fault {
+        let (robot, fault) = wmwatch_ingest::cli::parse_robot_fault(f)?;
+        let fault = PlannedFault { mode: fault.mode.to_string(), at_seconds: fault.at_seconds };
+        match robot {
+            Some(r) => {
+                out.insert(r.to_string(), fault);
+            }
+            None => out.extend((0..args.robots).map(|i| (format!("pusht-{i}"), fault.clone()))),
+        }
+    }
+    Ok(out)
+}
+
 /// Runs the pipeline.
-pub async fn run(args: RunArgs) -> anyhow::Result<()> {
+pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
+    let faults = plan(&mut args)?;
     let fleet =
         args.fleet.clone().unwrap_or_else(|| FleetId::new(format!("run-{}", std::process::id())).expect("valid"));
     // The host's Zenoh rendezvous: services connect here and find each other by gossip. If a
@@ -122,8 +179,11 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
     if let Some(f) = args.fps {
         ingest_args.extend(["--fps".into(), f.to_string()]);
     }
-    if let Some(f) = &args.fault {
+    for f in &args.fault {
         ingest_args.extend(["--fault".into(), f.clone()]);
+    }
+    for (robot, f) in &faults {
+        println!("wmwatch run: fault plan: {robot} gets {} at {:.0} s (and keeps it in later episodes)", f.mode, f.at_seconds);
     }
     let mut children = Vec::new();
     if !args.ingest_only {
@@ -154,6 +214,7 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut alarm_count = 0u64;
+    let mut raised_alarms: Vec<wmwatch_proto::messages::Alarm> = Vec::new();
     children.insert(0, spawn("ingest", &ingest_args, args.metrics_port)?);
     let pids: Vec<String> =
         children.iter().map(|c| format!("{} pid {}", c.name, c.process.id().unwrap_or(0))).collect();
@@ -181,10 +242,14 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
                     alarm_count += 1;
                     let raised = matches!(alarm.kind, wmwatch_proto::messages::AlarmKind::Raised);
                     let rel = if raised { ">" } else { "<=" };
+                    let fault = faults.get(alarm.robot.as_str()).map_or("no fault".to_string(), |f| format!("{} from {:.0} s", f.mode, f.at_seconds));
                     println!(
-                        "         ALARM #{} {:?} robot {} episode {} step {}: {} {:.4} {rel} {:.4}",
+                        "         ALARM #{} {:?} robot {} ({fault}) episode {} step {}: {} {:.4} {rel} {:.4}",
                         alarm.seq, alarm.kind, alarm.robot, alarm.episode, alarm.step, alarm.score, alarm.filtered, alarm.threshold
                     );
+                    if raised {
+                        raised_alarms.push(alarm);
+                    }
                 }
             }
             _ = cpu_ticker.tick() => {
@@ -246,6 +311,8 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
     println!("liveliness seen on Zenoh: {}", alive_keys.into_iter().collect::<Vec<_>>().join(", "));
     if args.thresholds.is_some() {
         println!("alarms received over Zenoh: {alarm_count} (journal {})", args.journal.display());
+        let robots: Vec<String> = totals.robots.keys().cloned().collect();
+        print!("{}", detection_summary(&robots, &faults, &raised_alarms, args.fps.unwrap_or(10.0), totals.seconds));
     } else if args.model.is_none() {
         println!("(no --model/--thresholds: scorer and alerter not started; see the README for training one)");
     }
@@ -276,6 +343,65 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Steps of a live simulator episode (the ingest default).
+const SIM_EPISODE_STEPS: u64 = 300;
+
+/// The episode index in a simulator episode id (`<robot>-s<seed>-e<index>`).
+fn episode_index(episode: &str) -> Option<u64> {
+    episode.rsplit_once("-e")?.1.parse().ok()
+}
+
+/// The closing summary of a detection run: per robot, its fault, whether and when the alerter
+/// caught it, and the alarms raised where no fault was on.
+fn detection_summary(
+    robots: &[String],
+    faults: &BTreeMap<String, PlannedFault>,
+    raised: &[wmwatch_proto::messages::Alarm],
+    fps: f64,
+    seconds: f64,
+) -> String {
+    let mut out = String::from("\ndetection (alarms raised by the alerter; time from the fault's onset to the first alarm):\n");
+    out.push_str(&format!("{:<10} {:<26} {:<28} {}\n", "robot", "fault", "caught", "false alarms (no fault on)"));
+    let (mut caught, mut faulty, mut false_alarms) = (0, 0, 0);
+    for robot in robots {
+        let mine: Vec<&wmwatch_proto::messages::Alarm> = raised.iter().filter(|a| a.robot.as_str() == robot).collect();
+        // An alarm's stream frame: its episode's start plus its step.
+        let frame = |a: &wmwatch_proto::messages::Alarm| {
+            episode_index(a.episode.as_str()).map(|e| e * SIM_EPISODE_STEPS + a.step)
+        };
+        let fault = faults.get(robot);
+        let onset = fault.map(|f| (f.at_seconds * fps).round() as u64);
+        let before: Vec<_> = mine.iter().filter(|a| onset.is_none_or(|o| frame(a).is_some_and(|f| f < o))).collect();
+        let after: Vec<u64> = mine.iter().filter_map(|a| frame(a)).filter(|f| onset.is_some_and(|o| *f >= o)).collect();
+        false_alarms += before.len();
+        let caught_text = match (fault, onset) {
+            (Some(_), Some(o)) => {
+                faulty += 1;
+                if (o as f64) / fps > seconds {
+                    "not reached (run ended first)".to_string()
+                } else if let Some(first) = after.iter().min() {
+                    caught += 1;
+                    format!("yes, {:.1} s after onset", (first - o) as f64 / fps)
+                } else {
+                    "no".to_string()
+                }
+            }
+            _ => "-".to_string(),
+        };
+        let what = fault.map_or("none".to_string(), |f| format!("{} at {:.0} s", f.mode, f.at_seconds));
+        let scores: Vec<String> = before.iter().map(|a| format!("{} ep{} step {}", a.score, episode_index(a.episode.as_str()).unwrap_or(0), a.step)).collect();
+        out.push_str(&format!(
+            "{robot:<10} {what:<26} {caught_text:<28} {}\n",
+            if scores.is_empty() { "0".to_string() } else { format!("{} ({})", scores.len(), scores.join(", ")) }
+        ));
+    }
+    out.push_str(&format!(
+        "faults caught: {caught} of {faulty}; false alarms: {false_alarms} over {} robots in {seconds:.0} s\n",
+        robots.len()
+    ));
+    out
 }
 
 struct Totals {

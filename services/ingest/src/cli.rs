@@ -68,9 +68,22 @@ pub struct IngestArgs {
     /// Simulator: seed of the first episode (robot i adds 1000 * i).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Simulator: inject a fault into the running stream, MODE[@SECONDS] (e.g. friction-zero@30).
-    #[arg(long, value_name = "MODE[@SECONDS]")]
-    pub fault: Option<String>,
+    /// Simulator: inject a fault into the running streams, `MODE[@SECONDS]` (every stream, e.g.
+    /// friction-zero@30) or `ROBOT=MODE[@SECONDS]` (one generated stream, e.g.
+    /// pusht-1=recolor-orange@10); repeatable, one fault per stream.
+    #[arg(long, value_name = "[ROBOT=]MODE[@SECONDS]")]
+    pub fault: Vec<String>,
+}
+
+/// Parses `[ROBOT=]MODE[@SECONDS]`: the robot it is for (`None`: every stream) and the fault.
+pub fn parse_robot_fault(s: &str) -> anyhow::Result<(Option<RobotId>, crate::sim::ScheduledFault)> {
+    match s.split_once('=') {
+        Some((robot, rest)) => {
+            let robot = RobotId::new(robot.to_string()).map_err(|e| anyhow::anyhow!("--fault {s:?}: robot: {e}"))?;
+            Ok((Some(robot), parse_scheduled_fault(rest)?))
+        }
+        None => Ok((None, parse_scheduled_fault(s)?)),
+    }
 }
 
 /// Parses `MODE[@SECONDS]`.
@@ -89,12 +102,15 @@ impl IngestArgs {
         let mut cfg: IngestConfig = self.common.load()?;
         if self.source.is_some() || self.robots.is_some() {
             let source = self.source.unwrap_or(SourceArg::Wr1);
-            let fault = self.fault.as_deref().map(parse_scheduled_fault).transpose()?;
+            let faults = self.fault.iter().map(|f| parse_robot_fault(f)).collect::<anyhow::Result<Vec<_>>>()?;
+            anyhow::ensure!(
+                faults.is_empty() || source == SourceArg::Sim,
+                "--fault needs --source sim (faults are the simulator's)"
+            );
             let spec = match source {
                 SourceArg::Sim => SourceSpec::Sim(crate::sim::SimSourceConfig {
                     image_size: self.image_size,
                     seed: self.seed,
-                    fault: fault.clone(),
                     ..Default::default()
                 }),
                 SourceArg::Wr1 => SourceSpec::Wr1 {},
@@ -120,10 +136,23 @@ impl IngestArgs {
                     let mut source = spec.clone();
                     if let SourceSpec::Sim(c) = &mut source {
                         c.seed += 1000 * i as u64;
+                        let mine: Vec<_> =
+                            faults.iter().filter(|(r, _)| r.as_ref().is_none_or(|r| *r == robot)).collect();
+                        anyhow::ensure!(mine.len() <= 1, "--fault: more than one fault for robot {robot}");
+                        c.fault = mine.first().map(|(_, f)| f.clone());
                     }
                     Ok(StreamConfig { robot, source, ..StreamConfig::default() })
                 })
                 .collect::<anyhow::Result<_>>()?;
+            for (r, _) in &faults {
+                if let Some(r) = r {
+                    anyhow::ensure!(
+                        cfg.streams.iter().any(|s| s.robot == *r),
+                        "--fault: no generated robot {r} (robots are {prefix}-0 .. {prefix}-{})",
+                        n - 1
+                    );
+                }
+            }
         }
         for s in &mut cfg.streams {
             if let Some(f) = self.fps {

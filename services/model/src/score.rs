@@ -143,6 +143,24 @@ impl ScoreState {
         self.predicted.as_ref().map(|p| model.layout().unpatchify(&p.mean))
     }
 
+    /// Per token of the last prediction: the mean over its elements of the mixture's standard
+    /// deviation and of the members' disagreement (`std_k mu_k`), for diagnostics.
+    pub fn last_token_spread(&self, model: &Ensemble) -> Option<(Vec<f32>, Vec<f32>)> {
+        let p = self.predicted.as_ref()?;
+        let l = p.mean.len();
+        let k = p.mu.len() / l;
+        let f = model.config().token_features();
+        let (mut mix, mut spread) = (vec![0.0f32; l / f], vec![0.0f32; l / f]);
+        for e in 0..l {
+            let mean = p.mean[e];
+            let var_mu = (0..k).map(|m| (p.mu[m * l + e] - mean).powi(2)).sum::<f32>() / k as f32;
+            let ale = (0..k).map(|m| p.sigma[m * l + e].powi(2)).sum::<f32>() / k as f32;
+            mix[e / f] += (ale + var_mu).sqrt() / f as f32;
+            spread[e / f] += var_mu.sqrt() / f as f32;
+        }
+        Some((mix, spread))
+    }
+
     /// Scores one step of this robot (one forward pass with batch 1).
     pub fn push(&mut self, model: &Ensemble, input: StepInput<'_>) -> Result<StepScores, ModelError> {
         Ok(score_batch(model, &mut [self], &[input])?[0])
