@@ -18,12 +18,16 @@ EPOCHS=${EPOCHS:-8}
 SAMPLES=${SAMPLES:-2048}
 mkdir -p "$SCREEN"
 model="$SCREEN/$name"
-rm -rf "$model" "$model-report"
 start=$(date +%s)
-"$W" train "$DATA" --cache "$CACHE" --out "$model" --epochs "$EPOCHS" --samples-per-epoch "$SAMPLES" \
-  --val-samples 512 --lr 2e-3 --double-every 100 --max-horizon 1 "$@" > "$model.train.log" 2>&1
+# EVAL_ONLY=1: evaluate the model trained before (e.g. with other eval flags, in EVAL_FLAGS).
+if [ -z "${EVAL_ONLY:-}" ]; then
+  rm -rf "$model" "$model-report"
+  "$W" train "$DATA" --cache "$CACHE" --out "$model" --epochs "$EPOCHS" --samples-per-epoch "$SAMPLES" \
+    --val-samples 512 --lr 2e-3 --double-every 100 --max-horizon 1 "$@" > "$model.train.log" 2>&1
+fi
 mid=$(date +%s)
-"$W" eval "$DATA" --model "$model" --cache "$CACHE" --alpha 0.15 --folds 32 --out "$model-report" > "$model.eval.log" 2>&1
+rm -rf "$model-report"
+"$W" eval "$DATA" --model "$model" --cache "$CACHE" --alpha 0.15 --folds 32 --out "$model-report" ${EVAL_FLAGS:-} > "$model.eval.log" 2>&1
 end=$(date +%s)
 python3 - "$model-report/report.json" "$name" "$((mid - start))" "$((end - mid))" "$model" "$*" <<'PY'
 import json, sys, glob, os
@@ -34,7 +38,7 @@ vals = [json.load(open(c)) for c in cards]
 vz = sum(c["epochs"][c["best_epoch"]]["val"]["latent"] for c in vals) / len(vals)
 vl = sum(c["best_val_loss"] for c in vals) / len(vals)
 modes = sorted(r["n_failure"])
-print(f"## {name}  (flags: {flags or '-'}; train {tt} s, eval {et} s; val loss {vl:.4f}, val latent MSE {vz:.4f})")
+print(f"## {name}  (flags: {flags or '-'}; train {tt} s, eval {et} s; val loss {vl:.4f}, val latent MSE {vz:.4f}; filter start {r.get('filter_start', 'renormalised')})")
 print("| score | " + " | ".join(modes) + " | nominal | failure | weighted |")
 print("|---|" + "---:|" * (len(modes) + 3))
 for m in r["methods"]:

@@ -134,7 +134,7 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
     for t in &th.thresholds {
         for e in &offline.episodes {
             let series: Vec<f64> = e.scores[&t.score].iter().flatten().copied().collect();
-            if wmwatch_conformal::flagged(wmwatch_conformal::trajectory_statistic(t.window, &series), t.threshold) {
+            if wmwatch_conformal::flagged(wmwatch_conformal::trajectory_statistic(t.filter(), &series), t.threshold) {
                 flagged.entry(t.score.clone()).or_default().insert(e.id.clone());
             }
         }

@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 
-use wmwatch_conformal::TriangularFilter;
+use wmwatch_conformal::{FilterSpec, TriangularFilter};
 use wmwatch_conformal::thresholds::Threshold;
 use wmwatch_proto::messages::{AlarmKind, ScoreSample};
 
@@ -31,11 +31,11 @@ struct Track {
 
 impl Track {
     /// A fresh track at the start of `episode`: an empty filter, no alarm.
-    fn new(episode: &str, step: u64, window: usize) -> Self {
+    fn new(episode: &str, step: u64, filter: FilterSpec) -> Self {
         Self {
             episode: episode.to_string(),
             last_step: step,
-            filter: TriangularFilter::new(window),
+            filter: TriangularFilter::new(filter),
             alarmed: false,
             below_since_ns: None,
         }
@@ -68,9 +68,9 @@ impl Detector {
         let mut out = Vec::new();
         for (rule, slot) in self.rules.iter().zip(tracks.iter_mut()) {
             let Some(value) = s.get(&rule.score) else { continue };
-            let track = slot.get_or_insert_with(|| Track::new(s.episode.as_str(), s.step, rule.window));
+            let track = slot.get_or_insert_with(|| Track::new(s.episode.as_str(), s.step, rule.filter()));
             if track.episode != s.episode.as_str() || s.step < track.last_step {
-                *track = Track::new(s.episode.as_str(), s.step, rule.window);
+                *track = Track::new(s.episode.as_str(), s.step, rule.filter());
             }
             track.last_step = s.step;
             let f = track.filter.push(value);
@@ -118,7 +118,14 @@ mod tests {
     #[test]
     fn raises_once_clears_after_the_hold_and_resets_per_episode() {
         // Window 1 (no smoothing) to make the arithmetic plain; clear after 0.3 s.
-        let rules = vec![Threshold { score: "s".into(), threshold: 1.0, alpha: 0.15, n: 0, window: 1 }];
+        let rules = vec![Threshold {
+            score: "s".into(),
+            threshold: 1.0,
+            alpha: 0.15,
+            n: 0,
+            window: 1,
+            start: wmwatch_conformal::FilterStart::ZeroPadded,
+        }];
         let mut d = Detector::new(rules, 0.3);
         let kinds = |d: &mut Detector, ep: &str, vals: &[(u64, f64)]| -> Vec<(u64, AlarmKind)> {
             let mut out = Vec::new();
@@ -136,10 +143,17 @@ mod tests {
 
     #[test]
     fn the_live_filter_is_the_offline_filter() {
-        let rules = vec![Threshold { score: "s".into(), threshold: f64::INFINITY, alpha: 0.15, n: 0, window: 50 }];
+        let rules = vec![Threshold {
+            score: "s".into(),
+            threshold: f64::INFINITY,
+            alpha: 0.15,
+            n: 0,
+            window: 50,
+            start: wmwatch_conformal::FilterStart::ZeroPadded,
+        }];
         let mut d = Detector::new(rules, 1.0);
         let vals: Vec<f64> = (0..120).map(|i| ((i * 37) % 11) as f64 / 10.0).collect();
-        let offline = TriangularFilter::apply(50, &vals);
+        let offline = TriangularFilter::apply(FilterSpec::window(50), &vals);
         for (t, v) in vals.iter().enumerate() {
             let filtered = d.push(&sample("a", t as u64, *v)).first().map(|f| f.value);
             assert_eq!(filtered, Some(offline[t]));

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use wmwatch_conformal::thresholds::{Threshold, ThresholdsFile};
-use wmwatch_conformal::{self as conformal, JackknifeConfig, MeanStd, SplitMix64, TriangularFilter};
+use wmwatch_conformal::{self as conformal, FilterSpec, FilterStart, JackknifeConfig, MeanStd, SplitMix64, TriangularFilter};
 use wmwatch_dataset::{Label, Split};
 use wmwatch_plot::{Axes, Bar, BarGroup, Marker, PALETTE, Series, bar_chart, histograms, line_chart};
 
@@ -28,6 +28,30 @@ pub struct Inputs {
     /// Triangular filter window (the paper: 50).
     #[arg(long, default_value_t = conformal::DEFAULT_WINDOW)]
     pub window: usize,
+    /// How the filter starts an episode: `zero-padded` (a plain causal convolution, the
+    /// paper's) or `renormalised` (the first filtered value is the first score).
+    #[arg(long, value_enum, default_value_t = StartArg::ZeroPadded)]
+    pub filter_start: StartArg,
+}
+
+/// `--filter-start`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum StartArg {
+    /// Steps before the episode's first count as 0.
+    ZeroPadded,
+    /// The weights of the samples that exist are renormalised.
+    Renormalised,
+}
+
+impl Inputs {
+    /// The filter the flags ask for.
+    pub fn filter(&self) -> FilterSpec {
+        let start = match self.filter_start {
+            StartArg::ZeroPadded => FilterStart::ZeroPadded,
+            StartArg::Renormalised => FilterStart::Renormalised,
+        };
+        FilterSpec { window: self.window, start }
+    }
 }
 
 /// Flags of `wmwatch calibrate`.
@@ -65,8 +89,8 @@ fn present(series: &[Option<f64>]) -> Vec<f64> {
     series.iter().flatten().copied().collect()
 }
 
-fn statistic(e: &EpisodeScores, score: &str, window: usize) -> Option<f64> {
-    e.scores.get(score).map(|s| conformal::trajectory_statistic(window, &present(s)))
+fn statistic(e: &EpisodeScores, score: &str, filter: FilterSpec) -> Option<f64> {
+    e.scores.get(score).map(|s| conformal::trajectory_statistic(filter, &present(s)))
 }
 
 fn scores_for(i: &Inputs) -> anyhow::Result<ScoreFile> {
@@ -91,10 +115,17 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     };
     let mut thresholds = Vec::new();
     for name in names {
-        let stats: Vec<f64> = cal.iter().filter_map(|e| statistic(e, &name, i.window)).collect();
+        let stats: Vec<f64> = cal.iter().filter_map(|e| statistic(e, &name, i.filter())).collect();
         let threshold =
             conformal::conformal_threshold(&stats, i.alpha).map_err(|e| anyhow::anyhow!("score {name}: {e}"))?;
-        thresholds.push(Threshold { score: name, alpha: i.alpha, threshold, n: stats.len(), window: i.window });
+        thresholds.push(Threshold {
+            score: name,
+            alpha: i.alpha,
+            threshold,
+            n: stats.len(),
+            window: i.window,
+            start: i.filter().start,
+        });
     }
     let t = ThresholdsFile {
         format_version: 1,
@@ -157,6 +188,8 @@ pub struct Report {
     pub folds: usize,
     /// Filter window.
     pub window: usize,
+    /// How the filter starts an episode.
+    pub filter_start: FilterStart,
     /// Held-out nominal trajectories (calibration + evaluation splits).
     pub n_nominal: usize,
     /// Failure trajectories, per mode.
@@ -213,11 +246,11 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         .collect();
     let mut methods = Vec::new();
     for name in names {
-        let nom: Vec<f64> = nominal.iter().filter_map(|e| statistic(e, name, i.window)).collect();
-        let fail: Vec<f64> = failures.iter().filter_map(|e| statistic(e, name, i.window)).collect();
+        let nom: Vec<f64> = nominal.iter().filter_map(|e| statistic(e, name, i.filter())).collect();
+        let fail: Vec<f64> = failures.iter().filter_map(|e| statistic(e, name, i.filter())).collect();
         let jk = conformal::jackknife(&nom, &fail, JackknifeConfig { folds: a.folds, alpha: i.alpha, seed: a.seed })
             .map_err(|e| anyhow::anyhow!("score {name}: {e}"))?;
-        let cal: Vec<f64> = calibration.iter().filter_map(|e| statistic(e, name, i.window)).collect();
+        let cal: Vec<f64> = calibration.iter().filter_map(|e| statistic(e, name, i.filter())).collect();
         let cal_threshold = conformal::conformal_threshold(&cal, i.alpha)
             .map_err(|e| anyhow::anyhow!("score {name}, calibration split: {e}"))?;
         let mut detection_rate = BTreeMap::new();
@@ -235,7 +268,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
                 let series = present(&e.scores[name]);
                 // Steps of `series` are episode steps shifted by the missing leading ones.
                 let offset = e.scores[name].iter().take_while(|v| v.is_none()).count();
-                if let Some(t) = conformal::first_crossing(i.window, &series, cal_threshold) {
+                if let Some(t) = conformal::first_crossing(i.filter(), &series, cal_threshold) {
                     let d = (t + offset).saturating_sub(e.fault_onset_step.unwrap_or(0) as usize) as f64;
                     steps.push(d);
                     secs.push(d / e.fps);
@@ -256,7 +289,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             median_delay_steps: delay_steps,
             median_delay_seconds: delay_seconds,
         });
-        plot_histograms(&a.out, name, &nominal, &failures, &modes, i.window, cal_threshold)?;
+        plot_histograms(&a.out, name, &nominal, &failures, &modes, i.filter(), cal_threshold)?;
     }
     let mut n_failure = BTreeMap::new();
     for m in &modes {
@@ -270,6 +303,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         alpha: i.alpha,
         folds: a.folds,
         window: i.window,
+        filter_start: i.filter().start,
         n_nominal: nominal.len(),
         n_failure,
         methods,
@@ -281,7 +315,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         ],
     };
     plot_accuracy(&a.out, &report)?;
-    plot_episode(&a.out, &report, &failures, i.window)?;
+    plot_episode(&a.out, &report, &failures, i.filter())?;
     std::fs::write(a.out.join("report.json"), serde_json::to_string_pretty(&report)? + "\n")?;
     let md = markdown(&report);
     std::fs::write(a.out.join("report.md"), &md)?;
@@ -297,13 +331,14 @@ fn pct(m: &MeanStd) -> String {
 pub fn markdown(r: &Report) -> String {
     let mut s = format!("# wmwatch evaluation\n\n`{}`\n\n", r.command);
     s.push_str(&format!(
-        "Data set `{}`, model `{}` (weights {}), alpha = {}, {} jackknife folds, filter window {}; {} held-out nominal trajectories, failures: {}.\n\n",
+        "Data set `{}`, model `{}` (weights {}), alpha = {}, {} jackknife folds, filter window {} ({:?} start); {} held-out nominal trajectories, failures: {}.\n\n",
         r.dataset,
         r.model,
         r.model_hash,
         r.alpha,
         r.folds,
         r.window,
+        r.filter_start,
         r.n_nominal,
         r.n_failure.iter().map(|(m, n)| format!("{m} {n}")).collect::<Vec<_>>().join(", ")
     ));
@@ -365,7 +400,7 @@ fn plot_histograms(
     nominal: &[&EpisodeScores],
     failures: &[&EpisodeScores],
     modes: &[String],
-    window: usize,
+    window: FilterSpec,
     threshold: f64,
 ) -> anyhow::Result<()> {
     let mut groups = vec![(
@@ -383,7 +418,7 @@ fn plot_histograms(
     Ok(())
 }
 
-fn plot_episode(dir: &Path, r: &Report, failures: &[&EpisodeScores], window: usize) -> anyhow::Result<()> {
+fn plot_episode(dir: &Path, r: &Report, failures: &[&EpisodeScores], window: FilterSpec) -> anyhow::Result<()> {
     let Some(m) = r.methods.first() else { return Ok(()) };
     // The first failure with a mid-episode onset, else the first.
     let Some(e) = failures.iter().find(|e| e.fault_onset_step.unwrap_or(0) > 0).or(failures.first()) else {

@@ -3,7 +3,8 @@
 //! two can never disagree.
 //!
 //! - [`TriangularFilter`]: the causal triangular filter (window 50 by default) over a score
-//!   series, heaviest on the most recent sample.
+//!   series, heaviest on the most recent sample: a plain (zero-padded) causal convolution by
+//!   default, or with renormalised weights at an episode's start ([`FilterStart`]).
 //! - [`trajectory_statistic`]: the maximum of the filtered series.
 //! - [`conformal_threshold`]: the split-conformal (1 - alpha) quantile of calibration
 //!   statistics with the finite-sample correction.
@@ -15,34 +16,73 @@ mod jackknife;
 pub mod thresholds;
 
 pub use jackknife::{FoldResult, Jackknife, JackknifeConfig, MeanStd, jackknife};
+pub use thresholds::Threshold;
 
 /// The paper's filter window.
 pub const DEFAULT_WINDOW: usize = 50;
 
+/// How the filter treats an episode's first `W - 1` steps, before a full window exists.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FilterStart {
+    /// A plain causal convolution (the paper's "the score sequence is convolved with a
+    /// triangular filter"): steps before the episode's first count as 0 and the sum is divided
+    /// by the full window's weight, so a score at the very start weighs `W / sum(w)` (2/51 for
+    /// W = 50) and the filter "smooths out high frequency aberrations" there too.
+    #[default]
+    ZeroPadded,
+    /// The weights of the samples that exist are renormalised, so the first filtered value is
+    /// the first score (this project's filter before the detection issue; a thresholds file
+    /// without a `start` field was fitted with it).
+    Renormalised,
+}
+
+/// A triangular filter's settings: its window and its start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FilterSpec {
+    /// Window W (at least 1).
+    pub window: usize,
+    /// The episode's start.
+    pub start: FilterStart,
+}
+
+impl Default for FilterSpec {
+    fn default() -> Self {
+        Self { window: DEFAULT_WINDOW, start: FilterStart::default() }
+    }
+}
+
+impl FilterSpec {
+    /// Window `window`, zero-padded start.
+    pub fn window(window: usize) -> Self {
+        Self { window, start: FilterStart::ZeroPadded }
+    }
+}
+
 /// The causal triangular filter.
 ///
 /// With window W, the filtered value at step t is
-/// `sum_{k=0}^{m-1} (W - k) * s[t-k] / sum_{k=0}^{m-1} (W - k)` with `m = min(W, t + 1)`: the
-/// newest sample weighs W, the oldest in the window 1, and at the start of an episode (fewer
-/// than W samples so far) the weights of the samples that exist are renormalised, so the
-/// first filtered value equals the first score. Sums run in f64 in a fixed order, so the
-/// streaming and offline forms give bit-identical results.
+/// `sum_{k=0}^{m-1} (W - k) * s[t-k] / D` with `m = min(W, t + 1)`: the newest sample weighs W,
+/// the oldest in the window 1. `D` is the full window's weight `W (W + 1) / 2` for a
+/// [`FilterStart::ZeroPadded`] filter, and `sum_{k<m} (W - k)` for a
+/// [`FilterStart::Renormalised`] one; once W samples exist the two are the same. Sums run in
+/// f64 in a fixed order, so the streaming and offline forms give bit-identical results.
 #[derive(Debug, Clone)]
 pub struct TriangularFilter {
-    window: usize,
+    spec: FilterSpec,
     recent: std::collections::VecDeque<f64>,
 }
 
 impl TriangularFilter {
-    /// A filter of `window` samples (at least 1).
-    pub fn new(window: usize) -> Self {
-        let window = window.max(1);
-        Self { window, recent: std::collections::VecDeque::with_capacity(window) }
+    /// A filter (the window at least 1).
+    pub fn new(spec: FilterSpec) -> Self {
+        let spec = FilterSpec { window: spec.window.max(1), ..spec };
+        Self { spec, recent: std::collections::VecDeque::with_capacity(spec.window) }
     }
 
-    /// The window.
-    pub fn window(&self) -> usize {
-        self.window
+    /// The settings.
+    pub fn spec(&self) -> FilterSpec {
+        self.spec
     }
 
     /// Forgets every sample (a new episode).
@@ -52,29 +92,33 @@ impl TriangularFilter {
 
     /// Takes the next score and returns the filtered value.
     pub fn push(&mut self, score: f64) -> f64 {
-        if self.recent.len() == self.window {
+        let w_max = self.spec.window;
+        if self.recent.len() == w_max {
             self.recent.pop_back();
         }
         self.recent.push_front(score);
         let (mut num, mut den) = (0.0, 0.0);
         for (k, s) in self.recent.iter().enumerate() {
-            let w = (self.window - k) as f64;
+            let w = (w_max - k) as f64;
             num += w * s;
             den += w;
+        }
+        if self.spec.start == FilterStart::ZeroPadded {
+            den = (w_max * (w_max + 1) / 2) as f64;
         }
         num / den
     }
 
     /// The filtered series of a whole episode.
-    pub fn apply(window: usize, scores: &[f64]) -> Vec<f64> {
-        let mut f = Self::new(window);
+    pub fn apply(spec: FilterSpec, scores: &[f64]) -> Vec<f64> {
+        let mut f = Self::new(spec);
         scores.iter().map(|&s| f.push(s)).collect()
     }
 }
 
 /// The trajectory-level statistic: the maximum of the filtered series (`-inf` when empty).
-pub fn trajectory_statistic(window: usize, scores: &[f64]) -> f64 {
-    TriangularFilter::apply(window, scores).into_iter().fold(f64::NEG_INFINITY, f64::max)
+pub fn trajectory_statistic(spec: FilterSpec, scores: &[f64]) -> f64 {
+    TriangularFilter::apply(spec, scores).into_iter().fold(f64::NEG_INFINITY, f64::max)
 }
 
 /// Why a threshold cannot be fitted.
@@ -147,8 +191,8 @@ pub fn flagged(statistic: f64, threshold: f64) -> bool {
 }
 
 /// The first step whose filtered score exceeds `threshold`, if any.
-pub fn first_crossing(window: usize, scores: &[f64], threshold: f64) -> Option<usize> {
-    let mut f = TriangularFilter::new(window);
+pub fn first_crossing(spec: FilterSpec, scores: &[f64], threshold: f64) -> Option<usize> {
+    let mut f = TriangularFilter::new(spec);
     scores.iter().position(|&s| f.push(s) > threshold)
 }
 
@@ -207,10 +251,34 @@ impl SplitMix64 {
 mod tests {
     use super::*;
 
+    const RENORM3: FilterSpec = FilterSpec { window: 3, start: FilterStart::Renormalised };
+
+    #[test]
+    fn zero_padded_filter_by_hand() {
+        // Window 3: weights 3, 2, 1, always over the full weight 6.
+        let f = TriangularFilter::apply(FilterSpec::window(3), &[1.0, 2.0, 3.0, 4.0, 10.0]);
+        let want = [
+            3.0 / 6.0,                           // 3 * 1 (and two zeros)
+            (3.0 * 2.0 + 2.0 * 1.0) / 6.0,       // 8/6
+            (3.0 * 3.0 + 2.0 * 2.0 + 1.0) / 6.0, // 14/6, a full window from here on
+            (3.0 * 4.0 + 2.0 * 3.0 + 2.0) / 6.0, // 20/6
+            (30.0 + 8.0 + 3.0) / 6.0,            // 41/6
+        ];
+        for (a, b) in f.iter().zip(want) {
+            assert!((a - b).abs() < 1e-12, "{f:?}");
+        }
+        // The paper's window: a score of 1 at the start weighs 50 / 1275; a constant series
+        // reaches its value once 50 samples exist and stays there.
+        let c = TriangularFilter::apply(FilterSpec::default(), &[0.25; 120]);
+        assert!((c[0] - 0.25 * 50.0 / 1275.0).abs() < 1e-15);
+        assert!(c[49..].iter().all(|v| (v - 0.25).abs() < 1e-15), "{:?}", &c[45..52]);
+        assert!(c.windows(2).all(|p| p[1] >= p[0]));
+    }
+
     #[test]
     fn filter_by_hand() {
-        // Window 3: weights 3, 2, 1 on the newest, previous, oldest.
-        let f = TriangularFilter::apply(3, &[1.0, 2.0, 3.0, 4.0, 10.0]);
+        // Window 3, renormalised: weights 3, 2, 1 on the newest, previous, oldest.
+        let f = TriangularFilter::apply(RENORM3, &[1.0, 2.0, 3.0, 4.0, 10.0]);
         let want = [
             1.0,                                 // only one sample: itself
             (3.0 * 2.0 + 2.0 * 1.0) / 5.0,       // 8/5 = 1.6
@@ -221,11 +289,12 @@ mod tests {
         for (a, b) in f.iter().zip(want) {
             assert!((a - b).abs() < 1e-12, "{f:?}");
         }
-        assert!((trajectory_statistic(3, &[1.0, 2.0, 3.0, 4.0, 10.0]) - 41.0 / 6.0).abs() < 1e-12);
+        assert!((trajectory_statistic(RENORM3, &[1.0, 2.0, 3.0, 4.0, 10.0]) - 41.0 / 6.0).abs() < 1e-12);
         // A constant series stays constant, at every length, for the paper's window.
-        assert!(TriangularFilter::apply(DEFAULT_WINDOW, &[0.25; 120]).iter().all(|v| (v - 0.25).abs() < 1e-15));
+        let renorm = FilterSpec { start: FilterStart::Renormalised, ..FilterSpec::default() };
+        assert!(TriangularFilter::apply(renorm, &[0.25; 120]).iter().all(|v| (v - 0.25).abs() < 1e-15));
         // Streaming after a reset equals a fresh filter.
-        let mut s = TriangularFilter::new(3);
+        let mut s = TriangularFilter::new(RENORM3);
         s.push(100.0);
         s.reset();
         assert_eq!(s.push(1.0), 1.0);
@@ -269,7 +338,7 @@ mod tests {
             for _ in 0..draws {
                 // Each "trajectory": 12 iid scores through the paper's filter, then the max.
                 let mut stat =
-                    || trajectory_statistic(DEFAULT_WINDOW, &(0..12).map(|_| rng.next_f64()).collect::<Vec<_>>());
+                    || trajectory_statistic(FilterSpec::default(), &(0..12).map(|_| rng.next_f64()).collect::<Vec<_>>());
                 let cal: Vec<f64> = (0..n).map(|_| stat()).collect();
                 let test = stat();
                 let t = conformal_threshold(&cal, alpha).unwrap();
@@ -297,7 +366,7 @@ mod tests {
     #[test]
     fn first_crossing_by_hand() {
         // Window 1 is no smoothing: the first score above 2.5 is at index 2.
-        assert_eq!(first_crossing(1, &[1.0, 2.0, 3.0, 1.0], 2.5), Some(2));
-        assert_eq!(first_crossing(1, &[1.0, 2.0], 2.5), None);
+        assert_eq!(first_crossing(FilterSpec::window(1), &[1.0, 2.0, 3.0, 1.0], 2.5), Some(2));
+        assert_eq!(first_crossing(FilterSpec::window(1), &[1.0, 2.0], 2.5), None);
     }
 }

@@ -4,6 +4,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::{FilterSpec, FilterStart};
+
 /// One score's calibrated threshold.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Threshold {
@@ -17,6 +19,21 @@ pub struct Threshold {
     pub n: usize,
     /// Triangular filter window.
     pub window: usize,
+    /// How the filter starts an episode. A file written before this field existed was fitted
+    /// with the renormalised start, hence that default when it is absent.
+    #[serde(default = "renormalised")]
+    pub start: FilterStart,
+}
+
+fn renormalised() -> FilterStart {
+    FilterStart::Renormalised
+}
+
+impl Threshold {
+    /// The filter this threshold was fitted with (and the alerter must run).
+    pub fn filter(&self) -> FilterSpec {
+        FilterSpec { window: self.window, start: self.start }
+    }
 }
 
 /// The thresholds file.
