@@ -15,8 +15,8 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use wmwatch_dataset::latent_cache::EncoderIdentity;
 use wmwatch_model::synthetic::blob_episode;
 use wmwatch_model::{
-    Curriculum, DataShape, Device, Ensemble, EpisodeSource, ScoreState, StepInput, TrainConfig, TrainData, Trainer, WorldModel,
-    WorldModelConfig, score_batch,
+    Curriculum, DataShape, Device, Ensemble, EpisodeSource, ScoreState, StepInput, TrainConfig, TrainData, Trainer,
+    WorldModel, WorldModelConfig, score_batch,
 };
 
 /// Members of the ensemble cases.
@@ -50,8 +50,9 @@ fn scoring(c: &mut Criterion) {
     let cfg = WorldModelConfig::default();
     println!("Push-T world model: {} parameters {:?}", cfg.param_count(), cfg.param_breakdown());
     let model = Ensemble::single(WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap()).unwrap();
-    let ensemble = Ensemble::new((0..ENSEMBLE).map(|s| WorldModel::new(cfg.clone(), s as u64, &Device::Cpu).unwrap()).collect())
-        .unwrap();
+    let ensemble =
+        Ensemble::new((0..ENSEMBLE).map(|s| WorldModel::new(cfg.clone(), s as u64, &Device::Cpu).unwrap()).collect())
+            .unwrap();
     let eps = episodes(&cfg, 64, 2);
     let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();
     let mut g = c.benchmark_group("score");
@@ -72,14 +73,17 @@ fn scoring(c: &mut Criterion) {
         // The same with an ensemble of ENSEMBLE members in one batched pass.
         let mut st = ScoreState::new();
         let mut t = 0u64;
-        g.bench_function(BenchmarkId::new(format!("one_robot_ensemble_{ENSEMBLE}"), format!("{threads}_threads")), |b| {
-            b.iter(|| {
-                let e = eps[0].as_ref();
-                let i = StepInput { step: t, ..input("robot0", e, (t % 2) as usize) };
-                t += 1;
-                st.push(&ensemble, i).unwrap()
-            })
-        });
+        g.bench_function(
+            BenchmarkId::new(format!("one_robot_ensemble_{ENSEMBLE}"), format!("{threads}_threads")),
+            |b| {
+                b.iter(|| {
+                    let e = eps[0].as_ref();
+                    let i = StepInput { step: t, ..input("robot0", e, (t % 2) as usize) };
+                    t += 1;
+                    st.push(&ensemble, i).unwrap()
+                })
+            },
+        );
         // 64 robots in one score_batch call (forward passes of FORWARD_ROWS).
         let mut states: Vec<ScoreState> = (0..64).map(|_| ScoreState::new()).collect();
         let mut t = 0u64;

@@ -26,7 +26,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let side = c.latent_width / c.patch;
     let mut st = ScoreState::new();
     for t in 0..=*steps.iter().max().unwrap_or(&0) {
-        let input = StepInput { episode_id: "x", step: t as u64, latents: e.latents(t), state: e.state(t), action: e.action(t) };
+        let input = StepInput {
+            episode_id: "x",
+            step: t as u64,
+            latents: e.latents(t),
+            state: e.state(t),
+            action: e.action(t),
+        };
         let s = st.push(&model, input)?;
         if steps.contains(&t) {
             let (mix, spread) = st.last_token_spread(&model).expect("a prediction");

@@ -58,7 +58,8 @@ impl EnsembleCard {
     pub fn read(dir: &Path) -> Result<Self, ModelError> {
         let file = dir.join(ENSEMBLE_FILE);
         let text = std::fs::read(&file).map_err(|source| ModelError::Io { file: file.clone(), source })?;
-        let c: Self = serde_json::from_slice(&text).map_err(|source| ModelError::Card { file: file.clone(), source })?;
+        let c: Self =
+            serde_json::from_slice(&text).map_err(|source| ModelError::Card { file: file.clone(), source })?;
         if c.members.is_empty() {
             return Err(ModelError::EmptyEnsemble { file });
         }
@@ -115,7 +116,11 @@ impl Ensemble {
     /// The ensemble of these members; they must share one config (shape and standardisation).
     pub fn new(members: Vec<WorldModel>) -> Result<Self, ModelError> {
         let Some(first) = members.first() else {
-            return Err(ModelError::ShapeMismatch { what: "ensemble members".into(), expected: vec![1], found: vec![0] });
+            return Err(ModelError::ShapeMismatch {
+                what: "ensemble members".into(),
+                expected: vec![1],
+                found: vec![0],
+            });
         };
         if let Some(k) = members.iter().position(|m| m.config() != first.config()) {
             return Err(ModelError::MemberConfig { member: k });
@@ -219,7 +224,10 @@ impl Ensemble {
             if let Some(first) = cards.first().map(|c: &ModelCard| &c.encoder)
                 && *first != c.encoder
             {
-                return Err(ModelError::EncoderMismatch { expected: Box::new(first.clone()), found: Box::new(c.encoder) });
+                return Err(ModelError::EncoderMismatch {
+                    expected: Box::new(first.clone()),
+                    found: Box::new(c.encoder),
+                });
             }
             models.push(m);
             cards.push(c);

@@ -157,7 +157,11 @@ impl Net {
     ) -> Result<Self, ModelError> {
         let k = members.len();
         if k == 0 {
-            return Err(ModelError::ShapeMismatch { what: "ensemble members".into(), expected: vec![1], found: vec![0] });
+            return Err(ModelError::ShapeMismatch {
+                what: "ensemble members".into(),
+                expected: vec![1],
+                found: vec![0],
+            });
         }
         let fixed = members.iter().all(|m| m.iter().all(|t| !t.is_variable()));
         let get = |name: &str| -> Vec<Tensor> {
@@ -362,7 +366,10 @@ mod tests {
     fn last_block_pruning_equals_the_full_block() {
         // The pruned last block must give what a full block gives on the last step's tokens.
         let c = tiny();
-        let (a, b) = (WorldModel::new(c.clone(), 3, &Device::Cpu).unwrap(), WorldModel::new(c.clone(), 9, &Device::Cpu).unwrap());
+        let (a, b) = (
+            WorldModel::new(c.clone(), 3, &Device::Cpu).unwrap(),
+            WorldModel::new(c.clone(), 9, &Device::Cpu).unwrap(),
+        );
         let net = net_of(&[&a, &b]);
         let (t, d, n) = (c.tokens(), c.d_model, c.tokens_per_step());
         let vals: Vec<f32> = (0..2 * 2 * t * d).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();

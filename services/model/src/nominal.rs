@@ -234,10 +234,9 @@ impl NominalStats {
         let (mut t, meta) = params::read_f32(path)?;
         let bad = |what: String| ModelError::Safetensors { file: path.to_path_buf(), what };
         let mut take = |name: &str, rank: usize| {
-            let (shape, v) = t.remove(name).ok_or_else(|| ModelError::MissingTensor {
-                file: path.to_path_buf(),
-                name: name.to_string(),
-            })?;
+            let (shape, v) = t
+                .remove(name)
+                .ok_or_else(|| ModelError::MissingTensor { file: path.to_path_buf(), name: name.to_string() })?;
             if shape.len() != rank {
                 return Err(bad(format!("tensor {name} has shape {shape:?}, expected rank {rank}")));
             }
@@ -355,7 +354,9 @@ mod tests {
         // Windows with features (0, 0), (2, 0), (0, 2), (2, 2): mean (1, 1), covariance I, ridged
         // by 1e-3 -> 1.001 I. A point at (3, 1): squared distance 4 / 1.001, over d = 2.
         let mut acc = Accumulator::new(1, 2, 2);
-        for (f, ls) in [([0.0f32, 0.0], [0.0, 1.0]), ([2.0, 0.0], [2.0, 1.0]), ([0.0, 2.0], [0.0, 1.0]), ([2.0, 2.0], [2.0, 1.0])] {
+        for (f, ls) in
+            [([0.0f32, 0.0], [0.0, 1.0]), ([2.0, 0.0], [2.0, 1.0]), ([0.0, 2.0], [0.0, 1.0]), ([2.0, 2.0], [2.0, 1.0])]
+        {
             acc.add(&[&f], &ls);
         }
         let s = acc.finish();

@@ -289,7 +289,8 @@ pub fn score_batch(
         let embedded = model.embed_steps(&tokens, &sa)?.flatten_all()?.to_vec1::<f32>()?;
         let nd = n * d;
         for (r, st) in states.iter_mut().enumerate() {
-            let e: Vec<f32> = (0..k).flat_map(|m| &embedded[(m * rows + r) * nd..(m * rows + r + 1) * nd]).copied().collect();
+            let e: Vec<f32> =
+                (0..k).flat_map(|m| &embedded[(m * rows + r) * nd..(m * rows + r + 1) * nd]).copied().collect();
             st.push_embedding(e, hist);
         }
         // [K, rows, H, N, d].
@@ -351,7 +352,8 @@ fn step_scores(
     let feature_distance = match (nominal, features) {
         (Some(stats), Some((fv, rows, r))) => {
             let d = model.config().d_model;
-            let sum: f64 = (0..k).map(|m| stats.feature_distance(m, &fv[(m * rows + r) * d..(m * rows + r + 1) * d])).sum();
+            let sum: f64 =
+                (0..k).map(|m| stats.feature_distance(m, &fv[(m * rows + r) * d..(m * rows + r + 1) * d])).sum();
             Some((sum / kf) as f32)
         }
         _ => None,

@@ -6,7 +6,8 @@ mod common;
 use candle_core::{Device, Tensor};
 use common::{cached_episode, scratch, tiny_config};
 use wmwatch_model::{
-    Ensemble, EpisodeSource, ScoreState, StepInput, StepScores, WorldModel, WorldModelConfig, score_batch, score_episode,
+    Ensemble, EpisodeSource, ScoreState, StepInput, StepScores, WorldModel, WorldModelConfig, score_batch,
+    score_episode,
 };
 
 fn input<'a>(id: &'a str, e: &'a dyn EpisodeSource, t: usize) -> StepInput<'a> {
@@ -167,4 +168,124 @@ fn the_push_t_and_96_px_shapes_score() {
     let (lat, state, action) = (vec![0.1; bi.latent_len()], vec![0.0; 52], vec![0.0; 41]);
     let s = st.push(&model, StepInput { episode_id: "wr1", step: 0, latents: &lat, state: &state, action: &action });
     assert!(s.unwrap().uncertainty > 0.0);
+}
+
+#[test]
+fn ensemble_scores_are_the_mixture_of_its_members() {
+    // Three members scored in one stacked pass against the mixture computed by hand from each
+    // member's own prediction (each member run alone, through the training forward pass).
+    let cfg = tiny_config();
+    let dir = scratch("ensemble");
+    let e = cached_episode(&cfg, &dir, "ep", 8, 9);
+    let members: Vec<WorldModel> =
+        (0..3).map(|s| WorldModel::new(cfg.clone(), 30 + s, &Device::Cpu).unwrap()).collect();
+    let ens = Ensemble::new(members.clone()).unwrap();
+    assert_eq!(ens.members(), 3);
+    let stream = score_episode(&ens, &e).unwrap();
+    let (hist, n, f, sa_dim) =
+        (cfg.history, cfg.tokens_per_step(), cfg.token_features(), cfg.state_dim + cfg.action_dim);
+    let mut previous: Option<(Vec<Vec<f32>>, Vec<Vec<f32>>)> = None;
+    for (t, s) in stream.iter().enumerate() {
+        let (mut tokens, mut sa) = (Vec::new(), Vec::new());
+        for k in 0..hist {
+            let step = (t + k).saturating_sub(hist - 1);
+            members[0].patchify_into(e.latents(step), &mut tokens);
+            members[0].state_action_into(e.state(step), e.action(step), &mut sa);
+        }
+        let tok = Tensor::from_vec(tokens, (1, hist, n, f), &Device::Cpu).unwrap();
+        let sat = Tensor::from_vec(sa, (1, hist, sa_dim), &Device::Cpu).unwrap();
+        let preds: Vec<_> = members.iter().map(|m| m.forward(&tok, &sat).unwrap()).collect();
+        let mus: Vec<Vec<f32>> = preds.iter().map(|p| p.mu.flatten_all().unwrap().to_vec1().unwrap()).collect();
+        let sigmas: Vec<Vec<f32>> = preds.iter().map(|p| p.sigma.flatten_all().unwrap().to_vec1().unwrap()).collect();
+        let l = mus[0].len();
+        let (mut std_sum, mut spread_sum) = (0.0f64, 0.0f64);
+        for i in 0..l {
+            let m: Vec<f64> = mus.iter().map(|v| f64::from(v[i])).collect();
+            let mean = m.iter().sum::<f64>() / 3.0;
+            let var_mu = m.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / 3.0;
+            let ale = sigmas.iter().map(|v| f64::from(v[i]).powi(2)).sum::<f64>() / 3.0;
+            std_sum += (ale + var_mu).sqrt();
+            spread_sum += var_mu.sqrt();
+        }
+        assert!((f64::from(s.uncertainty) - std_sum / l as f64).abs() < 1e-5, "step {t}");
+        assert!((f64::from(s.disagreement.unwrap()) - spread_sum / l as f64).abs() < 1e-5, "step {t}");
+        let mut now = Vec::new();
+        members[0].patchify_into(e.latents(t), &mut now);
+        match (&previous, s.prediction_error, s.surprise) {
+            (None, None, None) => {}
+            (Some((pm, ps)), Some(err), Some(sur)) => {
+                // Prediction error against the mixture mean; surprise the mixture's mean NLL.
+                let (mut se, mut nll) = (0.0f64, 0.0f64);
+                for i in 0..l {
+                    let z = f64::from(now[i]);
+                    let mean = pm.iter().map(|v| f64::from(v[i])).sum::<f64>() / 3.0;
+                    se += (mean - z).powi(2);
+                    let dens: f64 = pm
+                        .iter()
+                        .zip(ps)
+                        .map(|(m, sg)| {
+                            let (m, sg) = (f64::from(m[i]), f64::from(sg[i]));
+                            (-(z - m).powi(2) / (2.0 * sg * sg)).exp() / (sg * (2.0 * std::f64::consts::PI).sqrt())
+                        })
+                        .sum::<f64>()
+                        / 3.0;
+                    nll -= dens.ln();
+                }
+                assert!((f64::from(err) - se / l as f64).abs() < 1e-5, "step {t}");
+                assert!((f64::from(sur) - nll / l as f64).abs() < 1e-4, "step {t}: {sur} vs {}", nll / l as f64);
+            }
+            other => panic!("step {t}: presence differs {other:?}"),
+        }
+        previous = Some((mus, sigmas));
+    }
+    // A single model has no disagreement score.
+    let one = score_episode(&Ensemble::single(members[0].clone()).unwrap(), &e).unwrap();
+    assert!(one.iter().all(|s| s.disagreement.is_none()));
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn ensemble_directories_load_hash_and_refuse_mixed_members() {
+    use wmwatch_model::{EnsembleCard, MemberEntry, ModelCard, NominalStats};
+    let cfg = tiny_config();
+    let dir = scratch("ensemble-dir");
+    let data = common::blob_data(&cfg, 2, 1, 12);
+    let mut entries = Vec::new();
+    for k in 0..2u64 {
+        let out = dir.join(format!("member-{k}"));
+        let tc = wmwatch_model::TrainConfig {
+            max_epochs: 1,
+            checkpoint_dir: Some(out),
+            seed: k,
+            ..common::tiny_train(cfg.clone())
+        };
+        wmwatch_model::train(tc, &data, &mut |_| {}).unwrap();
+        entries.push(MemberEntry { dir: format!("member-{k}"), seed: k });
+    }
+    EnsembleCard { format_version: 1, members: entries }.write(&dir).unwrap();
+    let (ens, cards) = Ensemble::load(&dir).unwrap();
+    assert_eq!((ens.members(), cards.len()), (2, 2));
+    assert!(ens.nominal().is_none());
+    // The hash covers every member's weights in order, then the nominal statistics.
+    let w0 = std::fs::read(dir.join("member-0/model.safetensors")).unwrap();
+    let w1 = std::fs::read(dir.join("member-1/model.safetensors")).unwrap();
+    let both: Vec<u8> = w0.iter().chain(&w1).copied().collect();
+    assert_eq!(wmwatch_model::model_hash(&dir).unwrap(), wmwatch_dataset::latent_cache::fnv1a(&both));
+    let stats = wmwatch_model::nominal::fit_and_save(&dir, &ens, &data.train, 50, &mut |_, _| {}).unwrap();
+    assert_eq!(stats.windows, 22);
+    assert_ne!(wmwatch_model::model_hash(&dir).unwrap(), wmwatch_dataset::latent_cache::fnv1a(&both));
+    let (ens, _) = Ensemble::load(&dir).unwrap();
+    let s = score_episode(&ens, data.val[0].as_ref()).unwrap();
+    assert!(s.iter().all(|x| x.feature_distance.is_some_and(f32::is_finite) && x.sigma_deviation.is_some()));
+    // Statistics of another ensemble size are refused.
+    let single = Ensemble::single(ens.member(0).clone()).unwrap();
+    let e = single.with_nominal(NominalStats::load(&dir.join("nominal.safetensors")).unwrap()).unwrap_err();
+    assert!(e.to_string().contains("members is 2, the model has 1"), "{e}");
+    // A member of another config is refused, naming it.
+    let mut card = ModelCard::read(&dir.join("member-1")).unwrap();
+    card.config.latent_mean[0] += 1.0;
+    card.write(&dir.join("member-1")).unwrap();
+    let e = Ensemble::load(&dir).unwrap_err();
+    assert!(e.to_string().contains("member 1"), "{e}");
+    std::fs::remove_dir_all(dir).unwrap();
 }

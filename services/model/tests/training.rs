@@ -7,8 +7,8 @@ use candle_core::Device;
 use common::{blob_data, scratch, tiny_config, tiny_train};
 use wmwatch_model::card::{self, ModelCard};
 use wmwatch_model::{
-    Curriculum, DataShape, EpisodeSource, MemoryEpisode, ModelError, StopReason, TrainError, TrainEvent, Trainer,
-    Ensemble, WorldModel, WorldModelConfig, score_episode, synthetic::blob_episode, train,
+    Curriculum, DataShape, Ensemble, EpisodeSource, MemoryEpisode, ModelError, StopReason, TrainError, TrainEvent,
+    Trainer, WorldModel, WorldModelConfig, score_episode, synthetic::blob_episode, train,
 };
 
 #[test]
