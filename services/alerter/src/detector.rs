@@ -4,8 +4,8 @@
 
 use std::collections::HashMap;
 
-use wmwatch_conformal::{FilterSpec, TriangularFilter};
 use wmwatch_conformal::thresholds::Threshold;
+use wmwatch_conformal::{FilterSpec, TriangularFilter};
 use wmwatch_proto::messages::{AlarmKind, ScoreSample};
 
 /// One score of one sample, through its rule's filter.

@@ -5,7 +5,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use wmwatch_conformal::thresholds::{Threshold, ThresholdsFile};
-use wmwatch_conformal::{self as conformal, FilterSpec, FilterStart, JackknifeConfig, MeanStd, SplitMix64, TriangularFilter};
+use wmwatch_conformal::{
+    self as conformal, FilterSpec, FilterStart, JackknifeConfig, MeanStd, SplitMix64, TriangularFilter,
+};
 use wmwatch_dataset::{Label, Split};
 use wmwatch_plot::{Axes, Bar, BarGroup, Marker, PALETTE, Series, bar_chart, histograms, line_chart};
 
@@ -109,7 +111,11 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
         provided
     } else {
         for n in &a.scores {
-            anyhow::ensure!(provided.contains(n), "--scores {n}: the model does not provide it (it has {})", provided.join(", "));
+            anyhow::ensure!(
+                provided.contains(n),
+                "--scores {n}: the model does not provide it (it has {})",
+                provided.join(", ")
+            );
         }
         a.scores.clone()
     };

@@ -118,7 +118,9 @@ fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
     if args.model.is_none() && !args.no_detection && !args.ingest_only && sim && default.is_dir() {
         args.model = Some(default.to_path_buf());
         args.thresholds = Some(default.join("thresholds.json"));
-        println!("wmwatch run: the shipped world model {DEFAULT_MODEL} and its thresholds (--no-detection to leave them out)");
+        println!(
+            "wmwatch run: the shipped world model {DEFAULT_MODEL} and its thresholds (--no-detection to leave them out)"
+        );
     }
     if args.fault.is_empty() && !args.no_faults && args.thresholds.is_some() && sim {
         args.fault = (1..args.robots)
@@ -183,7 +185,10 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         ingest_args.extend(["--fault".into(), f.clone()]);
     }
     for (robot, f) in &faults {
-        println!("wmwatch run: fault plan: {robot} gets {} at {:.0} s (and keeps it in later episodes)", f.mode, f.at_seconds);
+        println!(
+            "wmwatch run: fault plan: {robot} gets {} at {:.0} s (and keeps it in later episodes)",
+            f.mode, f.at_seconds
+        );
     }
     let mut children = Vec::new();
     if !args.ingest_only {
@@ -362,7 +367,8 @@ fn detection_summary(
     fps: f64,
     seconds: f64,
 ) -> String {
-    let mut out = String::from("\ndetection (alarms raised by the alerter; time from the fault's onset to the first alarm):\n");
+    let mut out =
+        String::from("\ndetection (alarms raised by the alerter; time from the fault's onset to the first alarm):\n");
     out.push_str(&format!("{:<10} {:<26} {:<28} {}\n", "robot", "fault", "caught", "false alarms (no fault on)"));
     let (mut caught, mut faulty, mut false_alarms) = (0, 0, 0);
     for robot in robots {
@@ -391,7 +397,10 @@ fn detection_summary(
             _ => "-".to_string(),
         };
         let what = fault.map_or("none".to_string(), |f| format!("{} at {:.0} s", f.mode, f.at_seconds));
-        let scores: Vec<String> = before.iter().map(|a| format!("{} ep{} step {}", a.score, episode_index(a.episode.as_str()).unwrap_or(0), a.step)).collect();
+        let scores: Vec<String> = before
+            .iter()
+            .map(|a| format!("{} ep{} step {}", a.score, episode_index(a.episode.as_str()).unwrap_or(0), a.step))
+            .collect();
         out.push_str(&format!(
             "{robot:<10} {what:<26} {caught_text:<28} {}\n",
             if scores.is_empty() { "0".to_string() } else { format!("{} ({})", scores.len(), scores.join(", ")) }

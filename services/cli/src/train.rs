@@ -75,6 +75,12 @@ pub struct TrainArgs {
     /// beta of --variance-loss beta-nll.
     #[arg(long, default_value_t = 0.5)]
     pub beta: f64,
+    /// Scale of a randomized prior function added to each member's mean (0: none, the paper's).
+    #[arg(long, default_value_t = 0.0)]
+    pub prior_scale: f32,
+    /// Hidden width of the randomized prior.
+    #[arg(long, default_value_t = 64)]
+    pub prior_hidden: usize,
     /// Training windows the nominal statistics (feature distance, sigma deviation) are fitted
     /// on after training; 0 fits none.
     #[arg(long, default_value_t = 8192)]
@@ -123,6 +129,8 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         patch: a.patch,
         d_model: a.d_model,
         log_sigma_min: a.log_sigma_min.unwrap_or(WorldModelConfig::default().log_sigma_min),
+        prior_scale: a.prior_scale,
+        prior_hidden: a.prior_hidden,
         ..WorldModelConfig::default()
     };
     model.validate()?;
@@ -202,10 +210,11 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
                 .progress_chars("=> "),
         );
         let t = std::time::Instant::now();
-        let stats = wmwatch_model::nominal::fit_and_save(&a.out, &model, &data.train, a.nominal_windows, &mut |done, of| {
-            bar.set_length(of as u64);
-            bar.set_position(done.min(of) as u64);
-        })?;
+        let stats =
+            wmwatch_model::nominal::fit_and_save(&a.out, &model, &data.train, a.nominal_windows, &mut |done, of| {
+                bar.set_length(of as u64);
+                bar.set_position(done.min(of) as u64);
+            })?;
         bar.finish_and_clear();
         println!(
             "nominal statistics on {} training windows in {:.1} s -> {}",

@@ -337,8 +337,9 @@ mod tests {
             let mut alarms = 0;
             for _ in 0..draws {
                 // Each "trajectory": 12 iid scores through the paper's filter, then the max.
-                let mut stat =
-                    || trajectory_statistic(FilterSpec::default(), &(0..12).map(|_| rng.next_f64()).collect::<Vec<_>>());
+                let mut stat = || {
+                    trajectory_statistic(FilterSpec::default(), &(0..12).map(|_| rng.next_f64()).collect::<Vec<_>>())
+                };
                 let cal: Vec<f64> = (0..n).map(|_| stat()).collect();
                 let test = stat();
                 let t = conformal_threshold(&cal, alpha).unwrap();

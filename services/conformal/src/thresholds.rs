@@ -72,7 +72,11 @@ impl ThresholdsFile {
             return Err(ThresholdsError::Empty { file });
         }
         if t.model_hash().is_none() {
-            return Err(ThresholdsError::Field { file, score: String::new(), field: "model_hash (must be hex, at most 16 digits)" });
+            return Err(ThresholdsError::Field {
+                file,
+                score: String::new(),
+                field: "model_hash (must be hex, at most 16 digits)",
+            });
         }
         for th in &t.thresholds {
             let bad =

@@ -73,7 +73,9 @@ impl AdamW {
         grads: &GradStore,
         clip: Option<f64>,
     ) -> Result<f64, ModelError> {
-        let gs: Vec<Option<&Tensor>> = vars.iter().map(|v| grads.get(v.as_tensor())).collect();
+        // A fixed parameter (a randomized prior) is neither clipped with nor updated.
+        let gs: Vec<Option<&Tensor>> =
+            vars.iter().zip(specs).map(|(v, s)| if s.trainable { grads.get(v.as_tensor()) } else { None }).collect();
         let mut norm2 = 0.0f64;
         for g in gs.iter().flatten() {
             norm2 += f64::from(g.sqr()?.sum_all()?.to_scalar::<f32>()?);
@@ -88,6 +90,9 @@ impl AdamW {
         let (b1, b2) = (cfg.beta1, cfg.beta2);
         let (bc1, bc2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
         for (i, (var, g)) in vars.iter().zip(&gs).enumerate() {
+            if !specs[i].trainable {
+                continue;
+            }
             // A parameter without a gradient (none should be) keeps decaying its moments.
             let g = match g {
                 Some(g) => g.affine(scale, 0.0)?,
@@ -142,8 +147,22 @@ mod tests {
         // plus the decay: theta = 1 (1 - 0.1 * 0.5) - 0.1 * 1 = 0.85 for g = 3 > 0.
         let dev = Device::Cpu;
         let specs = vec![
-            ParamSpec { name: "w".into(), shape: vec![1], init: Init::Const(1.0), decay: true, part: "x" },
-            ParamSpec { name: "b".into(), shape: vec![1], init: Init::Const(1.0), decay: false, part: "x" },
+            ParamSpec {
+                name: "w".into(),
+                shape: vec![1],
+                init: Init::Const(1.0),
+                decay: true,
+                part: "x",
+                trainable: true,
+            },
+            ParamSpec {
+                name: "b".into(),
+                shape: vec![1],
+                init: Init::Const(1.0),
+                decay: false,
+                part: "x",
+                trainable: true,
+            },
         ];
         let vars = vec![Var::new(&[1.0f32], &dev).unwrap(), Var::new(&[1.0f32], &dev).unwrap()];
         // loss = 3 w - 2 b: g_w = 3, g_b = -2.

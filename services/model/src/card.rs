@@ -90,6 +90,9 @@ pub struct ModelCard {
     pub encoder: EncoderIdentity,
     /// Trainable parameters.
     pub param_count: usize,
+    /// Fixed parameters (a randomized prior's), not trained and not in `param_count`.
+    #[serde(default)]
+    pub fixed_param_count: usize,
     /// Trainable parameters per part.
     pub param_breakdown: BTreeMap<String, usize>,
     /// The loss and its weights, in words.

@@ -70,6 +70,14 @@ pub struct WorldModelConfig {
     /// Predict the next latent and state as the last input plus a learned change (true), or
     /// directly (false). The residual form starts training at "nothing moves".
     pub residual: bool,
+    /// Scale of a randomized prior function (Osband et al., NeurIPS 2018): a fixed, untrained
+    /// per-token MLP of the last step's latent tokens, drawn from the member's seed, whose
+    /// output times this scale is added to `mu`. Training fits the rest of the network around
+    /// it on nominal data; off the data the members' different priors no longer cancel, so
+    /// they disagree where nothing was learned. 0: no prior (the paper's model).
+    pub prior_scale: f32,
+    /// Hidden width of the prior MLP.
+    pub prior_hidden: usize,
 }
 
 impl Default for WorldModelConfig {
@@ -96,6 +104,8 @@ impl Default for WorldModelConfig {
             log_sigma_min: -0.5,
             log_sigma_max: 2.0,
             residual: true,
+            prior_scale: 0.0,
+            prior_hidden: 64,
         }
     }
 }
@@ -130,6 +140,8 @@ pub struct ParamSpec {
     pub decay: bool,
     /// Which part of the model it belongs to (for the size breakdown).
     pub part: &'static str,
+    /// Trained (true), or fixed at its initial value (a randomized prior).
+    pub trainable: bool,
 }
 
 impl ParamSpec {
@@ -192,6 +204,9 @@ impl WorldModelConfig {
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
             return Err(ConfigError::LogSigmaBounds { min: lo, max: hi });
         }
+        if !self.prior_scale.is_finite() || (self.prior_scale != 0.0 && self.prior_hidden == 0) {
+            return Err(ConfigError::Zero { field: "prior_hidden (with a prior_scale)" });
+        }
         Ok(())
     }
 
@@ -233,6 +248,7 @@ impl WorldModelConfig {
                 init: Init::Uniform { fan_in: i, gain },
                 decay: true,
                 part,
+                trainable: true,
             });
             specs.push(ParamSpec {
                 name: format!("{name}.bias"),
@@ -240,6 +256,7 @@ impl WorldModelConfig {
                 init: Init::Const(0.0),
                 decay: false,
                 part,
+                trainable: true,
             });
         };
         let norm = |specs: &mut Vec<ParamSpec>, name: &str, part: &'static str| {
@@ -250,6 +267,7 @@ impl WorldModelConfig {
                     init: Init::Const(v),
                     decay: false,
                     part,
+                    trainable: true,
                 });
             }
         };
@@ -262,6 +280,7 @@ impl WorldModelConfig {
                 init: Init::Normal(0.02),
                 decay: false,
                 part: "embed",
+                trainable: true,
             });
         }
         for b in 0..self.blocks {
@@ -283,18 +302,35 @@ impl WorldModelConfig {
         specs.last_mut().expect("just pushed").init = Init::Const(unit.atanh());
         linear(&mut specs, "head.state.fc1", "state_head", d, d, 1.0);
         linear(&mut specs, "head.state.fc2", "state_head", d, self.state_dim, 0.1);
+        if self.prior_scale != 0.0 {
+            let from = specs.len();
+            linear(&mut specs, "prior.fc1", "prior", f, self.prior_hidden, 1.0);
+            linear(&mut specs, "prior.fc2", "prior", self.prior_hidden, f, 1.0);
+            for s in &mut specs[from..] {
+                // A random function needs random biases too (zero biases would make it odd).
+                if s.name.ends_with(".bias") {
+                    s.init = Init::Uniform { fan_in: s.shape[0], gain: 1.0 };
+                }
+                (s.trainable, s.decay) = (false, false);
+            }
+        }
         specs
     }
 
-    /// Trainable parameters.
+    /// Trainable parameters (a randomized prior's are fixed and not counted).
     pub fn param_count(&self) -> usize {
-        self.param_specs().iter().map(ParamSpec::numel).sum()
+        self.param_specs().iter().filter(|s| s.trainable).map(ParamSpec::numel).sum()
+    }
+
+    /// Fixed (untrained) parameters: the randomized prior's.
+    pub fn fixed_param_count(&self) -> usize {
+        self.param_specs().iter().filter(|s| !s.trainable).map(ParamSpec::numel).sum()
     }
 
     /// Trainable parameters per part: `embed`, `blocks`, `latent_head`, `state_head`.
     pub fn param_breakdown(&self) -> Vec<(&'static str, usize)> {
         let mut out: Vec<(&'static str, usize)> = Vec::new();
-        for s in self.param_specs() {
+        for s in self.param_specs().into_iter().filter(|s| s.trainable) {
             match out.iter_mut().find(|(p, _)| *p == s.part) {
                 Some((_, n)) => *n += s.numel(),
                 None => out.push((s.part, s.numel())),

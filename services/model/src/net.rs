@@ -139,6 +139,8 @@ pub(crate) struct Net {
     sigma2: Linear,
     state1: Linear,
     state2: Linear,
+    /// The randomized prior (fc1, fc2, scale), if the config has one.
+    prior: Option<(Linear, Linear, f64)>,
     /// `[T, T]`: 0 where the key's step is at most the query's, -inf elsewhere.
     mask: Tensor,
     /// The sigma head reads its input through a stop-gradient (the "faithful" split of
@@ -201,6 +203,11 @@ impl Net {
             sigma2: lin("head.sigma.fc2")?,
             state1: lin("head.state.fc1")?,
             state2: lin("head.state.fc2")?,
+            prior: if c.prior_scale != 0.0 {
+                Some((lin("prior.fc1")?, lin("prior.fc2")?, f64::from(c.prior_scale)))
+            } else {
+                None
+            },
             mask: Tensor::from_vec(mask, (t, t), device)?,
             sigma_stop_gradient: false,
         })
@@ -263,7 +270,12 @@ impl Net {
         // x: [K, B, N, d], the last step's tokens.
         let y = self.head_norm.forward(&x.reshape((k, b * n, d))?)?;
         let delta = self.mu2.forward(&self.mu1.forward(&y)?.silu()?)?.reshape((k, b, n, f))?;
-        let mu = if c.residual { delta.broadcast_add(&last_tokens.unsqueeze(0)?)? } else { delta };
+        let mut mu = if c.residual { delta.broadcast_add(&last_tokens.unsqueeze(0)?)? } else { delta };
+        if let Some((fc1, fc2, scale)) = &self.prior {
+            let x = last_tokens.reshape((1, b * n, f))?.broadcast_as((k, b * n, f))?;
+            let p = fc2.forward(&fc1.forward(&x)?.relu()?)?.reshape((k, b, n, f))?;
+            mu = (mu + p.affine(*scale, 0.0)?)?;
+        }
         let y_sigma = if self.sigma_stop_gradient { y.detach() } else { y.clone() };
         let raw = self.sigma2.forward(&self.sigma1.forward(&y_sigma)?.silu()?)?.reshape((k, b, n, f))?;
         let (lo, hi) = (c.log_sigma_min as f64, c.log_sigma_max as f64);

@@ -521,6 +521,7 @@ fn new_card(cfg: &TrainConfig, data: &TrainData) -> ModelCard {
         dataset: data.dataset.clone(),
         encoder: data.encoder.clone(),
         param_count: cfg.model.param_count(),
+        fixed_param_count: cfg.model.fixed_param_count(),
         param_breakdown: cfg
             .model
             .param_breakdown()
@@ -611,16 +612,36 @@ mod tests {
         ];
         for (fed_back_state, variance_loss) in variants {
             let cfg = TrainConfig { model: model.clone(), fed_back_state, variance_loss, ..Default::default() };
-            let t = Trainer::new(cfg.clone(), &data, &Device::Cpu).unwrap();
-            let ws = data::windows(&data.train, 2);
-            let b = data::assemble(&t.model, &data.train, &ws[..6], 2, &Device::Cpu).unwrap();
-            let loss = rollout(&t.model, &b, 2, &cfg, None).unwrap();
-            let grads = loss.total.backward().unwrap();
-            for (s, v) in t.model.specs().iter().zip(&t.vars) {
-                let g = grads.get(v.as_tensor()).unwrap_or_else(|| panic!("no gradient for {}", s.name));
-                let mass = g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
-                assert!(mass > 0.0 && mass.is_finite(), "{}: gradient mass {mass}", s.name);
-            }
+            gradients_reach_every_trainable_variable(&cfg, &data);
+        }
+        // With a randomized prior: the prior's weights get no update, everything else trains.
+        let with_prior = WorldModelConfig { prior_scale: 1.0, prior_hidden: 8, ..model };
+        let cfg = TrainConfig { model: with_prior, ..Default::default() };
+        gradients_reach_every_trainable_variable(&cfg, &data);
+        let mut t = Trainer::new(TrainConfig { max_epochs: 1, samples_per_epoch: Some(8), ..cfg }, &data, &Device::Cpu)
+            .unwrap();
+        let before: Vec<Vec<f32>> =
+            t.model.tensors().iter().map(|x| x.flatten_all().unwrap().to_vec1().unwrap()).collect();
+        t.run_epoch(&mut |_| {}).unwrap();
+        for ((s, x), b) in t.model.specs().iter().zip(t.model.tensors()).zip(before) {
+            let after: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
+            assert_eq!(after == b, !s.trainable, "{}: changed = {}", s.name, after != b);
+        }
+        // Token features 2 x 4 x 4 = 32, hidden 8: 32 x 8 + 8 + 8 x 32 + 32.
+        assert_eq!(t.card().fixed_param_count, 552);
+    }
+
+    /// A rollout of 2 steps gives every trainable weight a non-zero, finite gradient.
+    fn gradients_reach_every_trainable_variable(cfg: &TrainConfig, data: &TrainData) {
+        let t = Trainer::new(cfg.clone(), data, &Device::Cpu).unwrap();
+        let ws = data::windows(&data.train, 2);
+        let b = data::assemble(&t.model, &data.train, &ws[..6], 2, &Device::Cpu).unwrap();
+        let loss = rollout(&t.model, &b, 2, cfg, None).unwrap();
+        let grads = loss.total.backward().unwrap();
+        for (s, v) in t.model.specs().iter().zip(&t.vars).filter(|(s, _)| s.trainable) {
+            let g = grads.get(v.as_tensor()).unwrap_or_else(|| panic!("no gradient for {}", s.name));
+            let mass = g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(mass > 0.0 && mass.is_finite(), "{}: gradient mass {mass}", s.name);
         }
     }
 

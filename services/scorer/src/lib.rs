@@ -207,16 +207,7 @@ pub fn run_worker(
             robots.truncate(config.max_batch);
             let batch: Vec<Pending> =
                 robots.iter().filter_map(|r| queue.get_mut(r).and_then(VecDeque::pop_front)).collect();
-            score_and_emit(
-                model,
-                &batch,
-                &mut states,
-                &mut scores,
-                model_hash,
-                metrics,
-                &mut report,
-                &mut emit,
-            );
+            score_and_emit(model, &batch, &mut states, &mut scores, model_hash, metrics, &mut report, &mut emit);
             oldest = if queue.values().any(|q| !q.is_empty()) { Some(Instant::now()) } else { None };
         } else if !took {
             std::thread::sleep(Duration::from_micros(200));
