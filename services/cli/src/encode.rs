@@ -13,7 +13,8 @@ use wmwatch_tokenizer::EncoderConfig;
 pub struct EncodeArgs {
     /// Data set folder.
     pub dataset: PathBuf,
-    /// `bundled` (the shipped 8x8 DCT encoder at the episodes' image size) or an ONNX file.
+    /// `bundled` (the shipped 8x8 DCT encoder), `mobilenet` (the shipped pretrained MobileNetV2
+    /// trunk, 32 channels), each at the episodes' image size, or an ONNX file.
     #[arg(long, default_value = "bundled")]
     pub encoder: String,
     /// Output cache folder.

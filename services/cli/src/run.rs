@@ -141,6 +141,21 @@ fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
     Ok(out)
 }
 
+/// The tokenizer's `--encoder` for a model directory: the shipped encoder its card names
+/// (`bundled` or `mobilenet`), or the encoder file's name as a path.
+fn model_encoder(model: &std::path::Path) -> anyhow::Result<String> {
+    let dirs = wmwatch_model::ensemble::member_dirs(model)?;
+    let card = wmwatch_model::ModelCard::read(&dirs[0])?;
+    let name = card.encoder.name;
+    Ok(if name.starts_with("bundled-dct8") {
+        "bundled".into()
+    } else if name.starts_with("mobilenetv2-s8") {
+        "mobilenet".into()
+    } else {
+        name
+    })
+}
+
 /// Runs the pipeline.
 pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     let faults = plan(&mut args)?;
@@ -195,12 +210,19 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         // The tokenizer first, so that it sees the first frames.
         let port = args.metrics_port + 1;
         let input = if matches!(args.image_size, 96 | 128) { args.image_size } else { 128 };
+        // The encoder the model was trained on (the bundled one without a model).
+        let encoder = match &args.model {
+            Some(m) => model_encoder(m)?,
+            None => "bundled".to_string(),
+        };
         let mut tok = stage_args("tokenizer", port);
         tok.extend(["--input-size".into(), input.to_string(), "--threads".into(), "1".into()]);
+        tok.extend(["--encoder".into(), encoder.clone()]);
         children.push(spawn("tokenizer", &tok, port)?);
         if let Some(model) = &args.model {
             let mut a = stage_args("scorer", args.metrics_port + 2);
             a.extend(["--model".into(), model.display().to_string()]);
+            a.extend(["--encoder".into(), encoder, "--input-size".into(), input.to_string()]);
             children.push(spawn("scorer", &a, args.metrics_port + 2)?);
         }
         if let Some(t) = &args.thresholds {

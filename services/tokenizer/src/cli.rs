@@ -10,7 +10,8 @@ use crate::TokenizerConfig;
 pub struct TokenizerArgs {
     #[command(flatten)]
     pub common: CommonArgs,
-    /// Encoder: `bundled` or a path to an ONNX encoder (overrides `encoder.model`).
+    /// Encoder: `bundled` (8x8 DCT), `mobilenet` (pretrained MobileNetV2 trunk) or a path to an
+    /// ONNX encoder (overrides `encoder.model`).
     #[arg(long, env = "WMWATCH_ENCODER")]
     pub encoder: Option<String>,
     /// Input size of the bundled encoder, 96 or 128 (overrides `encoder.input_size`).

@@ -45,13 +45,15 @@ pub fn models_dir() -> PathBuf {
 
 /// The model file an encoder config names.
 pub fn model_path(cfg: &EncoderConfig) -> anyhow::Result<PathBuf> {
-    if cfg.model != "bundled" {
-        return Ok(PathBuf::from(&cfg.model));
-    }
-    let (_, rel) = wmwatch_encoder::BUNDLED_ENCODERS
+    let table = match cfg.model.as_str() {
+        "bundled" => &wmwatch_encoder::BUNDLED_ENCODERS,
+        "mobilenet" => &wmwatch_encoder::PRETRAINED_ENCODERS,
+        path => return Ok(PathBuf::from(path)),
+    };
+    let (_, rel) = table
         .iter()
         .find(|(s, _)| *s as u32 == cfg.input_size)
-        .ok_or_else(|| anyhow::anyhow!("no bundled encoder for input size {} (96 or 128)", cfg.input_size))?;
+        .ok_or_else(|| anyhow::anyhow!("no {} encoder for input size {} (96 or 128)", cfg.model, cfg.input_size))?;
     let file = PathBuf::from(rel).file_name().map(PathBuf::from).expect("a file name");
     Ok(models_dir().join(file))
 }
