@@ -68,16 +68,18 @@ fn score_sample() -> impl Strategy<Value = ScoreSample> {
         (any::<u64>(), 1u32..64),
         proptest::collection::vec((score_name(), -1e9f64..1e9), 0..5),
     )
-        .prop_map(|(r, e, (sequence, step, capture_time_ns, scored_time_ns), (model, members), scores)| ScoreSample {
-            robot: RobotId::new(r).unwrap(),
-            episode: EpisodeId::new(e).unwrap(),
-            sequence,
-            step,
-            capture_time_ns,
-            scored_time_ns,
-            model,
-            members,
-            scores: scores.into_iter().map(|(name, value)| Score { name, value }).collect(),
+        .prop_map(|(r, e, (sequence, step, capture_time_ns, scored_time_ns), (model, members), scores)| {
+            ScoreSample {
+                robot: RobotId::new(r).unwrap(),
+                episode: EpisodeId::new(e).unwrap(),
+                sequence,
+                step,
+                capture_time_ns,
+                scored_time_ns,
+                model,
+                members,
+                scores: scores.into_iter().map(|(name, value)| Score { name, value }).collect(),
+            }
         })
 }
 

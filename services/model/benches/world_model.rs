@@ -1,6 +1,8 @@
-//! World model benches with the default Push-T config (16x16x16 latents, H = 4, ~0.55 M
-//! parameters): one scoring step for one robot, one batched scoring step for 64 robots
-//! (robots/s), and one training step at batch 64, horizon 1 (samples/s).
+//! World model benches: one scoring step for one robot and one batched scoring step for 64
+//! robots (robots/s), for the paper's single model (16x16x16 latents, H = 4, ~0.55 M parameters)
+//! and for the default detector (an ensemble of 5 smaller members on the pretrained encoder's
+//! 32x16x16 latents, one stacked pass), both in the same run; and one training step at batch
+//! 64, horizon 1 (samples/s).
 //!
 //! Threads: candle's CPU matmul (gemm, on rayon) reads `RAYON_NUM_THREADS` at every call
 //! (`candle_core::utils::get_num_threads`, default: the CPUs this process may run on); the
@@ -19,8 +21,13 @@ use wmwatch_model::{
     WorldModel, WorldModelConfig, score_batch,
 };
 
-/// Members of the ensemble cases.
+/// Members of the default detector.
 const ENSEMBLE: usize = 5;
+
+/// One member of the default detector (`wmwatch train`'s defaults on the pretrained encoder).
+fn default_detector() -> WorldModelConfig {
+    WorldModelConfig { channels: 32, d_model: 64, prior_scale: 1.0, ..WorldModelConfig::default() }
+}
 
 /// Thread counts to run with: 1, and the default.
 fn thread_counts() -> Vec<usize> {
@@ -47,57 +54,58 @@ fn scoring(c: &mut Criterion) {
     // As the scorer process runs (`wmwatch_scorer::prepare_scoring_process`); the thread count
     // is set per case below.
     assert!(wmwatch_model::retain_freed_memory(), "mallopt refused");
-    let cfg = WorldModelConfig::default();
-    println!("Push-T world model: {} parameters {:?}", cfg.param_count(), cfg.param_breakdown());
-    let model = Ensemble::single(WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap()).unwrap();
-    let ensemble =
-        Ensemble::new((0..ENSEMBLE).map(|s| WorldModel::new(cfg.clone(), s as u64, &Device::Cpu).unwrap()).collect())
-            .unwrap();
-    let eps = episodes(&cfg, 64, 2);
+    let paper = WorldModelConfig::default();
+    let member = default_detector();
+    println!("paper world model: {} parameters {:?}", paper.param_count(), paper.param_breakdown());
+    println!(
+        "default detector: {ENSEMBLE} members of {} parameters ({} of them fixed) {:?}",
+        member.param_count(),
+        member.fixed_param_count(),
+        member.param_breakdown()
+    );
+    let cases = [
+        ("paper", Ensemble::single(WorldModel::new(paper.clone(), 0, &Device::Cpu).unwrap()).unwrap(), &paper),
+        (
+            "default_detector",
+            Ensemble::new(
+                (0..ENSEMBLE).map(|s| WorldModel::new(member.clone(), s as u64, &Device::Cpu).unwrap()).collect(),
+            )
+            .unwrap(),
+            &member,
+        ),
+    ];
     let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();
     let mut g = c.benchmark_group("score");
     for threads in thread_counts() {
         set_threads(threads);
-        // One robot: a steady stream, alternating two steps so the window stays full.
-        let mut st = ScoreState::new();
-        let mut t = 0u64;
-        g.throughput(Throughput::Elements(1));
-        g.bench_function(BenchmarkId::new("one_robot", format!("{threads}_threads")), |b| {
-            b.iter(|| {
-                let e = eps[0].as_ref();
-                let i = StepInput { step: t, ..input("robot0", e, (t % 2) as usize) };
-                t += 1;
-                st.push(&model, i).unwrap()
-            })
-        });
-        // The same with an ensemble of ENSEMBLE members in one batched pass.
-        let mut st = ScoreState::new();
-        let mut t = 0u64;
-        g.bench_function(
-            BenchmarkId::new(format!("one_robot_ensemble_{ENSEMBLE}"), format!("{threads}_threads")),
-            |b| {
+        for (name, model, cfg) in &cases {
+            let eps = episodes(cfg, 64, 2);
+            // One robot: a steady stream, alternating two steps so the window stays full.
+            let mut st = ScoreState::new();
+            let mut t = 0u64;
+            g.throughput(Throughput::Elements(1));
+            g.bench_function(BenchmarkId::new(format!("one_robot_{name}"), format!("{threads}_threads")), |b| {
                 b.iter(|| {
-                    let e = eps[0].as_ref();
-                    let i = StepInput { step: t, ..input("robot0", e, (t % 2) as usize) };
+                    let i = StepInput { step: t, ..input("robot0", eps[0].as_ref(), (t % 2) as usize) };
                     t += 1;
-                    st.push(&ensemble, i).unwrap()
+                    st.push(model, i).unwrap()
                 })
-            },
-        );
-        // 64 robots in one score_batch call (forward passes of FORWARD_ROWS).
-        let mut states: Vec<ScoreState> = (0..64).map(|_| ScoreState::new()).collect();
-        let mut t = 0u64;
-        g.throughput(Throughput::Elements(64));
-        g.bench_function(BenchmarkId::new("batch_64_robots", format!("{threads}_threads")), |b| {
-            b.iter(|| {
-                let inputs: Vec<StepInput<'_>> = (0..64)
-                    .map(|r| StepInput { step: t, ..input(&ids[r], eps[r].as_ref(), (t % 2) as usize) })
-                    .collect();
-                t += 1;
-                let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
-                score_batch(&model, &mut refs, &inputs).unwrap()
-            })
-        });
+            });
+            // 64 robots in one score_batch call (forward passes of FORWARD_ROWS).
+            let mut states: Vec<ScoreState> = (0..64).map(|_| ScoreState::new()).collect();
+            let mut t = 0u64;
+            g.throughput(Throughput::Elements(64));
+            g.bench_function(BenchmarkId::new(format!("batch_64_robots_{name}"), format!("{threads}_threads")), |b| {
+                b.iter(|| {
+                    let inputs: Vec<StepInput<'_>> = (0..64)
+                        .map(|r| StepInput { step: t, ..input(&ids[r], eps[r].as_ref(), (t % 2) as usize) })
+                        .collect();
+                    t += 1;
+                    let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
+                    score_batch(model, &mut refs, &inputs).unwrap()
+                })
+            });
+        }
     }
     g.finish();
 }
