@@ -121,6 +121,8 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         &s(&cache),
         "--alpha",
         "0.3",
+        "--scores",
+        "all",
         "--out",
         &s(&thresholds),
     ]);

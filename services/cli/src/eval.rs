@@ -56,6 +56,9 @@ impl Inputs {
     }
 }
 
+/// The score the default thresholds (and so the alerter) use: the paper's WM uncertainty.
+pub const DEFAULT_SCORE: &str = "wm_uncertainty";
+
 /// Flags of `wmwatch calibrate`.
 #[derive(Debug, clap::Args)]
 pub struct CalibrateArgs {
@@ -64,9 +67,9 @@ pub struct CalibrateArgs {
     /// Output thresholds file.
     #[arg(long, default_value = "thresholds.json")]
     pub out: PathBuf,
-    /// Scores to calibrate (the alerter raises alarms on each); default: every score the model
-    /// provides.
-    #[arg(long, value_delimiter = ',')]
+    /// Scores to calibrate (the alerter raises alarms on each), or `all` for every score the
+    /// model provides. The default is the paper's headline score.
+    #[arg(long, value_delimiter = ',', default_value = DEFAULT_SCORE)]
     pub scores: Vec<String>,
 }
 
@@ -103,11 +106,12 @@ fn scores_for(i: &Inputs) -> anyhow::Result<ScoreFile> {
 pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     let i = &a.inputs;
     anyhow::ensure!(i.alpha > 0.0 && i.alpha < 1.0, "--alpha {} must be in (0, 1)", i.alpha);
-    let file = scores_for(i)?;
+    // Only the calibration split is scored: the threshold sees nothing else.
+    let file = crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration])?;
     let cal: Vec<&EpisodeScores> =
         file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
     let provided: Vec<String> = cal.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
-    let names: Vec<String> = if a.scores.is_empty() {
+    let names: Vec<String> = if a.scores.iter().any(|n| n == "all") {
         provided
     } else {
         for n in &a.scores {
@@ -243,6 +247,19 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let mut modes: Vec<String> = failures.iter().map(|e| e.fault_mode.clone()).collect();
     modes.sort();
     modes.dedup();
+    // Rows of the per-mode tables: each fault mode, and where a mode starts at more than one
+    // onset, each `mode@onset` too.
+    let at = |e: &EpisodeScores| format!("{}@{}", e.fault_mode, e.fault_onset_step.unwrap_or(0));
+    let mut groups = modes.clone();
+    for m in &modes {
+        let mut onsets: Vec<String> = failures.iter().filter(|e| &e.fault_mode == m).map(|e| at(e)).collect();
+        onsets.sort_by_key(|g| g.rsplit('@').next().and_then(|n| n.parse::<u64>().ok()));
+        onsets.dedup();
+        if onsets.len() > 1 {
+            groups.extend(onsets);
+        }
+    }
+    let in_group = |e: &EpisodeScores, g: &str| e.fault_mode == g || at(e) == g;
     // Every score the model provides, in the scorer's order, then Random.
     let names: Vec<&str> = crate::train::SCORE_NAMES
         .iter()
@@ -262,8 +279,8 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         let mut detection_rate = BTreeMap::new();
         let mut auroc = BTreeMap::new();
         let (mut delay_steps, mut delay_seconds) = (BTreeMap::new(), BTreeMap::new());
-        for m in &modes {
-            let idx: Vec<usize> = (0..failures.len()).filter(|&k| &failures[k].fault_mode == m).collect();
+        for m in &groups {
+            let idx: Vec<usize> = (0..failures.len()).filter(|&k| in_group(failures[k], m)).collect();
             detection_rate
                 .insert(m.clone(), idx.iter().map(|&k| jk.failure_flag_rate[k]).sum::<f64>() / idx.len() as f64);
             auroc.insert(m.clone(), conformal::auroc(&nom, &idx.iter().map(|&k| fail[k]).collect::<Vec<_>>()));
@@ -298,8 +315,8 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         plot_histograms(&a.out, name, &nominal, &failures, &modes, i.filter(), cal_threshold)?;
     }
     let mut n_failure = BTreeMap::new();
-    for m in &modes {
-        n_failure.insert(m.clone(), failures.iter().filter(|e| &e.fault_mode == m).count());
+    for m in &groups {
+        n_failure.insert(m.clone(), failures.iter().filter(|e| in_group(e, m)).count());
     }
     let report = Report {
         command: std::env::args().collect::<Vec<_>>().join(" "),
@@ -347,6 +364,9 @@ pub fn markdown(r: &Report) -> String {
         r.filter_start,
         r.n_nominal,
         r.n_failure.iter().map(|(m, n)| format!("{m} {n}")).collect::<Vec<_>>().join(", ")
+    ));
+    s.push_str(&format!(
+        "The default thresholds (`wmwatch calibrate` without `--scores`, so the alerter of a default set-up) use `{DEFAULT_SCORE}`.\n\n"
     ));
     s.push_str("## Classification accuracy (%), mean ± std over folds\n\n| method | nominal | failure | weighted total |\n|---|---:|---:|---:|\n");
     for m in &r.methods {

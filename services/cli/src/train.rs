@@ -28,46 +28,51 @@ pub struct TrainArgs {
     /// Seed of the weights and of the window order.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Most epochs.
-    #[arg(long, default_value_t = 200)]
-    pub epochs: u32,
-    /// Training windows per epoch, drawn at random (default: all).
+    /// What the other defaults are: `detector` (an ensemble of small members with randomized
+    /// priors, trained at horizon 1: docs/pusht/ablation.md) or `paper` (one world model, the
+    /// paper's width and curriculum). Any flag below overrides its preset value.
+    #[arg(long, value_enum, default_value_t = Preset::Detector)]
+    pub preset: Preset,
+    /// Most epochs (detector: 16, paper: 200).
+    #[arg(long)]
+    pub epochs: Option<u32>,
+    /// Training windows per epoch, drawn at random (detector: 4096, paper: all).
     #[arg(long)]
     pub samples_per_epoch: Option<usize>,
-    /// Validation windows (an evenly spaced subset; default: all).
+    /// Validation windows (an evenly spaced subset; detector: 512, paper: all).
     #[arg(long)]
     pub val_samples: Option<usize>,
     /// Windows per batch.
     #[arg(long, default_value_t = 64)]
     pub batch: usize,
-    /// AdamW learning rate.
-    #[arg(long, default_value_t = 3e-4)]
-    pub lr: f64,
+    /// AdamW learning rate (detector: 2e-3, paper: 3e-4).
+    #[arg(long)]
+    pub lr: Option<f64>,
     /// Early stopping: epochs without a lower validation loss.
     #[arg(long, default_value_t = 10)]
     pub patience: u32,
-    /// Curriculum: epochs between doublings of the rollout horizon (the paper: 16).
+    /// Curriculum: epochs between doublings of the rollout horizon (paper: 16).
     #[arg(long, default_value_t = 16)]
     pub double_every: u32,
-    /// Curriculum: largest horizon (the paper: 32).
-    #[arg(long, default_value_t = 32)]
-    pub max_horizon: usize,
+    /// Curriculum: largest horizon (detector: 1, paper: 32).
+    #[arg(long)]
+    pub max_horizon: Option<usize>,
     /// History window H.
     #[arg(long, default_value_t = 4)]
     pub history: usize,
     /// Patch size of the latent tokens.
     #[arg(long, default_value_t = 4)]
     pub patch: usize,
-    /// Transformer width.
-    #[arg(long, default_value_t = 128)]
-    pub d_model: usize,
+    /// Transformer width (detector: 64, paper: 128).
+    #[arg(long)]
+    pub d_model: Option<usize>,
     /// Lower bound of the predicted log-sigma (default: the model config's, -0.5).
     #[arg(long, allow_hyphen_values = true)]
     pub log_sigma_min: Option<f32>,
     /// Ensemble members, each trained from its own seed (seed, seed + 1, ...) into
-    /// OUT/member-<k>; 1 trains one model into OUT itself (the paper's setting).
-    #[arg(long, default_value_t = 1)]
-    pub members: usize,
+    /// OUT/member-<k>; 1 trains one model into OUT itself (detector: 5, paper: 1).
+    #[arg(long)]
+    pub members: Option<usize>,
     /// How the NLL term trains mean and variance: `coupled` (the paper's), `beta-nll` (with
     /// --beta) or `faithful` (mu by the MSE only, sigma head on stop-gradient features).
     #[arg(long, value_enum, default_value_t = VarianceArg::Coupled)]
@@ -75,9 +80,10 @@ pub struct TrainArgs {
     /// beta of --variance-loss beta-nll.
     #[arg(long, default_value_t = 0.5)]
     pub beta: f64,
-    /// Scale of a randomized prior function added to each member's mean (0: none, the paper's).
-    #[arg(long, default_value_t = 0.0)]
-    pub prior_scale: f32,
+    /// Scale of a randomized prior function added to each member's mean (0: none; detector: 1,
+    /// paper: 0).
+    #[arg(long)]
+    pub prior_scale: Option<f32>,
     /// Hidden width of the randomized prior.
     #[arg(long, default_value_t = 64)]
     pub prior_hidden: usize,
@@ -85,6 +91,48 @@ pub struct TrainArgs {
     /// on after training; 0 fits none.
     #[arg(long, default_value_t = 8192)]
     pub nominal_windows: usize,
+}
+
+/// `--preset`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Preset {
+    /// The default detector: 5 members of width 64, randomized prior 1, horizon 1, lr 2e-3,
+    /// 16 epochs of 4096 windows, 512 validation windows.
+    Detector,
+    /// The paper's setting: one model of width 128, no prior, lr 3e-4, curriculum to horizon
+    /// 32, up to 200 epochs of every window.
+    Paper,
+}
+
+/// The values `--preset` gives the flags left out.
+struct Resolved {
+    epochs: u32,
+    samples_per_epoch: Option<usize>,
+    val_samples: Option<usize>,
+    lr: f64,
+    max_horizon: usize,
+    d_model: usize,
+    members: usize,
+    prior_scale: f32,
+}
+
+impl Resolved {
+    fn of(a: &TrainArgs) -> Self {
+        let (epochs, samples, val, lr, horizon, d_model, members, prior) = match a.preset {
+            Preset::Detector => (16, Some(4096), Some(512), 2e-3, 1, 64, 5, 1.0),
+            Preset::Paper => (200, None, None, 3e-4, 32, 128, 1, 0.0),
+        };
+        Self {
+            epochs: a.epochs.unwrap_or(epochs),
+            samples_per_epoch: a.samples_per_epoch.or(samples),
+            val_samples: a.val_samples.or(val),
+            lr: a.lr.unwrap_or(lr),
+            max_horizon: a.max_horizon.unwrap_or(horizon),
+            d_model: a.d_model.unwrap_or(d_model),
+            members: a.members.unwrap_or(members),
+            prior_scale: a.prior_scale.unwrap_or(prior),
+        }
+    }
 }
 
 /// `--variance-loss`.
@@ -100,6 +148,7 @@ pub enum VarianceArg {
 
 /// Runs `wmwatch train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
+    let r = Resolved::of(&a);
     let ds = Dataset::open(&a.dataset)?;
     ds.check_training_splits()?;
     let cache = LatentCache::open(&a.cache, None)?;
@@ -127,9 +176,9 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         action_dim: h.action_dim as usize,
         history: a.history,
         patch: a.patch,
-        d_model: a.d_model,
+        d_model: r.d_model,
         log_sigma_min: a.log_sigma_min.unwrap_or(WorldModelConfig::default().log_sigma_min),
-        prior_scale: a.prior_scale,
+        prior_scale: r.prior_scale,
         prior_hidden: a.prior_hidden,
         ..WorldModelConfig::default()
     };
@@ -138,12 +187,12 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         model: model.clone(),
         seed: a.seed,
         batch_size: a.batch,
-        lr: a.lr,
-        max_epochs: a.epochs,
-        samples_per_epoch: a.samples_per_epoch,
-        val_samples: a.val_samples,
+        lr: r.lr,
+        max_epochs: r.epochs,
+        samples_per_epoch: r.samples_per_epoch,
+        val_samples: r.val_samples,
         patience: a.patience,
-        curriculum: Curriculum { start_horizon: 1, double_every: a.double_every, max_horizon: a.max_horizon },
+        curriculum: Curriculum { start_horizon: 1, double_every: a.double_every, max_horizon: r.max_horizon },
         checkpoint_dir: Some(a.out.clone()),
         resume: a.resume,
         variance_loss: match a.variance_loss {
@@ -153,7 +202,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         },
         ..TrainConfig::default()
     };
-    anyhow::ensure!(a.members >= 1, "--members must be at least 1");
+    anyhow::ensure!(r.members >= 1, "--members must be at least 1");
     println!(
         "world model: {} trainable parameters ({} views, latent {c}x{lh}x{lw}, P {}, A {}, history {}, patch {}, d {}); \
          {} train / {} val episodes",
@@ -167,8 +216,18 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         train_ids.len(),
         val_ids.len()
     );
+    println!(
+        "preset {:?}: {} member(s), {} epochs of {} windows, lr {}, horizon up to {}, prior scale {}",
+        a.preset,
+        r.members,
+        r.epochs,
+        r.samples_per_epoch.map_or("all".to_string(), |n| n.to_string()),
+        r.lr,
+        r.max_horizon,
+        r.prior_scale
+    );
     let start = std::time::Instant::now();
-    if a.members == 1 {
+    if r.members == 1 {
         train_one(cfg, &data, "")?;
     } else {
         let ensemble_file = a.out.join(wmwatch_model::ensemble::ENSEMBLE_FILE);
@@ -179,7 +238,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         );
         std::fs::create_dir_all(&a.out)?;
         let mut members = Vec::new();
-        for k in 0..a.members {
+        for k in 0..r.members {
             let dir = format!("member-{k}");
             let seed = a.seed + k as u64;
             let out = a.out.join(&dir);
@@ -187,7 +246,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             if done && a.resume {
                 println!("member {k} (seed {seed}): already trained, kept");
             } else {
-                println!("member {k} of {} (seed {seed}) -> {}", a.members, out.display());
+                println!("member {k} of {} (seed {seed}) -> {}", r.members, out.display());
                 let member = TrainConfig { seed, checkpoint_dir: Some(out), ..cfg.clone() };
                 train_one(member, &data, &format!("member {k}: "))?;
             }

@@ -1,0 +1,126 @@
+//! The world model that ships in `models/pusht-wm` (what `wmwatch run` and the README's main
+//! command detect with):
+//! - its files agree with each other: every member loads with the parameter counts its card
+//!   states, the thresholds belong to these exact weights (model hash), and the encoder the
+//!   members were trained on is a file of `models/` with the content hash the cards record;
+//! - it detects: on fresh simulator episodes (a seed the model never saw), every friction-zero
+//!   episode's WM uncertainty trajectory statistic lies above every nominal one's, and above
+//!   the shipped threshold.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use wmwatch_conformal::thresholds::ThresholdsFile;
+use wmwatch_model::Ensemble;
+use wmwatch_tests::bin;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+fn shipped() -> PathBuf {
+    root().join("models/pusht-wm")
+}
+
+fn wm(args: &[&str]) -> String {
+    let out = Command::new(bin("wmwatch")).current_dir(root()).args(args).output().expect("run wmwatch");
+    assert!(
+        out.status.success(),
+        "wmwatch {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn shipped_model_files_agree() {
+    let dir = shipped();
+    let (model, cards) = Ensemble::load(&dir).unwrap();
+    assert_eq!(model.members(), 5, "the default detector has 5 members");
+    assert!(dir.join(wmwatch_model::nominal::NOMINAL_FILE).is_file(), "nominal statistics ship with the model");
+    for card in &cards {
+        assert_eq!(card.param_count, card.config.param_count());
+        assert_eq!(card.fixed_param_count, card.config.fixed_param_count());
+        assert!(card.config.prior_scale > 0.0, "members carry a randomized prior");
+        let encoder = root().join("models").join(&card.encoder.name);
+        let bytes = std::fs::read(&encoder).unwrap_or_else(|e| panic!("{}: {e}", encoder.display()));
+        assert_eq!(format!("{:016x}", wmwatch_dataset::latent_cache::fnv1a(&bytes)), card.encoder.hash);
+        assert_eq!(card.encoder.latent[0] as usize, card.config.channels);
+    }
+    let thresholds = ThresholdsFile::load(&dir.join("thresholds.json")).unwrap();
+    assert_eq!(thresholds.model_hash(), Some(wmwatch_model::ensemble::model_hash(&dir).unwrap()));
+    let names: Vec<&str> = thresholds.thresholds.iter().map(|t| t.score.as_str()).collect();
+    assert!(names.contains(&"wm_uncertainty"), "{names:?}");
+    for n in names {
+        assert!(wmwatch_model::SCORE_NAMES.contains(&n), "{n}");
+    }
+}
+
+#[derive(serde::Deserialize)]
+struct Scores {
+    episodes: Vec<EpisodeScores>,
+}
+
+#[derive(serde::Deserialize)]
+struct EpisodeScores {
+    fault_mode: String,
+    scores: BTreeMap<String, Vec<Option<f64>>>,
+}
+
+#[test]
+fn shipped_model_ranks_friction_zero_above_nominal() {
+    let dir = std::env::temp_dir().join(format!("wmwatch-shipped-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let s = |p: &Path| p.display().to_string();
+    let (data, cache, out) = (dir.join("data"), dir.join("cache"), dir.join("scores"));
+    // Seed 11: none of the data sets the model was trained, chosen or calibrated on.
+    wm(&[
+        "sim",
+        "record",
+        "--out",
+        &s(&data),
+        "--seed",
+        "11",
+        "--size",
+        "128",
+        "--nominal",
+        "3",
+        "--fault",
+        "friction-zero:3@30",
+    ]);
+    wm(&["encode", &s(&data), "--out", &s(&cache), "--encoder", "mobilenet", "--threads", "1"]);
+    let model = shipped();
+    wm(&[
+        "score",
+        &s(&data),
+        "--model",
+        &s(&model),
+        "--cache",
+        &s(&cache),
+        "--out",
+        &s(&out),
+        "--splits",
+        "train,val,calibration,evaluation",
+    ]);
+    let scores: Scores = serde_json::from_slice(&std::fs::read(out.join("scores.json")).unwrap()).unwrap();
+    let thresholds = ThresholdsFile::load(&model.join("thresholds.json")).unwrap();
+    let rule = thresholds.thresholds.iter().find(|t| t.score == "wm_uncertainty").unwrap();
+    let (mut nominal, mut fault) = (vec![], vec![]);
+    for e in &scores.episodes {
+        let series: Vec<f64> = e.scores["wm_uncertainty"].iter().flatten().copied().collect();
+        let stat = wmwatch_conformal::trajectory_statistic(rule.filter(), &series);
+        if e.fault_mode == "friction-zero" { fault.push(stat) } else { nominal.push(stat) }
+    }
+    assert_eq!((nominal.len(), fault.len()), (3, 3));
+    let top_nominal = nominal.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    for f in &fault {
+        assert!(
+            *f > top_nominal && *f > rule.threshold,
+            "fault {fault:?} nominal {nominal:?} threshold {}",
+            rule.threshold
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
