@@ -84,11 +84,17 @@ impl TokenizerConfig {
             "encoder.provider = {:?}: expected \"cpu\" or \"cuda\"",
             self.encoder.provider
         );
-        if self.encoder.model == "bundled" {
+        let shipped = match self.encoder.model.as_str() {
+            "bundled" => Some(&wmwatch_encoder::BUNDLED_ENCODERS),
+            "mobilenet" => Some(&wmwatch_encoder::PRETRAINED_ENCODERS),
+            _ => None,
+        };
+        if let Some(table) = shipped {
             anyhow::ensure!(
-                wmwatch_encoder::BUNDLED_ENCODERS.iter().any(|(s, _)| *s as u32 == self.encoder.input_size),
-                "encoder.input_size = {}: the bundled encoder comes in 96 and 128",
-                self.encoder.input_size
+                table.iter().any(|(s, _)| *s as u32 == self.encoder.input_size),
+                "encoder.input_size = {}: the {} encoder comes in 96 and 128",
+                self.encoder.input_size,
+                self.encoder.model
             );
         } else {
             anyhow::ensure!(

@@ -198,3 +198,23 @@ async fn an_encoder_of_the_wrong_shape_is_refused_at_start() {
             .contains("no such file")
     );
 }
+
+#[test]
+fn the_shipped_encoders_are_named_in_a_config() {
+    for (name, channels) in [("bundled", 16), ("mobilenet", 32)] {
+        for size in [96, 128] {
+            let mut cfg = TokenizerConfig::default();
+            cfg.encoder.model = name.into();
+            cfg.encoder.input_size = size;
+            cfg.encoder.threads = 1;
+            cfg.validate().unwrap_or_else(|e| panic!("{name} at {size}: {e:#}"));
+            let encoder = wmwatch_tokenizer::load_encoder(&cfg.encoder, 4).unwrap();
+            assert_eq!(encoder.latent_shape(), (channels, size as usize / 8, size as usize / 8), "{name} at {size}");
+        }
+    }
+    let mut cfg = TokenizerConfig::default();
+    cfg.encoder.model = "mobilenet".into();
+    cfg.encoder.input_size = 64;
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("encoder.input_size = 64") && err.contains("mobilenet"), "{err}");
+}
