@@ -3,9 +3,9 @@
 //! - its files agree with each other: every member loads with the parameter counts its card
 //!   states, the thresholds belong to these exact weights (model hash), and the encoder the
 //!   members were trained on is a file of `models/` with the content hash the cards record;
-//! - it detects: on fresh simulator episodes (a seed the model never saw), every friction-zero
-//!   episode's WM uncertainty trajectory statistic lies above every nominal one's, and above
-//!   the shipped threshold.
+//! - it detects: on fresh simulator episodes (a seed the model never saw), every episode of the
+//!   subtlest paper fault, friction-half, has a trajectory statistic of the shipped score (the
+//!   phase-normalised WM uncertainty) above every nominal episode's and above the threshold.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -52,7 +52,9 @@ fn shipped_model_files_agree() {
     let thresholds = ThresholdsFile::load(&dir.join("thresholds.json")).unwrap();
     assert_eq!(thresholds.model_hash(), Some(wmwatch_model::ensemble::model_hash(&dir).unwrap()));
     let names: Vec<&str> = thresholds.thresholds.iter().map(|t| t.score.as_str()).collect();
-    assert!(names.contains(&"wm_uncertainty"), "{names:?}");
+    assert_eq!(names, ["wm_uncertainty_phase"], "the shipped thresholds are the default score's");
+    let stats = wmwatch_model::NominalStats::load(&dir.join(wmwatch_model::nominal::NOMINAL_FILE)).unwrap();
+    assert!(stats.step_profile.is_some_and(|p| p.mean.len() == 300), "a step profile of 300-step episodes");
     for n in names {
         assert!(wmwatch_model::SCORE_NAMES.contains(&n), "{n}");
     }
@@ -70,7 +72,7 @@ struct EpisodeScores {
 }
 
 #[test]
-fn shipped_model_ranks_friction_zero_above_nominal() {
+fn shipped_model_ranks_friction_half_above_nominal() {
     let dir = std::env::temp_dir().join(format!("wmwatch-shipped-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let s = |p: &Path| p.display().to_string();
@@ -88,7 +90,7 @@ fn shipped_model_ranks_friction_zero_above_nominal() {
         "--nominal",
         "3",
         "--fault",
-        "friction-zero:3@30",
+        "friction-half:3@30",
     ]);
     wm(&["encode", &s(&data), "--out", &s(&cache), "--encoder", "mobilenet", "--threads", "1"]);
     let model = shipped();
@@ -106,12 +108,12 @@ fn shipped_model_ranks_friction_zero_above_nominal() {
     ]);
     let scores: Scores = serde_json::from_slice(&std::fs::read(out.join("scores.json")).unwrap()).unwrap();
     let thresholds = ThresholdsFile::load(&model.join("thresholds.json")).unwrap();
-    let rule = thresholds.thresholds.iter().find(|t| t.score == "wm_uncertainty").unwrap();
+    let rule = &thresholds.thresholds[0];
     let (mut nominal, mut fault) = (vec![], vec![]);
     for e in &scores.episodes {
-        let series: Vec<f64> = e.scores["wm_uncertainty"].iter().flatten().copied().collect();
+        let series: Vec<f64> = e.scores[&rule.score].iter().flatten().copied().collect();
         let stat = wmwatch_conformal::trajectory_statistic(rule.filter(), &series);
-        if e.fault_mode == "friction-zero" { fault.push(stat) } else { nominal.push(stat) }
+        if e.fault_mode == "friction-half" { fault.push(stat) } else { nominal.push(stat) }
     }
     assert_eq!((nominal.len(), fault.len()), (3, 3));
     let top_nominal = nominal.iter().copied().fold(f64::NEG_INFINITY, f64::max);

@@ -305,7 +305,7 @@ mod tests {
 /// at this step (the prediction error at an episode's first step) is NaN there and its bit in
 /// `present` is clear.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("wmwatch.ScoreHeader.v2")]
+#[type_name("wmwatch.ScoreHeader.v3")]
 #[repr(C)]
 pub struct ScoreHeader {
     /// The frame's sequence number.
@@ -328,16 +328,17 @@ pub struct ScoreHeader {
     pub episode: ShmId,
 }
 
-/// Names of the scores in a score sample's payload, in order (version 2 of the score header:
-/// version 1 had the first two only). A score the model does not provide (the ensemble and
+/// Names of the scores in a score sample's payload, in order (version 3 of the score header:
+/// version 2 had the first six, version 1 the first two). A score the model does not provide (the ensemble and
 /// nominal-statistics scores of a single model without statistics) is never present.
-pub const SCORE_ORDER: [&str; 6] = [
+pub const SCORE_ORDER: [&str; 7] = [
     "wm_uncertainty",
     "wm_prediction_error",
     "wm_disagreement",
     "wm_surprise",
     "wm_feature_distance",
     "wm_sigma_deviation",
+    "wm_uncertainty_phase",
 ];
 
 /// Checks a score sample: version, length, ids, present values finite.

@@ -56,8 +56,10 @@ impl Inputs {
     }
 }
 
-/// The score the default thresholds (and so the alerter) use: the paper's WM uncertainty.
-pub const DEFAULT_SCORE: &str = "wm_uncertainty";
+/// The scores the default thresholds (and so the alerter) use: the first the model provides.
+/// The phase-normalised WM uncertainty where the model has a step profile (it detects on the
+/// Push-T data sets, docs/pusht/ablation.md), else the paper's WM uncertainty.
+pub const DEFAULT_SCORES: [&str; 2] = ["wm_uncertainty_phase", "wm_uncertainty"];
 
 /// Flags of `wmwatch calibrate`.
 #[derive(Debug, clap::Args)]
@@ -68,8 +70,9 @@ pub struct CalibrateArgs {
     #[arg(long, default_value = "thresholds.json")]
     pub out: PathBuf,
     /// Scores to calibrate (the alerter raises alarms on each), or `all` for every score the
-    /// model provides. The default is the paper's headline score.
-    #[arg(long, value_delimiter = ',', default_value = DEFAULT_SCORE)]
+    /// model provides. Default: `wm_uncertainty_phase` where the model provides it, else the
+    /// paper's `wm_uncertainty`.
+    #[arg(long, value_delimiter = ',')]
     pub scores: Vec<String>,
 }
 
@@ -113,6 +116,9 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     let provided: Vec<String> = cal.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
     let names: Vec<String> = if a.scores.iter().any(|n| n == "all") {
         provided
+    } else if a.scores.is_empty() {
+        let first = DEFAULT_SCORES.iter().find(|n| provided.iter().any(|p| p == *n));
+        vec![first.ok_or_else(|| anyhow::anyhow!("the model provides none of {DEFAULT_SCORES:?}"))?.to_string()]
     } else {
         for n in &a.scores {
             anyhow::ensure!(
@@ -366,7 +372,8 @@ pub fn markdown(r: &Report) -> String {
         r.n_failure.iter().map(|(m, n)| format!("{m} {n}")).collect::<Vec<_>>().join(", ")
     ));
     s.push_str(&format!(
-        "The default thresholds (`wmwatch calibrate` without `--scores`, so the alerter of a default set-up) use `{DEFAULT_SCORE}`.\n\n"
+        "The default thresholds (`wmwatch calibrate` without `--scores`, so the alerter of a default set-up) use the first of {} that the model provides.\n\n",
+        DEFAULT_SCORES.iter().map(|n| format!("`{n}`")).collect::<Vec<_>>().join(", ")
     ));
     s.push_str("## Classification accuracy (%), mean ± std over folds\n\n| method | nominal | failure | weighted total |\n|---|---:|---:|---:|\n");
     for m in &r.methods {

@@ -427,7 +427,7 @@ pub struct ScoreFile {
 }
 
 /// Score names, in the order the scorer publishes them.
-pub const SCORE_NAMES: [&str; 6] = wmwatch_model::SCORE_NAMES;
+pub const SCORE_NAMES: [&str; 7] = wmwatch_model::SCORE_NAMES;
 
 /// Hash of a model folder's weights (every member's, and its nominal statistics), hex.
 pub fn model_hash(dir: &Path) -> anyhow::Result<String> {

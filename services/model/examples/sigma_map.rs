@@ -9,7 +9,7 @@
 use std::path::PathBuf;
 
 use wmwatch_dataset::latent_cache::LatentCache;
-use wmwatch_model::{Ensemble, EpisodeSource, ScoreState, StepInput};
+use wmwatch_model::{Ensemble, ScoreState, StepInput};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();

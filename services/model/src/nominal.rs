@@ -11,6 +11,16 @@
 //!   `0.5 ln(mean_k sigma_k^2 + var_k mu_k)`; the score is the mean over elements of
 //!   `|log_std - mean| / std`. It reads a reaction of sigma in either direction, so it is not the
 //!   paper's WM uncertainty and is reported beside it, never in its place.
+//! - **WM uncertainty, phase-normalised**: the paper's WM uncertainty standardised against its
+//!   nominal value at the same step of an episode. For every step `t` the mean `m_t` and
+//!   standard deviation `s_t` of the WM uncertainty over the nominal training episodes (scored
+//!   whole, as the scorer streams them); the score is `(u_t - m_t) / sqrt(s_t^2 + f^2)`, with the
+//!   floor `f` = [`PHASE_STD_FLOOR`] times the median of `s_t` (so a step where every nominal
+//!   episode agrees does not divide by almost nothing), and steps past the longest training
+//!   episode read its last step. It asks "is the model as sure as it always is at this point of
+//!   the task", which takes away what the raw score mostly measures on Push-T: how far through
+//!   the task the robot is. It assumes episodes of one task that start alike; it is not the
+//!   paper's score and is reported beside it.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -32,6 +42,54 @@ pub const COVARIANCE_RIDGE: f64 = 1e-3;
 /// moves on nominal data).
 pub const MIN_LOG_STD_STD: f64 = 1e-3;
 
+/// The floor of the phase-normalised WM uncertainty's standard deviation, relative to the
+/// median over steps of the nominal standard deviation.
+pub const PHASE_STD_FLOOR: f64 = 0.1;
+
+/// The nominal WM uncertainty per episode step (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepProfile {
+    /// Per step, the mean over nominal training episodes.
+    pub mean: Vec<f64>,
+    /// Per step, the standard deviation.
+    pub std: Vec<f64>,
+    /// Episodes it was fitted on.
+    pub episodes: usize,
+}
+
+impl StepProfile {
+    /// Fits the profile on per-episode series of the WM uncertainty (step `t` of each at index `t`).
+    pub fn fit(series: &[Vec<f64>]) -> Option<Self> {
+        let len = series.iter().map(Vec::len).max()?;
+        if len == 0 {
+            return None;
+        }
+        let (mut mean, mut std) = (Vec::with_capacity(len), Vec::with_capacity(len));
+        for t in 0..len {
+            let v: Vec<f64> = series.iter().filter_map(|s| s.get(t).copied()).collect();
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            mean.push(m);
+            std.push((v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt());
+        }
+        Some(Self { mean, std, episodes: series.len() })
+    }
+
+    /// The floor of the standard deviation: [`PHASE_STD_FLOOR`] times its median over steps
+    /// (at least 1e-9).
+    pub fn floor(&self) -> f64 {
+        let mut s = self.std.clone();
+        s.sort_by(f64::total_cmp);
+        (PHASE_STD_FLOOR * s[s.len() / 2]).max(1e-9)
+    }
+
+    /// The phase-normalised score of WM uncertainty `u` at episode step `step`.
+    pub fn normalise(&self, step: u64, u: f64) -> f64 {
+        let t = (step as usize).min(self.mean.len() - 1);
+        let f = self.floor();
+        (u - self.mean[t]) / (self.std[t] * self.std[t] + f * f).sqrt()
+    }
+}
+
 /// The fitted statistics (see the module docs).
 #[derive(Debug, Clone, PartialEq)]
 pub struct NominalStats {
@@ -49,6 +107,8 @@ pub struct NominalStats {
     log_std_std: Vec<f64>,
     /// Training windows the statistics were fitted on.
     pub windows: usize,
+    /// The nominal WM uncertainty per episode step (absent in files written before it existed).
+    pub step_profile: Option<StepProfile>,
 }
 
 /// Running sums for [`NominalStats::fit`].
@@ -132,6 +192,7 @@ impl Accumulator {
             log_std_mean,
             log_std_std,
             windows: self.n,
+            step_profile: None,
         }
     }
 }
@@ -216,16 +277,21 @@ impl NominalStats {
         let (k, d, l) = (self.members, self.width, self.log_std_mean.len());
         let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
         let flat = |vs: &[Vec<f64>]| vs.iter().flat_map(|v| f32s(v)).collect::<Vec<f32>>();
-        let tensors = vec![
+        let mut tensors = vec![
             ("feature_mean".to_string(), vec![k, d], flat(&self.feature_mean)),
             ("feature_chol".to_string(), vec![k, d, d], flat(&self.feature_chol)),
             ("log_std_mean".to_string(), vec![l], f32s(&self.log_std_mean)),
             ("log_std_std".to_string(), vec![l], f32s(&self.log_std_std)),
         ];
-        let meta = HashMap::from([
+        let mut meta = HashMap::from([
             ("format".to_string(), "wmwatch-nominal-statistics-1".to_string()),
             ("windows".to_string(), self.windows.to_string()),
         ]);
+        if let Some(p) = &self.step_profile {
+            tensors.push(("uncertainty_step_mean".to_string(), vec![p.mean.len()], f32s(&p.mean)));
+            tensors.push(("uncertainty_step_std".to_string(), vec![p.std.len()], f32s(&p.std)));
+            meta.insert("profile_episodes".to_string(), p.episodes.to_string());
+        }
         params::write_f32(path, &tensors, meta)
     }
 
@@ -233,6 +299,7 @@ impl NominalStats {
     pub fn load(path: &Path) -> Result<Self, ModelError> {
         let (mut t, meta) = params::read_f32(path)?;
         let bad = |what: String| ModelError::Safetensors { file: path.to_path_buf(), what };
+        let has_profile = (t.contains_key("uncertainty_step_mean"), t.contains_key("uncertainty_step_std"));
         let mut take = |name: &str, rank: usize| {
             let (shape, v) = t
                 .remove(name)
@@ -246,6 +313,24 @@ impl NominalStats {
         let (cs, chol) = take("feature_chol", 3)?;
         let (ls, ls_mean) = take("log_std_mean", 1)?;
         let (ss, ls_std) = take("log_std_std", 1)?;
+        let step_profile = match has_profile {
+            (false, false) => None,
+            _ => {
+                let (pm, mean) = take("uncertainty_step_mean", 1)?;
+                let (ps, std) = take("uncertainty_step_std", 1)?;
+                if pm != ps
+                    || pm[0] == 0
+                    || mean.iter().chain(&std).any(|v| !v.is_finite())
+                    || std.iter().any(|&v| v < 0.0)
+                {
+                    return Err(bad(format!(
+                        "step profile: shapes {pm:?} and {ps:?}, or non-finite or negative values"
+                    )));
+                }
+                let episodes = meta.get("profile_episodes").and_then(|w| w.parse().ok()).unwrap_or(0);
+                Some(StepProfile { mean, std, episodes })
+            }
+        };
         let (k, d) = (ms[0], ms[1]);
         if cs != [k, d, d] || ss != ls || k == 0 || d == 0 {
             return Err(bad(format!("inconsistent shapes {ms:?}, {cs:?}, {ls:?}, {ss:?}")));
@@ -264,6 +349,7 @@ impl NominalStats {
             log_std_mean: ls_mean,
             log_std_std: ls_std,
             windows: meta.get("windows").and_then(|w| w.parse().ok()).unwrap_or(0),
+            step_profile,
         })
     }
 }
@@ -317,9 +403,23 @@ pub fn fit_and_save(
     max_windows: usize,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<NominalStats, ModelError> {
-    let stats = NominalStats::fit(model, episodes, max_windows, 64, progress)?;
+    let mut stats = NominalStats::fit(model, episodes, max_windows, 64, progress)?;
+    stats.step_profile = fit_step_profile(model, episodes)?;
     stats.save(&dir.join(NOMINAL_FILE))?;
     Ok(stats)
+}
+
+/// Scores every episode whole (as the scorer streams it) and fits the nominal WM uncertainty
+/// per step.
+pub fn fit_step_profile(
+    model: &Ensemble,
+    episodes: &[Box<dyn EpisodeSource>],
+) -> Result<Option<StepProfile>, ModelError> {
+    let series = episodes
+        .iter()
+        .map(|e| Ok(crate::score::score_episode(model, e.as_ref())?.iter().map(|x| f64::from(x.uncertainty)).collect()))
+        .collect::<Result<Vec<Vec<f64>>, ModelError>>()?;
+    Ok(StepProfile::fit(&series))
 }
 
 #[cfg(test)]
@@ -375,6 +475,38 @@ mod tests {
         let back = NominalStats::load(&p).unwrap();
         assert!((back.feature_distance(0, &[3.0, 1.0]) - d).abs() < 1e-5);
         assert_eq!(back.windows, 4);
+        assert!(back.step_profile.is_none(), "no profile was fitted");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn step_profile_by_hand() {
+        // Three episodes; the last is a step shorter. Step 0: 1, 2, 3 (mean 2, population std
+        // sqrt(2/3)); step 1: 1, 1, 1 (std 0); step 2: 4, 6 (mean 5, std 1).
+        let p = StepProfile::fit(&[vec![1.0, 1.0, 4.0], vec![2.0, 1.0, 6.0], vec![3.0, 1.0]]).unwrap();
+        assert_eq!(p.mean, vec![2.0, 1.0, 5.0]);
+        assert!((p.std[0] - (2.0f64 / 3.0).sqrt()).abs() < 1e-12 && p.std[1] == 0.0 && (p.std[2] - 1.0).abs() < 1e-12);
+        assert_eq!(p.episodes, 3);
+        // Floor: 0.1 x the median std (sqrt(2/3)).
+        let f = PHASE_STD_FLOOR * (2.0f64 / 3.0).sqrt();
+        assert!((p.floor() - f).abs() < 1e-12);
+        // Step 1 has std 0: the floor alone. Step 2: (7 - 5) / sqrt(1 + f^2). Past the end: step 2's.
+        assert!((p.normalise(1, 1.5) - 0.5 / f).abs() < 1e-9);
+        let at2 = 2.0 / (1.0 + f * f).sqrt();
+        assert!((p.normalise(2, 7.0) - at2).abs() < 1e-12 && (p.normalise(500, 7.0) - at2).abs() < 1e-12);
+        assert!(StepProfile::fit(&[]).is_none() && StepProfile::fit(&[vec![]]).is_none());
+        // It travels with the statistics file.
+        let mut acc = Accumulator::new(1, 1, 1);
+        acc.add(&[&[0.0f32]], &[0.0]);
+        acc.add(&[&[1.0f32]], &[1.0]);
+        let mut s = acc.finish();
+        s.step_profile = Some(p.clone());
+        let dir = std::env::temp_dir().join(format!("wmwatch-profile-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        s.save(&dir.join(NOMINAL_FILE)).unwrap();
+        let back = NominalStats::load(&dir.join(NOMINAL_FILE)).unwrap().step_profile.unwrap();
+        assert_eq!(back.episodes, 3);
+        assert!((back.normalise(2, 7.0) - at2).abs() < 1e-6);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -14,8 +14,8 @@
 //! - **WM surprise**: the negative log-likelihood of the latents observed at `t` under the
 //!   mixture predicted at `t-1`, `-ln((1/K) sum_k N(z; mu_k, sigma_k^2))`, averaged over elements:
 //!   the two paper scores read together.
-//! - **WM feature distance** and **WM sigma deviation**: from the model's nominal statistics, when
-//!   it has them ([`crate::nominal`]).
+//! - **WM feature distance**, **WM sigma deviation** and **WM uncertainty, phase-normalised**:
+//!   from the model's nominal statistics, when it has them ([`crate::nominal`]).
 //!
 //! Scores that need a previous prediction are `None` at an episode's first step; the ensemble
 //! ones are `None` for a single model, the nominal ones without statistics.
@@ -37,13 +37,14 @@ use crate::ensemble::Ensemble;
 use crate::error::ModelError;
 
 /// The score names, in the order of [`StepScores::values`] (and of the scorer's messages).
-pub const SCORE_NAMES: [&str; 6] = [
+pub const SCORE_NAMES: [&str; 7] = [
     "wm_uncertainty",
     "wm_prediction_error",
     "wm_disagreement",
     "wm_surprise",
     "wm_feature_distance",
     "wm_sigma_deviation",
+    "wm_uncertainty_phase",
 ];
 
 /// `0.5 ln(2 pi)`.
@@ -71,6 +72,9 @@ pub struct StepScores {
     /// WM sigma deviation: mean standardised deviation of the predictive log-std from its
     /// nominal value per element (`None` without nominal statistics).
     pub sigma_deviation: Option<f32>,
+    /// WM uncertainty, phase-normalised: standardised against the nominal WM uncertainty at this
+    /// episode step (`None` without a step profile in the nominal statistics).
+    pub uncertainty_phase: Option<f32>,
 }
 
 impl StepScores {
@@ -83,6 +87,7 @@ impl StepScores {
             self.surprise.map(f64::from),
             self.feature_distance.map(f64::from),
             self.sigma_deviation.map(f64::from),
+            self.uncertainty_phase.map(f64::from),
         ]
     }
 }
@@ -362,14 +367,18 @@ fn step_scores(
         (Some(stats), Some(v)) => Some(stats.sigma_deviation(v.into_iter()) as f32),
         _ => None,
     };
+    let uncertainty = (std_sum / l as f64) as f32;
+    let uncertainty_phase =
+        nominal.and_then(|n| n.step_profile.as_ref()).map(|p| p.normalise(step, f64::from(uncertainty)) as f32);
     let scores = StepScores {
         step,
-        uncertainty: (std_sum / l as f64) as f32,
+        uncertainty,
         prediction_error,
         disagreement: (k > 1).then_some((spread_sum / l as f64) as f32),
         surprise,
         feature_distance,
         sigma_deviation,
+        uncertainty_phase,
     };
     (scores, p)
 }

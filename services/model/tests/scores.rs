@@ -277,6 +277,22 @@ fn ensemble_directories_load_hash_and_refuse_mixed_members() {
     let (ens, _) = Ensemble::load(&dir).unwrap();
     let s = score_episode(&ens, data.val[0].as_ref()).unwrap();
     assert!(s.iter().all(|x| x.feature_distance.is_some_and(f32::is_finite) && x.sigma_deviation.is_some()));
+    // The phase-normalised uncertainty is the raw one through the step profile, fitted on the
+    // training episodes scored whole.
+    let profile = ens.nominal().unwrap().step_profile.clone().expect("fit_and_save fits a step profile");
+    assert_eq!(profile.episodes, data.train.len());
+    let series: Vec<Vec<f64>> = data
+        .train
+        .iter()
+        .map(|e| score_episode(&ens, e.as_ref()).unwrap().iter().map(|x| f64::from(x.uncertainty)).collect())
+        .collect();
+    let t0: Vec<f64> = series.iter().map(|v| v[0]).collect();
+    let m0 = t0.iter().sum::<f64>() / t0.len() as f64;
+    assert!((profile.mean[0] - m0).abs() < 1e-6, "{} against {m0}", profile.mean[0]);
+    for x in &s {
+        let expected = profile.normalise(x.step, f64::from(x.uncertainty));
+        assert!((f64::from(x.uncertainty_phase.unwrap()) - expected).abs() < 1e-4 * expected.abs().max(1.0));
+    }
     // Statistics of another ensemble size are refused.
     let single = Ensemble::single(ens.member(0).clone()).unwrap();
     let e = single.with_nominal(NominalStats::load(&dir.join("nominal.safetensors")).unwrap()).unwrap_err();

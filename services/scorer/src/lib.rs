@@ -49,7 +49,7 @@ pub fn prepare_scoring_process() {
 }
 
 /// Names of the scores, in publishing order.
-pub const SCORE_NAMES: [&str; 6] = wmwatch_proto::latent::SCORE_ORDER;
+pub const SCORE_NAMES: [&str; 7] = wmwatch_proto::latent::SCORE_ORDER;
 
 /// Every scorer metric.
 #[derive(Debug, Clone)]
