@@ -452,7 +452,9 @@ fn plot_histograms(
 }
 
 fn plot_episode(dir: &Path, r: &Report, failures: &[&EpisodeScores], window: FilterSpec) -> anyhow::Result<()> {
-    let Some(m) = r.methods.first() else { return Ok(()) };
+    // The default thresholds' score (else the first).
+    let default = DEFAULT_SCORES.iter().find_map(|n| r.methods.iter().find(|m| m.score == *n));
+    let Some(m) = default.or(r.methods.first()) else { return Ok(()) };
     // The first failure with a mid-episode onset, else the first.
     let Some(e) = failures.iter().find(|e| e.fault_onset_step.unwrap_or(0) > 0).or(failures.first()) else {
         return Ok(());

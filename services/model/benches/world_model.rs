@@ -17,8 +17,8 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use wmwatch_dataset::latent_cache::EncoderIdentity;
 use wmwatch_model::synthetic::blob_episode;
 use wmwatch_model::{
-    Curriculum, DataShape, Device, Ensemble, EpisodeSource, ScoreState, StepInput, TrainConfig, TrainData, Trainer,
-    WorldModel, WorldModelConfig, score_batch,
+    Curriculum, DataShape, Device, Ensemble, EpisodeSource, NominalStats, ScoreState, StepInput, TrainConfig,
+    TrainData, Trainer, WorldModel, WorldModelConfig, score_batch,
 };
 
 /// Members of the default detector.
@@ -27,6 +27,20 @@ const ENSEMBLE: usize = 5;
 /// One member of the default detector (`wmwatch train`'s defaults on the pretrained encoder).
 fn default_detector() -> WorldModelConfig {
     WorldModelConfig { channels: 32, d_model: 64, prior_scale: 1.0, ..WorldModelConfig::default() }
+}
+
+/// The default detector as the scorer runs it: 5 members with nominal statistics (feature
+/// distance, sigma deviation and the phase-normalised uncertainty's step profile), here fitted
+/// on synthetic episodes.
+fn default_detector_ensemble(member: &WorldModelConfig) -> Ensemble {
+    let ensemble = Ensemble::new(
+        (0..ENSEMBLE).map(|s| WorldModel::new(member.clone(), s as u64, &Device::Cpu).unwrap()).collect(),
+    )
+    .unwrap();
+    let eps = episodes(member, 4, 20);
+    let mut stats = NominalStats::fit(&ensemble, &eps, 64, 64, &mut |_, _| {}).unwrap();
+    stats.step_profile = wmwatch_model::nominal::fit_step_profile(&ensemble, &eps).unwrap();
+    ensemble.with_nominal(stats).unwrap()
 }
 
 /// Thread counts to run with: 1, and the default.
@@ -65,14 +79,7 @@ fn scoring(c: &mut Criterion) {
     );
     let cases = [
         ("paper", Ensemble::single(WorldModel::new(paper.clone(), 0, &Device::Cpu).unwrap()).unwrap(), &paper),
-        (
-            "default_detector",
-            Ensemble::new(
-                (0..ENSEMBLE).map(|s| WorldModel::new(member.clone(), s as u64, &Device::Cpu).unwrap()).collect(),
-            )
-            .unwrap(),
-            &member,
-        ),
+        ("default_detector", default_detector_ensemble(&member), &member),
     ];
     let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();
     let mut g = c.benchmark_group("score");
