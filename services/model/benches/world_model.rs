@@ -4,10 +4,12 @@
 //! 32x16x16 latents, one stacked pass), both in the same run; and one training step at batch
 //! 64, horizon 1 (samples/s).
 //!
-//! Threads: candle's CPU matmul (gemm, on rayon) reads `RAYON_NUM_THREADS` at every call
-//! (`candle_core::utils::get_num_threads`, default: the CPUs this process may run on); the
-//! other CPU ops used here run on the calling thread. Each bench runs with 1 thread and with
-//! the machine's default, set through that variable.
+//! Threads: candle's CPU matmul (gemm, on rayon) reads `RAYON_NUM_THREADS` at every call, and
+//! its elementwise ops on 64 Ki elements or more run on a spinning thread pool sized once, at
+//! its first use, from `CANDLE_NUM_THREADS` or else `RAYON_NUM_THREADS` (default: the CPUs this
+//! process may run on). So one process runs with one thread count: 1, as the scorer process
+//! runs (`wmwatch_scorer::prepare_scoring_process`), unless `RAYON_NUM_THREADS` is set;
+//! `RAYON_NUM_THREADS=2 cargo bench ...` gives the two-thread figures.
 //!
 //! ```text
 //! cargo bench -p wmwatch-model --bench world_model
@@ -43,16 +45,16 @@ fn default_detector_ensemble(member: &WorldModelConfig) -> Ensemble {
     ensemble.with_nominal(stats).unwrap()
 }
 
-/// Thread counts to run with: 1, and the default.
+/// The thread count of this run: `RAYON_NUM_THREADS`, set to 1 if unset (see the module docs).
 fn thread_counts() -> Vec<usize> {
-    let default = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if default > 1 { vec![1, default] } else { vec![1] }
-}
-
-fn set_threads(n: usize) {
-    // SAFETY: the benches are single-threaded between iterations; nothing reads the
-    // environment concurrently.
-    unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
+    match std::env::var("RAYON_NUM_THREADS").ok().and_then(|v| v.parse::<usize>().ok()).filter(|&n| n > 0) {
+        Some(n) => vec![n],
+        None => {
+            // SAFETY: called before the benches start any thread (candle's pools included).
+            unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+            vec![1]
+        }
+    }
 }
 
 fn episodes(cfg: &WorldModelConfig, n: u64, steps: usize) -> Vec<Box<dyn EpisodeSource>> {
@@ -67,6 +69,7 @@ fn input<'a>(id: &'a str, e: &'a dyn EpisodeSource, t: usize) -> StepInput<'a> {
 fn scoring(c: &mut Criterion) {
     // As the scorer process runs (`wmwatch_scorer::prepare_scoring_process`); the thread count
     // is set per case below.
+    let threads = thread_counts();
     assert!(wmwatch_model::retain_freed_memory(), "mallopt refused");
     let paper = WorldModelConfig::default();
     let member = default_detector();
@@ -83,8 +86,7 @@ fn scoring(c: &mut Criterion) {
     ];
     let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();
     let mut g = c.benchmark_group("score");
-    for threads in thread_counts() {
-        set_threads(threads);
+    for threads in threads {
         for (name, model, cfg) in &cases {
             let eps = episodes(cfg, 64, 2);
             // One robot: a steady stream, alternating two steps so the window stays full.
@@ -129,7 +131,6 @@ fn training(c: &mut Criterion) {
     g.sample_size(10);
     g.throughput(Throughput::Elements(64));
     for threads in thread_counts() {
-        set_threads(threads);
         // An "epoch" of one batch of 64 windows at horizon 1, validated on one window (about
         // 1% of the time): one forward, backward and AdamW step.
         let cfg = TrainConfig {

@@ -190,6 +190,16 @@ impl Ensemble {
         self.net.forward_embedded(embedded, last_tokens, last_state_action)
     }
 
+    /// [`Self::forward_embedded`] up to the sigma head's logits, for scoring.
+    pub(crate) fn heads(
+        &self,
+        embedded: &Tensor,
+        last_tokens: &Tensor,
+        last_state_action: &Tensor,
+    ) -> Result<crate::net::Heads, ModelError> {
+        self.net.heads(embedded, last_tokens, last_state_action)
+    }
+
     /// Every member's prediction for the step after each window: `tokens [B, H, N, C p p]`,
     /// `state_action [B, H, P + A]`, as [`WorldModel::forward`] takes them.
     pub fn forward(&self, tokens: &Tensor, state_action: &Tensor) -> Result<MemberPredictions, ModelError> {

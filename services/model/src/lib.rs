@@ -21,6 +21,7 @@ pub mod config;
 pub mod data;
 pub mod ensemble;
 pub mod error;
+pub mod fastmath;
 pub mod loss;
 pub mod model;
 pub mod net;

@@ -120,6 +120,19 @@ pub struct MemberPredictions {
     pub features: Tensor,
 }
 
+/// The heads' outputs before the sigma bound ([`Net::heads`]).
+#[derive(Debug, Clone)]
+pub(crate) struct Heads {
+    /// As [`MemberPredictions::mu`].
+    pub mu: Tensor,
+    /// The sigma head's logits `raw`, `[K, B, N, C p p]`.
+    pub sigma_logits: Tensor,
+    /// As [`MemberPredictions::state`].
+    pub state: Tensor,
+    /// As [`MemberPredictions::features`].
+    pub features: Tensor,
+}
+
 /// The network of K members of one config.
 #[derive(Debug, Clone)]
 pub(crate) struct Net {
@@ -250,6 +263,26 @@ impl Net {
         last_tokens: &Tensor,
         last_state_action: &Tensor,
     ) -> Result<MemberPredictions, ModelError> {
+        let h = self.heads(embedded, last_tokens, last_state_action)?;
+        let (lo, hi) = self.log_sigma_range();
+        let log_sigma = h.sigma_logits.tanh()?.affine((hi - lo) / 2.0, (hi + lo) / 2.0)?;
+        let sigma = log_sigma.exp()?;
+        Ok(MemberPredictions { mu: h.mu, log_sigma, sigma, state: h.state, features: h.features })
+    }
+
+    /// The log-sigma bounds `(lo, hi)`: `log_sigma = lo + (hi - lo) (tanh(raw) + 1) / 2`.
+    pub(crate) fn log_sigma_range(&self) -> (f64, f64) {
+        (f64::from(self.config.log_sigma_min), f64::from(self.config.log_sigma_max))
+    }
+
+    /// [`Self::forward_embedded`] up to the sigma head's logits (before the bound), for scoring,
+    /// which bounds them in its own pass over the elements ([`crate::score`]).
+    pub(crate) fn heads(
+        &self,
+        embedded: &Tensor,
+        last_tokens: &Tensor,
+        last_state_action: &Tensor,
+    ) -> Result<Heads, ModelError> {
         let c = &self.config;
         let (hist, n, f, d, k) = (c.history, c.tokens_per_step(), c.token_features(), c.d_model, self.members);
         let sa_dim = c.state_dim + c.action_dim;
@@ -277,10 +310,7 @@ impl Net {
             mu = (mu + p.affine(*scale, 0.0)?)?;
         }
         let y_sigma = if self.sigma_stop_gradient { y.detach() } else { y.clone() };
-        let raw = self.sigma2.forward(&self.sigma1.forward(&y_sigma)?.silu()?)?.reshape((k, b, n, f))?;
-        let (lo, hi) = (c.log_sigma_min as f64, c.log_sigma_max as f64);
-        let log_sigma = raw.tanh()?.affine((hi - lo) / 2.0, (hi + lo) / 2.0)?;
-        let sigma = log_sigma.exp()?;
+        let sigma_logits = self.sigma2.forward(&self.sigma1.forward(&y_sigma)?.silu()?)?.reshape((k, b, n, f))?;
         let features = y.reshape((k, b, n, d))?.mean(2)?;
         let ds = self.state2.forward(&self.state1.forward(&features)?.silu()?)?;
         let state = if c.residual {
@@ -288,7 +318,7 @@ impl Net {
         } else {
             ds
         };
-        Ok(MemberPredictions { mu, log_sigma, sigma, state, features })
+        Ok(Heads { mu, sigma_logits, state, features })
     }
 
     /// One pre-norm transformer block over `x [K, B, T, d]`. With `last_only`, queries (and the

@@ -35,6 +35,7 @@ use candle_core::Tensor;
 use crate::data::EpisodeSource;
 use crate::ensemble::Ensemble;
 use crate::error::ModelError;
+use crate::fastmath;
 
 /// The score names, in the order of [`StepScores::values`] (and of the scorer's messages).
 pub const SCORE_NAMES: [&str; 7] = [
@@ -115,8 +116,10 @@ struct Predicted {
     mean: Vec<f32>,
     /// `mu_k`, `[K, L]`.
     mu: Vec<f32>,
-    /// `sigma_k`, `[K, L]`.
-    sigma: Vec<f32>,
+    /// `log sigma_k`, `[K, L]`.
+    log_sigma: Vec<f32>,
+    /// `1 / sigma_k`, `[K, L]`.
+    inv_sigma: Vec<f32>,
 }
 
 /// One robot's scoring stream: the history window and the last prediction.
@@ -159,7 +162,7 @@ impl ScoreState {
         for e in 0..l {
             let mean = p.mean[e];
             let var_mu = (0..k).map(|m| (p.mu[m * l + e] - mean).powi(2)).sum::<f32>() / k as f32;
-            let ale = (0..k).map(|m| p.sigma[m * l + e].powi(2)).sum::<f32>() / k as f32;
+            let ale = (0..k).map(|m| p.inv_sigma[m * l + e].powi(-2)).sum::<f32>() / k as f32;
             mix[e / f] += (ale + var_mu).sqrt() / f as f32;
             spread[e / f] += var_mu.sqrt() / f as f32;
         }
@@ -182,7 +185,7 @@ impl ScoreState {
         }
         self.last_step = Some(input.step);
         match self.predicted.take() {
-            Some(p) => (Some(mse(&p.mean, tokens)), Some(surprise(&p.mu, &p.sigma, tokens))),
+            Some(p) => (Some(mse(&p.mean, tokens)), Some(surprise_of(&p.mu, &p.log_sigma, &p.inv_sigma, tokens))),
             None => (None, None),
         }
     }
@@ -210,22 +213,45 @@ fn mse(a: &[f32], b: &[f32]) -> f32 {
 
 /// Mean over elements of `-ln((1/K) sum_k N(z; mu_k, sigma_k^2))`, `mu` and `sigma` `[K, L]`.
 pub fn surprise(mu: &[f32], sigma: &[f32], z: &[f32]) -> f32 {
+    let log_sigma: Vec<f32> = sigma.iter().map(|s| s.ln()).collect();
+    let inv_sigma: Vec<f32> = sigma.iter().map(|s| s.recip()).collect();
+    surprise_of(mu, &log_sigma, &inv_sigma, z)
+}
+
+/// [`surprise`] from `log sigma_k` and `1 / sigma_k` (what a step keeps of its prediction):
+/// per element one `exp` per member and one `ln`, in f32, summed in f64.
+fn surprise_of(mu: &[f32], log_sigma: &[f32], inv_sigma: &[f32], z: &[f32]) -> f32 {
     let l = z.len();
     let k = mu.len() / l;
-    let ln_k = (k as f64).ln();
-    let mut total = 0.0f64;
-    let mut logs = vec![0.0f64; k];
-    for (e, &ze) in z.iter().enumerate() {
-        for (m, out) in logs.iter_mut().enumerate() {
-            let (mu, s) = (f64::from(mu[m * l + e]), f64::from(sigma[m * l + e]));
-            let r = (f64::from(ze) - mu) / s;
-            *out = -HALF_LN_TAU - s.ln() - 0.5 * r * r;
+    // Per member and element, the log-density less 0.5 ln(2 pi): `[K, L]`, member-major so
+    // that each pass runs over contiguous elements.
+    let mut logs = vec![0.0f32; k * l];
+    for m in 0..k {
+        let at = m * l..(m + 1) * l;
+        let (mu, ls, inv, out) = (&mu[at.clone()], &log_sigma[at.clone()], &inv_sigma[at.clone()], &mut logs[at]);
+        for e in 0..l {
+            let r = (z[e] - mu[e]) * inv[e];
+            out[e] = -ls[e] - 0.5 * r * r;
         }
-        let top = logs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let lse = if k == 1 { top } else { top + logs.iter().map(|v| (v - top).exp()).sum::<f64>().ln() };
-        total -= lse - ln_k;
     }
-    (total / l as f64) as f32
+    let mut top = logs[..l].to_vec();
+    for m in 1..k {
+        for (t, &v) in top.iter_mut().zip(&logs[m * l..(m + 1) * l]) {
+            *t = t.max(v);
+        }
+    }
+    let mut total = -top.iter().map(|&t| f64::from(t)).sum::<f64>();
+    if k > 1 {
+        let mut sum = vec![0.0f32; l];
+        for m in 0..k {
+            for ((s, &v), &t) in sum.iter_mut().zip(&logs[m * l..(m + 1) * l]).zip(&top) {
+                *s += fastmath::exp(v - t);
+            }
+        }
+        total -= sum.iter().map(|s| f64::from(s.ln())).sum::<f64>();
+        total += l as f64 * (k as f64).ln();
+    }
+    (total / l as f64 + HALF_LN_TAU) as f32
 }
 
 /// Checks one input's sizes against the model.
@@ -308,23 +334,57 @@ pub fn score_batch(
             }
         }
         let windows = Tensor::from_vec(windows, (k, rows, hist, n, d), dev)?;
-        let pred = model.forward_embedded(&windows, &tokens, &sa)?;
-        let mu = pred.mu.flatten_all()?.to_vec1::<f32>()?;
-        let sigma = pred.sigma.flatten_all()?.to_vec1::<f32>()?;
-        let features = model.nominal().map(|_| pred.features.flatten_all()?.to_vec1::<f32>()).transpose()?;
+        let heads = model.heads(&windows, &tokens, &sa)?;
+        let mu = heads.mu.flatten_all()?.to_vec1::<f32>()?;
+        let logits = heads.sigma_logits.flatten_all()?.to_vec1::<f32>()?;
+        let features = model.nominal().map(|_| heads.features.flatten_all()?.to_vec1::<f32>()).transpose()?;
+        let bound = SigmaBound::new(model);
         for (r, (st, input)) in states.iter_mut().zip(inputs).enumerate() {
-            let member = |v: &[f32], m: usize| -> Vec<f32> { v[(m * rows + r) * l..(m * rows + r + 1) * l].to_vec() };
-            let p = Predicted {
+            let mut p = Predicted {
                 mean: vec![0.0; l],
-                mu: (0..k).flat_map(|m| member(&mu, m)).collect(),
-                sigma: (0..k).flat_map(|m| member(&sigma, m)).collect(),
+                mu: Vec::with_capacity(k * l),
+                log_sigma: Vec::with_capacity(k * l),
+                inv_sigma: Vec::with_capacity(k * l),
             };
+            for m in 0..k {
+                let at = (m * rows + r) * l..(m * rows + r + 1) * l;
+                p.mu.extend_from_slice(&mu[at.clone()]);
+                p.log_sigma.extend_from_slice(&logits[at]);
+            }
+            bound.apply(&mut p.log_sigma, &mut p.inv_sigma);
             let scores = step_scores(model, input.step, p, errors[r], features.as_deref().map(|fv| (fv, rows, r)));
             st.predicted = Some(scores.1);
             out.push(scores.0);
         }
     }
     Ok(out)
+}
+
+/// The sigma head's bound, `log_sigma = lo + (hi - lo) (tanh(raw) + 1) / 2`, written as
+/// `lo + (hi - lo) / (1 + exp(-2 raw))` (the same function; one `exp`, cheaper than `tanh`).
+#[derive(Debug, Clone, Copy)]
+struct SigmaBound {
+    lo: f32,
+    span: f32,
+}
+
+impl SigmaBound {
+    fn new(model: &Ensemble) -> Self {
+        let c = model.config();
+        Self { lo: c.log_sigma_min, span: c.log_sigma_max - c.log_sigma_min }
+    }
+
+    /// Turns the logits in `log_sigma` into log-sigma in place, and sets `inv_sigma` to `1 / sigma`.
+    fn apply(self, log_sigma: &mut [f32], inv_sigma: &mut Vec<f32>) {
+        for v in log_sigma.iter_mut() {
+            *v = self.lo + self.span / (1.0 + fastmath::exp(-2.0 * *v));
+        }
+        inv_sigma.clear();
+        inv_sigma.resize(log_sigma.len(), 0.0);
+        for (inv, &ls) in inv_sigma.iter_mut().zip(log_sigma.iter()) {
+            *inv = fastmath::exp(-ls);
+        }
+    }
 }
 
 /// The scores of one row from its members' prediction (whose mixture mean it fills in), and
@@ -342,16 +402,28 @@ fn step_scores(
     let nominal = model.nominal();
     let (mut std_sum, mut spread_sum) = (0.0f64, 0.0f64);
     let mut log_std = nominal.map(|_| Vec::with_capacity(l));
-    for e in 0..l {
-        let mean = (0..k).map(|m| f64::from(p.mu[m * l + e])).sum::<f64>() / kf;
-        let spread = (0..k).map(|m| (f64::from(p.mu[m * l + e]) - mean).powi(2)).sum::<f64>() / kf;
-        let aleatoric = (0..k).map(|m| f64::from(p.sigma[m * l + e]).powi(2)).sum::<f64>() / kf;
+    // Member by member over contiguous elements (so the loops vectorise): the mixture mean,
+    // then the members' spread of mu and mean sigma^2.
+    let kr = 1.0 / k as f32;
+    p.mean.fill(0.0);
+    for mu in p.mu.chunks_exact(l) {
+        for (mean, &v) in p.mean.iter_mut().zip(mu) {
+            *mean += v * kr;
+        }
+    }
+    let (mut spread, mut aleatoric) = (vec![0.0f32; l], vec![0.0f32; l]);
+    for (mu, inv) in p.mu.chunks_exact(l).zip(p.inv_sigma.chunks_exact(l)) {
+        for e in 0..l {
+            spread[e] += (mu[e] - p.mean[e]).powi(2) * kr;
+            aleatoric[e] += kr / (inv[e] * inv[e]);
+        }
+    }
+    for (&spread, &aleatoric) in spread.iter().zip(&aleatoric) {
         let var = aleatoric + spread;
-        p.mean[e] = mean as f32;
-        std_sum += var.sqrt();
-        spread_sum += spread.sqrt();
+        std_sum += f64::from(var.sqrt());
+        spread_sum += f64::from(spread.sqrt());
         if let Some(v) = log_std.as_mut() {
-            v.push(0.5 * var.ln());
+            v.push(0.5 * f64::from(var.ln()));
         }
     }
     let feature_distance = match (nominal, features) {

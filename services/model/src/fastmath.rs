@@ -1,0 +1,55 @@
+//! `exp` for the scoring loops, written so that the compiler vectorises a loop over it (the C
+//! library's `expf` is a call per element, most of a scoring step's elementwise time at the
+//! default detector's 5 x 8192 elements).
+//!
+//! Cody-Waite range reduction `x = n ln 2 + r`, `|r| <= ln 2 / 2`, and the degree-6 Taylor
+//! polynomial of `exp(r)` (truncation error `r^7 / 7! < 1.2e-7` relative), scaled by `2^n`
+//! through the exponent bits. Inputs are clamped to `[-87, 88]`, so the result is never
+//! subnormal nor infinite: below `e^-87` it returns about `1.6e-38`, above `e^88` about `1.7e38`.
+
+/// `1 / ln 2`.
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+/// `ln 2` split in a part exact in f32 and the rest.
+const LN2_HI: f32 = 0.693_145_75;
+const LN2_LO: f32 = 1.428_606_8e-6;
+/// `1.5 * 2^23`: adding it rounds a float of magnitude below 2^22 to an integer.
+const ROUND: f32 = 12_582_912.0;
+
+/// `e^x` to within 2e-7 relative for `x` in `[-87, 88]` (see the module docs).
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    let t = x * LOG2E + ROUND;
+    // The low mantissa bits of t hold n (two's complement against ROUND's bits).
+    let n = (t.to_bits() as i32).wrapping_sub(ROUND.to_bits() as i32);
+    let nf = t - ROUND;
+    let r = (x - nf * LN2_HI) - nf * LN2_LO;
+    let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    p * f32::from_bits(((n + 127) as u32) << 23)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_matches_the_c_library() {
+        let mut worst = 0.0f64;
+        let mut x = -87.0f32;
+        while x <= 88.0 {
+            let want = f64::from(x).exp();
+            let rel = ((f64::from(exp(x)) - want) / want).abs();
+            worst = worst.max(rel);
+            x += 0.000_731;
+        }
+        assert!(worst < 3e-7, "worst relative error {worst}");
+        assert_eq!(exp(0.0), 1.0);
+        assert!((exp(1.0) - std::f32::consts::E).abs() < 1e-6);
+        // Clamped, never 0, subnormal or infinite.
+        for x in [-1e30f32, -200.0, 100.0, 1e30] {
+            let y = exp(x);
+            assert!(y.is_normal(), "{x} -> {y}");
+        }
+        assert!(exp(f32::NEG_INFINITY).is_normal() && exp(f32::INFINITY).is_normal());
+    }
+}
