@@ -77,14 +77,16 @@ fn shipped_model_ranks_friction_half_above_nominal() {
     let _ = std::fs::remove_dir_all(&dir);
     let s = |p: &Path| p.display().to_string();
     let (data, cache, out) = (dir.join("data"), dir.join("cache"), dir.join("scores"));
-    // Seed 11: none of the data sets the model was trained, chosen or calibrated on.
+    // Seed 300000: episode seeds (300000.., and 300000 + 10^6 (m + 1) + j for faults) that none
+    // of the data sets the model was trained, chosen or calibrated on used (their base seeds
+    // were 1, 100000 and 200000, with at most 240 episodes of a kind).
     wm(&[
         "sim",
         "record",
         "--out",
         &s(&data),
         "--seed",
-        "11",
+        "300000",
         "--size",
         "128",
         "--nominal",
