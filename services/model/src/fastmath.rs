@@ -28,6 +28,24 @@ pub fn exp(x: f32) -> f32 {
     p * f32::from_bits(((n + 127) as u32) << 23)
 }
 
+/// Runs `f` compiled for AVX2 and FMA where the CPU has them (8 lanes and fused multiply-adds
+/// for the loops inlined into it), else as it is: the build targets baseline x86-64.
+#[inline(always)]
+pub fn simd<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2,fma")]
+        fn with_avx2<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has both features.
+            return unsafe { with_avx2(f) };
+        }
+    }
+    f()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -51,5 +69,16 @@ mod tests {
             assert!(y.is_normal(), "{x} -> {y}");
         }
         assert!(exp(f32::NEG_INFINITY).is_normal() && exp(f32::INFINITY).is_normal());
+    }
+
+    #[test]
+    fn simd_gives_the_same_values() {
+        let xs: Vec<f32> = (0..1000).map(|i| (i as f32 - 500.0) * 0.173).collect();
+        let plain: Vec<f32> = xs.iter().map(|&x| exp(x)).collect();
+        let fast: Vec<f32> = simd(|| xs.iter().map(|&x| exp(x)).collect());
+        for (a, b) in plain.iter().zip(&fast) {
+            // FMA contraction may change the last bit.
+            assert!(((a - b) / a).abs() < 3e-7, "{a} vs {b}");
+        }
     }
 }

@@ -22,6 +22,7 @@ pub mod data;
 pub mod ensemble;
 pub mod error;
 pub mod fastmath;
+mod fused;
 pub mod loss;
 pub mod model;
 pub mod net;

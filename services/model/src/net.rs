@@ -13,13 +13,16 @@
 //! element, and the mean-pooled last-step tokens (the model's last hidden features) give the
 //! next state.
 //!
-//! Only ops with a backward pass are used (`softmax` rather than `softmax_last_dim`, a
-//! LayerNorm written from `mean`/`sqr`, `silu`), and every `Linear` runs on `[K, rows, in]`.
+//! Training uses only ops with a backward pass (`softmax` rather than `softmax_last_dim`, a
+//! LayerNorm written from `mean`/`sqr`, `silu`); a network whose weights are fixed (loaded for
+//! scoring) runs SiLU and the attention softmax as the fused ops of [`crate::fused`], which have
+//! none. Every `Linear` runs on `[K, rows, in]`.
 
 use candle_core::{D, Device, Tensor};
 
 use crate::config::{ParamSpec, WorldModelConfig};
 use crate::error::ModelError;
+use crate::fused;
 
 /// LayerNorm epsilon.
 const NORM_EPS: f64 = 1e-5;
@@ -156,6 +159,10 @@ pub(crate) struct Net {
     prior: Option<(Linear, Linear, f64)>,
     /// `[T, T]`: 0 where the key's step is at most the query's, -inf elsewhere.
     mask: Tensor,
+    /// With fixed weights (no training variables): the fused scoring ops of [`crate::fused`]
+    /// for SiLU and the first blocks' attention softmax (`[T, T]`, masked) and the last
+    /// block's (`[N, T]`, unmasked).
+    fused: Option<(fused::Softmax, fused::Softmax)>,
     /// The sigma head reads its input through a stop-gradient (the "faithful" split of
     /// [`crate::VarianceLoss::Faithful`]); no effect on values.
     sigma_stop_gradient: bool,
@@ -221,6 +228,10 @@ impl Net {
             } else {
                 None
             },
+            fused: fixed.then(|| {
+                let scale = 1.0 / ((c.d_model / c.heads) as f32).sqrt();
+                (fused::Softmax::new(scale, t, t, Some(&mask)), fused::Softmax::new(scale, n, t, None))
+            }),
             mask: Tensor::from_vec(mask, (t, t), device)?,
             sigma_stop_gradient: false,
         })
@@ -302,7 +313,7 @@ impl Net {
         }
         // x: [K, B, N, d], the last step's tokens.
         let y = self.head_norm.forward(&x.reshape((k, b * n, d))?)?;
-        let delta = self.mu2.forward(&self.mu1.forward(&y)?.silu()?)?.reshape((k, b, n, f))?;
+        let delta = self.mu2.forward(&self.silu(&self.mu1.forward(&y)?)?)?.reshape((k, b, n, f))?;
         let mut mu = if c.residual { delta.broadcast_add(&last_tokens.unsqueeze(0)?)? } else { delta };
         if let Some((fc1, fc2, scale)) = &self.prior {
             let x = last_tokens.reshape((1, b * n, f))?.broadcast_as((k, b * n, f))?;
@@ -310,15 +321,20 @@ impl Net {
             mu = (mu + p.affine(*scale, 0.0)?)?;
         }
         let y_sigma = if self.sigma_stop_gradient { y.detach() } else { y.clone() };
-        let sigma_logits = self.sigma2.forward(&self.sigma1.forward(&y_sigma)?.silu()?)?.reshape((k, b, n, f))?;
+        let sigma_logits = self.sigma2.forward(&self.silu(&self.sigma1.forward(&y_sigma)?)?)?.reshape((k, b, n, f))?;
         let features = y.reshape((k, b, n, d))?.mean(2)?;
-        let ds = self.state2.forward(&self.state1.forward(&features)?.silu()?)?;
+        let ds = self.state2.forward(&self.silu(&self.state1.forward(&features)?)?)?;
         let state = if c.residual {
             ds.broadcast_add(&last_state_action.narrow(1, 0, c.state_dim)?.unsqueeze(0)?)?
         } else {
             ds
         };
         Ok(Heads { mu, sigma_logits, state, features })
+    }
+
+    /// SiLU: fused with fixed weights, candle's op (which has a backward pass) in training.
+    fn silu(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        if self.fused.is_some() { fused::silu(x) } else { x.silu() }
     }
 
     /// One pre-norm transformer block over `x [K, B, T, d]`. With `last_only`, queries (and the
@@ -342,17 +358,23 @@ impl Net {
         };
         let (kk, v) = (kv.get(0)?, kv.get(1)?);
         // q, k, v: [K B, heads, T(q), dh].
-        let mut att = (q.matmul(&kk.t()?)? * (1.0 / (dh as f64).sqrt()))?;
-        if !last_only {
-            att = att.broadcast_add(&self.mask)?;
-        }
-        let att = candle_nn::ops::softmax(&att, D::Minus1)?;
+        let logits = q.matmul(&kk.t()?)?;
+        let att = match &self.fused {
+            Some((all, last)) => logits.apply_op1_no_bwd(if last_only { last } else { all })?,
+            None => {
+                let mut att = (logits * (1.0 / (dh as f64).sqrt()))?;
+                if !last_only {
+                    att = att.broadcast_add(&self.mask)?;
+                }
+                candle_nn::ops::softmax(&att, D::Minus1)?
+            }
+        };
         let y = att.matmul(&v)?.transpose(1, 2)?.contiguous()?.reshape((k, b * tq, d))?;
         let y = blk.out.forward(&y)?.reshape((k, b, tq, d))?;
         let x = if last_only { x.narrow(2, t - n, n)? } else { x.clone() };
         let x = (x + y)?;
         let h = blk.norm2.forward(&x.reshape((k, b * tq, d))?)?;
-        let h = blk.fc2.forward(&blk.fc1.forward(&h)?.silu()?)?;
+        let h = blk.fc2.forward(&self.silu(&blk.fc1.forward(&h)?)?)?;
         x + h.reshape((k, b, tq, d))?
     }
 }

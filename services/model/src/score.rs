@@ -221,6 +221,14 @@ pub fn surprise(mu: &[f32], sigma: &[f32], z: &[f32]) -> f32 {
 /// [`surprise`] from `log sigma_k` and `1 / sigma_k` (what a step keeps of its prediction):
 /// per element one `exp` per member and one `ln`, in f32, summed in f64.
 fn surprise_of(mu: &[f32], log_sigma: &[f32], inv_sigma: &[f32], z: &[f32]) -> f32 {
+    fastmath::simd(
+        #[inline(always)]
+        || surprise_loops(mu, log_sigma, inv_sigma, z),
+    )
+}
+
+#[inline(always)]
+fn surprise_loops(mu: &[f32], log_sigma: &[f32], inv_sigma: &[f32], z: &[f32]) -> f32 {
     let l = z.len();
     let k = mu.len() / l;
     // Per member and element, the log-density less 0.5 ln(2 pi): `[K, L]`, member-major so
@@ -376,14 +384,19 @@ impl SigmaBound {
 
     /// Turns the logits in `log_sigma` into log-sigma in place, and sets `inv_sigma` to `1 / sigma`.
     fn apply(self, log_sigma: &mut [f32], inv_sigma: &mut Vec<f32>) {
-        for v in log_sigma.iter_mut() {
-            *v = self.lo + self.span / (1.0 + fastmath::exp(-2.0 * *v));
-        }
         inv_sigma.clear();
         inv_sigma.resize(log_sigma.len(), 0.0);
-        for (inv, &ls) in inv_sigma.iter_mut().zip(log_sigma.iter()) {
-            *inv = fastmath::exp(-ls);
-        }
+        fastmath::simd(
+            #[inline(always)]
+            || {
+                for v in log_sigma.iter_mut() {
+                    *v = self.lo + self.span / (1.0 + fastmath::exp(-2.0 * *v));
+                }
+                for (inv, &ls) in inv_sigma.iter_mut().zip(log_sigma.iter()) {
+                    *inv = fastmath::exp(-ls);
+                }
+            },
+        )
     }
 }
 
@@ -405,19 +418,24 @@ fn step_scores(
     // Member by member over contiguous elements (so the loops vectorise): the mixture mean,
     // then the members' spread of mu and mean sigma^2.
     let kr = 1.0 / k as f32;
-    p.mean.fill(0.0);
-    for mu in p.mu.chunks_exact(l) {
-        for (mean, &v) in p.mean.iter_mut().zip(mu) {
-            *mean += v * kr;
-        }
-    }
     let (mut spread, mut aleatoric) = (vec![0.0f32; l], vec![0.0f32; l]);
-    for (mu, inv) in p.mu.chunks_exact(l).zip(p.inv_sigma.chunks_exact(l)) {
-        for e in 0..l {
-            spread[e] += (mu[e] - p.mean[e]).powi(2) * kr;
-            aleatoric[e] += kr / (inv[e] * inv[e]);
-        }
-    }
+    fastmath::simd(
+        #[inline(always)]
+        || {
+            p.mean.fill(0.0);
+            for mu in p.mu.chunks_exact(l) {
+                for (mean, &v) in p.mean.iter_mut().zip(mu) {
+                    *mean += v * kr;
+                }
+            }
+            for (mu, inv) in p.mu.chunks_exact(l).zip(p.inv_sigma.chunks_exact(l)) {
+                for e in 0..l {
+                    spread[e] += (mu[e] - p.mean[e]).powi(2) * kr;
+                    aleatoric[e] += kr / (inv[e] * inv[e]);
+                }
+            }
+        },
+    );
     for (&spread, &aleatoric) in spread.iter().zip(&aleatoric) {
         let var = aleatoric + spread;
         std_sum += f64::from(var.sqrt());
