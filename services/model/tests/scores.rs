@@ -184,7 +184,9 @@ fn ensemble_scores_are_the_mixture_of_its_members() {
     let stream = score_episode(&ens, &e).unwrap();
     let (hist, n, f, sa_dim) =
         (cfg.history, cfg.tokens_per_step(), cfg.token_features(), cfg.state_dim + cfg.action_dim);
-    let mut previous: Option<(Vec<Vec<f32>>, Vec<Vec<f32>>)> = None;
+    // Each member's (mu, sigma) predicted at the previous step.
+    type MemberPredictions = (Vec<Vec<f32>>, Vec<Vec<f32>>);
+    let mut previous: Option<MemberPredictions> = None;
     for (t, s) in stream.iter().enumerate() {
         let (mut tokens, mut sa) = (Vec::new(), Vec::new());
         for k in 0..hist {
