@@ -164,6 +164,47 @@ proptest! {
         let _ = decode::<Frame>(&bytes);
         let _ = decode::<StreamStatus>(&bytes);
     }
+
+    // Random bytes almost never pass the envelope, so the body decoder needs its own test: a
+    // valid envelope with a corrupted body is refused by a body-level error, or decodes to a
+    // valid message that re-encodes to the very same bytes. Never a panic, never an envelope
+    // error for an envelope that is intact.
+    #[test]
+    fn corrupted_bodies_are_refused_or_round_trip(
+        s in score_sample(),
+        a in alarm(),
+        edits in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..6),
+        cut in 0usize..3,
+    ) {
+        fn check<M>(bytes: &[u8]) -> Result<(), TestCaseError>
+        where
+            M: wmwatch_proto::messages::WireMessage + serde::Serialize + serde::de::DeserializeOwned + std::fmt::Debug,
+        {
+            match decode::<M>(bytes) {
+                Ok(back) => {
+                    prop_assert_eq!(encode(&back).unwrap(), bytes.to_vec());
+                    Ok(())
+                }
+                Err(e) => {
+                    prop_assert!(
+                        matches!(e.reason(), "malformed_body" | "trailing_bytes" | "invalid"),
+                        "an intact envelope refused as {}: {e}", e.reason()
+                    );
+                    Ok(())
+                }
+            }
+        }
+        let corrupt = |mut bytes: Vec<u8>| {
+            let body = bytes.len() - ENVELOPE_LEN;
+            for (i, v) in &edits {
+                bytes[ENVELOPE_LEN + i.index(body)] = *v;
+            }
+            bytes.truncate(bytes.len() - cut.min(body));
+            bytes
+        };
+        check::<ScoreSample>(&corrupt(encode(&s).unwrap()))?;
+        check::<Alarm>(&corrupt(encode(&a).unwrap()))?;
+    }
 }
 
 fn sample_status() -> StreamStatus {

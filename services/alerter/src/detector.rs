@@ -153,10 +153,22 @@ mod tests {
         }];
         let mut d = Detector::new(rules, 1.0);
         let vals: Vec<f64> = (0..120).map(|i| ((i * 37) % 11) as f64 / 10.0).collect();
-        let offline = TriangularFilter::apply(FilterSpec::window(50), &vals);
+        // The paper's filter written out here, not through TriangularFilter: with W = 50,
+        // F[t] = sum_{k=0}^{W-1} (W - k) S[t-k] / (W (W + 1) / 2), S = 0 before the episode.
+        let w = 50usize;
+        let by_formula = |s: &[f64], t: usize| -> f64 {
+            (0..w.min(t + 1)).map(|k| (w - k) as f64 * s[t - k]).sum::<f64>() / (w * (w + 1) / 2) as f64
+        };
+        let offline = TriangularFilter::apply(FilterSpec::window(w), &vals);
         for (t, v) in vals.iter().enumerate() {
-            let filtered = d.push(&sample("a", t as u64, *v)).first().map(|f| f.value);
-            assert_eq!(filtered, Some(offline[t]));
+            let filtered = d.push(&sample("a", t as u64, *v)).first().map(|f| f.value).unwrap();
+            let want = by_formula(&vals, t);
+            assert!((filtered - want).abs() < 1e-12, "step {t}: live {filtered}, formula {want}");
+            // And bit for bit what `wmwatch eval` computes offline.
+            assert_eq!(filtered, offline[t]);
         }
+        // A new episode restarts the filter: its first value is S[0] W / (W (W + 1) / 2).
+        let first = d.push(&sample("b", 0, 1.0)).first().map(|f| f.value).unwrap();
+        assert!((first - 2.0 / 51.0).abs() < 1e-12, "{first}");
     }
 }

@@ -190,13 +190,26 @@ async fn a_bad_config_fails_before_anything_is_opened() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("views = 9"), "{err}");
-    // Nothing was created for this fleet.
-    let name = keys::shm_frames_service(&fleet);
-    let leaked = std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .any(|e| e.file_name().to_string_lossy().contains(&name));
-    assert!(!leaked);
+    // Nothing was created for this fleet: asked of iceoryx2 itself (its files in /dev/shm are
+    // named by hashes, not by service names).
+    use iceoryx2::prelude::*;
+    let exists = |fleet: &FleetId| {
+        let name = ServiceName::new(&keys::shm_frames_service(fleet)).unwrap();
+        ipc::Service::does_exist(&name, iceoryx2::config::Config::global_config(), MessagingPattern::PublishSubscribe)
+            .unwrap()
+    };
+    assert!(!exists(&fleet), "the refused config left a frames service behind");
+    // The check can see a service: one made here under another fleet's name exists while it lives.
+    let control = self::fleet("cfg-control");
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let service = node
+        .service_builder(&ServiceName::new(&keys::shm_frames_service(&control)).unwrap())
+        .publish_subscribe::<u64>()
+        .create()
+        .unwrap();
+    assert!(exists(&control));
+    drop(service);
+    assert!(!exists(&control));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
