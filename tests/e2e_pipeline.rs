@@ -32,8 +32,37 @@ fn wm(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-fn service(args: &[String]) -> ChildGuard {
-    ChildGuard(Command::new(bin("wmwatch")).args(args).stdin(Stdio::null()).spawn().expect("spawn a service"))
+/// Starts a service and waits for its ready line (`<name> running`, logged once its
+/// shared-memory and Zenoh endpoints are open); its log still goes to this test's stderr.
+fn ready_service(args: &[String]) -> ChildGuard {
+    let mut child = Command::new(bin("wmwatch"))
+        .args(args)
+        .stdin(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn a service");
+    let stderr = child.stderr.take().unwrap();
+    let marker = format!("{} running", args[0]);
+    let (tx, rx) = std::sync::mpsc::channel::<()>();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            if line.contains(&marker) {
+                let _ = tx.send(());
+            }
+        }
+    });
+    let guard = ChildGuard(child);
+    rx.recv_timeout(Duration::from_secs(120)).unwrap_or_else(|_| panic!("{} never logged its ready line", args[0]));
+    guard
+}
+
+/// The sum of a counter over all its label sets in a Prometheus text page.
+fn counter_total(text: &str, name: &str) -> f64 {
+    text.lines()
+        .filter(|l| l.strip_prefix(name).is_some_and(|rest| rest.starts_with('{') || rest.starts_with(' ')))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
 }
 
 fn s(p: &Path) -> String {
@@ -160,6 +189,7 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         ]
     };
     let journal = dir.join("alarms.journal");
+    let alerter_metrics = free_port();
     let alerter_args = [
         common("alerter"),
         vec![
@@ -168,11 +198,11 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
             "--journal".into(),
             s(&journal),
             "--metrics-listen".into(),
-            format!("127.0.0.1:{}", free_port()),
+            format!("127.0.0.1:{alerter_metrics}"),
         ],
     ]
     .concat();
-    let _tokenizer = service(
+    let _tokenizer = ready_service(
         &[
             common("tokenizer"),
             vec![
@@ -186,7 +216,7 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         ]
         .concat(),
     );
-    let _scorer = service(
+    let _scorer = ready_service(
         &[
             common("scorer"),
             vec![
@@ -202,8 +232,7 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         ]
         .concat(),
     );
-    let mut alerter = service(&alerter_args);
-    tokio::time::sleep(Duration::from_secs(3)).await;
+    let mut alerter = ready_service(&alerter_args);
 
     let replay_cfg = dir.join("replay.toml");
     std::fs::write(
@@ -250,12 +279,24 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
     }
     assert!(max_diff <= 1e-6, "live and offline scores differ by up to {max_diff}");
 
-    // Alarms: exactly the flagged episodes, per score.
-    tokio::time::sleep(Duration::from_secs(1)).await;
+    // Alarms: exactly the flagged episodes, per score. Every alarm the alerter published, once
+    // it has taken in every score (its metrics say how many it raised and cleared).
+    let published = wait_for("the alerter to take in every score", Duration::from_secs(60), || {
+        let text = wmwatch_tests::scrape(alerter_metrics)?;
+        (counter_total(&text, "wmwatch_alerter_scores_received_total") >= expected_scores as f64).then(|| {
+            counter_total(&text, "wmwatch_alerter_alarms_raised_total")
+                + counter_total(&text, "wmwatch_alerter_alarms_cleared_total")
+        })
+    }) as usize;
     let mut alarms: Vec<Alarm> = vec![];
-    while let Ok(Some(s)) = alarms_sub.try_recv() {
-        alarms.push(wmwatch_proto::decode(&s.payload().to_bytes()).unwrap());
-    }
+    tokio::time::timeout(Duration::from_secs(60), async {
+        while alarms.len() < published {
+            let s = alarms_sub.recv_async().await.unwrap();
+            alarms.push(wmwatch_proto::decode(&s.payload().to_bytes()).unwrap());
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("{} of the {published} alarms the alerter published arrived", alarms.len()));
     let mut raised: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for a in alarms.iter().filter(|a| a.kind == AlarmKind::Raised) {
         raised.entry(a.score.clone()).or_default().insert(a.episode.to_string());
@@ -268,7 +309,7 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(alerter.0.id() as i32, libc::SIGKILL) };
     alerter.0.wait().unwrap();
-    let _alerter2 = service(&alerter_args);
+    let _alerter2 = ready_service(&alerter_args);
 
     // A technician's client started now: history first, then the live alarms of a second replay.
     let mut client = ChildGuard(

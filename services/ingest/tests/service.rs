@@ -49,8 +49,10 @@ async fn two_robots_at_their_own_rates_reach_a_subscriber_with_status_and_liveli
 
     // Subscriber first, on its own thread (iceoryx2 ports are not Send).
     let sub_fleet = fleet.clone();
+    let (ready, subscribed) = std::sync::mpsc::channel::<()>();
     let reader = std::thread::spawn(move || {
         let mut sub = FrameSubscriber::open(&sub_fleet, &Default::default(), None).unwrap();
+        ready.send(()).unwrap();
         let mut per_robot = std::collections::BTreeMap::<String, Vec<u64>>::new();
         let deadline = std::time::Instant::now() + Duration::from_secs(60);
         while per_robot.values().map(Vec::len).sum::<usize>() < 60 && std::time::Instant::now() < deadline {
@@ -62,7 +64,8 @@ async fn two_robots_at_their_own_rates_reach_a_subscriber_with_status_and_liveli
         }
         (per_robot, sub.counts().clone())
     });
-    std::thread::sleep(Duration::from_millis(200));
+    // The subscriber exists before the first frame is published (no history on this path).
+    subscribed.recv_timeout(Duration::from_secs(60)).unwrap();
 
     let registry = new_registry();
     let cfg = config(&fleet, port, vec![stream("fast-bot", 100.0, 40), stream("slow-bot", 25.0, 20)]);
@@ -217,8 +220,10 @@ async fn a_fault_scheduled_into_the_live_simulator_shows_from_its_frame_on() {
     use wmwatch_ingest::sim::{ScheduledFault, SimSourceConfig};
     let fleet = fleet("sim");
     let sub_fleet = fleet.clone();
+    let (ready, subscribed) = std::sync::mpsc::channel::<()>();
     let reader = std::thread::spawn(move || {
         let mut sub = FrameSubscriber::open(&sub_fleet, &Default::default(), None).unwrap();
+        ready.send(()).unwrap();
         let mut frames = vec![];
         let deadline = std::time::Instant::now() + Duration::from_secs(60);
         while frames.len() < 60 && std::time::Instant::now() < deadline {
@@ -229,7 +234,7 @@ async fn a_fault_scheduled_into_the_live_simulator_shows_from_its_frame_on() {
         }
         frames
     });
-    std::thread::sleep(Duration::from_millis(200));
+    subscribed.recv_timeout(Duration::from_secs(60)).unwrap();
     let sim = SimSourceConfig {
         seed: 11,
         image_size: 64,
