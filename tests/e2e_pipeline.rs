@@ -82,8 +82,9 @@ struct EpisodeScores {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
-    let dir = std::env::temp_dir().join(format!("wmwatch-e2e-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    // Removed when the test ends, passed or failed.
+    let scratch = tempfile::Builder::new().prefix("wmwatch-e2e-").tempdir().unwrap();
+    let dir = scratch.path().to_path_buf();
     let (data, cache, model, out) = (dir.join("data"), dir.join("cache"), dir.join("model"), dir.join("out"));
     std::fs::create_dir_all(&out).unwrap();
     // Short episodes (60 steps at 96 px) keep the test fast.

@@ -26,8 +26,9 @@ fn python_episodes(dir: &Path) {
 
 #[test]
 fn python_written_episodes_are_indexed_read_and_replayed() {
-    let dir = std::env::temp_dir().join(format!("wmwatch-py-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    // Removed when the test ends, passed or failed.
+    let scratch = tempfile::Builder::new().prefix("wmwatch-py-").tempdir().unwrap();
+    let dir = scratch.path().to_path_buf();
     python_episodes(&dir);
 
     let (mut ds, errors) = Dataset::index(&dir).unwrap();
