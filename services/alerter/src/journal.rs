@@ -140,7 +140,9 @@ mod tests {
 
     #[test]
     fn survives_reopening_and_a_torn_tail() {
-        let path = std::env::temp_dir().join(format!("wmwatch-journal-{}/j.bin", std::process::id()));
+        // Removed when the test ends.
+        let scratch_dir = tempfile::Builder::new().prefix("wmwatch-journal-").tempdir().unwrap();
+        let path = scratch_dir.path().join("j.bin");
         let _ = std::fs::remove_file(&path);
         let mut j = Journal::open(&path).unwrap();
         assert_eq!(j.next_seq(), 1);

@@ -22,7 +22,9 @@ fn thresholds(dir: &std::path::Path, alpha: f64) -> std::path::PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
-    let dir = std::env::temp_dir().join(format!("wmwatch-alerter-bad-{}", std::process::id()));
+    // Removed when the test ends.
+    let scratch_dir = tempfile::Builder::new().prefix("wmwatch-alerter-bad-").tempdir().unwrap();
+    let dir = scratch_dir.path().to_path_buf();
     std::fs::create_dir_all(&dir).unwrap();
     let port = free_port();
     let hub = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();

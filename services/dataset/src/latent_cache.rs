@@ -358,7 +358,9 @@ mod tests {
 
     #[test]
     fn write_map_and_read_back() {
-        let dir = std::env::temp_dir().join(format!("wmwatch-cache-{}", std::process::id()));
+        // Removed when the test ends.
+        let scratch_dir = tempfile::Builder::new().prefix("wmwatch-cache-").tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("ep.latents");
         let h = header(3);

@@ -186,7 +186,9 @@ fn identity_names_the_file_and_its_content() {
     let bytes = std::fs::read(bundled(128)).unwrap();
     assert_eq!(a.content_hash(), wmwatch_encoder::fnv1a64(&bytes));
     // Same name, other bytes: another identity.
-    let copy = std::env::temp_dir().join(format!("wmwatch-encoder-{}", std::process::id()));
+    // Removed when the test ends.
+    let scratch_dir = tempfile::Builder::new().prefix("wmwatch-encoder-").tempdir().unwrap();
+    let copy = scratch_dir.path().to_path_buf();
     std::fs::create_dir_all(&copy).unwrap();
     let copy = copy.join("bundled-dct8-128.onnx");
     std::fs::write(&copy, std::fs::read(bundled(96)).unwrap()).unwrap();

@@ -43,7 +43,10 @@ fn frames(size: u32) -> Vec<Frame> {
 
 /// Runs the numpy reference on the planar `[N, 3, size, size]` inputs.
 fn reference(inputs: &[f32], size: usize) -> Vec<f32> {
-    let dir = std::env::temp_dir().join(format!("wmwatch-encoder-mobilenet-ref-{size}-{}", std::process::id()));
+    // Removed when the test ends.
+    let scratch_dir =
+        tempfile::Builder::new().prefix(&format!("wmwatch-encoder-mobilenet-ref-{size}-")).tempdir().unwrap();
+    let dir = scratch_dir.path().to_path_buf();
     std::fs::create_dir_all(&dir).unwrap();
     let (input, output) = (dir.join("in.f32"), dir.join("out.f32"));
     std::fs::write(&input, inputs.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()).unwrap();

@@ -9,7 +9,9 @@ use wmwatch_encoder::{Encoder, EncoderLoadError, EncoderOptions, RuntimeError};
 
 #[test]
 fn missing_and_broken_libraries_are_clear_errors_then_the_real_one_loads() {
-    let dir = std::env::temp_dir().join(format!("wmwatch-encoder-rt-{}", std::process::id()));
+    // Removed when the test ends.
+    let scratch_dir = tempfile::Builder::new().prefix("wmwatch-encoder-rt-").tempdir().unwrap();
+    let dir = scratch_dir.path().to_path_buf();
     std::fs::create_dir_all(&dir).unwrap();
 
     // An explicit library that does not exist.

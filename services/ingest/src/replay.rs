@@ -230,7 +230,9 @@ mod tests {
     /// gives every readable step, reports the two bad inputs with their reasons, and goes on.
     #[test]
     fn corrupt_and_truncated_files_are_reported_and_skipped() {
-        let dir = std::env::temp_dir().join(format!("wmwatch-replay-{}", std::process::id()));
+        // Removed when the test ends.
+        let scratch_dir = tempfile::Builder::new().prefix("wmwatch-replay-").tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         write_episode(&dir.join("a-good.mcap"), "a-good", 5);

@@ -177,7 +177,9 @@ mod tests {
         assert!((w - 0.85).abs() < 1e-6, "{w}");
         assert!((b - 1.1).abs() < 1e-6, "{b}");
         // Save and load: the same moments and step.
-        let dir = std::env::temp_dir().join(format!("wmwatch-adamw-{}", std::process::id()));
+        // Removed when the test ends.
+        let scratch_dir = tempfile::Builder::new().prefix("wmwatch-adamw-").tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("opt.safetensors");
         opt.save(&specs, &p).unwrap();

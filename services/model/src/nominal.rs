@@ -468,7 +468,9 @@ mod tests {
         let dev = s.sigma_deviation([3.0, 1.001].into_iter());
         assert!((dev - 1.5).abs() < 1e-6, "{dev}");
         // Save and load keep them (as f32).
-        let dir = std::env::temp_dir().join(format!("wmwatch-nominal-{}", std::process::id()));
+        // Removed when the test ends.
+        let scratch_dir = tempfile::Builder::new().prefix("wmwatch-nominal-").tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join(NOMINAL_FILE);
         s.save(&p).unwrap();
@@ -501,7 +503,9 @@ mod tests {
         acc.add(&[&[1.0f32]], &[1.0]);
         let mut s = acc.finish();
         s.step_profile = Some(p.clone());
-        let dir = std::env::temp_dir().join(format!("wmwatch-profile-{}", std::process::id()));
+        // Removed when the test ends.
+        let scratch_dir = tempfile::Builder::new().prefix("wmwatch-profile-").tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         std::fs::create_dir_all(&dir).unwrap();
         s.save(&dir.join(NOMINAL_FILE)).unwrap();
         let back = NominalStats::load(&dir.join(NOMINAL_FILE)).unwrap().step_profile.unwrap();

@@ -154,7 +154,9 @@ mod tests {
 
     #[test]
     fn safetensors_round_trip() {
-        let dir = std::env::temp_dir().join(format!("wmwatch-model-st-{}", std::process::id()));
+        // Removed when the test ends.
+        let scratch_dir = tempfile::Builder::new().prefix("wmwatch-model-st-").tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("t.safetensors");
         let t = vec![("a".to_string(), vec![2, 2], vec![1.0, -2.0, 3.5, 0.25])];

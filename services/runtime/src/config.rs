@@ -161,7 +161,9 @@ mod tests {
 
     #[test]
     fn flags_override_the_file() {
-        let dir = std::env::temp_dir().join(format!("wmwatch-cfg-{}", std::process::id()));
+        // Removed when the test ends.
+        let scratch_dir = tempfile::Builder::new().prefix("wmwatch-cfg-").tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("c.toml");
         std::fs::write(&path, "rate = 7\n[common]\nfleet = \"from-file\"\n").unwrap();
