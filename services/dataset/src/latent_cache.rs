@@ -271,15 +271,23 @@ pub fn fnv1a_hex(bytes: &[u8]) -> String {
     format!("{:016x}", fnv1a(bytes))
 }
 
-/// FNV-1a 64 of `bytes`, as a number (what [`fnv1a_hex`] writes in hex).
+/// FNV-1a 64 of `bytes`, as a number (what [`fnv1a_hex`] writes in hex): the `fnv` crate's, as
+/// the encoder's content hash (`wmwatch_encoder::fnv1a64`), so a cache's encoder hash and a
+/// latent header's are the same number.
 pub fn fnv1a(bytes: &[u8]) -> u64 {
-    fnv1a_extend(0xcbf2_9ce4_8422_2325, bytes)
+    use std::hash::Hasher;
+    let mut h = fnv::FnvHasher::default();
+    h.write(bytes);
+    h.finish()
 }
 
 /// Continues an FNV-1a 64 hash `h` over more bytes: `fnv1a_extend(fnv1a(a), b)` is the hash of
 /// `a` followed by `b`.
 pub fn fnv1a_extend(h: u64, bytes: &[u8]) -> u64 {
-    bytes.iter().fold(h, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3))
+    use std::hash::Hasher;
+    let mut hasher = fnv::FnvHasher::with_key(h);
+    hasher.write(bytes);
+    hasher.finish()
 }
 
 /// A cache folder.
@@ -337,6 +345,16 @@ impl LatentCache {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fnv1a_matches_the_published_test_vectors() {
+        // FNV-1a 64 (draft-eastlake-fnv): "", "a", "foobar".
+        assert_eq!(fnv1a(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fnv1a(b"a"), 0xaf63_dc4c_8601_ec8c);
+        assert_eq!(fnv1a(b"foobar"), 0x8594_4171_f739_67e8);
+        assert_eq!(fnv1a_extend(fnv1a(b"foo"), b"bar"), fnv1a(b"foobar"));
+        assert_eq!(fnv1a_hex(b"a"), "af63dc4c8601ec8c");
+    }
 
     fn header(steps: u64) -> CacheHeader {
         CacheHeader {

@@ -87,8 +87,13 @@ impl std::fmt::Debug for Encoder {
 }
 
 /// FNV-1a, 64 bit: a small, stable content hash for [`Encoder::identity`] (not for security).
+/// The `fnv` crate's, as every content hash in the project (latent caches and model cards
+/// record the same value: `wmwatch_dataset::latent_cache::fnv1a`).
 pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |hash, &b| (hash ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
+    use std::hash::Hasher;
+    let mut h = fnv::FnvHasher::default();
+    h.write(bytes);
+    h.finish()
 }
 
 impl Encoder {
