@@ -54,7 +54,7 @@ fn shipped_model_files_agree() {
     let names: Vec<&str> = thresholds.thresholds.iter().map(|t| t.score.as_str()).collect();
     assert_eq!(names, ["wm_uncertainty_phase"], "the shipped thresholds are the default score's");
     let stats = wmwatch_model::NominalStats::load(&dir.join(wmwatch_model::nominal::NOMINAL_FILE)).unwrap();
-    assert!(stats.step_profile.is_some_and(|p| p.mean.len() == 300), "a step profile of 300-step episodes");
+    assert!(stats.step_profile.is_some_and(|p| p.mean().len() == 300), "a step profile of 300-step episodes");
     for n in names {
         assert!(wmwatch_model::SCORE_NAMES.contains(&n), "{n}");
     }

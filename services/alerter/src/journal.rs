@@ -143,7 +143,6 @@ mod tests {
         // Removed when the test ends.
         let scratch_dir = tempfile::Builder::new().prefix("wmwatch-journal-").tempdir().unwrap();
         let path = scratch_dir.path().join("j.bin");
-        let _ = std::fs::remove_file(&path);
         let mut j = Journal::open(&path).unwrap();
         assert_eq!(j.next_seq(), 1);
         for s in 1..=3 {

@@ -25,7 +25,6 @@ async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
     // Removed when the test ends.
     let scratch_dir = tempfile::Builder::new().prefix("wmwatch-alerter-bad-").tempdir().unwrap();
     let dir = scratch_dir.path().to_path_buf();
-    std::fs::create_dir_all(&dir).unwrap();
     let port = free_port();
     let hub = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
     let fleet: wmwatch_proto::FleetId = format!("ab{}", std::process::id()).parse().unwrap();

@@ -21,7 +21,6 @@ fn bad_config_is_one_line_naming_file_and_field() {
     // Removed when the test ends.
     let scratch_dir = tempfile::Builder::new().prefix("wmwatch-cli-").tempdir().unwrap();
     let dir = scratch_dir.path().to_path_buf();
-    std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("bad.toml");
     std::fs::write(&path, "[[streams]]\nrobot = \"r\"\nfsp = 3\n").unwrap();
     let out = wmwatch().args(["ingest", "--config"]).arg(&path).output().unwrap();

@@ -379,7 +379,6 @@ mod tests {
         // Removed when the test ends.
         let scratch_dir = tempfile::Builder::new().prefix("wmwatch-cache-").tempdir().unwrap();
         let dir = scratch_dir.path().to_path_buf();
-        std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("ep.latents");
         let h = header(3);
         let lat: Vec<f32> = (0..3 * 64).map(|i| i as f32 * 0.5).collect();

@@ -189,7 +189,6 @@ fn identity_names_the_file_and_its_content() {
     // Removed when the test ends.
     let scratch_dir = tempfile::Builder::new().prefix("wmwatch-encoder-").tempdir().unwrap();
     let copy = scratch_dir.path().to_path_buf();
-    std::fs::create_dir_all(&copy).unwrap();
     let copy = copy.join("bundled-dct8-128.onnx");
     std::fs::write(&copy, std::fs::read(bundled(96)).unwrap()).unwrap();
     let d = Encoder::load(&copy, &EncoderOptions { input_size: None, ..EncoderOptions::default() }).unwrap();

@@ -47,7 +47,6 @@ fn reference(inputs: &[f32], size: usize) -> Vec<f32> {
     let scratch_dir =
         tempfile::Builder::new().prefix(&format!("wmwatch-encoder-mobilenet-ref-{size}-")).tempdir().unwrap();
     let dir = scratch_dir.path().to_path_buf();
-    std::fs::create_dir_all(&dir).unwrap();
     let (input, output) = (dir.join("in.f32"), dir.join("out.f32"));
     std::fs::write(&input, inputs.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()).unwrap();
     let status = Command::new(common::python())
@@ -63,7 +62,6 @@ fn reference(inputs: &[f32], size: usize) -> Vec<f32> {
         .expect("run scripts/mobilenet_reference.py");
     assert!(status.success(), "mobilenet_reference.py failed: {status}");
     let bytes = std::fs::read(&output).unwrap();
-    let _ = std::fs::remove_dir_all(dir);
     bytes.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
 }
 

@@ -12,7 +12,6 @@ fn missing_and_broken_libraries_are_clear_errors_then_the_real_one_loads() {
     // Removed when the test ends.
     let scratch_dir = tempfile::Builder::new().prefix("wmwatch-encoder-rt-").tempdir().unwrap();
     let dir = scratch_dir.path().to_path_buf();
-    std::fs::create_dir_all(&dir).unwrap();
 
     // An explicit library that does not exist.
     let missing = dir.join("libonnxruntime.so");
@@ -38,5 +37,4 @@ fn missing_and_broken_libraries_are_clear_errors_then_the_real_one_loads() {
     // A different library after start is refused.
     let err = runtime(Some(&broken)).unwrap_err();
     assert!(matches!(err, RuntimeError::AlreadyLoaded { .. }), "{err:?}");
-    let _ = std::fs::remove_dir_all(dir);
 }

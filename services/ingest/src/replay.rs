@@ -233,8 +233,6 @@ mod tests {
         // Removed when the test ends.
         let scratch_dir = tempfile::Builder::new().prefix("wmwatch-replay-").tempdir().unwrap();
         let dir = scratch_dir.path().to_path_buf();
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
         write_episode(&dir.join("a-good.mcap"), "a-good", 5);
         write_episode(&dir.join("b-cut.mcap"), "b-cut", 2000);
         let bytes = std::fs::read(dir.join("b-cut.mcap")).unwrap();

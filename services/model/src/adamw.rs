@@ -180,13 +180,11 @@ mod tests {
         // Removed when the test ends.
         let scratch_dir = tempfile::Builder::new().prefix("wmwatch-adamw-").tempdir().unwrap();
         let dir = scratch_dir.path().to_path_buf();
-        std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("opt.safetensors");
         opt.save(&specs, &p).unwrap();
         let back = AdamW::load(&specs, &p, &dev).unwrap();
         assert_eq!(back.step_count(), 1);
         assert_eq!(back.m[0].to_vec1::<f32>().unwrap(), opt.m[0].to_vec1::<f32>().unwrap());
         assert_eq!(back.v[1].to_vec1::<f32>().unwrap(), opt.v[1].to_vec1::<f32>().unwrap());
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

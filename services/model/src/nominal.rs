@@ -49,15 +49,38 @@ pub const PHASE_STD_FLOOR: f64 = 0.1;
 /// The nominal WM uncertainty per episode step (see the module docs).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepProfile {
-    /// Per step, the mean over nominal training episodes.
-    pub mean: Vec<f64>,
-    /// Per step, the standard deviation.
-    pub std: Vec<f64>,
-    /// Episodes it was fitted on.
-    pub episodes: usize,
+    mean: Vec<f64>,
+    std: Vec<f64>,
+    episodes: usize,
+    /// [`PHASE_STD_FLOOR`] times the median of `std`, fixed when the profile is made (the
+    /// scorer reads it at every step).
+    floor: f64,
 }
 
 impl StepProfile {
+    /// A profile of per-step `mean` and `std` (the same length, at least 1) fitted on `episodes`.
+    fn new(mean: Vec<f64>, std: Vec<f64>, episodes: usize) -> Self {
+        let mut sorted = std.clone();
+        sorted.sort_by(f64::total_cmp);
+        let floor = (PHASE_STD_FLOOR * sorted[sorted.len() / 2]).max(1e-9);
+        Self { mean, std, episodes, floor }
+    }
+
+    /// Per step, the mean over nominal training episodes.
+    pub fn mean(&self) -> &[f64] {
+        &self.mean
+    }
+
+    /// Per step, the standard deviation.
+    pub fn std(&self) -> &[f64] {
+        &self.std
+    }
+
+    /// Episodes it was fitted on.
+    pub fn episodes(&self) -> usize {
+        self.episodes
+    }
+
     /// Fits the profile on per-episode series of the WM uncertainty (step `t` of each at index `t`).
     pub fn fit(series: &[Vec<f64>]) -> Option<Self> {
         let len = series.iter().map(Vec::len).max()?;
@@ -71,21 +94,19 @@ impl StepProfile {
             mean.push(m);
             std.push((v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt());
         }
-        Some(Self { mean, std, episodes: series.len() })
+        Some(Self::new(mean, std, series.len()))
     }
 
     /// The floor of the standard deviation: [`PHASE_STD_FLOOR`] times its median over steps
     /// (at least 1e-9).
     pub fn floor(&self) -> f64 {
-        let mut s = self.std.clone();
-        s.sort_by(f64::total_cmp);
-        (PHASE_STD_FLOOR * s[s.len() / 2]).max(1e-9)
+        self.floor
     }
 
     /// The phase-normalised score of WM uncertainty `u` at episode step `step`.
     pub fn normalise(&self, step: u64, u: f64) -> f64 {
         let t = (step as usize).min(self.mean.len() - 1);
-        let f = self.floor();
+        let f = self.floor;
         (u - self.mean[t]) / (self.std[t] * self.std[t] + f * f).sqrt()
     }
 }
@@ -328,7 +349,7 @@ impl NominalStats {
                     )));
                 }
                 let episodes = meta.get("profile_episodes").and_then(|w| w.parse().ok()).unwrap_or(0);
-                Some(StepProfile { mean, std, episodes })
+                Some(StepProfile::new(mean, std, episodes))
             }
         };
         let (k, d) = (ms[0], ms[1]);
@@ -471,14 +492,12 @@ mod tests {
         // Removed when the test ends.
         let scratch_dir = tempfile::Builder::new().prefix("wmwatch-nominal-").tempdir().unwrap();
         let dir = scratch_dir.path().to_path_buf();
-        std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join(NOMINAL_FILE);
         s.save(&p).unwrap();
         let back = NominalStats::load(&p).unwrap();
         assert!((back.feature_distance(0, &[3.0, 1.0]) - d).abs() < 1e-5);
         assert_eq!(back.windows, 4);
         assert!(back.step_profile.is_none(), "no profile was fitted");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -506,11 +525,9 @@ mod tests {
         // Removed when the test ends.
         let scratch_dir = tempfile::Builder::new().prefix("wmwatch-profile-").tempdir().unwrap();
         let dir = scratch_dir.path().to_path_buf();
-        std::fs::create_dir_all(&dir).unwrap();
         s.save(&dir.join(NOMINAL_FILE)).unwrap();
         let back = NominalStats::load(&dir.join(NOMINAL_FILE)).unwrap().step_profile.unwrap();
         assert_eq!(back.episodes, 3);
         assert!((back.normalise(2, 7.0) - at2).abs() < 1e-6);
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

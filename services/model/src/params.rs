@@ -157,13 +157,11 @@ mod tests {
         // Removed when the test ends.
         let scratch_dir = tempfile::Builder::new().prefix("wmwatch-model-st-").tempdir().unwrap();
         let dir = scratch_dir.path().to_path_buf();
-        std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("t.safetensors");
         let t = vec![("a".to_string(), vec![2, 2], vec![1.0, -2.0, 3.5, 0.25])];
         write_f32(&p, &t, HashMap::from([("k".to_string(), "v".to_string())])).unwrap();
         let (back, meta) = read_f32(&p).unwrap();
         assert_eq!(back["a"], (vec![2, 2], vec![1.0, -2.0, 3.5, 0.25]));
         assert_eq!(meta["k"], "v");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -282,7 +282,7 @@ fn ensemble_directories_load_hash_and_refuse_mixed_members() {
     // The phase-normalised uncertainty is the raw one through the step profile, fitted on the
     // training episodes scored whole.
     let profile = ens.nominal().unwrap().step_profile.clone().expect("fit_and_save fits a step profile");
-    assert_eq!(profile.episodes, data.train.len());
+    assert_eq!(profile.episodes(), data.train.len());
     let series: Vec<Vec<f64>> = data
         .train
         .iter()
@@ -290,7 +290,7 @@ fn ensemble_directories_load_hash_and_refuse_mixed_members() {
         .collect();
     let t0: Vec<f64> = series.iter().map(|v| v[0]).collect();
     let m0 = t0.iter().sum::<f64>() / t0.len() as f64;
-    assert!((profile.mean[0] - m0).abs() < 1e-6, "{} against {m0}", profile.mean[0]);
+    assert!((profile.mean()[0] - m0).abs() < 1e-6, "{} against {m0}", profile.mean()[0]);
     for x in &s {
         let expected = profile.normalise(x.step, f64::from(x.uncertainty));
         assert!((f64::from(x.uncertainty_phase.unwrap()) - expected).abs() < 1e-4 * expected.abs().max(1.0));

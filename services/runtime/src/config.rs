@@ -164,7 +164,6 @@ mod tests {
         // Removed when the test ends.
         let scratch_dir = tempfile::Builder::new().prefix("wmwatch-cfg-").tempdir().unwrap();
         let dir = scratch_dir.path().to_path_buf();
-        std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("c.toml");
         std::fs::write(&path, "rate = 7\n[common]\nfleet = \"from-file\"\n").unwrap();
         let args = CommonArgs { config: Some(path), fleet: Some("from-flag".parse().unwrap()), ..Default::default() };
