@@ -146,14 +146,7 @@ fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
 fn model_encoder(model: &std::path::Path) -> anyhow::Result<String> {
     let dirs = wmwatch_model::ensemble::member_dirs(model)?;
     let card = wmwatch_model::ModelCard::read(&dirs[0])?;
-    let name = card.encoder.name;
-    Ok(if name.starts_with("bundled-dct8") {
-        "bundled".into()
-    } else if name.starts_with("mobilenetv2-s8") {
-        "mobilenet".into()
-    } else {
-        name
-    })
+    Ok(wmwatch_tokenizer::shipped_encoder_name(&card.encoder.name).map_or(card.encoder.name, String::from))
 }
 
 /// Runs the pipeline.

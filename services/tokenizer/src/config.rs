@@ -84,12 +84,7 @@ impl TokenizerConfig {
             "encoder.provider = {:?}: expected \"cpu\" or \"cuda\"",
             self.encoder.provider
         );
-        let shipped = match self.encoder.model.as_str() {
-            "bundled" => Some(&wmwatch_encoder::BUNDLED_ENCODERS),
-            "mobilenet" => Some(&wmwatch_encoder::PRETRAINED_ENCODERS),
-            _ => None,
-        };
-        if let Some(table) = shipped {
+        if let Some(table) = crate::shipped_encoder(&self.encoder.model) {
             anyhow::ensure!(
                 table.iter().any(|(s, _)| *s as u32 == self.encoder.input_size),
                 "encoder.input_size = {}: the {} encoder comes in 96 and 128",

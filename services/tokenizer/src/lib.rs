@@ -43,12 +43,30 @@ pub fn models_dir() -> PathBuf {
     candidates.into_iter().find(|d| d.join("bundled-dct8-128.onnx").exists()).unwrap_or_else(|| PathBuf::from("models"))
 }
 
+/// The shipped encoders by the name a config gives them, each with its files by input size.
+const SHIPPED_ENCODERS: [(&str, &[(usize, &str)]); 2] =
+    [("bundled", &wmwatch_encoder::BUNDLED_ENCODERS), ("mobilenet", &wmwatch_encoder::PRETRAINED_ENCODERS)];
+
+/// The config name (`bundled`, `mobilenet`) of the shipped encoder whose file is called
+/// `file_name` (as a model card records it), if it is one.
+pub fn shipped_encoder_name(file_name: &str) -> Option<&'static str> {
+    SHIPPED_ENCODERS.iter().find_map(|(name, table)| {
+        table
+            .iter()
+            .any(|(_, rel)| std::path::Path::new(rel).file_name().is_some_and(|f| f == file_name))
+            .then_some(*name)
+    })
+}
+
+/// The files by input size of the shipped encoder a config calls `name`, if it is one.
+pub(crate) fn shipped_encoder(name: &str) -> Option<&'static [(usize, &'static str)]> {
+    SHIPPED_ENCODERS.iter().find(|(n, _)| *n == name).map(|(_, table)| *table)
+}
+
 /// The model file an encoder config names.
 pub fn model_path(cfg: &EncoderConfig) -> anyhow::Result<PathBuf> {
-    let table = match cfg.model.as_str() {
-        "bundled" => &wmwatch_encoder::BUNDLED_ENCODERS,
-        "mobilenet" => &wmwatch_encoder::PRETRAINED_ENCODERS,
-        path => return Ok(PathBuf::from(path)),
+    let Some(table) = shipped_encoder(&cfg.model) else {
+        return Ok(PathBuf::from(&cfg.model));
     };
     let (_, rel) = table
         .iter()
@@ -124,4 +142,14 @@ pub async fn run(
     session.close().await.ok();
     tracing::info!(?report, "tokenizer stopped");
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_card_s_encoder_file_maps_back_to_its_config_name() {
+        assert_eq!(super::shipped_encoder_name("mobilenetv2-s8-128.onnx"), Some("mobilenet"));
+        assert_eq!(super::shipped_encoder_name("bundled-dct8-96.onnx"), Some("bundled"));
+        assert_eq!(super::shipped_encoder_name("cosmos-ci8x8.onnx"), None);
+    }
 }
