@@ -46,13 +46,13 @@ fn default_detector_ensemble(member: &WorldModelConfig) -> Ensemble {
 }
 
 /// The thread count of this run: `RAYON_NUM_THREADS`, set to 1 if unset (see the module docs).
-fn thread_counts() -> Vec<usize> {
+fn threads() -> usize {
     match std::env::var("RAYON_NUM_THREADS").ok().and_then(|v| v.parse::<usize>().ok()).filter(|&n| n > 0) {
-        Some(n) => vec![n],
+        Some(n) => n,
         None => {
             // SAFETY: called before the benches start any thread (candle's pools included).
             unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
-            vec![1]
+            1
         }
     }
 }
@@ -67,9 +67,8 @@ fn input<'a>(id: &'a str, e: &'a dyn EpisodeSource, t: usize) -> StepInput<'a> {
 }
 
 fn scoring(c: &mut Criterion) {
-    // As the scorer process runs (`wmwatch_scorer::prepare_scoring_process`); the thread count
-    // is set per case below.
-    let threads = thread_counts();
+    // As the scorer process runs (`wmwatch_scorer::prepare_scoring_process`).
+    let threads = threads();
     assert!(wmwatch_model::retain_freed_memory(), "mallopt refused");
     let paper = WorldModelConfig::default();
     let member = default_detector();
@@ -86,35 +85,33 @@ fn scoring(c: &mut Criterion) {
     ];
     let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();
     let mut g = c.benchmark_group("score");
-    for threads in threads {
-        for (name, model, cfg) in &cases {
-            let eps = episodes(cfg, 64, 2);
-            // One robot: a steady stream, alternating two steps so the window stays full.
-            let mut st = ScoreState::new();
-            let mut t = 0u64;
-            g.throughput(Throughput::Elements(1));
-            g.bench_function(BenchmarkId::new(format!("one_robot_{name}"), format!("{threads}_threads")), |b| {
-                b.iter(|| {
-                    let i = StepInput { step: t, ..input("robot0", eps[0].as_ref(), (t % 2) as usize) };
-                    t += 1;
-                    st.push(model, i).unwrap()
-                })
-            });
-            // 64 robots in one score_batch call (forward passes of FORWARD_ROWS).
-            let mut states: Vec<ScoreState> = (0..64).map(|_| ScoreState::new()).collect();
-            let mut t = 0u64;
-            g.throughput(Throughput::Elements(64));
-            g.bench_function(BenchmarkId::new(format!("batch_64_robots_{name}"), format!("{threads}_threads")), |b| {
-                b.iter(|| {
-                    let inputs: Vec<StepInput<'_>> = (0..64)
-                        .map(|r| StepInput { step: t, ..input(&ids[r], eps[r].as_ref(), (t % 2) as usize) })
-                        .collect();
-                    t += 1;
-                    let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
-                    score_batch(model, &mut refs, &inputs).unwrap()
-                })
-            });
-        }
+    for (name, model, cfg) in &cases {
+        let eps = episodes(cfg, 64, 2);
+        // One robot: a steady stream, alternating two steps so the window stays full.
+        let mut st = ScoreState::new();
+        let mut t = 0u64;
+        g.throughput(Throughput::Elements(1));
+        g.bench_function(BenchmarkId::new(format!("one_robot_{name}"), format!("{threads}_threads")), |b| {
+            b.iter(|| {
+                let i = StepInput { step: t, ..input("robot0", eps[0].as_ref(), (t % 2) as usize) };
+                t += 1;
+                st.push(model, i).unwrap()
+            })
+        });
+        // 64 robots in one score_batch call (forward passes of FORWARD_ROWS).
+        let mut states: Vec<ScoreState> = (0..64).map(|_| ScoreState::new()).collect();
+        let mut t = 0u64;
+        g.throughput(Throughput::Elements(64));
+        g.bench_function(BenchmarkId::new(format!("batch_64_robots_{name}"), format!("{threads}_threads")), |b| {
+            b.iter(|| {
+                let inputs: Vec<StepInput<'_>> = (0..64)
+                    .map(|r| StepInput { step: t, ..input(&ids[r], eps[r].as_ref(), (t % 2) as usize) })
+                    .collect();
+                t += 1;
+                let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
+                score_batch(model, &mut refs, &inputs).unwrap()
+            })
+        });
     }
     g.finish();
 }
@@ -130,23 +127,22 @@ fn training(c: &mut Criterion) {
     let mut g = c.benchmark_group("train");
     g.sample_size(10);
     g.throughput(Throughput::Elements(64));
-    for threads in thread_counts() {
-        // An "epoch" of one batch of 64 windows at horizon 1, validated on one window (about
-        // 1% of the time): one forward, backward and AdamW step.
-        let cfg = TrainConfig {
-            model: model.clone(),
-            batch_size: 64,
-            samples_per_epoch: Some(64),
-            val_samples: Some(1),
-            max_epochs: u32::MAX,
-            curriculum: Curriculum { double_every: u32::MAX, ..Default::default() },
-            ..Default::default()
-        };
-        let mut trainer = Trainer::new(cfg, &data, &Device::Cpu).unwrap();
-        g.bench_function(BenchmarkId::new("step_batch_64_horizon_1", format!("{threads}_threads")), |b| {
-            b.iter(|| trainer.run_epoch(&mut |_| {}).unwrap())
-        });
-    }
+    let threads = threads();
+    // An "epoch" of one batch of 64 windows at horizon 1, validated on one window (about
+    // 1% of the time): one forward, backward and AdamW step.
+    let cfg = TrainConfig {
+        model: model.clone(),
+        batch_size: 64,
+        samples_per_epoch: Some(64),
+        val_samples: Some(1),
+        max_epochs: u32::MAX,
+        curriculum: Curriculum { double_every: u32::MAX, ..Default::default() },
+        ..Default::default()
+    };
+    let mut trainer = Trainer::new(cfg, &data, &Device::Cpu).unwrap();
+    g.bench_function(BenchmarkId::new("step_batch_64_horizon_1", format!("{threads}_threads")), |b| {
+        b.iter(|| trainer.run_epoch(&mut |_| {}).unwrap())
+    });
     g.finish();
 }
 

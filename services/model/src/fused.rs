@@ -66,30 +66,7 @@ impl Softmax {
         let mask = mask.map(|m| (m.to_vec(), m.iter().map(|&v| if v == 0.0 { 1.0 } else { 0.0 }).collect()));
         Self { scale, mask, tq, tk }
     }
-}
 
-impl CustomOp1 for Softmax {
-    fn name(&self) -> &'static str {
-        "fused-softmax"
-    }
-
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(self.name(), storage, layout)?;
-        let dims = layout.dims();
-        let (tq, tk) = (self.tq, self.tk);
-        if dims.len() < 2 || dims[dims.len() - 2] != tq || dims[dims.len() - 1] != tk {
-            return Err(candle_core::Error::Msg(format!("fused-softmax: [.., {tq}, {tk}] expected, got {dims:?}")));
-        }
-        let mut y = vec![0.0f32; x.len()];
-        fastmath::simd(
-            #[inline(always)]
-            || self.rows(x, &mut y),
-        );
-        Ok((CpuStorage::F32(y), layout.shape().clone()))
-    }
-}
-
-impl Softmax {
     /// The softmax of every row of `x` into `y`.
     #[inline(always)]
     fn rows(&self, x: &[f32], y: &mut [f32]) {
@@ -127,6 +104,27 @@ impl Softmax {
                 *o *= inv;
             }
         }
+    }
+}
+
+impl CustomOp1 for Softmax {
+    fn name(&self) -> &'static str {
+        "fused-softmax"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(self.name(), storage, layout)?;
+        let dims = layout.dims();
+        let (tq, tk) = (self.tq, self.tk);
+        if dims.len() < 2 || dims[dims.len() - 2] != tq || dims[dims.len() - 1] != tk {
+            return Err(candle_core::Error::Msg(format!("fused-softmax: [.., {tq}, {tk}] expected, got {dims:?}")));
+        }
+        let mut y = vec![0.0f32; x.len()];
+        fastmath::simd(
+            #[inline(always)]
+            || self.rows(x, &mut y),
+        );
+        Ok((CpuStorage::F32(y), layout.shape().clone()))
     }
 }
 
