@@ -95,16 +95,14 @@ fn with_worker(
     (report, emitted.into_inner().unwrap(), render(&registry))
 }
 
-/// Publishes `robot`'s first step until the worker's subscriber has it (the worker opens its
-/// subscriber on its own thread, and samples sent before that reach nobody); returns the
-/// number delivered (1).
-fn publish_until_received(p: &mut LatentPublisher, robot: &str, encoder_hash: u64, shape: LatentShape) -> usize {
+/// Publishes `robot`'s first step until the worker's subscriber has it, once (the worker opens
+/// its subscriber on its own thread, and samples sent before that reach nobody).
+fn publish_until_received(p: &mut LatentPublisher, robot: &str, encoder_hash: u64, shape: LatentShape) {
     let deadline = Instant::now() + Duration::from_secs(60);
     while publish(p, robot, 0, encoder_hash, shape) == 0 {
         assert!(Instant::now() < deadline, "the worker never subscribed");
         std::thread::sleep(Duration::from_millis(5));
     }
-    1
 }
 
 #[test]
