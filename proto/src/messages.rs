@@ -280,12 +280,23 @@ impl WireMessage for ScoreSample {
 
 /// What an alarm message announces.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 #[non_exhaustive]
 pub enum AlarmKind {
     /// The filtered score crossed the threshold: the robot left nominal behaviour.
     Raised,
     /// The filtered score stayed below the threshold for the configured time after an alarm.
     Cleared,
+}
+
+impl AlarmKind {
+    /// The kind's name in lower case, as in its serde form (`raised`, `cleared`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Raised => "raised",
+            Self::Cleared => "cleared",
+        }
+    }
 }
 
 /// An alarm (or its clearing) for one robot, episode and score.

@@ -159,18 +159,47 @@ pub struct AlerterReport {
     pub dropped: u64,
 }
 
-/// Parses `since_seq`, `since_ns` and `robot` from a selector's parameters (`a=1;b=2`).
-pub fn history_params(params: &str) -> (u64, u64, Option<String>) {
-    let (mut seq, mut ns, mut robot) = (0, 0, None);
-    for kv in params.split([';', '&']).filter(|s| !s.is_empty()) {
-        match kv.split_once('=') {
-            Some(("since_seq", v)) => seq = v.parse().unwrap_or(0),
-            Some(("since_ns", v)) => ns = v.parse().unwrap_or(0),
-            Some(("robot", v)) => robot = Some(v.to_string()),
-            _ => {}
+/// What a history query asks for: alarms with `seq > since_seq` and `time_ns >= since_ns`,
+/// optionally of one robot (selector parameters `since_seq`, `since_ns`, `robot`).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct HistoryQuery {
+    /// Alarms after this journal sequence number.
+    pub since_seq: u64,
+    /// Alarms decided at or after this time, ns since the Unix epoch.
+    pub since_ns: u64,
+    /// Only this robot.
+    pub robot: Option<wmwatch_proto::RobotId>,
+}
+
+impl HistoryQuery {
+    /// Reads a selector's parameters (zenoh's `a=1;b=2`). An unknown key or a bad value is an
+    /// error naming it, so that a typo is answered with an error instead of the whole history.
+    pub fn from_parameters(params: &zenoh::query::Parameters<'_>) -> Result<Self, String> {
+        let mut q = Self::default();
+        for (k, v) in params.iter() {
+            let number = |v: &str| v.parse::<u64>().map_err(|e| format!("history parameter {k}={v:?}: {e}"));
+            match k {
+                "since_seq" => q.since_seq = number(v)?,
+                "since_ns" => q.since_ns = number(v)?,
+                "robot" => q.robot = Some(v.parse().map_err(|e| format!("history parameter robot={v:?}: {e}"))?),
+                // Zenoh's own selector parameters (`_time`, `_anyke`, ...).
+                _ if k.starts_with('_') => {}
+                _ => return Err(format!("unknown history parameter {k:?} (known: since_seq, since_ns, robot)")),
+            }
         }
+        Ok(q)
     }
-    (seq, ns, robot)
+
+    /// The selector parameters that ask for this query (the inverse of `from_parameters`).
+    pub fn to_parameters(&self) -> zenoh::query::Parameters<'static> {
+        let mut p = zenoh::query::Parameters::empty();
+        p.insert("since_seq", self.since_seq.to_string());
+        p.insert("since_ns", self.since_ns.to_string());
+        if let Some(r) = &self.robot {
+            p.insert("robot", r.as_str());
+        }
+        p
+    }
 }
 
 /// Runs the alerter until `shutdown`.
@@ -205,10 +234,19 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         let journal = journal.clone();
         tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
-                let (since_seq, since_ns, robot) = history_params(query.parameters().as_str());
+                let asked = match HistoryQuery::from_parameters(query.parameters()) {
+                    Ok(q) => q,
+                    Err(msg) => {
+                        tracing::warn!(selector = %query.selector(), "refusing a history query: {msg}");
+                        if let Err(e) = query.reply_err(msg).await {
+                            tracing::warn!(error = %e, "cannot send an error reply to a history query");
+                        }
+                        continue;
+                    }
+                };
                 let replies: Vec<Vec<u8>> = {
                     let j = journal.lock().unwrap_or_else(|p| p.into_inner());
-                    j.since(since_seq, since_ns, robot.as_deref())
+                    j.since(asked.since_seq, asked.since_ns, asked.robot.as_ref().map(|r| r.as_str()))
                         .filter_map(|a| wmwatch_proto::encode(a).ok())
                         .collect()
                 };
@@ -373,10 +411,33 @@ impl AlerterArgs {
 
 #[cfg(test)]
 mod tests {
+    use super::HistoryQuery;
+    use zenoh::query::Parameters;
+
+    fn parse(s: &str) -> Result<HistoryQuery, String> {
+        HistoryQuery::from_parameters(&Parameters::from(s))
+    }
+
     #[test]
     fn history_parameters_parse() {
-        assert_eq!(super::history_params("since_seq=3;robot=r1"), (3, 0, Some("r1".into())));
-        assert_eq!(super::history_params("since_ns=99"), (0, 99, None));
-        assert_eq!(super::history_params(""), (0, 0, None));
+        let r1 = Some("r1".parse().unwrap());
+        assert_eq!(parse("since_seq=3;robot=r1"), Ok(HistoryQuery { since_seq: 3, since_ns: 0, robot: r1.clone() }));
+        assert_eq!(parse("since_ns=99"), Ok(HistoryQuery { since_seq: 0, since_ns: 99, robot: None }));
+        assert_eq!(parse(""), Ok(HistoryQuery::default()));
+        assert_eq!(parse("_anyke;since_seq=2"), Ok(HistoryQuery { since_seq: 2, ..Default::default() }));
+        let q = HistoryQuery { since_seq: 7, since_ns: 12, robot: r1 };
+        assert_eq!(parse(q.to_parameters().as_str()), Ok(q));
+    }
+
+    #[test]
+    fn bad_history_parameters_are_errors_naming_them() {
+        let e = parse("since_seq=abc").unwrap_err();
+        assert!(e.contains("since_seq") && e.contains("abc"), "{e}");
+        let e = parse("since_ns=-1").unwrap_err();
+        assert!(e.contains("since_ns"), "{e}");
+        let e = parse("robot=has space").unwrap_err();
+        assert!(e.contains("robot"), "{e}");
+        let e = parse("since_sequence=1").unwrap_err();
+        assert!(e.contains("unknown") && e.contains("since_sequence"), "{e}");
     }
 }

@@ -78,6 +78,30 @@ async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
         sample(&text, r#"wmwatch_alerter_scores_dropped_total{robot="r1",reason="bad_magic"}"#).unwrap() >= 1.0,
         "{text}"
     );
+    // History: a good query gets the journal's alarm; a bad value gets an error reply naming it,
+    // not the whole history.
+    let history = |params: &'static str| {
+        let hub = &hub;
+        let selector = format!("{}?{params}", keys::alarm_history_key(&fleet));
+        async move {
+            let replies = hub.get(selector.as_str()).timeout(Duration::from_secs(5)).await.unwrap();
+            let mut got = Vec::new();
+            while let Ok(reply) = replies.recv_async().await {
+                got.push(match reply.result() {
+                    Ok(s) => Ok(wmwatch_proto::decode::<wmwatch_proto::messages::Alarm>(&s.payload().to_bytes())
+                        .unwrap()
+                        .seq),
+                    Err(e) => Err(e.payload().try_to_string().unwrap().into_owned()),
+                });
+            }
+            got
+        }
+    };
+    assert_eq!(history("since_seq=0;robot=r1").await, vec![Ok(1)]);
+    assert_eq!(history("since_seq=1").await, vec![]);
+    let refused = history("since_seq=one").await;
+    assert!(matches!(refused.as_slice(), [Err(e)] if e.contains("since_seq") && e.contains("one")), "{refused:?}");
+
     shutdown.trigger();
     tokio::time::timeout(Duration::from_secs(20), task).await.unwrap().unwrap().unwrap();
 

@@ -5,6 +5,7 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
+use wmwatch_alerter::HistoryQuery;
 use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::{Alarm, AlarmKind};
 use wmwatch_proto::{FleetId, RobotId};
@@ -37,18 +38,14 @@ pub struct AlarmsArgs {
 
 fn line(a: &Alarm, json: bool) -> String {
     if json {
-        let kind = match a.kind {
-            AlarmKind::Raised => "raised",
-            _ => "cleared",
-        };
-        return format!(
-            "{{\"seq\":{},\"kind\":\"{kind}\",\"robot\":\"{}\",\"episode\":\"{}\",\"score\":\"{}\",\"filtered\":{},\"threshold\":{},\"alpha\":{},\"step\":{},\"capture_time_ns\":{},\"time_ns\":{}}}",
-            a.seq, a.robot, a.episode, a.score, a.filtered, a.threshold, a.alpha, a.step, a.capture_time_ns, a.time_ns
-        );
+        // `Alarm`'s own serde form: its field names, ids as strings, `kind` in lower case.
+        return serde_json::to_string(a)
+            .unwrap_or_else(|e| format!("{{\"error\":\"cannot write alarm {} as JSON: {e}\"}}", a.seq));
     }
     let kind = match a.kind {
         AlarmKind::Raised => "ALARM  ",
-        _ => "cleared",
+        AlarmKind::Cleared => "cleared",
+        other => other.as_str(),
     };
     format!(
         "#{:<5} {kind} robot {} episode {} step {}: {} filtered {:.5} vs threshold {:.5} (alpha {})",
@@ -74,11 +71,8 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
         Some(s) => s,
         None => 0,
     };
-    let mut params = format!("since_seq={};since_ns={since_ns}", a.since_seq);
-    if let Some(r) = &a.robot {
-        params.push_str(&format!(";robot={r}"));
-    }
-    let selector = format!("{}?{params}", keys::alarm_history_key(&fleet));
+    let asked = HistoryQuery { since_seq: a.since_seq, since_ns, robot: a.robot.clone() };
+    let selector = format!("{}?{}", keys::alarm_history_key(&fleet), asked.to_parameters());
     // The alerter may not be reachable at once (starting, or the route not yet known): retry
     // for up to about 20 s.
     let mut history: BTreeMap<u64, Alarm> = BTreeMap::new();
@@ -93,13 +87,17 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
             .map_err(zerr)?;
         while let Ok(reply) = replies.recv_async().await {
             answered = true;
-            if let Ok(sample) = reply.result() {
-                match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
+            match reply.result() {
+                Ok(sample) => match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
                     Ok(alarm) => {
                         history.insert(alarm.seq, alarm);
                     }
                     Err(e) => eprintln!("skipping a malformed history reply: {e}"),
-                }
+                },
+                Err(e) => anyhow::bail!(
+                    "the alerter refused the history query: {}",
+                    e.payload().try_to_string().unwrap_or_default()
+                ),
             }
         }
         if answered {
@@ -145,4 +143,45 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
     }
     session.close().await.ok();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn alarm(kind: AlarmKind) -> Alarm {
+        Alarm {
+            seq: 42,
+            kind,
+            robot: "wr1-07".parse().unwrap(),
+            episode: "ep-000123".parse().unwrap(),
+            score: "wm_uncertainty".into(),
+            filtered: 1.0 / 3.0,
+            threshold: 0.125,
+            alpha: 0.15,
+            step: 17,
+            capture_time_ns: 1_797_000_000_000_000_001,
+            time_ns: 1_797_000_000_000_000_002,
+        }
+    }
+
+    #[test]
+    fn json_lines_are_alarms_with_lower_case_kinds() {
+        for (kind, name) in [(AlarmKind::Raised, "raised"), (AlarmKind::Cleared, "cleared")] {
+            let a = alarm(kind);
+            let text = line(&a, true);
+            let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            assert_eq!(v["kind"], name);
+            assert_eq!(v["robot"], "wr1-07");
+            assert_eq!(v["seq"], 42);
+            // The line reads back as the same alarm, floats and ns timestamps exactly.
+            assert_eq!(serde_json::from_str::<Alarm>(&text).unwrap(), a);
+        }
+    }
+
+    #[test]
+    fn text_lines_name_the_kind() {
+        assert!(line(&alarm(AlarmKind::Raised), false).contains("ALARM"));
+        assert!(line(&alarm(AlarmKind::Cleared), false).contains("cleared"));
+    }
 }
