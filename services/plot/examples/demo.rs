@@ -46,7 +46,11 @@ fn main() {
     )
     .unwrap();
     let h = histograms(
-        &Axes::new("scores", "score", "fraction"),
+        &Axes::new(
+            "friction-zero: trajectory statistic (max, α = 0.05)",
+            "max of the filtered score",
+            "fraction of episodes",
+        ),
         &[
             ("nominal".into(), PALETTE[0], (0..200).map(|i| (i % 37) as f64 / 37.0).collect()),
             ("friction-zero".into(), PALETTE[3], (0..200).map(|i| 0.6 + (i % 23) as f64 / 30.0).collect()),
@@ -55,4 +59,18 @@ fn main() {
         &[Marker { at: 0.9, label: "threshold".into(), color: [200, 0, 0] }],
     );
     std::fs::write(dir.join("demo-hist.png"), h).unwrap();
+    let trace = Series {
+        name: "μ ± σ [nats]".into(),
+        color: PALETTE[0],
+        points: (0..300)
+            .map(|t| (t as f64, 0.2 + 0.1 * (t as f64 / 9.0).sin() + if t > 180 { 0.6 } else { 0.0 }))
+            .collect(),
+    };
+    let marks = [
+        Marker { at: 150.0, label: "friction-zero onset".into(), color: PALETTE[4] },
+        Marker { at: 183.0, label: "alarm".into(), color: [200, 0, 0] },
+    ];
+    let threshold = [Marker { at: 0.55, label: "threshold".into(), color: [200, 0, 0] }];
+    let axes = Axes::new("episode 7 (friction-zero); lower case, digits: 0-9 <>=+/_%", "step", "uncertainty (σ²)");
+    std::fs::write(dir.join("demo-trace.png"), line_chart(&axes, &[trace], &marks, &threshold)).unwrap();
 }

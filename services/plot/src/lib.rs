@@ -1,11 +1,17 @@
 //! Plots as PNG for reports and model cards: line charts (loss curves, score traces), bar
 //! charts with error bars (accuracy per method), overlaid histograms (scores per fault mode),
-//! with threshold and event lines. Drawn with tiny-skia and a built-in 5x7 bitmap font, so
-//! nothing depends on font files; the same input always gives the same bytes.
+//! with threshold and event lines. Drawn with plotters' bitmap backend into memory, text in
+//! DejaVu Sans embedded in the binary (see [`font`]), so no font file or system font is read
+//! and every label character renders; the same input always gives the same bytes.
 
+mod bitmap;
+mod canvas;
 pub mod font;
 
-use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, Rect, Stroke, Transform};
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+
+use canvas::{INK, render, rgb};
 
 /// An RGB colour.
 pub type Rgb = [u8; 3];
@@ -100,175 +106,6 @@ impl Axes {
     }
 }
 
-const LEFT: f32 = 90.0;
-const RIGHT: f32 = 190.0;
-const TOP: f32 = 44.0;
-const BOTTOM: f32 = 60.0;
-const INK: Rgb = [40, 40, 40];
-const GRID: Rgb = [225, 225, 225];
-
-struct Frame {
-    pix: Pixmap,
-    x0: f64,
-    x1: f64,
-    y0: f64,
-    y1: f64,
-    log_y: bool,
-}
-
-fn paint(c: Rgb) -> Paint<'static> {
-    let mut p = Paint::default();
-    p.set_color(Color::from_rgba8(c[0], c[1], c[2], 255));
-    p.anti_alias = true;
-    p
-}
-
-/// "Nice" tick positions covering [lo, hi].
-fn ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
-    let span = (hi - lo).abs().max(1e-12);
-    let raw = span / target as f64;
-    let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 2.5, 5.0, 10.0].iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(10.0 * mag);
-    let mut t = (lo / step).ceil() * step;
-    let mut out = vec![];
-    while t <= hi + step * 1e-9 {
-        out.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
-        t += step;
-    }
-    out
-}
-
-fn fmt_tick(v: f64) -> String {
-    let a = v.abs();
-    if a == 0.0 {
-        "0".into()
-    } else if !(1e-3..1e5).contains(&a) {
-        format!("{v:.0e}")
-    } else if a >= 100.0 {
-        format!("{v:.0}")
-    } else if a >= 1.0 {
-        format!("{v:.1}")
-    } else {
-        format!("{v:.3}")
-    }
-}
-
-impl Frame {
-    fn new(axes: &Axes, (x0, x1): (f64, f64), (y0, y1): (f64, f64)) -> Self {
-        let mut pix = Pixmap::new(axes.width, axes.height).expect("non-zero size");
-        pix.fill(Color::WHITE);
-        let (y0, y1) = if axes.log_y { (y0.max(1e-12).log10(), y1.max(1e-12).log10()) } else { (y0, y1) };
-        let pad = |a: f64, b: f64| if (b - a).abs() < 1e-12 { (a - 0.5, b + 0.5) } else { (a, b) };
-        let (x0, x1) = pad(x0, x1);
-        let (y0, y1) = pad(y0, y1);
-        let mut f = Self { pix, x0, x1, y0, y1, log_y: axes.log_y };
-        f.decorate(axes);
-        f
-    }
-
-    fn w(&self) -> f32 {
-        self.pix.width() as f32
-    }
-
-    fn h(&self) -> f32 {
-        self.pix.height() as f32
-    }
-
-    fn px(&self, x: f64) -> f32 {
-        LEFT + ((x - self.x0) / (self.x1 - self.x0)) as f32 * (self.w() - LEFT - RIGHT)
-    }
-
-    fn py(&self, y: f64) -> f32 {
-        let y = if self.log_y { y.max(1e-12).log10() } else { y };
-        self.h() - BOTTOM - ((y - self.y0) / (self.y1 - self.y0)) as f32 * (self.h() - TOP - BOTTOM)
-    }
-
-    fn line(&mut self, pts: &[(f32, f32)], color: Rgb, width: f32) {
-        let mut pb = PathBuilder::new();
-        for (i, (x, y)) in pts.iter().enumerate() {
-            if i == 0 { pb.move_to(*x, *y) } else { pb.line_to(*x, *y) }
-        }
-        if let Some(path) = pb.finish() {
-            let stroke = Stroke { width, ..Stroke::default() };
-            self.pix.stroke_path(&path, &paint(color), &stroke, Transform::identity(), None);
-        }
-    }
-
-    fn rect(&mut self, x: f32, y: f32, w: f32, h: f32, color: Rgb) {
-        if let Some(r) = Rect::from_xywh(x, y, w.max(0.5), h.max(0.5)) {
-            self.pix.fill_rect(r, &paint(color), Transform::identity(), None);
-        }
-    }
-
-    fn text(&mut self, x: f32, y: f32, s: &str, scale: usize, color: Rgb) {
-        let w = self.pix.width() as usize;
-        let rgba = [color[0], color[1], color[2], 255];
-        font::draw_text_px(self.pix.data_mut(), 4, w, x.max(0.0) as usize, y.max(0.0) as usize, s, scale, &rgba);
-    }
-
-    fn decorate(&mut self, axes: &Axes) {
-        let (l, r, t, b) = (LEFT, self.w() - RIGHT, TOP, self.h() - BOTTOM);
-        let title_w = font::text_width(&axes.title, 2) as f32;
-        self.text((self.w() - title_w) / 2.0, 12.0, &axes.title, 2, INK);
-        let (ylo, yhi) = (self.y0, self.y1);
-        for v in ticks(ylo, yhi, 6) {
-            let shown = if self.log_y { 10f64.powf(v) } else { v };
-            let y = self.py(shown);
-            self.line(&[(l, y), (r, y)], GRID, 1.0);
-            let label = fmt_tick(shown);
-            self.text(l - 8.0 - font::text_width(&label, 1) as f32, y - 3.0, &label, 1, INK);
-        }
-        for v in if axes.x_ticks { ticks(self.x0, self.x1, 8) } else { vec![] } {
-            let x = self.px(v);
-            self.line(&[(x, t), (x, b)], GRID, 1.0);
-            let label = fmt_tick(v);
-            self.text(x - font::text_width(&label, 1) as f32 / 2.0, b + 8.0, &label, 1, INK);
-        }
-        self.line(&[(l, t), (l, b), (r, b)], INK, 1.5);
-        let xw = font::text_width(&axes.x_label, 1) as f32;
-        self.text(l + (r - l - xw) / 2.0, self.h() - 24.0, &axes.x_label, 1, INK);
-        self.text(8.0, t - 16.0, &axes.y_label, 1, INK);
-    }
-
-    fn legend(&mut self, entries: &[(String, Rgb)]) {
-        let x = self.w() - RIGHT + 14.0;
-        for (i, (name, color)) in entries.iter().enumerate() {
-            let y = TOP + 6.0 + 16.0 * i as f32;
-            self.rect(x, y, 10.0, 8.0, *color);
-            self.text(x + 16.0, y, name, 1, INK);
-        }
-    }
-
-    fn vmarker(&mut self, m: &Marker) {
-        let x = self.px(m.at);
-        let (t, b) = (TOP, self.h() - BOTTOM);
-        let mut y = t;
-        while y < b {
-            self.line(&[(x, y), (x, (y + 6.0).min(b))], m.color, 2.0);
-            y += 10.0;
-        }
-        self.text(x + 4.0, t + 2.0, &m.label, 1, m.color);
-    }
-
-    fn hmarker(&mut self, m: &Marker) {
-        let y = self.py(m.at);
-        let (l, r) = (LEFT, self.w() - RIGHT);
-        let mut x = l;
-        while x < r {
-            self.line(&[(x, y), ((x + 6.0).min(r), y)], m.color, 2.0);
-            x += 10.0;
-        }
-        self.text(r + 4.0, y - 3.0, &m.label, 1, m.color);
-    }
-
-    fn png(self) -> Vec<u8> {
-        let (w, h) = (self.pix.width(), self.pix.height());
-        // Opaque image: premultiplied RGBA equals RGBA; drop alpha.
-        let rgb: Vec<u8> = self.pix.data().chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
-        encode_png(w, h, &rgb)
-    }
-}
-
 /// Encodes RGB8 pixels as PNG.
 pub fn encode_png(width: u32, height: u32, rgb: &[u8]) -> Vec<u8> {
     let mut out = Vec::new();
@@ -297,8 +134,8 @@ pub fn line_chart(axes: &Axes, series: &[Series], vmarks: &[Marker], hmarks: &[M
         series
             .iter()
             .flat_map(|s| s.points.iter().map(|p| p.1))
-            .filter(|y| usable(*y))
-            .chain(hmarks.iter().map(|m| m.at)),
+            .chain(hmarks.iter().map(|m| m.at))
+            .filter(|y| usable(*y)),
     )
     .unwrap_or((0.0, 1.0));
     let ys = if axes.log_y {
@@ -306,31 +143,28 @@ pub fn line_chart(axes: &Axes, series: &[Series], vmarks: &[Marker], hmarks: &[M
     } else {
         (ys.0.min(0.0).max(ys.0 - 0.05 * (ys.1 - ys.0)), ys.1 + 0.05 * (ys.1 - ys.0).abs())
     };
-    let mut f = Frame::new(axes, xs, ys);
-    for s in series {
-        let mut run: Vec<(f32, f32)> = vec![];
-        for &(x, y) in &s.points {
-            if x.is_finite() && usable(y) {
-                run.push((f.px(x), f.py(y)));
-            } else if !run.is_empty() {
-                f.line(&run, s.color, 2.0);
-                run.clear();
+    let legend: Vec<(String, Rgb)> = series.iter().map(|s| (s.name.clone(), s.color)).collect();
+    render(axes, xs, ys, &legend, |root, chart| {
+        for s in series {
+            let style = rgb(s.color).stroke_width(2);
+            // Runs of usable points; a non-finite value (or <= 0 on a log axis) breaks the line.
+            let runs = s.points.split(|&(x, y)| !(x.is_finite() && usable(y)));
+            for run in runs.filter(|r| !r.is_empty()) {
+                if let [p] = run {
+                    chart.draw_series(std::iter::once(Circle::new(*p, 3, rgb(s.color).filled())))?;
+                } else {
+                    chart.draw_series(LineSeries::new(run.iter().copied(), style))?;
+                }
             }
         }
-        if run.len() == 1 {
-            let (x, y) = run[0];
-            f.rect(x - 2.0, y - 2.0, 4.0, 4.0, s.color);
+        for m in hmarks {
+            canvas::hmarker(root, chart, m)?;
         }
-        f.line(&run, s.color, 2.0);
-    }
-    for m in hmarks {
-        f.hmarker(m);
-    }
-    for m in vmarks {
-        f.vmarker(m);
-    }
-    f.legend(&series.iter().map(|s| (s.name.clone(), s.color)).collect::<Vec<_>>());
-    f.png()
+        for (i, m) in vmarks.iter().enumerate() {
+            canvas::vmarker(root, chart, m, i)?;
+        }
+        Ok(())
+    })
 }
 
 /// Grouped bars with error bars; `legend` names the bars of each group in order.
@@ -340,30 +174,38 @@ pub fn bar_chart(axes: &Axes, groups: &[BarGroup], legend: &[(String, Rgb)], y_r
         let hi = groups.iter().flat_map(|g| g.bars.iter().map(|b| b.value + b.err)).fold(0.0f64, f64::max);
         (0.0, hi * 1.1)
     });
-    let mut f = Frame::new(&Axes { x_ticks: false, ..axes.clone() }, (0.0, n), ys);
-    let slot = (f.px(1.0) - f.px(0.0)) * 0.8;
-    for (i, g) in groups.iter().enumerate() {
-        let k = g.bars.len().max(1) as f32;
-        let bw = slot / k;
-        let x0 = f.px(i as f64) + (f.px(1.0) - f.px(0.0)) * 0.1;
-        for (j, b) in g.bars.iter().enumerate() {
-            let x = x0 + bw * j as f32;
-            let (ytop, ybase) = (f.py(b.value), f.py(ys.0.max(0.0)));
-            f.rect(x + 1.0, ytop, bw - 2.0, ybase - ytop, b.color);
-            if b.err > 0.0 {
-                let cx = x + bw / 2.0;
-                let (lo, hi) = (f.py(b.value - b.err), f.py(b.value + b.err));
-                f.line(&[(cx, lo), (cx, hi)], INK, 1.5);
-                f.line(&[(cx - 4.0, lo), (cx + 4.0, lo)], INK, 1.5);
-                f.line(&[(cx - 4.0, hi), (cx + 4.0, hi)], INK, 1.5);
+    let base = if axes.log_y { ys.0 } else { ys.0.max(0.0) };
+    render(&Axes { x_ticks: false, ..axes.clone() }, (0.0, n), ys, legend, |root, chart| {
+        let label_style = canvas::text_style(14, INK).pos(Pos::new(HPos::Center, VPos::Top));
+        for (i, g) in groups.iter().enumerate() {
+            // Each group fills the middle 80% of its unit slot.
+            let bw = 0.8 / g.bars.len().max(1) as f64;
+            let x0 = i as f64 + 0.1;
+            for (j, b) in g.bars.iter().enumerate() {
+                let x = x0 + bw * j as f64;
+                let (left, right) = (x + 0.01, x + bw - 0.01);
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(left, base), (right, b.value)],
+                    rgb(b.color).filled(),
+                )))?;
+                if b.err > 0.0 {
+                    let style = rgb(INK).filled().stroke_width(2);
+                    let cx = x + bw / 2.0;
+                    chart.draw_series(std::iter::once(ErrorBar::new_vertical(
+                        cx,
+                        b.value - b.err,
+                        b.value,
+                        b.value + b.err,
+                        style,
+                        10,
+                    )))?;
+                }
             }
+            let (x, y) = chart.backend_coord(&(i as f64 + 0.5, chart.y_range().start));
+            root.draw(&Text::new(g.label.as_str(), (x, y + 8), label_style.clone()))?;
         }
-        let lw = font::text_width(&g.label, 1) as f32;
-        let bottom = f.h() - BOTTOM;
-        f.text(x0 + slot / 2.0 - lw / 2.0, bottom + 22.0, &g.label, 1, INK);
-    }
-    f.legend(legend);
-    f.png()
+        Ok(())
+    })
 }
 
 /// Overlaid histograms of several groups over shared bins, with vertical markers (thresholds).
@@ -385,33 +227,23 @@ pub fn histograms(axes: &Axes, groups: &[(String, Rgb, Vec<f64>)], bins: usize, 
         })
         .collect();
     let top = counts.iter().flatten().fold(0.0f64, |a, b| a.max(*b)) * 1.1;
-    let mut f = Frame::new(axes, (lo, hi), (0.0, top.max(1e-9)));
-    for ((_, color, _), c) in groups.iter().zip(&counts) {
-        let mut pts = vec![(f.px(lo), f.py(0.0))];
-        for (i, v) in c.iter().enumerate() {
-            let (a, b) = (lo + width * i as f64, lo + width * (i + 1) as f64);
-            pts.push((f.px(a), f.py(*v)));
-            pts.push((f.px(b), f.py(*v)));
+    let legend: Vec<(String, Rgb)> = groups.iter().map(|g| (g.0.clone(), g.1)).collect();
+    render(axes, (lo, hi), (0.0, top.max(1e-9)), &legend, |root, chart| {
+        for ((_, color, _), c) in groups.iter().zip(&counts) {
+            // A step outline over the bins with a light fill under it.
+            let mut steps = Vec::with_capacity(2 * bins);
+            for (i, v) in c.iter().enumerate() {
+                steps.push((lo + width * i as f64, *v));
+                steps.push((lo + width * (i + 1) as f64, *v));
+            }
+            let fill = rgb(*color).mix(0.2);
+            chart.draw_series(AreaSeries::new(steps, 0.0, fill).border_style(rgb(*color).stroke_width(2)))?;
         }
-        pts.push((f.px(hi), f.py(0.0)));
-        // A light fill, then the outline.
-        let mut pb = PathBuilder::new();
-        for (i, (x, y)) in pts.iter().enumerate() {
-            if i == 0 { pb.move_to(*x, *y) } else { pb.line_to(*x, *y) }
+        for (i, m) in vmarks.iter().enumerate() {
+            canvas::vmarker(root, chart, m, i)?;
         }
-        pb.close();
-        if let Some(path) = pb.finish() {
-            let mut p = Paint::default();
-            p.set_color(Color::from_rgba8(color[0], color[1], color[2], 50));
-            f.pix.fill_path(&path, &p, FillRule::Winding, Transform::identity(), None);
-        }
-        f.line(&pts, *color, 2.0);
-    }
-    for m in vmarks {
-        f.vmarker(m);
-    }
-    f.legend(&groups.iter().map(|g| (g.0.clone(), g.1)).collect::<Vec<_>>());
-    f.png()
+        Ok(())
+    })
 }
 
 #[cfg(test)]
@@ -422,29 +254,57 @@ mod tests {
         let mut r = png::Decoder::new(std::io::Cursor::new(png_bytes)).read_info().unwrap();
         let mut buf = vec![0; r.output_buffer_size().unwrap()];
         let info = r.next_frame(&mut buf).unwrap();
+        assert_eq!(info.color_type, png::ColorType::Rgb);
         (info.width, info.height, buf)
     }
 
+    fn has(px: &[u8], c: Rgb) -> bool {
+        px.chunks(3).any(|p| p == c)
+    }
+
+    fn loss() -> Vec<Series> {
+        vec![Series {
+            name: "train".into(),
+            color: PALETTE[1],
+            points: (0..10).map(|i| (i as f64, 1.0 / (1.0 + i as f64))).collect(),
+        }]
+    }
+
     #[test]
-    fn ticks_are_nice() {
-        assert_eq!(ticks(0.0, 1.0, 5), vec![0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]);
-        assert_eq!(ticks(0.0, 300.0, 6), vec![0.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0]);
+    fn tick_labels_are_short() {
+        let cases = [
+            (0.0, "0"),
+            (0.6000000000000001, "0.6"),
+            (0.0125, "0.0125"),
+            (2.5, "2.5"),
+            (250.0, "250"),
+            (12345.0, "12345"),
+            (-0.5, "-0.5"),
+            (1e-4, "1e-4"),
+            (2.5e5, "2.5e5"),
+        ];
+        for (v, want) in cases {
+            assert_eq!(canvas::fmt_tick(v), want, "{v}");
+        }
+    }
+
+    #[test]
+    fn log_ticks_fit_the_range_and_the_count() {
+        assert_eq!(canvas::log_ticks(0.12, 2.1, 7), vec![0.2, 0.5, 1.0, 2.0]);
+        assert_eq!(canvas::log_ticks(1.0, 10.0, 12), vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0]);
+        assert_eq!(canvas::log_ticks(1e-3, 1e3, 7), vec![1e-3, 1e-2, 0.1, 1.0, 10.0, 100.0, 1e3]);
+        assert_eq!(canvas::log_ticks(1e-6, 1e6, 5), vec![1e-6, 1e-3, 1.0, 1e3, 1e6]);
     }
 
     #[test]
     fn charts_draw_their_colours_and_are_deterministic() {
         let axes = Axes::new("loss", "epoch", "loss");
-        let s = vec![Series {
-            name: "train".into(),
-            color: PALETTE[1],
-            points: (0..10).map(|i| (i as f64, 1.0 / (1.0 + i as f64))).collect(),
-        }];
-        let a = line_chart(&axes, &s, &[Marker { at: 3.0, label: "best".into(), color: PALETTE[3] }], &[]);
-        assert_eq!(a, line_chart(&axes, &s, &[Marker { at: 3.0, label: "best".into(), color: PALETTE[3] }], &[]));
+        let best = [Marker { at: 3.0, label: "best".into(), color: PALETTE[3] }];
+        let a = line_chart(&axes, &loss(), &best, &[]);
+        assert_eq!(a, line_chart(&axes, &loss(), &best, &[]));
         let (w, h, px) = decode(&a);
         assert_eq!((w, h), (900, 520));
-        let has = |c: Rgb| px.chunks(3).any(|p| p == c);
-        assert!(has(PALETTE[1]) && has(PALETTE[3]));
+        assert!(has(&px, PALETTE[1]) && has(&px, PALETTE[3]));
         let bars = bar_chart(
             &axes,
             &[BarGroup {
@@ -454,8 +314,55 @@ mod tests {
             &[("nominal".into(), PALETTE[0])],
             Some((0.0, 1.0)),
         );
-        assert!(decode(&bars).2.chunks(3).any(|p| p == PALETTE[0]));
+        let (_, _, px) = decode(&bars);
+        assert!(has(&px, PALETTE[0]) && has(&px, canvas::INK));
         let hist = histograms(&axes, &[("a".into(), PALETTE[2], vec![1.0, 2.0, 2.5, 3.0])], 10, &[]);
-        assert!(decode(&hist).2.chunks(3).any(|p| p == PALETTE[2]));
+        assert!(has(&decode(&hist).2, PALETTE[2]));
+    }
+
+    #[test]
+    fn every_chart_is_a_png_of_the_asked_size() {
+        let axes = Axes { width: 640, height: 360, ..Axes::new("σ per step (μ ± 1σ)", "step", "α [%]") };
+        let marks = [Marker { at: 0.5, label: "threshold".into(), color: [200, 0, 0] }];
+        let group = BarGroup {
+            label: "wm pred-error".into(),
+            bars: vec![Bar { label: String::new(), value: 0.7, err: 0.1, color: PALETTE[0] }],
+        };
+        let charts = [
+            line_chart(&axes, &loss(), &marks, &marks),
+            line_chart(&Axes { log_y: true, ..axes.clone() }, &loss(), &[], &marks),
+            bar_chart(&axes, &[group.clone(), group], &[("nominal".into(), PALETTE[0])], None),
+            histograms(&axes, &[("nominal".into(), PALETTE[0], vec![0.1, 0.2, 0.2, 0.9])], 20, &marks),
+            // Degenerate inputs still draw: no data, one point, a constant series.
+            line_chart(&axes, &[], &[], &[]),
+            line_chart(&axes, &[Series { name: "one".into(), color: PALETTE[2], points: vec![(1.0, 1.0)] }], &[], &[]),
+            histograms(&axes, &[("flat".into(), PALETTE[0], vec![1.0; 5])], 10, &[]),
+        ];
+        for (i, png) in charts.iter().enumerate() {
+            assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "chart {i}");
+            let (w, h, px) = decode(png);
+            assert_eq!((w, h, px.len()), (640, 360, 640 * 360 * 3), "chart {i}");
+        }
+        // The lone point shows as a dot in its colour.
+        assert!(has(&decode(&charts[5]).2, PALETTE[2]));
+    }
+
+    #[test]
+    fn labels_in_lower_case_greek_and_punctuation_reach_the_image() {
+        // Charts that differ only in one character of the title differ in the title's band,
+        // and the band has ink: the plotters text path draws those characters.
+        let title_band = |title: &str| {
+            let (w, _, px) = decode(&line_chart(&Axes::new(title, "x", "y"), &loss(), &[], &[]));
+            px[..(w as usize * 3 * 36)].to_vec()
+        };
+        let mut seen: Vec<(char, Vec<u8>)> = vec![];
+        for c in "aqσμα±()[]:;,.%_-/+=<>".chars() {
+            let band = title_band(&format!("loss {c}"));
+            assert!(band.chunks(3).any(|p| p[0] < 128), "{c:?}: no ink in the title band");
+            if let Some((other, _)) = seen.iter().find(|(_, b)| *b == band) {
+                panic!("titles with {c:?} and {other:?} render the same");
+            }
+            seen.push((c, band));
+        }
     }
 }
