@@ -1,4 +1,4 @@
-//! Draws one of each chart into the folder given (default /tmp): `cargo run -p wmwatch-plot --example demo -- DIR`.
+//! Draws one of each chart, and a sample of `font::draw_text`, into the folder given (default /tmp): `cargo run -p wmwatch-plot --example demo -- DIR`.
 use wmwatch_plot::*;
 
 fn main() {
@@ -73,4 +73,16 @@ fn main() {
     let threshold = [Marker { at: 0.55, label: "threshold".into(), color: [200, 0, 0] }];
     let axes = Axes::new("episode 7 (friction-zero); lower case, digits: 0-9 <>=+/_%", "step", "uncertainty (σ²)");
     std::fs::write(dir.join("demo-trace.png"), line_chart(&axes, &[trace], &marks, &threshold)).unwrap();
+    // font::draw_text as the contact sheet uses it: capitals 7*scale px tall, top at y.
+    let lines = ["camera-blackout step 120", "abcdefghijklmnopqrstuvwxyz 0123456789", "()[]:;,.%±_-/+=<> α σ μ"];
+    let (w, h) = (760usize, 200usize);
+    let mut rgb = vec![255u8; w * h * 3];
+    let mut y = 8;
+    for scale in [1, 2, 3] {
+        for line in lines.iter().take(if scale == 3 { 1 } else { 3 }) {
+            font::draw_text(&mut rgb, w, 8, y, line, scale, [0, 0, 0]);
+            y += 10 * scale;
+        }
+    }
+    std::fs::write(dir.join("demo-text.png"), encode_png(w as u32, h as u32, &rgb)).unwrap();
 }

@@ -125,3 +125,49 @@ impl<'b> DrawingBackend for Bitmap<'b> {
         Ok((font::advance(face, px, text).ceil() as u32, px.ceil() as u32))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plotters::prelude::*;
+    use plotters::style::FontTransform;
+    use plotters::style::text_anchor::Pos;
+
+    const SIDE: usize = 200;
+
+    /// Draws `text` at the middle of a white square, anchored at its centre, and returns the
+    /// box (x0, y0, x1, y1) of the dark pixels.
+    fn ink_box(text: &str, turn: FontTransform) -> (i32, i32, i32, i32) {
+        let mut buf = vec![255u8; SIDE * SIDE * 3];
+        {
+            let root = Bitmap(BitMapBackend::with_buffer(&mut buf, (SIDE as u32, SIDE as u32))).into_drawing_area();
+            let style = ("sans-serif", 20).into_font().transform(turn).color(&BLACK);
+            let style = style.pos(Pos::new(HPos::Center, VPos::Center));
+            let (w, h) = root.estimate_text_size(text, &style).unwrap();
+            assert_eq!((w, h), (font::advance(font::face(false), 20.0, text).ceil() as u32, 20));
+            root.draw(&Text::new(text, (100, 100), style)).unwrap();
+            root.present().unwrap();
+        }
+        let dark: Vec<(i32, i32)> =
+            (0..SIDE * SIDE).filter(|i| buf[i * 3] < 128).map(|i| ((i % SIDE) as i32, (i / SIDE) as i32)).collect();
+        assert!(!dark.is_empty(), "{text:?} drew nothing");
+        let xs = dark.iter().map(|p| p.0);
+        let ys = dark.iter().map(|p| p.1);
+        (xs.clone().min().unwrap(), ys.clone().min().unwrap(), xs.max().unwrap(), ys.max().unwrap())
+    }
+
+    #[test]
+    fn text_sits_where_the_anchor_says_and_turns() {
+        // Centred: the capitals' ink is centred across; the line box (20 px, the style's size)
+        // is centred down, so the baseline is its top plus the ascent.
+        let (x0, y0, x1, y1) = ink_box("HHHH", FontTransform::None);
+        assert!(((x0 + x1) / 2 - 100).abs() <= 2, "ink {x0}..{x1} not centred on 100");
+        let baseline = 90.0 + font::ascent(font::face(false), 20.0);
+        assert!((f64::from(y1 + 1) - f64::from(baseline)).abs() <= 1.0, "baseline {y1} vs {baseline}");
+        assert!(y0 >= 90 && y0 < y1 && x1 - x0 > y1 - y0, "capitals {x0},{y0}..{x1},{y1}");
+        // Turned a quarter (an axis label): taller than wide, still centred at the anchor.
+        let (x0, y0, x1, y1) = ink_box("HHHH", FontTransform::Rotate270);
+        assert!(y1 - y0 > x1 - x0, "turned text {x0},{y0}..{x1},{y1} is not upright");
+        assert!(((y0 + y1) / 2 - 100).abs() <= 2, "turned ink {y0}..{y1} not centred on 100");
+    }
+}
