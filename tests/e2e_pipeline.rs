@@ -15,6 +15,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use wmwatch_eval::{SCORES_FILE, ScoreFile};
 use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
 use wmwatch_runtime::config::free_port;
@@ -67,17 +68,6 @@ fn counter_total(text: &str, name: &str) -> f64 {
 
 fn s(p: &Path) -> String {
     p.display().to_string()
-}
-
-#[derive(serde::Deserialize)]
-struct Scores {
-    episodes: Vec<EpisodeScores>,
-}
-
-#[derive(serde::Deserialize)]
-struct EpisodeScores {
-    id: String,
-    scores: BTreeMap<String, Vec<Option<f64>>>,
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -156,7 +146,7 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         "--out",
         &s(&thresholds),
     ]);
-    let offline: Scores = serde_json::from_slice(&std::fs::read(out.join("scores.json")).unwrap()).unwrap();
+    let offline = ScoreFile::load(&out.join(SCORES_FILE)).unwrap();
     for name in wmwatch_model::SCORE_NAMES {
         assert!(offline.episodes.iter().all(|e| e.scores.contains_key(name)), "offline scores lack {name}");
     }
@@ -165,8 +155,7 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
     let mut flagged: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for t in &th.thresholds {
         for e in &offline.episodes {
-            let series: Vec<f64> = e.scores[&t.score].iter().flatten().copied().collect();
-            if wmwatch_conformal::flagged(wmwatch_conformal::trajectory_statistic(t.filter(), &series), t.threshold) {
+            if wmwatch_conformal::flagged(e.statistic(&t.score, t.filter()).unwrap(), t.threshold) {
                 flagged.entry(t.score.clone()).or_default().insert(e.id.clone());
             }
         }

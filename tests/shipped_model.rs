@@ -7,11 +7,11 @@
 //!   subtlest paper fault, friction-half, has a trajectory statistic of the shipped score (the
 //!   phase-normalised WM uncertainty) above every nominal episode's and above the threshold.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use wmwatch_conformal::thresholds::ThresholdsFile;
+use wmwatch_eval::{SCORES_FILE, ScoreFile};
 use wmwatch_model::Ensemble;
 use wmwatch_tests::bin;
 
@@ -60,17 +60,6 @@ fn shipped_model_files_agree() {
     }
 }
 
-#[derive(serde::Deserialize)]
-struct Scores {
-    episodes: Vec<EpisodeScores>,
-}
-
-#[derive(serde::Deserialize)]
-struct EpisodeScores {
-    fault_mode: String,
-    scores: BTreeMap<String, Vec<Option<f64>>>,
-}
-
 #[test]
 fn shipped_model_ranks_friction_half_above_nominal() {
     let dir = std::env::temp_dir().join(format!("wmwatch-shipped-{}", std::process::id()));
@@ -108,13 +97,12 @@ fn shipped_model_ranks_friction_half_above_nominal() {
         "--splits",
         "train,val,calibration,evaluation",
     ]);
-    let scores: Scores = serde_json::from_slice(&std::fs::read(out.join("scores.json")).unwrap()).unwrap();
+    let scores = ScoreFile::load(&out.join(SCORES_FILE)).unwrap();
     let thresholds = ThresholdsFile::load(&model.join("thresholds.json")).unwrap();
     let rule = &thresholds.thresholds[0];
     let (mut nominal, mut fault) = (vec![], vec![]);
     for e in &scores.episodes {
-        let series: Vec<f64> = e.scores[&rule.score].iter().flatten().copied().collect();
-        let stat = wmwatch_conformal::trajectory_statistic(rule.filter(), &series);
+        let stat = e.statistic(&rule.score, rule.filter()).unwrap();
         if e.fault_mode == "friction-half" { fault.push(stat) } else { nominal.push(stat) }
     }
     assert_eq!((nominal.len(), fault.len()), (3, 3));

@@ -3,9 +3,9 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
 use wmwatch_dataset::latent_cache::LatentCache;
-use wmwatch_dataset::{Dataset, Label, Split};
+use wmwatch_dataset::{Dataset, Split};
+use wmwatch_eval::{EpisodeScores, SCORES_FILE, ScoreFile};
 use wmwatch_model::{Curriculum, Ensemble, TrainConfig, TrainEvent, VarianceLoss, WorldModelConfig};
 use wmwatch_plot::{Axes, Marker, PALETTE, Series, line_chart};
 
@@ -393,39 +393,6 @@ pub struct ScoreArgs {
     pub splits: Vec<Split>,
 }
 
-/// One episode's score series.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct EpisodeScores {
-    /// Episode id.
-    pub id: String,
-    /// Its split.
-    pub split: Option<Split>,
-    /// Nominal or failure.
-    pub label: Label,
-    /// Fault mode.
-    pub fault_mode: String,
-    /// Fault onset step.
-    pub fault_onset_step: Option<u64>,
-    /// Steps per second.
-    pub fps: f64,
-    /// Per score name, one value per step (`null` where the score does not exist, e.g. the
-    /// prediction error at step 0).
-    pub scores: BTreeMap<String, Vec<Option<f64>>>,
-}
-
-/// `scores.json`.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct ScoreFile {
-    /// The model folder.
-    pub model: String,
-    /// Hash of the model's weights (hex).
-    pub model_hash: String,
-    /// The data set folder.
-    pub dataset: String,
-    /// The episodes.
-    pub episodes: Vec<EpisodeScores>,
-}
-
 /// Score names, in the order the scorer publishes them.
 pub const SCORE_NAMES: [&str; 7] = wmwatch_model::SCORE_NAMES;
 
@@ -516,8 +483,8 @@ pub fn score(a: ScoreArgs) -> anyhow::Result<()> {
     let file = compute_scores(&a.dataset, &a.model, &a.cache, &a.splits)?;
     let steps: usize = file.episodes.iter().map(|e| e.scores[SCORE_NAMES[0]].len()).sum();
     std::fs::create_dir_all(&a.out)?;
-    let path = a.out.join("scores.json");
-    std::fs::write(&path, serde_json::to_vec(&file)?)?;
+    let path = a.out.join(SCORES_FILE);
+    file.save(&path)?;
     let secs = start.elapsed().as_secs_f64();
     println!(
         "scored {} episodes ({steps} steps) in {secs:.1} s ({:.0} steps/s) -> {}",

@@ -1,0 +1,20 @@
+//! Offline evaluation of non-conformity scores, as plain library code that `wmwatch score`,
+//! `wmwatch calibrate`, `wmwatch eval`, the end-to-end tests and the baselines share:
+//!
+//! - [`ScoreFile`] / [`EpisodeScores`]: `scores.json`, every episode's score series per method;
+//! - [`EvalSet`] and [`evaluate_method`]: the paper's Table I for one method (jackknife
+//!   accuracy) and per fault mode its AUROC, detection rate and median detection delay;
+//! - [`Report`] / [`MethodReport`]: `report.json`, and [`markdown`] for `report.md`;
+//! - [`random::add_random`]: the Random baseline.
+//!
+//! A method is a score name in the score file: a baseline adds its series to each episode's
+//! `scores` and is evaluated like the world model's scores.
+
+mod evaluate;
+pub mod random;
+mod report;
+mod scores;
+
+pub use evaluate::{EvalError, EvalSet, EvalSettings, evaluate_method, median, scorer_methods};
+pub use report::{DEFAULT_SCORES, MethodReport, Report, markdown};
+pub use scores::{EpisodeScores, SCORES_FILE, ScoreFile, ScoreFileError, leading_missing, present};

@@ -1,0 +1,164 @@
+//! `report.json` and `report.md`: the paper's Table I and the per-mode figures of every method.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use wmwatch_conformal::{FilterStart, MeanStd};
+
+/// The scores the default thresholds (and so the alerter) use: the first the model provides.
+/// The phase-normalised WM uncertainty where the model has a step profile (it detects on the
+/// Push-T data sets, docs/pusht/ablation.md), else the paper's WM uncertainty.
+pub const DEFAULT_SCORES: [&str; 2] = ["wm_uncertainty_phase", "wm_uncertainty"];
+
+/// One method's row of Table I.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MethodReport {
+    /// Score name.
+    pub score: String,
+    /// Nominal accuracy over folds.
+    pub nominal: MeanStd,
+    /// Failure accuracy over folds.
+    pub failure: MeanStd,
+    /// Count-weighted accuracy over folds.
+    pub weighted: MeanStd,
+    /// Threshold over folds.
+    pub fold_threshold: MeanStd,
+    /// Threshold fitted on the whole calibration split (used for delays and plots).
+    pub calibration_threshold: f64,
+    /// Per fault mode: fraction of the mode's episodes flagged, averaged over folds.
+    pub detection_rate: BTreeMap<String, f64>,
+    /// Per fault mode: AUROC of the trajectory statistic against all held-out nominals.
+    pub auroc: BTreeMap<String, f64>,
+    /// Per fault mode: median steps from onset to the first filtered score above the
+    /// calibration threshold, over detected episodes (crossings before the onset count as 0).
+    pub median_delay_steps: BTreeMap<String, Option<f64>>,
+    /// The same in seconds.
+    pub median_delay_seconds: BTreeMap<String, Option<f64>>,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Report {
+    /// The command that made it.
+    pub command: String,
+    /// Inputs.
+    pub dataset: String,
+    /// Model folder.
+    pub model: String,
+    /// Model hash.
+    pub model_hash: String,
+    /// alpha.
+    pub alpha: f64,
+    /// Jackknife folds.
+    pub folds: usize,
+    /// Filter window.
+    pub window: usize,
+    /// How the filter starts an episode.
+    pub filter_start: FilterStart,
+    /// Held-out nominal trajectories (calibration + evaluation splits).
+    pub n_nominal: usize,
+    /// Failure trajectories, per mode.
+    pub n_failure: BTreeMap<String, usize>,
+    /// One row per method.
+    pub methods: Vec<MethodReport>,
+    /// What is not in this report.
+    pub notes: Vec<String>,
+}
+
+fn pct(m: &MeanStd) -> String {
+    format!("{:.1} ± {:.1}", 100.0 * m.mean, 100.0 * m.std)
+}
+
+/// The report as Markdown.
+pub fn markdown(r: &Report) -> String {
+    let mut s = format!("# wmwatch evaluation\n\n`{}`\n\n", r.command);
+    s.push_str(&format!(
+        "Data set `{}`, model `{}` (weights {}), alpha = {}, {} jackknife folds, filter window {} ({:?} start); {} held-out nominal trajectories, failures: {}.\n\n",
+        r.dataset,
+        r.model,
+        r.model_hash,
+        r.alpha,
+        r.folds,
+        r.window,
+        r.filter_start,
+        r.n_nominal,
+        r.n_failure.iter().map(|(m, n)| format!("{m} {n}")).collect::<Vec<_>>().join(", ")
+    ));
+    s.push_str(&format!(
+        "The default thresholds (`wmwatch calibrate` without `--scores`, so the alerter of a default set-up) use the first of {} that the model provides.\n\n",
+        DEFAULT_SCORES.iter().map(|n| format!("`{n}`")).collect::<Vec<_>>().join(", ")
+    ));
+    s.push_str("## Classification accuracy (%), mean ± std over folds\n\n| method | nominal | failure | weighted total |\n|---|---:|---:|---:|\n");
+    for m in &r.methods {
+        s.push_str(&format!("| {} | {} | {} | {} |\n", m.score, pct(&m.nominal), pct(&m.failure), pct(&m.weighted)));
+    }
+    let modes: Vec<&String> = r.n_failure.keys().collect();
+    s.push_str("\n## Per fault mode\n\n| method | mode | AUROC | detected (%) | median delay (steps / s) |\n|---|---|---:|---:|---:|\n");
+    for m in &r.methods {
+        for mode in &modes {
+            let delay = match (m.median_delay_steps[*mode], m.median_delay_seconds[*mode]) {
+                (Some(a), Some(b)) => format!("{a:.0} / {b:.1}"),
+                _ => "-".into(),
+            };
+            s.push_str(&format!(
+                "| {} | {mode} | {:.3} | {:.1} | {delay} |\n",
+                m.score,
+                m.auroc[*mode],
+                100.0 * m.detection_rate[*mode]
+            ));
+        }
+    }
+    s.push_str("\n![accuracy](accuracy.png)\n\n");
+    for m in &r.methods {
+        s.push_str(&format!("![{0} histograms](hist-{0}.png)\n", m.score));
+    }
+    s.push_str("\n![one episode](episode.png)\n\n## Notes\n\n");
+    for n in &r.notes {
+        s.push_str(&format!("- {n}\n"));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn markdown_rows() {
+        let ms = |mean, std| MeanStd { mean, std };
+        let method = MethodReport {
+            score: "wm_uncertainty".into(),
+            nominal: ms(0.85, 0.05),
+            failure: ms(0.5, 0.0),
+            weighted: ms(0.7, 0.012),
+            fold_threshold: ms(1.0, 0.0),
+            calibration_threshold: 1.0,
+            detection_rate: BTreeMap::from([("a".into(), 0.25), ("b".into(), 0.0)]),
+            auroc: BTreeMap::from([("a".into(), 0.75), ("b".into(), 0.5)]),
+            median_delay_steps: BTreeMap::from([("a".into(), Some(12.0)), ("b".into(), None)]),
+            median_delay_seconds: BTreeMap::from([("a".into(), Some(1.2)), ("b".into(), None)]),
+        };
+        let report = Report {
+            command: "wmwatch eval d".into(),
+            dataset: "d".into(),
+            model: "m".into(),
+            model_hash: "00ff".into(),
+            alpha: 0.15,
+            folds: 32,
+            window: 50,
+            filter_start: FilterStart::ZeroPadded,
+            n_nominal: 10,
+            n_failure: BTreeMap::from([("a".into(), 4), ("b".into(), 2)]),
+            methods: vec![method],
+            notes: vec!["a note".into()],
+        };
+        let md = markdown(&report);
+        assert!(md.contains("; 10 held-out nominal trajectories"), "{md}");
+        assert!(md.contains("failures: a 4, b 2.\n"), "{md}");
+        assert!(md.contains("| wm_uncertainty | 85.0 ± 5.0 | 50.0 ± 0.0 | 70.0 ± 1.2 |\n"), "{md}");
+        assert!(md.contains("| wm_uncertainty | a | 0.750 | 25.0 | 12 / 1.2 |\n"), "{md}");
+        assert!(md.contains("| wm_uncertainty | b | 0.500 | 0.0 | - |\n"), "{md}");
+        assert!(md.contains("![wm_uncertainty histograms](hist-wm_uncertainty.png)\n"), "{md}");
+        assert!(md.ends_with("## Notes\n\n- a note\n"), "{md}");
+    }
+}
