@@ -12,6 +12,8 @@
 
 pub mod detector;
 pub mod journal;
+mod launch;
+pub use launch::launch;
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicU64;

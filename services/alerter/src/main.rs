@@ -1,4 +1,4 @@
-//! `wmwatch-alerter`: parses flags, sets up tracing, runs the service.
+//! `wmwatch-alerter`: parses flags and launches the service (the same code path as `wmwatch alerter`).
 
 use clap::Parser;
 
@@ -13,8 +13,9 @@ struct Cli {
     args: wmwatch_alerter::AlerterArgs,
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() -> std::process::ExitCode {
-    wmwatch_runtime::telemetry::init_tracing();
-    wmwatch_runtime::service::main("wmwatch-alerter", Cli::parse().args.into_config(), wmwatch_alerter::run).await
+fn main() -> std::process::ExitCode {
+    match wmwatch_runtime::service::parse_args::<Cli>() {
+        Ok(cli) => wmwatch_alerter::launch("wmwatch-alerter", cli.args).into(),
+        Err(exit) => exit.into(),
+    }
 }

@@ -10,6 +10,7 @@ mod sim;
 mod train;
 
 use clap::{Parser, Subcommand};
+use wmwatch_runtime::service::Exit;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -57,24 +58,34 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
-    let cli = Cli::parse();
-    // The scorer, and the offline commands that score episodes on one worker per core: one
-    // matmul thread each (see `wmwatch_scorer::prepare_scoring_process`).
-    if matches!(cli.command, Command::Scorer(_) | Command::Score(_) | Command::Calibrate(_) | Command::Eval(_)) {
+    let cli = match wmwatch_runtime::service::parse_args::<Cli>() {
+        Ok(cli) => cli,
+        Err(exit) => return exit.into(),
+    };
+    // The services: the launcher their own binaries use, so both give the same exit codes.
+    let command = match cli.command {
+        Command::Ingest(a) => return wmwatch_ingest::launch("wmwatch ingest", *a).into(),
+        Command::Tokenizer(a) => return wmwatch_tokenizer::launch("wmwatch tokenizer", *a).into(),
+        Command::Scorer(a) => return wmwatch_scorer::launch("wmwatch scorer", *a).into(),
+        Command::Alerter(a) => return wmwatch_alerter::launch("wmwatch alerter", *a).into(),
+        other => other,
+    };
+    // The offline commands that score episodes on one worker per core: one matmul thread each
+    // (see `wmwatch_scorer::prepare_scoring_process`).
+    if matches!(command, Command::Score(_) | Command::Calibrate(_) | Command::Eval(_)) {
         wmwatch_scorer::prepare_scoring_process();
     }
-    run_command(cli)
+    run_command(command).into()
 }
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn run_command(cli: Cli) -> std::process::ExitCode {
+async fn run_command(command: Command) -> Exit {
     wmwatch_runtime::telemetry::init_tracing();
-    let result = match cli.command {
+    let result = match command {
         Command::Run(a) => run::run(a).await,
-        Command::Ingest(a) => service(a.into_config(), wmwatch_ingest::run).await,
-        Command::Tokenizer(a) => service(a.into_config(), wmwatch_tokenizer::run).await,
-        Command::Scorer(a) => service(a.into_config(), wmwatch_scorer::run).await,
-        Command::Alerter(a) => service(a.into_config(), wmwatch_alerter::run).await,
+        Command::Ingest(_) | Command::Tokenizer(_) | Command::Scorer(_) | Command::Alerter(_) => {
+            unreachable!("main launches the services")
+        }
         Command::Alarms(a) => alarms::run(*a).await,
         Command::Frames(a) => frames::frames(a).await,
         Command::Dataset(c) => dataset::run(c),
@@ -86,10 +97,10 @@ async fn run_command(cli: Cli) -> std::process::ExitCode {
         Command::Eval(a) => eval::eval(a),
     };
     match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+        Ok(()) => Exit::Ok,
         Err(e) => {
             eprintln!("wmwatch: {e:#}");
-            std::process::ExitCode::FAILURE
+            Exit::Failure
         }
     }
 }
@@ -97,15 +108,4 @@ async fn run_command(cli: Cli) -> std::process::ExitCode {
 /// A line above a progress bar, or on stdout when there is no terminal to draw the bar on.
 pub fn say(bar: &indicatif::ProgressBar, line: String) {
     if bar.is_hidden() { println!("{line}") } else { bar.println(line) }
-}
-
-/// Runs a service in this process until a signal.
-async fn service<C, R, Fut>(
-    config: anyhow::Result<C>,
-    run: impl FnOnce(C, wmwatch_runtime::SharedRegistry, wmwatch_runtime::Shutdown) -> Fut,
-) -> anyhow::Result<()>
-where
-    Fut: std::future::Future<Output = anyhow::Result<R>>,
-{
-    wmwatch_runtime::service::run_service(config?, run).await.map(|_| ())
 }

@@ -11,6 +11,8 @@
 //! [`wmwatch_runtime::frames::FrameSubscriber`], re-exported here.
 
 pub mod cli;
+mod launch;
+pub use launch::launch;
 pub mod config;
 pub mod metrics;
 pub mod replay;

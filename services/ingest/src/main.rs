@@ -1,4 +1,4 @@
-//! `wmwatch-ingest`: parses flags, sets up tracing, runs the service.
+//! `wmwatch-ingest`: parses flags and launches the service (the same code path as `wmwatch ingest`).
 
 use clap::Parser;
 
@@ -9,8 +9,9 @@ struct Cli {
     args: wmwatch_ingest::cli::IngestArgs,
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() -> std::process::ExitCode {
-    wmwatch_runtime::telemetry::init_tracing();
-    wmwatch_runtime::service::main("wmwatch-ingest", Cli::parse().args.into_config(), wmwatch_ingest::run).await
+fn main() -> std::process::ExitCode {
+    match wmwatch_runtime::service::parse_args::<Cli>() {
+        Ok(cli) => wmwatch_ingest::launch("wmwatch-ingest", cli.args).into(),
+        Err(exit) => exit.into(),
+    }
 }

@@ -1,12 +1,51 @@
-//! The common `main` of every service binary: config errors exit with code 2 and one line,
-//! SIGINT/SIGTERM stop the service cleanly, a service error exits with code 1.
+//! The one launcher of every service, for its own binary (`wmwatch-<service>`) and for the
+//! `wmwatch <service>` subcommand alike, and the exit codes of every wmwatch binary ([`Exit`]):
+//! a bad command line or config exits with code 2 and one line before anything is opened,
+//! SIGINT/SIGTERM stop the service cleanly (0), a service error exits with code 1.
 
 use std::future::Future;
 
 use crate::{SharedRegistry, Shutdown};
 
-/// Runs a service with a fresh registry until a signal; for the services' `main` and the
-/// `wmwatch <service>` subcommands.
+/// The exit codes of `wmwatch` and of every `wmwatch-<service>` binary (the README's "Exit
+/// codes" lists them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+#[non_exhaustive]
+pub enum Exit {
+    /// 0: done; a service stopped by SIGINT or SIGTERM; `--help` and `--version`.
+    Ok = 0,
+    /// 1: the command or service failed while running (a port in use, a model or encoder that
+    /// does not load, a lost connection, a failed offline command).
+    Failure = 1,
+    /// 2: bad usage, nothing started: an unknown flag, a bad flag value, or a service config
+    /// that cannot be read, parsed or validated.
+    Usage = 2,
+}
+
+impl Exit {
+    /// The process exit code.
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+}
+
+impl From<Exit> for std::process::ExitCode {
+    fn from(e: Exit) -> Self {
+        std::process::ExitCode::from(e.code())
+    }
+}
+
+/// Parses the command line into `P`; on `--help`, `--version` or a bad command line prints
+/// what clap says and returns the exit code to end with ([`Exit::Ok`] or [`Exit::Usage`]).
+pub fn parse_args<P: clap::Parser>() -> Result<P, Exit> {
+    P::try_parse().map_err(|e| {
+        let _ = e.print();
+        if e.use_stderr() { Exit::Usage } else { Exit::Ok }
+    })
+}
+
+/// Runs a service with a fresh registry until a signal, on the caller's async runtime.
 pub async fn run_service<C, R, Fut>(
     config: C,
     run: impl FnOnce(C, SharedRegistry, Shutdown) -> Fut,
@@ -19,27 +58,74 @@ where
     run(config, crate::metrics::new_registry(), shutdown).await
 }
 
-/// The whole `main` of a service binary named `name`.
-pub async fn main<C, R, Fut>(
-    name: &str,
-    config: anyhow::Result<C>,
+/// The whole life of a service process after its flags are parsed, for `wmwatch-<service>`
+/// and `wmwatch <service>` alike: tracing, the config (`config` builds it from the flags; an
+/// error is one line `<program>: ...` and [`Exit::Usage`]), a two-worker async runtime, and
+/// the service until a signal ([`Exit::Ok`]) or an error (one line, [`Exit::Failure`]).
+pub fn launch<C, R, Fut>(
+    program: &str,
+    config: impl FnOnce() -> anyhow::Result<C>,
     run: impl FnOnce(C, SharedRegistry, Shutdown) -> Fut,
-) -> std::process::ExitCode
+) -> Exit
 where
     Fut: Future<Output = anyhow::Result<R>>,
 {
-    let config = match config {
+    crate::telemetry::init_tracing();
+    let config = match config() {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("{name}: {e:#}");
-            return std::process::ExitCode::from(2);
+            eprintln!("{program}: {e:#}");
+            return Exit::Usage;
         }
     };
-    match run_service(config, run).await {
-        Ok(_) => std::process::ExitCode::SUCCESS,
+    let runtime = match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
+        Ok(r) => r,
         Err(e) => {
-            eprintln!("{name}: {e:#}");
-            std::process::ExitCode::FAILURE
+            eprintln!("{program}: cannot start the async runtime: {e}");
+            return Exit::Failure;
         }
+    };
+    match runtime.block_on(run_service(config, run)) {
+        Ok(_) => Exit::Ok,
+        Err(e) => {
+            eprintln!("{program}: {e:#}");
+            Exit::Failure
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_documented_codes() {
+        assert_eq!([Exit::Ok.code(), Exit::Failure.code(), Exit::Usage.code()], [0, 1, 2]);
+    }
+
+    #[test]
+    fn a_bad_config_is_usage_and_starts_nothing() {
+        let started = std::cell::Cell::new(false);
+        let code = launch(
+            "demo",
+            || -> anyhow::Result<()> { anyhow::bail!("bad config") },
+            |(), _, _| {
+                started.set(true);
+                async { anyhow::Ok(()) }
+            },
+        );
+        assert_eq!((code, started.get()), (Exit::Usage, false));
+    }
+
+    #[test]
+    fn a_service_error_is_failure_and_a_clean_return_ok() {
+        let failing = launch(
+            "demo",
+            || anyhow::Ok(()),
+            |(), _, _| async { anyhow::bail!("lost the router") as anyhow::Result<()> },
+        );
+        assert_eq!(failing, Exit::Failure);
+        let ok = launch("demo", || anyhow::Ok(()), |(), _, _| async { anyhow::Ok(()) });
+        assert_eq!(ok, Exit::Ok);
     }
 }

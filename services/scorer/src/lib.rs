@@ -11,6 +11,8 @@
 
 pub mod cli;
 pub mod config;
+mod launch;
+pub use launch::launch;
 
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};

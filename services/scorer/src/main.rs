@@ -1,4 +1,4 @@
-//! `wmwatch-scorer`: parses flags, sets up tracing, runs the service.
+//! `wmwatch-scorer`: parses flags and launches the service (the same code path as `wmwatch scorer`).
 
 use clap::Parser;
 
@@ -14,13 +14,8 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
-    // Before the async runtime starts its threads.
-    wmwatch_scorer::prepare_scoring_process();
-    serve(Cli::parse())
-}
-
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn serve(cli: Cli) -> std::process::ExitCode {
-    wmwatch_runtime::telemetry::init_tracing();
-    wmwatch_runtime::service::main("wmwatch-scorer", cli.args.into_config(), wmwatch_scorer::run).await
+    match wmwatch_runtime::service::parse_args::<Cli>() {
+        Ok(cli) => wmwatch_scorer::launch("wmwatch-scorer", cli.args).into(),
+        Err(exit) => exit.into(),
+    }
 }

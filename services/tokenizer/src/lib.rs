@@ -10,6 +10,8 @@
 //! metrics on `/metrics` (default 127.0.0.1:9102).
 
 pub mod cli;
+mod launch;
+pub use launch::launch;
 pub mod config;
 pub mod metrics;
 pub mod worker;

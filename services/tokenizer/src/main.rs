@@ -1,4 +1,4 @@
-//! `wmwatch-tokenizer`: parses flags, sets up tracing, runs the service.
+//! `wmwatch-tokenizer`: parses flags and launches the service (the same code path as `wmwatch tokenizer`).
 
 use clap::Parser;
 
@@ -13,8 +13,9 @@ struct Cli {
     args: wmwatch_tokenizer::cli::TokenizerArgs,
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() -> std::process::ExitCode {
-    wmwatch_runtime::telemetry::init_tracing();
-    wmwatch_runtime::service::main("wmwatch-tokenizer", Cli::parse().args.into_config(), wmwatch_tokenizer::run).await
+fn main() -> std::process::ExitCode {
+    match wmwatch_runtime::service::parse_args::<Cli>() {
+        Ok(cli) => wmwatch_tokenizer::launch("wmwatch-tokenizer", cli.args).into(),
+        Err(exit) => exit.into(),
+    }
 }
