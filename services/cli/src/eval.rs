@@ -157,8 +157,10 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let set = EvalSet::new(&file)?;
     let settings = EvalSettings { alpha: i.alpha, folds: a.folds, seed: a.seed, filter: i.filter() };
     // Every score the model provides, in the scorer's order, then Random.
-    let names: Vec<&str> =
-        wmwatch_eval::scorer_methods(&file).into_iter().chain([wmwatch_eval::random::RANDOM]).collect();
+    let names: Vec<&str> = wmwatch_eval::common_scores(&file, &crate::train::SCORE_NAMES)
+        .into_iter()
+        .chain([wmwatch_eval::random::RANDOM])
+        .collect();
     let mut methods = Vec::new();
     for name in names {
         let m = wmwatch_eval::evaluate_method(&set, name, &settings)?;

@@ -24,13 +24,13 @@ fn bad_config_is_one_line_naming_file_and_field() {
     let path = dir.join("bad.toml");
     std::fs::write(&path, "[[streams]]\nrobot = \"r\"\nfsp = 3\n").unwrap();
     let out = wmwatch().args(["ingest", "--config"]).arg(&path).output().unwrap();
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    let line = err.lines().find(|l| l.starts_with("wmwatch:")).unwrap_or_else(|| panic!("{err}"));
+    let line = err.lines().find(|l| l.starts_with("wmwatch ingest:")).unwrap_or_else(|| panic!("{err}"));
     assert!(line.contains("bad.toml:3:1") && line.contains("unknown field `fsp`"), "{err}");
 
     let out = wmwatch().args(["ingest", "--source", "pattern", "--views", "9"]).output().unwrap();
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("views = 9 is out of range 1..=8"), "{err}");
 }

@@ -185,14 +185,10 @@ pub fn evaluate_method(set: &EvalSet<'_>, score: &str, settings: &EvalSettings) 
     })
 }
 
-/// The scores of the scorer's order (`wmwatch_proto::latent::SCORE_ORDER`) that every episode
-/// of `file` has, in that order.
-pub fn scorer_methods(file: &ScoreFile) -> Vec<&'static str> {
-    wmwatch_proto::latent::SCORE_ORDER
-        .iter()
-        .copied()
-        .filter(|n| file.episodes.iter().all(|e| e.scores.contains_key(*n)))
-        .collect()
+/// The scores of `order` (e.g. the scorer's score names) that every episode of `file` has, in
+/// that order.
+pub fn common_scores<'a>(file: &ScoreFile, order: &[&'a str]) -> Vec<&'a str> {
+    order.iter().copied().filter(|n| file.episodes.iter().all(|e| e.scores.contains_key(*n))).collect()
 }
 
 #[cfg(test)]
@@ -293,13 +289,14 @@ mod tests {
     }
 
     #[test]
-    fn scorer_methods_are_those_every_episode_has_in_the_scorers_order() {
+    fn common_scores_are_those_every_episode_has_in_the_given_order() {
         let mut f = file();
         for e in &mut f.episodes {
             e.scores.insert("wm_disagreement".into(), vec![]);
             e.scores.insert("wm_uncertainty".into(), vec![]);
         }
         f.episodes[0].scores.insert("wm_prediction_error".into(), vec![]);
-        assert_eq!(scorer_methods(&f), ["wm_uncertainty", "wm_disagreement"]);
+        let order = ["wm_uncertainty", "wm_prediction_error", "wm_disagreement", "wm_surprise"];
+        assert_eq!(common_scores(&f, &order), ["wm_uncertainty", "wm_disagreement"]);
     }
 }

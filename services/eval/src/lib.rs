@@ -15,6 +15,6 @@ pub mod random;
 mod report;
 mod scores;
 
-pub use evaluate::{EvalError, EvalSet, EvalSettings, evaluate_method, median, scorer_methods};
+pub use evaluate::{EvalError, EvalSet, EvalSettings, common_scores, evaluate_method, median};
 pub use report::{DEFAULT_SCORES, MethodReport, Report, markdown};
 pub use scores::{EpisodeScores, SCORES_FILE, ScoreFile, ScoreFileError, leading_missing, present};
