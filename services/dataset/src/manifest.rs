@@ -15,6 +15,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use wmwatch_rng::SplitMix64;
 
 use crate::meta::{EpisodeMeta, Label};
 use crate::reader::{EpisodeError, EpisodeReader};
@@ -291,12 +292,8 @@ impl Dataset {
     pub fn assign_splits(&mut self, weights: [f64; 4], seed: u64) {
         let mut nominal: Vec<usize> =
             (0..self.manifest.episodes.len()).filter(|&i| self.manifest.episodes[i].label == Label::Nominal).collect();
-        // Fisher-Yates with splitmix64: the same seed and ids give the same split.
-        let mut state = seed;
-        for i in (1..nominal.len()).rev() {
-            let j = (splitmix64(&mut state) % (i as u64 + 1)) as usize;
-            nominal.swap(i, j);
-        }
+        // The same seed and ids give the same split.
+        SplitMix64::new(seed).shuffle(&mut nominal);
         let counts = apportion(nominal.len(), weights);
         let mut k = 0;
         for (split, &n) in Split::ALL.iter().zip(&counts) {
@@ -331,14 +328,6 @@ pub fn entry(meta: &EpisodeMeta, file: String, steps: u64) -> EpisodeEntry {
         seed: meta.seed,
         success: meta.success,
     }
-}
-
-fn splitmix64(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// Splits `n` items by `weights` with largest remainders (counts sum to `n`).
@@ -411,5 +400,19 @@ mod tests {
         assert_ne!(a.manifest, c.manifest, "another seed shuffles differently");
         a.manifest.episodes[45].split = Some(Split::Train);
         assert!(matches!(a.check_training_splits(), Err(DatasetError::FailureInTraining { .. })));
+    }
+
+    #[test]
+    fn a_seed_gives_the_split_computed_by_hand() {
+        // Seed 42 shuffles indices 0..6 to [4, 3, 0, 2, 5, 1] (SplitMix64 Fisher-Yates, computed
+        // in Python); weights 1:1:1:3 take one each for train, val, calibration, the rest for
+        // evaluation.
+        let mut d = ds(6, 0);
+        d.assign_splits([1.0, 1.0, 1.0, 3.0], 42);
+        let ids = |s: Split| d.split(s).map(|e| e.id.as_str()).collect::<Vec<_>>();
+        assert_eq!(ids(Split::Train), ["ep004"]);
+        assert_eq!(ids(Split::Val), ["ep003"]);
+        assert_eq!(ids(Split::Calibration), ["ep000"]);
+        assert_eq!(ids(Split::Evaluation), ["ep001", "ep002", "ep005"]);
     }
 }

@@ -6,50 +6,15 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use wmwatch_rng::SplitMix64;
 
 use crate::config::{Init, ParamSpec};
 use crate::error::ModelError;
 
-/// SplitMix64: a tiny, stable PRNG, so that a seed means the same numbers in every version.
-#[derive(Debug, Clone)]
-pub(crate) struct SplitMix64(u64);
-
-impl SplitMix64 {
-    pub(crate) fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-
-    pub(crate) fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `[0, 1)`.
-    pub(crate) fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Standard normal (Box-Muller).
-    pub(crate) fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.uniform();
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-
-    /// Uniform integer in `0..n` (n > 0).
-    pub(crate) fn below(&mut self, n: usize) -> usize {
-        (self.uniform() * n as f64) as usize % n
-    }
-}
-
 /// A stream seed mixed from a seed and a label, so that each parameter (or epoch) has its own
 /// stream and adding one does not shift the others.
 pub(crate) fn stream_seed(seed: u64, label: &str) -> u64 {
-    let h = wmwatch_dataset::latent_cache::fnv1a_hex(label.as_bytes());
-    seed ^ u64::from_str_radix(&h, 16).expect("fnv hex")
+    seed ^ wmwatch_dataset::latent_cache::fnv1a(label.as_bytes())
 }
 
 /// Initial values of one parameter.
@@ -59,7 +24,7 @@ pub(crate) fn init_values(spec: &ParamSpec, seed: u64) -> Vec<f32> {
         .map(|_| match spec.init {
             Init::Uniform { fan_in, gain } => {
                 let bound = gain as f64 / (fan_in as f64).sqrt();
-                ((2.0 * rng.uniform() - 1.0) * bound) as f32
+                ((2.0 * rng.next_f64() - 1.0) * bound) as f32
             }
             Init::Normal(std) => (rng.normal() * std as f64) as f32,
             Init::Const(v) => v,
@@ -145,11 +110,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn splitmix_matches_reference() {
-        // First outputs of SplitMix64 seeded with 0 (reference implementation by S. Vigna).
-        let mut r = SplitMix64::new(0);
-        assert_eq!(r.next_u64(), 0xe220_a839_7b1d_cdaf);
-        assert_eq!(r.next_u64(), 0x6e78_9e6a_a1b9_65f4);
+    fn uniform_init_matches_values_computed_by_hand() {
+        // Computed in Python: FNV-1a 64 of the name xor the seed, SplitMix64 from there,
+        // (2u - 1) / sqrt(16) for u = (x >> 11) / 2^53, rounded to f32.
+        let spec = ParamSpec {
+            name: "embed.patch.weight".into(),
+            shape: vec![4],
+            init: Init::Uniform { fan_in: 16, gain: 1.0 },
+            decay: true,
+            part: "embed",
+            trainable: true,
+        };
+        assert_eq!(stream_seed(7, &spec.name), 0xc581_cf2f_1abb_30f7);
+        assert_eq!(init_values(&spec, 7), [0.030932207, -0.044253945, 0.031225575, 0.07048139]);
     }
 
     #[test]

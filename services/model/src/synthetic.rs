@@ -9,8 +9,9 @@
 //! the blob the exponential would be an f32 subnormal, and arithmetic on subnormals slows the
 //! matmuls that read them (one scoring step in the bench: 2.50 ms with them, 1.86 ms without).
 
+use wmwatch_rng::SplitMix64;
+
 use crate::data::{DataShape, MemoryEpisode};
-use crate::params::SplitMix64;
 
 /// One synthetic episode of `steps` steps with the given shapes (`state_dim`, `action_dim` >= 2
 /// for the position and velocity to show; smaller ones keep what fits).
@@ -18,7 +19,7 @@ pub fn blob_episode(shape: DataShape, steps: usize, seed: u64) -> MemoryEpisode 
     let [c, h, w] = shape.latent;
     let mut rng = SplitMix64::new(seed);
     let (hf, wf) = ((h - 1) as f64, (w - 1) as f64);
-    let mut pos = [rng.uniform() * wf, rng.uniform() * hf];
+    let mut pos = [rng.next_f64() * wf, rng.next_f64() * hf];
     let mut vel = [0.0f64; 2];
     let (mut latents, mut states, mut actions) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..steps {
@@ -37,7 +38,7 @@ pub fn blob_episode(shape: DataShape, steps: usize, seed: u64) -> MemoryEpisode 
         let state = [pos[0] / wf.max(1.0), pos[1] / hf.max(1.0)];
         states.extend((0..shape.state_dim).map(|k| state.get(k).copied().unwrap_or(0.0) as f32));
         for v in &mut vel {
-            *v = (0.8 * *v + 0.3 * (2.0 * rng.uniform() - 1.0)).clamp(-0.9, 0.9);
+            *v = (0.8 * *v + 0.3 * (2.0 * rng.next_f64() - 1.0)).clamp(-0.9, 0.9);
         }
         actions.extend((0..shape.action_dim).map(|k| vel.get(k).copied().unwrap_or(0.0) as f32));
         pos = [(pos[0] + vel[0]).clamp(0.0, wf), (pos[1] + vel[1]).clamp(0.0, hf)];

@@ -20,6 +20,7 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor, Var};
 use serde::{Deserialize, Serialize};
+use wmwatch_rng::SplitMix64;
 
 use crate::adamw::{AdamW, AdamWConfig};
 use crate::card::{self, EpochRecord, ModelCard, PIXEL_TERM_OMITTED, StopReason};
@@ -28,7 +29,7 @@ use crate::data::{self, Batch, TrainData, Window};
 use crate::error::{ModelError, TrainError};
 use crate::loss::{self, LossTensors, LossTerms, PixelDecoder, VarianceLoss};
 use crate::model::WorldModel;
-use crate::params::{SplitMix64, stream_seed};
+use crate::params::stream_seed;
 
 /// The rollout horizon schedule.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -20,7 +20,7 @@ use crate::expert::{Expert, Observation};
 use crate::fault::{FaultMode, FaultSpec, FaultSpecError};
 use crate::geometry::{AGENT_RADIUS, GOAL_POSE, Placement, WORKSPACE_SIZE, coverage, signed_distance_to_t};
 use crate::render::{BLOCK_BLUE, FAULT_GREEN, FAULT_ORANGE, ImageSizeError, Renderer, Rgb, Scene};
-use crate::rng::SplitMix64;
+use crate::rng::{self, SplitMix64};
 use crate::world::World;
 
 /// PRNG stream of the start pose.
@@ -128,7 +128,7 @@ impl Episode {
         }
         let renderer = Renderer::new(cfg.image_size)?;
         let (t_pose, agent) = start_state(cfg.seed);
-        let mut fault_rng = SplitMix64::new(cfg.seed, FAULT_STREAM);
+        let mut fault_rng = rng::stream(cfg.seed, FAULT_STREAM);
         let angle = fault_rng.range(-std::f64::consts::PI, std::f64::consts::PI);
         let drift_dir = [angle.cos() as f32, angle.sin() as f32];
         let world = World::new(t_pose, agent, 1.0 / cfg.fps);
@@ -275,7 +275,7 @@ impl Episode {
         let Some(f) = self.cfg.fault else { return action };
         match f.mode {
             FaultMode::ActionNoise if active => {
-                let (nx, ny) = (self.fault_rng.gaussian() as f32, self.fault_rng.gaussian() as f32);
+                let (nx, ny) = (self.fault_rng.normal() as f32, self.fault_rng.normal() as f32);
                 [action[0] + f.strength * nx, action[1] + f.strength * ny]
             }
             FaultMode::ActuatorLag => {
@@ -322,7 +322,7 @@ fn blend(from: Rgb, to: Rgb, t: f32) -> Rgb {
 /// The seed's start: the T somewhere on the table, whole and clear of the walls by more than a
 /// disc, at least 100 units from the goal, at any angle; the agent somewhere clear of the T.
 fn start_state(seed: u64) -> ([f32; 3], [f32; 2]) {
-    let mut rng = SplitMix64::new(seed, START_STREAM);
+    let mut rng = rng::stream(seed, START_STREAM);
     let goal_com = Placement::new(GOAL_POSE).com();
     let margin = 2.0 * AGENT_RADIUS + 10.0;
     let t_pose = loop {
