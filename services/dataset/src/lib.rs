@@ -10,11 +10,13 @@
 //! index, and a bad step is reported without hiding the good ones ([`reader`]).
 
 pub mod format;
-pub mod latent_cache;
 pub mod manifest;
 pub mod meta;
 pub mod reader;
 pub mod writer;
+
+/// The latent cache, a crate of its own (no MCAP in its dependencies), here under its old path.
+pub use wmwatch_latents as latent_cache;
 
 pub use manifest::{Dataset, DatasetError, EpisodeEntry, Manifest, Split};
 pub use meta::{EpisodeMeta, Label};

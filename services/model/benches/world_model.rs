@@ -16,7 +16,7 @@
 //! ```
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use wmwatch_dataset::latent_cache::EncoderIdentity;
+use wmwatch_latents::EncoderIdentity;
 use wmwatch_model::synthetic::blob_episode;
 use wmwatch_model::{
     Curriculum, DataShape, Device, Ensemble, EpisodeSource, NominalStats, ScoreState, StepInput, TrainConfig,

@@ -8,7 +8,7 @@
 
 use std::path::PathBuf;
 
-use wmwatch_dataset::latent_cache::LatentCache;
+use wmwatch_latents::LatentCache;
 use wmwatch_model::{Ensemble, ScoreState, StepInput};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use wmwatch_dataset::latent_cache::EncoderIdentity;
+use wmwatch_latents::EncoderIdentity;
 use wmwatch_model::synthetic::blob_episode;
 use wmwatch_model::{DataShape, EpisodeSource, TrainConfig, TrainData, TrainEvent, WorldModelConfig, train};
 

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 use serde::{Deserialize, Serialize};
-use wmwatch_dataset::latent_cache::EncoderIdentity;
+use wmwatch_latents::EncoderIdentity;
 
 use crate::config::WorldModelConfig;
 use crate::error::ModelError;

@@ -7,7 +7,7 @@
 //! horizon `k`. Every `t` in `0 ..= S-1-k` of every episode is a window.
 
 use candle_core::{Device, Tensor};
-use wmwatch_dataset::latent_cache::{CacheError, EncoderIdentity, EpisodeLatents, LatentCache};
+use wmwatch_latents::{CacheError, EncoderIdentity, EpisodeLatents, LatentCache};
 
 use crate::config::WorldModelConfig;
 use crate::error::ModelError;

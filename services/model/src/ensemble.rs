@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
-use wmwatch_dataset::latent_cache::{EncoderIdentity, fnv1a_extend};
+use wmwatch_latents::{EncoderIdentity, fnv1a_extend};
 
 use crate::card::{self, ModelCard};
 use crate::config::WorldModelConfig;
@@ -96,7 +96,7 @@ pub fn model_hash(dir: &Path) -> Result<u64, ModelError> {
     if stats.is_file() {
         files.push(stats);
     }
-    let mut h = wmwatch_dataset::latent_cache::fnv1a(&[]);
+    let mut h = wmwatch_latents::fnv1a(&[]);
     for f in files {
         let bytes = std::fs::read(&f).map_err(|source| ModelError::Io { file: f.clone(), source })?;
         h = fnv1a_extend(h, &bytes);

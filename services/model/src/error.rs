@@ -105,9 +105,9 @@ pub enum ModelError {
     #[error("model trained on encoder {expected:?}, the data come from {found:?}")]
     EncoderMismatch {
         /// The model card's encoder.
-        expected: Box<wmwatch_dataset::latent_cache::EncoderIdentity>,
+        expected: Box<wmwatch_latents::EncoderIdentity>,
         /// The caller's.
-        found: Box<wmwatch_dataset::latent_cache::EncoderIdentity>,
+        found: Box<wmwatch_latents::EncoderIdentity>,
     },
     /// An `ensemble.json` that lists no member.
     #[error("{}: the ensemble lists no member", file.display())]

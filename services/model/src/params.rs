@@ -14,7 +14,7 @@ use crate::error::ModelError;
 /// A stream seed mixed from a seed and a label, so that each parameter (or epoch) has its own
 /// stream and adding one does not shift the others.
 pub(crate) fn stream_seed(seed: u64, label: &str) -> u64 {
-    seed ^ wmwatch_dataset::latent_cache::fnv1a(label.as_bytes())
+    seed ^ wmwatch_latents::fnv1a(label.as_bytes())
 }
 
 /// Initial values of one parameter.

@@ -592,7 +592,7 @@ mod tests {
         };
         let shape = crate::DataShape::of_config(&model);
         let ep = |seed| Box::new(crate::synthetic::blob_episode(shape, 12, seed)) as Box<dyn crate::EpisodeSource>;
-        let encoder = wmwatch_dataset::latent_cache::EncoderIdentity {
+        let encoder = wmwatch_latents::EncoderIdentity {
             name: "synthetic".into(),
             hash: "0".into(),
             input: [32, 32],

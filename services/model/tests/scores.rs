@@ -272,10 +272,10 @@ fn ensemble_directories_load_hash_and_refuse_mixed_members() {
     let w0 = std::fs::read(dir.join("member-0/model.safetensors")).unwrap();
     let w1 = std::fs::read(dir.join("member-1/model.safetensors")).unwrap();
     let both: Vec<u8> = w0.iter().chain(&w1).copied().collect();
-    assert_eq!(wmwatch_model::model_hash(&dir).unwrap(), wmwatch_dataset::latent_cache::fnv1a(&both));
+    assert_eq!(wmwatch_model::model_hash(&dir).unwrap(), wmwatch_latents::fnv1a(&both));
     let stats = wmwatch_model::nominal::fit_and_save(&dir, &ens, &data.train, 50, &mut |_, _| {}).unwrap();
     assert_eq!(stats.windows, 22);
-    assert_ne!(wmwatch_model::model_hash(&dir).unwrap(), wmwatch_dataset::latent_cache::fnv1a(&both));
+    assert_ne!(wmwatch_model::model_hash(&dir).unwrap(), wmwatch_latents::fnv1a(&both));
     let (ens, _) = Ensemble::load(&dir).unwrap();
     let s = score_episode(&ens, data.val[0].as_ref()).unwrap();
     assert!(s.iter().all(|x| x.feature_distance.is_some_and(f32::is_finite) && x.sigma_deviation.is_some()));

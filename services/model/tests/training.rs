@@ -230,7 +230,7 @@ fn the_card_records_what_was_scaled_and_the_curriculum() {
 
 #[test]
 fn trains_from_a_latent_cache_folder() {
-    use wmwatch_dataset::latent_cache::{CacheIndex, LatentCache};
+    use wmwatch_latents::{CacheIndex, LatentCache};
     let model = tiny_config();
     let dir = scratch("cache");
     let ids: Vec<String> = (0..3).map(|i| format!("ep{i}")).collect();

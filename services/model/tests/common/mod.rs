@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use wmwatch_dataset::latent_cache::{self, CacheHeader, EncoderIdentity, EpisodeLatents};
+use wmwatch_latents::{CacheHeader, EncoderIdentity, EpisodeLatents};
 use wmwatch_model::synthetic::blob_episode;
 use wmwatch_model::{DataShape, EpisodeSource, TrainConfig, TrainData, WorldModelConfig};
 
@@ -36,7 +36,7 @@ pub fn tiny_train(model: WorldModelConfig) -> TrainConfig {
 pub fn encoder(model: &WorldModelConfig) -> EncoderIdentity {
     EncoderIdentity {
         name: "synthetic-blob".into(),
-        hash: latent_cache::fnv1a_hex(b"blob"),
+        hash: wmwatch_latents::fnv1a_hex(b"blob"),
         input: [32, 32],
         latent: [model.channels as u32, model.latent_height as u32, model.latent_width as u32],
     }
@@ -85,6 +85,6 @@ pub fn cached_episode(
     let st: Vec<f32> = (0..steps).flat_map(|t| e.state(t).to_vec()).collect();
     let ac: Vec<f32> = (0..steps).flat_map(|t| e.action(t).to_vec()).collect();
     let path = dir.join(format!("{id}.latents"));
-    latent_cache::write_episode(&path, &header, &lat, &st, &ac).unwrap();
+    wmwatch_latents::write_episode(&path, &header, &lat, &st, &ac).unwrap();
     EpisodeLatents::open(&path).unwrap()
 }

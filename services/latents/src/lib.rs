@@ -1,4 +1,10 @@
-//! The latent cache: a data set encoded once, one memory-mappable file per episode.
+//! The latent cache: a data set encoded once, one memory-mappable file per episode; the
+//! [`EncoderIdentity`] that says which encoder made it, and the FNV-1a content hash
+//! ([`fnv1a`]) that identities and model hashes are made of.
+//!
+//! A crate of its own, with no recording formats (MCAP, PNG) in its dependencies, so that the
+//! world model reads latents without linking the episode reader; `wmwatch_dataset` re-exports
+//! it as `wmwatch_dataset::latent_cache`.
 //!
 //! ```text
 //! CACHE/cache.json                  which data set and which encoder (identity, shapes)
@@ -21,6 +27,7 @@
 //! The file length must be exactly what the header implies. A cache whose encoder identity or
 //! shapes differ from what a caller expects is refused ([`CacheError::EncoderMismatch`]).
 
+use std::borrow::Cow;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
@@ -195,6 +202,22 @@ pub struct EpisodeLatents {
     header: CacheHeader,
     map: memmap2::Mmap,
     data_start: usize,
+    /// The data as floats where the map's data is not f32-aligned (never seen: a map is
+    /// page-aligned and the data starts at a multiple of 64); `None`: read in place.
+    copy: Option<Vec<f32>>,
+}
+
+/// Little-endian `bytes` (a multiple of 4 long) as f32: in place where they are f32-aligned,
+/// else copied.
+fn le_f32s(bytes: &[u8]) -> Cow<'_, [f32]> {
+    // Little-endian on disk; this build targets little-endian machines only.
+    const { assert!(cfg!(target_endian = "little")) };
+    match bytemuck::try_cast_slice(bytes) {
+        Ok(floats) => Cow::Borrowed(floats),
+        Err(_) => {
+            Cow::Owned(bytes.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes"))).collect())
+        }
+    }
 }
 
 impl EpisodeLatents {
@@ -223,7 +246,11 @@ impl EpisodeLatents {
         if found != header.data_bytes() {
             return Err(CacheError::Length { file: path.to_path_buf(), expected: header.data_bytes(), found });
         }
-        Ok(Self { header, map, data_start })
+        let copy = match le_f32s(&map[data_start..]) {
+            Cow::Borrowed(_) => None,
+            Cow::Owned(floats) => Some(floats),
+        };
+        Ok(Self { header, map, data_start, copy })
     }
 
     /// The header.
@@ -237,14 +264,12 @@ impl EpisodeLatents {
     }
 
     fn floats(&self, offset_floats: usize, len: usize) -> &[f32] {
-        let start = self.data_start + 4 * offset_floats;
-        let bytes = &self.map[start..start + 4 * len];
-        // The data starts 64-byte aligned in a page-aligned map, so f32 alignment holds.
-        let (head, floats, tail) = unsafe { bytes.align_to::<f32>() };
-        assert!(head.is_empty() && tail.is_empty(), "cache data is aligned");
-        // Little-endian on disk; this build targets little-endian machines only.
-        const { assert!(cfg!(target_endian = "little")) };
-        floats
+        let all: &[f32] = match &self.copy {
+            Some(floats) => floats,
+            // `open` found the data aligned (else `copy` is set), so the cast cannot fail.
+            None => bytemuck::cast_slice(&self.map[self.data_start..]),
+        };
+        &all[offset_floats..offset_floats + len]
     }
 
     /// Step `t`'s latents, `[V, C, h, w]` flattened.
@@ -397,5 +422,24 @@ mod tests {
         assert!(matches!(write_episode(&p, &h, &lat[1..], &st, &ac), Err(CacheError::Shape { field: "latents", .. })));
         // FNV-1a 64 of "a", from the reference table.
         assert_eq!(fnv1a_hex(b"a"), "af63dc4c8601ec8c");
+    }
+
+    #[test]
+    fn floats_are_read_in_place_when_aligned_and_copied_when_not() {
+        // 1.0 and -2.5 (little-endian) at offset 4 of a u32-aligned buffer, so aligned, and at
+        // offset 5 of another, so not.
+        let values: Vec<u8> = [1.0f32, -2.5].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let mut words = [0u32; 4];
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut words);
+        bytes[4..12].copy_from_slice(&values);
+        let aligned = le_f32s(&bytes[4..12]);
+        assert!(matches!(aligned, Cow::Borrowed(_)));
+        assert_eq!(&*aligned, &[1.0, -2.5]);
+        let mut words = [0u32; 4];
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut words);
+        bytes[5..13].copy_from_slice(&values);
+        let copied = le_f32s(&bytes[5..13]);
+        assert!(matches!(copied, Cow::Owned(_)));
+        assert_eq!(&*copied, &[1.0, -2.5]);
     }
 }
