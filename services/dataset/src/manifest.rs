@@ -208,11 +208,14 @@ impl Dataset {
             .map(|d| d.manifest.episodes.into_iter().map(|e| (e.id, e.split)).collect())
             .unwrap_or_default();
         let ep_dir = dir.join(EPISODES_DIR);
-        let mut files: Vec<PathBuf> = std::fs::read_dir(&ep_dir)
-            .map_err(|source| DatasetError::Io { file: ep_dir.clone(), source })?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-            .collect();
+        let io = |source| DatasetError::Io { file: ep_dir.clone(), source };
+        let mut files = Vec::new();
+        for entry in std::fs::read_dir(&ep_dir).map_err(io)? {
+            let path = entry.map_err(io)?.path();
+            if path.extension().is_some_and(|x| x == "mcap") {
+                files.push(path);
+            }
+        }
         files.sort();
         let mut episodes = Vec::new();
         let mut errors = Vec::new();

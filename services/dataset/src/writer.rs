@@ -96,9 +96,8 @@ impl EpisodeWriter {
     /// Creates `path` (via `path.tmp`), writing the header, the metadata record and the channels.
     pub fn create(path: &Path, meta: &EpisodeMeta, encoding: ImageEncoding) -> Result<Self, WriteError> {
         let tmp = path.with_extension("mcap.tmp");
-        let io = |source| WriteError::Io { file: path.to_path_buf(), source };
         let mc = |source| WriteError::Mcap { file: path.to_path_buf(), source };
-        let file = File::create(&tmp).map_err(io)?;
+        let file = File::create(&tmp).map_err(|source| WriteError::Io { file: tmp.clone(), source })?;
         let mut writer = mcap::WriteOptions::new()
             .profile(PROFILE)
             .library("wmwatch-dataset")
