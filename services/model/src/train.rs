@@ -20,6 +20,7 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor, Var};
 use serde::{Deserialize, Serialize};
+use wmwatch_rng::SplitMix64;
 
 use crate::adamw::{AdamW, AdamWConfig};
 use crate::card::{self, EpochRecord, ModelCard, PIXEL_TERM_OMITTED, StopReason};
@@ -28,7 +29,7 @@ use crate::data::{self, Batch, TrainData, Window};
 use crate::error::{ModelError, TrainError};
 use crate::loss::{self, LossTensors, LossTerms, PixelDecoder, VarianceLoss};
 use crate::model::WorldModel;
-use crate::params::{SplitMix64, stream_seed};
+use crate::params::stream_seed;
 
 /// The rollout horizon schedule.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -591,7 +592,7 @@ mod tests {
         };
         let shape = crate::DataShape::of_config(&model);
         let ep = |seed| Box::new(crate::synthetic::blob_episode(shape, 12, seed)) as Box<dyn crate::EpisodeSource>;
-        let encoder = wmwatch_dataset::latent_cache::EncoderIdentity {
+        let encoder = wmwatch_latents::EncoderIdentity {
             name: "synthetic".into(),
             hash: "0".into(),
             input: [32, 32],
