@@ -274,6 +274,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     let mut publishers = std::collections::HashMap::new();
     let mut report = AlerterReport::default();
     let mut warned_model = false;
+    let malformed_log = wmwatch_runtime::log_limit::LogLimit::every(wmwatch_runtime::log_limit::PER_SAMPLE_INTERVAL);
     let want_model = thresholds.model_hash();
     tracing::info!(thresholds = %config.thresholds.display(), journal = %config.journal.display(), "alerter running");
     loop {
@@ -288,7 +289,9 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
                 let robot_hint = keys::robot_of(sample.key_expr().as_str())
                     .map(|r| r.to_string())
                     .unwrap_or_else(|| "unknown".into());
-                tracing::warn!(robot = robot_hint, error = %e, "dropping a malformed score message");
+                if let Some(suppressed) = malformed_log.allow((robot_hint.clone(), e.reason())) {
+                    tracing::warn!(robot = robot_hint, error = %e, suppressed, "dropping a malformed score message");
+                }
                 metrics
                     .scores_dropped
                     .get_or_create(&RobotReasonLabels { robot: robot_hint, reason: e.reason().into() })

@@ -6,6 +6,7 @@
 pub mod config;
 pub mod frames;
 pub mod latents;
+pub mod log_limit;
 pub mod metrics;
 pub mod procstat;
 pub mod scores;
