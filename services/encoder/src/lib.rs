@@ -57,17 +57,6 @@ pub use validate::MAX_LATENT_CHANNELS;
 /// Tensor element types, as load errors report them (ONNX Runtime's own enum).
 pub use ort::value::TensorElementType;
 
-/// The bundled encoders shipped in `models/`, by input size, relative to the workspace root.
-pub const BUNDLED_ENCODERS: [(usize, &str); 2] =
-    [(128, "models/bundled-dct8-128.onnx"), (96, "models/bundled-dct8-96.onnx")];
-
-/// The pretrained encoders shipped in `models/` (ImageNet MobileNetV2, features[0..7]: 32
-/// latent channels at 1/8 resolution), by input size, relative to the workspace root.
-pub const PRETRAINED_ENCODERS: [(usize, &str); 2] =
-    [(128, "models/mobilenetv2-s8-128.onnx"), (96, "models/mobilenetv2-s8-96.onnx")];
-
-/// The workspace root this crate was built in (for tests, examples and benches that load the
-/// bundled encoders).
-pub fn workspace_root() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
+/// The shipped encoders' files and the workspace root (they live in the ONNX-Runtime-free
+/// `wmwatch-encoder-config`, which the scorer reads too).
+pub use wmwatch_encoder_config::{BUNDLED_ENCODERS, PRETRAINED_ENCODERS, workspace_root};

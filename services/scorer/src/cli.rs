@@ -34,8 +34,11 @@ impl ScorerArgs {
             c.model = m;
         }
         if let Some(e) = self.encoder {
-            c.encoder =
-                Some(wmwatch_tokenizer::EncoderConfig { model: e, input_size: self.input_size, ..Default::default() });
+            c.encoder = Some(wmwatch_encoder_config::EncoderConfig {
+                model: e,
+                input_size: self.input_size,
+                ..Default::default()
+            });
         }
         if let Some(b) = self.max_batch {
             c.max_batch = b;

@@ -3,9 +3,9 @@
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
+use wmwatch_encoder_config::EncoderConfig;
 use wmwatch_runtime::config::{HasCommon, ServiceCommon};
 use wmwatch_runtime::frames::ShmConfig;
-use wmwatch_tokenizer::EncoderConfig;
 
 /// The scorer service.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

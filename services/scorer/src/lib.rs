@@ -310,7 +310,7 @@ pub fn load(config: &ScorerConfig) -> anyhow::Result<(Ensemble, Option<u64>, u64
     let card = &cards[0];
     let encoder_hash = parse_hash(&card.encoder.hash);
     if let Some(enc) = &config.encoder {
-        let path = wmwatch_tokenizer::model_path(enc)?;
+        let path = wmwatch_encoder_config::model_path(enc)?;
         let bytes = std::fs::read(&path).with_context(|| format!("encoder {}", path.display()))?;
         let hash = latent_cache::fnv1a_hex(&bytes);
         anyhow::ensure!(

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use wmwatch_encoder_config::EncoderConfig;
 use wmwatch_proto::FleetId;
 use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, LatentHeader, LatentShape};
 use wmwatch_proto::messages::ScoreSample;
@@ -15,7 +16,6 @@ use wmwatch_runtime::Shutdown;
 use wmwatch_runtime::latents::LatentPublisher;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_scorer::{ScorerConfig, ScorerMetrics, ScorerReport, load, run_worker};
-use wmwatch_tokenizer::EncoderConfig;
 
 fn shipped() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/pusht-wm")

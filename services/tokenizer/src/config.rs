@@ -6,28 +6,7 @@ use serde::{Deserialize, Serialize};
 use wmwatch_runtime::config::{HasCommon, ServiceCommon};
 use wmwatch_runtime::frames::ShmConfig;
 
-/// Which encoder to run.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct EncoderConfig {
-    /// `bundled` (the shipped 8x8 DCT encoder at `input_size`) or a path to an ONNX encoder
-    /// (e.g. a Cosmos export).
-    pub model: String,
-    /// Input size of the bundled encoder (96 or 128); ignored for a model path with a fixed size.
-    pub input_size: u32,
-    /// ONNX Runtime intra-op threads (0: one per core).
-    pub threads: usize,
-    /// `cpu`, or `cuda` (needs the `cuda` build of wmwatch-encoder).
-    pub provider: String,
-    /// ONNX Runtime library; default: ORT_DYLIB_PATH, then the project's .local/onnxruntime.
-    pub ort_library: Option<PathBuf>,
-}
-
-impl Default for EncoderConfig {
-    fn default() -> Self {
-        Self { model: "bundled".into(), input_size: 128, threads: 0, provider: "cpu".into(), ort_library: None }
-    }
-}
+pub use wmwatch_encoder_config::EncoderConfig;
 
 /// The tokenizer service.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -84,7 +63,7 @@ impl TokenizerConfig {
             "encoder.provider = {:?}: expected \"cpu\" or \"cuda\"",
             self.encoder.provider
         );
-        if let Some(table) = crate::shipped_encoder(&self.encoder.model) {
+        if let Some(table) = wmwatch_encoder_config::shipped_encoder(&self.encoder.model) {
             anyhow::ensure!(
                 table.iter().any(|(s, _)| *s as u32 == self.encoder.input_size),
                 "encoder.input_size = {}: the {} encoder comes in 96 and 128",

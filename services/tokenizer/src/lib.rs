@@ -14,7 +14,6 @@ pub mod config;
 pub mod metrics;
 pub mod worker;
 
-use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
@@ -23,58 +22,12 @@ use wmwatch_proto::keys::{self, ServiceKind};
 use wmwatch_runtime::{SharedRegistry, Shutdown};
 
 pub use config::{EncoderConfig, TokenizerConfig};
+/// Which encoder a config names and where its file is (ONNX-Runtime-free, shared with the scorer).
+pub use wmwatch_encoder_config::{model_path, models_dir, shipped_encoder_name};
 pub use worker::WorkerReport;
 
 // Every channel count an encoder may have fits the latent header and layout.
 const _: () = assert!(wmwatch_encoder::MAX_LATENT_CHANNELS == wmwatch_proto::latent::MAX_CHANNELS as usize);
-
-/// Where the bundled models are: `$WMWATCH_MODELS`, `./models`, next to the executable's
-/// workspace (`<exe>/../../models`), or the source tree this was built from.
-pub fn models_dir() -> PathBuf {
-    if let Ok(d) = std::env::var("WMWATCH_MODELS") {
-        return PathBuf::from(d);
-    }
-    let mut candidates = vec![PathBuf::from("models")];
-    let exe = std::env::current_exe().ok();
-    if let Some(root) = exe.as_deref().and_then(|e| e.parent()).and_then(|d| d.parent()).and_then(|d| d.parent()) {
-        candidates.push(root.join("models"));
-    }
-    candidates.push(wmwatch_encoder::workspace_root().join("models"));
-    candidates.into_iter().find(|d| d.join("bundled-dct8-128.onnx").exists()).unwrap_or_else(|| PathBuf::from("models"))
-}
-
-/// The shipped encoders by the name a config gives them, each with its files by input size.
-const SHIPPED_ENCODERS: [(&str, &[(usize, &str)]); 2] =
-    [("bundled", &wmwatch_encoder::BUNDLED_ENCODERS), ("mobilenet", &wmwatch_encoder::PRETRAINED_ENCODERS)];
-
-/// The config name (`bundled`, `mobilenet`) of the shipped encoder whose file is called
-/// `file_name` (as a model card records it), if it is one.
-pub fn shipped_encoder_name(file_name: &str) -> Option<&'static str> {
-    SHIPPED_ENCODERS.iter().find_map(|(name, table)| {
-        table
-            .iter()
-            .any(|(_, rel)| std::path::Path::new(rel).file_name().is_some_and(|f| f == file_name))
-            .then_some(*name)
-    })
-}
-
-/// The files by input size of the shipped encoder a config calls `name`, if it is one.
-pub(crate) fn shipped_encoder(name: &str) -> Option<&'static [(usize, &'static str)]> {
-    SHIPPED_ENCODERS.iter().find(|(n, _)| *n == name).map(|(_, table)| *table)
-}
-
-/// The model file an encoder config names.
-pub fn model_path(cfg: &EncoderConfig) -> anyhow::Result<PathBuf> {
-    let Some(table) = shipped_encoder(&cfg.model) else {
-        return Ok(PathBuf::from(&cfg.model));
-    };
-    let (_, rel) = table
-        .iter()
-        .find(|(s, _)| *s as u32 == cfg.input_size)
-        .ok_or_else(|| anyhow::anyhow!("no {} encoder for input size {} (96 or 128)", cfg.model, cfg.input_size))?;
-    let file = PathBuf::from(rel).file_name().map(PathBuf::from).expect("a file name");
-    Ok(models_dir().join(file))
-}
 
 /// Loads the encoder a config names, checking its shapes.
 pub fn load_encoder(cfg: &EncoderConfig, max_batch: usize) -> anyhow::Result<Encoder> {
@@ -142,14 +95,4 @@ pub async fn run(
     session.close().await.ok();
     tracing::info!(?report, "tokenizer stopped");
     Ok(report)
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn a_card_s_encoder_file_maps_back_to_its_config_name() {
-        assert_eq!(super::shipped_encoder_name("mobilenetv2-s8-128.onnx"), Some("mobilenet"));
-        assert_eq!(super::shipped_encoder_name("bundled-dct8-96.onnx"), Some("bundled"));
-        assert_eq!(super::shipped_encoder_name("cosmos-ci8x8.onnx"), None);
-    }
 }
