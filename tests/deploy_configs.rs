@@ -43,7 +43,7 @@ fn grafana_dashboard_is_json_and_names_real_metrics() {
     let registry = wmwatch_runtime::metrics::new_registry();
     let m = wmwatch_ingest::metrics::IngestMetrics::register(&mut registry.lock().unwrap());
     // A family with no series is not exposed at all: give each one series.
-    let robot = wmwatch_runtime::frames::RobotLabels { robot: "x".into() };
+    let robot = wmwatch_runtime::metrics::RobotLabels { robot: "x".into() };
     m.frames_published.get_or_create(&robot).inc();
     m.published_bytes.get_or_create(&robot).inc();
     m.source_lag_seconds.get_or_create(&robot).set(0.0);

@@ -8,9 +8,9 @@ use std::time::Duration;
 
 use wmwatch_dataset::{Dataset, Label, Split};
 use wmwatch_ingest::{IngestConfig, Pacing, SourceSpec, StreamConfig};
-use wmwatch_runtime::frames::{FrameSubscriber, ShmConfig};
 use wmwatch_runtime::metrics::new_registry;
 use wmwatch_runtime::{Shutdown, zenoh_session};
+use wmwatch_shm::frames::{FrameSubscriber, ShmConfig};
 use wmwatch_tests::unique_fleet;
 
 fn root() -> PathBuf {

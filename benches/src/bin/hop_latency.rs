@@ -20,8 +20,8 @@ use std::time::{Duration, Instant};
 
 use wmwatch_proto::shm::FrameShape;
 use wmwatch_proto::{EpisodeId, FleetId, RobotId};
-use wmwatch_runtime::frames::{FrameMeta, FramePublisher, FrameSubscriber, ShmConfig, fill_uninit};
 use wmwatch_runtime::monotonic_ns;
+use wmwatch_shm::frames::{FrameMeta, FramePublisher, FrameSubscriber, ShmConfig, fill_uninit};
 
 const SIZES: [(&str, FrameShape); 3] = [
     ("2 x 128x128 (~100 KB)", FrameShape { views: 2, height: 128, width: 128, state_dim: 2, action_dim: 2 }),
@@ -205,7 +205,7 @@ fn bench_zenoh(shape: FrameShape, count: usize, warmup: usize) -> Vec<u64> {
 }
 
 fn main() {
-    wmwatch_runtime::telemetry::quiet_iceoryx2();
+    wmwatch_shm::quiet_iceoryx2();
     if let Some(role) = arg("--role") {
         pin_to_core(1);
         let count: usize = arg("--count").unwrap().parse().unwrap();

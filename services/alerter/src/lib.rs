@@ -29,7 +29,7 @@ use wmwatch_conformal::thresholds::ThresholdsFile;
 use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
 use wmwatch_runtime::config::{HasCommon, ServiceCommon};
-use wmwatch_runtime::frames::{RobotLabels, RobotReasonLabels};
+use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
 use wmwatch_runtime::{SharedRegistry, Shutdown};
 
 use crate::detector::Detector;

@@ -8,7 +8,7 @@ use wmwatch_ingest::FrameSubscriber;
 use wmwatch_proto::shm::FrameShape;
 use wmwatch_proto::{FleetId, RobotId};
 use wmwatch_runtime::Shutdown;
-use wmwatch_runtime::frames::ShmConfig;
+use wmwatch_shm::frames::ShmConfig;
 
 /// Flags of `wmwatch frames`.
 #[derive(Debug, Clone, clap::Args)]

@@ -5,6 +5,8 @@ mod dataset;
 mod encode;
 mod eval;
 mod frames;
+mod metrics_text;
+mod procstat;
 mod run;
 mod sim;
 mod train;

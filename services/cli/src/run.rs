@@ -8,13 +8,13 @@ use std::collections::BTreeMap;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
+use crate::metrics_text::{histogram_quantile, sample};
+use crate::procstat::CpuMeter;
 use wmwatch_ingest::cli::SourceArg;
 use wmwatch_proto::FleetId;
 use wmwatch_runtime::Shutdown;
-use wmwatch_runtime::frames::{FrameSubscriber, ShmConfig};
-use wmwatch_runtime::latents::LatentSubscriber;
-use wmwatch_runtime::metrics::{histogram_quantile, sample};
-use wmwatch_runtime::procstat::CpuMeter;
+use wmwatch_shm::frames::{FrameSubscriber, ShmConfig};
+use wmwatch_shm::latents::LatentSubscriber;
 
 /// Flags of `wmwatch run`.
 #[derive(Debug, Clone, clap::Args)]

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use wmwatch_proto::RobotId;
 use wmwatch_proto::shm::FrameShape;
 use wmwatch_runtime::config::{HasCommon, ServiceCommon};
-use wmwatch_runtime::frames::ShmConfig;
+use wmwatch_shm::frames::ShmConfig;
 
 /// How a stream is paced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]

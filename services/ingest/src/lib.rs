@@ -8,7 +8,7 @@
 //! `/metrics`.
 //!
 //! The subscriber side (what the tokenizer and `wmwatch frames` use) is
-//! [`wmwatch_runtime::frames::FrameSubscriber`], re-exported here.
+//! [`wmwatch_shm::frames::FrameSubscriber`], re-exported here.
 
 pub mod cli;
 pub mod config;
@@ -30,7 +30,7 @@ use wmwatch_runtime::{SharedRegistry, Shutdown};
 pub use config::{IngestConfig, Pacing, SourceSpec, StreamConfig};
 pub use source::{FrameSource, SourceError};
 pub use stream::StreamReport;
-pub use wmwatch_runtime::frames::{FrameSubscriber, Received};
+pub use wmwatch_shm::frames::{FrameSubscriber, Received};
 
 /// What the service did, when it returns.
 #[derive(Debug, Clone, Default)]

@@ -7,7 +7,7 @@ use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
-use wmwatch_runtime::frames::{RobotLabels, RobotReasonLabels};
+use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
 
 /// Every ingest metric, labelled by robot (and reason for drops).
 #[derive(Debug, Clone)]

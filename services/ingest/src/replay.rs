@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use wmwatch_dataset::{Dataset, EpisodeError, EpisodeReader, Split, Step};
 use wmwatch_proto::EpisodeId;
 use wmwatch_proto::shm::{FrameShape, FrameWriter, write_bytes};
-use wmwatch_runtime::frames::FrameMeta;
+use wmwatch_shm::frames::FrameMeta;
 
 use crate::source::{BoxError, FrameSource, SourceError};
 

@@ -10,7 +10,7 @@
 use serde::{Deserialize, Serialize};
 use wmwatch_proto::shm::{FrameShape, FrameWriter, zeroed};
 use wmwatch_proto::{EpisodeId, RobotId};
-use wmwatch_runtime::frames::FrameMeta;
+use wmwatch_shm::frames::FrameMeta;
 use wmwatch_sim::{Episode, FaultMode, FaultSpec, SimConfig};
 
 use crate::source::{BoxError, FrameSource, SourceError};

@@ -7,7 +7,7 @@
 
 use wmwatch_proto::shm::{FrameShape, FrameWriter};
 use wmwatch_proto::{EpisodeId, RobotId};
-use wmwatch_runtime::frames::{FrameMeta, fill_uninit};
+use wmwatch_shm::frames::{FrameMeta, fill_uninit};
 
 use crate::config::{SourceSpec, StreamConfig};
 

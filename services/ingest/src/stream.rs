@@ -7,7 +7,8 @@ use std::time::{Duration, Instant};
 
 use wmwatch_proto::FleetId;
 use wmwatch_runtime::Shutdown;
-use wmwatch_runtime::frames::{FramePublisher, PublishError, RobotLabels, ShmConfig};
+use wmwatch_runtime::metrics::RobotLabels;
+use wmwatch_shm::frames::{FramePublisher, PublishError, ShmConfig};
 
 use crate::config::{Pacing, StreamConfig};
 use crate::metrics::IngestMetrics;

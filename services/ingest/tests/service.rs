@@ -9,9 +9,9 @@ use wmwatch_proto::messages::StreamStatus;
 use wmwatch_proto::shm::{FrameShape, FrameWriter};
 use wmwatch_proto::{FleetId, RobotId};
 use wmwatch_runtime::config::free_port;
-use wmwatch_runtime::frames::FrameMeta;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
+use wmwatch_shm::frames::FrameMeta;
 
 const SMALL: FrameShape = FrameShape { views: 2, height: 32, width: 48, state_dim: 3, action_dim: 2 };
 
@@ -135,7 +135,7 @@ impl FrameSource for Flaky {
             });
         }
         for v in 0..2 {
-            wmwatch_runtime::frames::fill_uninit(out.view_mut(v), 7);
+            wmwatch_shm::frames::fill_uninit(out.view_mut(v), 7);
         }
         out.write_vectors(&[0.0; 3], &[0.0; 2]);
         Ok(Some(FrameMeta { episode: "ep".parse().unwrap(), step: self.n, capture_time_ns: 0 }))

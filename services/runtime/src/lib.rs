@@ -1,16 +1,11 @@
 //! Runtime glue shared by every wmwatch process: shutdown, tracing, metrics, configuration
-//! layering, the Zenoh session, and the iceoryx2 frame path.
+//! layering, the Zenoh session, the clock. The shared-memory transport is `wmwatch-shm`.
 //!
 //! Algorithms do not live here; this crate only moves data and reports on it.
 
 pub mod config;
-pub mod frames;
-pub mod latents;
 pub mod metrics;
-pub mod procstat;
-pub mod scores;
 pub mod service;
-pub mod shm;
 pub mod shutdown;
 pub mod telemetry;
 pub mod zenoh_session;

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 use wmwatch_encoder_config::EncoderConfig;
 use wmwatch_runtime::config::{HasCommon, ServiceCommon};
-use wmwatch_runtime::frames::ShmConfig;
+use wmwatch_shm::frames::ShmConfig;
 
 /// The scorer service.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

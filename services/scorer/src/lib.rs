@@ -26,10 +26,11 @@ use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, ScoreHeader};
 use wmwatch_proto::messages::{Score, ScoreSample};
 use wmwatch_proto::shm::ShmId;
-use wmwatch_runtime::frames::{RobotLabels, RobotReasonLabels, SubscriberMetrics};
-use wmwatch_runtime::latents::LatentSubscriber;
-use wmwatch_runtime::scores::ScorePublisher;
+use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
 use wmwatch_runtime::{SharedRegistry, Shutdown, monotonic_ns};
+use wmwatch_shm::frames::SubscriberMetrics;
+use wmwatch_shm::latents::LatentSubscriber;
+use wmwatch_shm::scores::ScorePublisher;
 
 pub use config::ScorerConfig;
 

@@ -13,9 +13,9 @@ use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, LatentHeader, LatentShape};
 use wmwatch_proto::messages::ScoreSample;
 use wmwatch_proto::shm::ShmId;
 use wmwatch_runtime::Shutdown;
-use wmwatch_runtime::latents::LatentPublisher;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_scorer::{ScorerConfig, ScorerMetrics, ScorerReport, load, run_worker};
+use wmwatch_shm::latents::LatentPublisher;
 
 fn shipped() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/pusht-wm")

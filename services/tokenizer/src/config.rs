@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 use wmwatch_runtime::config::{HasCommon, ServiceCommon};
-use wmwatch_runtime::frames::ShmConfig;
+use wmwatch_shm::frames::ShmConfig;
 
 pub use wmwatch_encoder_config::EncoderConfig;
 

@@ -5,7 +5,8 @@ use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
-use wmwatch_runtime::frames::{RobotLabels, RobotReasonLabels, SubscriberMetrics};
+use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
+use wmwatch_shm::frames::SubscriberMetrics;
 
 /// Stage of the per-frame latency breakdown.
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]

@@ -9,9 +9,10 @@ use wmwatch_encoder::{Encoder, InputBatch, Latents};
 use wmwatch_proto::FleetId;
 use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, LatentHeader, LatentShape};
 use wmwatch_runtime::Shutdown;
-use wmwatch_runtime::frames::{FrameSubscriber, RobotLabels, ShmConfig};
-use wmwatch_runtime::latents::LatentPublisher;
+use wmwatch_runtime::metrics::RobotLabels;
 use wmwatch_runtime::monotonic_ns;
+use wmwatch_shm::frames::{FrameSubscriber, ShmConfig};
+use wmwatch_shm::latents::LatentPublisher;
 
 use crate::metrics::TokenizerMetrics;
 

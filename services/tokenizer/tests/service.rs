@@ -12,10 +12,10 @@ use wmwatch_ingest::{IngestConfig, Pacing, SourceSpec, StreamConfig};
 use wmwatch_proto::shm::{FrameHeader, FrameShape};
 use wmwatch_proto::{FleetId, RobotId};
 use wmwatch_runtime::config::free_port;
-use wmwatch_runtime::frames::{FramePublisher, FrameSubscriber, ShmConfig};
-use wmwatch_runtime::latents::LatentSubscriber;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
+use wmwatch_shm::frames::{FramePublisher, FrameSubscriber, ShmConfig};
+use wmwatch_shm::latents::LatentSubscriber;
 use wmwatch_tokenizer::TokenizerConfig;
 
 fn fleet(tag: &str) -> FleetId {
@@ -143,9 +143,9 @@ async fn a_malformed_frame_is_dropped_and_the_other_robots_are_served() {
             p_bad.publish_raw_for_tests(h, &vec![0u8; shape.payload_len()]).unwrap();
             p_good
                 .publish_with::<()>(|w| {
-                    wmwatch_runtime::frames::fill_uninit(w.view_mut(0), step as u8);
+                    wmwatch_shm::frames::fill_uninit(w.view_mut(0), step as u8);
                     w.write_vectors(&[0.0, 1.0], &[2.0, 3.0]);
-                    Ok(Some(wmwatch_runtime::frames::FrameMeta {
+                    Ok(Some(wmwatch_shm::frames::FrameMeta {
                         episode: "ep".parse().unwrap(),
                         step,
                         capture_time_ns: 0,

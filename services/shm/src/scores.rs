@@ -1,9 +1,9 @@
-//! The score path: the [`Scores`] channel of [`crate::shm`], scorer to a co-located alerter.
+//! The score path: the [`Scores`] channel of [`crate`], scorer to a co-located alerter.
 
 use wmwatch_proto::latent::{LatentError, ScoreHeader, check_scores};
 use wmwatch_proto::shm::ShmId;
 
-use crate::shm::{ShmChannel, ShmPublisher, ShmSubscriber};
+use crate::{ShmChannel, ShmPublisher, ShmSubscriber};
 
 /// Per-step non-conformity scores.
 #[derive(Debug, Clone, Copy)]

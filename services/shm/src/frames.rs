@@ -1,4 +1,4 @@
-//! The zero-copy frame path: the [`Frames`] channel of [`crate::shm`].
+//! The zero-copy frame path: the [`Frames`] channel of [`crate`].
 //!
 //! One iceoryx2 service per fleet (`wmwatch/<fleet>/frames`) carries every robot's frames: a
 //! [`FrameHeader`] user header plus a `[u8]` payload laid out as in [`wmwatch_proto::shm`].
@@ -9,11 +9,8 @@
 use wmwatch_proto::shm::{FrameError, FrameHeader, FrameShape, FrameView, FrameWriter, ShmId};
 use wmwatch_proto::{EpisodeId, FleetId, RobotId};
 
-pub use crate::shm::{
-    PublishError, Received, RobotLabels, RobotReasonLabels, ShmConfig, ShmError, StreamCounts, SubscriberMetrics,
-    fill_uninit, node,
-};
-use crate::shm::{ShmChannel, ShmPublisher, ShmSubscriber};
+pub use crate::{PublishError, Received, ShmConfig, ShmError, StreamCounts, SubscriberMetrics, fill_uninit, node};
+use crate::{ShmChannel, ShmPublisher, ShmSubscriber};
 
 /// Multi-view camera frames.
 #[derive(Debug, Clone, Copy)]
@@ -127,7 +124,7 @@ impl FramePublisher {
             *h = FrameHeader::new(robot, &meta.episode, sequence, meta.step, shape);
             h.robot = robot_shm;
             h.capture_time_ns = meta.capture_time_ns;
-            h.publish_mono_ns = crate::monotonic_ns();
+            h.publish_mono_ns = wmwatch_runtime::monotonic_ns();
             Ok(true)
         })?;
         Ok(sent.map(|s| {
@@ -138,7 +135,7 @@ impl FramePublisher {
 
     /// Sends a raw header and payload, bypassing all checks: only for tests of how
     /// subscribers treat malformed frames. `payload.len()` must not exceed the slot.
-    #[doc(hidden)]
+    #[cfg(feature = "test-support")]
     pub fn publish_raw_for_tests(
         &mut self,
         header: FrameHeader,

@@ -11,6 +11,15 @@
 //!
 //! iceoryx2 ports are not `Send`: create publishers and subscribers on the thread that uses them.
 
+//!
+//! Modules: [`frames`] (ingest -> tokenizer), [`latents`] (tokenizer -> scorer), [`scores`]
+//! (scorer -> a co-located alerter), each a [`ShmChannel`] over the generic publisher and
+//! subscriber here.
+
+pub mod frames;
+pub mod latents;
+pub mod scores;
+
 use std::collections::HashMap;
 use std::fmt::Debug;
 use std::marker::PhantomData;
@@ -25,13 +34,13 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
-use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::registry::Registry;
 use serde::{Deserialize, Serialize};
 use wmwatch_proto::FleetId;
 use wmwatch_proto::shm::ShmId;
+use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
 
 /// A kind of sample on the shared-memory path.
 pub trait ShmChannel: 'static {
@@ -177,9 +186,15 @@ pub enum ShmError {
     Interrupted,
 }
 
+/// Sets iceoryx2's log level to `Error` unless `IOX2_LOG_LEVEL` is set (it otherwise warns
+/// about a missing config file in every process). [`node`] calls it; safe to call more than once.
+pub fn quiet_iceoryx2() {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+}
+
 /// Creates an iceoryx2 node for this thread.
 pub fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
-    crate::telemetry::quiet_iceoryx2();
+    quiet_iceoryx2();
     let mut b = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled);
     if let Ok(n) = NodeName::new(name) {
         b = b.name(&n);
@@ -303,29 +318,13 @@ impl<C: ShmChannel> ShmPublisher<C> {
 
     /// Sends a raw header and payload, bypassing all checks: only for tests of how
     /// subscribers treat malformed samples.
-    #[doc(hidden)]
+    #[cfg(feature = "test-support")]
     pub fn publish_raw_for_tests(&mut self, header: C::Header, payload: &[C::Elem]) -> Result<(), LoanError> {
         let mut sample = self.publisher.loan_slice_uninit(payload.len())?;
         *sample.user_header_mut() = header;
         let s = sample.write_from_slice(payload);
         s.send().map(|_| ()).map_err(|_| LoanError::InternalFailure)
     }
-}
-
-/// Labels of per-robot metrics with a reason.
-#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
-pub struct RobotReasonLabels {
-    /// Robot (or `unknown` when the header's id is invalid).
-    pub robot: String,
-    /// Why.
-    pub reason: String,
-}
-
-/// Labels with only a robot.
-#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
-pub struct RobotLabels {
-    /// Robot.
-    pub robot: String,
 }
 
 /// Counters a subscriber keeps, registered under a service's prefix.

@@ -1,9 +1,9 @@
-//! The latent path: the [`Latents`] channel of [`crate::shm`], tokenizer to scorer.
+//! The latent path: the [`Latents`] channel of [`crate`], tokenizer to scorer.
 
 use wmwatch_proto::latent::{LatentError, LatentHeader, LatentView};
 use wmwatch_proto::shm::ShmId;
 
-use crate::shm::{Received, ShmChannel, ShmPublisher, ShmSubscriber};
+use crate::{Received, ShmChannel, ShmPublisher, ShmSubscriber};
 
 /// Per-frame latents with the state and action passed through.
 #[derive(Debug, Clone, Copy)]

@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use wmwatch_proto::shm::{FrameHeader, FrameShape};
 use wmwatch_proto::{EpisodeId, FleetId, RobotId};
-use wmwatch_runtime::frames::{FrameMeta, FramePublisher, FrameSubscriber, ShmConfig, SubscriberMetrics};
+use wmwatch_shm::frames::{FrameMeta, FramePublisher, FrameSubscriber, ShmConfig, SubscriberMetrics};
 
 const SHAPE: FrameShape = FrameShape { views: 2, height: 128, width: 128, state_dim: 2, action_dim: 2 };
 
@@ -136,7 +136,7 @@ fn slow_subscriber_counts_overflow_and_malformed_frames_are_dropped() {
         publisher
             .publish_with::<()>(|w| {
                 for v in 0..2 {
-                    wmwatch_runtime::frames::fill_uninit(w.view_mut(v), step as u8);
+                    wmwatch_shm::frames::fill_uninit(w.view_mut(v), step as u8);
                 }
                 w.write_vectors(&[0.0, 0.0], &[0.0, 0.0]);
                 Ok(Some(FrameMeta { episode: episode.clone(), step, capture_time_ns: 0 }))
