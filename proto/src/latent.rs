@@ -12,6 +12,7 @@
 //!
 //! The payload holds exactly [`LatentShape::payload_len`] floats; every one must be finite.
 
+#[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::ids::{EpisodeId, IdError, RobotId};
@@ -83,8 +84,9 @@ impl LatentShape {
 }
 
 /// The iceoryx2 user header of a latent sample. Fixed size, `#[repr(C)]`.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("wmwatch.LatentHeader.v1")]
+#[derive(Debug, Clone, Copy, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
+#[cfg_attr(feature = "shm", type_name("wmwatch.LatentHeader.v1"))]
 #[repr(C)]
 pub struct LatentHeader {
     /// The frame's sequence number in its robot's stream (gaps mean frames were lost upstream
@@ -304,8 +306,9 @@ mod tests {
 /// is `[f64]`, one value per score, in the order [`SCORE_ORDER`]; a score that does not exist
 /// at this step (the prediction error at an episode's first step) is NaN there and its bit in
 /// `present` is clear.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("wmwatch.ScoreHeader.v3")]
+#[derive(Debug, Clone, Copy, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
+#[cfg_attr(feature = "shm", type_name("wmwatch.ScoreHeader.v3"))]
 #[repr(C)]
 pub struct ScoreHeader {
     /// The frame's sequence number.

@@ -10,7 +10,8 @@
 //! - [`keys`]: the Zenoh key expressions and iceoryx2 service names, built by functions.
 //! - [`ids`]: validated identifiers (robot, episode, camera, fleet).
 //!
-//! This crate does no I/O.
+//! This crate does no I/O. The `shm` feature (off by default) adds the payloads'
+//! `iceoryx2::ZeroCopySend` impls, which only the processes on the shared-memory path need.
 
 pub mod codec;
 pub mod ids;

@@ -21,6 +21,7 @@
 
 use core::mem::MaybeUninit;
 
+#[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::ids::{EpisodeId, IdError, MAX_ID_LEN, RobotId};
@@ -120,7 +121,8 @@ impl FrameShape {
 }
 
 /// A fixed-size, length-prefixed id for shared memory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct ShmId {
     len: u8,
@@ -155,8 +157,9 @@ impl ShmId {
 }
 
 /// The iceoryx2 user header of a frame sample. Fixed size, `#[repr(C)]`.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("wmwatch.FrameHeader.v1")]
+#[derive(Debug, Clone, Copy, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
+#[cfg_attr(feature = "shm", type_name("wmwatch.FrameHeader.v1"))]
 #[repr(C)]
 pub struct FrameHeader {
     /// Sequence number within the robot's stream, starting at 0, +1 per published frame.
