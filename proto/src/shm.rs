@@ -438,6 +438,7 @@ mod tests {
             }
         }
         w.write_vectors(state, action);
+        // SAFETY: every byte was written: each view above, then padding, state and action.
         buf.into_iter().map(|b| unsafe { b.assume_init() }).collect()
     }
 

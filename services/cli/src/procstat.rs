@@ -10,9 +10,10 @@ pub fn cpu_time(pid: u32) -> Option<Duration> {
     let fields: Vec<&str> = rest.split_whitespace().collect();
     let utime: u64 = fields.get(11)?.parse().ok()?;
     let stime: u64 = fields.get(12)?.parse().ok()?;
-    // SAFETY: sysconf has no preconditions.
-    let ticks = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-    let ticks = if ticks > 0 { ticks as u64 } else { 100 };
+    let ticks = match rustix::param::clock_ticks_per_second() {
+        0 => 100,
+        t => t,
+    };
     Some(Duration::from_secs_f64((utime + stime) as f64 / ticks as f64))
 }
 

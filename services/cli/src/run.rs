@@ -299,9 +299,8 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         }
     }
     for c in &mut children {
-        if let Some(pid) = c.process.id() {
-            // SAFETY: kill(2) with the pid of a child we spawned.
-            unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+        if let Some(pid) = c.process.id().and_then(|p| rustix::process::Pid::from_raw(p as i32)) {
+            rustix::process::kill_process(pid, rustix::process::Signal::TERM).ok();
         }
     }
     for c in &mut children {

@@ -152,11 +152,8 @@ impl HasCommon for IngestConfig {
 
 /// Free bytes of the file system behind `/dev/shm`, where iceoryx2 segments live.
 pub fn shm_free_bytes() -> Option<u64> {
-    let path = std::ffi::CString::new("/dev/shm").ok()?;
-    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
-    // SAFETY: statvfs writes into the struct we own; the path is NUL-terminated.
-    let rc = unsafe { libc::statvfs(path.as_ptr(), &mut s) };
-    (rc == 0).then(|| s.f_bavail as u64 * s.f_frsize as u64)
+    let s = rustix::fs::statvfs("/dev/shm").ok()?;
+    Some(s.f_bavail * s.f_frsize)
 }
 
 impl IngestConfig {

@@ -184,6 +184,7 @@ mod tests {
             // Poison the buffer: every byte must be overwritten by the source.
             let mut buf = vec![MaybeUninit::new(0xAAu8); shape.payload_len()];
             let meta = src.fill(&mut FrameWriter::new(shape, &mut buf)).unwrap().unwrap();
+            // SAFETY: the buffer was initialised (poisoned) when it was made.
             let bytes: Vec<u8> = buf.iter().map(|b| unsafe { b.assume_init() }).collect();
             let header = FrameHeader::new(&robot, &meta.episode, 0, meta.step, shape);
             let view = FrameView::parse(&header, &bytes).unwrap();

@@ -533,12 +533,13 @@ fn prefault_mapping(addr: usize) {
         (a..b).contains(&addr).then_some((a, b))
     });
     if let Some((a, b)) = range {
-        const MADV_POPULATE_WRITE: libc::c_int = 23; // Linux 5.14+
+        // MADV_POPULATE_WRITE: Linux 5.14+; older kernels refuse it, which is fine.
         // SAFETY: [a, b) is a whole mapping of this process, as listed by the kernel; populating
         // it changes no contents (pages of a shared mapping are zero or keep their data).
-        let rc = unsafe { libc::madvise(a as *mut libc::c_void, b - a, MADV_POPULATE_WRITE) };
-        if rc != 0 {
-            tracing::debug!(error = %std::io::Error::last_os_error(), "could not prefault the segment");
+        let r =
+            unsafe { rustix::mm::madvise(a as *mut std::ffi::c_void, b - a, rustix::mm::Advice::LinuxPopulateWrite) };
+        if let Err(error) = r {
+            tracing::debug!(%error, "could not prefault the segment");
         }
     }
 }
