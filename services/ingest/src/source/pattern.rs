@@ -1,70 +1,10 @@
-//! Frame sources: the plug-in point of the ingest service.
-//!
-//! A [`FrameSource`] writes one frame at a time straight into a loaned shared-memory slot. The
-//! ingest loop owns pacing, publishing and accounting; a source only draws. Sources here: the
-//! moving-pattern generator behind the WR1-shaped load source. The simulator and recording
-//! replay implement the same trait.
+//! A synthetic source: moving patterns, for load tests and the WR1-shaped default stream.
 
 use wmwatch_proto::shm::{FrameShape, FrameWriter};
 use wmwatch_proto::{EpisodeId, RobotId};
 use wmwatch_shm::frames::{FrameMeta, fill_uninit};
 
-use crate::config::{SourceSpec, StreamConfig};
-
-/// A boxed error from a source.
-pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
-
-/// Why a source produced no frame.
-#[derive(Debug, thiserror::Error)]
-pub enum SourceError {
-    /// This one input is bad (a corrupt record, a wrong-size image, NaN in a state vector):
-    /// drop it, count it under `reason`, and go on with the next.
-    #[error("bad input ({reason}): {source}")]
-    BadInput {
-        /// Metrics label, e.g. `wrong_size`, `non_finite`, `corrupt`.
-        reason: &'static str,
-        /// What was wrong, naming the file, channel or index.
-        source: BoxError,
-    },
-    /// The source cannot go on.
-    #[error("source failed: {source}")]
-    Fatal {
-        /// The cause.
-        source: BoxError,
-    },
-}
-
-/// Something that produces frames for one robot stream.
-pub trait FrameSource: Send {
-    /// The shape of every frame it writes.
-    fn shape(&self) -> FrameShape;
-
-    /// The rate the source runs at when the stream's config gives none.
-    fn native_fps(&self) -> f64;
-
-    /// Writes the next frame into `out`: every byte of every view via `out.view_mut(v)`, then
-    /// `out.write_vectors(state, action)`. Returns `Ok(None)` when there are no more frames.
-    fn fill(&mut self, out: &mut FrameWriter<'_>) -> Result<Option<FrameMeta>, SourceError>;
-}
-
-/// Builds the source a stream's config names.
-pub fn build(stream: &StreamConfig) -> Result<Box<dyn FrameSource>, BoxError> {
-    match &stream.source {
-        SourceSpec::Wr1 {} => {
-            Ok(Box::new(PatternSource::new(&stream.robot, FrameShape::WR1, stream.episode_steps).with_fps(60.0)))
-        }
-        SourceSpec::Pattern { .. } => {
-            let shape = stream.source.shape().expect("a pattern's shape is in its config");
-            Ok(Box::new(PatternSource::new(&stream.robot, shape, stream.episode_steps)))
-        }
-        SourceSpec::Sim(c) => {
-            Ok(Box::new(crate::sim::SimSource::new(&stream.robot, c.clone(), stream.fps.unwrap_or(c.fps))?))
-        }
-        SourceSpec::Replay { path, split, repeat } => {
-            Ok(Box::new(crate::replay::ReplaySource::open(path, *split, *repeat)?))
-        }
-    }
-}
+use super::{FrameSource, SourceError};
 
 /// Moving patterns that cost about one memset per image row: horizontal grey bands that
 /// scroll with time, a coloured square that moves across each view, smooth state and action.
