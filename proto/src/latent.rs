@@ -216,6 +216,14 @@ impl LatentError {
     }
 }
 
+/// Proof that a latent sample passed [`LatentView::parse`], which alone makes one ([`LatentView::checked`]).
+/// A received sample keeps it (it cannot hold a view of itself) and rebuilds its view with
+/// [`LatentView::from_checked`] without checking the sample again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CheckedLatents {
+    shape: LatentShape,
+}
+
 /// A validated, borrowed view of a latent sample.
 #[derive(Debug, Clone, Copy)]
 pub struct LatentView<'a> {
@@ -241,6 +249,19 @@ impl<'a> LatentView<'a> {
             return Err(LatentError::NonFinite { index, value });
         }
         Ok(Self { header, shape, payload })
+    }
+
+    /// The proof that this view was checked.
+    pub fn checked(&self) -> CheckedLatents {
+        CheckedLatents { shape: self.shape }
+    }
+
+    /// The view of a sample that [`Self::parse`] accepted, in O(1). Panics if `header` and
+    /// `payload` do not have the shape and size of the checked sample.
+    pub fn from_checked(header: &'a LatentHeader, payload: &'a [f32], checked: CheckedLatents) -> Self {
+        let shape = checked.shape;
+        assert!(header.shape() == shape && payload.len() == shape.payload_len(), "not the sample that was checked");
+        Self { header, shape, payload }
     }
 
     /// The header.
@@ -283,6 +304,18 @@ mod tests {
         };
         h.set_shape(shape);
         h
+    }
+
+    #[test]
+    fn a_checked_sample_rebuilds_its_view_and_no_other() {
+        let s = LatentShape { views: 1, channels: 16, height: 2, width: 3, state_dim: 2, action_dim: 1 };
+        let p: Vec<f32> = (0..s.payload_len()).map(|i| i as f32).collect();
+        let h = header(s);
+        let checked = LatentView::parse(&h, &p).unwrap().checked();
+        let v = LatentView::from_checked(&h, &p, checked);
+        assert_eq!((v.shape(), v.state(), v.action()), (s, &[96.0, 97.0][..], &[98.0][..]));
+        let other = std::panic::catch_unwind(|| LatentView::from_checked(&h, &p[..10], checked));
+        assert!(other.is_err(), "a payload of another size is not the checked sample");
     }
 
     #[test]

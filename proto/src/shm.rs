@@ -286,6 +286,14 @@ impl FrameError {
     }
 }
 
+/// Proof that a frame sample passed [`FrameView::parse`], which alone makes one ([`FrameView::checked`]).
+/// A received sample keeps it (it cannot hold a view of itself) and rebuilds its view with
+/// [`FrameView::from_checked`] without checking the sample again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CheckedFrame {
+    shape: FrameShape,
+}
+
 /// A validated, borrowed view of a received frame.
 #[derive(Debug, Clone, Copy)]
 pub struct FrameView<'a> {
@@ -318,6 +326,19 @@ impl<'a> FrameView<'a> {
             }
         }
         Ok(view)
+    }
+
+    /// The proof that this view was checked.
+    pub fn checked(&self) -> CheckedFrame {
+        CheckedFrame { shape: self.shape }
+    }
+
+    /// The view of a sample that [`Self::parse`] accepted, in O(1). Panics if `header` and
+    /// `payload` do not have the shape and size of the checked sample.
+    pub fn from_checked(header: &'a FrameHeader, payload: &'a [u8], checked: CheckedFrame) -> Self {
+        let shape = checked.shape;
+        assert!(header.shape() == shape && payload.len() == shape.payload_len(), "not the sample that was checked");
+        Self { header, shape, payload }
     }
 
     /// The header.

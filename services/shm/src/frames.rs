@@ -6,7 +6,7 @@
 //! writes pixels straight into the loaned slot ([`FramePublisher::publish_with`]) and
 //! subscribers read them in place ([`FrameSubscriber`]).
 
-use wmwatch_proto::shm::{FrameError, FrameHeader, FrameShape, FrameView, FrameWriter, ShmId};
+use wmwatch_proto::shm::{CheckedFrame, FrameError, FrameHeader, FrameShape, FrameView, FrameWriter, ShmId};
 use wmwatch_proto::{EpisodeId, FleetId, RobotId};
 
 pub use crate::{PublishError, Received, ShmConfig, ShmError, StreamCounts, SubscriberMetrics, fill_uninit, node};
@@ -22,8 +22,10 @@ impl ShmChannel for Frames {
     type Error = FrameError;
     const LEAF: &'static str = "frames";
 
-    fn check(header: &FrameHeader, payload: &[u8]) -> Result<(), FrameError> {
-        FrameView::parse(header, payload).map(|_| ())
+    type Checked = CheckedFrame;
+
+    fn check(header: &FrameHeader, payload: &[u8]) -> Result<CheckedFrame, FrameError> {
+        FrameView::parse(header, payload).map(|v| v.checked())
     }
 
     fn reason(error: &FrameError) -> &'static str {
@@ -43,9 +45,9 @@ impl ShmChannel for Frames {
 pub type FrameSubscriber = ShmSubscriber<Frames>;
 
 impl Received<Frames> {
-    /// The validated view of the frame, in place.
+    /// The view of the frame, in place, as checked on receive (not checked again).
     pub fn view(&self) -> FrameView<'_> {
-        FrameView::parse(self.header(), self.payload()).expect("validated on receive")
+        FrameView::from_checked(self.header(), self.payload(), self.checked)
     }
 }
 

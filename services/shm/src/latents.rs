@@ -1,6 +1,6 @@
 //! The latent path: the [`Latents`] channel of [`crate`], tokenizer to scorer.
 
-use wmwatch_proto::latent::{LatentError, LatentHeader, LatentView};
+use wmwatch_proto::latent::{CheckedLatents, LatentError, LatentHeader, LatentView};
 use wmwatch_proto::shm::ShmId;
 
 use crate::{Received, ShmChannel, ShmPublisher, ShmSubscriber};
@@ -16,8 +16,10 @@ impl ShmChannel for Latents {
     const LEAF: &'static str = "latents";
     const FAN_IN: bool = true;
 
-    fn check(header: &LatentHeader, payload: &[f32]) -> Result<(), LatentError> {
-        LatentView::parse(header, payload).map(|_| ())
+    type Checked = CheckedLatents;
+
+    fn check(header: &LatentHeader, payload: &[f32]) -> Result<CheckedLatents, LatentError> {
+        LatentView::parse(header, payload).map(|v| v.checked())
     }
 
     fn reason(error: &LatentError) -> &'static str {
@@ -39,8 +41,8 @@ pub type LatentPublisher = ShmPublisher<Latents>;
 pub type LatentSubscriber = ShmSubscriber<Latents>;
 
 impl Received<Latents> {
-    /// The validated view of the latents, in place.
+    /// The view of the latents, in place, as checked on receive (not checked again).
     pub fn view(&self) -> LatentView<'_> {
-        LatentView::parse(self.header(), self.payload()).expect("validated on receive")
+        LatentView::from_checked(self.header(), self.payload(), self.checked)
     }
 }

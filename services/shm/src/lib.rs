@@ -52,8 +52,11 @@ pub trait ShmChannel: 'static {
     type Error: std::error::Error;
     /// Last segment of the service name, `wmwatch/<fleet>/<leaf>`.
     const LEAF: &'static str;
+    /// What a complete check proves about a sample, kept with it so that reading it does not
+    /// check again (e.g. [`wmwatch_proto::latent::CheckedLatents`]).
+    type Checked: Debug + Copy;
     /// Checks a received sample completely (version, shape, size, ids, values).
-    fn check(header: &Self::Header, payload: &[Self::Elem]) -> Result<(), Self::Error>;
+    fn check(header: &Self::Header, payload: &[Self::Elem]) -> Result<Self::Checked, Self::Error>;
     /// A short metrics label for a refusal.
     fn reason(error: &Self::Error) -> &'static str;
     /// Whether one publisher carries many robots (latents, scores): its subscribers then
@@ -369,6 +372,8 @@ pub struct StreamCounts {
 #[derive(Debug)]
 pub struct Received<C: ShmChannel> {
     sample: Sample<ipc::Service, [C::Elem], C::Header>,
+    /// What [`ShmChannel::check`] proved about `sample` (iceoryx2 samples are immutable once sent).
+    checked: C::Checked,
     /// Samples of this robot's stream lost just before this one.
     pub gap: u64,
 }
@@ -450,10 +455,13 @@ impl<C: ShmChannel> ShmSubscriber<C> {
             let header = *sample.user_header();
             let robot_id = C::robot(&header);
             let robot = robot_name(&robot_id);
-            if let Err(e) = C::check(sample.user_header(), sample.payload()) {
-                self.refuse(&robot, C::sequence(&header), &e);
-                continue;
-            }
+            let checked = match C::check(sample.user_header(), sample.payload()) {
+                Ok(checked) => checked,
+                Err(e) => {
+                    self.refuse(&robot, C::sequence(&header), &e);
+                    continue;
+                }
+            };
             let seq = C::sequence(&header);
             let gap = match self.last_sequence.insert(robot_id, seq) {
                 Some(last) if seq > last + 1 => seq - last - 1,
@@ -489,7 +497,7 @@ impl<C: ShmChannel> ShmSubscriber<C> {
                     m.dropped.get_or_create(&RobotReasonLabels { robot, reason: "overflow".into() }).inc_by(gap);
                 }
             }
-            return Ok(Some(Received { sample, gap }));
+            return Ok(Some(Received { sample, checked, gap }));
         }
     }
 

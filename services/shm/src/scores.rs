@@ -16,6 +16,8 @@ impl ShmChannel for Scores {
     const LEAF: &'static str = "scores";
     const FAN_IN: bool = true;
 
+    type Checked = ();
+
     fn check(header: &ScoreHeader, payload: &[f64]) -> Result<(), LatentError> {
         check_scores(header, payload)
     }
