@@ -21,6 +21,7 @@
 
 use core::mem::MaybeUninit;
 
+#[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::ids::{EpisodeId, IdError, MAX_ID_LEN, RobotId};
@@ -120,7 +121,8 @@ impl FrameShape {
 }
 
 /// A fixed-size, length-prefixed id for shared memory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct ShmId {
     len: u8,
@@ -155,8 +157,9 @@ impl ShmId {
 }
 
 /// The iceoryx2 user header of a frame sample. Fixed size, `#[repr(C)]`.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("wmwatch.FrameHeader.v1")]
+#[derive(Debug, Clone, Copy, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
+#[cfg_attr(feature = "shm", type_name("wmwatch.FrameHeader.v1"))]
 #[repr(C)]
 pub struct FrameHeader {
     /// Sequence number within the robot's stream, starting at 0, +1 per published frame.
@@ -283,6 +286,14 @@ impl FrameError {
     }
 }
 
+/// Proof that a frame sample passed [`FrameView::parse`], which alone makes one ([`FrameView::checked`]).
+/// A received sample keeps it (it cannot hold a view of itself) and rebuilds its view with
+/// [`FrameView::from_checked`] without checking the sample again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CheckedFrame {
+    shape: FrameShape,
+}
+
 /// A validated, borrowed view of a received frame.
 #[derive(Debug, Clone, Copy)]
 pub struct FrameView<'a> {
@@ -315,6 +326,19 @@ impl<'a> FrameView<'a> {
             }
         }
         Ok(view)
+    }
+
+    /// The proof that this view was checked.
+    pub fn checked(&self) -> CheckedFrame {
+        CheckedFrame { shape: self.shape }
+    }
+
+    /// The view of a sample that [`Self::parse`] accepted, in O(1). Panics if `header` and
+    /// `payload` do not have the shape and size of the checked sample.
+    pub fn from_checked(header: &'a FrameHeader, payload: &'a [u8], checked: CheckedFrame) -> Self {
+        let shape = checked.shape;
+        assert!(header.shape() == shape && payload.len() == shape.payload_len(), "not the sample that was checked");
+        Self { header, shape, payload }
     }
 
     /// The header.
@@ -435,6 +459,7 @@ mod tests {
             }
         }
         w.write_vectors(state, action);
+        // SAFETY: every byte was written: each view above, then padding, state and action.
         buf.into_iter().map(|b| unsafe { b.assume_init() }).collect()
     }
 

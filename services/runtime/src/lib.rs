@@ -1,17 +1,12 @@
 //! Runtime glue shared by every wmwatch process: shutdown, tracing, metrics, configuration
-//! layering, the Zenoh session, and the iceoryx2 frame path.
+//! layering, the Zenoh session, the clock. The shared-memory transport is `wmwatch-shm`.
 //!
 //! Algorithms do not live here; this crate only moves data and reports on it.
 
 pub mod config;
-pub mod frames;
-pub mod latents;
 pub mod log_limit;
 pub mod metrics;
-pub mod procstat;
-pub mod scores;
 pub mod service;
-pub mod shm;
 pub mod shutdown;
 pub mod telemetry;
 pub mod zenoh_session;
@@ -26,8 +21,6 @@ pub fn unix_time_ns() -> u64 {
 
 /// Nanoseconds of CLOCK_MONOTONIC: comparable between processes of one host.
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    let ts = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }

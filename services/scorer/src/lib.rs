@@ -28,10 +28,11 @@ use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, ScoreHeader};
 use wmwatch_proto::messages::{Score, ScoreSample};
 use wmwatch_proto::shm::ShmId;
-use wmwatch_runtime::frames::{RobotLabels, RobotReasonLabels, SubscriberMetrics};
-use wmwatch_runtime::latents::LatentSubscriber;
-use wmwatch_runtime::scores::ScorePublisher;
+use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
 use wmwatch_runtime::{SharedRegistry, Shutdown, monotonic_ns};
+use wmwatch_shm::frames::SubscriberMetrics;
+use wmwatch_shm::latents::LatentSubscriber;
+use wmwatch_shm::scores::ScorePublisher;
 
 pub use config::ScorerConfig;
 
@@ -312,7 +313,7 @@ pub fn load(config: &ScorerConfig) -> anyhow::Result<(Ensemble, Option<u64>, u64
     let card = &cards[0];
     let encoder_hash = parse_hash(&card.encoder.hash);
     if let Some(enc) = &config.encoder {
-        let path = wmwatch_tokenizer::model_path(enc)?;
+        let path = wmwatch_encoder_config::model_path(enc)?;
         let bytes = std::fs::read(&path).with_context(|| format!("encoder {}", path.display()))?;
         let hash = latent_cache::fnv1a_hex(&bytes);
         anyhow::ensure!(

@@ -11,6 +11,15 @@
 //!
 //! iceoryx2 ports are not `Send`: create publishers and subscribers on the thread that uses them.
 
+//!
+//! Modules: [`frames`] (ingest -> tokenizer), [`latents`] (tokenizer -> scorer), [`scores`]
+//! (scorer -> a co-located alerter), each a [`ShmChannel`] over the generic publisher and
+//! subscriber here.
+
+pub mod frames;
+pub mod latents;
+pub mod scores;
+
 use std::collections::HashMap;
 use std::fmt::Debug;
 use std::marker::PhantomData;
@@ -25,13 +34,13 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
-use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::registry::Registry;
 use serde::{Deserialize, Serialize};
 use wmwatch_proto::FleetId;
 use wmwatch_proto::shm::ShmId;
+use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
 
 /// A kind of sample on the shared-memory path.
 pub trait ShmChannel: 'static {
@@ -43,8 +52,11 @@ pub trait ShmChannel: 'static {
     type Error: std::error::Error;
     /// Last segment of the service name, `wmwatch/<fleet>/<leaf>`.
     const LEAF: &'static str;
+    /// What a complete check proves about a sample, kept with it so that reading it does not
+    /// check again (e.g. [`wmwatch_proto::latent::CheckedLatents`]).
+    type Checked: Debug + Copy;
     /// Checks a received sample completely (version, shape, size, ids, values).
-    fn check(header: &Self::Header, payload: &[Self::Elem]) -> Result<(), Self::Error>;
+    fn check(header: &Self::Header, payload: &[Self::Elem]) -> Result<Self::Checked, Self::Error>;
     /// A short metrics label for a refusal.
     fn reason(error: &Self::Error) -> &'static str;
     /// Whether one publisher carries many robots (latents, scores): its subscribers then
@@ -177,9 +189,15 @@ pub enum ShmError {
     Interrupted,
 }
 
+/// Sets iceoryx2's log level to `Error` unless `IOX2_LOG_LEVEL` is set (it otherwise warns
+/// about a missing config file in every process). [`node`] calls it; safe to call more than once.
+pub fn quiet_iceoryx2() {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+}
+
 /// Creates an iceoryx2 node for this thread.
 pub fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
-    crate::telemetry::quiet_iceoryx2();
+    quiet_iceoryx2();
     let mut b = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled);
     if let Ok(n) = NodeName::new(name) {
         b = b.name(&n);
@@ -303,29 +321,13 @@ impl<C: ShmChannel> ShmPublisher<C> {
 
     /// Sends a raw header and payload, bypassing all checks: only for tests of how
     /// subscribers treat malformed samples.
-    #[doc(hidden)]
+    #[cfg(feature = "test-support")]
     pub fn publish_raw_for_tests(&mut self, header: C::Header, payload: &[C::Elem]) -> Result<(), LoanError> {
         let mut sample = self.publisher.loan_slice_uninit(payload.len())?;
         *sample.user_header_mut() = header;
         let s = sample.write_from_slice(payload);
         s.send().map(|_| ()).map_err(|_| LoanError::InternalFailure)
     }
-}
-
-/// Labels of per-robot metrics with a reason.
-#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
-pub struct RobotReasonLabels {
-    /// Robot (or `unknown` when the header's id is invalid).
-    pub robot: String,
-    /// Why.
-    pub reason: String,
-}
-
-/// Labels with only a robot.
-#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
-pub struct RobotLabels {
-    /// Robot.
-    pub robot: String,
 }
 
 /// Counters a subscriber keeps, registered under a service's prefix.
@@ -370,6 +372,8 @@ pub struct StreamCounts {
 #[derive(Debug)]
 pub struct Received<C: ShmChannel> {
     sample: Sample<ipc::Service, [C::Elem], C::Header>,
+    /// What [`ShmChannel::check`] proved about `sample` (iceoryx2 samples are immutable once sent).
+    checked: C::Checked,
     /// Samples of this robot's stream lost just before this one.
     pub gap: u64,
 }
@@ -451,10 +455,13 @@ impl<C: ShmChannel> ShmSubscriber<C> {
             let header = *sample.user_header();
             let robot_id = C::robot(&header);
             let robot = robot_name(&robot_id);
-            if let Err(e) = C::check(sample.user_header(), sample.payload()) {
-                self.refuse(&robot, C::sequence(&header), &e);
-                continue;
-            }
+            let checked = match C::check(sample.user_header(), sample.payload()) {
+                Ok(checked) => checked,
+                Err(e) => {
+                    self.refuse(&robot, C::sequence(&header), &e);
+                    continue;
+                }
+            };
             let seq = C::sequence(&header);
             let gap = match self.last_sequence.insert(robot_id, seq) {
                 Some(last) if seq > last + 1 => seq - last - 1,
@@ -490,7 +497,7 @@ impl<C: ShmChannel> ShmSubscriber<C> {
                     m.dropped.get_or_create(&RobotReasonLabels { robot, reason: "overflow".into() }).inc_by(gap);
                 }
             }
-            return Ok(Some(Received { sample, gap }));
+            return Ok(Some(Received { sample, checked, gap }));
         }
     }
 
@@ -534,12 +541,13 @@ fn prefault_mapping(addr: usize) {
         (a..b).contains(&addr).then_some((a, b))
     });
     if let Some((a, b)) = range {
-        const MADV_POPULATE_WRITE: libc::c_int = 23; // Linux 5.14+
+        // MADV_POPULATE_WRITE: Linux 5.14+; older kernels refuse it, which is fine.
         // SAFETY: [a, b) is a whole mapping of this process, as listed by the kernel; populating
         // it changes no contents (pages of a shared mapping are zero or keep their data).
-        let rc = unsafe { libc::madvise(a as *mut libc::c_void, b - a, MADV_POPULATE_WRITE) };
-        if rc != 0 {
-            tracing::debug!(error = %std::io::Error::last_os_error(), "could not prefault the segment");
+        let r =
+            unsafe { rustix::mm::madvise(a as *mut std::ffi::c_void, b - a, rustix::mm::Advice::LinuxPopulateWrite) };
+        if let Err(error) = r {
+            tracing::debug!(%error, "could not prefault the segment");
         }
     }
 }
