@@ -1,5 +1,7 @@
 //! Every file in deploy/ parses as what it claims to be.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::path::Path;
 
 fn deploy() -> &'static Path {

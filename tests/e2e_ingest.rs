@@ -2,6 +2,8 @@
 //! shared memory, metrics are served over HTTP, and after a `kill -9` and a restart the
 //! subscriber picks the new stream up (its sequence starts again) without being restarted.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::process::{Command, Stdio};
 use std::time::Duration;
 

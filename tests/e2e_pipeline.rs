@@ -9,6 +9,8 @@
 //!   the live ones of a second replay, none twice and none missing,
 //! - killing the alerter with SIGKILL and restarting it loses no journalled alarm.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::{BufRead, BufReader};
 use std::path::Path;

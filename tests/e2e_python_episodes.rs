@@ -2,6 +2,8 @@
 //! docs/episode-format.md) are indexed, read and replayed through shared memory like the
 //! simulator's own, and their one bad step (a NaN state) is dropped with its reason.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;

@@ -7,6 +7,8 @@
 //!   subtlest paper fault, friction-half, has a trajectory statistic of the shipped score (the
 //!   phase-normalised WM uncertainty) above every nominal episode's and above the threshold.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -1,6 +1,8 @@
 //! Zenoh message codec throughput for frame payloads, against a plain `memcpy` of the same
 //! bytes measured in the same run (the floor any encoder of a byte payload pays).
 
+#![allow(clippy::unwrap_used)] // a measurement program: a failed unwrap stops a run nobody serves
+
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use wmwatch_proto::messages::Frame;
 use wmwatch_proto::shm::FrameShape;

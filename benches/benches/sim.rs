@@ -2,6 +2,8 @@
 //! at 128 px, against the same step rendering a 16 px frame (the baseline: nearly all physics
 //! and expert), on one core. Real-time factor at 10 fps = 0.1 s / time per step.
 
+#![allow(clippy::unwrap_used)] // a measurement program: a failed unwrap stops a run nobody serves
+
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use wmwatch_sim::{Episode, SimConfig};
 

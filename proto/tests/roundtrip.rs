@@ -1,6 +1,8 @@
 //! Property tests: every message survives encode -> decode unchanged, every corruption of the
 //! envelope is refused, and a decoded message re-encodes to the very same bytes.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use proptest::prelude::*;
 use wmwatch_proto::codec::{ENVELOPE_LEN, MAGIC};
 use wmwatch_proto::messages::{Alarm, AlarmKind, Frame, Score, ScoreSample, StreamStatus};

@@ -14,6 +14,8 @@
 //! Run: `cargo run --release -p wmwatch-benches --bin hop_latency [-- --quick]`.
 //! Prints a Markdown table, also written to `target/bench-results/hop_latency.md`.
 
+#![allow(clippy::unwrap_used)] // a measurement program: a failed unwrap stops a run nobody serves
+
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

@@ -2,6 +2,8 @@
 //! scores of another model are dropped and counted; a thresholds file with an alpha outside
 //! (0, 1) stops it at start with the field named.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::time::Duration;
 
 use wmwatch_alerter::AlerterConfig;

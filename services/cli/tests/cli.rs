@@ -1,5 +1,7 @@
 //! The `wmwatch` binary: help, bad configs exit with a one-line message and a non-zero code.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::process::Command;
 
 fn wmwatch() -> Command {

@@ -2,6 +2,8 @@
 //! (their own `wmwatch-<service>` binaries are tested in their crates): `--help` exits 0, a bad
 //! command line or service config file exits 2 with one line, a failed command exits 1.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::path::PathBuf;
 use std::process::{Command, Output};
 

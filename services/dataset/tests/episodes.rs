@@ -1,5 +1,7 @@
 //! Episode files: round trip, determinism, and every kind of bad input named precisely.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 

@@ -12,6 +12,8 @@
 //! `cargo run --release -p wmwatch-encoder --example bench_compare` runs this workload and the
 //! Python one side by side and prints the ratios.
 
+#![allow(clippy::unwrap_used)] // a measurement program: a failed unwrap stops a run nobody serves
+
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use wmwatch_encoder::{Encoder, EncoderOptions, workspace_root};
 

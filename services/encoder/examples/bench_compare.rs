@@ -10,6 +10,8 @@
 //! busy machine slows both alike; the best round is the least disturbed). The Python side is
 //! `benches/ort_python.py`.
 
+#![allow(clippy::unwrap_used)] // an example: a failed unwrap stops a run nobody serves
+
 use std::process::Command;
 use std::time::Instant;
 

@@ -6,6 +6,8 @@
 //! ```
 //! Exits non-zero with the loader's one-line error if the model does not fit.
 
+#![allow(clippy::unwrap_used)] // an example: a failed unwrap stops a run nobody serves
+
 use anyhow::Context;
 use clap::Parser;
 use wmwatch_encoder::{Encoder, EncoderOptions};

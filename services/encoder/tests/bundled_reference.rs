@@ -1,6 +1,8 @@
 //! The bundled encoder, run through ONNX Runtime, against a direct computation of the same
 //! YCbCr + 8x8 block DCT (tests/common), element by element.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 mod common;
 
 use common::{assert_latents_close, bundled, reference_latent, scenes};

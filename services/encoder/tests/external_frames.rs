@@ -7,6 +7,8 @@
 //! [`frames`] render them. Every frame, at whatever size, goes through the encoder's own
 //! pre-processing and each latent element is compared with the reference to 1e-4.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 mod common;
 
 use common::{Frame, assert_latents_close, bundled, reference_latent};

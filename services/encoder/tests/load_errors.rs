@@ -1,6 +1,8 @@
 //! The loader refuses models that break the encoder contract, each with its own error, and
 //! encoding refuses malformed frames without panicking.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 mod common;
 
 use common::{bundled, fixture, workspace};

@@ -2,6 +2,8 @@
 //! the library, never ort's dlopen panic. Its own test binary, because the runtime is
 //! process-global and these checks must run before it is started.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 mod common;
 
 use wmwatch_encoder::runtime::{locate_library, runtime};

@@ -1,5 +1,7 @@
 //! Black-box tests of the ingest service: `run` on loopback ports and a unique fleet.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::time::Duration;
 
 use wmwatch_ingest::source::{FrameSource, SourceError};

@@ -15,6 +15,8 @@
 //! cargo bench -p wmwatch-model --bench world_model
 //! ```
 
+#![allow(clippy::unwrap_used)] // a measurement program: a failed unwrap stops a run nobody serves
+
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use wmwatch_latents::EncoderIdentity;
 use wmwatch_model::synthetic::blob_episode;

@@ -6,6 +6,8 @@
 //! cargo run --release -p wmwatch-model --example sigma_map -- MODEL CACHE EPISODE STEP...
 //! ```
 
+#![allow(clippy::unwrap_used)] // an example: a failed unwrap stops a run nobody serves
+
 use std::path::PathBuf;
 
 use wmwatch_latents::LatentCache;

@@ -7,6 +7,8 @@
 //!     [--double-every E] [--max-horizon K] [--patch P] [--log-sigma-min L] [--clip C (0: none)]
 //! ```
 
+#![allow(clippy::unwrap_used)] // an example: a failed unwrap stops a run nobody serves
+
 use std::time::Instant;
 
 use wmwatch_latents::EncoderIdentity;

@@ -1,6 +1,8 @@
 //! Offline, streaming and batched scores of the same episodes agree, on episodes read back from
 //! latent-cache files.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 mod common;
 
 use candle_core::{Device, Tensor};

@@ -1,6 +1,8 @@
 //! Training end to end on synthetic blob dynamics: the loss falls, checkpoints resume exactly,
 //! early stopping, and shapes that do not match are refused.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 mod common;
 
 use candle_core::Device;

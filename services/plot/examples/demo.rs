@@ -1,4 +1,6 @@
 //! Draws one of each chart, and a sample of `font::draw_text`, into the folder given (default /tmp): `cargo run -p wmwatch-plot --example demo -- DIR`.
+
+#![allow(clippy::unwrap_used)] // an example: a failed unwrap stops a run nobody serves
 use wmwatch_plot::*;
 
 fn main() {

@@ -3,6 +3,8 @@
 //! counted while the rest are scored; a batch waits for `max_batch` robots, and a lone robot's
 //! step waits `max_wait` and no less.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};

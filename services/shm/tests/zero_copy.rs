@@ -6,6 +6,8 @@
 //! Also: a subscriber that falls behind counts the frames it lost, and malformed frames are
 //! dropped with a reason while later good frames still arrive.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -69,6 +71,9 @@ fn child_publisher() {
             .unwrap();
         if sent.subscribers > 0 {
             // Checksum what this process wrote, read back through its own mapping.
+            // SAFETY: `payload_addr` and `bytes` describe the slot this publisher just filled; the
+            // publisher (and its data segment) lives to the end of this function and nothing
+            // writes the slot while it is read here.
             let bytes = unsafe { std::slice::from_raw_parts(sent.payload_addr as *const u8, sent.bytes) };
             let (path, off) = mapping_of(sent.payload_addr).expect("payload is mapped");
             println!("SENT {} {} {} {}", sent.sequence, path, off, checksum(bytes));

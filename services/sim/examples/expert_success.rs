@@ -7,6 +7,8 @@
 //! last step), the mean steps to success, and for every fault mode the same numbers with the mean
 //! slide of the T after contact ends (nominal vs faulty).
 
+#![allow(clippy::unwrap_used)] // an example: a failed unwrap stops a run nobody serves
+
 use wmwatch_sim::{SimConfig, all_faults, fault_effects, first_success, run_episode};
 
 fn main() {

@@ -1,5 +1,7 @@
 //! Black-box tests of whole episodes: determinism, frames, every fault's effect, the expert.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use wmwatch_sim::{
     BLOCK_BLUE, Episode, FAULT_GREEN, FAULT_ORANGE, FaultMode, FaultSpec, SimConfig, StepRecord, first_success,
     post_contact_travel, run_episode,

@@ -1,6 +1,8 @@
 //! `wmwatch-tokenizer`'s exit codes (README, "Exit codes"; `wmwatch tokenizer` is tested with the
 //! `wmwatch` binary): `--help` exits 0, a bad command line or config file exits 2 with one line.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::path::PathBuf;
 use std::process::{Command, Output};
 

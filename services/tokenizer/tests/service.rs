@@ -3,6 +3,8 @@
 //! malformed frame is dropped with its reason while the other robots go on, and an encoder of
 //! the wrong shape is refused at start.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::collections::HashMap;
 use std::time::Duration;
 
