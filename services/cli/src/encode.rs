@@ -56,12 +56,12 @@ pub fn run(a: EncodeArgs) -> anyhow::Result<()> {
     let cfg = encoder_config(&a.encoder, image_size, a.threads);
     let mut encoder = wmwatch_tokenizer::load_encoder(&cfg, a.batch.max(1))?;
     let id = identity(&encoder);
-    std::fs::create_dir_all(&a.out).map_err(|e| anyhow::anyhow!("cannot create {}: {e}", a.out.display()))?;
+    fs_err::create_dir_all(&a.out)?;
     if a.out.join(latent_cache::INDEX_FILE).exists() {
         // Refuses a cache of another encoder; the same encoder resumes.
         LatentCache::open(&a.out, Some(&id))?;
     }
-    let manifest_bytes = std::fs::read(a.dataset.join(wmwatch_dataset::manifest::MANIFEST_FILE))?;
+    let manifest_bytes = fs_err::read(a.dataset.join(wmwatch_dataset::manifest::MANIFEST_FILE))?;
     let bar = indicatif::ProgressBar::new(ds.manifest.episodes.len() as u64).with_style(
         indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} episodes, {msg}")
             .expect("valid template")
@@ -129,7 +129,7 @@ pub fn run(a: EncodeArgs) -> anyhow::Result<()> {
         };
         latent_cache::write_episode(&path, &header, &latents, &states, &actions)?;
         frames += (steps.len() * views) as u64;
-        bytes += std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+        bytes += fs_err::metadata(&path).map(|m| m.len()).unwrap_or(0);
         done.push(e.id.clone());
         let secs = start.elapsed().as_secs_f64().max(1e-9);
         bar.set_message(format!("{frames} frames, {:.0} frames/s", frames as f64 / secs));

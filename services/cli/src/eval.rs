@@ -135,7 +135,7 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
         model_hash: model_hash(&i.model)?,
         thresholds,
     };
-    std::fs::write(&a.out, serde_json::to_string_pretty(&t)? + "\n")?;
+    fs_err::write(&a.out, serde_json::to_string_pretty(&t)? + "\n")?;
     for th in &t.thresholds {
         println!(
             "{:<22} alpha {:.3}  threshold {:.6}  (n = {} calibration trajectories)",
@@ -150,7 +150,7 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let i = &a.inputs;
     anyhow::ensure!(i.alpha > 0.0 && i.alpha < 1.0, "--alpha {} must be in (0, 1)", i.alpha);
-    std::fs::create_dir_all(&a.out)?;
+    fs_err::create_dir_all(&a.out)?;
     let mut file = scores_for(i)?;
     file.save(&a.out.join(SCORES_FILE))?;
     wmwatch_eval::random::add_random(&mut file, a.seed);
@@ -188,9 +188,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     };
     plot_accuracy(&a.out, &report)?;
     plot_episode(&a.out, &report, &set.failures, i.filter())?;
-    std::fs::write(a.out.join("report.json"), serde_json::to_string_pretty(&report)? + "\n")?;
+    fs_err::write(a.out.join("report.json"), serde_json::to_string_pretty(&report)? + "\n")?;
     let md = wmwatch_eval::markdown(&report);
-    std::fs::write(a.out.join("report.md"), &md)?;
+    fs_err::write(a.out.join("report.md"), &md)?;
     print!("{md}");
     Ok(())
 }
@@ -209,7 +209,7 @@ fn plot_accuracy(dir: &Path, r: &Report) -> anyhow::Result<()> {
         .collect();
     let legend = vec![("nominal".into(), PALETTE[0]), ("failure".into(), PALETTE[1]), ("weighted".into(), PALETTE[2])];
     let title = format!("accuracy at alpha {} ({} folds)", r.alpha, r.folds);
-    std::fs::write(
+    fs_err::write(
         dir.join("accuracy.png"),
         bar_chart(&Axes::new(&title, "method", "accuracy"), &groups, &legend, Some((0.0, 1.0))),
     )?;
@@ -236,7 +236,7 @@ fn plot_histograms(
     }
     let marks = [Marker { at: threshold, label: "threshold".into(), color: [200, 0, 0] }];
     let axes = Axes::new(&format!("{name}: trajectory statistic"), "max of the filtered score", "fraction of episodes");
-    std::fs::write(dir.join(format!("hist-{name}.png")), histograms(&axes, &groups, 30, &marks))?;
+    fs_err::write(dir.join(format!("hist-{name}.png")), histograms(&axes, &groups, 30, &marks))?;
     Ok(())
 }
 
@@ -266,6 +266,6 @@ fn plot_episode(dir: &Path, r: &Report, failures: &[&EpisodeScores], window: Fil
     ];
     let hmarks = [Marker { at: m.calibration_threshold, label: "threshold".into(), color: [200, 0, 0] }];
     let axes = Axes::new(&format!("episode {} ({})", e.id, e.fault_mode), "step", &m.score);
-    std::fs::write(dir.join("episode.png"), line_chart(&axes, &lines, &vmarks, &hmarks))?;
+    fs_err::write(dir.join("episode.png"), line_chart(&axes, &lines, &vmarks, &hmarks))?;
     Ok(())
 }

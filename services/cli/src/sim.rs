@@ -216,7 +216,7 @@ fn record_one(ds: &Dataset, job: &Job, encoding: ImageEncoding) -> anyhow::Resul
         std::mem::swap(&mut obs, &mut next);
     }
     let path = w.finish()?;
-    let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    let bytes = fs_err::metadata(&path).map(|m| m.len()).unwrap_or(0);
     Ok(Recorded { meta, fault, first_success, bytes })
 }
 
@@ -225,8 +225,7 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
     if a.out.join(wmwatch_dataset::manifest::MANIFEST_FILE).exists() {
         anyhow::bail!("{} already holds a data set; choose another --out", a.out.display());
     }
-    std::fs::create_dir_all(a.out.join(wmwatch_dataset::manifest::EPISODES_DIR))
-        .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", a.out.display()))?;
+    fs_err::create_dir_all(a.out.join(wmwatch_dataset::manifest::EPISODES_DIR))?;
     let mut ds = Dataset::new(&a.out);
     let encoding = if a.raw { ImageEncoding::Raw } else { ImageEncoding::Png };
     let threads = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
@@ -385,11 +384,11 @@ fn contact_sheet(a: SheetArgs) -> anyhow::Result<()> {
         }
     }
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
+        fs_err::create_dir_all(dir)?;
     }
     let mut png = Vec::new();
     wmwatch_dataset::writer::encode_png(&mut png, width as u32, height as u32, &sheet)?;
-    std::fs::write(&a.out, png).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", a.out.display()))?;
+    fs_err::write(&a.out, png)?;
     println!(
         "wrote {} ({width}x{height}: {} rows of {} frames, faults from step {})",
         a.out.display(),

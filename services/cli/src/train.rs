@@ -236,7 +236,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             "{}: already holds an ensemble; pass --resume to continue it or choose another folder",
             a.out.display()
         );
-        std::fs::create_dir_all(&a.out)?;
+        fs_err::create_dir_all(&a.out)?;
         let mut members = Vec::new();
         for k in 0..r.members {
             let dir = format!("member-{k}");
@@ -257,7 +257,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             .iter()
             .map(|d| wmwatch_model::ModelCard::read(d))
             .collect::<Result<_, _>>()?;
-        std::fs::write(a.out.join("loss-curve.png"), ensemble_loss_curve(&cards))?;
+        fs_err::write(a.out.join("loss-curve.png"), ensemble_loss_curve(&cards))?;
         let secs: f64 = cards.iter().map(|c| c.training_seconds).sum();
         println!("ensemble of {} members ({secs:.0} s of training in all) -> {}", cards.len(), a.out.display());
     }
@@ -330,7 +330,7 @@ fn train_one(cfg: TrainConfig, data: &wmwatch_model::TrainData, label: &str) -> 
     bar.finish_and_clear();
     let card = &outcome.card;
     let png = loss_curve(card);
-    std::fs::write(out.join("loss-curve.png"), png)?;
+    fs_err::write(out.join("loss-curve.png"), png)?;
     println!(
         "{label}best epoch {:?}, val loss {:?}, {} epochs in {:.0} s -> {} (model.safetensors, model.json, loss-curve.png)",
         card.best_epoch,
@@ -482,7 +482,7 @@ pub fn score(a: ScoreArgs) -> anyhow::Result<()> {
     let start = std::time::Instant::now();
     let file = compute_scores(&a.dataset, &a.model, &a.cache, &a.splits)?;
     let steps: usize = file.episodes.iter().map(|e| e.scores[SCORE_NAMES[0]].len()).sum();
-    std::fs::create_dir_all(&a.out)?;
+    fs_err::create_dir_all(&a.out)?;
     let path = a.out.join(SCORES_FILE);
     file.save(&path)?;
     let secs = start.elapsed().as_secs_f64();

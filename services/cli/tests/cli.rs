@@ -86,3 +86,15 @@ fn sim_record_twice_gives_byte_identical_data_sets() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("already holds a data set"));
 }
+
+#[test]
+fn a_failed_file_operation_names_the_path() {
+    // Removed when the test ends.
+    let scratch_dir = tempfile::Builder::new().prefix("wmwatch-cli-io-").tempdir().unwrap();
+    let blocker = scratch_dir.path().join("a-file");
+    std::fs::write(&blocker, b"not a folder").unwrap();
+    let out = wmwatch().args(["sim", "record", "--nominal", "1", "--out"]).arg(&blocker).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&blocker.join("episodes").display().to_string()), "{err}");
+}
