@@ -37,10 +37,9 @@ fn bad_config_is_one_line_naming_file_and_field() {
     assert!(err.contains("views = 9 is out of range 1..=8"), "{err}");
 }
 
-fn tmp(tag: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("wmwatch-cli-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// A fresh scratch folder, removed when the returned guard drops.
+fn tmp(tag: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(&format!("wmwatch-cli-{tag}-")).tempdir().unwrap()
 }
 
 fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
@@ -59,7 +58,8 @@ fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
 
 #[test]
 fn sim_record_twice_gives_byte_identical_data_sets() {
-    let (a, b) = (tmp("rec-a"), tmp("rec-b"));
+    let (scratch_a, scratch_b) = (tmp("rec-a"), tmp("rec-b"));
+    let (a, b) = (scratch_a.path().join("ds"), scratch_b.path().join("ds"));
     for dir in [&a, &b] {
         let out = wmwatch()
             .args(["sim", "record", "--nominal", "3", "--fault", "friction-zero:1@10", "--fault", "camera-freeze:1"])

@@ -137,27 +137,26 @@ pub enum ThresholdsError {
 mod tests {
     use super::*;
 
-    fn write(name: &str, text: &str) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("wmwatch-th-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join(name);
-        std::fs::write(&p, text).unwrap();
-        p
+    /// A scratch file holding `text`, removed when the returned guard drops.
+    fn write(name: &str, text: &str) -> tempfile::NamedTempFile {
+        let mut f = tempfile::Builder::new().prefix("wmwatch-th-").suffix(&format!("-{name}")).tempfile().unwrap();
+        std::io::Write::write_all(&mut f, text.as_bytes()).unwrap();
+        f
     }
 
     #[test]
     fn bad_files_are_refused_with_the_field_named() {
         let ok = r#"{"format_version":1,"dataset":"d","model":"m","model_hash":"ab","thresholds":[{"score":"s","alpha":0.15,"threshold":1.0,"n":7,"window":50}]}"#;
-        assert_eq!(ThresholdsFile::load(&write("ok.json", ok)).unwrap().thresholds[0].n, 7);
+        assert_eq!(ThresholdsFile::load(write("ok.json", ok).path()).unwrap().thresholds[0].n, 7);
         let alpha = ok.replace("0.15", "1.5");
-        let e = ThresholdsFile::load(&write("alpha.json", &alpha)).unwrap_err();
+        let e = ThresholdsFile::load(write("alpha.json", &alpha).path()).unwrap_err();
         assert!(matches!(&e, ThresholdsError::Field { field, .. } if field.starts_with("alpha")), "{e}");
         let version = ok.replace("\"format_version\":1", "\"format_version\":2");
         assert!(matches!(
-            ThresholdsFile::load(&write("v.json", &version)),
+            ThresholdsFile::load(write("v.json", &version).path()),
             Err(ThresholdsError::Version { found: 2, .. })
         ));
-        let e = ThresholdsFile::load(&write("junk.json", "{")).unwrap_err().to_string();
+        let e = ThresholdsFile::load(write("junk.json", "{").path()).unwrap_err().to_string();
         assert!(e.contains("junk.json"), "{e}");
     }
 }

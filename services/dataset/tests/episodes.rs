@@ -3,15 +3,14 @@
 #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use wmwatch_dataset::reader::MessageProblem;
 use wmwatch_dataset::{EpisodeError, EpisodeMeta, EpisodeReader, EpisodeWriter, ImageEncoding, Label};
 
-fn tmpdir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("wmwatch-ds-{tag}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh scratch folder, removed when the returned guard drops.
+fn tmpdir(tag: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(&format!("wmwatch-ds-{tag}-")).tempdir().unwrap()
 }
 
 fn meta(cameras: &[&str]) -> EpisodeMeta {
@@ -51,7 +50,8 @@ fn write(path: &Path, encoding: ImageEncoding, steps: u64, state_at: impl Fn(u64
 
 #[test]
 fn round_trip_png_and_raw_and_determinism() {
-    let dir = tmpdir("rt");
+    let scratch_dir = tmpdir("rt");
+    let dir = scratch_dir.path().to_path_buf();
     for enc in [ImageEncoding::Png, ImageEncoding::Raw] {
         let p = dir.join(format!("{enc:?}.mcap"));
         write(&p, enc, 5, |s| [s as f32 * 0.25, 100.0]);
@@ -73,7 +73,8 @@ fn round_trip_png_and_raw_and_determinism() {
 
 #[test]
 fn nan_in_state_names_file_channel_and_message_and_later_steps_survive() {
-    let dir = tmpdir("nan");
+    let scratch_dir = tmpdir("nan");
+    let dir = scratch_dir.path().to_path_buf();
     let p = dir.join("nan.mcap");
     write(&p, ImageEncoding::Png, 5, |s| if s == 2 { [f32::NAN, 0.0] } else { [0.0, 0.0] });
     let r = EpisodeReader::open(&p).unwrap();
@@ -92,7 +93,8 @@ fn nan_in_state_names_file_channel_and_message_and_later_steps_survive() {
 
 #[test]
 fn truncated_file_gives_its_complete_steps_then_an_error() {
-    let dir = tmpdir("trunc");
+    let scratch_dir = tmpdir("trunc");
+    let dir = scratch_dir.path().to_path_buf();
     let p = dir.join("full.mcap");
     write(&p, ImageEncoding::Raw, 600, |_| [0.0, 0.0]);
     let bytes = std::fs::read(&p).unwrap();
@@ -136,7 +138,8 @@ fn hand_written(path: &Path, meta_map: BTreeMap<String, String>, topics: &[&str]
 
 #[test]
 fn missing_channel_and_wrong_image_size_are_named() {
-    let dir = tmpdir("bad");
+    let scratch_dir = tmpdir("bad");
+    let dir = scratch_dir.path().to_path_buf();
     let mut m = meta(&["top"]).to_map();
     m.insert("label".into(), "nominal".into());
     m.insert("fault_mode".into(), "none".into());

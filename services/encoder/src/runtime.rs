@@ -203,11 +203,9 @@ fn locate_in(
 mod tests {
     use super::*;
 
-    fn scratch(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("wmwatch-encoder-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        dir
+    /// A fresh scratch folder, removed when the returned guard drops.
+    fn scratch(name: &str) -> tempfile::TempDir {
+        tempfile::Builder::new().prefix(&format!("wmwatch-encoder-{name}-")).tempdir().unwrap()
     }
 
     fn touch(path: &Path) {
@@ -217,7 +215,8 @@ mod tests {
 
     #[test]
     fn explicit_path_wins_and_must_exist() {
-        let dir = scratch("explicit");
+        let scratch_dir = scratch("explicit");
+        let dir = scratch_dir.path().to_path_buf();
         let lib = dir.join("libonnxruntime.so");
         let env = dir.join("env.so");
         touch(&env);
@@ -228,7 +227,8 @@ mod tests {
 
     #[test]
     fn env_path_beats_the_workspace_search_and_resolves_relative_paths() {
-        let dir = scratch("env");
+        let scratch_dir = scratch("env");
+        let dir = scratch_dir.path().to_path_buf();
         let workspace_lib = dir.join(WORKSPACE_LIBRARY);
         touch(&workspace_lib);
         let exe_dir = dir.join("target/debug/deps");
@@ -244,7 +244,8 @@ mod tests {
 
     #[test]
     fn workspace_library_is_found_from_a_nested_folder() {
-        let dir = scratch("walk");
+        let scratch_dir = scratch("walk");
+        let dir = scratch_dir.path().to_path_buf();
         let lib = dir.join(WORKSPACE_LIBRARY);
         touch(&lib);
         let nested = dir.join("target/debug/deps");
@@ -255,7 +256,8 @@ mod tests {
 
     #[test]
     fn not_found_says_how_to_get_the_library() {
-        let dir = scratch("none");
+        let scratch_dir = scratch("none");
+        let dir = scratch_dir.path().to_path_buf();
         let err = locate_in(None, None, Some(&dir), None).unwrap_err();
         let RuntimeError::NotFound { searched } = &err else {
             panic!("expected NotFound, got {err:?}");

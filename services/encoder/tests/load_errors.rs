@@ -12,10 +12,12 @@ fn load(path: impl AsRef<std::path::Path>) -> Result<Encoder, EncoderLoadError> 
     Encoder::load(path, &EncoderOptions::default())
 }
 
-fn scratch_file(name: &str, bytes: &[u8]) -> std::path::PathBuf {
-    let path = std::env::temp_dir().join(format!("wmwatch-encoder-{}-{name}", std::process::id()));
-    std::fs::write(&path, bytes).unwrap();
-    path
+/// A scratch file holding `bytes`, named `...-<name>` (the suffix keeps the extension), removed
+/// when the returned guard drops.
+fn scratch_file(name: &str, bytes: &[u8]) -> tempfile::NamedTempFile {
+    let mut f = tempfile::Builder::new().prefix("wmwatch-encoder-").suffix(&format!("-{name}")).tempfile().unwrap();
+    std::io::Write::write_all(&mut f, bytes).unwrap();
+    f
 }
 
 #[test]
@@ -35,7 +37,6 @@ fn a_file_that_is_not_onnx_is_an_error() {
         let path = scratch_file(name, bytes);
         let err = load(&path).unwrap_err();
         assert!(matches!(err, EncoderLoadError::NotOnnx { .. }), "{name}: {err:?}");
-        let _ = std::fs::remove_file(path);
     }
 }
 
@@ -45,13 +46,11 @@ fn a_truncated_model_is_an_error() {
     let path = scratch_file("truncated.onnx", &bytes[..bytes.len() / 2]);
     let err = load(&path).unwrap_err();
     assert!(matches!(err, EncoderLoadError::NotOnnx { .. }), "{err:?}");
-    let _ = std::fs::remove_file(path);
     // A well-formed protobuf whose graph is garbage: ONNX Runtime refuses it.
     // ir_version 8, graph = one node (field 1) whose op_type (field 4) is "?" and no opset.
     let path = scratch_file("bad-graph.onnx", &[0x08, 0x08, 0x3a, 0x05, 0x0a, 0x03, 0x22, 0x01, b'?']);
     let err = load(&path).unwrap_err();
     assert!(matches!(err, EncoderLoadError::CorruptOnnx { .. }), "{err:?}");
-    let _ = std::fs::remove_file(path);
 }
 
 #[test]

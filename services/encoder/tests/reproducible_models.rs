@@ -8,14 +8,12 @@
 mod common;
 
 use std::ffi::OsStr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-/// An empty scratch folder for one script's output.
-fn scratch(name: &str) -> PathBuf {
-    let out = std::env::temp_dir().join(format!("wmwatch-encoder-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
-    out
+/// An empty scratch folder for one script's output, removed when the returned guard drops.
+fn scratch(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(&format!("wmwatch-encoder-{name}-")).tempdir().unwrap()
 }
 
 /// Runs a script of `scripts/` with the `.local/venv` Python.
@@ -46,7 +44,8 @@ fn compare(made: &Path, committed: &Path, script: &str) -> usize {
 #[test]
 fn committed_models_equal_the_script_output() {
     let script = "make_bundled_encoder.py";
-    let out = scratch("bundled");
+    let scratch_dir = scratch("bundled");
+    let out = scratch_dir.path().to_path_buf();
     let (models, fixtures) = (out.join("models"), out.join("fixtures"));
     run_script(script, &["--out".as_ref(), models.as_os_str(), "--fixtures".as_ref(), fixtures.as_os_str()]);
     let compared = compare(&models, &common::workspace().join("models"), script)
@@ -59,7 +58,8 @@ fn committed_models_equal_the_script_output() {
 fn committed_mobilenet_models_equal_the_script_output() {
     let script = "make_mobilenet_encoder.py";
     let wheel = common::mobilenet_wheel();
-    let out = scratch("mobilenet");
+    let scratch_dir = scratch("mobilenet");
+    let out = scratch_dir.path().to_path_buf();
     run_script(script, &["--out".as_ref(), out.as_os_str(), "--wheel".as_ref(), wheel.as_os_str()]);
     assert_eq!(compare(&out, &common::workspace().join("models"), script), 2, "the 128 and 96 px encoders");
     let _ = std::fs::remove_dir_all(out);

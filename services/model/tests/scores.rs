@@ -31,7 +31,8 @@ fn assert_agree(a: &[StepScores], b: &[StepScores]) {
 #[test]
 fn offline_streaming_and_batched_scores_agree() {
     let cfg = tiny_config();
-    let dir = scratch("scores");
+    let scratch_dir = scratch("scores");
+    let dir = scratch_dir.path().to_path_buf();
     // 12 robots: more than one forward pass holds (FORWARD_ROWS).
     const ROBOTS: usize = 12;
     const { assert!(ROBOTS > wmwatch_model::FORWARD_ROWS) };
@@ -93,7 +94,8 @@ fn streamed_scores_equal_the_training_forward_pass() {
     // The stream embeds each step once and keeps the embedding for the H windows the step is
     // in; the training path (`WorldModel::forward`) embeds whole windows. Same scores.
     let cfg = tiny_config();
-    let dir = scratch("forward");
+    let scratch_dir = scratch("forward");
+    let dir = scratch_dir.path().to_path_buf();
     let e = cached_episode(&cfg, &dir, "ep", 9, 5);
     let model = WorldModel::new(cfg.clone(), 7, &Device::Cpu).unwrap();
     let streamed = score_episode(&Ensemble::single(model.clone()).unwrap(), &e).unwrap();
@@ -134,7 +136,8 @@ fn streamed_scores_equal_the_training_forward_pass() {
 #[test]
 fn a_gap_in_steps_restarts_the_window() {
     let cfg = tiny_config();
-    let dir = scratch("gap");
+    let scratch_dir = scratch("gap");
+    let dir = scratch_dir.path().to_path_buf();
     let e = cached_episode(&cfg, &dir, "ep", 10, 3);
     let model = Ensemble::single(WorldModel::new(cfg, 2, &Device::Cpu).unwrap()).unwrap();
     let mut st = ScoreState::new();
@@ -155,7 +158,8 @@ fn the_push_t_and_96_px_shapes_score() {
     for cfg in
         [WorldModelConfig::default(), WorldModelConfig { latent_height: 12, latent_width: 12, ..Default::default() }]
     {
-        let dir = scratch("shapes");
+        let scratch_dir = scratch("shapes");
+        let dir = scratch_dir.path().to_path_buf();
         let e = cached_episode(&cfg, &dir, "ep", 6, 1);
         let model = Ensemble::single(WorldModel::new(cfg.clone(), 0, &Device::Cpu).unwrap()).unwrap();
         let s = score_episode(&model, &e).unwrap();
@@ -177,7 +181,8 @@ fn ensemble_scores_are_the_mixture_of_its_members() {
     // Three members scored in one stacked pass against the mixture computed by hand from each
     // member's own prediction (each member run alone, through the training forward pass).
     let cfg = tiny_config();
-    let dir = scratch("ensemble");
+    let scratch_dir = scratch("ensemble");
+    let dir = scratch_dir.path().to_path_buf();
     let e = cached_episode(&cfg, &dir, "ep", 8, 9);
     let members: Vec<WorldModel> =
         (0..3).map(|s| WorldModel::new(cfg.clone(), 30 + s, &Device::Cpu).unwrap()).collect();
@@ -252,7 +257,8 @@ fn ensemble_scores_are_the_mixture_of_its_members() {
 fn ensemble_directories_load_hash_and_refuse_mixed_members() {
     use wmwatch_model::{EnsembleCard, MemberEntry, ModelCard, NominalStats};
     let cfg = tiny_config();
-    let dir = scratch("ensemble-dir");
+    let scratch_dir = scratch("ensemble-dir");
+    let dir = scratch_dir.path().to_path_buf();
     let data = common::blob_data(&cfg, 2, 1, 12);
     let mut entries = Vec::new();
     for k in 0..2u64 {

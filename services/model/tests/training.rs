@@ -93,7 +93,8 @@ fn run_epochs(dir: &std::path::Path, epochs: usize, data: &wmwatch_model::TrainD
 #[test]
 fn resuming_from_a_checkpoint_equals_an_uninterrupted_run() {
     let data = blob_data(&tiny_config(), 4, 1, 30);
-    let (a, b) = (scratch("resume-a"), scratch("resume-b"));
+    let (scratch_a, scratch_b) = (scratch("resume-a"), scratch("resume-b"));
+    let (a, b) = (scratch_a.path().to_path_buf(), scratch_b.path().to_path_buf());
     run_epochs(&a, 3, &data);
     run_epochs(&b, 2, &data);
     run_epochs(&b, 1, &data);
@@ -154,7 +155,8 @@ fn early_stopping_after_patience_epochs_without_improvement() {
 #[test]
 fn shapes_that_do_not_match_are_refused() {
     let model = tiny_config();
-    let dir = scratch("mismatch");
+    let scratch_dir = scratch("mismatch");
+    let dir = scratch_dir.path().to_path_buf();
     let data = blob_data(&model, 2, 1, 12);
     let cfg =
         wmwatch_model::TrainConfig { max_epochs: 1, checkpoint_dir: Some(dir.clone()), ..tiny_train(model.clone()) };
@@ -234,7 +236,8 @@ fn the_card_records_what_was_scaled_and_the_curriculum() {
 fn trains_from_a_latent_cache_folder() {
     use wmwatch_latents::{CacheIndex, LatentCache};
     let model = tiny_config();
-    let dir = scratch("cache");
+    let scratch_dir = scratch("cache");
+    let dir = scratch_dir.path().to_path_buf();
     let ids: Vec<String> = (0..3).map(|i| format!("ep{i}")).collect();
     for (i, id) in ids.iter().enumerate() {
         common::cached_episode(&model, &dir, id, 20, i as u64);

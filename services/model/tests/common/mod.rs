@@ -3,7 +3,6 @@
 
 #![allow(dead_code)]
 
-use std::path::PathBuf;
 
 use wmwatch_latents::{CacheHeader, EncoderIdentity, EpisodeLatents};
 use wmwatch_model::synthetic::blob_episode;
@@ -54,12 +53,9 @@ pub fn blob_data(model: &WorldModelConfig, n_train: u64, n_val: u64, steps: usiz
     }
 }
 
-/// A fresh scratch folder.
-pub fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("wmwatch-model-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh scratch folder, removed when the returned guard drops.
+pub fn scratch(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(&format!("wmwatch-model-{name}-")).tempdir().unwrap()
 }
 
 /// Writes a blob episode as a latent-cache file and maps it.
