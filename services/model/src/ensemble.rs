@@ -26,7 +26,7 @@ use crate::card::{self, ModelCard};
 use crate::config::WorldModelConfig;
 use crate::error::ModelError;
 use crate::model::WorldModel;
-use crate::net::{MemberPredictions, Net, check_shapes};
+use crate::net::{MemberPredictions, Net, check_window};
 use crate::nominal::{self, NominalStats};
 
 /// File name of an ensemble's card.
@@ -206,11 +206,7 @@ impl Ensemble {
         let c = self.config();
         let (hist, n, f, d) = (c.history, c.tokens_per_step(), c.token_features(), c.d_model);
         let sa_dim = c.state_dim + c.action_dim;
-        let b = tokens.dim(0)?;
-        check_shapes(&[
-            ("window tokens [B, H, N, C p p]", tokens, vec![b, hist, n, f]),
-            ("window state-action [B, H, P + A]", state_action, vec![b, hist, sa_dim]),
-        ])?;
+        let b = check_window(c, tokens, state_action)?;
         let embedded = self
             .embed_steps(&tokens.reshape((b * hist, n, f))?, &state_action.reshape((b * hist, sa_dim))?)?
             .reshape((self.members(), b, hist, n, d))?;

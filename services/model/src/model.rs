@@ -6,7 +6,7 @@ use candle_core::{Device, Tensor};
 
 use crate::config::{ParamSpec, WorldModelConfig};
 use crate::error::ModelError;
-use crate::net::{Net, check_shapes};
+use crate::net::{Net, check_window};
 use crate::params;
 
 /// What the model predicts for the step after its window, for a batch of B windows.
@@ -207,11 +207,7 @@ impl WorldModel {
         let c = &self.config;
         let (hist, n, f, d) = (c.history, c.tokens_per_step(), c.token_features(), c.d_model);
         let sa_dim = c.state_dim + c.action_dim;
-        let b = tokens.dim(0)?;
-        check_shapes(&[
-            ("window tokens [B, H, N, C p p]", tokens, vec![b, hist, n, f]),
-            ("window state-action [B, H, P + A]", state_action, vec![b, hist, sa_dim]),
-        ])?;
+        let b = check_window(c, tokens, state_action)?;
         let embedded = self
             .embed_steps(&tokens.reshape((b * hist, n, f))?, &state_action.reshape((b * hist, sa_dim))?)?
             .reshape((b, hist, n, d))?;
@@ -276,24 +272,7 @@ fn patch_index(c: &WorldModelConfig) -> Vec<u32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn tiny() -> WorldModelConfig {
-        WorldModelConfig {
-            views: 2,
-            channels: 2,
-            latent_height: 4,
-            latent_width: 6,
-            state_dim: 3,
-            action_dim: 2,
-            history: 3,
-            patch: 2,
-            d_model: 16,
-            heads: 2,
-            blocks: 2,
-            mlp_ratio: 2,
-            ..Default::default()
-        }
-    }
+    use crate::net::tests::tiny;
 
     #[test]
     fn state_and_action_are_standardised_by_the_training_statistics() {

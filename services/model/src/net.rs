@@ -379,6 +379,17 @@ impl Net {
     }
 }
 
+/// Checks a window of inputs against the configuration (`tokens [B, H, N, C p p]`,
+/// `state_action [B, H, P + A]`) and returns B.
+pub(crate) fn check_window(c: &WorldModelConfig, tokens: &Tensor, state_action: &Tensor) -> Result<usize, ModelError> {
+    let b = tokens.dim(0)?;
+    check_shapes(&[
+        ("window tokens [B, H, N, C p p]", tokens, vec![b, c.history, c.tokens_per_step(), c.token_features()]),
+        ("window state-action [B, H, P + A]", state_action, vec![b, c.history, c.state_dim + c.action_dim]),
+    ])?;
+    Ok(b)
+}
+
 /// Checks each `(what, tensor, expected dims)`; the first mismatch is the error, naming `what`.
 pub(crate) fn check_shapes(checks: &[(&str, &Tensor, Vec<usize>)]) -> Result<(), ModelError> {
     for (what, t, want) in checks {
@@ -394,10 +405,11 @@ pub(crate) fn check_shapes(checks: &[(&str, &Tensor, Vec<usize>)]) -> Result<(),
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::WorldModel;
 
+    /// The tiny configuration the crate's unit tests share.
     pub(crate) fn tiny() -> WorldModelConfig {
         WorldModelConfig {
             views: 2,

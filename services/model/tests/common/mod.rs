@@ -3,7 +3,6 @@
 
 #![allow(dead_code)]
 
-
 use wmwatch_latents::{CacheHeader, EncoderIdentity, EpisodeLatents};
 use wmwatch_model::synthetic::blob_episode;
 use wmwatch_model::{DataShape, EpisodeSource, TrainConfig, TrainData, WorldModelConfig};
