@@ -1,0 +1,156 @@
+//! The baseline card (`card.json`): what a method directory holds and how it came to be,
+//! mirroring the world model's [`wmwatch_model::ModelCard`]: method and config, data set and
+//! encoder identity, input shape, parameter count, training time and history.
+//!
+//! ```text
+//! DIR/card.json            BaselineCard
+//! DIR/weights.safetensors  the fitted arrays (PCA K-means, logpZO); absent for SPARC
+//! ```
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use wmwatch_latents::EncoderIdentity;
+
+use crate::Method;
+use crate::error::{DirError, ScoreError};
+use crate::logpzo::LogpzoConfig;
+use crate::pca_kmeans::PcaKMeansConfig;
+use crate::sparc::SparcConfig;
+
+/// File name of the card in a method directory.
+pub const CARD_FILE: &str = "card.json";
+/// File name of the fitted arrays in a method directory.
+pub const WEIGHTS_FILE: &str = "weights.safetensors";
+/// The card format this build writes and reads.
+pub const CARD_FORMAT_VERSION: u32 = 1;
+
+/// A method and its settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "method", content = "settings", rename_all = "kebab-case")]
+#[non_exhaustive]
+pub enum MethodConfig {
+    /// SPARC.
+    Sparc(SparcConfig),
+    /// PCA K-means.
+    PcaKmeans(PcaKMeansConfig),
+    /// logpZO.
+    Logpzo(LogpzoConfig),
+}
+
+impl MethodConfig {
+    /// The method.
+    pub fn method(&self) -> Method {
+        match self {
+            Self::Sparc(_) => Method::Sparc,
+            Self::PcaKmeans(_) => Method::PcaKmeans,
+            Self::Logpzo(_) => Method::Logpzo,
+        }
+    }
+
+    /// The method's default settings.
+    pub fn default_for(method: Method) -> Self {
+        match method {
+            Method::Sparc => Self::Sparc(SparcConfig::default()),
+            Method::PcaKmeans => Self::PcaKmeans(PcaKMeansConfig::default()),
+            Method::Logpzo => Self::Logpzo(LogpzoConfig::default()),
+        }
+    }
+}
+
+/// What one step's input looks like: what a method was trained on and will score.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputShape {
+    /// Floats of one step's latents, `V * C * h * w`.
+    pub latent_len: usize,
+    /// State dimension P.
+    pub state_dim: usize,
+}
+
+impl InputShape {
+    /// Refuses a step of another shape.
+    pub fn check(&self, latents: &[f32], state: &[f32]) -> Result<(), ScoreError> {
+        if latents.len() != self.latent_len {
+            return Err(ScoreError::Shape { what: "latents", expected: self.latent_len, found: latents.len() });
+        }
+        if state.len() != self.state_dim {
+            return Err(ScoreError::Shape { what: "state", expected: self.state_dim, found: state.len() });
+        }
+        Ok(())
+    }
+}
+
+/// One epoch of an iteratively trained method (logpZO).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpochLoss {
+    /// Epoch, from 0.
+    pub epoch: u32,
+    /// Mean training loss.
+    pub train: f64,
+    /// Validation loss (fixed draws, so epochs compare).
+    pub val: f64,
+    /// Wall-clock seconds of the epoch.
+    pub seconds: f64,
+}
+
+/// What a method directory holds and how it came to be.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BaselineCard {
+    /// Card format version, [`CARD_FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The method and its settings.
+    pub config: MethodConfig,
+    /// The data set's identity, as the training data gave it.
+    pub dataset: String,
+    /// The encoder whose latents the method was trained on.
+    pub encoder: EncoderIdentity,
+    /// The step input the method scores.
+    pub input: InputShape,
+    /// Trainable (fitted) parameters: network weights, or fitted statistics (PCA mean and
+    /// components, centroids); 0 for a method with nothing fitted.
+    pub param_count: usize,
+    /// Training steps (episode steps) the method was fitted on.
+    pub train_steps: usize,
+    /// Validation steps.
+    pub val_steps: usize,
+    /// Seconds spent training.
+    pub training_seconds: f64,
+    /// Per-epoch losses (iterative methods only; empty otherwise).
+    pub epochs: Vec<EpochLoss>,
+    /// Numbers the method reports about its fit (e.g. `explained_variance_ratio`,
+    /// `best_val_loss`, `val_mean_score`).
+    pub summary: BTreeMap<String, f64>,
+    /// Where the method departs from the paper's or the reference implementation's, in words.
+    pub departures: Vec<String>,
+}
+
+impl BaselineCard {
+    /// The method.
+    pub fn method(&self) -> Method {
+        self.config.method()
+    }
+
+    /// Writes `dir/card.json` (creating `dir`).
+    pub fn save(&self, dir: &Path) -> Result<(), DirError> {
+        std::fs::create_dir_all(dir).map_err(|source| DirError::Io { file: dir.to_path_buf(), source })?;
+        let file = dir.join(CARD_FILE);
+        let text = serde_json::to_vec_pretty(self).expect("a card serialises: its map keys are strings");
+        std::fs::write(&file, text).map_err(|source| DirError::Io { file, source })
+    }
+
+    /// Reads `dir/card.json`.
+    pub fn load(dir: &Path) -> Result<Self, DirError> {
+        let file = dir.join(CARD_FILE);
+        let text = std::fs::read(&file).map_err(|source| DirError::Io { file: file.clone(), source })?;
+        let card: Self =
+            serde_json::from_slice(&text).map_err(|source| DirError::Card { file: file.clone(), source })?;
+        if card.format_version != CARD_FORMAT_VERSION {
+            return Err(DirError::Version { file, expected: CARD_FORMAT_VERSION, found: card.format_version });
+        }
+        Ok(card)
+    }
+}
