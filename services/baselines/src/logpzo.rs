@@ -441,6 +441,9 @@ mod tests {
         assert_eq!(net.vars().iter().map(|v| v.elem_count()).sum::<usize>(), config.param_count(d));
         // (3 + 1) * 8 + 8, 8 * 8 + 8, 8 * 3 + 3.
         assert_eq!(config.param_count(d), 40 + 72 + 27);
+        // The default net on the bundled encoder's Push-T embedding (README): D = 2,304 + 2,
+        // (D + 1) * 256 + 256 + 256 * 256 + 256 + 256 * D + D.
+        assert_eq!(LogpzoConfig::default().param_count(2304 + 2), 1_249_282);
         let mut rng = SplitMix64::new(1);
         let x0: Vec<f32> = (0..b * d).map(|_| rng.normal() as f32).collect();
         let x1: Vec<f32> = (0..b * d).map(|_| rng.normal() as f32).collect();

@@ -38,7 +38,9 @@ pub struct PcaKMeansConfig {
     /// K-means clusters.
     pub clusters: usize,
     /// At most this many training steps are fitted on (every `ceil(S / max_samples)`-th step):
-    /// bounds the SVD's cost.
+    /// bounds the SVD's cost, which dominates training (measured: 108 s for 5,000 steps of
+    /// 2,304 random latents, 16 components, on the 2-core dev machine in a debug build, where
+    /// linfa and ndarray are built at opt-level 1).
     pub max_samples: usize,
     /// K-means restarts (the best inertia wins).
     pub runs: usize,
@@ -55,7 +57,7 @@ impl Default for PcaKMeansConfig {
         Self {
             components: 16,
             clusters: 2,
-            max_samples: 20_000,
+            max_samples: 4_000,
             runs: 10,
             max_iterations: 300,
             tolerance: 1e-4,
