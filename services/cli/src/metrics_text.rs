@@ -1,13 +1,6 @@
 //! Reading the services' Prometheus text expositions, for the summaries `wmwatch run` prints.
 
-/// Value of one sample in a text exposition, e.g. `sample(&text, "x_total{robot=\"a\"}")`.
-pub fn sample(text: &str, series: &str) -> Option<f64> {
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .find_map(|l| l.strip_prefix(series).and_then(|rest| rest.strip_prefix(' ')))
-        .and_then(|v| v.split_whitespace().next())
-        .and_then(|v| v.parse().ok())
-}
+pub use wmwatch_runtime::metrics::sample;
 
 /// Estimates quantile `q` of a histogram in a text exposition, as Prometheus'
 /// `histogram_quantile` does (linear within the bucket). `series` is the metric name without

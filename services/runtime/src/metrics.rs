@@ -70,9 +70,8 @@ pub struct RobotLabels {
     pub robot: String,
 }
 
-/// Value of one sample in a text exposition, e.g. `sample(&text, "x_total{robot=\"a\"}")`.
-/// For tests that read what a service exposes.
-#[cfg(any(test, feature = "test-support"))]
+/// Value of one sample in a text exposition, e.g. `sample(&text, "x_total{robot=\"a\"}")`:
+/// what `wmwatch run`'s summaries and the tests read of what a service exposes.
 pub fn sample(text: &str, series: &str) -> Option<f64> {
     text.lines()
         .filter(|l| !l.starts_with('#'))
