@@ -88,6 +88,20 @@ impl std::fmt::Debug for EpisodeWriter {
     }
 }
 
+/// Writes one JSON message on a known channel of `file`, stamped `time_ns`.
+fn put(
+    writer: &mut mcap::Writer<BufWriter<File>>,
+    file: &Path,
+    (channel, sequence, time_ns): (u16, u32, u64),
+    msg: &serde_json::Value,
+) -> Result<(), WriteError> {
+    let header =
+        mcap::records::MessageHeader { channel_id: channel, sequence, log_time: time_ns, publish_time: time_ns };
+    writer
+        .write_to_known_channel(&header, msg.to_string().as_bytes())
+        .map_err(|source| WriteError::Mcap { file: file.to_path_buf(), source })
+}
+
 fn stamp(time_ns: u64) -> serde_json::Value {
     serde_json::json!({ "sec": time_ns / 1_000_000_000, "nsec": time_ns % 1_000_000_000 })
 }
@@ -167,7 +181,6 @@ impl EpisodeWriter {
         }
         shape("state", self.meta.state_dim as usize, state.len())?;
         shape("action", self.meta.action_dim as usize, action.len())?;
-        let mc = |source| WriteError::Mcap { file: self.path.clone(), source };
         let mut sequence = (self.step * (self.cameras.len() as u64 + 2)) as u32;
         for (cam, (img, &channel)) in self.meta.cameras.iter().zip(images.iter().zip(&self.cameras)) {
             let msg = match self.encoding {
@@ -185,24 +198,12 @@ impl EpisodeWriter {
                     "encoding": "rgb8", "step": w * 3, "data": B64.encode(img),
                 }),
             };
-            let header = mcap::records::MessageHeader {
-                channel_id: channel,
-                sequence,
-                log_time: time_ns,
-                publish_time: time_ns,
-            };
-            self.writer.write_to_known_channel(&header, msg.to_string().as_bytes()).map_err(mc)?;
+            put(&mut self.writer, &self.path, (channel, sequence, time_ns), &msg)?;
             sequence += 1;
         }
         for (channel, values) in [(self.state_channel, state), (self.action_channel, action)] {
             let msg = serde_json::json!({ "timestamp": stamp(time_ns), "values": values });
-            let header = mcap::records::MessageHeader {
-                channel_id: channel,
-                sequence,
-                log_time: time_ns,
-                publish_time: time_ns,
-            };
-            self.writer.write_to_known_channel(&header, msg.to_string().as_bytes()).map_err(mc)?;
+            put(&mut self.writer, &self.path, (channel, sequence, time_ns), &msg)?;
             sequence += 1;
         }
         self.step += 1;

@@ -82,6 +82,17 @@ pub fn episode_files(path: &Path, split: Option<Split>) -> Result<Vec<PathBuf>, 
     Ok(files)
 }
 
+/// The frame shape an episode's metadata describes.
+fn shape_of(m: &wmwatch_dataset::EpisodeMeta) -> FrameShape {
+    FrameShape {
+        views: m.cameras.len() as u32,
+        height: m.image_height,
+        width: m.image_width,
+        state_dim: m.state_dim,
+        action_dim: m.action_dim,
+    }
+}
+
 impl ReplaySource {
     /// Opens a replay; the frame shape and rate come from the first readable episode.
     pub fn open(path: &Path, split: Option<Split>, repeat: bool) -> Result<Self, BoxError> {
@@ -94,13 +105,7 @@ impl ReplaySource {
             match EpisodeReader::open(f) {
                 Ok(r) => {
                     let m = r.meta();
-                    let shape = FrameShape {
-                        views: m.cameras.len() as u32,
-                        height: m.image_height,
-                        width: m.image_width,
-                        state_dim: m.state_dim,
-                        action_dim: m.action_dim,
-                    };
+                    let shape = shape_of(m);
                     return Ok(Self { files, next_file: 0, repeat, shape, fps: m.fps, current: None, pass: 0 });
                 }
                 Err(e) => {
@@ -125,13 +130,7 @@ impl ReplaySource {
         let reader =
             EpisodeReader::open(&file).map_err(|e| SourceError::BadInput { reason: e.reason(), source: e.into() })?;
         let m = reader.meta();
-        let shape = FrameShape {
-            views: m.cameras.len() as u32,
-            height: m.image_height,
-            width: m.image_width,
-            state_dim: m.state_dim,
-            action_dim: m.action_dim,
-        };
+        let shape = shape_of(m);
         if shape != self.shape {
             return Err(SourceError::BadInput {
                 reason: "shape_mismatch",
