@@ -37,16 +37,9 @@ use crate::ensemble::Ensemble;
 use crate::error::ModelError;
 use crate::fastmath;
 
-/// The score names, in the order of [`StepScores::values`] (and of the scorer's messages).
-pub const SCORE_NAMES: [&str; 7] = [
-    "wm_uncertainty",
-    "wm_prediction_error",
-    "wm_disagreement",
-    "wm_surprise",
-    "wm_feature_distance",
-    "wm_sigma_deviation",
-    "wm_uncertainty_phase",
-];
+/// The score names, in the order of [`StepScores::values`]: the wire contract's order of the
+/// scorer's messages, so that the two cannot drift apart.
+pub const SCORE_NAMES: [&str; 7] = wmwatch_proto::latent::SCORE_ORDER;
 
 /// `0.5 ln(2 pi)`.
 const HALF_LN_TAU: f64 = 0.918_938_533_204_672_8;
