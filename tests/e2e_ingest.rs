@@ -26,7 +26,11 @@ fn spawn_ingest(fleet: &str, metrics_port: u16, zenoh_port: u16) -> ChildGuard {
 #[test]
 fn ingest_process_feeds_shared_memory_survives_kill_9_and_restart() {
     let fleet = unique_fleet("ingest");
-    let mut sub = FrameSubscriber::open(&fleet, &ShmConfig::default(), None).unwrap();
+    // This subscriber creates the service, with a queue of 2.5 s at 50 fps instead of the
+    // default 80 ms: a test thread descheduled for a while on a loaded machine loses no frame,
+    // so a gap below is the ingest's (the ingest process asks for the default, which is less).
+    let mut sub =
+        FrameSubscriber::open(&fleet, &ShmConfig { subscriber_buffer: 128, ..ShmConfig::default() }, None).unwrap();
     let (metrics_port, zenoh_port) = (free_port(), free_port());
     let mut ingest = spawn_ingest(fleet.as_str(), metrics_port, zenoh_port);
 

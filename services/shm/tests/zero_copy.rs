@@ -41,6 +41,13 @@ fn checksum(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf29ce484222325u64, |h, b| (h ^ *b as u64).wrapping_mul(0x100000001b3))
 }
 
+/// Limits of the zero-copy proof's service: a queue longer than the child's 5 frames, so that a
+/// subscriber descheduled for a while on a loaded machine loses none of them. Both processes
+/// ask for the same.
+fn roomy() -> ShmConfig {
+    ShmConfig { subscriber_buffer: 8, ..ShmConfig::default() }
+}
+
 fn unique_fleet(tag: &str) -> FleetId {
     FleetId::new(format!("t{}-{tag}-{}", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000)).unwrap()
 }
@@ -52,7 +59,7 @@ fn child_publisher() {
     let fleet: FleetId = fleet.parse().unwrap();
     let robot: RobotId = "zc-robot".parse().unwrap();
     let episode: EpisodeId = "ep-0".parse().unwrap();
-    let mut publisher = FramePublisher::create(&fleet, &robot, SHAPE, &ShmConfig::default()).unwrap();
+    let mut publisher = FramePublisher::create(&fleet, &robot, SHAPE, &roomy()).unwrap();
     let mut delivered = 0;
     let deadline = std::time::Instant::now() + Duration::from_secs(30);
     let mut step = 0u64;
@@ -82,15 +89,19 @@ fn child_publisher() {
         step += 1;
         std::thread::sleep(Duration::from_millis(20));
     }
+    // The publisher (and its segment) lives until the parent has read every frame and closes
+    // this process's stdin.
+    std::io::copy(&mut std::io::stdin(), &mut std::io::sink()).unwrap();
 }
 
 #[test]
 fn subscriber_reads_the_publishers_bytes_in_place() {
     let fleet = unique_fleet("zc");
-    let mut sub = FrameSubscriber::open(&fleet, &ShmConfig::default(), None).unwrap();
+    let mut sub = FrameSubscriber::open(&fleet, &roomy(), None).unwrap();
     let mut child = Command::new(std::env::current_exe().unwrap())
         .args(["--exact", "child_publisher", "--nocapture", "--test-threads=1"])
         .env("WMWATCH_ZC_FLEET", fleet.as_str())
+        .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
@@ -106,6 +117,7 @@ fn subscriber_reads_the_publishers_bytes_in_place() {
             seen.insert(r.header().sequence, (path, off, checksum(view.payload())));
         }
     }
+    drop(child.stdin.take());
     let out = child.stdout.take().unwrap();
     let lines: Vec<String> = BufReader::new(out)
         .lines()
@@ -124,7 +136,7 @@ fn subscriber_reads_the_publishers_bytes_in_place() {
             matched += 1;
         }
     }
-    assert!(matched >= 4, "only {matched} of the child's frames were seen here: {seen:?}");
+    assert_eq!(matched, 5, "only {matched} of the child's frames were seen here: {seen:?}");
 }
 
 #[test]

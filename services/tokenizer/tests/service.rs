@@ -24,8 +24,15 @@ fn fleet(tag: &str) -> FleetId {
     FleetId::new(format!("tk{}-{tag}-{}", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000)).unwrap()
 }
 
+/// Shared-memory limits whose queues hold a whole test run (15 frames per robot, 45 latents):
+/// a tokenizer or a watcher descheduled for a while on a loaded machine cannot lose a sample
+/// to overflow, so the test can ask for every frame. Every process here asks for the same.
+fn roomy_shm() -> ShmConfig {
+    ShmConfig { subscriber_buffer: 32, fan_in_buffer: 64, ..ShmConfig::default() }
+}
+
 fn tokenizer_config(fleet: &FleetId, port: u16) -> TokenizerConfig {
-    let mut c = TokenizerConfig { max_wait_ms: 2.0, ..TokenizerConfig::default() };
+    let mut c = TokenizerConfig { max_wait_ms: 2.0, shm: roomy_shm(), ..TokenizerConfig::default() };
     c.service.fleet = fleet.clone();
     c.service.metrics_listen = None;
     c.service.zenoh = zenoh_session::loopback(None, &[port]);
@@ -46,15 +53,43 @@ async fn latents_equal_an_independent_encoding_of_each_frame() {
     let tokenizer =
         tokio::spawn(wmwatch_tokenizer::run(tokenizer_config(&fleet, port), registry.clone(), shutdown.clone()));
 
-    // Watch frames and latents together, on one thread.
+    // Watch frames and latents together, on one thread. Ready once the tokenizer is: a probe
+    // robot's frame, published until its latents come back, shows that the tokenizer has
+    // subscribed (the stream below has no history) and that its encoder runs.
     let f = fleet.clone();
+    let (ready, tokenizer_ready) = std::sync::mpsc::channel::<()>();
     let watcher = std::thread::spawn(move || {
-        let mut frames = FrameSubscriber::open(&f, &ShmConfig::default(), None).unwrap();
-        let mut latents = LatentSubscriber::open(&f, &ShmConfig::default(), None).unwrap();
+        let mut frames = FrameSubscriber::open(&f, &roomy_shm(), None).unwrap();
+        let mut latents = LatentSubscriber::open(&f, &roomy_shm(), None).unwrap();
+        let probe: RobotId = "probe".parse().unwrap();
+        let shape = FrameShape { views: 1, height: 64, width: 64, state_dim: 2, action_dim: 2 };
+        let mut p = FramePublisher::create(&f, &probe, shape, &roomy_shm()).unwrap();
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        'probe: for step in 0u64.. {
+            assert!(std::time::Instant::now() < deadline, "the tokenizer never encoded a probe frame");
+            p.publish_with::<()>(|w| {
+                wmwatch_shm::frames::fill_uninit(w.view_mut(0), 9);
+                w.write_vectors(&[0.0; 2], &[0.0; 2]);
+                Ok(Some(wmwatch_shm::frames::FrameMeta { episode: "ep".parse().unwrap(), step, capture_time_ns: 0 }))
+            })
+            .unwrap();
+            while frames.receive().unwrap().is_some() {}
+            for _ in 0..50 {
+                while let Some(r) = latents.receive().unwrap() {
+                    if r.view().header().robot().unwrap() == probe {
+                        break 'probe;
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+        drop(p);
+        ready.send(()).unwrap();
         let mut seen: HashMap<(String, u64), SeenFrame> = HashMap::new();
         let mut pairs = vec![];
-        let deadline = std::time::Instant::now() + Duration::from_secs(60);
-        while pairs.len() < 30 && std::time::Instant::now() < deadline {
+        // Every frame of the three streams, with a generous deadline for a loaded machine.
+        let deadline = std::time::Instant::now() + Duration::from_secs(120);
+        while pairs.len() < 45 && std::time::Instant::now() < deadline {
             while let Some(r) = frames.receive().unwrap() {
                 let v = r.view();
                 let key = (v.header().robot().unwrap().to_string(), v.header().sequence);
@@ -63,13 +98,15 @@ async fn latents_equal_an_independent_encoding_of_each_frame() {
             while let Some(r) = latents.receive().unwrap() {
                 let v = r.view();
                 let key = (v.header().robot().unwrap().to_string(), v.header().sequence);
-                pairs.push((key, v.latents().to_vec(), v.state().to_vec(), v.action().to_vec()));
+                if key.0 != "probe" {
+                    pairs.push((key, v.latents().to_vec(), v.state().to_vec(), v.action().to_vec()));
+                }
             }
             std::thread::sleep(Duration::from_millis(1));
         }
-        (seen, pairs)
+        (seen, pairs, frames.counts().clone(), latents.counts().clone())
     });
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    tokenizer_ready.recv_timeout(Duration::from_secs(90)).unwrap();
 
     let mut ingest = IngestConfig {
         streams: (0..3)
@@ -88,6 +125,7 @@ async fn latents_equal_an_independent_encoding_of_each_frame() {
             .collect(),
         ..IngestConfig::default()
     };
+    ingest.shm = roomy_shm();
     ingest.service.fleet = fleet.clone();
     ingest.service.metrics_listen = None;
     ingest.service.zenoh = zenoh_session::loopback(None, &[port]);
@@ -97,8 +135,12 @@ async fn latents_equal_an_independent_encoding_of_each_frame() {
             .unwrap()
             .unwrap();
     assert!(report.streams.iter().all(|s| s.published == 15));
-    let (seen, pairs) = watcher.join().unwrap();
-    assert!(pairs.len() >= 30, "{} latents", pairs.len());
+    let (seen, pairs, frame_counts, latent_counts) = watcher.join().unwrap();
+    // Nothing is lost on the way: every frame of every robot has its latents, once.
+    let mut keys: Vec<_> = pairs.iter().map(|p| p.0.clone()).collect();
+    keys.sort();
+    let every: Vec<_> = (0..3).flat_map(|i| (0..15).map(move |q| (format!("pusht-{i}"), q))).collect();
+    assert_eq!(keys, every, "latents of every frame; frames {frame_counts:?}, latents {latent_counts:?}");
 
     let mut encoder =
         Encoder::load(wmwatch_tokenizer::model_path(&Default::default()).unwrap(), &EncoderOptions::default()).unwrap();
@@ -111,10 +153,10 @@ async fn latents_equal_an_independent_encoding_of_each_frame() {
         assert_eq!((state, action), (fstate, faction), "{key:?}: state and action pass through");
         checked += 1;
     }
-    assert!(checked >= 20, "only {checked} frames could be matched");
+    assert_eq!(checked, 45, "every frame was seen by the watcher too: {frame_counts:?}");
 
     let text = render(&registry);
-    assert!(sample(&text, r#"wmwatch_tokenizer_frames_encoded_total{robot="pusht-2"}"#).unwrap() >= 10.0, "{text}");
+    assert_eq!(sample(&text, r#"wmwatch_tokenizer_frames_encoded_total{robot="pusht-2"}"#), Some(15.0), "{text}");
     assert!(text.contains(r#"wmwatch_tokenizer_stage_seconds_count{stage="encode"}"#), "{text}");
     shutdown.trigger();
     let r = tokio::time::timeout(Duration::from_secs(30), tokenizer).await.unwrap().unwrap().unwrap();
@@ -136,8 +178,8 @@ async fn a_malformed_frame_is_dropped_and_the_other_robots_are_served() {
         let shape = FrameShape { views: 1, height: 64, width: 64, state_dim: 2, action_dim: 2 };
         let good: RobotId = "good".parse().unwrap();
         let bad: RobotId = "bad".parse().unwrap();
-        let mut p_good = FramePublisher::create(&f, &good, shape, &ShmConfig::default()).unwrap();
-        let mut p_bad = FramePublisher::create(&f, &bad, shape, &ShmConfig::default()).unwrap();
+        let mut p_good = FramePublisher::create(&f, &good, shape, &roomy_shm()).unwrap();
+        let mut p_bad = FramePublisher::create(&f, &bad, shape, &roomy_shm()).unwrap();
         let mut step = 0u64;
         while !publishing.is_triggered() {
             let mut h = FrameHeader::new(&bad, &"ep".parse().unwrap(), step, step, shape);
