@@ -194,10 +194,19 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         ],
     ]
     .concat();
+    // The replay is real time (40 fps): the tokenizer's frame queue holds 1.6 s of it instead
+    // of the default 100 ms, so a tokenizer descheduled for a while on a loaded machine loses no
+    // frame (the scorer's latent queue, `fan_in_buffer`, is 64 already). The tokenizer creates
+    // the frame service; the replay asks for the same.
+    let shm = "[shm]\nsubscriber_buffer = 64\n";
+    let tokenizer_cfg = dir.join("tokenizer.toml");
+    std::fs::write(&tokenizer_cfg, shm).unwrap();
     let _tokenizer = ready_service(
         &[
             common("tokenizer"),
             vec![
+                "--config".into(),
+                s(&tokenizer_cfg),
                 "--input-size".into(),
                 "96".into(),
                 "--threads".into(),
@@ -229,17 +238,25 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
     let replay_cfg = dir.join("replay.toml");
     std::fs::write(
         &replay_cfg,
-        format!("[[streams]]\nrobot = \"replay-0\"\nfps = 40\nsource = {{ kind = \"replay\", path = \"{}\", split = \"evaluation\" }}\n", s(&data)),
+        format!("{shm}[[streams]]\nrobot = \"replay-0\"\nfps = 40\nsource = {{ kind = \"replay\", path = \"{}\", split = \"evaluation\" }}\n", s(&data)),
     )
     .unwrap();
+    // A real-time replay skips a frame whose slot has passed (a `source_behind` drop), and the
+    // live scores then lack its step: say so at once instead of waiting for a score that will
+    // never come.
     let replay = || {
-        let status = Command::new(bin("wmwatch"))
+        let out = Command::new(bin("wmwatch"))
             .args(["ingest", "--config", &s(&replay_cfg)])
             .args(&common("")[1..])
             .args(["--metrics-listen", &format!("127.0.0.1:{}", free_port())])
-            .status()
+            .stderr(Stdio::piped())
+            .output()
             .unwrap();
-        assert!(status.success());
+        let log = String::from_utf8_lossy(&out.stderr);
+        eprint!("{log}");
+        assert!(out.status.success());
+        let behind: Vec<&str> = log.lines().filter(|l| l.contains("fell behind its schedule")).collect();
+        assert!(behind.is_empty(), "the 40 fps replay skipped frames (the machine was too busy): {behind:?}");
     };
     replay();
     let n_eval = offline.episodes.len();
