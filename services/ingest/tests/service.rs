@@ -87,7 +87,7 @@ async fn two_robots_at_their_own_rates_reach_a_subscriber_with_status_and_liveli
         ready.send(()).unwrap();
         let mut per_robot = std::collections::BTreeMap::<String, Vec<u64>>::new();
         let deadline = std::time::Instant::now() + Duration::from_secs(60);
-        while per_robot.values().map(Vec::len).sum::<usize>() < 70 && std::time::Instant::now() < deadline {
+        while per_robot.values().map(Vec::len).sum::<usize>() < 350 && std::time::Instant::now() < deadline {
             if let Some(r) = sub.receive_timeout(Duration::from_millis(50), Duration::from_micros(200)).unwrap() {
                 let v = r.view();
                 assert_eq!(v.shape(), SMALL);
@@ -101,8 +101,9 @@ async fn two_robots_at_their_own_rates_reach_a_subscriber_with_status_and_liveli
 
     let registry = new_registry();
     // Rates a loaded 2-core machine keeps (a slot is skipped only if its thread wakes a whole
-    // period late), for about a second each.
-    let cfg = config(&fleet, port, vec![stream("fast-bot", 50.0, 50), stream("slow-bot", 20.0, 20)]);
+    // period late), for 5 s each: long enough that the 2% allowance covers one stall of about
+    // 100 ms, short of a pacing that loses every tenth frame.
+    let cfg = config(&fleet, port, vec![stream("fast-bot", 50.0, 250), stream("slow-bot", 20.0, 100)]);
     let report =
         tokio::time::timeout(Duration::from_secs(60), wmwatch_ingest::run(cfg, registry.clone(), Shutdown::new()))
             .await
@@ -115,15 +116,15 @@ async fn two_robots_at_their_own_rates_reach_a_subscriber_with_status_and_liveli
         assert_eq!(s.ended, "max_frames", "{s:?}");
         assert_only_overload_drops(s);
     }
-    assert_eq!(per_robot["fast-bot"], (0..50).collect::<Vec<_>>());
-    assert_eq!(per_robot["slow-bot"], (0..20).collect::<Vec<_>>());
+    assert_eq!(per_robot["fast-bot"], (0..250).collect::<Vec<_>>());
+    assert_eq!(per_robot["slow-bot"], (0..100).collect::<Vec<_>>());
     assert!(counts.values().all(|c| c.overflow == 0 && c.invalid == 0), "{counts:?}");
 
     let text = render(&registry);
-    assert_eq!(sample(&text, r#"wmwatch_ingest_frames_published_total{robot="fast-bot"}"#), Some(50.0), "{text}");
+    assert_eq!(sample(&text, r#"wmwatch_ingest_frames_published_total{robot="fast-bot"}"#), Some(250.0), "{text}");
     assert_eq!(
         sample(&text, r#"wmwatch_ingest_published_bytes_total{robot="slow-bot"}"#),
-        Some(20.0 * SMALL.payload_len() as f64)
+        Some(100.0 * SMALL.payload_len() as f64)
     );
 
     // Liveliness: both robots announced themselves.
