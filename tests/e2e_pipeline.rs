@@ -238,12 +238,13 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
     let replay_cfg = dir.join("replay.toml");
     std::fs::write(
         &replay_cfg,
-        format!("{shm}[[streams]]\nrobot = \"replay-0\"\nfps = 40\nsource = {{ kind = \"replay\", path = \"{}\", split = \"evaluation\" }}\n", s(&data)),
+        format!("{shm}[[streams]]\nrobot = \"replay-0\"\nfps = 40\npacing = \"paced\"\nsource = {{ kind = \"replay\", path = \"{}\", split = \"evaluation\" }}\n", s(&data)),
     )
     .unwrap();
-    // A real-time replay skips a frame whose slot has passed (a `source_behind` drop), and the
-    // live scores then lack its step: say so at once instead of waiting for a score that will
-    // never come.
+    // The replay is paced, not real time: on a busy machine a late frame is sent late instead of
+    // skipped (a real-time replay's `source_behind` drop would leave the live scores without its
+    // step). Should a frame be skipped all the same, say so at once instead of waiting for a
+    // score that will never come.
     let replay = || {
         let out = Command::new(bin("wmwatch"))
             .args(["ingest", "--config", &s(&replay_cfg)])

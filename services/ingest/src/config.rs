@@ -17,6 +17,10 @@ pub enum Pacing {
     /// and counted as `source_behind` drops.
     #[default]
     Realtime,
+    /// One frame every 1/fps seconds, but a frame whose time has passed is sent late instead of
+    /// skipped: every step arrives, at the cost of lag (`source_lag_seconds`). For replays whose
+    /// every step matters, e.g. live scores compared with offline ones on a busy machine.
+    Paced,
     /// As fast as the source and the transport allow.
     Fast,
 }

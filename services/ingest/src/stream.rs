@@ -90,7 +90,7 @@ pub fn run_stream(
             break "max_frames".into();
         }
         let mut lag = Duration::ZERO;
-        if cfg.pacing == Pacing::Realtime {
+        if cfg.pacing != Pacing::Fast {
             let due = start + period.mul_f64(slot as f64);
             let now = Instant::now();
             if now < due {
@@ -100,8 +100,10 @@ pub fn run_stream(
                 }
             } else {
                 lag = now - due;
-                // A camera does not wait: slots whose time has fully passed are lost.
-                let missed = (lag.as_secs_f64() / period.as_secs_f64()) as u64;
+                // A camera does not wait: slots whose time has fully passed are lost. A paced
+                // stream sends every slot, late.
+                let missed =
+                    if cfg.pacing == Pacing::Realtime { (lag.as_secs_f64() / period.as_secs_f64()) as u64 } else { 0 };
                 if missed > 0 {
                     tracing::warn!(
                         robot,

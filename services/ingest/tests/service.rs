@@ -226,6 +226,60 @@ async fn bad_inputs_are_counted_and_the_stream_keeps_going_and_shutdown_stops_it
     );
 }
 
+/// A source that stalls for `stall` on every fourth frame, as a slow disk or decoder would.
+struct Stalling {
+    n: u64,
+    stall: Duration,
+}
+
+impl FrameSource for Stalling {
+    fn shape(&self) -> FrameShape {
+        SMALL
+    }
+
+    fn native_fps(&self) -> f64 {
+        100.0
+    }
+
+    fn fill(&mut self, out: &mut FrameWriter<'_>) -> Result<Option<FrameMeta>, SourceError> {
+        if self.n % 4 == 3 {
+            std::thread::sleep(self.stall);
+        }
+        for v in 0..2 {
+            wmwatch_shm::frames::fill_uninit(out.view_mut(v), 7);
+        }
+        out.write_vectors(&[0.0; 3], &[0.0; 2]);
+        self.n += 1;
+        Ok(Some(FrameMeta { episode: "ep".parse().unwrap(), step: self.n - 1, capture_time_ns: 0 }))
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_paced_stream_sends_every_frame_late_where_a_realtime_one_skips() {
+    // 100 fps with a 50 ms stall every fourth frame: a real-time stream must skip slots, a
+    // paced one sends each of its 24 frames (late).
+    let mut reports = Vec::new();
+    for pacing in [Pacing::Realtime, Pacing::Paced] {
+        let fleet = fleet(&format!("pace-{pacing:?}").to_lowercase());
+        let mut s = stream("slow", 100.0, 24);
+        s.pacing = pacing;
+        let cfg = config(&fleet, free_port(), vec![s]);
+        let sources: Vec<Box<dyn FrameSource>> = vec![Box::new(Stalling { n: 0, stall: Duration::from_millis(50) })];
+        let report = tokio::time::timeout(
+            Duration::from_secs(60),
+            wmwatch_ingest::run_with_sources(cfg, sources, new_registry(), Shutdown::new()),
+        )
+        .await
+        .unwrap()
+        .unwrap();
+        reports.push(report.streams[0].clone());
+    }
+    let (realtime, paced) = (&reports[0], &reports[1]);
+    eprintln!("realtime: {realtime:?}\npaced: {paced:?}");
+    assert!(realtime.dropped.get("source_behind").copied().unwrap_or(0) > 0, "{realtime:?}");
+    assert_eq!((paced.published, paced.dropped.len()), (24, 0), "{paced:?}");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_config_fails_before_anything_is_opened() {
     let fleet = fleet("cfg");
