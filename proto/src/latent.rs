@@ -164,6 +164,14 @@ fn parse_id<T>(
     f(s.to_owned()).map_err(|source| LatentError::BadId { field, source })
 }
 
+/// Checks a sample's robot and episode ids without allocating (every sample goes through it).
+fn check_ids(robot: &ShmId, episode: &ShmId) -> Result<(), LatentError> {
+    let bad = |field| move |source| LatentError::BadId { field, source };
+    robot.checked("robot", RobotId::check).map_err(bad("robot"))?;
+    episode.checked("episode", EpisodeId::check).map_err(bad("episode"))?;
+    Ok(())
+}
+
 /// Why a latent sample was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
@@ -243,8 +251,7 @@ impl<'a> LatentView<'a> {
         if shape.payload_len() != payload.len() {
             return Err(LatentError::SizeMismatch { declared: shape.payload_len(), slot: payload.len() });
         }
-        header.robot()?;
-        header.episode()?;
+        check_ids(&header.robot, &header.episode)?;
         if let Some((index, value)) = payload.iter().copied().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(LatentError::NonFinite { index, value });
         }
@@ -385,8 +392,7 @@ pub fn check_scores(header: &ScoreHeader, payload: &[f64]) -> Result<(), LatentE
     if payload.len() != SCORE_ORDER.len() {
         return Err(LatentError::SizeMismatch { declared: SCORE_ORDER.len(), slot: payload.len() });
     }
-    parse_id(&header.robot, "robot", RobotId::new)?;
-    parse_id(&header.episode, "episode", EpisodeId::new)?;
+    check_ids(&header.robot, &header.episode)?;
     for (i, v) in payload.iter().enumerate() {
         if header.present & (1 << i) != 0 && !v.is_finite() {
             return Err(LatentError::NonFinite { index: i, value: *v as f32 });

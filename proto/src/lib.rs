@@ -21,4 +21,4 @@ pub mod messages;
 pub mod shm;
 
 pub use codec::{DecodeError, EncodeError, WIRE_VERSION, decode, encode};
-pub use ids::{CameraId, EpisodeId, FleetId, IdError, RobotId};
+pub use ids::{CameraId, EpisodeId, FleetId, IdError, RobotId, RobotKey};

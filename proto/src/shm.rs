@@ -24,7 +24,7 @@ use core::mem::MaybeUninit;
 #[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::ids::{EpisodeId, IdError, MAX_ID_LEN, RobotId};
+use crate::ids::{EpisodeId, IdError, MAX_ID_LEN, RobotId, RobotKey};
 
 /// Version of the in-memory layout; bump on any change to [`FrameHeader`] or the payload.
 pub const FRAME_LAYOUT_VERSION: u32 = 1;
@@ -149,10 +149,35 @@ impl ShmId {
         &self.bytes[..(self.len as usize).min(MAX_ID_LEN)]
     }
 
+    /// The id as text, if its bytes are UTF-8 (always, once its sample passed its check).
+    pub fn as_str(&self) -> Option<&str> {
+        core::str::from_utf8(self.as_bytes()).ok()
+    }
+
+    /// The id's text, validated as a `kind` id by `check` (e.g. [`RobotId::check`]), without
+    /// allocating: for the checks every received sample goes through.
+    pub fn checked(&self, kind: &'static str, check: fn(&str) -> Result<(), IdError>) -> Result<&str, IdError> {
+        let s = self.as_str().ok_or(IdError::Empty { kind })?;
+        check(s)?;
+        Ok(s)
+    }
+
+    /// The robot key of this id, if it is a valid robot id; allocates nothing, so the
+    /// per-sample paths key their per-robot state by it.
+    pub fn robot_key(&self) -> Result<RobotKey, IdError> {
+        self.checked("robot", RobotId::check).map(|s| RobotKey::pack(s.as_bytes()))
+    }
+
     fn parse<T>(&self, field: &'static str, f: impl FnOnce(String) -> Result<T, IdError>) -> Result<T, FrameError> {
         let s = core::str::from_utf8(self.as_bytes())
             .map_err(|_| FrameError::BadId { field, source: IdError::Empty { kind: field } })?;
         f(s.to_owned()).map_err(|source| FrameError::BadId { field, source })
+    }
+}
+
+impl From<RobotKey> for ShmId {
+    fn from(key: RobotKey) -> Self {
+        ShmId::new(&key.to_string())
     }
 }
 
@@ -317,8 +342,9 @@ impl<'a> FrameView<'a> {
         if shape.payload_len() != payload.len() {
             return Err(FrameError::SizeMismatch { declared: shape.payload_len(), slot: payload.len() });
         }
-        header.robot()?;
-        header.episode()?;
+        let bad = |field| move |source| FrameError::BadId { field, source };
+        header.robot.checked("robot", RobotId::check).map_err(bad("robot"))?;
+        header.episode.checked("episode", EpisodeId::check).map_err(bad("episode"))?;
         let view = Self { header, shape, payload };
         for (field, values) in [("state", view.state_bytes()), ("action", view.action_bytes())] {
             if let Some((index, value)) = read_f32s(values).enumerate().find(|(_, v)| !v.is_finite()) {
@@ -508,6 +534,40 @@ mod tests {
         h.layout_version = FRAME_LAYOUT_VERSION;
         h.robot = ShmId::new("bad/robot");
         assert_eq!(FrameView::parse(&h, &bytes).unwrap_err().reason(), "bad_id");
+    }
+
+    #[test]
+    fn an_id_of_the_longest_length_round_trips_through_a_header() {
+        use crate::ids::MAX_ID_LEN;
+        let robot = RobotId::new("r".repeat(MAX_ID_LEN - 2) + "-9").unwrap();
+        let episode = EpisodeId::new("e".repeat(MAX_ID_LEN)).unwrap();
+        let s = FrameShape { views: 1, height: 2, width: 2, state_dim: 1, action_dim: 1 };
+        let bytes = written(s, &[0.5], &[1.5]);
+        let h = FrameHeader::new(&robot, &episode, 0, 0, s);
+        assert_eq!(h.robot.as_bytes().len(), MAX_ID_LEN);
+        FrameView::parse(&h, &bytes).unwrap();
+        assert_eq!((h.robot().unwrap(), h.episode().unwrap()), (robot.clone(), episode));
+        let key = h.robot.robot_key().unwrap();
+        assert_eq!((key, key.to_robot_id()), (RobotKey::new(&robot), robot));
+        assert_eq!(ShmId::from(key), h.robot);
+    }
+
+    #[test]
+    fn robot_keys_of_shm_ids_sharing_a_prefix_stay_apart_and_ignore_stale_bytes() {
+        let (a, b) = (ShmId::new("bot"), ShmId::new("bot-1"));
+        assert_ne!(a.robot_key().unwrap(), b.robot_key().unwrap());
+        // A writer that left bytes past the length: the same id, the same key.
+        let mut stale = b;
+        stale.len = 3;
+        assert_ne!(stale, a, "the raw slots differ");
+        assert_eq!(stale.robot_key().unwrap(), a.robot_key().unwrap());
+        assert_eq!(
+            ShmId::new("bad/robot").robot_key().unwrap_err().to_string(),
+            RobotId::check("bad/robot").unwrap_err().to_string()
+        );
+        let mut not_utf8 = ShmId::new("ab");
+        not_utf8.bytes[0] = 0xff;
+        assert!(not_utf8.robot_key().is_err());
     }
 
     /// The offsets documented in docs/protocol.md.
