@@ -38,8 +38,9 @@ use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::registry::Registry;
 use serde::{Deserialize, Serialize};
-use wmwatch_proto::FleetId;
 use wmwatch_proto::shm::ShmId;
+use wmwatch_proto::{FleetId, RobotKey};
+use wmwatch_runtime::log_limit::{LogLimit, PER_SAMPLE_INTERVAL};
 use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
 
 /// A kind of sample on the shared-memory path.
@@ -395,6 +396,43 @@ impl<C: ShmChannel> Received<C> {
     }
 }
 
+/// One robot's stream as a subscriber sees it, under its [`RobotKey`]: the metric labels are
+/// built once, when the robot is first seen, not per sample.
+#[derive(Debug)]
+struct Stream {
+    received: RobotLabels,
+    /// `dropped` labels, one per reason seen.
+    dropped: Vec<RobotReasonLabels>,
+    last_sequence: Option<u64>,
+    counts: StreamCounts,
+}
+
+impl Stream {
+    fn new(robot: RobotKey) -> Self {
+        Self {
+            received: RobotLabels { robot: robot.to_string() },
+            dropped: Vec::new(),
+            last_sequence: None,
+            counts: StreamCounts::default(),
+        }
+    }
+
+    fn robot(&self) -> &str {
+        &self.received.robot
+    }
+
+    fn dropped(&mut self, reason: &str) -> &RobotReasonLabels {
+        let i = match self.dropped.iter().position(|l| l.reason == reason) {
+            Some(i) => i,
+            None => {
+                self.dropped.push(RobotReasonLabels { robot: self.received.robot.clone(), reason: reason.into() });
+                self.dropped.len() - 1
+            }
+        };
+        &self.dropped[i]
+    }
+}
+
 /// Receives every robot's samples of channel `C` from a fleet's service.
 #[derive(Debug)]
 pub struct ShmSubscriber<C: ShmChannel> {
@@ -402,18 +440,12 @@ pub struct ShmSubscriber<C: ShmChannel> {
     _service: Service<C>,
     node: Node<ipc::Service>,
     name: String,
-    last_sequence: HashMap<ShmId, u64>,
-    counts: HashMap<String, StreamCounts>,
+    /// Per robot; samples whose robot id is invalid are counted under [`RobotKey::UNKNOWN`].
+    streams: HashMap<RobotKey, Stream>,
     metrics: Option<SubscriberMetrics>,
+    /// Per-sample warnings (malformed, overwritten), once per robot and reason per interval.
+    log: LogLimit<(RobotKey, &'static str)>,
     _channel: PhantomData<C>,
-}
-
-fn robot_name(id: &ShmId) -> String {
-    std::str::from_utf8(id.as_bytes())
-        .ok()
-        .filter(|s| wmwatch_proto::RobotId::new(*s).is_ok())
-        .map(str::to_string)
-        .unwrap_or_else(|| "unknown".into())
 }
 
 impl<C: ShmChannel> ShmSubscriber<C> {
@@ -431,16 +463,16 @@ impl<C: ShmChannel> ShmSubscriber<C> {
             _service: service,
             node,
             name,
-            last_sequence: HashMap::new(),
-            counts: HashMap::new(),
+            streams: HashMap::new(),
             metrics,
+            log: LogLimit::every(PER_SAMPLE_INTERVAL),
             _channel: PhantomData,
         })
     }
 
-    /// Counts per robot so far.
-    pub fn counts(&self) -> &HashMap<String, StreamCounts> {
-        &self.counts
+    /// Counts per robot so far (a copy, keyed by robot id; `unknown` for invalid ids).
+    pub fn counts(&self) -> HashMap<String, StreamCounts> {
+        self.streams.values().map(|s| (s.robot().to_string(), s.counts.clone())).collect()
     }
 
     /// Takes the next valid sample, if one is waiting. Malformed samples are counted, logged
@@ -453,21 +485,29 @@ impl<C: ShmChannel> ShmSubscriber<C> {
                 Err(source) => return Err(ShmError::Receive { service: self.name.clone(), source }),
             };
             let header = *sample.user_header();
-            let robot_id = C::robot(&header);
-            let robot = robot_name(&robot_id);
-            let checked = match C::check(sample.user_header(), sample.payload()) {
+            let key = C::robot(&header).robot_key().unwrap_or(RobotKey::UNKNOWN);
+            let seq = C::sequence(&header);
+            let checked = C::check(sample.user_header(), sample.payload());
+            let stream = self.streams.entry(key).or_insert_with(|| Stream::new(key));
+            let checked = match checked {
                 Ok(checked) => checked,
                 Err(e) => {
-                    self.refuse(&robot, C::sequence(&header), &e);
+                    stream.counts.invalid += 1;
+                    let reason = C::reason(&e);
+                    if let Some(suppressed) = self.log.allow((key, reason)) {
+                        tracing::warn!(robot = stream.robot(), sequence = seq, reason, error = %e, total = stream.counts.invalid, suppressed, service = self.name, "dropping malformed sample");
+                    }
+                    if let Some(m) = &self.metrics {
+                        m.dropped.get_or_create(stream.dropped(reason)).inc();
+                    }
                     continue;
                 }
             };
-            let seq = C::sequence(&header);
-            let gap = match self.last_sequence.insert(robot_id, seq) {
+            let gap = match stream.last_sequence.replace(seq) {
                 Some(last) if seq > last + 1 => seq - last - 1,
                 Some(last) if seq <= last => {
                     tracing::info!(
-                        robot,
+                        robot = stream.robot(),
                         last,
                         now = seq,
                         service = self.name,
@@ -477,39 +517,27 @@ impl<C: ShmChannel> ShmSubscriber<C> {
                 }
                 _ => 0,
             };
-            let counts = self.counts.entry(robot.clone()).or_default();
-            counts.received += 1;
+            stream.counts.received += 1;
             if gap > 0 {
-                counts.overflow += gap;
-                if counts.overflow == gap || counts.overflow.is_power_of_two() {
+                stream.counts.overflow += gap;
+                if let Some(suppressed) = self.log.allow((key, "overflow")) {
                     tracing::warn!(
-                        robot,
+                        robot = stream.robot(),
                         lost = gap,
-                        total_lost = counts.overflow,
+                        total_lost = stream.counts.overflow,
+                        suppressed,
                         service = self.name,
                         "subscriber fell behind: samples overwritten before read"
                     );
                 }
             }
             if let Some(m) = &self.metrics {
-                m.received.get_or_create(&RobotLabels { robot: robot.clone() }).inc();
+                m.received.get_or_create(&stream.received).inc();
                 if gap > 0 {
-                    m.dropped.get_or_create(&RobotReasonLabels { robot, reason: "overflow".into() }).inc_by(gap);
+                    m.dropped.get_or_create(stream.dropped("overflow")).inc_by(gap);
                 }
             }
             return Ok(Some(Received { sample, checked, gap }));
-        }
-    }
-
-    fn refuse(&mut self, robot: &str, sequence: u64, e: &C::Error) {
-        let counts = self.counts.entry(robot.to_string()).or_default();
-        counts.invalid += 1;
-        let reason = C::reason(e);
-        if counts.invalid.is_power_of_two() {
-            tracing::warn!(robot, sequence, reason, error = %e, total = counts.invalid, service = self.name, "dropping malformed sample");
-        }
-        if let Some(m) = &self.metrics {
-            m.dropped.get_or_create(&RobotReasonLabels { robot: robot.to_string(), reason: reason.into() }).inc();
         }
     }
 
