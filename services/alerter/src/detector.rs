@@ -6,6 +6,7 @@ use std::collections::HashMap;
 
 use wmwatch_conformal::thresholds::Threshold;
 use wmwatch_conformal::{FilterSpec, TriangularFilter};
+use wmwatch_proto::RobotKey;
 use wmwatch_proto::messages::{AlarmKind, ScoreSample};
 
 /// One score of one sample, through its rule's filter.
@@ -13,6 +14,8 @@ use wmwatch_proto::messages::{AlarmKind, ScoreSample};
 pub struct Filtered<'a> {
     /// The threshold (score name, alpha, window) it was judged by.
     pub rule: &'a Threshold,
+    /// The rule's index in the detector's rules (for per-rule state kept beside the detector).
+    pub index: usize,
     /// The filtered score.
     pub value: f64,
     /// An alarm raised or cleared by this sample, if any.
@@ -48,7 +51,7 @@ pub struct Detector {
     rules: Vec<Threshold>,
     clear_after_ns: u64,
     /// Per robot, one track per rule (`None` until the robot sends that score).
-    tracks: HashMap<String, Vec<Option<Track>>>,
+    tracks: HashMap<RobotKey, Vec<Option<Track>>>,
 }
 
 impl Detector {
@@ -61,12 +64,10 @@ impl Detector {
     /// value and the alarm it raises or clears. A new episode (or a step that goes back) resets
     /// the robot's filters and alarm state.
     pub fn push(&mut self, s: &ScoreSample) -> Vec<Filtered<'_>> {
-        let tracks = match self.tracks.get_mut(s.robot.as_str()) {
-            Some(t) => t,
-            None => self.tracks.entry(s.robot.to_string()).or_insert_with(|| self.rules.iter().map(|_| None).collect()),
-        };
+        let n = self.rules.len();
+        let tracks = self.tracks.entry(RobotKey::new(&s.robot)).or_insert_with(|| (0..n).map(|_| None).collect());
         let mut out = Vec::new();
-        for (rule, slot) in self.rules.iter().zip(tracks.iter_mut()) {
+        for (index, (rule, slot)) in self.rules.iter().zip(tracks.iter_mut()).enumerate() {
             let Some(value) = s.get(&rule.score) else { continue };
             let track = slot.get_or_insert_with(|| Track::new(s.episode.as_str(), s.step, rule.filter()));
             if track.episode != s.episode.as_str() || s.step < track.last_step {
@@ -89,7 +90,7 @@ impl Detector {
                     change = Some(AlarmKind::Cleared);
                 }
             }
-            out.push(Filtered { rule, value: f, change });
+            out.push(Filtered { rule, index, value: f, change });
         }
         out
     }
@@ -102,8 +103,12 @@ mod tests {
     use super::*;
 
     fn sample(episode: &str, step: u64, value: f64) -> ScoreSample {
+        sample_of("r", episode, step, value)
+    }
+
+    fn sample_of(robot: &str, episode: &str, step: u64, value: f64) -> ScoreSample {
         ScoreSample {
-            robot: "r".parse().unwrap(),
+            robot: robot.parse().unwrap(),
             episode: episode.parse().unwrap(),
             sequence: step,
             step,
@@ -170,5 +175,35 @@ mod tests {
         // A new episode restarts the filter: its first value is S[0] W / (W (W + 1) / 2).
         let first = d.push(&sample("b", 0, 1.0)).first().map(|f| f.value).unwrap();
         assert!((first - 2.0 / 51.0).abs() < 1e-12, "{first}");
+    }
+
+    #[test]
+    fn robots_whose_ids_share_a_prefix_keep_their_own_alarms() {
+        let rules = vec![Threshold {
+            score: "s".into(),
+            threshold: 1.0,
+            alpha: 0.15,
+            n: 0,
+            window: 1,
+            start: wmwatch_conformal::FilterStart::ZeroPadded,
+        }];
+        let mut d = Detector::new(rules, 10.0);
+        let longest = "r".repeat(wmwatch_proto::ids::MAX_ID_LEN);
+        let robots = ["r", "r1", "r10", longest.as_str()];
+        let change = |d: &mut Detector, robot: &str, step: u64, v: f64| {
+            let out = d.push(&sample_of(robot, "a", step, v));
+            assert_eq!(out.len(), 1);
+            assert_eq!(out[0].index, 0);
+            out[0].change
+        };
+        // Robot i raises at step i; each raises once, whatever the others did.
+        for step in 0..4u64 {
+            for (i, robot) in robots.iter().enumerate() {
+                let v = if step >= i as u64 { 2.0 } else { 0.5 };
+                let want = (step == i as u64).then_some(AlarmKind::Raised);
+                assert_eq!(change(&mut d, robot, step, v), want, "{robot} at {step}");
+            }
+        }
+        assert_eq!(d.tracks.len(), 4);
     }
 }

@@ -15,6 +15,8 @@ pub mod journal;
 mod launch;
 pub use launch::launch;
 
+use std::collections::HashMap;
+use std::collections::hash_map::Entry;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicU64;
 use std::sync::{Arc, Mutex};
@@ -27,7 +29,9 @@ use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 use serde::{Deserialize, Serialize};
+use wmwatch_conformal::thresholds::Threshold;
 use wmwatch_conformal::thresholds::ThresholdsFile;
+use wmwatch_proto::RobotKey;
 use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
 use wmwatch_runtime::config::{HasCommon, ServiceCommon};
@@ -147,6 +151,40 @@ impl AlerterMetrics {
             m.capture_to_alarm_seconds.clone(),
         );
         m
+    }
+}
+
+/// A robot the alerter has heard from: the label sets of its metrics, built once (not per
+/// score sample).
+#[derive(Debug)]
+struct RobotLabelSets {
+    robot: RobotLabels,
+    /// One per drop reason seen.
+    reasons: Vec<RobotReasonLabels>,
+    /// One per rule, in the detector's order.
+    scores: Vec<RobotScoreLabels>,
+}
+
+impl RobotLabelSets {
+    fn new(robot: RobotKey, rules: &[Threshold]) -> Self {
+        let name = robot.to_string();
+        let scores = rules.iter().map(|r| RobotScoreLabels { robot: name.clone(), score: r.score.clone() }).collect();
+        Self { robot: RobotLabels { robot: name }, reasons: Vec::new(), scores }
+    }
+
+    fn name(&self) -> &str {
+        &self.robot.robot
+    }
+
+    fn reason(&mut self, reason: &str) -> &RobotReasonLabels {
+        let i = match self.reasons.iter().position(|l| l.reason == reason) {
+            Some(i) => i,
+            None => {
+                self.reasons.push(RobotReasonLabels { robot: self.robot.robot.clone(), reason: reason.into() });
+                self.reasons.len() - 1
+            }
+        };
+        &self.reasons[i]
     }
 }
 
@@ -270,8 +308,9 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         .await
         .map_err(zerr)?;
     let scores = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.map_err(zerr)?;
-    let mut detector = Detector::new(rules, config.clear_after_s);
-    let mut publishers = std::collections::HashMap::new();
+    let mut label_sets: HashMap<RobotKey, RobotLabelSets> = HashMap::new();
+    let mut detector = Detector::new(rules.clone(), config.clear_after_s);
+    let mut publishers = HashMap::new();
     let mut report = AlerterReport::default();
     let mut warned_model = false;
     let malformed_log = wmwatch_runtime::log_limit::LogLimit::every(wmwatch_runtime::log_limit::PER_SAMPLE_INTERVAL);
@@ -286,40 +325,38 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         let s = match wmwatch_proto::decode::<ScoreSample>(&bytes) {
             Ok(s) => s,
             Err(e) => {
-                let robot_hint = keys::robot_of(sample.key_expr().as_str())
-                    .map(|r| r.to_string())
-                    .unwrap_or_else(|| "unknown".into());
-                if let Some(suppressed) = malformed_log.allow((robot_hint.clone(), e.reason())) {
-                    tracing::warn!(robot = robot_hint, error = %e, suppressed, "dropping a malformed score message");
+                let robot = keys::robot_of(sample.key_expr().as_str()).map_or(RobotKey::UNKNOWN, |r| RobotKey::new(&r));
+                let robot_labels = label_sets.entry(robot).or_insert_with(|| RobotLabelSets::new(robot, &rules));
+                if let Some(suppressed) = malformed_log.allow((robot, e.reason())) {
+                    tracing::warn!(robot = robot_labels.name(), error = %e, suppressed, "dropping a malformed score message");
                 }
-                metrics
-                    .scores_dropped
-                    .get_or_create(&RobotReasonLabels { robot: robot_hint, reason: e.reason().into() })
-                    .inc();
+                metrics.scores_dropped.get_or_create(robot_labels.reason(e.reason())).inc();
                 report.dropped += 1;
                 continue;
             }
         };
-        let robot = s.robot.to_string();
+        let robot = RobotKey::new(&s.robot);
+        let robot_labels = label_sets.entry(robot).or_insert_with(|| RobotLabelSets::new(robot, &rules));
         if Some(s.model) != want_model {
             if !warned_model {
+                // Once.
                 tracing::error!(
-                    robot,
+                    robot = robot_labels.name(),
                     scores_model = format!("{:016x}", s.model),
                     thresholds_model = thresholds.model_hash,
                     "scores of another model than the thresholds'; dropping them"
                 );
                 warned_model = true;
             }
-            metrics.scores_dropped.get_or_create(&RobotReasonLabels { robot, reason: "model_mismatch".into() }).inc();
+            metrics.scores_dropped.get_or_create(robot_labels.reason("model_mismatch")).inc();
             report.dropped += 1;
             continue;
         }
-        metrics.scores_received.get_or_create(&RobotLabels { robot: robot.clone() }).inc();
+        metrics.scores_received.get_or_create(&robot_labels.robot).inc();
         for f in detector.push(&s) {
-            let labels = RobotScoreLabels { robot: robot.clone(), score: f.rule.score.clone() };
+            let labels = &robot_labels.scores[f.index];
             if f.value.is_finite() {
-                metrics.filtered.get_or_create(&labels).set(f.value);
+                metrics.filtered.get_or_create(labels).set(f.value);
             }
             let Some(kind) = f.change else { continue };
             let d = f.rule;
@@ -344,29 +381,32 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             };
             match kind {
                 AlarmKind::Raised => {
-                    metrics.raised.get_or_create(&labels).inc();
-                    metrics.alarmed.get_or_create(&labels).set(1);
+                    metrics.raised.get_or_create(labels).inc();
+                    metrics.alarmed.get_or_create(labels).set(1);
                     report.raised += 1;
-                    tracing::info!(robot, episode = %s.episode, score = d.score, step = s.step, filtered = f.value, threshold = d.threshold, seq = alarm.seq, "ALARM raised");
+                    tracing::info!(robot = %s.robot, episode = %s.episode, score = d.score, step = s.step, filtered = f.value, threshold = d.threshold, seq = alarm.seq, "ALARM raised");
                 }
                 _ => {
-                    metrics.cleared.get_or_create(&labels).inc();
-                    metrics.alarmed.get_or_create(&labels).set(0);
+                    metrics.cleared.get_or_create(labels).inc();
+                    metrics.alarmed.get_or_create(labels).set(0);
                     report.cleared += 1;
-                    tracing::info!(robot, score = d.score, step = s.step, seq = alarm.seq, "alarm cleared");
+                    tracing::info!(robot = %s.robot, score = d.score, step = s.step, seq = alarm.seq, "alarm cleared");
                 }
             }
-            if !publishers.contains_key(&robot) {
-                let key = keys::robot_key(&fleet, &s.robot, Leaf::Alarm);
-                let p = session
-                    .declare_publisher(key.clone())
-                    .congestion_control(zenoh::qos::CongestionControl::Block)
-                    .await
-                    .map_err(zerr)
-                    .with_context(|| format!("publisher {key}"))?;
-                publishers.insert(robot.clone(), p);
-            }
-            publishers[&robot].put(bytes).await.map_err(zerr)?;
+            let publisher = match publishers.entry(robot) {
+                Entry::Occupied(p) => p.into_mut(),
+                Entry::Vacant(slot) => {
+                    let key = keys::robot_key(&fleet, &s.robot, Leaf::Alarm);
+                    let p = session
+                        .declare_publisher(key.clone())
+                        .congestion_control(zenoh::qos::CongestionControl::Block)
+                        .await
+                        .map_err(zerr)
+                        .with_context(|| format!("publisher {key}"))?;
+                    slot.insert(p)
+                }
+            };
+            publisher.put(bytes).await.map_err(zerr)?;
             metrics
                 .capture_to_alarm_seconds
                 .observe(wmwatch_runtime::unix_time_ns().saturating_sub(s.capture_time_ns) as f64 * 1e-9);

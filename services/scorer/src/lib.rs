@@ -14,6 +14,7 @@ pub mod config;
 mod launch;
 pub use launch::launch;
 
+use std::collections::hash_map::Entry;
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
 
@@ -28,8 +29,11 @@ use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, ScoreHeader};
 use wmwatch_proto::messages::{Score, ScoreSample};
 use wmwatch_proto::shm::ShmId;
+use wmwatch_proto::{RobotId, RobotKey};
+use wmwatch_runtime::log_limit::{LogLimit, PER_SAMPLE_INTERVAL};
 use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
 use wmwatch_runtime::{SharedRegistry, Shutdown, monotonic_ns};
+use wmwatch_shm::RobotMetricLabels;
 use wmwatch_shm::frames::SubscriberMetrics;
 use wmwatch_shm::latents::LatentSubscriber;
 use wmwatch_shm::scores::ScorePublisher;
@@ -95,17 +99,40 @@ impl ScorerMetrics {
         m
     }
 
-    fn drop(&self, robot: &str, reason: &str) {
-        self.latents_dropped.get_or_create(&RobotReasonLabels { robot: robot.into(), reason: reason.into() }).inc();
+    fn drop(&self, robot: &mut Robot, reason: &str) {
+        self.latents_dropped.get_or_create(robot.labels.reason(reason)).inc();
     }
+}
+
+/// A robot the scorer has seen: its streaming state, and what its messages and metrics carry,
+/// built once.
+#[derive(Debug)]
+struct Robot {
+    id: RobotId,
+    labels: RobotMetricLabels,
+    state: ScoreState,
+}
+
+impl Robot {
+    fn new(key: RobotKey) -> Self {
+        Self { id: key.to_robot_id(), labels: RobotMetricLabels::new(key), state: ScoreState::default() }
+    }
+}
+
+/// Per-sample warnings, each once per interval with the count held back.
+#[derive(Debug)]
+struct Logs {
+    /// Per robot and reason.
+    per_robot: LogLimit<(RobotKey, &'static str)>,
+    /// Per failed batch.
+    batch: LogLimit<()>,
 }
 
 /// One latent sample copied out of shared memory, waiting for its batch.
 #[derive(Debug, Clone)]
 struct Pending {
-    robot: String,
+    robot: RobotKey,
     robot_id: ShmId,
-    episode: String,
     episode_id: ShmId,
     sequence: u64,
     step: u64,
@@ -126,6 +153,7 @@ pub struct ScorerReport {
     pub dropped: u64,
 }
 
+/// The hash a model card records (hex), as the number latent headers carry; at start-up.
 fn parse_hash(hex: &str) -> Option<u64> {
     u64::from_str_radix(hex, 16).ok()
 }
@@ -145,8 +173,9 @@ pub fn run_worker(
     let mut scores = ScorePublisher::create(fleet, "wmwatch-scorer", SCORE_NAMES.len(), &config.shm)?;
     let c = model.config();
     let want = (c.views, c.channels, c.latent_height, c.latent_width, c.state_dim, c.action_dim);
-    let mut states: HashMap<String, ScoreState> = HashMap::new();
-    let mut queue: HashMap<String, VecDeque<Pending>> = HashMap::new();
+    let mut robots: HashMap<RobotKey, Robot> = HashMap::new();
+    let mut queue: HashMap<RobotKey, VecDeque<Pending>> = HashMap::new();
+    let log = Logs { per_robot: LogLimit::every(PER_SAMPLE_INTERVAL), batch: LogLimit::every(PER_SAMPLE_INTERVAL) };
     let mut oldest: Option<Instant> = None;
     let max_wait = Duration::from_secs_f64(config.max_wait_ms / 1e3);
     let mut report = ScorerReport::default();
@@ -157,18 +186,20 @@ pub fn run_worker(
             took = true;
             let v = r.view();
             let h = v.header();
-            let robot = h.robot().map(|r| r.to_string()).unwrap_or_default();
+            // Checked on receive: the id is valid.
+            let key = h.robot.robot_key().unwrap_or(RobotKey::UNKNOWN);
+            let robot = robots.entry(key).or_insert_with(|| Robot::new(key));
             if let Some(want_hash) = encoder_hash.filter(|w| *w != h.encoder_hash) {
-                let labels = RobotReasonLabels { robot: robot.clone(), reason: "encoder_mismatch".into() };
-                if metrics.latents_dropped.get_or_create(&labels).get() == 0 {
+                if metrics.latents_dropped.get_or_create(robot.labels.reason("encoder_mismatch")).get() == 0 {
+                    // Once per robot.
                     tracing::error!(
-                        robot,
+                        robot = robot.labels.name(),
                         model_encoder = format!("{want_hash:016x}"),
                         latent_encoder = format!("{:016x}", h.encoder_hash),
                         "latents of another encoder than the model's; dropping them"
                     );
                 }
-                metrics.drop(&robot, "encoder_mismatch");
+                metrics.drop(robot, "encoder_mismatch");
                 report.dropped += 1;
                 continue;
             }
@@ -182,15 +213,16 @@ pub fn run_worker(
                 s.action_dim as usize,
             );
             if got != want {
-                tracing::warn!(robot, expected = ?want, found = ?got, "latents of another shape than the model's; dropped");
-                metrics.drop(&robot, "shape_mismatch");
+                if let Some(suppressed) = log.per_robot.allow((key, "shape_mismatch")) {
+                    tracing::warn!(robot = robot.labels.name(), expected = ?want, found = ?got, suppressed, "latents of another shape than the model's; dropped");
+                }
+                metrics.drop(robot, "shape_mismatch");
                 report.dropped += 1;
                 continue;
             }
-            queue.entry(robot.clone()).or_default().push_back(Pending {
-                robot,
+            queue.entry(key).or_default().push_back(Pending {
+                robot: key,
                 robot_id: h.robot,
-                episode: h.episode().map(|e| e.to_string()).unwrap_or_default(),
                 episode_id: h.episode,
                 sequence: h.sequence,
                 step: h.step,
@@ -205,12 +237,13 @@ pub fn run_worker(
         let due = robots_waiting >= config.max_batch || oldest.is_some_and(|t| t.elapsed() >= max_wait);
         if robots_waiting > 0 && due {
             // One step per robot per pass: a robot's next step depends on this one.
-            let mut robots: Vec<String> = queue.iter().filter(|(_, q)| !q.is_empty()).map(|(r, _)| r.clone()).collect();
-            robots.sort();
-            robots.truncate(config.max_batch);
+            // By key, which orders as the robots' ids do.
+            let mut due: Vec<RobotKey> = queue.iter().filter(|(_, q)| !q.is_empty()).map(|(r, _)| *r).collect();
+            due.sort();
+            due.truncate(config.max_batch);
             let batch: Vec<Pending> =
-                robots.iter().filter_map(|r| queue.get_mut(r).and_then(VecDeque::pop_front)).collect();
-            score_and_emit(model, &batch, &mut states, &mut scores, model_hash, metrics, &mut report, &mut emit);
+                due.iter().filter_map(|r| queue.get_mut(r).and_then(VecDeque::pop_front)).collect();
+            score_and_emit(model, &batch, &mut robots, &mut scores, model_hash, metrics, &log, &mut report, &mut emit);
             oldest = if queue.values().any(|q| !q.is_empty()) { Some(Instant::now()) } else { None };
         } else if !took {
             std::thread::sleep(Duration::from_micros(200));
@@ -223,25 +256,27 @@ pub fn run_worker(
 fn score_and_emit(
     model: &Ensemble,
     batch: &[Pending],
-    states: &mut HashMap<String, ScoreState>,
+    robots: &mut HashMap<RobotKey, Robot>,
     scores: &mut ScorePublisher,
     model_hash: u64,
     metrics: &ScorerMetrics,
+    log: &Logs,
     report: &mut ScorerReport,
     emit: &mut impl FnMut(ScoreSample),
 ) {
     for p in batch {
-        states.entry(p.robot.clone()).or_default();
+        robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot));
     }
     // Disjoint mutable borrows of the robots' states, in batch order.
-    let mut picked: Vec<(&String, &mut ScoreState)> =
-        states.iter_mut().filter(|(r, _)| batch.iter().any(|p| &p.robot == *r)).collect();
-    picked.sort_by_key(|(r, _)| batch.iter().position(|p| &p.robot == *r));
-    let mut refs: Vec<&mut ScoreState> = picked.into_iter().map(|(_, s)| s).collect();
+    let mut picked: Vec<(&RobotKey, &mut Robot)> =
+        robots.iter_mut().filter(|(r, _)| batch.iter().any(|p| p.robot == **r)).collect();
+    picked.sort_by_key(|(r, _)| batch.iter().position(|p| p.robot == **r));
+    let mut refs: Vec<&mut ScoreState> = picked.into_iter().map(|(_, r)| &mut r.state).collect();
     let inputs: Vec<StepInput<'_>> = batch
         .iter()
         .map(|p| StepInput {
-            episode_id: &p.episode,
+            // Checked on receive: valid, hence UTF-8.
+            episode_id: p.episode_id.as_str().unwrap_or_default(),
             step: p.step,
             latents: &p.latents,
             state: &p.state,
@@ -256,9 +291,11 @@ fn score_and_emit(
     let out = match result {
         Ok(o) => o,
         Err(e) => {
-            tracing::warn!(error = %e, robots = batch.len(), "scoring failed; the batch is dropped");
+            if let Some(suppressed) = log.batch.allow(()) {
+                tracing::warn!(error = %e, robots = batch.len(), suppressed, "scoring failed; the batch is dropped");
+            }
             for p in batch {
-                metrics.drop(&p.robot, "score_error");
+                metrics.drop(robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot)), "score_error");
                 report.dropped += 1;
             }
             return;
@@ -283,9 +320,11 @@ fn score_and_emit(
             };
             Ok(true)
         });
-        let (Ok(robot), Ok(episode)) = (p.robot.parse(), p.episode.parse()) else { continue };
+        let robot = robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot));
+        // The episode id was checked on receive.
+        let Ok(episode) = p.episode_id.as_str().unwrap_or_default().parse() else { continue };
         let sample = ScoreSample {
-            robot,
+            robot: robot.id.clone(),
             episode,
             sequence: p.sequence,
             step: p.step,
@@ -300,7 +339,7 @@ fn score_and_emit(
                 .collect(),
         };
         metrics.capture_to_score_seconds.observe(sample.scored_time_ns.saturating_sub(p.capture_time_ns) as f64 * 1e-9);
-        metrics.scores_published.get_or_create(&RobotLabels { robot: p.robot.clone() }).inc();
+        metrics.scores_published.get_or_create(robot.labels.robot()).inc();
         report.scored += 1;
         emit(sample);
     }
@@ -353,39 +392,50 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
     };
     let mut publishers = HashMap::new();
     let mut tokens = Vec::new();
+    let log = LogLimit::every(PER_SAMPLE_INTERVAL);
     loop {
         let sample = tokio::select! {
             _ = shutdown.wait() => None,
             s = rx.recv() => s,
         };
         let Some(sample) = sample else { break };
-        let robot = sample.robot.clone();
-        if !publishers.contains_key(&robot) {
-            let key = keys::robot_key(&fleet, &robot, Leaf::Score);
-            let p = session
-                .declare_publisher(key.clone())
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .await
-                .map_err(|e| anyhow::anyhow!("publisher {key}: {e}"))?;
-            publishers.insert(robot.clone(), p);
-            let live = keys::liveliness_key(&fleet, &robot, ServiceKind::Scorer);
-            match session.liveliness().declare_token(live.clone()).await {
-                Ok(t) => tokens.push(t),
-                Err(e) => tracing::warn!(key = live, error = %e, "cannot declare liveliness"),
+        let robot = &sample.robot;
+        let robot_key = RobotKey::new(robot);
+        let publisher = match publishers.entry(robot_key) {
+            Entry::Occupied(p) => p.into_mut(),
+            Entry::Vacant(slot) => {
+                let key = keys::robot_key(&fleet, robot, Leaf::Score);
+                let p = session
+                    .declare_publisher(key.clone())
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("publisher {key}: {e}"))?;
+                let live = keys::liveliness_key(&fleet, robot, ServiceKind::Scorer);
+                match session.liveliness().declare_token(live.clone()).await {
+                    Ok(t) => tokens.push(t),
+                    Err(e) => tracing::warn!(key = live, error = %e, "cannot declare liveliness"),
+                }
+                slot.insert(p)
             }
-        }
+        };
         match wmwatch_proto::encode(&sample) {
             Ok(bytes) => {
-                if let Err(e) = publishers[&robot].put(bytes).await {
-                    tracing::warn!(robot = %robot, error = %e, "cannot publish scores");
+                if let Err(e) = publisher.put(bytes).await
+                    && let Some(suppressed) = log.allow((robot_key, "publish"))
+                {
+                    tracing::warn!(robot = %robot, error = %e, suppressed, "cannot publish scores");
                 }
             }
-            Err(e) => tracing::warn!(robot = %robot, error = %e, "cannot encode scores"),
+            Err(e) => {
+                if let Some(suppressed) = log.allow((robot_key, "encode")) {
+                    tracing::warn!(robot = %robot, error = %e, suppressed, "cannot encode scores");
+                }
+            }
         }
     }
     // Publish what the worker scored before it stopped.
     while let Ok(sample) = rx.try_recv() {
-        if let (Some(p), Ok(bytes)) = (publishers.get(&sample.robot), wmwatch_proto::encode(&sample)) {
+        if let (Some(p), Ok(bytes)) = (publishers.get(&RobotKey::new(&sample.robot)), wmwatch_proto::encode(&sample)) {
             let _ = p.put(bytes).await;
         }
     }

@@ -396,40 +396,59 @@ impl<C: ShmChannel> Received<C> {
     }
 }
 
-/// One robot's stream as a subscriber sees it, under its [`RobotKey`]: the metric labels are
-/// built once, when the robot is first seen, not per sample.
+/// A robot's metric label sets, built once when the robot is first seen (not per sample):
+/// for the per-robot state of the stages on the shared-memory path, keyed by [`RobotKey`].
+#[derive(Debug, Clone)]
+pub struct RobotMetricLabels {
+    robot: RobotLabels,
+    /// One per reason seen.
+    reasons: Vec<RobotReasonLabels>,
+}
+
+impl RobotMetricLabels {
+    /// The labels of `robot` (allocates: once per robot).
+    pub fn new(robot: RobotKey) -> Self {
+        Self { robot: RobotLabels { robot: robot.to_string() }, reasons: Vec::new() }
+    }
+
+    /// The robot id, as the labels carry it.
+    pub fn name(&self) -> &str {
+        &self.robot.robot
+    }
+
+    /// The per-robot label set.
+    pub fn robot(&self) -> &RobotLabels {
+        &self.robot
+    }
+
+    /// The per-robot, per-reason label set (built the first time `reason` is asked for).
+    pub fn reason(&mut self, reason: &str) -> &RobotReasonLabels {
+        let i = match self.reasons.iter().position(|l| l.reason == reason) {
+            Some(i) => i,
+            None => {
+                self.reasons.push(RobotReasonLabels { robot: self.robot.robot.clone(), reason: reason.into() });
+                self.reasons.len() - 1
+            }
+        };
+        &self.reasons[i]
+    }
+}
+
+/// One robot's stream as a subscriber sees it.
 #[derive(Debug)]
 struct Stream {
-    received: RobotLabels,
-    /// `dropped` labels, one per reason seen.
-    dropped: Vec<RobotReasonLabels>,
+    labels: RobotMetricLabels,
     last_sequence: Option<u64>,
     counts: StreamCounts,
 }
 
 impl Stream {
     fn new(robot: RobotKey) -> Self {
-        Self {
-            received: RobotLabels { robot: robot.to_string() },
-            dropped: Vec::new(),
-            last_sequence: None,
-            counts: StreamCounts::default(),
-        }
+        Self { labels: RobotMetricLabels::new(robot), last_sequence: None, counts: StreamCounts::default() }
     }
 
     fn robot(&self) -> &str {
-        &self.received.robot
-    }
-
-    fn dropped(&mut self, reason: &str) -> &RobotReasonLabels {
-        let i = match self.dropped.iter().position(|l| l.reason == reason) {
-            Some(i) => i,
-            None => {
-                self.dropped.push(RobotReasonLabels { robot: self.received.robot.clone(), reason: reason.into() });
-                self.dropped.len() - 1
-            }
-        };
-        &self.dropped[i]
+        self.labels.name()
     }
 }
 
@@ -498,7 +517,7 @@ impl<C: ShmChannel> ShmSubscriber<C> {
                         tracing::warn!(robot = stream.robot(), sequence = seq, reason, error = %e, total = stream.counts.invalid, suppressed, service = self.name, "dropping malformed sample");
                     }
                     if let Some(m) = &self.metrics {
-                        m.dropped.get_or_create(stream.dropped(reason)).inc();
+                        m.dropped.get_or_create(stream.labels.reason(reason)).inc();
                     }
                     continue;
                 }
@@ -532,9 +551,9 @@ impl<C: ShmChannel> ShmSubscriber<C> {
                 }
             }
             if let Some(m) = &self.metrics {
-                m.received.get_or_create(&stream.received).inc();
+                m.received.get_or_create(stream.labels.robot()).inc();
                 if gap > 0 {
-                    m.dropped.get_or_create(stream.dropped("overflow")).inc_by(gap);
+                    m.dropped.get_or_create(stream.labels.reason("overflow")).inc_by(gap);
                 }
             }
             return Ok(Some(Received { sample, checked, gap }));

@@ -3,14 +3,15 @@
 //! encoder when the batch is full or its oldest view has waited `max_wait`, and write each
 //! frame's latents, state and action in place into a latent slot.
 
+use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use wmwatch_encoder::{Encoder, InputBatch, Latents};
-use wmwatch_proto::FleetId;
 use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, LatentHeader, LatentShape};
-use wmwatch_runtime::Shutdown;
-use wmwatch_runtime::metrics::RobotLabels;
-use wmwatch_runtime::monotonic_ns;
+use wmwatch_proto::{FleetId, RobotKey};
+use wmwatch_runtime::log_limit::{LogLimit, PER_SAMPLE_INTERVAL};
+use wmwatch_runtime::{Shutdown, monotonic_ns};
+use wmwatch_shm::RobotMetricLabels;
 use wmwatch_shm::frames::{FrameSubscriber, ShmConfig};
 use wmwatch_shm::latents::LatentPublisher;
 
@@ -19,7 +20,7 @@ use crate::metrics::TokenizerMetrics;
 /// A frame whose views are in the input batch, waiting for the encoder.
 #[derive(Debug)]
 struct Pending {
-    robot: String,
+    robot: RobotKey,
     header: LatentHeader,
     /// First view's slot in the input batch.
     first: usize,
@@ -62,7 +63,9 @@ pub fn run_worker(
     let mut latents: Latents = encoder.latents();
     let mut pending: Vec<Pending> = Vec::new();
     let mut oldest: Option<Instant> = None;
-    let mut seen = std::collections::HashSet::new();
+    // Per robot seen, its metric labels (built once).
+    let mut robots: HashMap<RobotKey, RobotMetricLabels> = HashMap::new();
+    let log = LogLimit::every(PER_SAMPLE_INTERVAL);
     let mut report = WorkerReport::default();
     let encoder_hash = encoder.content_hash();
     tracing::info!(encoder = encoder.identity(), input = ?(ih, iw), latent = ?(c, lh, lw), capacity, "tokenizer running");
@@ -76,10 +79,13 @@ pub fn run_worker(
             let taken = monotonic_ns();
             let view = r.view();
             let h = view.header();
-            let robot = h.robot().map(|r| r.to_string()).unwrap_or_default();
-            if seen.insert(robot.clone()) {
-                new_robot(&robot);
-            }
+            // Checked on receive: the id is valid.
+            let robot = h.robot.robot_key().unwrap_or(RobotKey::UNKNOWN);
+            let labels = robots.entry(robot).or_insert_with(|| {
+                let labels = RobotMetricLabels::new(robot);
+                new_robot(labels.name());
+                labels
+            });
             metrics.stage("frame_hop", taken.saturating_sub(h.publish_mono_ns) as f64 * 1e-9);
             let shape = view.shape();
             let t0 = Instant::now();
@@ -87,14 +93,16 @@ pub fn run_worker(
             let mut ok = true;
             for v in 0..shape.views as usize {
                 if let Err(e) = batch.push_rgb8(view.image(v), shape.height as usize, shape.width as usize) {
-                    tracing::warn!(robot, error = %e, "cannot pre-process a view; frame dropped");
+                    if let Some(suppressed) = log.allow((robot, "preprocess_error")) {
+                        tracing::warn!(robot = labels.name(), error = %e, suppressed, "cannot pre-process a view; frame dropped");
+                    }
                     ok = false;
                     break;
                 }
             }
             if !ok {
                 // The views already pushed stay in the batch unreferenced: a wasted slot, no harm.
-                metrics.drop(&robot, "preprocess_error");
+                metrics.frames_dropped.get_or_create(labels.reason("preprocess_error")).inc();
                 report.dropped += 1;
                 continue;
             }
@@ -141,6 +149,7 @@ pub fn run_worker(
                 &mut pending,
                 &mut publisher,
                 metrics,
+                &mut robots,
                 &mut report,
             );
             oldest = None;
@@ -151,6 +160,12 @@ pub fn run_worker(
     Ok(report)
 }
 
+/// A robot's labels (every pending frame's robot has them, made when its frame was taken).
+fn labels_of(robots: &mut HashMap<RobotKey, RobotMetricLabels>, robot: RobotKey) -> &mut RobotMetricLabels {
+    robots.entry(robot).or_insert_with(|| RobotMetricLabels::new(robot))
+}
+
+#[allow(clippy::too_many_arguments)]
 fn encode_and_publish(
     encoder: &mut Encoder,
     batch: &mut InputBatch,
@@ -158,6 +173,7 @@ fn encode_and_publish(
     pending: &mut Vec<Pending>,
     publisher: &mut LatentPublisher,
     metrics: &TokenizerMetrics,
+    robots: &mut HashMap<RobotKey, RobotMetricLabels>,
     report: &mut WorkerReport,
 ) {
     let start = monotonic_ns();
@@ -174,7 +190,7 @@ fn encode_and_publish(
     if let Err(e) = result {
         tracing::warn!(error = %e, frames = pending.len(), "encoder run failed; its frames are dropped");
         for p in pending.drain(..) {
-            metrics.drop(&p.robot, "encoder_error");
+            metrics.frames_dropped.get_or_create(labels_of(robots, p.robot).reason("encoder_error")).inc();
             report.dropped += 1;
         }
         batch.clear();
@@ -201,15 +217,16 @@ fn encode_and_publish(
         });
         match result {
             Ok(_) => {
-                metrics.frames_encoded.get_or_create(&RobotLabels { robot: p.robot.clone() }).inc();
+                metrics.frames_encoded.get_or_create(labels_of(robots, p.robot).robot()).inc();
                 metrics.stage("publish", t.elapsed().as_secs_f64());
                 let now = wmwatch_runtime::unix_time_ns();
                 metrics.stage("capture_to_latent", now.saturating_sub(p.header.capture_time_ns) as f64 * 1e-9);
                 report.encoded += 1;
             }
             Err(e) => {
-                tracing::debug!(robot = p.robot, error = ?e, "cannot publish latents");
-                metrics.drop(&p.robot, "no_free_slot");
+                let labels = labels_of(robots, p.robot);
+                tracing::debug!(robot = labels.name(), error = ?e, "cannot publish latents");
+                metrics.frames_dropped.get_or_create(labels.reason("no_free_slot")).inc();
                 report.dropped += 1;
             }
         }
