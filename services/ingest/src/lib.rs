@@ -136,6 +136,8 @@ pub async fn run_with_sources(
     let interval = Duration::from_millis(config.status_interval_ms);
     // Per stream: frames and time at the last rate sample, and that rate.
     let mut last: Vec<(u64, Instant, f64)> = all_counters.iter().map(|_| (0, Instant::now(), 0.0)).collect();
+    // A failing status publish repeats every interval: log it once per stream per 10 s.
+    let status_log = wmwatch_runtime::log_limit::LogLimit::every(wmwatch_runtime::log_limit::PER_SAMPLE_INTERVAL);
     let mut ticker = tokio::time::interval(interval);
     ticker.tick().await;
     while !handles.iter().all(|h| h.is_finished()) {
@@ -164,11 +166,17 @@ pub async fn run_with_sources(
             tracing::debug!(?status, "stream status");
             match wmwatch_proto::encode(&status) {
                 Ok(bytes) => {
-                    if let Err(e) = status_publishers[i].put(bytes).await {
-                        tracing::warn!(robot = %robot, error = %e, "cannot publish status");
+                    if let Err(e) = status_publishers[i].put(bytes).await
+                        && let Some(suppressed) = status_log.allow((i, "publish"))
+                    {
+                        tracing::warn!(robot = %robot, error = %e, suppressed, "cannot publish status");
                     }
                 }
-                Err(e) => tracing::warn!(robot = %robot, error = %e, "cannot encode status"),
+                Err(e) => {
+                    if let Some(suppressed) = status_log.allow((i, "encode")) {
+                        tracing::warn!(robot = %robot, error = %e, suppressed, "cannot encode status");
+                    }
+                }
             }
         }
         if streams_stop.is_triggered() {

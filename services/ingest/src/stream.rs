@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use wmwatch_proto::FleetId;
 use wmwatch_runtime::Shutdown;
+use wmwatch_runtime::log_limit::{LogLimit, PER_SAMPLE_INTERVAL};
 use wmwatch_runtime::metrics::RobotLabels;
 use wmwatch_shm::frames::{FramePublisher, PublishError, ShmConfig};
 
@@ -74,8 +75,15 @@ pub fn run_stream(
     let count_drop = |report: &mut StreamReport, reason: &str, n: u64| {
         metrics.drop(&robot, reason, n);
         counters.dropped.fetch_add(n, Ordering::Relaxed);
-        *report.dropped.entry(reason.to_string()).or_default() += n;
+        match report.dropped.get_mut(reason) {
+            Some(total) => *total += n,
+            None => {
+                report.dropped.insert(reason.to_string(), n);
+            }
+        }
     };
+    // Per-frame warnings, once per reason per interval (the stream is one robot's).
+    let log = LogLimit::every(PER_SAMPLE_INTERVAL);
 
     let fps = cfg.fps.unwrap_or_else(|| source.native_fps());
     let period = Duration::from_secs_f64(1.0 / fps);
@@ -103,12 +111,15 @@ pub fn run_stream(
                 // A camera does not wait: slots whose time has fully passed are lost.
                 let missed = (lag.as_secs_f64() / period.as_secs_f64()) as u64;
                 if missed > 0 {
-                    tracing::warn!(
-                        robot,
-                        late_ms = lag.as_secs_f64() * 1e3,
-                        skipped = missed,
-                        "stream fell behind its schedule"
-                    );
+                    if let Some(suppressed) = log.allow("source_behind") {
+                        tracing::warn!(
+                            robot,
+                            late_ms = lag.as_secs_f64() * 1e3,
+                            skipped = missed,
+                            suppressed,
+                            "stream fell behind its schedule"
+                        );
+                    }
                     count_drop(&mut report, "source_behind", missed);
                     slot += missed;
                     lag = now.saturating_duration_since(start + period.mul_f64(slot as f64));
@@ -136,7 +147,9 @@ pub fn run_stream(
             }
             Err(PublishError::Source(SourceError::BadInput { reason, source })) => {
                 count_drop(&mut report, reason, 1);
-                tracing::warn!(robot, reason, error = %source, "dropping one bad input");
+                if let Some(suppressed) = log.allow(reason) {
+                    tracing::warn!(robot, reason, error = %source, suppressed, "dropping one bad input");
+                }
             }
             Err(PublishError::Source(SourceError::Fatal { source })) => {
                 tracing::error!(robot, error = %source, "source failed; stream stops");
@@ -144,7 +157,9 @@ pub fn run_stream(
             }
             Err(PublishError::Send(e)) => {
                 count_drop(&mut report, "send_failed", 1);
-                tracing::warn!(robot, error = %e, "send failed");
+                if let Some(suppressed) = log.allow("send_failed") {
+                    tracing::warn!(robot, error = %e, suppressed, "send failed");
+                }
             }
         }
         slot += 1;
@@ -161,5 +176,91 @@ fn sleep_until(due: Instant, shutdown: &Shutdown) {
             return;
         }
         std::thread::sleep((due - now).min(Duration::from_millis(50)));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::io::Write;
+    use std::sync::Mutex;
+
+    use prometheus_client::registry::Registry;
+    use wmwatch_proto::shm::{FrameShape, FrameWriter};
+    use wmwatch_shm::frames::FrameMeta;
+
+    use super::*;
+    use crate::source::BoxError;
+
+    /// Refuses its first `bad` inputs, then ends.
+    struct BadInputs {
+        bad: u64,
+    }
+
+    impl FrameSource for BadInputs {
+        fn shape(&self) -> FrameShape {
+            FrameShape { views: 1, height: 4, width: 4, state_dim: 0, action_dim: 0 }
+        }
+        fn native_fps(&self) -> f64 {
+            1000.0
+        }
+        fn fill(&mut self, _out: &mut FrameWriter<'_>) -> Result<Option<FrameMeta>, SourceError> {
+            if self.bad == 0 {
+                return Ok(None);
+            }
+            self.bad -= 1;
+            let source: BoxError = format!("record {} is corrupt", self.bad).into();
+            Err(SourceError::BadInput { reason: "corrupt", source })
+        }
+    }
+
+    /// A `tracing` writer into a shared buffer.
+    #[derive(Clone, Default)]
+    struct Lines(Arc<Mutex<Vec<u8>>>);
+
+    impl Write for Lines {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.0.lock().unwrap().extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_burst_of_bad_inputs_logs_a_line_and_counts_every_input() {
+        const N: u64 = 40;
+        let fleet =
+            FleetId::new(format!("ig{}-burst-{}", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000))
+                .unwrap();
+        let cfg = StreamConfig { robot: "burst-bot".parse().unwrap(), pacing: Pacing::Fast, ..StreamConfig::default() };
+        let mut registry = Registry::default();
+        let metrics = IngestMetrics::register(&mut registry);
+        let counters = Arc::new(StreamCounters::default());
+        let lines = Lines::default();
+        let writer = lines.clone();
+        let subscriber = tracing_subscriber::fmt().with_writer(move || writer.clone()).with_ansi(false).finish();
+        let report = tracing::subscriber::with_default(subscriber, || {
+            run_stream(
+                &fleet,
+                &ShmConfig::default(),
+                &cfg,
+                Box::new(BadInputs { bad: N }),
+                &metrics,
+                &counters,
+                &Shutdown::new(),
+            )
+        });
+        assert_eq!(report.ended, "source_ended");
+        assert_eq!(report.dropped.get("corrupt"), Some(&N));
+        assert_eq!(counters.dropped.load(Ordering::Relaxed), N);
+        let mut text = String::new();
+        prometheus_client::encoding::text::encode(&mut text, &registry).unwrap();
+        assert!(text.contains(&format!(r#"frames_dropped_total{{robot="burst-bot",reason="corrupt"}} {N}"#)), "{text}");
+        let log = String::from_utf8(lines.0.lock().unwrap().clone()).unwrap();
+        let warned: Vec<&str> = log.lines().filter(|l| l.contains("dropping one bad input")).collect();
+        // One line for the burst (two if the machine is slow enough for the 10 s interval to pass).
+        assert!((1..=2).contains(&warned.len()), "{log}");
+        assert!(warned[0].contains("suppressed=0") && warned[0].contains("record 39 is corrupt"), "{log}");
     }
 }
