@@ -35,7 +35,7 @@ use wmwatch_proto::RobotKey;
 use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
 use wmwatch_runtime::config::{HasCommon, ServiceCommon};
-use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
+use wmwatch_runtime::metrics::{RobotLabels, RobotMetricLabels, RobotReasonLabels};
 use wmwatch_runtime::{SharedRegistry, Shutdown};
 
 use crate::detector::Detector;
@@ -158,33 +158,27 @@ impl AlerterMetrics {
 /// score sample).
 #[derive(Debug)]
 struct RobotLabelSets {
-    robot: RobotLabels,
-    /// One per drop reason seen.
-    reasons: Vec<RobotReasonLabels>,
+    labels: RobotMetricLabels,
     /// One per rule, in the detector's order.
     scores: Vec<RobotScoreLabels>,
 }
 
 impl RobotLabelSets {
     fn new(robot: RobotKey, rules: &[Threshold]) -> Self {
-        let name = robot.to_string();
-        let scores = rules.iter().map(|r| RobotScoreLabels { robot: name.clone(), score: r.score.clone() }).collect();
-        Self { robot: RobotLabels { robot: name }, reasons: Vec::new(), scores }
+        let labels = RobotMetricLabels::new(robot);
+        let scores = rules
+            .iter()
+            .map(|r| RobotScoreLabels { robot: labels.name().to_string(), score: r.score.clone() })
+            .collect();
+        Self { labels, scores }
     }
 
     fn name(&self) -> &str {
-        &self.robot.robot
+        self.labels.name()
     }
 
     fn reason(&mut self, reason: &str) -> &RobotReasonLabels {
-        let i = match self.reasons.iter().position(|l| l.reason == reason) {
-            Some(i) => i,
-            None => {
-                self.reasons.push(RobotReasonLabels { robot: self.robot.robot.clone(), reason: reason.into() });
-                self.reasons.len() - 1
-            }
-        };
-        &self.reasons[i]
+        self.labels.reason(reason)
     }
 }
 
@@ -352,7 +346,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             report.dropped += 1;
             continue;
         }
-        metrics.scores_received.get_or_create(&robot_labels.robot).inc();
+        metrics.scores_received.get_or_create(robot_labels.labels.robot()).inc();
         for f in detector.push(&s) {
             let labels = &robot_labels.scores[f.index];
             if f.value.is_finite() {

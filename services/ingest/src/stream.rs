@@ -183,9 +183,6 @@ fn sleep_until(due: Instant, shutdown: &Shutdown) {
 
 #[cfg(test)]
 mod tests {
-    use std::io::Write;
-    use std::sync::Mutex;
-
     use prometheus_client::registry::Registry;
     use wmwatch_proto::shm::{FrameShape, FrameWriter};
     use wmwatch_shm::frames::FrameMeta;
@@ -215,20 +212,6 @@ mod tests {
         }
     }
 
-    /// A `tracing` writer into a shared buffer.
-    #[derive(Clone, Default)]
-    struct Lines(Arc<Mutex<Vec<u8>>>);
-
-    impl Write for Lines {
-        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-            self.0.lock().unwrap().extend_from_slice(buf);
-            Ok(buf.len())
-        }
-        fn flush(&mut self) -> std::io::Result<()> {
-            Ok(())
-        }
-    }
-
     #[test]
     fn a_burst_of_bad_inputs_logs_a_line_and_counts_every_input() {
         const N: u64 = 40;
@@ -239,10 +222,7 @@ mod tests {
         let mut registry = Registry::default();
         let metrics = IngestMetrics::register(&mut registry);
         let counters = Arc::new(StreamCounters::default());
-        let lines = Lines::default();
-        let writer = lines.clone();
-        let subscriber = tracing_subscriber::fmt().with_writer(move || writer.clone()).with_ansi(false).finish();
-        let report = tracing::subscriber::with_default(subscriber, || {
+        let (report, log) = wmwatch_runtime::telemetry::capture_log(|| {
             run_stream(
                 &fleet,
                 &ShmConfig::default(),
@@ -259,7 +239,6 @@ mod tests {
         let mut text = String::new();
         prometheus_client::encoding::text::encode(&mut text, &registry).unwrap();
         assert!(text.contains(&format!(r#"frames_dropped_total{{robot="burst-bot",reason="corrupt"}} {N}"#)), "{text}");
-        let log = String::from_utf8(lines.0.lock().unwrap().clone()).unwrap();
         let warned: Vec<&str> = log.lines().filter(|l| l.contains("dropping one bad input")).collect();
         // One line for the burst (two if the machine is slow enough for the 10 s interval to pass).
         assert!((1..=2).contains(&warned.len()), "{log}");

@@ -10,6 +10,8 @@ use axum::response::IntoResponse;
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::registry::Registry;
 
+use wmwatch_proto::RobotKey;
+
 use crate::Shutdown;
 
 /// A registry that components register into at build time and the endpoint encodes on scrape.
@@ -68,6 +70,44 @@ pub struct RobotReasonLabels {
 pub struct RobotLabels {
     /// Robot.
     pub robot: String,
+}
+
+/// A robot's metric label sets, built once when the robot is first seen (not per sample):
+/// for the per-robot state of every stage (keyed by [`RobotKey`]).
+#[derive(Debug, Clone)]
+pub struct RobotMetricLabels {
+    robot: RobotLabels,
+    /// One per reason seen.
+    reasons: Vec<RobotReasonLabels>,
+}
+
+impl RobotMetricLabels {
+    /// The labels of `robot` (allocates: once per robot).
+    pub fn new(robot: RobotKey) -> Self {
+        Self { robot: RobotLabels { robot: robot.to_string() }, reasons: Vec::new() }
+    }
+
+    /// The robot id, as the labels carry it.
+    pub fn name(&self) -> &str {
+        &self.robot.robot
+    }
+
+    /// The per-robot label set.
+    pub fn robot(&self) -> &RobotLabels {
+        &self.robot
+    }
+
+    /// The per-robot, per-reason label set (built the first time `reason` is asked for).
+    pub fn reason(&mut self, reason: &str) -> &RobotReasonLabels {
+        let i = match self.reasons.iter().position(|l| l.reason == reason) {
+            Some(i) => i,
+            None => {
+                self.reasons.push(RobotReasonLabels { robot: self.robot.robot.clone(), reason: reason.into() });
+                self.reasons.len() - 1
+            }
+        };
+        &self.reasons[i]
+    }
 }
 
 /// Value of one sample in a text exposition, e.g. `sample(&text, "x_total{robot=\"a\"}")`:

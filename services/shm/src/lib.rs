@@ -396,43 +396,7 @@ impl<C: ShmChannel> Received<C> {
     }
 }
 
-/// A robot's metric label sets, built once when the robot is first seen (not per sample):
-/// for the per-robot state of the stages on the shared-memory path, keyed by [`RobotKey`].
-#[derive(Debug, Clone)]
-pub struct RobotMetricLabels {
-    robot: RobotLabels,
-    /// One per reason seen.
-    reasons: Vec<RobotReasonLabels>,
-}
-
-impl RobotMetricLabels {
-    /// The labels of `robot` (allocates: once per robot).
-    pub fn new(robot: RobotKey) -> Self {
-        Self { robot: RobotLabels { robot: robot.to_string() }, reasons: Vec::new() }
-    }
-
-    /// The robot id, as the labels carry it.
-    pub fn name(&self) -> &str {
-        &self.robot.robot
-    }
-
-    /// The per-robot label set.
-    pub fn robot(&self) -> &RobotLabels {
-        &self.robot
-    }
-
-    /// The per-robot, per-reason label set (built the first time `reason` is asked for).
-    pub fn reason(&mut self, reason: &str) -> &RobotReasonLabels {
-        let i = match self.reasons.iter().position(|l| l.reason == reason) {
-            Some(i) => i,
-            None => {
-                self.reasons.push(RobotReasonLabels { robot: self.robot.robot.clone(), reason: reason.into() });
-                self.reasons.len() - 1
-            }
-        };
-        &self.reasons[i]
-    }
-}
+pub use wmwatch_runtime::metrics::RobotMetricLabels;
 
 /// One robot's stream as a subscriber sees it.
 #[derive(Debug)]

@@ -6,9 +6,6 @@
 
 #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
 
-use std::io::Write;
-use std::sync::{Arc, Mutex};
-
 use wmwatch_proto::shm::{FrameHeader, FrameShape};
 use wmwatch_proto::{EpisodeId, FleetId, RobotId, ids::MAX_ID_LEN};
 use wmwatch_shm::frames::{FrameMeta, FramePublisher, FrameSubscriber, ShmConfig, SubscriberMetrics};
@@ -73,20 +70,6 @@ fn robots_whose_ids_share_a_prefix_stay_apart_and_the_longest_id_comes_out_whole
     assert!(!text.contains("frames_dropped_total{"), "nothing lost: {text}");
 }
 
-/// A `tracing` writer into a shared buffer.
-#[derive(Clone, Default)]
-struct Lines(Arc<Mutex<Vec<u8>>>);
-
-impl Write for Lines {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.0.lock().unwrap().extend_from_slice(buf);
-        Ok(buf.len())
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-
 #[test]
 fn a_burst_of_malformed_samples_logs_a_line_and_counts_every_sample() {
     const N: u64 = 50;
@@ -97,10 +80,7 @@ fn a_burst_of_malformed_samples_logs_a_line_and_counts_every_sample() {
     let mut sub = FrameSubscriber::open(&fleet, &cfg, Some(metrics)).unwrap();
     let (robot, episode): (RobotId, EpisodeId) = ("burst-bot".parse().unwrap(), "ep".parse().unwrap());
     let mut publisher = FramePublisher::create(&fleet, &robot, SHAPE, &cfg).unwrap();
-    let lines = Lines::default();
-    let writer = lines.clone();
-    let subscriber = tracing_subscriber::fmt().with_writer(move || writer.clone()).with_ansi(false).finish();
-    tracing::subscriber::with_default(subscriber, || {
+    let ((), log) = wmwatch_runtime::telemetry::capture_log(|| {
         for seq in 0..N {
             let mut bad = FrameHeader::new(&robot, &episode, seq, seq, SHAPE);
             bad.views = 3; // a valid shape, but not the slot's size
@@ -108,7 +88,6 @@ fn a_burst_of_malformed_samples_logs_a_line_and_counts_every_sample() {
             assert!(sub.receive().unwrap().is_none(), "a malformed frame is not handed out");
         }
     });
-    let log = String::from_utf8(lines.0.lock().unwrap().clone()).unwrap();
     let warned: Vec<&str> = log.lines().filter(|l| l.contains("dropping malformed sample")).collect();
     // One line for the burst (two if the machine is slow enough for the 10 s interval to pass).
     assert!((1..=2).contains(&warned.len()), "{log}");
