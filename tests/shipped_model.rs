@@ -64,8 +64,9 @@ fn shipped_model_files_agree() {
 
 #[test]
 fn shipped_model_ranks_friction_half_above_nominal() {
-    let dir = std::env::temp_dir().join(format!("wmwatch-shipped-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    // Removed when the test ends.
+    let scratch_dir = tempfile::Builder::new().prefix("wmwatch-shipped-").tempdir().unwrap();
+    let dir = scratch_dir.path().to_path_buf();
     let s = |p: &Path| p.display().to_string();
     let (data, cache, out) = (dir.join("data"), dir.join("cache"), dir.join("scores"));
     // Seed 300000: episode seeds (300000.., and 300000 + 10^6 (m + 1) + j for faults) that none
