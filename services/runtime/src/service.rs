@@ -94,6 +94,37 @@ where
     }
 }
 
+/// Checks a service binary against the exit-code table, for each service's own test: `--help`
+/// exits 0 with the usage of `name`; a config file with an unknown key exits 2 with one line
+/// naming the key; an unknown flag exits 2. `scratch` is a folder for the bad config file.
+#[cfg(any(test, feature = "test-support"))]
+pub fn check_exit_codes(bin: &str, name: &str, scratch: &std::path::Path) {
+    use std::process::{Command, Output};
+    let run = |args: &[&str]| -> Output {
+        Command::new(bin).args(args).env_remove("WMWATCH_CONFIG").output().unwrap_or_else(|e| panic!("run {bin}: {e}"))
+    };
+    let out = run(&["--help"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(i32::from(Exit::Ok.code())), "{name} --help: {stdout}");
+    assert!(stdout.contains(&format!("Usage: {name}")), "{stdout}");
+
+    let path = scratch.join(format!("exit-codes-{name}.toml"));
+    std::fs::write(&path, "no_such_key = 1\n").unwrap_or_else(|e| panic!("write {}: {e}", path.display()));
+    let out = run(&["--config", &path.display().to_string()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(i32::from(Exit::Usage.code())), "{name} with a bad config: {stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.starts_with(&format!("{name}: ")) && stderr.contains("no_such_key"), "{stderr}");
+
+    let out = run(&["--no-such-flag"]);
+    assert_eq!(
+        out.status.code(),
+        Some(i32::from(Exit::Usage.code())),
+        "{name} --no-such-flag: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
