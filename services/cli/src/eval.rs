@@ -84,6 +84,11 @@ pub struct EvalArgs {
     /// Report folder (JSON, Markdown, PNGs).
     #[arg(long)]
     pub out: PathBuf,
+    /// A baseline's method directory (`wmwatch baseline train`), repeatable: it scores every
+    /// episode from the same latent cache, and its score (e.g. `sparc`) is calibrated and
+    /// evaluated like the world model's.
+    #[arg(long = "baseline", value_name = "DIR")]
+    pub baselines: Vec<PathBuf>,
 }
 
 fn scores_for(i: &Inputs) -> anyhow::Result<ScoreFile> {
@@ -150,15 +155,18 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let i = &a.inputs;
     anyhow::ensure!(i.alpha > 0.0 && i.alpha < 1.0, "--alpha {} must be in (0, 1)", i.alpha);
+    let baselines = crate::baseline::load_all(&a.baselines)?;
     fs_err::create_dir_all(&a.out)?;
     let mut file = scores_for(i)?;
+    crate::baseline::add_scores(&mut file, &baselines, &i.cache)?;
     file.save(&a.out.join(SCORES_FILE))?;
     wmwatch_eval::random::add_random(&mut file, a.seed);
     let set = EvalSet::new(&file)?;
     let settings = EvalSettings { alpha: i.alpha, folds: a.folds, seed: a.seed, filter: i.filter() };
-    // Every score the model provides, in the scorer's order, then Random.
+    // Every score the model provides, in the scorer's order, then the baselines', then Random.
     let names: Vec<&str> = wmwatch_eval::common_scores(&file, &crate::train::SCORE_NAMES)
         .into_iter()
+        .chain(baselines.iter().map(|l| l.score_name()))
         .chain([wmwatch_eval::random::RANDOM])
         .collect();
     let mut methods = Vec::new();
@@ -180,8 +188,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         n_failure: set.n_failure(),
         methods,
         notes: vec![
-            "Baselines logpZO, AE reconstruction, AE z-sim, SPARC and PCA K-means are not implemented; Random is."
-                .into(),
+            baselines_note(&baselines),
             "The reconstruction loss's pixel perceptual term was omitted in training (no decoder); see the model card."
                 .into(),
         ],
@@ -193,6 +200,20 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     fs_err::write(a.out.join("report.md"), &md)?;
     print!("{md}");
     Ok(())
+}
+
+/// The report's note on which of the paper's baselines it holds.
+fn baselines_note(baselines: &[crate::baseline::Loaded]) -> String {
+    if baselines.is_empty() {
+        return "Baselines logpZO, AE reconstruction, AE z-sim, SPARC and PCA K-means are not implemented; Random is."
+            .into();
+    }
+    let given: Vec<String> = baselines.iter().map(|l| format!("{} ({})", l.score_name(), l.dir.display())).collect();
+    format!(
+        "Baselines evaluated: {}, and Random. AE reconstruction and AE z-sim are not implemented; \
+         any other baseline was not given (--baseline).",
+        given.join(", ")
+    )
 }
 
 fn plot_accuracy(dir: &Path, r: &Report) -> anyhow::Result<()> {

@@ -1,6 +1,7 @@
 //! `wmwatch`: the command-line tool. Thin: each subcommand parses its flags and calls library code.
 
 mod alarms;
+mod baseline;
 mod dataset;
 mod encode;
 mod eval;
@@ -48,6 +49,10 @@ enum Command {
     Encode(encode::EncodeArgs),
     /// Train the world model on a data set's nominal train/val splits (from its latent cache).
     Train(Box<train::TrainArgs>),
+    /// The paper's baselines (SPARC, PCA K-means, logpZO): train a method directory for
+    /// `wmwatch eval --baseline`.
+    #[command(subcommand)]
+    Baseline(baseline::BaselineCmd),
     /// Write every episode's non-conformity score series (offline, the scorer's own code).
     Score(train::ScoreArgs),
     /// Fit the conformal thresholds on the calibration split and write a thresholds file.
@@ -94,6 +99,7 @@ async fn run_command(command: Command) -> Exit {
         Command::Sim(c) => sim::run(c),
         Command::Encode(a) => encode::run(a),
         Command::Train(a) => train::train(*a),
+        Command::Baseline(c) => baseline::run(c),
         Command::Score(a) => train::score(a),
         Command::Calibrate(a) => eval::calibrate(a),
         Command::Eval(a) => eval::eval(a),

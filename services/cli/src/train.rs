@@ -146,24 +146,50 @@ pub enum VarianceArg {
     Faithful,
 }
 
+/// A data set's nominal train and val episodes from its latent cache: what `wmwatch train` and
+/// `wmwatch baseline train` fit on.
+pub struct NominalData {
+    /// The latent cache, opened with the encoder it was written by.
+    pub cache: LatentCache,
+    /// Ids of the train split.
+    pub train_ids: Vec<String>,
+    /// Ids of the val split.
+    pub val_ids: Vec<String>,
+    /// The train and val episodes, mapped from the cache.
+    pub data: wmwatch_model::TrainData,
+}
+
+impl NominalData {
+    /// Opens the data set (its train and val splits must be nominal and non-empty) and maps
+    /// their episodes from the cache (each must be in it).
+    pub fn open(dataset: &Path, cache_dir: &Path) -> anyhow::Result<Self> {
+        let ds = Dataset::open(dataset)?;
+        ds.check_training_splits()?;
+        let cache = LatentCache::open(cache_dir, None)?;
+        let ids = |s: Split| -> Vec<String> { ds.split(s).map(|e| e.id.clone()).collect() };
+        let (train_ids, val_ids) = (ids(Split::Train), ids(Split::Val));
+        anyhow::ensure!(
+            !train_ids.is_empty(),
+            "{}: the train split is empty (wmwatch dataset split)",
+            dataset.display()
+        );
+        anyhow::ensure!(!val_ids.is_empty(), "{}: the val split is empty (wmwatch dataset split)", dataset.display());
+        for id in train_ids.iter().chain(&val_ids) {
+            anyhow::ensure!(
+                cache.index.episodes.contains(id),
+                "{}: episode {id} is not in the cache (re-run wmwatch encode)",
+                cache_dir.display()
+            );
+        }
+        let data = wmwatch_model::TrainData::from_cache(&cache, &train_ids, &val_ids)?;
+        Ok(Self { cache, train_ids, val_ids, data })
+    }
+}
+
 /// Runs `wmwatch train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     let r = Resolved::of(&a);
-    let ds = Dataset::open(&a.dataset)?;
-    ds.check_training_splits()?;
-    let cache = LatentCache::open(&a.cache, None)?;
-    let ids = |s: Split| -> Vec<String> { ds.split(s).map(|e| e.id.clone()).collect() };
-    let (train_ids, val_ids) = (ids(Split::Train), ids(Split::Val));
-    anyhow::ensure!(!train_ids.is_empty(), "{}: the train split is empty (wmwatch dataset split)", a.dataset.display());
-    anyhow::ensure!(!val_ids.is_empty(), "{}: the val split is empty (wmwatch dataset split)", a.dataset.display());
-    for id in train_ids.iter().chain(&val_ids) {
-        anyhow::ensure!(
-            cache.index.episodes.contains(id),
-            "{}: episode {id} is not in the cache (re-run wmwatch encode)",
-            a.cache.display()
-        );
-    }
-    let data = wmwatch_model::TrainData::from_cache(&cache, &train_ids, &val_ids)?;
+    let NominalData { cache, train_ids, val_ids, data } = NominalData::open(&a.dataset, &a.cache)?;
     let first = cache.episode(&train_ids[0])?;
     let h = first.header();
     let [c, lh, lw] = h.encoder.latent;
