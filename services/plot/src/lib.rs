@@ -176,7 +176,11 @@ pub fn bar_chart(axes: &Axes, groups: &[BarGroup], legend: &[(String, Rgb)], y_r
     });
     let base = if axes.log_y { ys.0 } else { ys.0.max(0.0) };
     render(&Axes { x_ticks: false, ..axes.clone() }, (0.0, n), ys, legend, |root, chart| {
-        let label_style = canvas::text_style(14, INK).pos(Pos::new(HPos::Center, VPos::Top));
+        // Group labels fit their slot: one line at 14 px if it fits, else two lines (split at a
+        // space) at the largest size from 14 down to 9 px at which both fit.
+        let (x_at_0, _) = chart.backend_coord(&(0.0, chart.y_range().start));
+        let (x_at_1, _) = chart.backend_coord(&(1.0, chart.y_range().start));
+        let slot = (x_at_1 - x_at_0) as f32 * 0.95;
         for (i, g) in groups.iter().enumerate() {
             // Each group fills the middle 80% of its unit slot.
             let bw = 0.8 / g.bars.len().max(1) as f64;
@@ -202,10 +206,34 @@ pub fn bar_chart(axes: &Axes, groups: &[BarGroup], legend: &[(String, Rgb)], y_r
                 }
             }
             let (x, y) = chart.backend_coord(&(i as f64 + 0.5, chart.y_range().start));
-            root.draw(&Text::new(g.label.as_str(), (x, y + 8), label_style.clone()))?;
+            let (px, lines) = fit_label(&g.label, slot, |text, px| font::advance(font::face(false), px, text));
+            let style = canvas::text_style(px, INK).pos(Pos::new(HPos::Center, VPos::Top));
+            for (k, line) in lines.iter().enumerate() {
+                root.draw(&Text::new(line.as_str(), (x, y + 8 + k as i32 * (px as i32 + 2)), style.clone()))?;
+            }
         }
         Ok(())
     })
+}
+
+/// A label's font size and lines for a slot `width` px wide, `advance(text, px)` being the drawn
+/// width: one line at 14 px if it fits; else the best split into two lines at a space, at the
+/// largest size from 14 down to 9 px at which both lines fit (9 px if none does).
+fn fit_label(label: &str, width: f32, advance: impl Fn(&str, f32) -> f32) -> (u32, Vec<String>) {
+    if advance(label, 14.0) <= width {
+        return (14, vec![label.to_string()]);
+    }
+    // The split whose longer line is the shortest.
+    let split = label.match_indices(' ').map(|(i, _)| (&label[..i], &label[i + 1..])).min_by(|a, b| {
+        let w = |(l, r): &(&str, &str)| advance(l, 14.0).max(advance(r, 14.0));
+        w(a).total_cmp(&w(b))
+    });
+    let lines: Vec<String> = match split {
+        Some((l, r)) => vec![l.to_string(), r.to_string()],
+        None => vec![label.to_string()],
+    };
+    let px = (9..=14).rev().find(|&px| lines.iter().all(|l| advance(l, px as f32) <= width)).unwrap_or(9);
+    (px, lines)
 }
 
 /// Overlaid histograms of several groups over shared bins, with vertical markers (thresholds).
@@ -248,6 +276,20 @@ pub fn histograms(axes: &Axes, groups: &[(String, Rgb, Vec<f64>)], bins: usize, 
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn group_labels_fit_their_slot_on_one_or_two_lines() {
+        // A fake font: every character 7 px wide at 14 px, in proportion at other sizes.
+        let adv = |t: &str, px: f32| t.chars().count() as f32 * px / 2.0;
+        assert_eq!(super::fit_label("random", 60.0, adv), (14, vec!["random".to_string()]));
+        // 20 characters (140 px) in 80 px: two lines, split where the longer one is shortest.
+        let (px, lines) = super::fit_label("wm uncertainty phase", 80.0, adv);
+        assert_eq!(lines, ["wm uncertainty", "phase"]);
+        assert!(adv(&lines[0], px as f32) <= 80.0 && px < 14, "{px}");
+        assert_eq!(px, 11);
+        // Nothing fits: the smallest size, still split.
+        assert_eq!(super::fit_label("a bbbbbbbbbbbbbbbbbbbbbbbb", 20.0, adv).0, 9);
+    }
+
     use super::*;
 
     fn decode(png_bytes: &[u8]) -> (u32, u32, Vec<u8>) {
