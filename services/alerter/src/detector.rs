@@ -120,17 +120,22 @@ mod tests {
         }
     }
 
+    /// One rule on the score `s`, zero-padded filter of `window` steps.
+    fn rule(threshold: f64, window: usize) -> Vec<Threshold> {
+        vec![Threshold {
+            score: "s".into(),
+            threshold,
+            alpha: 0.15,
+            n: 0,
+            window,
+            start: wmwatch_conformal::FilterStart::ZeroPadded,
+        }]
+    }
+
     #[test]
     fn raises_once_clears_after_the_hold_and_resets_per_episode() {
         // Window 1 (no smoothing) to make the arithmetic plain; clear after 0.3 s.
-        let rules = vec![Threshold {
-            score: "s".into(),
-            threshold: 1.0,
-            alpha: 0.15,
-            n: 0,
-            window: 1,
-            start: wmwatch_conformal::FilterStart::ZeroPadded,
-        }];
+        let rules = rule(1.0, 1);
         let mut d = Detector::new(rules, 0.3);
         let kinds = |d: &mut Detector, ep: &str, vals: &[(u64, f64)]| -> Vec<(u64, AlarmKind)> {
             let mut out = Vec::new();
@@ -148,14 +153,7 @@ mod tests {
 
     #[test]
     fn the_live_filter_is_the_offline_filter() {
-        let rules = vec![Threshold {
-            score: "s".into(),
-            threshold: f64::INFINITY,
-            alpha: 0.15,
-            n: 0,
-            window: 50,
-            start: wmwatch_conformal::FilterStart::ZeroPadded,
-        }];
+        let rules = rule(f64::INFINITY, 50);
         let mut d = Detector::new(rules, 1.0);
         let vals: Vec<f64> = (0..120).map(|i| ((i * 37) % 11) as f64 / 10.0).collect();
         // The paper's filter written out here, not through TriangularFilter: with W = 50,
@@ -179,14 +177,7 @@ mod tests {
 
     #[test]
     fn robots_whose_ids_share_a_prefix_keep_their_own_alarms() {
-        let rules = vec![Threshold {
-            score: "s".into(),
-            threshold: 1.0,
-            alpha: 0.15,
-            n: 0,
-            window: 1,
-            start: wmwatch_conformal::FilterStart::ZeroPadded,
-        }];
+        let rules = rule(1.0, 1);
         let mut d = Detector::new(rules, 10.0);
         let longest = "r".repeat(wmwatch_proto::ids::MAX_ID_LEN);
         let robots = ["r", "r1", "r10", longest.as_str()];

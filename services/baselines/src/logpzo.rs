@@ -405,7 +405,7 @@ impl NonConformity for Logpzo {
         self.embed_into(latents, state_vec, &mut o);
         self.norm.apply(&mut o);
         let d = o.len();
-        let x = Tensor::from_vec(o.clone(), (1, d), &self.device)?;
+        let x = Tensor::from_slice(&o, (1, d), &self.device)?;
         let t = Tensor::zeros((1, 1), candle_core::DType::F32, &self.device)?;
         let v = self.net.forward(&x, &t)?.flatten_all()?.to_vec1::<f32>()?;
         Ok(Some(o.iter().zip(&v).map(|(&a, &b)| f64::from(a + b).powi(2)).sum()))

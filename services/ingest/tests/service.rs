@@ -94,7 +94,7 @@ async fn two_robots_at_their_own_rates_reach_a_subscriber_with_status_and_liveli
                 per_robot.entry(r.header().robot().unwrap().to_string()).or_default().push(r.header().sequence);
             }
         }
-        (per_robot, sub.counts().clone())
+        (per_robot, sub.counts())
     });
     // The subscriber exists before the first frame is published (no history on this path).
     subscribed.recv_timeout(Duration::from_secs(60)).unwrap();

@@ -104,7 +104,7 @@ async fn latents_equal_an_independent_encoding_of_each_frame() {
             }
             std::thread::sleep(Duration::from_millis(1));
         }
-        (seen, pairs, frames.counts().clone(), latents.counts().clone())
+        (seen, pairs, frames.counts(), latents.counts())
     });
     tokenizer_ready.recv_timeout(Duration::from_secs(90)).unwrap();
 
