@@ -8,7 +8,7 @@ use wmwatch_baselines::{Baseline, CARD_FILE, Method, MethodConfig, NonConformity
 use wmwatch_dataset::latent_cache::LatentCache;
 use wmwatch_eval::ScoreFile;
 
-use crate::train::NominalData;
+use crate::train::{NominalArgs, NominalData};
 
 /// `wmwatch baseline ...`.
 #[derive(Debug, clap::Subcommand)]
@@ -21,11 +21,8 @@ pub enum BaselineCmd {
 /// Flags of `wmwatch baseline train`.
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// Data set folder (its train and val splits are used; both must be nominal only).
-    pub dataset: PathBuf,
-    /// Latent cache of the data set (`wmwatch encode`).
-    #[arg(long)]
-    pub cache: PathBuf,
+    #[command(flatten)]
+    pub data: NominalArgs,
     /// The method, with its default settings: `sparc` (spectral arc length of the speed of the
     /// state's first two components; nothing fitted), `pca-kmeans` (distance to the nearest
     /// K-means centroid in PCA space of the latents) or `logpzo` (flow matching on the
@@ -50,7 +47,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         "{}: already holds a method directory; choose another folder",
         a.out.display()
     );
-    let NominalData { train_ids, val_ids, data, .. } = NominalData::open(&a.dataset, &a.cache)?;
+    let NominalData { train_ids, val_ids, data, .. } = a.data.open()?;
     println!("{}: {} train / {} val episodes", a.method, train_ids.len(), val_ids.len());
     let baseline = Baseline::train(&MethodConfig::default_for(a.method), &data)
         .map_err(|e| anyhow::anyhow!("training {}: {e}", a.method))?;

@@ -14,11 +14,8 @@ use crate::say;
 /// Flags of `wmwatch train`.
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// Data set folder (its train and val splits are used; both must be nominal only).
-    pub dataset: PathBuf,
-    /// Latent cache of the data set (`wmwatch encode`).
-    #[arg(long)]
-    pub cache: PathBuf,
+    #[command(flatten)]
+    pub data: NominalArgs,
     /// Model folder: checkpoints, model card, loss curve.
     #[arg(long)]
     pub out: PathBuf,
@@ -146,6 +143,23 @@ pub enum VarianceArg {
     Faithful,
 }
 
+/// The data flags of `wmwatch train` and `wmwatch baseline train`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct NominalArgs {
+    /// Data set folder (its train and val splits are used; both must be nominal only).
+    pub dataset: PathBuf,
+    /// Latent cache of the data set (`wmwatch encode`).
+    #[arg(long)]
+    pub cache: PathBuf,
+}
+
+impl NominalArgs {
+    /// The nominal train and val episodes these flags name.
+    pub fn open(&self) -> anyhow::Result<NominalData> {
+        NominalData::open(&self.dataset, &self.cache)
+    }
+}
+
 /// A data set's nominal train and val episodes from its latent cache: what `wmwatch train` and
 /// `wmwatch baseline train` fit on.
 pub struct NominalData {
@@ -189,7 +203,7 @@ impl NominalData {
 /// Runs `wmwatch train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     let r = Resolved::of(&a);
-    let NominalData { cache, train_ids, val_ids, data } = NominalData::open(&a.dataset, &a.cache)?;
+    let NominalData { cache, train_ids, val_ids, data } = a.data.open()?;
     let first = cache.episode(&train_ids[0])?;
     let h = first.header();
     let [c, lh, lw] = h.encoder.latent;
