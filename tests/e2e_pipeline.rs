@@ -2,7 +2,8 @@
 //! record -> encode -> train -> score offline -> calibrate; then replay the evaluation split
 //! through ingest -> tokenizer -> scorer -> alerter and check that
 //! - the live scores equal the offline `wmwatch score` for every episode, step and score of a
-//!   two-member ensemble with nominal statistics (1e-6),
+//!   two-member ensemble with nominal statistics and of two baselines scored beside it, logpZO
+//!   and SPARC (1e-6),
 //! - alarms are raised on exactly the episodes whose trajectory statistic exceeds the
 //!   calibrated threshold (what `wmwatch eval` flags with that threshold),
 //! - a technician's client started after the alarms gets all of them from history and then
@@ -121,7 +122,33 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         "--nominal-windows",
         "256",
     ]);
+    // Two baselines scored beside the world model, live and offline: logpZO (a small velocity
+    // net, a few epochs) and SPARC (a stream with a window of its own).
+    let (logpzo, sparc) = (dir.join("logpzo"), dir.join("sparc"));
     wm(&[
+        "baseline",
+        "train",
+        &s(&data),
+        "--cache",
+        &s(&cache),
+        "--method",
+        "logpzo",
+        "--set",
+        "hidden=32",
+        "--set",
+        "epochs=2",
+        "--set",
+        "samples_per_epoch=128",
+        "--out",
+        &s(&logpzo),
+    ]);
+    wm(&["baseline", "train", &s(&data), "--cache", &s(&cache), "--method", "sparc", "--out", &s(&sparc)]);
+    let with_baselines = |args: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+        v.extend(["--baseline".into(), s(&logpzo), "--baseline".into(), s(&sparc)]);
+        v
+    };
+    let score_args = with_baselines(&[
         "score",
         &s(&data),
         "--model",
@@ -133,8 +160,9 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         "--splits",
         "evaluation",
     ]);
+    wm(&score_args.iter().map(String::as_str).collect::<Vec<_>>());
     let thresholds = out.join("thresholds.json");
-    wm(&[
+    let calibrate_args = with_baselines(&[
         "calibrate",
         &s(&data),
         "--model",
@@ -148,8 +176,9 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         "--out",
         &s(&thresholds),
     ]);
+    wm(&calibrate_args.iter().map(String::as_str).collect::<Vec<_>>());
     let offline = ScoreFile::load(&out.join(SCORES_FILE)).unwrap();
-    for name in wmwatch_model::SCORE_NAMES {
+    for name in wmwatch_model::SCORE_NAMES.into_iter().chain(["logpzo", "sparc"]) {
         assert!(offline.episodes.iter().all(|e| e.scores.contains_key(name)), "offline scores lack {name}");
     }
     let th = wmwatch_conformal::thresholds::ThresholdsFile::load(&thresholds).unwrap();
@@ -223,6 +252,10 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
             vec![
                 "--model".into(),
                 s(&model),
+                "--baseline".into(),
+                s(&logpzo),
+                "--baseline".into(),
+                s(&sparc),
                 "--encoder".into(),
                 "bundled".into(),
                 "--input-size".into(),

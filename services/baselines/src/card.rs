@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use wmwatch_latents::EncoderIdentity;
 
 use crate::Method;
+use crate::autoencoder::AeConfig;
 use crate::error::{DirError, ScoreError};
 use crate::logpzo::LogpzoConfig;
 use crate::pca_kmeans::PcaKMeansConfig;
@@ -37,6 +38,10 @@ pub enum MethodConfig {
     PcaKmeans(PcaKMeansConfig),
     /// logpZO.
     Logpzo(LogpzoConfig),
+    /// AE reconstruction error.
+    AeRecon(AeConfig),
+    /// AE z-sim.
+    AeZsim(AeConfig),
 }
 
 impl MethodConfig {
@@ -46,6 +51,8 @@ impl MethodConfig {
             Self::Sparc(_) => Method::Sparc,
             Self::PcaKmeans(_) => Method::PcaKmeans,
             Self::Logpzo(_) => Method::Logpzo,
+            Self::AeRecon(_) => Method::AeRecon,
+            Self::AeZsim(_) => Method::AeZsim,
         }
     }
 
@@ -55,6 +62,8 @@ impl MethodConfig {
             Method::Sparc => Self::Sparc(SparcConfig::default()),
             Method::PcaKmeans => Self::PcaKmeans(PcaKMeansConfig::default()),
             Method::Logpzo => Self::Logpzo(LogpzoConfig::default()),
+            Method::AeRecon => Self::AeRecon(AeConfig::default()),
+            Method::AeZsim => Self::AeZsim(AeConfig::default()),
         }
     }
 }
@@ -65,6 +74,11 @@ impl MethodConfig {
 pub struct InputShape {
     /// Floats of one step's latents, `V * C * h * w`.
     pub latent_len: usize,
+    /// The latents' layout `[V, C, h, w]` (its product is `latent_len`).
+    pub latent: [usize; 4],
+    /// The camera images `[V, H, W]` (RGB) of a method in pixel space; absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image: Option<[usize; 3]>,
     /// State dimension P.
     pub state_dim: usize,
 }

@@ -40,6 +40,18 @@ pub enum TrainError {
         /// This episode's.
         found: usize,
     },
+    /// A method in pixel space was given latents only.
+    #[error("{method} scores camera frames: train it on the data set's frames")]
+    NeedsFrames {
+        /// The method.
+        method: crate::Method,
+    },
+    /// A method on latents was given frames.
+    #[error("{method} scores latents: train it on the latent cache")]
+    NeedsLatents {
+        /// The method.
+        method: crate::Method,
+    },
     /// linfa's PCA failed.
     #[error("PCA: {0}")]
     Pca(#[from] linfa_reduction::ReductionError),

@@ -18,6 +18,7 @@
 //! frames, `wmwatch train --method`, `wmwatch eval --methods all`, the scorer loading a method
 //! directory, and the runtime bench. See `README.md`.
 
+pub mod autoencoder;
 pub mod card;
 pub mod error;
 pub mod logpzo;
@@ -33,6 +34,7 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 use wmwatch_model::{EpisodeSource, TrainData};
 
+pub use autoencoder::{AeConfig, AeRecon, AeZsim, Autoencoder, FrameData, FrameSet};
 pub use card::{BaselineCard, CARD_FILE, EpochLoss, InputShape, MethodConfig, WEIGHTS_FILE};
 pub use error::{DirError, ScoreError, TrainError};
 pub use logpzo::{Logpzo, LogpzoConfig};
@@ -51,19 +53,31 @@ pub enum Method {
     PcaKmeans,
     /// logpZO: flow-matching zero-order score.
     Logpzo,
+    /// AE reconstruction error: a convolutional autoencoder's mean squared error on the frames.
+    AeRecon,
+    /// AE z-sim: the same autoencoder's embedding, distance to the nearest nominal embedding.
+    AeZsim,
 }
 
 impl Method {
     /// Every method this crate has.
-    pub const ALL: [Method; 3] = [Method::Sparc, Method::PcaKmeans, Method::Logpzo];
+    pub const ALL: [Method; 5] = [Method::Sparc, Method::PcaKmeans, Method::Logpzo, Method::AeRecon, Method::AeZsim];
 
-    /// The name on the command line and in the card: `sparc`, `pca-kmeans`, `logpzo`.
+    /// The name on the command line and in the card: `sparc`, `pca-kmeans`, `logpzo`,
+    /// `ae-recon`, `ae-zsim`.
     pub fn name(self) -> &'static str {
         match self {
             Self::Sparc => "sparc",
             Self::PcaKmeans => "pca-kmeans",
             Self::Logpzo => "logpzo",
+            Self::AeRecon => "ae-recon",
+            Self::AeZsim => "ae-zsim",
         }
+    }
+
+    /// Whether the method scores camera images ([`StepInput::images`]) rather than latents.
+    pub fn needs_frames(self) -> bool {
+        matches!(self, Self::AeRecon | Self::AeZsim)
     }
 
     /// The score's name in `scores.json` (snake case, like `wm_uncertainty` and `random`).
@@ -72,6 +86,8 @@ impl Method {
             Self::Sparc => "sparc",
             Self::PcaKmeans => "pca_kmeans",
             Self::Logpzo => "logpzo",
+            Self::AeRecon => "ae_recon",
+            Self::AeZsim => "ae_zsim",
         }
     }
 }
@@ -84,7 +100,7 @@ impl fmt::Display for Method {
 
 /// A method name that is not one of [`Method::ALL`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown baseline method {name:?} (known: sparc, pca-kmeans, logpzo)")]
+#[error("unknown baseline method {name:?} (known: sparc, pca-kmeans, logpzo, ae-recon, ae-zsim)")]
 pub struct UnknownMethod {
     /// The name given.
     pub name: String,
@@ -94,6 +110,25 @@ impl FromStr for Method {
     type Err = UnknownMethod;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Method::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| UnknownMethod { name: s.to_string() })
+    }
+}
+
+/// One step as a method sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInput<'a> {
+    /// Latents `[V, C, h, w]`, flattened.
+    pub latents: &'a [f32],
+    /// Proprioceptive state `[P]`.
+    pub state: &'a [f32],
+    /// The step's camera images, one per view, RGB `[H, W, 3]` row-major: needed only by the
+    /// methods in pixel space ([`Method::needs_frames`]), empty where the caller has none.
+    pub images: &'a [Vec<u8>],
+}
+
+impl<'a> StepInput<'a> {
+    /// A step without images.
+    pub fn latent(latents: &'a [f32], state: &'a [f32]) -> Self {
+        Self { latents, state, images: &[] }
     }
 }
 
@@ -108,9 +143,9 @@ pub trait NonConformity {
     /// A fresh stream, for a robot's new episode.
     fn new_state(&self) -> Self::State;
 
-    /// Scores the next step of the stream: its latents `[V, C, h, w]` flattened and its
-    /// proprioceptive state `[P]`. `None` where the score does not exist yet (an episode's start).
-    fn step(&self, state: &mut Self::State, latents: &[f32], state_vec: &[f32]) -> Result<Option<f64>, ScoreError>;
+    /// Scores the next step of the stream. `None` where the score does not exist yet (an
+    /// episode's start).
+    fn step(&self, state: &mut Self::State, input: &StepInput<'_>) -> Result<Option<f64>, ScoreError>;
 
     /// Writes the method directory: `card.json` and, where there are fitted arrays,
     /// `weights.safetensors`.
@@ -130,7 +165,19 @@ pub trait NonConformity {
     /// gives live.
     fn score_episode(&self, episode: &dyn EpisodeSource) -> Result<Vec<Option<f64>>, ScoreError> {
         let mut state = self.new_state();
-        (0..episode.steps()).map(|t| self.step(&mut state, episode.latents(t), episode.state(t))).collect()
+        (0..episode.steps())
+            .map(|t| self.step(&mut state, &StepInput::latent(episode.latents(t), episode.state(t))))
+            .collect()
+    }
+
+    /// Scores every step of an episode given as its inputs (with images, for a method in pixel
+    /// space) through a fresh stream.
+    fn score_inputs<'a>(
+        &self,
+        inputs: &mut dyn Iterator<Item = StepInput<'a>>,
+    ) -> Result<Vec<Option<f64>>, ScoreError> {
+        let mut state = self.new_state();
+        inputs.map(|input| self.step(&mut state, &input)).collect()
     }
 }
 
@@ -144,6 +191,10 @@ pub enum Baseline {
     PcaKmeans(PcaKMeans),
     /// logpZO.
     Logpzo(Logpzo),
+    /// AE reconstruction error.
+    AeRecon(AeRecon),
+    /// AE z-sim.
+    AeZsim(AeZsim),
 }
 
 /// A stream of any method (made by [`Baseline::new_state`]).
@@ -157,12 +208,34 @@ pub enum BaselineState {
 }
 
 impl Baseline {
-    /// Trains the method `config` names on the nominal `data`.
-    pub fn train(config: &MethodConfig, data: &TrainData) -> Result<Self, TrainError> {
+    /// Trains the method `config` names on the nominal `data`; `progress` hears of each epoch
+    /// of an iterative method.
+    pub fn train(
+        config: &MethodConfig,
+        data: &TrainData,
+        progress: &mut dyn FnMut(&EpochLoss),
+    ) -> Result<Self, TrainError> {
         Ok(match config {
             MethodConfig::Sparc(c) => Self::Sparc(Sparc::train(c, data)?),
             MethodConfig::PcaKmeans(c) => Self::PcaKmeans(PcaKMeans::train(c, data)?),
-            MethodConfig::Logpzo(c) => Self::Logpzo(Logpzo::train(c, data)?),
+            MethodConfig::Logpzo(c) => Self::Logpzo(Logpzo::train(c, data, progress)?),
+            MethodConfig::AeRecon(_) | MethodConfig::AeZsim(_) => {
+                return Err(TrainError::NeedsFrames { method: config.method() });
+            }
+        })
+    }
+
+    /// Trains a method in pixel space ([`Method::needs_frames`]) on the nominal `frames`;
+    /// `progress` hears of each epoch.
+    pub fn train_on_frames(
+        config: &MethodConfig,
+        frames: &FrameData,
+        progress: &mut dyn FnMut(&EpochLoss),
+    ) -> Result<Self, TrainError> {
+        Ok(match config {
+            MethodConfig::AeRecon(c) => Self::AeRecon(AeRecon::train(c, frames, progress)?),
+            MethodConfig::AeZsim(c) => Self::AeZsim(AeZsim::train(c, frames, progress)?),
+            _ => return Err(TrainError::NeedsLatents { method: config.method() }),
         })
     }
 
@@ -173,6 +246,8 @@ impl Baseline {
             MethodConfig::Sparc(c) => Self::Sparc(Sparc::from_card(c, card)),
             MethodConfig::PcaKmeans(c) => Self::PcaKmeans(PcaKMeans::load_with(c, card, dir)?),
             MethodConfig::Logpzo(c) => Self::Logpzo(Logpzo::load_with(c, card, dir)?),
+            MethodConfig::AeRecon(c) => Self::AeRecon(AeRecon::load_with(c, card, dir)?),
+            MethodConfig::AeZsim(c) => Self::AeZsim(AeZsim::load_with(c, card, dir)?),
         })
     }
 }
@@ -185,6 +260,8 @@ impl NonConformity for Baseline {
             Self::Sparc(m) => m.card(),
             Self::PcaKmeans(m) => m.card(),
             Self::Logpzo(m) => m.card(),
+            Self::AeRecon(m) => m.card(),
+            Self::AeZsim(m) => m.card(),
         }
     }
 
@@ -193,14 +270,18 @@ impl NonConformity for Baseline {
             Self::Sparc(m) => BaselineState::Sparc(m.new_state()),
             Self::PcaKmeans(_) => BaselineState::Stateless(Method::PcaKmeans),
             Self::Logpzo(_) => BaselineState::Stateless(Method::Logpzo),
+            Self::AeRecon(_) => BaselineState::Stateless(Method::AeRecon),
+            Self::AeZsim(_) => BaselineState::Stateless(Method::AeZsim),
         }
     }
 
-    fn step(&self, state: &mut BaselineState, latents: &[f32], state_vec: &[f32]) -> Result<Option<f64>, ScoreError> {
+    fn step(&self, state: &mut BaselineState, input: &StepInput<'_>) -> Result<Option<f64>, ScoreError> {
         match (self, state) {
-            (Self::Sparc(m), BaselineState::Sparc(s)) => m.step(s, latents, state_vec),
-            (Self::PcaKmeans(m), BaselineState::Stateless(Method::PcaKmeans)) => m.step(&mut (), latents, state_vec),
-            (Self::Logpzo(m), BaselineState::Stateless(Method::Logpzo)) => m.step(&mut (), latents, state_vec),
+            (Self::Sparc(m), BaselineState::Sparc(s)) => m.step(s, input),
+            (Self::PcaKmeans(m), BaselineState::Stateless(Method::PcaKmeans)) => m.step(&mut (), input),
+            (Self::Logpzo(m), BaselineState::Stateless(Method::Logpzo)) => m.step(&mut (), input),
+            (Self::AeRecon(m), BaselineState::Stateless(Method::AeRecon)) => m.step(&mut (), input),
+            (Self::AeZsim(m), BaselineState::Stateless(Method::AeZsim)) => m.step(&mut (), input),
             (m, s) => Err(ScoreError::ForeignState { method: m.method(), state: format!("{s:?}") }),
         }
     }
@@ -210,6 +291,8 @@ impl NonConformity for Baseline {
             Self::Sparc(m) => m.save(dir),
             Self::PcaKmeans(m) => m.save(dir),
             Self::Logpzo(m) => m.save(dir),
+            Self::AeRecon(m) => m.save(dir),
+            Self::AeZsim(m) => m.save(dir),
         }
     }
 }
@@ -217,7 +300,10 @@ impl NonConformity for Baseline {
 /// The step input shape of the training data, checked to be the same in every episode.
 pub(crate) fn input_shape(data: &TrainData, method: &'static str) -> Result<InputShape, TrainError> {
     let first = data.train.first().ok_or(TrainError::NotEnoughData { method, needed: 1, found: 0 })?;
-    let shape = InputShape { latent_len: first.shape().latent_len(), state_dim: first.shape().state_dim };
+    let s = first.shape();
+    let [c, h, w] = s.latent;
+    let shape =
+        InputShape { latent_len: s.latent_len(), latent: [s.views, c, h, w], state_dim: s.state_dim, image: None };
     for (split, episodes) in [("train", &data.train), ("val", &data.val)] {
         for (index, e) in episodes.iter().enumerate() {
             let s = e.shape();

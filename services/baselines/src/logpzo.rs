@@ -2,10 +2,13 @@
 //! `UQ_baselines/logpZO`): flow matching on nominal observation embeddings, scored by one Euler
 //! step from `t = 0`.
 //!
-//! The embedding `O` of a step is its latents `[V, C, h, w]` flattened, followed by its
-//! proprioceptive state `[P]` when [`LogpzoConfig::include_state`] is set (the default, as
-//! FAIL-Detect's observation embedding holds the robot's low-dimensional state), each element
-//! standardised by its mean and standard deviation over the training steps (floored at 1e-3).
+//! The embedding `O` of a step is its latents `[V, C, h, w]` average-pooled over
+//! [`LogpzoConfig::pool`] x `pool` spatial cells (`[V, C, h/pool, w/pool]`, flattened; 4 by
+//! default, so the 32x16x16 latents of the shipped MobileNetV2 encoder give 512 values, the size of
+//! FAIL-Detect's per-camera ResNet feature), followed by its proprioceptive state `[P]` when
+//! [`LogpzoConfig::include_state`] is set (the default, as FAIL-Detect's observation embedding
+//! holds the robot's low-dimensional state), each element standardised by its mean and standard
+//! deviation over the training steps (floored at 1e-3).
 //!
 //! Training: `x0 = O`, `x1 ~ N(0, I)`, `t ~ U(0, 1)`, `x_t = x0 + t (x1 - x0)`; the velocity net
 //! `v(x_t, t)` regresses `x1 - x0` (MSE). Score: `||O + v(O, 0)||^2`, the squared norm of the
@@ -32,7 +35,7 @@ use wmwatch_rng::SplitMix64;
 use crate::card::{BaselineCard, CARD_FORMAT_VERSION, EpochLoss, InputShape, MethodConfig, WEIGHTS_FILE};
 use crate::error::{DirError, ScoreError, TrainError};
 use crate::weights::{self, Arrays, Values};
-use crate::{NonConformity, input_shape, steps_in};
+use crate::{NonConformity, StepInput, input_shape, steps_in};
 
 /// logpZO's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -40,6 +43,9 @@ use crate::{NonConformity, input_shape, steps_in};
 pub struct LogpzoConfig {
     /// Append the state vector to the latents in the embedding.
     pub include_state: bool,
+    /// Spatial average pooling of the latents: `pool x pool` cells become one (1: none). Must
+    /// divide the latent height and width.
+    pub pool: usize,
     /// Width of the velocity net's hidden layers.
     pub hidden: usize,
     /// Hidden layers (at least 1).
@@ -62,9 +68,10 @@ impl Default for LogpzoConfig {
     fn default() -> Self {
         Self {
             include_state: true,
-            hidden: 256,
+            pool: 4,
+            hidden: 512,
             hidden_layers: 2,
-            epochs: 50,
+            epochs: 20,
             samples_per_epoch: 0,
             batch_size: 256,
             lr: 1e-3,
@@ -75,8 +82,12 @@ impl Default for LogpzoConfig {
 }
 
 impl LogpzoConfig {
-    fn validate(&self) -> Result<(), TrainError> {
+    fn validate(&self, input: &InputShape) -> Result<(), TrainError> {
         let bad = |field, why: String| Err(TrainError::Config { method: "logpzo", field, why });
+        let [_, _, h, w] = input.latent;
+        if self.pool == 0 || h % self.pool != 0 || w % self.pool != 0 {
+            return bad("pool", format!("is {}, must be positive and divide the latent {h}x{w}", self.pool));
+        }
         if self.hidden == 0 || self.hidden_layers == 0 {
             return bad("hidden and hidden_layers", "must be positive".into());
         }
@@ -92,9 +103,11 @@ impl LogpzoConfig {
         Ok(())
     }
 
-    /// Embedding length `D` for an input shape.
+    /// Embedding length `D` for an input shape: `V C (h/pool) (w/pool)`, plus `P` with the state.
     pub fn embedding_len(&self, input: &InputShape) -> usize {
-        input.latent_len + if self.include_state { input.state_dim } else { 0 }
+        let [v, c, h, w] = input.latent;
+        let p = self.pool.max(1);
+        v * c * (h / p) * (w / p) + if self.include_state { input.state_dim } else { 0 }
     }
 
     /// `(in, out)` of each linear layer for embedding length `d`: `d + 1 -> H ... -> d`.
@@ -232,20 +245,25 @@ pub struct Logpzo {
 impl Logpzo {
     /// The embedding of one step, before standardisation.
     fn embed_into(&self, latents: &[f32], state: &[f32], out: &mut Vec<f32>) {
-        embed_into(self.config.include_state, latents, state, out);
+        embed_into(&self.config, &self.card.input, latents, state, out);
     }
 
     /// Trains the velocity net on the nominal train steps; the validation steps pick the epoch.
-    pub fn train(config: &LogpzoConfig, data: &TrainData) -> Result<Self, TrainError> {
+    /// `progress` hears of each epoch.
+    pub fn train(
+        config: &LogpzoConfig,
+        data: &TrainData,
+        progress: &mut dyn FnMut(&EpochLoss),
+    ) -> Result<Self, TrainError> {
         let start = Instant::now();
-        config.validate()?;
         let input = input_shape(data, "logpzo")?;
+        config.validate(&input)?;
         let d = config.embedding_len(&input);
         let rows = |episodes: &[Box<dyn EpisodeSource>]| {
             let mut out = Vec::with_capacity(steps_in(episodes) * d);
             for e in episodes {
                 for t in 0..e.steps() {
-                    embed_into(config.include_state, e.latents(t), e.state(t), &mut out);
+                    embed_into(config, &input, e.latents(t), e.state(t), &mut out);
                 }
             }
             out
@@ -310,12 +328,9 @@ impl Logpzo {
                 count += batch.len();
             }
             let val = val_loss(&net)?;
-            epochs.push(EpochLoss {
-                epoch,
-                train: sum / count as f64,
-                val,
-                seconds: epoch_start.elapsed().as_secs_f64(),
-            });
+            let e = EpochLoss { epoch, train: sum / count as f64, val, seconds: epoch_start.elapsed().as_secs_f64() };
+            progress(&e);
+            epochs.push(e);
             if best.as_ref().is_none_or(|(b, _, _)| val < *b) {
                 best = Some((val, epoch, net.values()?));
             }
@@ -327,12 +342,17 @@ impl Logpzo {
             summary.insert("best_epoch".to_string(), f64::from(epoch));
         }
         let mut departures = vec![format!(
+            "embedding: the latents average-pooled {p}x{p} ({d} values with the state), where FAIL-Detect \
+             embeds each camera image with a ResNet",
+            p = config.pool
+        )];
+        departures.push(format!(
             "velocity net: an MLP ({} hidden layers of {}, SiLU, t as one input feature) with {} parameters, \
              where FAIL-Detect uses a 1-D conditional UNet",
             config.hidden_layers,
             config.hidden,
             config.param_count(d)
-        )];
+        ));
         departures.push("embedding elements standardised by their training mean and standard deviation".into());
         if val.is_empty() {
             departures.push("no validation steps: the epoch was picked on training steps".into());
@@ -383,9 +403,26 @@ impl Logpzo {
     }
 }
 
-fn embed_into(include_state: bool, latents: &[f32], state: &[f32], out: &mut Vec<f32>) {
-    out.extend_from_slice(latents);
-    if include_state {
+/// Appends the embedding of one step to `out`: the latents pooled `config.pool` x `pool` per
+/// view and channel, then the state if the config includes it.
+fn embed_into(config: &LogpzoConfig, input: &InputShape, latents: &[f32], state: &[f32], out: &mut Vec<f32>) {
+    let p = config.pool.max(1);
+    if p == 1 {
+        out.extend_from_slice(latents);
+    } else {
+        let [_, _, h, w] = input.latent;
+        let scale = 1.0 / (p * p) as f32;
+        // Each `[h, w]` plane of one view and channel, in order.
+        for plane in latents.chunks_exact(h * w) {
+            for i in (0..h).step_by(p) {
+                for j in (0..w).step_by(p) {
+                    let sum: f32 = (i..i + p).flat_map(|r| &plane[r * w + j..r * w + j + p]).sum();
+                    out.push(sum * scale);
+                }
+            }
+        }
+    }
+    if config.include_state {
         out.extend_from_slice(state);
     }
 }
@@ -399,10 +436,10 @@ impl NonConformity for Logpzo {
 
     fn new_state(&self) {}
 
-    fn step(&self, _: &mut (), latents: &[f32], state_vec: &[f32]) -> Result<Option<f64>, ScoreError> {
-        self.card.input.check(latents, state_vec)?;
+    fn step(&self, _: &mut (), input: &StepInput<'_>) -> Result<Option<f64>, ScoreError> {
+        self.card.input.check(input.latents, input.state)?;
         let mut o = Vec::with_capacity(self.norm.mean.len());
-        self.embed_into(latents, state_vec, &mut o);
+        self.embed_into(input.latents, input.state, &mut o);
         self.norm.apply(&mut o);
         let d = o.len();
         let x = Tensor::from_slice(&o, (1, d), &self.device)?;
@@ -441,9 +478,12 @@ mod tests {
         assert_eq!(net.vars().iter().map(|v| v.elem_count()).sum::<usize>(), config.param_count(d));
         // (3 + 1) * 8 + 8, 8 * 8 + 8, 8 * 3 + 3.
         assert_eq!(config.param_count(d), 40 + 72 + 27);
-        // The default net on the bundled encoder's Push-T embedding (README): D = 2,304 + 2,
-        // (D + 1) * 256 + 256 + 256 * 256 + 256 + 256 * D + D.
-        assert_eq!(LogpzoConfig::default().param_count(2304 + 2), 1_249_282);
+        // The default net on the shipped MobileNetV2 encoder's Push-T embedding (README): its
+        // 32x16x16 latents pooled 4x4 and the state, D = 512 + 2,
+        // (D + 1) * 512 + 512 + 512 * 512 + 512 + 512 * D + D.
+        let input = InputShape { latent_len: 8192, latent: [1, 32, 16, 16], state_dim: 2, image: None };
+        assert_eq!(LogpzoConfig::default().embedding_len(&input), 514);
+        assert_eq!(LogpzoConfig::default().param_count(514), 790_530);
         let mut rng = SplitMix64::new(1);
         let x0: Vec<f32> = (0..b * d).map(|_| rng.normal() as f32).collect();
         let x1: Vec<f32> = (0..b * d).map(|_| rng.normal() as f32).collect();
@@ -454,6 +494,22 @@ mod tests {
             let norm = g.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
             assert!(norm > 0.0, "variable {i} has a zero gradient");
         }
+    }
+
+    #[test]
+    fn pooling_averages_each_cell_of_each_plane() {
+        // Two views of one channel of 2x4 latents, pooled 2x2: two cells per plane.
+        let input = InputShape { latent_len: 16, latent: [2, 1, 2, 4], state_dim: 1, image: None };
+        let config = LogpzoConfig { pool: 2, ..LogpzoConfig::default() };
+        let latents: Vec<f32> = (0..16).map(|v| v as f32).collect();
+        let mut out = Vec::new();
+        embed_into(&config, &input, &latents, &[9.0], &mut out);
+        // Plane 0 rows [0 1 2 3] [4 5 6 7]: cells (0+1+4+5)/4, (2+3+6+7)/4; plane 1 the same + 8.
+        assert_eq!(out, vec![2.5, 4.5, 10.5, 12.5, 9.0]);
+        assert_eq!(config.embedding_len(&input), out.len());
+        let three = LogpzoConfig { pool: 3, ..LogpzoConfig::default() };
+        assert!(three.validate(&input).is_err(), "a pool that does not divide 2x4 is refused");
+        assert!(config.validate(&input).is_ok());
     }
 
     #[test]

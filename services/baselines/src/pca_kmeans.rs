@@ -27,7 +27,7 @@ use crate::card::{BaselineCard, CARD_FORMAT_VERSION, MethodConfig, WEIGHTS_FILE}
 use crate::error::{DirError, ScoreError, TrainError};
 use crate::nearest::NearestIndex;
 use crate::weights::{self, Arrays, Values};
-use crate::{NonConformity, input_shape, steps_in};
+use crate::{NonConformity, StepInput, input_shape, steps_in};
 
 /// PCA K-means' settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -225,9 +225,9 @@ impl NonConformity for PcaKMeans {
 
     fn new_state(&self) {}
 
-    fn step(&self, _: &mut (), latents: &[f32], state_vec: &[f32]) -> Result<Option<f64>, ScoreError> {
-        self.card.input.check(latents, state_vec)?;
-        Ok(Some(self.distance(latents)))
+    fn step(&self, _: &mut (), input: &StepInput<'_>) -> Result<Option<f64>, ScoreError> {
+        self.card.input.check(input.latents, input.state)?;
+        Ok(Some(self.distance(input.latents)))
     }
 
     fn save(&self, dir: &Path) -> Result<(), DirError> {

@@ -34,7 +34,7 @@ use wmwatch_model::TrainData;
 
 use crate::card::{BaselineCard, CARD_FORMAT_VERSION, MethodConfig};
 use crate::error::{DirError, ScoreError, TrainError};
-use crate::{NonConformity, input_shape, steps_in};
+use crate::{NonConformity, StepInput, input_shape, steps_in};
 
 /// The settings of the spectral arc length itself (the reference function's parameters).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -230,9 +230,9 @@ impl NonConformity for Sparc {
         SparcState { last: None, speeds: VecDeque::with_capacity(self.config.window + 1), scratch: Vec::new() }
     }
 
-    fn step(&self, s: &mut SparcState, latents: &[f32], state_vec: &[f32]) -> Result<Option<f64>, ScoreError> {
-        self.card.input.check(latents, state_vec)?;
-        let position: Vec<f64> = self.config.position.iter().map(|&c| f64::from(state_vec[c])).collect();
+    fn step(&self, s: &mut SparcState, input: &StepInput<'_>) -> Result<Option<f64>, ScoreError> {
+        self.card.input.check(input.latents, input.state)?;
+        let position: Vec<f64> = self.config.position.iter().map(|&c| f64::from(input.state[c])).collect();
         let Some(last) = s.last.replace(position.clone()) else {
             return Ok(None);
         };

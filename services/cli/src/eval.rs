@@ -6,11 +6,13 @@ use wmwatch_conformal::thresholds::{Threshold, ThresholdsFile};
 use wmwatch_conformal::{self as conformal, FilterSpec, FilterStart, TriangularFilter};
 use wmwatch_dataset::{Label, Split};
 use wmwatch_eval::{
-    DEFAULT_SCORES, EpisodeScores, EvalSet, EvalSettings, Report, SCORES_FILE, ScoreFile, leading_missing, present,
+    DEFAULT_SCORES, EpisodeScores, EvalSet, EvalSettings, Report, SCORES_FILE, leading_missing, present,
 };
 use wmwatch_plot::{Axes, Bar, BarGroup, Marker, PALETTE, Series, bar_chart, histograms, line_chart};
 
-use crate::train::model_hash;
+use wmwatch_baselines::{Method, NonConformity};
+
+use crate::train::{NominalArgs, model_hash};
 
 /// Flags shared by `calibrate` and `eval`.
 #[derive(Debug, Clone, clap::Args)]
@@ -33,6 +35,12 @@ pub struct Inputs {
     /// paper's) or `renormalised` (the first filtered value is the first score).
     #[arg(long, value_enum, default_value_t = StartArg::ZeroPadded)]
     pub filter_start: StartArg,
+    /// A baseline's method directory (`wmwatch baseline train`), repeatable: it scores every
+    /// episode through its streaming path (from the same latent cache, or the data set's frames
+    /// for ae-recon and ae-zsim), and its score (e.g. `logpzo`) is calibrated and evaluated like
+    /// the world model's.
+    #[arg(long = "baseline", value_name = "DIR")]
+    pub baselines: Vec<PathBuf>,
 }
 
 /// `--filter-start`.
@@ -64,7 +72,7 @@ pub struct CalibrateArgs {
     #[arg(long, default_value = "thresholds.json")]
     pub out: PathBuf,
     /// Scores to calibrate (the alerter raises alarms on each), or `all` for every score the
-    /// model provides. Default: `wm_uncertainty_phase` where the model provides it, else the
+    /// model and the `--baseline` methods provide. Default: `wm_uncertainty_phase` where the model provides it, else the
     /// paper's `wm_uncertainty`.
     #[arg(long, value_delimiter = ',')]
     pub scores: Vec<String>,
@@ -84,15 +92,16 @@ pub struct EvalArgs {
     /// Report folder (JSON, Markdown, PNGs).
     #[arg(long)]
     pub out: PathBuf,
-    /// A baseline's method directory (`wmwatch baseline train`), repeatable: it scores every
-    /// episode from the same latent cache, and its score (e.g. `sparc`) is calibrated and
-    /// evaluated like the world model's.
-    #[arg(long = "baseline", value_name = "DIR")]
-    pub baselines: Vec<PathBuf>,
-}
-
-fn scores_for(i: &Inputs) -> anyhow::Result<ScoreFile> {
-    crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration, Split::Evaluation])
+    /// `all`: every row of the paper's Table I, i.e. the world model's scores, every baseline
+    /// (sparc, pca-kmeans, logpzo, ae-recon, ae-zsim) and Random. Each baseline is loaded from
+    /// `--baseline-dir`/<method>, and trained there first, with its default settings, where that
+    /// folder holds none (ae-zsim then shares ae-recon's autoencoder). A comma list of
+    /// baselines (e.g. `logpzo,sparc`) does the same for those only.
+    #[arg(long, value_delimiter = ',', value_name = "all|METHOD,...")]
+    pub methods: Vec<String>,
+    /// Where `--methods` finds and trains its method directories (default: `<out>/baselines`).
+    #[arg(long, value_name = "DIR")]
+    pub baseline_dir: Option<PathBuf>,
 }
 
 /// Runs `wmwatch calibrate`.
@@ -100,7 +109,9 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     let i = &a.inputs;
     anyhow::ensure!(i.alpha > 0.0 && i.alpha < 1.0, "--alpha {} must be in (0, 1)", i.alpha);
     // Only the calibration split is scored: the threshold sees nothing else.
-    let file = crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration])?;
+    let baselines = crate::baseline::load_all(&i.baselines)?;
+    let mut file = crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration])?;
+    crate::baseline::add_scores(&mut file, &baselines, &i.dataset, &i.cache)?;
     let cal: Vec<&EpisodeScores> =
         file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
     let provided: Vec<String> = cal.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
@@ -113,7 +124,7 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
         for n in &a.scores {
             anyhow::ensure!(
                 provided.contains(n),
-                "--scores {n}: the model does not provide it (it has {})",
+                "--scores {n}: neither the model nor a --baseline provides it (they have {})",
                 provided.join(", ")
             );
         }
@@ -155,11 +166,15 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let i = &a.inputs;
     anyhow::ensure!(i.alpha > 0.0 && i.alpha < 1.0, "--alpha {} must be in (0, 1)", i.alpha);
-    let baselines = crate::baseline::load_all(&a.baselines)?;
     fs_err::create_dir_all(&a.out)?;
-    let mut file = scores_for(i)?;
-    crate::baseline::add_scores(&mut file, &baselines, &i.cache)?;
+    let mut dirs = i.baselines.clone();
+    dirs.extend(method_dirs(&a)?);
+    let baselines = crate::baseline::load_all(&dirs)?;
+    let mut file =
+        crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration, Split::Evaluation])?;
+    let mut timings = crate::baseline::add_scores(&mut file, &baselines, &i.dataset, &i.cache)?;
     file.save(&a.out.join(SCORES_FILE))?;
+    let (wm_params, wm_timing) = crate::train::wm_cost(&i.model, &i.cache, &file)?;
     wmwatch_eval::random::add_random(&mut file, a.seed);
     let set = EvalSet::new(&file)?;
     let settings = EvalSettings { alpha: i.alpha, folds: a.folds, seed: a.seed, filter: i.filter() };
@@ -169,9 +184,18 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         .chain(baselines.iter().map(|l| l.score_name()))
         .chain([wmwatch_eval::random::RANDOM])
         .collect();
+    timings.insert(wmwatch_eval::random::RANDOM.to_string(), random_timing());
     let mut methods = Vec::new();
     for name in names {
-        let m = wmwatch_eval::evaluate_method(&set, name, &settings)?;
+        let mut m = wmwatch_eval::evaluate_method(&set, name, &settings)?;
+        if let Some(l) = baselines.iter().find(|l| l.score_name() == name) {
+            m.param_count = Some(l.baseline.card().param_count);
+        } else if name == wmwatch_eval::random::RANDOM {
+            m.param_count = Some(0);
+        } else {
+            m.param_count = Some(wm_params);
+        }
+        m.seconds_per_step = timings.get(name).map_or(Some(wm_timing.seconds_per_step), |t| Some(t.seconds_per_step));
         plot_histograms(&a.out, name, &set.nominal, &set.failures, &set.modes, i.filter(), m.calibration_threshold)?;
         methods.push(m);
     }
@@ -194,6 +218,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         ],
     };
     plot_accuracy(&a.out, &report)?;
+    plot_runtime(&a.out, &report)?;
     plot_episode(&a.out, &report, &set.failures, i.filter())?;
     fs_err::write(a.out.join("report.json"), serde_json::to_string_pretty(&report)? + "\n")?;
     let md = wmwatch_eval::markdown(&report);
@@ -202,18 +227,105 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The method directories `--methods` names, trained first where missing.
+fn method_dirs(a: &EvalArgs) -> anyhow::Result<Vec<PathBuf>> {
+    if a.methods.is_empty() {
+        return Ok(Vec::new());
+    }
+    let methods: Vec<Method> = if a.methods.iter().any(|m| m == "all") {
+        Method::ALL.to_vec()
+    } else {
+        a.methods
+            .iter()
+            .map(|m| m.parse::<Method>().map_err(|e| anyhow::anyhow!("--methods: {e}")))
+            .collect::<Result<_, _>>()?
+    };
+    let root = a.baseline_dir.clone().unwrap_or_else(|| a.out.join("baselines"));
+    let mut nominal = None;
+    let mut dirs = Vec::new();
+    for method in methods {
+        let dir = root.join(method.name());
+        if !dir.join(wmwatch_baselines::CARD_FILE).exists() {
+            println!("{method}: no method directory in {}; training one with the default settings", dir.display());
+            let inputs = NominalArgs { dataset: a.inputs.dataset.clone(), cache: a.inputs.cache.clone() };
+            let nominal = match &mut nominal {
+                Some(n) => n,
+                None => nominal.insert(inputs.open()?),
+            };
+            // ae-zsim embeds with ae-recon's autoencoder where there is one.
+            let recon = root.join(Method::AeRecon.name());
+            let shared =
+                (method == Method::AeZsim && recon.join(wmwatch_baselines::CARD_FILE).exists()).then_some(recon);
+            let config = wmwatch_baselines::MethodConfig::default_for(method);
+            crate::baseline::train_into(&config, &a.inputs.dataset, nominal, shared.as_deref(), &dir)?;
+        }
+        dirs.push(dir);
+    }
+    Ok(dirs)
+}
+
+/// What Random costs per step: one draw, timed like the other methods' streaming steps.
+fn random_timing() -> crate::baseline::Timing {
+    let mut rng = wmwatch_rng::SplitMix64::new(0);
+    let steps = 100_000;
+    let start = std::time::Instant::now();
+    let mut sum = 0.0;
+    for _ in 0..steps {
+        sum += std::hint::black_box(rng.next_f64());
+    }
+    std::hint::black_box(sum);
+    crate::baseline::Timing { seconds_per_step: start.elapsed().as_secs_f64() / steps as f64, steps }
+}
+
 /// The report's note on which of the paper's baselines it holds.
 fn baselines_note(baselines: &[crate::baseline::Loaded]) -> String {
-    if baselines.is_empty() {
-        return "Baselines logpZO, AE reconstruction, AE z-sim, SPARC and PCA K-means are not implemented; Random is."
-            .into();
-    }
     let given: Vec<String> = baselines.iter().map(|l| format!("{} ({})", l.score_name(), l.dir.display())).collect();
-    format!(
-        "Baselines evaluated: {}, and Random. AE reconstruction and AE z-sim are not implemented; \
-         any other baseline was not given (--baseline).",
-        given.join(", ")
-    )
+    let missing: Vec<&str> = Method::ALL
+        .iter()
+        .map(|m| m.score_name())
+        .filter(|n| !baselines.iter().any(|l| l.score_name() == *n))
+        .collect();
+    let mut note = if given.is_empty() {
+        "Baselines evaluated: Random only.".to_string()
+    } else {
+        format!("Baselines evaluated: {}, and Random.", given.join(", "))
+    };
+    if !missing.is_empty() {
+        note.push_str(&format!(" Not given (--baseline or --methods all): {}.", missing.join(", ")));
+    }
+    note.push_str(
+        " Timing: mean wall-clock seconds per score step of each method's streaming path on one matmul thread, \
+         over every step scored here (the world model's scores share one forward pass: its time is one step of the \
+         ensemble, batch 1, over one evaluation episode).",
+    );
+    note
+}
+
+fn plot_runtime(dir: &Path, r: &Report) -> anyhow::Result<()> {
+    // One bar per method that costs its own step: the world model's scores share one pass.
+    let mut groups: Vec<BarGroup> = Vec::new();
+    let mut wm_done = false;
+    for m in &r.methods {
+        let Some(secs) = m.seconds_per_step else { continue };
+        let is_wm = m.score.starts_with("wm_");
+        if is_wm && wm_done {
+            continue;
+        }
+        wm_done |= is_wm;
+        let label = if is_wm { "world model (all wm scores)".to_string() } else { m.score.replace('_', " ") };
+        groups.push(BarGroup {
+            label,
+            bars: vec![Bar {
+                label: String::new(),
+                value: 1e3 * secs,
+                err: 0.0,
+                color: PALETTE[if is_wm { 2 } else { 0 }],
+            }],
+        });
+    }
+    let axes = Axes::new("time per score step, one core", "method", "milliseconds per step");
+    fs_err::write(dir.join("runtime.png"), bar_chart(&axes, &groups, &[], None))?;
+    Ok(())
 }
 
 fn plot_accuracy(dir: &Path, r: &Report) -> anyhow::Result<()> {

@@ -431,6 +431,10 @@ pub struct ScoreArgs {
     /// Only these splits (default: calibration and evaluation).
     #[arg(long, value_delimiter = ',', default_value = "calibration,evaluation")]
     pub splits: Vec<Split>,
+    /// A baseline's method directory (`wmwatch baseline train`), repeatable: its series is
+    /// written next to the world model's, under its score name (e.g. `logpzo`).
+    #[arg(long = "baseline", value_name = "DIR")]
+    pub baselines: Vec<PathBuf>,
 }
 
 /// Score names, in the order the scorer publishes them.
@@ -520,7 +524,9 @@ fn score_one(
 /// Runs `wmwatch score`.
 pub fn score(a: ScoreArgs) -> anyhow::Result<()> {
     let start = std::time::Instant::now();
-    let file = compute_scores(&a.dataset, &a.model, &a.cache, &a.splits)?;
+    let baselines = crate::baseline::load_all(&a.baselines)?;
+    let mut file = compute_scores(&a.dataset, &a.model, &a.cache, &a.splits)?;
+    crate::baseline::add_scores(&mut file, &baselines, &a.dataset, &a.cache)?;
     let steps: usize = file.episodes.iter().map(|e| e.scores[SCORE_NAMES[0]].len()).sum();
     fs_err::create_dir_all(&a.out)?;
     let path = a.out.join(SCORES_FILE);
@@ -533,4 +539,37 @@ pub fn score(a: ScoreArgs) -> anyhow::Result<()> {
         path.display()
     );
     Ok(())
+}
+
+/// The world model's trainable parameters (every member's) and the time of one streaming step
+/// of the ensemble (batch 1, every score at once), over the first evaluation episode of `file`
+/// (else its first), on this process's matmul threads.
+pub fn wm_cost(model_dir: &Path, cache: &Path, file: &ScoreFile) -> anyhow::Result<(usize, crate::baseline::Timing)> {
+    let (model, cards) = Ensemble::load(model_dir)?;
+    let params = cards.iter().map(|c| c.param_count).sum();
+    let cache = LatentCache::open(cache, Some(&cards[0].encoder))?;
+    let e = file
+        .episodes
+        .iter()
+        .find(|e| e.split == Some(Split::Evaluation))
+        .or(file.episodes.first())
+        .ok_or_else(|| anyhow::anyhow!("no episode to time the world model on"))?;
+    let lat = cache.episode(&e.id)?;
+    let mut state = wmwatch_model::ScoreState::new();
+    let start = std::time::Instant::now();
+    for t in 0..lat.steps() {
+        let input = wmwatch_model::StepInput {
+            episode_id: &e.id,
+            step: t as u64,
+            latents: lat.latents(t),
+            state: lat.state(t),
+            action: lat.action(t),
+        };
+        wmwatch_model::score_batch(&model, &mut [&mut state], &[input])?;
+    }
+    let steps = lat.steps();
+    Ok((
+        params,
+        crate::baseline::Timing { seconds_per_step: start.elapsed().as_secs_f64() / steps.max(1) as f64, steps },
+    ))
 }

@@ -182,6 +182,8 @@ pub fn evaluate_method(set: &EvalSet<'_>, score: &str, settings: &EvalSettings) 
         auroc,
         median_delay_steps: delay_steps,
         median_delay_seconds: delay_seconds,
+        param_count: None,
+        seconds_per_step: None,
     })
 }
 

@@ -34,6 +34,13 @@ pub struct MethodReport {
     pub median_delay_steps: BTreeMap<String, Option<f64>>,
     /// The same in seconds.
     pub median_delay_seconds: BTreeMap<String, Option<f64>>,
+    /// Trainable (fitted) parameters of the method, where the caller knows them.
+    #[serde(default)]
+    pub param_count: Option<usize>,
+    /// Mean wall-clock seconds to compute one score value per step (streaming, one core), where
+    /// the caller measured it.
+    #[serde(default)]
+    pub seconds_per_step: Option<f64>,
 }
 
 /// The whole report.
@@ -69,6 +76,19 @@ fn pct(m: &MeanStd) -> String {
     format!("{:.1} ± {:.1}", 100.0 * m.mean, 100.0 * m.std)
 }
 
+/// `1234567` as `1,234,567`.
+fn group_thousands(n: usize) -> String {
+    let digits = n.to_string();
+    let mut out = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i).is_multiple_of(3) {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
 /// The report as Markdown.
 pub fn markdown(r: &Report) -> String {
     let mut s = format!("# wmwatch evaluation\n\n`{}`\n\n", r.command);
@@ -91,6 +111,18 @@ pub fn markdown(r: &Report) -> String {
     s.push_str("## Classification accuracy (%), mean ± std over folds\n\n| method | nominal | failure | weighted total |\n|---|---:|---:|---:|\n");
     for m in &r.methods {
         s.push_str(&format!("| {} | {} | {} | {} |\n", m.score, pct(&m.nominal), pct(&m.failure), pct(&m.weighted)));
+    }
+    if r.methods.iter().any(|m| m.param_count.is_some() || m.seconds_per_step.is_some()) {
+        s.push_str("\n## Cost\n\n| method | trainable parameters | ms per score step | scores per second |\n|---|---:|---:|---:|\n");
+        for m in &r.methods {
+            let params = m.param_count.map_or("-".into(), group_thousands);
+            let (ms, hz) = match m.seconds_per_step {
+                Some(t) if t > 0.0 => (format!("{:.3}", 1e3 * t), format!("{:.0}", 1.0 / t)),
+                _ => ("-".into(), "-".into()),
+            };
+            s.push_str(&format!("| {} | {params} | {ms} | {hz} |\n", m.score));
+        }
+        s.push_str("\n![time per score step](runtime.png)\n");
     }
     let modes: Vec<&String> = r.n_failure.keys().collect();
     s.push_str("\n## Per fault mode\n\n| method | mode | AUROC | detected (%) | median delay (steps / s) |\n|---|---|---:|---:|---:|\n");
@@ -137,6 +169,8 @@ mod tests {
             auroc: BTreeMap::from([("a".into(), 0.75), ("b".into(), 0.5)]),
             median_delay_steps: BTreeMap::from([("a".into(), Some(12.0)), ("b".into(), None)]),
             median_delay_seconds: BTreeMap::from([("a".into(), Some(1.2)), ("b".into(), None)]),
+            param_count: Some(1_068_490),
+            seconds_per_step: Some(0.0025),
         };
         let report = Report {
             command: "wmwatch eval d".into(),
@@ -159,6 +193,10 @@ mod tests {
         assert!(md.contains("| wm_uncertainty | a | 0.750 | 25.0 | 12 / 1.2 |\n"), "{md}");
         assert!(md.contains("| wm_uncertainty | b | 0.500 | 0.0 | - |\n"), "{md}");
         assert!(md.contains("![wm_uncertainty histograms](hist-wm_uncertainty.png)\n"), "{md}");
+        assert!(md.contains("| wm_uncertainty | 1,068,490 | 2.500 | 400 |\n"), "{md}");
         assert!(md.ends_with("## Notes\n\n- a note\n"), "{md}");
+        assert_eq!(group_thousands(0), "0");
+        assert_eq!(group_thousands(999), "999");
+        assert_eq!(group_thousands(1000), "1,000");
     }
 }

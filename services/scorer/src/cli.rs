@@ -24,6 +24,10 @@ pub struct ScorerArgs {
     /// Most robots per scoring batch (overrides `max_batch`).
     #[arg(long)]
     pub max_batch: Option<usize>,
+    /// A baseline's method directory to score beside the world model (repeatable; replaces
+    /// `baselines`): sparc, pca-kmeans or logpzo, trained on the same encoder's latents.
+    #[arg(long = "baseline", value_name = "DIR")]
+    pub baselines: Vec<PathBuf>,
 }
 
 impl ScorerArgs {
@@ -42,6 +46,9 @@ impl ScorerArgs {
         }
         if let Some(b) = self.max_batch {
             c.max_batch = b;
+        }
+        if !self.baselines.is_empty() {
+            c.baselines = self.baselines;
         }
         c.validate()?;
         Ok(c)

@@ -25,6 +25,10 @@ pub struct ScorerConfig {
     pub max_batch: usize,
     /// Longest a latent waits for its batch, in milliseconds.
     pub max_wait_ms: f64,
+    /// Baseline method directories (`wmwatch baseline train`) scored beside the world model on
+    /// the same latents, each under its score name (e.g. `logpzo`) in every score sample.
+    /// Methods on latents only (sparc, pca-kmeans, logpzo): the scorer sees no frames.
+    pub baselines: Vec<PathBuf>,
 }
 
 impl Default for ScorerConfig {
@@ -36,6 +40,7 @@ impl Default for ScorerConfig {
             encoder: None,
             max_batch: 64,
             max_wait_ms: 5.0,
+            baselines: Vec::new(),
         }
     }
 }
@@ -66,6 +71,14 @@ impl ScorerConfig {
             "model {}: no model.json or ensemble.json (train one with wmwatch train)",
             self.model.display()
         );
+        for dir in &self.baselines {
+            anyhow::ensure!(
+                dir.join(wmwatch_baselines::CARD_FILE).exists(),
+                "baseline {}: no {} (train one with wmwatch baseline train)",
+                dir.display(),
+                wmwatch_baselines::CARD_FILE
+            );
+        }
         Ok(())
     }
 }

@@ -23,6 +23,7 @@ use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
+use wmwatch_baselines::{Baseline, BaselineState, NonConformity};
 use wmwatch_dataset::latent_cache;
 use wmwatch_model::{Ensemble, ScoreState, StepInput, score_batch};
 use wmwatch_proto::keys::{self, Leaf, ServiceKind};
@@ -73,6 +74,10 @@ pub struct ScorerMetrics {
     pub forward_seconds: Histogram,
     /// Capture of the frame to its scores published.
     pub capture_to_score_seconds: Histogram,
+    /// Baseline scores that failed, by robot and method (the step's other scores go out).
+    pub baseline_errors: Family<RobotReasonLabels, Counter>,
+    /// Time of one baseline's score of one step.
+    pub baseline_seconds: Histogram,
 }
 
 impl ScorerMetrics {
@@ -86,7 +91,11 @@ impl ScorerMetrics {
             batch_robots: Histogram::new(exponential_buckets(1.0, 2.0, 12)),
             forward_seconds: Histogram::new(exponential_buckets(1e-5, 2.0, 20)),
             capture_to_score_seconds: Histogram::new(exponential_buckets(1e-5, 2.0, 22)),
+            baseline_errors: Family::default(),
+            baseline_seconds: Histogram::new(exponential_buckets(1e-6, 2.0, 24)),
         };
+        r.register("baseline_errors", "Baseline scores that failed, by method (reason)", m.baseline_errors.clone());
+        r.register("baseline_seconds", "Time of one baseline's score of one step", m.baseline_seconds.clone());
         r.register("latents_dropped", "Latents refused by the scorer, by reason", m.latents_dropped.clone());
         r.register("scores_published", "Score samples published", m.scores_published.clone());
         r.register("batch_robots", "Robots per scoring batch", m.batch_robots.clone());
@@ -104,18 +113,63 @@ impl ScorerMetrics {
     }
 }
 
-/// A robot the scorer has seen: its streaming state, and what its messages and metrics carry,
-/// built once.
+/// A robot the scorer has seen: its streaming states (the world model's and each baseline's),
+/// and what its messages and metrics carry, built once.
 #[derive(Debug)]
 struct Robot {
     id: RobotId,
     labels: RobotMetricLabels,
     state: ScoreState,
+    /// Each baseline's stream, in the order of the scorer's baselines; empty until the first step.
+    baselines: Vec<BaselineState>,
+    /// The episode and step the baseline streams last took: another episode, or a step that
+    /// does not follow, starts them afresh (as the world model's window).
+    last: Option<(ShmId, u64)>,
 }
 
 impl Robot {
     fn new(key: RobotKey) -> Self {
-        Self { id: key.to_robot_id(), labels: RobotMetricLabels::new(key), state: ScoreState::default() }
+        Self {
+            id: key.to_robot_id(),
+            labels: RobotMetricLabels::new(key),
+            state: ScoreState::default(),
+            baselines: Vec::new(),
+            last: None,
+        }
+    }
+
+    /// Scores one step with every baseline, through this robot's streams; a failed method is
+    /// counted and logged, and its score left out of this step's sample.
+    fn score_baselines(
+        &mut self,
+        baselines: &[Baseline],
+        p: &Pending,
+        metrics: &ScorerMetrics,
+        log: &Logs,
+    ) -> Vec<Score> {
+        let fresh = !matches!(self.last, Some((e, s)) if e == p.episode_id && s + 1 == p.step);
+        if fresh || self.baselines.len() != baselines.len() {
+            self.baselines = baselines.iter().map(NonConformity::new_state).collect();
+        }
+        self.last = Some((p.episode_id, p.step));
+        let input = wmwatch_baselines::StepInput::latent(&p.latents, &p.state);
+        let mut out = Vec::new();
+        for (b, state) in baselines.iter().zip(&mut self.baselines) {
+            let name = b.method().score_name();
+            let t = Instant::now();
+            match b.step(state, &input) {
+                Ok(Some(value)) => out.push(Score { name: name.to_string(), value }),
+                Ok(None) => {}
+                Err(e) => {
+                    metrics.baseline_errors.get_or_create(self.labels.reason(name)).inc();
+                    if let Some(suppressed) = log.per_robot.allow((p.robot, name)) {
+                        tracing::warn!(robot = self.labels.name(), method = name, error = %e, suppressed, "baseline score failed; left out of this step");
+                    }
+                }
+            }
+            metrics.baseline_seconds.observe(t.elapsed().as_secs_f64());
+        }
+        out
     }
 }
 
@@ -159,9 +213,11 @@ fn parse_hash(hex: &str) -> Option<u64> {
 }
 
 /// The scoring loop, on one thread, until `shutdown`. Every sample goes to `emit`.
+#[allow(clippy::too_many_arguments)]
 pub fn run_worker(
     config: &ScorerConfig,
     model: &Ensemble,
+    baselines: &[Baseline],
     encoder_hash: Option<u64>,
     model_hash: u64,
     metrics: &ScorerMetrics,
@@ -243,7 +299,18 @@ pub fn run_worker(
             due.truncate(config.max_batch);
             let batch: Vec<Pending> =
                 due.iter().filter_map(|r| queue.get_mut(r).and_then(VecDeque::pop_front)).collect();
-            score_and_emit(model, &batch, &mut robots, &mut scores, model_hash, metrics, &log, &mut report, &mut emit);
+            score_and_emit(
+                model,
+                baselines,
+                &batch,
+                &mut robots,
+                &mut scores,
+                model_hash,
+                metrics,
+                &log,
+                &mut report,
+                &mut emit,
+            );
             oldest = if queue.values().any(|q| !q.is_empty()) { Some(Instant::now()) } else { None };
         } else if !took {
             std::thread::sleep(Duration::from_micros(200));
@@ -255,6 +322,7 @@ pub fn run_worker(
 #[allow(clippy::too_many_arguments)]
 fn score_and_emit(
     model: &Ensemble,
+    baselines: &[Baseline],
     batch: &[Pending],
     robots: &mut HashMap<RobotKey, Robot>,
     scores: &mut ScorePublisher,
@@ -321,6 +389,7 @@ fn score_and_emit(
             Ok(true)
         });
         let robot = robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot));
+        let extra = robot.score_baselines(baselines, p, metrics, log);
         // The episode id was checked on receive.
         let Ok(episode) = p.episode_id.as_str().unwrap_or_default().parse() else { continue };
         let sample = ScoreSample {
@@ -336,6 +405,7 @@ fn score_and_emit(
                 .iter()
                 .zip(values)
                 .filter_map(|(n, v)| v.map(|value| Score { name: n.to_string(), value }))
+                .chain(extra)
                 .collect(),
         };
         metrics.capture_to_score_seconds.observe(sample.scored_time_ns.saturating_sub(p.capture_time_ns) as f64 * 1e-9);
@@ -369,10 +439,46 @@ pub fn load(config: &ScorerConfig) -> anyhow::Result<(Ensemble, Option<u64>, u64
     Ok((model, encoder_hash, hash))
 }
 
+/// Loads the configured baselines and checks each against the model: latents of the same
+/// encoder, a method on latents (not frames), a score name of its own.
+pub fn load_baselines(config: &ScorerConfig) -> anyhow::Result<Vec<Baseline>> {
+    let (_, cards) =
+        Ensemble::load(&config.model).with_context(|| format!("cannot load the model {}", config.model.display()))?;
+    let encoder = &cards[0].encoder;
+    let mut out: Vec<Baseline> = Vec::new();
+    for dir in &config.baselines {
+        let b = Baseline::load(dir).map_err(|e| anyhow::anyhow!("baseline {}: {e}", dir.display()))?;
+        let (method, card) = (b.method(), b.card());
+        anyhow::ensure!(
+            !method.needs_frames(),
+            "baseline {}: {method} scores camera frames, and the scorer sees latents only (score it offline with wmwatch eval)",
+            dir.display()
+        );
+        anyhow::ensure!(
+            card.encoder.hash == encoder.hash,
+            "baseline {}: trained on latents of encoder {} ({}), the model on {} ({})",
+            dir.display(),
+            card.encoder.name,
+            card.encoder.hash,
+            encoder.name,
+            encoder.hash
+        );
+        let name = method.score_name();
+        anyhow::ensure!(
+            !SCORE_NAMES.contains(&name) && !out.iter().any(|o| o.method().score_name() == name),
+            "baseline {}: a second score named {name}",
+            dir.display()
+        );
+        out.push(b);
+    }
+    Ok(out)
+}
+
 /// Runs the scorer until `shutdown`.
 pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutdown) -> anyhow::Result<ScorerReport> {
     config.validate()?;
     let (model, encoder_hash, model_hash) = load(&config)?;
+    let baselines = load_baselines(&config)?;
     let metrics = ScorerMetrics::register(&mut registry.lock().unwrap_or_else(|p| p.into_inner()));
     if let Some(addr) = config.service.metrics_listen {
         wmwatch_runtime::metrics::serve(addr, registry.clone(), shutdown.clone()).await?;
@@ -383,7 +489,7 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
     let worker = {
         let (cfg, stop) = (config.clone(), shutdown.clone());
         std::thread::Builder::new().name("scorer".into()).spawn(move || {
-            let r = run_worker(&cfg, &model, encoder_hash, model_hash, &metrics, &stop, |s| {
+            let r = run_worker(&cfg, &model, &baselines, encoder_hash, model_hash, &metrics, &stop, |s| {
                 let _ = tx.send(s);
             });
             stop.trigger();
