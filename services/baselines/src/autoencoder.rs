@@ -7,8 +7,9 @@
 //!   and the nearest embedding of a nominal safe set (every
 //!   [`AeConfig::safe_stride`]-th training step), through the exact [`NearestIndex`].
 //!
-//! Frames: the `V` camera images of a step, RGB, box-averaged down to [`AeConfig::size`] px
-//! square (the size must divide the frame), scaled to `[0, 1]`, stacked as `3V` channels.
+//! Frames: the `V` camera images of a step, RGB, area-averaged down to [`AeConfig::size`] px
+//! square (each output pixel the mean of its block of input pixels), scaled to `[0, 1]`,
+//! stacked as `3V` channels.
 //!
 //! The network (every layer a 3x3 convolution with padding 1):
 //!
@@ -43,8 +44,8 @@ use crate::{Method, NonConformity, StepInput};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AeConfig {
-    /// Side of the square input the frames are box-averaged down to (a multiple of 8 that
-    /// divides the frame's height and width).
+    /// Side of the square input the frames are area-averaged down to (a multiple of 8, at most
+    /// the frame's height and width).
     pub size: usize,
     /// Channels of the three encoder convolutions (the decoder mirrors them).
     pub channels: [usize; 3],
@@ -87,8 +88,8 @@ impl AeConfig {
     fn validate(&self, frame: [usize; 3]) -> Result<(), TrainError> {
         let bad = |field, why: String| Err(TrainError::Config { method: "autoencoder", field, why });
         let [_, h, w] = frame;
-        if self.size == 0 || !self.size.is_multiple_of(8) || h % self.size != 0 || w % self.size != 0 {
-            return bad("size", format!("is {}, must be a multiple of 8 that divides the {h}x{w} frames", self.size));
+        if self.size == 0 || !self.size.is_multiple_of(8) || self.size > h || self.size > w {
+            return bad("size", format!("is {}, must be a multiple of 8 no larger than the {h}x{w} frames", self.size));
         }
         if self.channels.contains(&0) || self.latent_dim == 0 {
             return bad("channels and latent_dim", "must be positive".into());
@@ -136,7 +137,7 @@ impl AeConfig {
     }
 }
 
-/// Frames prepared for the autoencoder: each step's `V` images box-averaged to `size` px and
+/// Frames prepared for the autoencoder: each step's `V` images area-averaged to `size` px and
 /// stored as `u8` `[3V, size, size]` (channel `3v + c` is colour `c` of view `v`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameSet {
@@ -176,19 +177,21 @@ impl FrameSet {
     pub fn push(&mut self, images: &[Vec<u8>]) -> Result<(), ScoreError> {
         check_images(self.frame, images)?;
         let [_, h, w] = self.frame;
-        let (fy, fx) = (h / self.size, w / self.size);
-        let area = (fy * fx) as u32;
+        let s = self.size;
         for image in images {
             for c in 0..3 {
-                for y in 0..self.size {
-                    for x in 0..self.size {
+                for y in 0..s {
+                    // Output pixel `y` averages input rows `[y H / S, (y + 1) H / S)`.
+                    let (y0, y1) = (y * h / s, ((y + 1) * h / s).max(y * h / s + 1));
+                    for x in 0..s {
+                        let (x0, x1) = (x * w / s, ((x + 1) * w / s).max(x * w / s + 1));
                         let mut sum = 0u32;
-                        for dy in 0..fy {
-                            let row = (y * fy + dy) * w;
-                            for dx in 0..fx {
-                                sum += u32::from(image[(row + x * fx + dx) * 3 + c]);
+                        for row in y0..y1 {
+                            for col in x0..x1 {
+                                sum += u32::from(image[(row * w + col) * 3 + c]);
                             }
                         }
+                        let area = ((y1 - y0) * (x1 - x0)) as u32;
                         self.pixels.push(((sum + area / 2) / area) as u8);
                     }
                 }
@@ -444,7 +447,7 @@ fn card(
         _ => MethodConfig::AeRecon(config.clone()),
     };
     let mut departures = vec![format!(
-        "frames box-averaged to {s}x{s} px before the autoencoder ({p} parameters)",
+        "frames area-averaged to {s}x{s} px before the autoencoder ({p} parameters)",
         s = config.size,
         p = config.param_count(data.train.frame()[0])
     )];
@@ -701,6 +704,11 @@ mod tests {
         assert_eq!(set.pixels[0], 25, "(10 + 20 + 30 + 41) / 4, rounded");
         assert_eq!(set.pixels[2 * 64 + 63], 50, "blue of the last block: 200 / 4");
         assert!(set.push(&[vec![0; 10]]).is_err(), "an image of the wrong size is refused");
+        // 12 px to 8: blocks of one or two rows and columns, [0, 1), [1, 3), [3, 4), ...
+        let mut set12 = FrameSet::new([1, 12, 12], 8);
+        let ramp: Vec<u8> = (0..12 * 12).flat_map(|i| [(i % 12) as u8 * 10, 0, 0]).collect();
+        set12.push(&[ramp]).unwrap();
+        assert_eq!(&set12.pixels[..4], &[0, 15, 30, 45], "columns 0, 1-2, 3, 4-5 (rounded half up)");
         assert!(set.push(&[]).is_err(), "a step without its camera is refused");
         assert_eq!(set.len(), 1, "a refused step is not added");
     }

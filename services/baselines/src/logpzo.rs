@@ -3,7 +3,8 @@
 //! step from `t = 0`.
 //!
 //! The embedding `O` of a step is its latents `[V, C, h, w]` average-pooled over
-//! [`LogpzoConfig::pool`] x `pool` spatial cells (`[V, C, h/pool, w/pool]`, flattened; 4 by
+//! [`LogpzoConfig::pool`] x `pool` spatial cells (`[V, C, h/pool, w/pool]`, flattened, a partial
+//! cell at an edge averaging what it covers; 4 by
 //! default, so the 32x16x16 latents of the shipped MobileNetV2 encoder give 512 values, the size of
 //! FAIL-Detect's per-camera ResNet feature), followed by its proprioceptive state `[P]` when
 //! [`LogpzoConfig::include_state`] is set (the default, as FAIL-Detect's observation embedding
@@ -43,8 +44,8 @@ use crate::{NonConformity, StepInput, input_shape, steps_in};
 pub struct LogpzoConfig {
     /// Append the state vector to the latents in the embedding.
     pub include_state: bool,
-    /// Spatial average pooling of the latents: `pool x pool` cells become one (1: none). Must
-    /// divide the latent height and width.
+    /// Spatial average pooling of the latents: `pool x pool` cells become one (1: none); at most
+    /// the latent height and width.
     pub pool: usize,
     /// Width of the velocity net's hidden layers.
     pub hidden: usize,
@@ -85,8 +86,8 @@ impl LogpzoConfig {
     fn validate(&self, input: &InputShape) -> Result<(), TrainError> {
         let bad = |field, why: String| Err(TrainError::Config { method: "logpzo", field, why });
         let [_, _, h, w] = input.latent;
-        if self.pool == 0 || h % self.pool != 0 || w % self.pool != 0 {
-            return bad("pool", format!("is {}, must be positive and divide the latent {h}x{w}", self.pool));
+        if self.pool == 0 || self.pool > h || self.pool > w {
+            return bad("pool", format!("is {}, must be positive and at most the latent {h}x{w}", self.pool));
         }
         if self.hidden == 0 || self.hidden_layers == 0 {
             return bad("hidden and hidden_layers", "must be positive".into());
@@ -103,11 +104,12 @@ impl LogpzoConfig {
         Ok(())
     }
 
-    /// Embedding length `D` for an input shape: `V C (h/pool) (w/pool)`, plus `P` with the state.
+    /// Embedding length `D` for an input shape: `V C ceil(h/pool) ceil(w/pool)`, plus `P` with
+    /// the state.
     pub fn embedding_len(&self, input: &InputShape) -> usize {
         let [v, c, h, w] = input.latent;
         let p = self.pool.max(1);
-        v * c * (h / p) * (w / p) + if self.include_state { input.state_dim } else { 0 }
+        v * c * h.div_ceil(p) * w.div_ceil(p) + if self.include_state { input.state_dim } else { 0 }
     }
 
     /// `(in, out)` of each linear layer for embedding length `d`: `d + 1 -> H ... -> d`.
@@ -411,13 +413,16 @@ fn embed_into(config: &LogpzoConfig, input: &InputShape, latents: &[f32], state:
         out.extend_from_slice(latents);
     } else {
         let [_, _, h, w] = input.latent;
-        let scale = 1.0 / (p * p) as f32;
-        // Each `[h, w]` plane of one view and channel, in order.
+        // Each `[h, w]` plane of one view and channel, in order; a cell at the edge of a plane
+        // whose side `pool` does not divide averages the rows and columns it has.
         for plane in latents.chunks_exact(h * w) {
             for i in (0..h).step_by(p) {
+                let rows = i..(i + p).min(h);
                 for j in (0..w).step_by(p) {
-                    let sum: f32 = (i..i + p).flat_map(|r| &plane[r * w + j..r * w + j + p]).sum();
-                    out.push(sum * scale);
+                    let cols = j..(j + p).min(w);
+                    let n = (rows.len() * cols.len()) as f32;
+                    let sum: f32 = rows.clone().flat_map(|r| &plane[r * w + cols.start..r * w + cols.end]).sum();
+                    out.push(sum / n);
                 }
             }
         }
@@ -508,8 +513,19 @@ mod tests {
         assert_eq!(out, vec![2.5, 4.5, 10.5, 12.5, 9.0]);
         assert_eq!(config.embedding_len(&input), out.len());
         let three = LogpzoConfig { pool: 3, ..LogpzoConfig::default() };
-        assert!(three.validate(&input).is_err(), "a pool that does not divide 2x4 is refused");
+        assert!(three.validate(&input).is_err(), "a pool larger than the 2x4 plane is refused");
         assert!(config.validate(&input).is_ok());
+        // A 3x3 plane pooled 2x2: cells of 4, 2, 2 and 1 values.
+        let input = InputShape { latent_len: 9, latent: [1, 1, 3, 3], state_dim: 1, image: None };
+        let mut out = Vec::new();
+        embed_into(
+            &LogpzoConfig { include_state: false, ..config },
+            &input,
+            &[0., 1., 2., 3., 4., 5., 6., 7., 8.],
+            &[0.0],
+            &mut out,
+        );
+        assert_eq!(out, vec![2.0, 3.5, 6.5, 8.0]);
     }
 
     #[test]

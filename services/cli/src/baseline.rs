@@ -68,13 +68,13 @@ pub fn run(cmd: BaselineCmd) -> anyhow::Result<()> {
 /// wrong type is an error that names it.
 pub fn config_with(method: Method, sets: &[String]) -> anyhow::Result<MethodConfig> {
     let mut json = serde_json::to_value(MethodConfig::default_for(method))?;
-    let settings = json
-        .get_mut("settings")
-        .and_then(serde_json::Value::as_object_mut)
-        .context("a method config serialises with its settings")?;
     for kv in sets {
         let (key, value) =
             kv.split_once('=').with_context(|| format!("--set {kv:?}: expected KEY=VALUE, e.g. epochs=4"))?;
+        let settings = json
+            .get_mut("settings")
+            .and_then(serde_json::Value::as_object_mut)
+            .context("a method config serialises with its settings")?;
         anyhow::ensure!(
             settings.contains_key(key),
             "--set {key}: {method} has no such setting (it has {})",
@@ -82,8 +82,10 @@ pub fn config_with(method: Method, sets: &[String]) -> anyhow::Result<MethodConf
         );
         let value = serde_json::from_str(value).unwrap_or_else(|_| serde_json::Value::String(value.into()));
         settings.insert(key.to_string(), value);
+        // Each override on its own, so that the error names the one that is wrong.
+        serde_json::from_value::<MethodConfig>(json.clone()).map_err(|e| anyhow::anyhow!("--set {kv}: {e}"))?;
     }
-    serde_json::from_value(json).map_err(|e| anyhow::anyhow!("--set for {method}: {e}"))
+    Ok(serde_json::from_value(json)?)
 }
 
 /// A progress bar over a method's epochs.

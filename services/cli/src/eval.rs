@@ -199,6 +199,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         plot_histograms(&a.out, name, &set.nominal, &set.failures, &set.modes, i.filter(), m.calibration_threshold)?;
         methods.push(m);
     }
+    let chance = chance_note(&methods, set.nominal.len(), set.failures.len(), i.alpha);
     let report = Report {
         command: std::env::args().collect::<Vec<_>>().join(" "),
         dataset: i.dataset.display().to_string(),
@@ -213,6 +214,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         methods,
         notes: vec![
             baselines_note(&baselines),
+            chance,
             "The reconstruction loss's pixel perceptual term was omitted in training (no decoder); see the model card."
                 .into(),
         ],
@@ -262,6 +264,22 @@ fn method_dirs(a: &EvalArgs) -> anyhow::Result<Vec<PathBuf>> {
         dirs.push(dir);
     }
     Ok(dirs)
+}
+
+/// Random against the accuracy chance predicts for this class balance: a check of the harness.
+fn chance_note(methods: &[wmwatch_eval::MethodReport], n_nominal: usize, n_failure: usize, alpha: f64) -> String {
+    let c = wmwatch_eval::random::chance_accuracy(n_nominal, n_failure, alpha);
+    let Some(r) = methods.iter().find(|m| m.score == wmwatch_eval::random::RANDOM) else { return String::new() };
+    format!(
+        "Random against chance for this class balance ({n_nominal} held-out nominal, {n_failure} failure trajectories, \
+         alpha {alpha}): nominal {:.1} % (chance {:.1} %), failure {:.1} % ({:.1} %), weighted {:.1} % ({:.1} %).",
+        100.0 * r.nominal.mean,
+        100.0 * c.nominal,
+        100.0 * r.failure.mean,
+        100.0 * c.failure,
+        100.0 * r.weighted.mean,
+        100.0 * c.weighted
+    )
 }
 
 /// What Random costs per step: one draw, timed like the other methods' streaming steps.

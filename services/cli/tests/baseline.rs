@@ -1,5 +1,6 @@
-//! `wmwatch baseline train` and `wmwatch eval --baseline`: a SPARC method directory trained on a
-//! tiny simulator data set loads, and its score gets a row in the report like the world model's.
+//! `wmwatch baseline train` and `wmwatch eval --baseline` / `--methods all`: method directories
+//! trained on a tiny simulator data set load, and their scores get rows in the report like the
+//! world model's, with their cost.
 
 #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
 
@@ -71,5 +72,82 @@ fn sparc_trains_loads_and_gets_a_row_in_eval() {
         let expected = loaded.score_episode(&lat.episode(&e.id).unwrap()).unwrap();
         assert_eq!(e.scores["sparc"], expected, "episode {}", e.id);
         assert!(expected.iter().any(Option::is_some), "episode {}", e.id);
+    }
+
+    // The autoencoder methods on the frames, small (--set), ae-zsim sharing ae-recon's network.
+    let bdir = dir.join("baselines");
+    let (recon, zsim) = (bdir.join("ae-recon"), bdir.join("ae-zsim"));
+    let small = [
+        "--set",
+        "epochs=1",
+        "--set",
+        "samples_per_epoch=32",
+        "--set",
+        "val_samples=8",
+        "--set",
+        "size=16",
+        "--set",
+        "channels=[4,4,4]",
+        "--set",
+        "latent_dim=4",
+    ];
+    let ae = |method: &str, out: &Path, extra: &[&str]| {
+        let out = s(out);
+        let args =
+            [&["baseline", "train", &data, "--cache", &cache, "--method", method, "--out", &out], &small[..], extra]
+                .concat();
+        wm(&args)
+    };
+    let text = ae("ae-recon", &recon, &[]);
+    assert!(text.contains("ae-recon: 6 train / 1 val episodes"), "{text}");
+    ae("ae-zsim", &zsim, &["--autoencoder", &s(&recon)]);
+    let (r, z) = (Baseline::load(&recon).unwrap(), Baseline::load(&zsim).unwrap());
+    assert_eq!(r.card().param_count, z.card().param_count, "one network");
+    assert_eq!(r.card().input.image.map(|i| i[0]), Some(1), "one camera");
+    // Bad settings name themselves.
+    let refused = |extra: &[&str], needle: &str| {
+        let out_dir = s(&dir.join("refused"));
+        let args =
+            [&["baseline", "train", &data, "--cache", &cache, "--method", "logpzo", "--out", &out_dir][..], extra]
+                .concat();
+        let out = Command::new(env!("CARGO_BIN_EXE_wmwatch")).args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(needle), "{args:?}: {err}");
+        assert!(!dir.join("refused").join("card.json").exists());
+    };
+    refused(&["--set", "widht=3"], "--set widht: logpzo has no such setting");
+    refused(&["--set", "epochs=many"], "epochs");
+    refused(&["--set", "epochs"], "expected KEY=VALUE");
+    refused(&["--autoencoder", &s(&recon)], "--autoencoder is for ae-zsim only");
+
+    // --methods all: the two autoencoder rows from their folders, the others trained there.
+    let all = eval(&dir.join("rep-all"), &["--methods", "all", "--baseline-dir", &s(&bdir)]);
+    for name in ["sparc", "pca_kmeans", "logpzo", "ae_recon", "ae_zsim", "random", "wm_uncertainty"] {
+        assert!(row(&all, name), "no {name} row: {all}");
+    }
+    for m in ["sparc", "pca-kmeans", "logpzo"] {
+        assert!(bdir.join(m).join("card.json").is_file(), "{m} was not trained into the baseline dir");
+    }
+    // The cost table: parameter counts from the cards, a time for every method.
+    let cost = all.split("## Cost").nth(1).unwrap().split("\n## ").next().unwrap();
+    let params = |name: &str| -> String {
+        let line = cost.lines().find(|l| l.starts_with(&format!("| {name} |"))).unwrap();
+        line.split('|').nth(2).unwrap().trim().replace(',', "")
+    };
+    assert_eq!(params("ae_recon"), r.card().param_count.to_string(), "{cost}");
+    assert_eq!(params("sparc"), "0");
+    assert!(cost.lines().filter(|l| l.starts_with("| ")).skip(1).all(|l| !l.contains("| - |")), "{cost}");
+    assert!(dir.join("rep-all").join("runtime.png").is_file());
+    assert!(all.contains("Random against chance for this class balance"), "{all}");
+    // The autoencoder's series are its streaming scores of the episode's frames.
+    let scores = wmwatch_eval::ScoreFile::load(&dir.join("rep-all").join(wmwatch_eval::SCORES_FILE)).unwrap();
+    let e = &scores.episodes[0];
+    let ds = wmwatch_dataset::Dataset::open(Path::new(&data)).unwrap();
+    let reader = wmwatch_dataset::EpisodeReader::open(&ds.episode_path(&e.id)).unwrap();
+    let (steps, _) = reader.read_all();
+    let mut state = r.new_state();
+    for (t, step) in steps.iter().enumerate() {
+        let input = wmwatch_baselines::StepInput { latents: &[], state: &[], images: &step.images };
+        assert_eq!(e.scores["ae_recon"][t], r.step(&mut state, &input).unwrap(), "step {t}");
     }
 }

@@ -19,6 +19,34 @@ pub fn add_random(file: &mut ScoreFile, seed: u64) {
     }
 }
 
+/// What a score that no failure moves scores in expectation under the delete-d jackknife
+/// ([`wmwatch_conformal::jackknife`]) with `n_nominal` held-out nominal trajectories (half fit
+/// each fold's threshold, the rest are evaluated) and `n_failure` failures at level `alpha`.
+///
+/// With exchangeable trajectory statistics a new one exceeds the `k`-th smallest of `n` fitted
+/// ones (`k` the conformal rank) with probability `(n + 1 - k) / (n + 1)`: the flag rate of every
+/// trajectory, nominal or not. So nominal accuracy is `1 - p`, failure accuracy `p`, and the
+/// weighted total their count-weighted mean: the class balance alone decides where Random lands.
+pub fn chance_accuracy(n_nominal: usize, n_failure: usize, alpha: f64) -> Chance {
+    let n_fit = n_nominal / 2;
+    let n_eval = n_nominal - n_fit;
+    let k = wmwatch_conformal::conformal_rank(n_fit, alpha).min(n_fit + 1);
+    let p = (n_fit + 1 - k) as f64 / (n_fit + 1) as f64;
+    let total = (n_eval + n_failure).max(1) as f64;
+    Chance { nominal: 1.0 - p, failure: p, weighted: (n_eval as f64 * (1.0 - p) + n_failure as f64 * p) / total }
+}
+
+/// Expected accuracies of a score that no failure moves ([`chance_accuracy`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Chance {
+    /// Nominal accuracy, `1 - p`.
+    pub nominal: f64,
+    /// Failure accuracy, the flag rate `p`.
+    pub failure: f64,
+    /// Count-weighted total.
+    pub weighted: f64,
+}
+
 #[cfg(test)]
 mod tests {
     use std::collections::BTreeMap;
@@ -55,5 +83,69 @@ mod tests {
         let mut rng = SplitMix64::new(7 + (1 << 32));
         assert_eq!(r1[0], Some(rng.next_f64()));
         assert!(r0.iter().chain(r1).all(|v| v.is_some_and(|x| (0.0..1.0).contains(&x))));
+    }
+
+    #[test]
+    fn chance_follows_the_conformal_rank() {
+        // 74 held-out nominals: 37 fit (rank ceil(38 * 0.85) = 33, p = 5 / 38), 37 evaluated.
+        let c = chance_accuracy(74, 160, 0.15);
+        assert!((c.failure - 5.0 / 38.0).abs() < 1e-12, "{c:?}");
+        assert!((c.nominal - 33.0 / 38.0).abs() < 1e-12, "{c:?}");
+        let w = (37.0 * 33.0 / 38.0 + 160.0 * 5.0 / 38.0) / 197.0;
+        assert!((c.weighted - w).abs() < 1e-12, "{c:?}");
+    }
+
+    /// The harness itself: Random through the whole evaluation (jackknife, thresholds, filter)
+    /// lands where chance predicts for the class balance, here and with the balance reversed.
+    #[test]
+    fn random_lands_at_chance_through_the_evaluation() {
+        use crate::{EvalSet, EvalSettings, evaluate_method};
+        use wmwatch_conformal::{FilterSpec, FilterStart};
+        use wmwatch_dataset::Split;
+        for (n_nominal, n_failure) in [(400usize, 1000usize), (1000, 200)] {
+            let episode = |k: usize, label: Label, split: Split| EpisodeScores {
+                id: format!("e{k}"),
+                split: Some(split),
+                label,
+                fault_mode: if label == Label::Nominal { "nominal".into() } else { "fault".into() },
+                fault_onset_step: (label != Label::Nominal).then_some(10),
+                fps: 10.0,
+                scores: BTreeMap::from([("x".to_string(), vec![Some(0.0); 100])]),
+            };
+            let mut episodes = Vec::new();
+            for k in 0..n_nominal {
+                let split = if k % 2 == 0 { Split::Calibration } else { Split::Evaluation };
+                episodes.push(episode(k, Label::Nominal, split));
+            }
+            for k in 0..n_failure {
+                episodes.push(episode(n_nominal + k, Label::Failure, Split::Evaluation));
+            }
+            let mut file =
+                ScoreFile { model: String::new(), model_hash: String::new(), dataset: String::new(), episodes };
+            add_random(&mut file, 11);
+            let set = EvalSet::new(&file).unwrap();
+            let settings = EvalSettings {
+                alpha: 0.15,
+                folds: 64,
+                seed: 3,
+                filter: FilterSpec { window: 10, start: FilterStart::ZeroPadded },
+            };
+            let m = evaluate_method(&set, RANDOM, &settings).unwrap();
+            let c = chance_accuracy(set.nominal.len(), set.failures.len(), 0.15);
+            // Across folds the failures (and the held-out nominals) are the same trajectories,
+            // so the spread that matters is the binomial one over episodes, and the threshold's:
+            // three standard errors, sqrt(p (1 - p) (1 / n_failure + 1 / n_nominal)).
+            let se = (c.failure * c.nominal * (1.0 / n_failure as f64 + 1.0 / n_nominal as f64)).sqrt();
+            for (what, got, want) in [
+                ("nominal", m.nominal, c.nominal),
+                ("failure", m.failure, c.failure),
+                ("weighted", m.weighted, c.weighted),
+            ] {
+                assert!(
+                    (got.mean - want).abs() < 3.0 * se,
+                    "{n_nominal}:{n_failure} {what}: {got:?}, chance {want:.4} +- {se:.4}"
+                );
+            }
+        }
     }
 }
