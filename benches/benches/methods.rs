@@ -104,7 +104,7 @@ fn main() {
         dataset: "bench".into(),
         encoder: encoder(),
     };
-    let mut frame_set = |streams: &[&Stream]| {
+    let frame_set = |streams: &[&Stream]| {
         let mut set = FrameSet::new([1, 128, 128], AeConfig::default().size);
         for s in streams {
             for f in &s.frames {

@@ -1,22 +1,24 @@
 //! The paper's baselines (Table I) as non-conformity scores behind one interface,
-//! [`NonConformity`]: each is trained on the nominal train/val episodes of the latent cache
-//! ([`wmwatch_model::TrainData`], the world model's own training input), saved to and loaded
-//! from a method directory with a [`BaselineCard`], and scores one step at a time per robot from
-//! a streaming state. [`NonConformity::score_episode`] runs a whole episode through that same
-//! streaming path, so offline scores equal live ones by construction.
+//! [`NonConformity`]: each is trained on the nominal train/val episodes (the latent cache's, as
+//! [`wmwatch_model::TrainData`], the world model's own training input, or their camera frames,
+//! as [`FrameData`], for the methods in pixel space), saved to and loaded from a method directory
+//! with a [`BaselineCard`], and scores one step ([`StepInput`]) at a time per robot from a
+//! streaming state. [`NonConformity::score_episode`] and [`NonConformity::score_inputs`] run a
+//! whole episode through that same streaming path, so offline scores equal live ones by
+//! construction.
 //!
 //! - [`sparc`]: SPARC, the spectral arc length of the speed profile (Balasubramanian et al. 2015);
 //! - [`pca_kmeans`]: PCA of the latents, K-means, distance to the nearest centroid (linfa);
 //! - [`logpzo`]: logpZO (Xu et al. 2025, FAIL-Detect), flow matching on the step's embedding;
-//! - [`nearest`]: an exact nearest-neighbour index (for AE z-sim, and PCA K-means' centroids).
+//! - [`autoencoder`]: AE reconstruction error and AE z-sim, a convolutional autoencoder on the
+//!   frames;
+//! - [`nearest`]: an exact nearest-neighbour index (AE z-sim's safe set, PCA K-means' centroids).
 //!
 //! Every score is oriented like the world model's: higher means more anomalous. A score is
 //! `None` only at an episode's start, where it does not exist yet (SPARC before a speed does).
-//! [`Baseline`] holds any method by name ([`Method`]) for callers that choose at run time.
-//!
-//! Still to do for issue 13 (outside this crate): the AE reconstruction and z-sim methods on
-//! frames, `wmwatch train --method`, `wmwatch eval --methods all`, the scorer loading a method
-//! directory, and the runtime bench. See `README.md`.
+//! [`Baseline`] holds any method by name ([`Method`]) for callers that choose at run time: the
+//! CLI (`wmwatch baseline train`, `score`/`calibrate`/`eval --baseline`, `eval --methods all`)
+//! and the scorer service, which runs the methods on latents beside the world model.
 
 pub mod autoencoder;
 pub mod card;

@@ -57,6 +57,11 @@ pub struct RunArgs {
     /// with the shipped model: its thresholds.json.
     #[arg(long, requires = "model")]
     pub thresholds: Option<std::path::PathBuf>,
+    /// A baseline's method directory the scorer runs beside the world model (repeatable;
+    /// `wmwatch baseline train`, a method on latents: sparc, pca-kmeans, logpzo). Its scores go out
+    /// with the world model's; the alerter raises alarms on those its --thresholds file holds.
+    #[arg(long = "baseline", value_name = "DIR", requires = "model")]
+    pub baselines: Vec<std::path::PathBuf>,
     /// Alarm journal of the alerter stage.
     #[arg(long, default_value = "out/run-alarms.journal")]
     pub journal: std::path::PathBuf,
@@ -216,6 +221,9 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
             let mut a = stage_args("scorer", args.metrics_port + 2);
             a.extend(["--model".into(), model.display().to_string()]);
             a.extend(["--encoder".into(), encoder, "--input-size".into(), input.to_string()]);
+            for b in &args.baselines {
+                a.extend(["--baseline".into(), b.display().to_string()]);
+            }
             children.push(spawn("scorer", &a, args.metrics_port + 2)?);
         }
         if let Some(t) = &args.thresholds {
