@@ -246,8 +246,8 @@ fn the_autoencoder_scores_its_nominal_frames_below_other_ones() {
     let r = |images: &[Vec<u8>]| recon.step(&mut (), &with_images(images)).unwrap().unwrap();
     let z = |images: &[Vec<u8>]| zsim.step(&mut (), &with_images(images)).unwrap().unwrap();
     let mean = |f: &dyn Fn(&[Vec<u8>]) -> f64| nominal.iter().map(|i| f(i)).sum::<f64>() / nominal.len() as f64;
-    let (r_nominal, r_other) = (mean(&r), r(&[checker.clone()]));
-    let (z_nominal, z_other) = (mean(&z), z(&[checker.clone()]));
+    let (r_nominal, r_other) = (mean(&r), r(std::slice::from_ref(&checker)));
+    let (z_nominal, z_other) = (mean(&z), z(std::slice::from_ref(&checker)));
     assert!(r_other > 3.0 * r_nominal, "reconstruction: nominal {r_nominal}, checkerboard {r_other}");
     assert!(z_other > z_nominal, "z-sim: nominal {z_nominal}, checkerboard {z_other}");
     // A training frame is in the safe set (every 2nd, from the first): z-sim 0 there.
