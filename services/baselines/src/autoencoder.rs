@@ -15,10 +15,11 @@
 //!
 //! ```text
 //! encoder  [3V, S, S] -conv s2-> [c0, S/2] -conv s2-> [c1, S/4] -conv s2-> [c2, S/8] -linear-> z [latent_dim]
-//! decoder  z -linear-> [c2, S/8] -up2, conv-> [c1, S/4] -up2, conv-> [c0, S/2] -up2, conv-> [3V, S] -sigmoid
+//! decoder  z -linear-> [c2, S/8] -up2, conv-> [c1, S/4] -up2, conv-> [c0, S/2] -up2, conv-> [3V, S]
 //! ```
 //!
-//! with SiLU between layers. The decoder upsamples by nearest neighbour and convolves (rather
+//! with SiLU between layers and a linear output (pixels are in `[0, 1]`; the reconstruction is
+//! not squashed, see `decode`). The decoder upsamples by nearest neighbour and convolves (rather
 //! than transposed convolutions), which avoids checkerboard artefacts and uses only ops whose
 //! backward pass candle has (a test checks every variable gets a gradient). Weights are
 //! initialised from [`SplitMix64`] (PyTorch's default bound `1/sqrt(fan_in)`), one stream per
@@ -200,6 +201,19 @@ impl FrameSet {
         Ok(())
     }
 
+    /// The mean of each of the `3V` channels over every step held, in `[0, 1]`, as `[1, 3V, 1, 1]`.
+    fn channel_mean(&self, device: &Device) -> candle_core::Result<Tensor> {
+        let channels = 3 * self.frame[0];
+        let plane = self.size * self.size;
+        let mut sum = vec![0u64; channels];
+        for (k, chunk) in self.pixels.chunks_exact(plane).enumerate() {
+            sum[k % channels] += chunk.iter().map(|&p| u64::from(p)).sum::<u64>();
+        }
+        let n = (self.len() * plane).max(1) as f64 * 255.0;
+        let mean: Vec<f32> = sum.iter().map(|&s| (s as f64 / n) as f32).collect();
+        Tensor::from_vec(mean, (1, channels, 1, 1), device)
+    }
+
     /// Step `i` as floats in `[0, 1]`, appended to `out`.
     fn extend_step(&self, i: usize, out: &mut Vec<f32>) {
         let n = self.step_len();
@@ -245,6 +259,10 @@ pub struct Autoencoder {
     config: AeConfig,
     views: usize,
     vars: BTreeMap<String, Var>,
+    /// The training frames' mean of each of the `3V` input channels (fixed, not trained): the
+    /// input is centred by it and the reconstruction is relative to it, so the network starts
+    /// at the mean image and learns what differs from it.
+    channel_mean: Tensor,
     device: Device,
 }
 
@@ -267,7 +285,8 @@ impl Autoencoder {
             let values: Vec<f32> = (0..n).map(|_| rng.range(-bound, bound) as f32).collect();
             vars.insert(name, Var::from_vec(values, shape, &device)?);
         }
-        Ok(Self { config: config.clone(), views, vars, device })
+        let channel_mean = Tensor::from_vec(vec![0.5f32; 3 * views], (1, 3 * views, 1, 1), &device)?;
+        Ok(Self { config: config.clone(), views, vars, channel_mean, device })
     }
 
     fn var(&self, name: &str) -> &Tensor {
@@ -285,7 +304,7 @@ impl Autoencoder {
 
     /// `z [B, latent_dim]` of `x [B, 3V, S, S]`.
     fn encode(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let h = self.conv(x, "enc.0", 2)?.silu()?;
+        let h = self.conv(&x.broadcast_sub(&self.channel_mean)?, "enc.0", 2)?.silu()?;
         let h = self.conv(&h, "enc.1", 2)?.silu()?;
         let h = self.conv(&h, "enc.2", 2)?.silu()?;
         self.linear(&h.flatten_from(1)?, "enc.z")
@@ -297,10 +316,10 @@ impl Autoencoder {
         let h = self.linear(z, "dec.z")?.silu()?.reshape(((), self.config.channels[2], cell, cell))?;
         let h = self.conv(&h.upsample_nearest2d(2 * cell, 2 * cell)?, "dec.2", 1)?.silu()?;
         let h = self.conv(&h.upsample_nearest2d(4 * cell, 4 * cell)?, "dec.1", 1)?.silu()?;
-        let logits = self.conv(&h.upsample_nearest2d(8 * cell, 8 * cell)?, "dec.0", 1)?;
-        // The logistic sigmoid, as (tanh(x / 2) + 1) / 2: ops with a backward pass, and no
-        // overflow of exp for large |x|.
-        ((logits * 0.5)?.tanh()? + 1.0)? * 0.5
+        // A linear output: a sigmoid here saturates at 1 on Push-T's near-white background early
+        // in training, where its gradient is exactly 0 in f32 and the network stays at a blank
+        // image for good (seen: the same validation loss to 10 digits for 5 epochs).
+        self.conv(&h.upsample_nearest2d(8 * cell, 8 * cell)?, "dec.0", 1)?.broadcast_add(&self.channel_mean)
     }
 
     fn batch(&self, set: &FrameSet, indices: &[usize]) -> candle_core::Result<Tensor> {
@@ -338,7 +357,8 @@ impl Autoencoder {
         if n < 2 {
             return Err(TrainError::NotEnoughData { method: "autoencoder", needed: 2, found: n });
         }
-        let ae = Self::new(config, data.train.frame()[0])?;
+        let mut ae = Self::new(config, data.train.frame()[0])?;
+        ae.channel_mean = data.train.channel_mean(&ae.device)?;
         let mut opt =
             AdamW::new(ae.vars.values().cloned().collect(), ParamsAdamW { lr: config.lr, ..ParamsAdamW::default() })?;
         // Fixed validation frames (training frames stand in without any), so epochs compare.
@@ -414,6 +434,8 @@ impl Autoencoder {
     }
 
     fn arrays(&self, a: &mut Arrays) -> candle_core::Result<()> {
+        let mean = self.channel_mean.flatten_all()?.to_vec1::<f32>()?;
+        a.insert("ae.channel_mean".into(), (vec![mean.len()], Values::F32(mean)));
         for (name, v) in &self.vars {
             a.insert(format!("ae.{name}"), (v.dims().to_vec(), Values::F32(v.as_tensor().flatten_all()?.to_vec1()?)));
         }
@@ -429,7 +451,10 @@ impl Autoencoder {
                 .map_err(|e| DirError::Weights { file: file.to_path_buf(), what: e.to_string() })?;
             vars.insert(name, var);
         }
-        Ok(Self { config: config.clone(), views, vars, device })
+        let mean = weights::take_f32(a, file, "ae.channel_mean", &[3 * views])?;
+        let channel_mean = Tensor::from_vec(mean, (1, 3 * views, 1, 1), &device)
+            .map_err(|e| DirError::Weights { file: file.to_path_buf(), what: e.to_string() })?;
+        Ok(Self { config: config.clone(), views, vars, channel_mean, device })
     }
 }
 
@@ -714,11 +739,14 @@ mod tests {
     }
 
     #[test]
-    fn the_sigmoid_output_stays_in_the_unit_interval() {
+    fn the_output_does_not_saturate() {
+        // A decoder driven far positive still passes a gradient back (a sigmoid output would not).
         let ae = Autoencoder::new(&tiny(), 1).unwrap();
-        let z = Tensor::from_vec(vec![50.0f32, -50.0, 0.0], (1, 3), &Device::Cpu).unwrap();
-        let out = ae.decode(&z).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        assert_eq!(out.len(), 3 * 8 * 8);
-        assert!(out.iter().all(|v| (0.0..=1.0).contains(v)), "{out:?}");
+        let x = Tensor::ones((1, 3, 8, 8), candle_core::DType::F32, &Device::Cpu).unwrap();
+        let bias = ae.vars.get("dec.0.bias").unwrap();
+        bias.set(&Tensor::new(&[50.0f32, 50.0, 50.0], &Device::Cpu).unwrap()).unwrap();
+        let grads = ae.loss(&x).unwrap().backward().unwrap();
+        let g = grads.get(bias).unwrap().abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(g > 1.0, "the output bias's gradient: {g}");
     }
 }
