@@ -57,6 +57,10 @@ pub struct TrainArgs {
 pub fn run(cmd: BaselineCmd) -> anyhow::Result<()> {
     match cmd {
         BaselineCmd::Train(a) => {
+            anyhow::ensure!(
+                a.autoencoder.is_none() || a.set.is_empty(),
+                "--set with --autoencoder: ae-zsim takes the ae-recon directory's settings as they are"
+            );
             let config = config_with(a.method, &a.set)?;
             let nominal = a.data.open()?;
             train_into(&config, &a.data.dataset, &nominal, a.autoencoder.as_deref(), &a.out).map(|_| ())

@@ -212,12 +212,17 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         n_nominal: set.nominal.len(),
         n_failure: set.n_failure(),
         methods,
-        notes: vec![
-            baselines_note(&baselines),
-            chance,
-            "The reconstruction loss's pixel perceptual term was omitted in training (no decoder); see the model card."
-                .into(),
-        ],
+        notes: [baselines_note(&baselines), chance]
+            .into_iter()
+            .chain(baselines.iter().map(|l| {
+                let card = l.baseline.card();
+                format!("{} ({}): {}.", l.score_name(), l.dir.display(), card.departures.join("; "))
+            }))
+            .chain([
+                "The reconstruction loss's pixel perceptual term was omitted in training (no decoder); see the model card."
+                    .into(),
+            ])
+            .collect(),
     };
     plot_accuracy(&a.out, &report)?;
     plot_runtime(&a.out, &report)?;
