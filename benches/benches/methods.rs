@@ -69,9 +69,13 @@ fn time(mut round: impl FnMut() -> usize) -> f64 {
 }
 
 fn main() {
-    // One core, as the scorer (`wmwatch_scorer::prepare_scoring_process`).
+    // One core, as the scorer (`wmwatch_scorer::prepare_scoring_process`), whose two settings
+    // these are.
     // SAFETY: first thing in main, while the process has one thread.
     unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    // The scoring process's allocator setting too: freed activations are kept, not page-faulted
+    // in afresh at every step.
+    wmwatch_model::retain_freed_memory();
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let probe = stream(7);
     let train: Vec<Stream> = (1..=3).map(stream).collect();
