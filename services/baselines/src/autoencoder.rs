@@ -158,6 +158,11 @@ impl FrameSet {
         self.frame
     }
 
+    /// The side the frames are reduced to.
+    pub fn size(&self) -> usize {
+        self.size
+    }
+
     /// Floats of one prepared step, `3V size size`.
     pub fn step_len(&self) -> usize {
         3 * self.frame[0] * self.size * self.size
@@ -287,6 +292,11 @@ impl Autoencoder {
         }
         let channel_mean = Tensor::from_vec(vec![0.5f32; 3 * views], (1, 3 * views, 1, 1), &device)?;
         Ok(Self { config: config.clone(), views, vars, channel_mean, device })
+    }
+
+    /// Its settings.
+    pub fn config(&self) -> &AeConfig {
+        &self.config
     }
 
     fn var(&self, name: &str) -> &Tensor {
@@ -598,6 +608,17 @@ impl AeZsim {
                 method: "ae-zsim",
                 field: "autoencoder",
                 why: format!("was trained on frames {:?}, these are {:?}", card.input.image, data.train.frame()),
+            });
+        }
+        if data.train.size() != ae.config.size || data.val.size() != ae.config.size {
+            return Err(TrainError::Config {
+                method: "ae-zsim",
+                field: "size",
+                why: format!(
+                    "the autoencoder takes {} px frames, these are reduced to {}",
+                    ae.config.size,
+                    data.train.size()
+                ),
             });
         }
         let best = card.summary.get("best_val_loss").copied().unwrap_or(f64::NAN);

@@ -137,18 +137,26 @@ pub fn train_into(
         bar.inc(1);
     };
     let baseline = if method.needs_frames() {
-        let size = match config {
-            MethodConfig::AeRecon(c) | MethodConfig::AeZsim(c) => c.size,
-            _ => unreachable!("only the autoencoder methods need frames"),
-        };
-        let frames = frame_data(dataset, nominal, size)?;
-        match autoencoder {
+        // The autoencoder given, or the one to train, decides the frame size.
+        let recon = match autoencoder {
             Some(dir) => {
                 let Baseline::AeRecon(recon) =
                     Baseline::load(dir).map_err(|e| anyhow::anyhow!("--autoencoder {}: {e}", dir.display()))?
                 else {
                     anyhow::bail!("--autoencoder {}: not an ae-recon method directory", dir.display());
                 };
+                Some(recon)
+            }
+            None => None,
+        };
+        let size = match (&recon, config) {
+            (Some(r), _) => r.autoencoder().config().size,
+            (None, MethodConfig::AeRecon(c) | MethodConfig::AeZsim(c)) => c.size,
+            _ => unreachable!("only the autoencoder methods need frames"),
+        };
+        let frames = frame_data(dataset, nominal, size)?;
+        match recon {
+            Some(recon) => {
                 Baseline::AeZsim(AeZsim::from_recon(recon, &frames).map_err(|e| anyhow::anyhow!("ae-zsim: {e}"))?)
             }
             None => Baseline::train_on_frames(config, &frames, &mut progress)

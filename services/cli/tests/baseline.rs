@@ -100,7 +100,26 @@ fn sparc_trains_loads_and_gets_a_row_in_eval() {
     };
     let text = ae("ae-recon", &recon, &[]);
     assert!(text.contains("ae-recon: 6 train / 1 val episodes"), "{text}");
-    ae("ae-zsim", &zsim, &["--autoencoder", &s(&recon)]);
+    // ae-zsim takes ae-recon's settings as they are: no --set beside --autoencoder.
+    let out = Command::new(env!("CARGO_BIN_EXE_wmwatch"))
+        .args(["baseline", "train", &data, "--cache", &cache, "--method", "ae-zsim", "--out", &s(&zsim)])
+        .args(["--set", "epochs=2", "--autoencoder", &s(&recon)])
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--set with --autoencoder"));
+    wm(&[
+        "baseline",
+        "train",
+        &data,
+        "--cache",
+        &cache,
+        "--method",
+        "ae-zsim",
+        "--out",
+        &s(&zsim),
+        "--autoencoder",
+        &s(&recon),
+    ]);
     let (r, z) = (Baseline::load(&recon).unwrap(), Baseline::load(&zsim).unwrap());
     assert_eq!(r.card().param_count, z.card().param_count, "one network");
     assert_eq!(r.card().input.image.map(|i| i[0]), Some(1), "one camera");
