@@ -2,8 +2,8 @@
 //! record -> encode -> train -> score offline -> calibrate; then replay the evaluation split
 //! through ingest -> tokenizer -> scorer -> alerter and check that
 //! - the live scores equal the offline `wmwatch score` for every episode, step and score of a
-//!   two-member ensemble with nominal statistics and of two baselines scored beside it, logpZO
-//!   and SPARC (1e-6),
+//!   two-member ensemble with nominal statistics and of three baselines scored beside it, logpZO
+//!   and SPARC on the latents, the AE reconstruction error on the frames (1e-6),
 //! - alarms are raised on exactly the episodes whose trajectory statistic exceeds the
 //!   calibrated threshold (what `wmwatch eval` flags with that threshold),
 //! - a technician's client started after the alarms gets all of them from history and then
@@ -143,9 +143,37 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         &s(&logpzo),
     ]);
     wm(&["baseline", "train", &s(&data), "--cache", &s(&cache), "--method", "sparc", "--out", &s(&sparc)]);
+    // And one in pixel space, which the scorer feeds with the frames of shared memory: a tiny
+    // autoencoder's reconstruction error.
+    let ae = dir.join("ae-recon");
+    wm(&[
+        "baseline",
+        "train",
+        &s(&data),
+        "--cache",
+        &s(&cache),
+        "--method",
+        "ae-recon",
+        "--set",
+        "epochs=1",
+        "--set",
+        "samples_per_epoch=64",
+        "--set",
+        "val_samples=16",
+        "--set",
+        "size=16",
+        "--set",
+        "channels=[4,4,4]",
+        "--set",
+        "latent_dim=4",
+        "--out",
+        &s(&ae),
+    ]);
     let with_baselines = |args: &[&str]| -> Vec<String> {
         let mut v: Vec<String> = args.iter().map(|a| a.to_string()).collect();
-        v.extend(["--baseline".into(), s(&logpzo), "--baseline".into(), s(&sparc)]);
+        for b in [&logpzo, &sparc, &ae] {
+            v.extend(["--baseline".into(), s(b)]);
+        }
         v
     };
     let score_args = with_baselines(&[
@@ -178,7 +206,7 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
     ]);
     wm(&calibrate_args.iter().map(String::as_str).collect::<Vec<_>>());
     let offline = ScoreFile::load(&out.join(SCORES_FILE)).unwrap();
-    for name in wmwatch_model::SCORE_NAMES.into_iter().chain(["logpzo", "sparc"]) {
+    for name in wmwatch_model::SCORE_NAMES.into_iter().chain(["logpzo", "sparc", "ae_recon"]) {
         assert!(offline.episodes.iter().all(|e| e.scores.contains_key(name)), "offline scores lack {name}");
     }
     let th = wmwatch_conformal::thresholds::ThresholdsFile::load(&thresholds).unwrap();
@@ -256,6 +284,12 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
                 s(&logpzo),
                 "--baseline".into(),
                 s(&sparc),
+                "--baseline".into(),
+                s(&ae),
+                // The frame service's limits, as the tokenizer's (the scorer subscribes to it
+                // for the autoencoder).
+                "--config".into(),
+                s(&tokenizer_cfg),
                 "--encoder".into(),
                 "bundled".into(),
                 "--input-size".into(),

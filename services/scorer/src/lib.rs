@@ -35,6 +35,7 @@ use wmwatch_runtime::log_limit::{LogLimit, PER_SAMPLE_INTERVAL};
 use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
 use wmwatch_runtime::{SharedRegistry, Shutdown, monotonic_ns};
 use wmwatch_shm::RobotMetricLabels;
+use wmwatch_shm::frames::FrameSubscriber;
 use wmwatch_shm::frames::SubscriberMetrics;
 use wmwatch_shm::latents::LatentSubscriber;
 use wmwatch_shm::scores::ScorePublisher;
@@ -144,6 +145,7 @@ impl Robot {
         &mut self,
         baselines: &[Baseline],
         p: &Pending,
+        images: Option<&[Vec<u8>]>,
         metrics: &ScorerMetrics,
         log: &Logs,
     ) -> Vec<Score> {
@@ -152,7 +154,8 @@ impl Robot {
             self.baselines = baselines.iter().map(NonConformity::new_state).collect();
         }
         self.last = Some((p.episode_id, p.step));
-        let input = wmwatch_baselines::StepInput::latent(&p.latents, &p.state);
+        let input =
+            wmwatch_baselines::StepInput { latents: &p.latents, state: &p.state, images: images.unwrap_or_default() };
         let mut out = Vec::new();
         for (b, state) in baselines.iter().zip(&mut self.baselines) {
             let name = b.method().score_name();
@@ -171,6 +174,17 @@ impl Robot {
         }
         out
     }
+}
+
+/// Frames kept per robot for the baselines in pixel space until their latents arrive.
+const RECENT_FRAMES: usize = 64;
+
+/// A robot's frame, kept until the latents of its step arrive.
+#[derive(Debug)]
+struct RecentFrame {
+    episode: ShmId,
+    step: u64,
+    images: Vec<Vec<u8>>,
 }
 
 /// Per-sample warnings, each once per interval with the count held back.
@@ -226,6 +240,14 @@ pub fn run_worker(
 ) -> anyhow::Result<ScorerReport> {
     let fleet = &config.service.fleet;
     let mut latents = LatentSubscriber::open(fleet, &config.shm, Some(metrics.latents.clone()))?;
+    // A baseline in pixel space (ae-recon, ae-zsim) needs each step's frame: the scorer then
+    // subscribes to the frames too, and keeps each robot's last few until their latents come.
+    let mut frames = if baselines.iter().any(|b| b.method().needs_frames()) {
+        Some(FrameSubscriber::open(fleet, &config.shm, None)?)
+    } else {
+        None
+    };
+    let mut recent_frames: HashMap<RobotKey, VecDeque<RecentFrame>> = HashMap::new();
     let mut scores = ScorePublisher::create(fleet, "wmwatch-scorer", SCORE_NAMES.len(), &config.shm)?;
     let c = model.config();
     let want = (c.views, c.channels, c.latent_height, c.latent_width, c.state_dim, c.action_dim);
@@ -238,6 +260,18 @@ pub fn run_worker(
     tracing::info!(model = %config.model.display(), shape = ?want, "scorer running");
     while !shutdown.is_triggered() {
         let mut took = false;
+        // Frames first: a frame is published before the latents made of it.
+        while let Some(f) = frames.as_mut().map(FrameSubscriber::receive).transpose()?.flatten() {
+            let v = f.view();
+            let h = v.header();
+            let key = h.robot.robot_key().unwrap_or(RobotKey::UNKNOWN);
+            let images = (0..h.views as usize).map(|i| v.image(i).to_vec()).collect();
+            let q = recent_frames.entry(key).or_default();
+            q.push_back(RecentFrame { episode: h.episode, step: h.step, images });
+            while q.len() > RECENT_FRAMES {
+                q.pop_front();
+            }
+        }
         while let Some(r) = latents.receive()? {
             took = true;
             let v = r.view();
@@ -302,6 +336,7 @@ pub fn run_worker(
             score_and_emit(
                 model,
                 baselines,
+                &mut recent_frames,
                 &batch,
                 &mut robots,
                 &mut scores,
@@ -323,6 +358,7 @@ pub fn run_worker(
 fn score_and_emit(
     model: &Ensemble,
     baselines: &[Baseline],
+    recent_frames: &mut HashMap<RobotKey, VecDeque<RecentFrame>>,
     batch: &[Pending],
     robots: &mut HashMap<RobotKey, Robot>,
     scores: &mut ScorePublisher,
@@ -389,7 +425,14 @@ fn score_and_emit(
             Ok(true)
         });
         let robot = robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot));
-        let extra = robot.score_baselines(baselines, p, metrics, log);
+        // The step's frame, for a baseline in pixel space; older frames of the robot go.
+        let frame = recent_frames.get_mut(&p.robot).and_then(|q| {
+            while q.front().is_some_and(|f| !(f.episode == p.episode_id && f.step == p.step)) {
+                q.pop_front();
+            }
+            q.pop_front()
+        });
+        let extra = robot.score_baselines(baselines, p, frame.as_ref().map(|f| f.images.as_slice()), metrics, log);
         // The episode id was checked on receive.
         let Ok(episode) = p.episode_id.as_str().unwrap_or_default().parse() else { continue };
         let sample = ScoreSample {
@@ -449,11 +492,6 @@ pub fn load_baselines(config: &ScorerConfig) -> anyhow::Result<Vec<Baseline>> {
     for dir in &config.baselines {
         let b = Baseline::load(dir).map_err(|e| anyhow::anyhow!("baseline {}: {e}", dir.display()))?;
         let (method, card) = (b.method(), b.card());
-        anyhow::ensure!(
-            !method.needs_frames(),
-            "baseline {}: {method} scores camera frames, and the scorer sees latents only (score it offline with wmwatch eval)",
-            dir.display()
-        );
         anyhow::ensure!(
             card.encoder.hash == encoder.hash,
             "baseline {}: trained on latents of encoder {} ({}), the model on {} ({})",
