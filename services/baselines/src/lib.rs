@@ -18,7 +18,8 @@
 //! `None` only at an episode's start, where it does not exist yet (SPARC before a speed does).
 //! [`Baseline`] holds any method by name ([`Method`]) for callers that choose at run time: the
 //! CLI (`wmwatch baseline train`, `score`/`calibrate`/`eval --baseline`, `eval --methods all`)
-//! and the scorer service, which runs the methods on latents beside the world model.
+//! and the scorer service, which runs them beside the world model (with the frames of shared
+//! memory for the methods in pixel space).
 
 pub mod autoencoder;
 pub mod card;

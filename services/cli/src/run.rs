@@ -58,7 +58,7 @@ pub struct RunArgs {
     #[arg(long, requires = "model")]
     pub thresholds: Option<std::path::PathBuf>,
     /// A baseline's method directory the scorer runs beside the world model (repeatable;
-    /// `wmwatch baseline train`, a method on latents: sparc, pca-kmeans, logpzo). Its scores go out
+    /// `wmwatch baseline train`; for ae-recon and ae-zsim the scorer also reads the frames). Its scores go out
     /// with the world model's; the alerter raises alarms on those its --thresholds file holds.
     #[arg(long = "baseline", value_name = "DIR", requires = "model")]
     pub baselines: Vec<std::path::PathBuf>,

@@ -25,7 +25,7 @@ pub struct ScorerArgs {
     #[arg(long)]
     pub max_batch: Option<usize>,
     /// A baseline's method directory to score beside the world model (repeatable; replaces
-    /// `baselines`): sparc, pca-kmeans or logpzo, trained on the same encoder's latents.
+    /// `baselines`): any `wmwatch baseline train` directory trained on the same encoder's latents (ae-recon and ae-zsim: the scorer then reads the frames too).
     #[arg(long = "baseline", value_name = "DIR")]
     pub baselines: Vec<PathBuf>,
 }

@@ -27,7 +27,7 @@ pub struct ScorerConfig {
     pub max_wait_ms: f64,
     /// Baseline method directories (`wmwatch baseline train`) scored beside the world model on
     /// the same latents, each under its score name (e.g. `logpzo`) in every score sample.
-    /// Methods on latents only (sparc, pca-kmeans, logpzo): the scorer sees no frames.
+    /// For a method in pixel space (ae-recon, ae-zsim) the scorer subscribes to the frames too.
     pub baselines: Vec<PathBuf>,
 }
 

@@ -8,6 +8,10 @@
 //! out on Zenoh at `wmwatch/<fleet>/<robot>/score` (reliable, blocking) and into iceoryx2 at
 //! `wmwatch/<fleet>/scores`. Latents of another encoder or shape than the model's are dropped
 //! and counted. Metrics on `/metrics` (default 127.0.0.1:9103).
+//!
+//! Baselines (`baselines`, method directories of `wmwatch baseline train`) are scored per robot
+//! beside the world model, each from its own stream, and their scores join the same Zenoh
+//! sample; a method in pixel space gets the step's frame from the frame service.
 
 pub mod cli;
 pub mod config;
@@ -483,7 +487,7 @@ pub fn load(config: &ScorerConfig) -> anyhow::Result<(Ensemble, Option<u64>, u64
 }
 
 /// Loads the configured baselines and checks each against the model: latents of the same
-/// encoder, a method on latents (not frames), a score name of its own.
+/// encoder, a score name of its own.
 pub fn load_baselines(config: &ScorerConfig) -> anyhow::Result<Vec<Baseline>> {
     let (_, cards) =
         Ensemble::load(&config.model).with_context(|| format!("cannot load the model {}", config.model.display()))?;
