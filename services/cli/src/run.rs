@@ -3,6 +3,11 @@
 //! encoder), holds the host's Zenoh rendezvous, watches frames and latents arrive through
 //! shared memory, and prints a per-second summary with each process's CPU use; at the end,
 //! totals and the tokenizer's per-stage latencies from its /metrics.
+//!
+//! It supervises the stages: one that exits is started again after a back-off (0.25 s, doubling
+//! up to 8 s; not one that exits with the bad-usage code 2, which would fail again), and each
+//! stage gets the parent-death signal SIGTERM, so that it stops when `wmwatch run` dies, even by
+//! SIGKILL. The restarts of each stage are in the final summary.
 
 use std::collections::BTreeMap;
 use std::process::Stdio;
@@ -78,13 +83,73 @@ struct Child {
     process: tokio::process::Child,
     cpu: CpuMeter,
     metrics_port: u16,
+    /// Its command line, to start it again.
+    args: Vec<String>,
+    /// Times it was restarted.
+    restarts: u32,
+    /// When it is due to start again after an exit (back-off), if it is down.
+    restart_at: Option<tokio::time::Instant>,
+}
+
+/// The first restart waits this long; each next one twice as long, up to [`RESTART_MAX`].
+const RESTART_FIRST: Duration = Duration::from_millis(250);
+/// The longest wait before a restart.
+const RESTART_MAX: Duration = Duration::from_secs(8);
+
+fn start(args: &[String]) -> anyhow::Result<tokio::process::Child> {
+    let exe = std::env::current_exe()?;
+    let mut cmd = tokio::process::Command::new(exe);
+    cmd.args(args).stdin(Stdio::null()).kill_on_drop(true);
+    // SAFETY: the closure runs in the child between fork and exec and calls only prctl(2),
+    // which is async-signal-safe; it allocates nothing and touches no lock.
+    unsafe {
+        cmd.pre_exec(|| {
+            // The stage dies with `wmwatch run`, even when that is SIGKILLed.
+            rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
+                .map_err(std::io::Error::from)
+        });
+    }
+    Ok(cmd.spawn()?)
 }
 
 fn spawn(name: &'static str, args: &[String], metrics_port: u16) -> anyhow::Result<Child> {
-    let exe = std::env::current_exe()?;
-    let process = tokio::process::Command::new(exe).args(args).stdin(Stdio::null()).kill_on_drop(true).spawn()?;
+    let process = start(args)?;
     let cpu = CpuMeter::new(process.id().unwrap_or(0));
-    Ok(Child { name, process, cpu, metrics_port })
+    Ok(Child { name, process, cpu, metrics_port, args: args.to_vec(), restarts: 0, restart_at: None })
+}
+
+impl Child {
+    /// Notices an exit and schedules the restart (with back-off); starts it when due. A stage
+    /// that exits with the bad-usage code (2: its configuration) is not restarted: it would
+    /// fail again.
+    fn supervise(&mut self) -> anyhow::Result<()> {
+        if let Some(at) = self.restart_at {
+            if tokio::time::Instant::now() >= at {
+                self.process = start(&self.args)?;
+                self.cpu = CpuMeter::new(self.process.id().unwrap_or(0));
+                self.restarts += 1;
+                self.restart_at = None;
+                println!(
+                    "wmwatch run: {} restarted (restart {}), pid {}",
+                    self.name,
+                    self.restarts,
+                    self.process.id().unwrap_or(0)
+                );
+            }
+            return Ok(());
+        }
+        if let Ok(Some(status)) = self.process.try_wait() {
+            anyhow::ensure!(
+                status.code() != Some(wmwatch_runtime::service::Exit::Usage as i32),
+                "the {} process exited with a configuration error ({status}); not restarting it",
+                self.name
+            );
+            let wait = RESTART_FIRST.saturating_mul(1 << self.restarts.min(5)).min(RESTART_MAX);
+            println!("wmwatch run: {} exited ({status}); restarting it in {:.2} s", self.name, wait.as_secs_f64());
+            self.restart_at = Some(tokio::time::Instant::now() + wait);
+        }
+        Ok(())
+    }
 }
 
 #[derive(Default)]
@@ -288,9 +353,9 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
                         (e.0, e.1) = (e.0 + p, e.1 + 1);
                         line.push_str(&format!(" {} {p:.0}%", c.name));
                     }
-                    if let Ok(Some(status)) = c.process.try_wait() {
+                    if let Err(e) = c.supervise() {
                         shutdown.trigger();
-                        anyhow::bail!("the {} process exited early: {status}", c.name);
+                        return Err(e);
                     }
                 }
                 if !line.is_empty() {
@@ -336,6 +401,8 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         cpu_sums.iter().map(|(n, (s, k))| format!("{n} {:.1}%", s / f64::from((*k).max(1)))).collect();
     println!("mean CPU over {:.0} s (100% = one core): {}", totals.seconds, cpu.join(", "));
     println!("liveliness seen on Zenoh: {}", alive_keys.into_iter().collect::<Vec<_>>().join(", "));
+    let restarts: Vec<String> = children.iter().map(|c| format!("{} {}", c.name, c.restarts)).collect();
+    println!("restarts: {}", restarts.join(", "));
     if args.thresholds.is_some() {
         println!("alarms received over Zenoh: {alarm_count} (journal {})", args.journal.display());
         let robots: Vec<String> = totals.robots.keys().cloned().collect();
