@@ -324,6 +324,8 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     let (stop, watch_fleet, with_latents) = (shutdown.clone(), fleet.clone(), !args.ingest_only);
     let watcher = tokio::task::spawn_blocking(move || watch(&watch_fleet, with_latents, limit, &stop));
     let mut cpu_ticker = tokio::time::interval(Duration::from_secs(1));
+    // A stage's exit is noticed within 100 ms.
+    let mut supervise_ticker = tokio::time::interval(Duration::from_millis(100));
     let mut cpu_sums: BTreeMap<&str, (f64, u32)> = BTreeMap::new();
     tokio::pin!(watcher);
     let totals = loop {
@@ -345,6 +347,14 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
                     }
                 }
             }
+            _ = supervise_ticker.tick() => {
+                for c in &mut children {
+                    if let Err(e) = c.supervise() {
+                        shutdown.trigger();
+                        return Err(e);
+                    }
+                }
+            }
             _ = cpu_ticker.tick() => {
                 let mut line = String::new();
                 for c in &mut children {
@@ -352,10 +362,6 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
                         let e = cpu_sums.entry(c.name).or_default();
                         (e.0, e.1) = (e.0 + p, e.1 + 1);
                         line.push_str(&format!(" {} {p:.0}%", c.name));
-                    }
-                    if let Err(e) = c.supervise() {
-                        shutdown.trigger();
-                        return Err(e);
                     }
                 }
                 if !line.is_empty() {
