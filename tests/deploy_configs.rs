@@ -18,6 +18,68 @@ fn service_configs_parse_and_validate() {
 }
 
 #[test]
+fn every_stage_has_a_config_that_parses() {
+    let dir = deploy().join("config");
+    let t: wmwatch_tokenizer::TokenizerConfig =
+        wmwatch_runtime::config::load_toml(&dir.join("tokenizer.toml")).unwrap();
+    t.validate().unwrap();
+    assert_eq!(t.encoder.model, "mobilenet");
+    let s: wmwatch_scorer::ScorerConfig = wmwatch_runtime::config::load_toml(&dir.join("scorer.toml")).unwrap();
+    assert_eq!(s.model, Path::new("/etc/wmwatch/model"));
+    let a: wmwatch_alerter::AlerterConfig = wmwatch_runtime::config::load_toml(&dir.join("alerter.toml")).unwrap();
+    assert!(a.journal.starts_with("/var/lib/wmwatch"), "the journal is in the alerter unit's StateDirectory");
+    // One fleet, and one iceoryx2 limit set on the host.
+    let ingest: wmwatch_ingest::IngestConfig = wmwatch_runtime::config::load_toml(&dir.join("ingest.toml")).unwrap();
+    for (name, fleet) in [("tokenizer", &t.service.fleet), ("scorer", &s.service.fleet), ("alerter", &a.service.fleet)]
+    {
+        assert_eq!(fleet, &ingest.service.fleet, "{name}");
+    }
+    assert_eq!(t.shm, ingest.shm);
+    assert_eq!(s.shm, ingest.shm);
+}
+
+/// `Key=value` lines of a unit's `[Service]` section.
+fn service_section(text: &str) -> Vec<(String, String)> {
+    let start = text.find("[Service]").unwrap();
+    let end = text[start..].find("[Install]").map_or(text.len(), |e| start + e);
+    text[start..end]
+        .lines()
+        .filter(|l| !l.starts_with('#') && l.contains('='))
+        .filter_map(|l| l.split_once('=').map(|(k, v)| (k.trim().to_string(), v.trim().to_string())))
+        .collect()
+}
+
+#[test]
+fn every_stage_has_a_systemd_unit_that_restarts_but_not_on_a_bad_config() {
+    for stage in ["ingest", "tokenizer", "scorer", "alerter"] {
+        let path = deploy().join(format!("systemd/wmwatch-{stage}.service"));
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let kv = service_section(&text);
+        let get = |k: &str| kv.iter().find(|(key, _)| key == k).map(|(_, v)| v.as_str());
+        assert_eq!(
+            get("ExecStart"),
+            Some(format!("/usr/local/bin/wmwatch-{stage} --config /etc/wmwatch/{stage}.toml").as_str()),
+            "{stage}"
+        );
+        assert!(deploy().join(format!("config/{stage}.toml")).is_file(), "{stage}: no example config");
+        assert_eq!(get("Restart"), Some("on-failure"), "{stage}");
+        // The README's exit code for a bad config or command line.
+        assert_eq!(
+            get("RestartPreventExitStatus"),
+            Some(wmwatch_runtime::service::Exit::Usage.code().to_string().as_str()),
+            "{stage}"
+        );
+        assert_eq!(get("NoNewPrivileges"), Some("yes"), "{stage}");
+        assert_eq!(get("ProtectSystem"), Some("strict"), "{stage}");
+        // iceoryx2's files stay shared and writable.
+        assert!(get("PrivateTmp").is_none() && get("PrivateDevices").is_none(), "{stage}");
+        assert_eq!(get("ReadWritePaths"), Some("/dev/shm /tmp"), "{stage}");
+    }
+    let alerter = std::fs::read_to_string(deploy().join("systemd/wmwatch-alerter.service")).unwrap();
+    assert!(service_section(&alerter).contains(&("StateDirectory".into(), "wmwatch".into())));
+}
+
+#[test]
 fn zenoh_configs_parse() {
     for f in ["router.json5", "router-tls-acl.json5", "service-tls.json5"] {
         let path = deploy().join("zenoh").join(f);
