@@ -117,6 +117,8 @@ pub fn markdown(r: &Report) -> String {
         for m in &r.methods {
             let params = m.param_count.map_or("-".into(), group_thousands);
             let (ms, hz) = match m.seconds_per_step {
+                // Below a microsecond (Random's one draw) the three decimals would read 0.000.
+                Some(t) if t > 0.0 && t < 1e-6 => ("< 0.001".into(), "> 1,000,000".into()),
                 Some(t) if t > 0.0 => (format!("{:.3}", 1e3 * t), format!("{:.0}", 1.0 / t)),
                 _ => ("-".into(), "-".into()),
             };
