@@ -28,6 +28,7 @@ fn every_stage_has_a_config_that_parses() {
     assert_eq!(s.model, Path::new("/etc/wmwatch/model"));
     let a: wmwatch_alerter::AlerterConfig = wmwatch_runtime::config::load_toml(&dir.join("alerter.toml")).unwrap();
     assert!(a.journal.starts_with("/var/lib/wmwatch"), "the journal is in the alerter unit's StateDirectory");
+    assert_eq!(a.stale_after_s, Some(10.0));
     // One fleet, and one iceoryx2 limit set on the host.
     let ingest: wmwatch_ingest::IngestConfig = wmwatch_runtime::config::load_toml(&dir.join("ingest.toml")).unwrap();
     for (name, fleet) in [("tokenizer", &t.service.fleet), ("scorer", &s.service.fleet), ("alerter", &a.service.fleet)]

@@ -55,7 +55,13 @@ pub struct AlerterConfig {
     pub clear_after_s: f64,
     /// The durable alarm journal.
     pub journal: PathBuf,
+    /// Silence is an alarm: a robot whose scores stop for this many seconds gets a `stale`
+    /// alarm (score name [`STALE_SCORE`]), cleared by its next score. Absent: off.
+    pub stale_after_s: Option<f64>,
 }
+
+/// The score name of a robot's alarm that its scores stopped.
+pub const STALE_SCORE: &str = "stale";
 
 impl Default for AlerterConfig {
     fn default() -> Self {
@@ -65,6 +71,7 @@ impl Default for AlerterConfig {
             scores: Vec::new(),
             clear_after_s: 2.0,
             journal: PathBuf::from("alarms.journal"),
+            stale_after_s: None,
         }
     }
 }
@@ -84,6 +91,12 @@ impl AlerterConfig {
             "clear_after_s = {} is out of range 0..=86400",
             self.clear_after_s
         );
+        if let Some(s) = self.stale_after_s {
+            anyhow::ensure!(
+                s.is_finite() && (0.1..=86_400.0).contains(&s),
+                "stale_after_s = {s} is out of range 0.1..=86400"
+            );
+        }
         let t = ThresholdsFile::load(&self.thresholds)?;
         for s in &self.scores {
             anyhow::ensure!(
@@ -309,11 +322,39 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     let mut warned_model = false;
     let malformed_log = wmwatch_runtime::log_limit::LogLimit::every(wmwatch_runtime::log_limit::PER_SAMPLE_INTERVAL);
     let want_model = thresholds.model_hash();
+    // Each robot's last score (when, and what it was), and the robots whose stale alarm is open.
+    let stale_after = config.stale_after_s.map(std::time::Duration::from_secs_f64);
+    let mut last_seen: HashMap<RobotKey, (tokio::time::Instant, ScoreSample)> = HashMap::new();
+    let mut stale: std::collections::HashSet<RobotKey> = std::collections::HashSet::new();
+    let mut stale_tick = tokio::time::interval(std::time::Duration::from_millis(100));
+    let stale_alpha = rules.first().map_or(0.5, |r| r.alpha);
     tracing::info!(thresholds = %config.thresholds.display(), journal = %config.journal.display(), "alerter running");
     loop {
         let sample = tokio::select! {
             _ = shutdown.wait() => break,
             s = scores.recv_async() => match s { Ok(s) => s, Err(_) => break },
+            _ = stale_tick.tick(), if stale_after.is_some() => {
+                let limit = stale_after.unwrap_or_default();
+                let now = tokio::time::Instant::now();
+                let due: Vec<RobotKey> = last_seen
+                    .iter()
+                    .filter(|(r, (t, _))| !stale.contains(*r) && now.duration_since(*t) > limit)
+                    .map(|(r, _)| *r)
+                    .collect();
+                for robot in due {
+                    let (t, last) = &last_seen[&robot];
+                    let silent = now.duration_since(*t).as_secs_f64();
+                    let bytes = stale_alarm(&journal, last, AlarmKind::Raised, (silent, limit.as_secs_f64(), stale_alpha))?;
+                    let labels = RobotScoreLabels { robot: last.robot.to_string(), score: STALE_SCORE.into() };
+                    metrics.raised.get_or_create(&labels).inc();
+                    metrics.alarmed.get_or_create(&labels).set(1);
+                    report.raised += 1;
+                    tracing::warn!(robot = %last.robot, silent_s = silent, "ALARM raised: no scores from the robot");
+                    publish_alarm(&session, &fleet, &mut publishers, robot, &last.robot, bytes).await?;
+                    stale.insert(robot);
+                }
+                continue;
+            }
         };
         let bytes = sample.payload().to_bytes();
         let s = match wmwatch_proto::decode::<ScoreSample>(&bytes) {
@@ -347,6 +388,23 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             continue;
         }
         metrics.scores_received.get_or_create(robot_labels.labels.robot()).inc();
+        if stale_after.is_some() {
+            if stale.remove(&robot) {
+                let bytes = stale_alarm(
+                    &journal,
+                    &s,
+                    AlarmKind::Cleared,
+                    (0.0, stale_after.unwrap_or_default().as_secs_f64(), stale_alpha),
+                )?;
+                let labels = RobotScoreLabels { robot: s.robot.to_string(), score: STALE_SCORE.into() };
+                metrics.cleared.get_or_create(&labels).inc();
+                metrics.alarmed.get_or_create(&labels).set(0);
+                report.cleared += 1;
+                tracing::info!(robot = %s.robot, "stale alarm cleared: scores again");
+                publish_alarm(&session, &fleet, &mut publishers, robot, &s.robot, bytes).await?;
+            }
+            last_seen.insert(robot, (tokio::time::Instant::now(), s.clone()));
+        }
         for f in detector.push(&s) {
             let labels = &robot_labels.scores[f.index];
             if f.value.is_finite() {
@@ -387,20 +445,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
                     tracing::info!(robot = %s.robot, score = d.score, step = s.step, seq = alarm.seq, "alarm cleared");
                 }
             }
-            let publisher = match publishers.entry(robot) {
-                Entry::Occupied(p) => p.into_mut(),
-                Entry::Vacant(slot) => {
-                    let key = keys::robot_key(&fleet, &s.robot, Leaf::Alarm);
-                    let p = session
-                        .declare_publisher(key.clone())
-                        .congestion_control(zenoh::qos::CongestionControl::Block)
-                        .await
-                        .map_err(zerr)
-                        .with_context(|| format!("publisher {key}"))?;
-                    slot.insert(p)
-                }
-            };
-            publisher.put(bytes).await.map_err(zerr)?;
+            publish_alarm(&session, &fleet, &mut publishers, robot, &s.robot, bytes).await?;
             metrics
                 .capture_to_alarm_seconds
                 .observe(wmwatch_runtime::unix_time_ns().saturating_sub(s.capture_time_ns) as f64 * 1e-9);
@@ -411,6 +456,59 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     session.close().await.ok();
     tracing::info!(?report, "alerter stopped");
     Ok(report)
+}
+
+/// Journals a robot's `stale` alarm (raised after `silent` seconds without scores, or cleared by
+/// its next score `last`) and returns its bytes.
+/// It carries the alpha of the alerter's first threshold (an alarm's alpha must lie in (0, 1);
+/// silence has none of its own).
+fn stale_alarm(
+    journal: &std::sync::Mutex<Journal>,
+    last: &ScoreSample,
+    kind: AlarmKind,
+    (silent, limit, alpha): (f64, f64, f64),
+) -> anyhow::Result<Vec<u8>> {
+    let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
+    let alarm = Alarm {
+        seq: j.next_seq(),
+        kind,
+        robot: last.robot.clone(),
+        episode: last.episode.clone(),
+        score: STALE_SCORE.into(),
+        filtered: silent,
+        threshold: limit,
+        alpha,
+        step: last.step,
+        capture_time_ns: last.capture_time_ns,
+        time_ns: wmwatch_runtime::unix_time_ns(),
+    };
+    // Durable before anyone is told.
+    Ok(j.append(alarm)?)
+}
+
+/// Publishes an alarm's bytes on the robot's alarm key (reliable, blocking).
+async fn publish_alarm<'a>(
+    session: &zenoh::Session,
+    fleet: &wmwatch_proto::FleetId,
+    publishers: &mut HashMap<RobotKey, zenoh::pubsub::Publisher<'a>>,
+    robot: RobotKey,
+    robot_id: &wmwatch_proto::RobotId,
+    bytes: Vec<u8>,
+) -> anyhow::Result<()> {
+    let publisher = match publishers.entry(robot) {
+        Entry::Occupied(p) => p.into_mut(),
+        Entry::Vacant(slot) => {
+            let key = keys::robot_key(fleet, robot_id, Leaf::Alarm);
+            let p = session
+                .declare_publisher(key.clone())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("publisher {key}"))?;
+            slot.insert(p)
+        }
+    };
+    publisher.put(bytes).await.map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 /// Command-line flags of the alerter, shared by `wmwatch-alerter` and `wmwatch alerter`.
@@ -427,6 +525,10 @@ pub struct AlerterArgs {
     /// Seconds below the threshold before a clear (overrides `clear_after_s`).
     #[arg(long)]
     pub clear_after: Option<f64>,
+    /// Raise a `stale` alarm for a robot whose scores stop for this many seconds (overrides
+    /// `stale_after_s`; default: off).
+    #[arg(long, value_name = "SECONDS")]
+    pub stale_after: Option<f64>,
 }
 
 impl AlerterArgs {
@@ -442,6 +544,9 @@ impl AlerterArgs {
         }
         if let Some(s) = self.clear_after {
             c.clear_after_s = s;
+        }
+        if let Some(s) = self.stale_after {
+            c.stale_after_s = Some(s);
         }
         c.validate()?;
         Ok(c)

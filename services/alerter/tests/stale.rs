@@ -1,0 +1,102 @@
+//! Silence is an alarm: with `stale_after_s`, a robot whose scores stop gets a `stale` alarm,
+//! journalled and published like any other, and its next score clears it; while scores flow
+//! there is none.
+
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
+use std::time::{Duration, Instant};
+
+use wmwatch_alerter::{AlerterConfig, STALE_SCORE};
+use wmwatch_proto::keys::{self, Leaf};
+use wmwatch_proto::messages::{Alarm, AlarmKind, Score, ScoreSample};
+use wmwatch_runtime::config::free_port;
+use wmwatch_runtime::metrics::new_registry;
+use wmwatch_runtime::{Shutdown, zenoh_session};
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_whose_scores_stop_raises_stale_and_its_next_score_clears_it() {
+    // Removed when the test ends.
+    let scratch = tempfile::Builder::new().prefix("wmwatch-alerter-stale-").tempdir().unwrap();
+    let dir = scratch.path();
+    let thresholds = dir.join("thresholds.json");
+    std::fs::write(
+        &thresholds,
+        r#"{"format_version":1,"dataset":"d","model":"m","model_hash":"00000000000000aa","thresholds":[{"score":"wm_uncertainty","alpha":0.15,"threshold":0.5,"n":7,"window":1}]}"#,
+    )
+    .unwrap();
+    let port = free_port();
+    let hub = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
+    let fleet: wmwatch_proto::FleetId = format!("st{}", std::process::id()).parse().unwrap();
+    let mut cfg = AlerterConfig {
+        thresholds,
+        journal: dir.join("j.journal"),
+        stale_after_s: Some(0.5),
+        ..AlerterConfig::default()
+    };
+    cfg.service.fleet = fleet.clone();
+    cfg.service.metrics_listen = None;
+    cfg.service.zenoh = zenoh_session::loopback(None, &[port]);
+    let shutdown = Shutdown::new();
+    let task = tokio::spawn(wmwatch_alerter::run(cfg, new_registry(), shutdown.clone()));
+    let alarms = hub.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.unwrap();
+    let robot: wmwatch_proto::RobotId = "r1".parse().unwrap();
+    let key = keys::robot_key(&fleet, &robot, Leaf::Score);
+    let put = |step: u64| {
+        let sample = ScoreSample {
+            robot: robot.clone(),
+            episode: "e".parse().unwrap(),
+            sequence: step,
+            step,
+            capture_time_ns: step,
+            scored_time_ns: step,
+            model: 0xaa,
+            members: 1,
+            // Below the threshold: no score alarm, only silence can raise one.
+            scores: vec![Score { name: "wm_uncertainty".into(), value: 0.1 }],
+        };
+        let hub = &hub;
+        let key = key.clone();
+        async move { hub.put(&key, wmwatch_proto::encode(&sample).unwrap()).await.unwrap() }
+    };
+    let next_alarm = |within: Duration| {
+        let alarms = &alarms;
+        async move {
+            tokio::time::timeout(within, alarms.recv_async())
+                .await
+                .ok()
+                .map(|s| wmwatch_proto::decode::<Alarm>(&s.unwrap().payload().to_bytes()).unwrap())
+        }
+    };
+    // Scores at 10 Hz for 2 s (the alerter may join late: keep going until it surely listens).
+    let mut step = 0;
+    let flowing_since = Instant::now();
+    while flowing_since.elapsed() < Duration::from_secs(2) {
+        put(step).await;
+        step += 1;
+        assert_eq!(next_alarm(Duration::from_millis(100)).await, None, "an alarm while scores flow");
+    }
+    // Silence: a stale alarm after about 0.5 s.
+    let silent_since = Instant::now();
+    let Some(raised) = next_alarm(Duration::from_secs(10)).await else {
+        if task.is_finished() {
+            panic!("the alerter stopped: {:?}", task.await);
+        }
+        panic!("no stale alarm after the scores stopped");
+    };
+    let waited = silent_since.elapsed();
+    assert_eq!((raised.kind, raised.score.as_str(), raised.robot.as_str()), (AlarmKind::Raised, STALE_SCORE, "r1"));
+    assert_eq!(raised.step, step - 1, "it names the last step seen");
+    assert!(raised.filtered > 0.5 && raised.threshold == 0.5, "{raised:?}");
+    assert!(waited >= Duration::from_millis(400), "raised after {waited:?}, before the 0.5 s had passed");
+    // Once only, however long the silence.
+    assert_eq!(next_alarm(Duration::from_millis(1500)).await, None);
+    // The next score clears it.
+    put(step).await;
+    let cleared = next_alarm(Duration::from_secs(10)).await.expect("no clear after the scores came back");
+    assert_eq!((cleared.kind, cleared.score.as_str(), cleared.seq), (AlarmKind::Cleared, STALE_SCORE, raised.seq + 1));
+    shutdown.trigger();
+    tokio::time::timeout(Duration::from_secs(20), task).await.unwrap().unwrap().unwrap();
+    // Both are in the journal.
+    let journal = std::fs::read(dir.join("j.journal")).unwrap();
+    assert!(!journal.is_empty());
+}
