@@ -60,6 +60,39 @@ impl Detector {
         Self { rules, clear_after_ns: (clear_after_s.max(0.0) * 1e9) as u64, tracks: HashMap::new() }
     }
 
+    /// Reopens the alarms a journal leaves open (raised, with no clear after them), so that a
+    /// restarted alerter neither raises them again nor leaves them open for good: each becomes
+    /// its robot's alarmed track for that score and episode, with an empty filter, and clears
+    /// as any alarm does once the filtered score has stayed at or below the threshold for
+    /// `clear_after`. Alarms of scores without a rule here are left alone. Returns how many
+    /// were reopened.
+    pub fn restore(&mut self, journal: &[wmwatch_proto::messages::Alarm]) -> usize {
+        // The last word on each (robot, score, episode), in journal order.
+        let mut open: HashMap<(RobotKey, usize), &wmwatch_proto::messages::Alarm> = HashMap::new();
+        for a in journal {
+            let Some(index) = self.rules.iter().position(|r| r.score == a.score) else { continue };
+            let key = (RobotKey::new(&a.robot), index);
+            match a.kind {
+                AlarmKind::Raised => {
+                    open.insert(key, a);
+                }
+                _ => {
+                    if open.get(&key).is_some_and(|o| o.episode == a.episode) {
+                        open.remove(&key);
+                    }
+                }
+            }
+        }
+        let n = self.rules.len();
+        for ((robot, index), a) in &open {
+            let tracks = self.tracks.entry(*robot).or_insert_with(|| (0..n).map(|_| None).collect());
+            let mut track = Track::new(a.episode.as_str(), a.step, self.rules[*index].filter());
+            track.alarmed = true;
+            tracks[*index] = Some(track);
+        }
+        open.len()
+    }
+
     /// Takes one score sample; returns, for each rule whose score it carries, the filtered
     /// value and the alarm it raises or clears. A new episode (or a step that goes back) resets
     /// the robot's filters and alarm state.
@@ -149,6 +182,44 @@ mod tests {
         assert_eq!(got, vec![(1, AlarmKind::Raised), (6, AlarmKind::Cleared), (7, AlarmKind::Raised)]);
         // A new episode starts clean: the same high score raises again at once.
         assert_eq!(kinds(&mut d, "b", &[(0, 2.0)]), vec![(0, AlarmKind::Raised)]);
+    }
+
+    #[test]
+    fn alarms_left_open_in_the_journal_stay_open_and_clear_normally() {
+        let alarm = |seq: u64, robot: &str, episode: &str, kind: AlarmKind| wmwatch_proto::messages::Alarm {
+            seq,
+            kind,
+            robot: robot.parse().unwrap(),
+            episode: episode.parse().unwrap(),
+            score: "s".into(),
+            filtered: 2.0,
+            threshold: 1.0,
+            alpha: 0.15,
+            step: 1,
+            capture_time_ns: 0,
+            time_ns: 0,
+        };
+        let journal = [
+            alarm(1, "r1", "a", AlarmKind::Raised),
+            alarm(2, "r2", "a", AlarmKind::Raised),
+            alarm(3, "r2", "a", AlarmKind::Cleared),
+        ];
+        let mut d = Detector::new(rule(1.0, 1), 0.3);
+        assert_eq!(d.restore(&journal), 1, "only r1's alarm is open");
+        let kinds = |d: &mut Detector, robot: &str, vals: &[(u64, f64)]| -> Vec<(u64, AlarmKind)> {
+            let mut out = Vec::new();
+            for &(t, v) in vals {
+                out.extend(d.push(&sample_of(robot, "a", t, v)).into_iter().filter_map(|x| x.change).map(|k| (t, k)));
+            }
+            out
+        };
+        // r1, same episode, still high: not raised a second time; then low for 0.3 s: cleared.
+        assert_eq!(
+            kinds(&mut d, "r1", &[(2, 3.0), (3, 0.5), (4, 0.5), (5, 0.5), (6, 0.5)]),
+            vec![(6, AlarmKind::Cleared)]
+        );
+        // r2's alarm was cleared before the restart: a high score raises anew.
+        assert_eq!(kinds(&mut d, "r2", &[(2, 3.0)]), vec![(2, AlarmKind::Raised)]);
     }
 
     #[test]

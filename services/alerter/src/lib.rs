@@ -317,6 +317,14 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     let scores = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.map_err(zerr)?;
     let mut label_sets: HashMap<RobotKey, RobotLabelSets> = HashMap::new();
     let mut detector = Detector::new(rules.clone(), config.clear_after_s);
+    // Alarms the journal leaves open stay open after a restart, and clear normally.
+    {
+        let j = journal.lock().unwrap_or_else(|p| p.into_inner());
+        let reopened = detector.restore(j.alarms());
+        if reopened > 0 {
+            tracing::info!(reopened, "open alarms from the journal");
+        }
+    }
     let mut publishers = HashMap::new();
     let mut report = AlerterReport::default();
     let mut warned_model = false;
