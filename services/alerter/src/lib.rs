@@ -334,6 +334,17 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     let stale_after = config.stale_after_s.map(std::time::Duration::from_secs_f64);
     let mut last_seen: HashMap<RobotKey, (tokio::time::Instant, ScoreSample)> = HashMap::new();
     let mut stale: std::collections::HashSet<RobotKey> = std::collections::HashSet::new();
+    // Stale alarms the journal leaves open stay open: the robot's next score clears them.
+    {
+        let j = journal.lock().unwrap_or_else(|p| p.into_inner());
+        for a in j.alarms().iter().filter(|a| a.score == STALE_SCORE) {
+            let robot = RobotKey::new(&a.robot);
+            match a.kind {
+                AlarmKind::Raised => stale.insert(robot),
+                _ => stale.remove(&robot),
+            };
+        }
+    }
     let mut stale_tick = tokio::time::interval(std::time::Duration::from_millis(100));
     let stale_alpha = rules.first().map_or(0.5, |r| r.alpha);
     tracing::info!(thresholds = %config.thresholds.display(), journal = %config.journal.display(), "alerter running");

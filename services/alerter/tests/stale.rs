@@ -1,6 +1,6 @@
 //! Silence is an alarm: with `stale_after_s`, a robot whose scores stop gets a `stale` alarm,
-//! journalled and published like any other, and its next score clears it; while scores flow
-//! there is none.
+//! journalled and published like any other, and its next score clears it, across a restart of
+//! the alerter too; while scores flow there is none.
 
 #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
 
@@ -37,7 +37,7 @@ async fn a_robot_whose_scores_stop_raises_stale_and_its_next_score_clears_it() {
     cfg.service.metrics_listen = None;
     cfg.service.zenoh = zenoh_session::loopback(None, &[port]);
     let shutdown = Shutdown::new();
-    let task = tokio::spawn(wmwatch_alerter::run(cfg, new_registry(), shutdown.clone()));
+    let task = tokio::spawn(wmwatch_alerter::run(cfg.clone(), new_registry(), shutdown.clone()));
     let alarms = hub.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.unwrap();
     let robot: wmwatch_proto::RobotId = "r1".parse().unwrap();
     let key = keys::robot_key(&fleet, &robot, Leaf::Score);
@@ -90,9 +90,21 @@ async fn a_robot_whose_scores_stop_raises_stale_and_its_next_score_clears_it() {
     assert!(waited >= Duration::from_millis(400), "raised after {waited:?}, before the 0.5 s had passed");
     // Once only, however long the silence.
     assert_eq!(next_alarm(Duration::from_millis(1500)).await, None);
-    // The next score clears it.
-    put(step).await;
-    let cleared = next_alarm(Duration::from_secs(10)).await.expect("no clear after the scores came back");
+    // A restart in between (same journal): the alarm stays open, and the next score clears it.
+    shutdown.trigger();
+    tokio::time::timeout(Duration::from_secs(20), task).await.unwrap().unwrap().unwrap();
+    let shutdown = Shutdown::new();
+    let task = tokio::spawn(wmwatch_alerter::run(cfg.clone(), new_registry(), shutdown.clone()));
+    // Until the new alerter listens, a score may go unheard: send one every 200 ms.
+    let resumed = step;
+    let cleared = loop {
+        put(step).await;
+        step += 1;
+        assert!(step < resumed + 100, "the stale alarm was not cleared after the restart");
+        if let Some(a) = next_alarm(Duration::from_millis(200)).await {
+            break a;
+        }
+    };
     assert_eq!((cleared.kind, cleared.score.as_str(), cleared.seq), (AlarmKind::Cleared, STALE_SCORE, raised.seq + 1));
     shutdown.trigger();
     tokio::time::timeout(Duration::from_secs(20), task).await.unwrap().unwrap().unwrap();
