@@ -427,9 +427,10 @@ impl Autoencoder {
         Ok((ae, epochs, best_val))
     }
 
-    /// The step's frames as the network's input `[1, 3V, S, S]` (refusing other images).
-    fn input(&self, frame: [usize; 3], images: &[Vec<u8>]) -> Result<Tensor, ScoreError> {
-        let mut set = FrameSet::new(frame, self.config.size);
+    /// The step's frames as the network's input `[1, 3V, S, S]`, refusing images of another
+    /// count or size than the frames of `card`.
+    fn input(&self, card: &BaselineCard, images: &[Vec<u8>]) -> Result<Tensor, ScoreError> {
+        let mut set = FrameSet::new(frame_of(card)?, self.config.size);
         set.push(images)?;
         Ok(self.batch(&set, &[0])?)
     }
@@ -450,6 +451,28 @@ impl Autoencoder {
             a.insert(format!("ae.{name}"), (v.dims().to_vec(), Values::F32(v.as_tensor().flatten_all()?.to_vec1()?)));
         }
         Ok(())
+    }
+
+    /// Writes a method directory: `card`, and the network's arrays with `extra` beside them.
+    fn save_with(&self, card: &BaselineCard, mut extra: Arrays, dir: &Path) -> Result<(), DirError> {
+        card.save(dir)?;
+        let file = dir.join(WEIGHTS_FILE);
+        self.arrays(&mut extra).map_err(|e| DirError::Weights { file: file.clone(), what: e.to_string() })?;
+        weights::write(&file, &extra)
+    }
+
+    /// Reads the network of a method directory whose card is `card`; returns it with the rest
+    /// of the weights file's arrays and the file's path.
+    fn load(
+        config: &AeConfig,
+        card: &BaselineCard,
+        dir: &Path,
+    ) -> Result<(Self, Arrays, std::path::PathBuf), DirError> {
+        let file = dir.join(WEIGHTS_FILE);
+        let mut a = weights::read(&file)?;
+        let views = card.input.image.map_or(1, |f| f[0]);
+        let ae = Self::from_arrays(config, views, &mut a, &file)?;
+        Ok((ae, a, file))
     }
 
     fn from_arrays(config: &AeConfig, views: usize, a: &mut Arrays, file: &Path) -> Result<Self, DirError> {
@@ -545,10 +568,8 @@ impl AeRecon {
     }
 
     pub(crate) fn load_with(config: AeConfig, card: BaselineCard, dir: &Path) -> Result<Self, DirError> {
-        let file = dir.join(WEIGHTS_FILE);
-        let mut a = weights::read(&file)?;
-        let views = card.input.image.map_or(1, |f| f[0]);
-        Ok(Self { ae: Autoencoder::from_arrays(&config, views, &mut a, &file)?, card })
+        let (ae, _, _) = Autoencoder::load(&config, &card, dir)?;
+        Ok(Self { ae, card })
     }
 }
 
@@ -562,17 +583,13 @@ impl NonConformity for AeRecon {
     fn new_state(&self) {}
 
     fn step(&self, _: &mut (), input: &StepInput<'_>) -> Result<Option<f64>, ScoreError> {
-        let x = self.ae.input(frame_of(&self.card)?, input.images)?;
+        let x = self.ae.input(&self.card, input.images)?;
         let recon = self.ae.decode(&self.ae.encode(&x)?)?;
         Ok(Some(f64::from((recon - &x)?.sqr()?.mean_all()?.to_scalar::<f32>()?)))
     }
 
     fn save(&self, dir: &Path) -> Result<(), DirError> {
-        self.card.save(dir)?;
-        let file = dir.join(WEIGHTS_FILE);
-        let mut a = Arrays::new();
-        self.ae.arrays(&mut a).map_err(|e| DirError::Weights { file: file.clone(), what: e.to_string() })?;
-        weights::write(&file, &a)
+        self.ae.save_with(&self.card, Arrays::new(), dir)
     }
 }
 
@@ -653,10 +670,7 @@ impl AeZsim {
     }
 
     pub(crate) fn load_with(config: AeConfig, card: BaselineCard, dir: &Path) -> Result<Self, DirError> {
-        let file = dir.join(WEIGHTS_FILE);
-        let mut a = weights::read(&file)?;
-        let views = card.input.image.map_or(1, |f| f[0]);
-        let ae = Autoencoder::from_arrays(&config, views, &mut a, &file)?;
+        let (ae, mut a, file) = Autoencoder::load(&config, &card, dir)?;
         let n = card.summary.get("safe_set_size").copied().unwrap_or(0.0) as usize;
         let z = weights::take_f32(&mut a, &file, "safe.z", &[n, config.latent_dim])?;
         let safe = NearestIndex::new(config.latent_dim, z.iter().map(|&v| f64::from(v)).collect())
@@ -675,19 +689,15 @@ impl NonConformity for AeZsim {
     fn new_state(&self) {}
 
     fn step(&self, _: &mut (), input: &StepInput<'_>) -> Result<Option<f64>, ScoreError> {
-        let x = self.ae.input(frame_of(&self.card)?, input.images)?;
+        let x = self.ae.input(&self.card, input.images)?;
         let z: Vec<f64> = self.ae.encode(&x)?.flatten_all()?.to_vec1::<f32>()?.into_iter().map(f64::from).collect();
         Ok(self.safe.nearest_mse(&z))
     }
 
     fn save(&self, dir: &Path) -> Result<(), DirError> {
-        self.card.save(dir)?;
-        let file = dir.join(WEIGHTS_FILE);
-        let mut a = Arrays::new();
-        self.ae.arrays(&mut a).map_err(|e| DirError::Weights { file: file.clone(), what: e.to_string() })?;
         let z: Vec<f32> = (0..self.safe.len()).flat_map(|i| self.safe.point(i).iter().map(|&v| v as f32)).collect();
-        a.insert("safe.z".into(), (vec![self.safe.len(), self.safe.dim()], Values::F32(z)));
-        weights::write(&file, &a)
+        let safe = Arrays::from([("safe.z".to_string(), (vec![self.safe.len(), self.safe.dim()], Values::F32(z)))]);
+        self.ae.save_with(&self.card, safe, dir)
     }
 }
 
