@@ -92,15 +92,11 @@ pub fn config_with(method: Method, sets: &[String]) -> anyhow::Result<MethodConf
     Ok(serde_json::from_value(json)?)
 }
 
-/// A progress bar over a method's epochs.
-fn epoch_bar(method: Method, epochs: u32) -> indicatif::ProgressBar {
-    indicatif::ProgressBar::new(u64::from(epochs)).with_style(
-        indicatif::ProgressStyle::with_template(&format!(
-            "{method} {{elapsed_precise}} [{{bar:40}}] epoch {{pos}}/{{len}} {{msg}}"
-        ))
-        .expect("valid")
-        .progress_chars("=> "),
-    )
+/// A progress bar of `len` items: `<what> <elapsed> [bar] <pos>/<len> <unit> <msg>`.
+fn bar(len: u64, what: &str, unit: &str) -> indicatif::ProgressBar {
+    let template = format!("{what} {{elapsed_precise}} [{{bar:40}}] {unit} {{pos}}/{{len}} {{msg}}");
+    indicatif::ProgressBar::new(len)
+        .with_style(indicatif::ProgressStyle::with_template(&template).expect("valid").progress_chars("=> "))
 }
 
 fn epochs_of(config: &MethodConfig) -> u32 {
@@ -131,7 +127,7 @@ pub fn train_into(
         "--autoencoder is for ae-zsim only, not {method}"
     );
     println!("{method}: {} train / {} val episodes", nominal.train_ids.len(), nominal.val_ids.len());
-    let bar = epoch_bar(method, epochs_of(config));
+    let bar = bar(u64::from(epochs_of(config)), method.name(), "epoch");
     let mut progress = |e: &EpochLoss| {
         bar.set_message(format!("train {:.4} val {:.4} ({:.0} s)", e.train, e.val, e.seconds));
         bar.inc(1);
@@ -195,11 +191,7 @@ pub fn frame_data(dataset: &Path, nominal: &NominalData, size: usize) -> anyhow:
     let m = first.meta();
     let frame = [m.cameras.len(), m.image_height as usize, m.image_width as usize];
     let n = nominal.train_ids.len() + nominal.val_ids.len();
-    let bar = indicatif::ProgressBar::new(n as u64).with_style(
-        indicatif::ProgressStyle::with_template("frames {elapsed_precise} [{bar:40}] {pos}/{len} episodes")
-            .expect("valid")
-            .progress_chars("=> "),
-    );
+    let bar = bar(n as u64, "frames", "episode");
     let read = |ids: &[String]| -> anyhow::Result<FrameSet> {
         let mut set = FrameSet::new(frame, size);
         for id in ids {
@@ -285,13 +277,7 @@ pub fn add_scores(
         // The latents must be the encoder's the method was fitted on.
         let cache = LatentCache::open(cache_dir, Some(&card.encoder))
             .map_err(|e| anyhow::anyhow!("--baseline {}: {e}", l.dir.display()))?;
-        let bar = indicatif::ProgressBar::new(file.episodes.len() as u64).with_style(
-            indicatif::ProgressStyle::with_template(&format!(
-                "{name} {{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} episodes"
-            ))
-            .expect("valid")
-            .progress_chars("=> "),
-        );
+        let bar = bar(file.episodes.len() as u64, name, "episode");
         let (mut seconds, mut steps) = (0.0, 0usize);
         for e in &mut file.episodes {
             anyhow::ensure!(
