@@ -4,6 +4,8 @@
 
 #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
 
+mod support;
+
 use std::time::Duration;
 
 use wmwatch_alerter::AlerterConfig;
@@ -13,15 +15,6 @@ use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
 
-fn thresholds(dir: &std::path::Path, alpha: f64) -> std::path::PathBuf {
-    let p = dir.join(format!("thresholds-{alpha}.json"));
-    let text = format!(
-        r#"{{"format_version":1,"dataset":"d","model":"m","model_hash":"00000000000000aa","thresholds":[{{"score":"wm_uncertainty","alpha":{alpha},"threshold":0.5,"n":7,"window":1}}]}}"#
-    );
-    std::fs::write(&p, text).unwrap();
-    p
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
     // Removed when the test ends.
@@ -30,14 +23,7 @@ async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
     let port = free_port();
     let hub = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
     let fleet: wmwatch_proto::FleetId = format!("ab{}", std::process::id()).parse().unwrap();
-    let mut cfg = AlerterConfig {
-        thresholds: thresholds(&dir, 0.15),
-        journal: dir.join("j.journal"),
-        ..AlerterConfig::default()
-    };
-    cfg.service.fleet = fleet.clone();
-    cfg.service.metrics_listen = None;
-    cfg.service.zenoh = zenoh_session::loopback(None, &[port]);
+    let cfg = support::config(&dir, "j.journal", &fleet, port);
     let registry = new_registry();
     let shutdown = Shutdown::new();
     let task = tokio::spawn(wmwatch_alerter::run(cfg, registry.clone(), shutdown.clone()));
@@ -108,8 +94,11 @@ async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
     tokio::time::timeout(Duration::from_secs(20), task).await.unwrap().unwrap().unwrap();
 
     // An alpha outside (0, 1): refused before anything is opened.
-    let mut bad =
-        AlerterConfig { thresholds: thresholds(&dir, 1.5), journal: dir.join("k.journal"), ..AlerterConfig::default() };
+    let mut bad = AlerterConfig {
+        thresholds: support::thresholds(&dir, 1.5),
+        journal: dir.join("k.journal"),
+        ..AlerterConfig::default()
+    };
     bad.service.metrics_listen = None;
     // (A timeout, so that an alpha let through fails the test instead of serving forever.)
     let e = tokio::time::timeout(Duration::from_secs(20), wmwatch_alerter::run(bad, new_registry(), Shutdown::new()))

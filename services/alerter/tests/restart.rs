@@ -4,11 +4,13 @@
 
 #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
 
+mod support;
+
 use std::time::Duration;
 
 use wmwatch_alerter::AlerterConfig;
 use wmwatch_proto::keys::{self, Leaf};
-use wmwatch_proto::messages::{Alarm, AlarmKind, Score, ScoreSample};
+use wmwatch_proto::messages::{AlarmKind, Score, ScoreSample};
 use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::new_registry;
 use wmwatch_runtime::{Shutdown, zenoh_session};
@@ -18,20 +20,10 @@ async fn an_open_alarm_stays_open_across_a_restart_and_clears_normally() {
     // Removed when the test ends.
     let scratch = tempfile::Builder::new().prefix("wmwatch-alerter-restart-").tempdir().unwrap();
     let dir = scratch.path();
-    let thresholds = dir.join("thresholds.json");
-    std::fs::write(
-        &thresholds,
-        r#"{"format_version":1,"dataset":"d","model":"m","model_hash":"00000000000000aa","thresholds":[{"score":"wm_uncertainty","alpha":0.15,"threshold":0.5,"n":7,"window":1}]}"#,
-    )
-    .unwrap();
     let port = free_port();
     let hub = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
     let fleet: wmwatch_proto::FleetId = format!("rs{}", std::process::id()).parse().unwrap();
-    let mut cfg =
-        AlerterConfig { thresholds, journal: dir.join("j.journal"), clear_after_s: 0.2, ..AlerterConfig::default() };
-    cfg.service.fleet = fleet.clone();
-    cfg.service.metrics_listen = None;
-    cfg.service.zenoh = zenoh_session::loopback(None, &[port]);
+    let cfg = AlerterConfig { clear_after_s: 0.2, ..support::config(dir, "j.journal", &fleet, port) };
     let alarms = hub.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.unwrap();
     let robot: wmwatch_proto::RobotId = "r1".parse().unwrap();
     let key = keys::robot_key(&fleet, &robot, Leaf::Score);
@@ -47,15 +39,7 @@ async fn an_open_alarm_stays_open_across_a_restart_and_clears_normally() {
         members: 1,
         scores: vec![Score { name: "wm_uncertainty".into(), value }],
     };
-    let next_alarm = |within: Duration| {
-        let alarms = &alarms;
-        async move {
-            tokio::time::timeout(within, alarms.recv_async())
-                .await
-                .ok()
-                .map(|s| wmwatch_proto::decode::<Alarm>(&s.unwrap().payload().to_bytes()).unwrap())
-        }
-    };
+    let next_alarm = |within: Duration| support::next_alarm(&alarms, within);
 
     // First life: high scores until the alarm is raised.
     let shutdown = Shutdown::new();

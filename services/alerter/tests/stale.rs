@@ -4,11 +4,13 @@
 
 #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
 
+mod support;
+
 use std::time::{Duration, Instant};
 
 use wmwatch_alerter::{AlerterConfig, STALE_SCORE};
 use wmwatch_proto::keys::{self, Leaf};
-use wmwatch_proto::messages::{Alarm, AlarmKind, Score, ScoreSample};
+use wmwatch_proto::messages::{AlarmKind, Score, ScoreSample};
 use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::new_registry;
 use wmwatch_runtime::{Shutdown, zenoh_session};
@@ -18,24 +20,10 @@ async fn a_robot_whose_scores_stop_raises_stale_and_its_next_score_clears_it() {
     // Removed when the test ends.
     let scratch = tempfile::Builder::new().prefix("wmwatch-alerter-stale-").tempdir().unwrap();
     let dir = scratch.path();
-    let thresholds = dir.join("thresholds.json");
-    std::fs::write(
-        &thresholds,
-        r#"{"format_version":1,"dataset":"d","model":"m","model_hash":"00000000000000aa","thresholds":[{"score":"wm_uncertainty","alpha":0.15,"threshold":0.5,"n":7,"window":1}]}"#,
-    )
-    .unwrap();
     let port = free_port();
     let hub = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
     let fleet: wmwatch_proto::FleetId = format!("st{}", std::process::id()).parse().unwrap();
-    let mut cfg = AlerterConfig {
-        thresholds,
-        journal: dir.join("j.journal"),
-        stale_after_s: Some(0.5),
-        ..AlerterConfig::default()
-    };
-    cfg.service.fleet = fleet.clone();
-    cfg.service.metrics_listen = None;
-    cfg.service.zenoh = zenoh_session::loopback(None, &[port]);
+    let cfg = AlerterConfig { stale_after_s: Some(0.5), ..support::config(dir, "j.journal", &fleet, port) };
     let shutdown = Shutdown::new();
     let task = tokio::spawn(wmwatch_alerter::run(cfg.clone(), new_registry(), shutdown.clone()));
     let alarms = hub.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.unwrap();
@@ -58,15 +46,7 @@ async fn a_robot_whose_scores_stop_raises_stale_and_its_next_score_clears_it() {
         let key = key.clone();
         async move { hub.put(&key, wmwatch_proto::encode(&sample).unwrap()).await.unwrap() }
     };
-    let next_alarm = |within: Duration| {
-        let alarms = &alarms;
-        async move {
-            tokio::time::timeout(within, alarms.recv_async())
-                .await
-                .ok()
-                .map(|s| wmwatch_proto::decode::<Alarm>(&s.unwrap().payload().to_bytes()).unwrap())
-        }
-    };
+    let next_alarm = |within: Duration| support::next_alarm(&alarms, within);
     // Scores at 10 Hz for 2 s (the alerter may join late: keep going until it surely listens).
     let mut step = 0;
     let flowing_since = Instant::now();

@@ -1,0 +1,42 @@
+//! What the alerter's service tests share: a thresholds file, an alerter config on a loopback
+//! Zenoh hub, and a wait for the next alarm.
+
+#![allow(dead_code)] // each test file uses its own part
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use wmwatch_alerter::AlerterConfig;
+use wmwatch_proto::messages::Alarm;
+use wmwatch_runtime::zenoh_session;
+
+/// A thresholds file of one rule, `wm_uncertainty` > 0.5 (window 1), for model `..aa`.
+pub fn thresholds(dir: &Path, alpha: f64) -> PathBuf {
+    let p = dir.join(format!("thresholds-{alpha}.json"));
+    let text = format!(
+        r#"{{"format_version":1,"dataset":"d","model":"m","model_hash":"00000000000000aa","thresholds":[{{"score":"wm_uncertainty","alpha":{alpha},"threshold":0.5,"n":7,"window":1}}]}}"#
+    );
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// An alerter of `fleet` on the hub at `port`, its journal `dir/<journal>`, no metrics endpoint.
+pub fn config(dir: &Path, journal: &str, fleet: &wmwatch_proto::FleetId, port: u16) -> AlerterConfig {
+    let mut cfg =
+        AlerterConfig { thresholds: thresholds(dir, 0.15), journal: dir.join(journal), ..AlerterConfig::default() };
+    cfg.service.fleet = fleet.clone();
+    cfg.service.metrics_listen = None;
+    cfg.service.zenoh = zenoh_session::loopback(None, &[port]);
+    cfg
+}
+
+/// The next alarm on `alarms` within `within`, if any.
+pub async fn next_alarm(
+    alarms: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    within: Duration,
+) -> Option<Alarm> {
+    tokio::time::timeout(within, alarms.recv_async())
+        .await
+        .ok()
+        .map(|s| wmwatch_proto::decode::<Alarm>(&s.unwrap().payload().to_bytes()).unwrap())
+}
