@@ -363,7 +363,9 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
                 for robot in due {
                     let (t, last) = &last_seen[&robot];
                     let silent = now.duration_since(*t).as_secs_f64();
-                    let bytes = stale_alarm(&journal, last, AlarmKind::Raised, (silent, limit.as_secs_f64(), stale_alpha))?;
+                    // A stale alarm carries the alerter's first threshold's alpha (an alarm's alpha must
+                    // lie in (0, 1); silence has none of its own).
+                    let (_, bytes) = journal_alarm(&journal, last, AlarmKind::Raised, STALE_SCORE, (silent, limit.as_secs_f64(), stale_alpha))?;
                     let labels = RobotScoreLabels { robot: last.robot.to_string(), score: STALE_SCORE.into() };
                     metrics.raised.get_or_create(&labels).inc();
                     metrics.alarmed.get_or_create(&labels).set(1);
@@ -409,12 +411,9 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         metrics.scores_received.get_or_create(robot_labels.labels.robot()).inc();
         if stale_after.is_some() {
             if stale.remove(&robot) {
-                let bytes = stale_alarm(
-                    &journal,
-                    &s,
-                    AlarmKind::Cleared,
-                    (0.0, stale_after.unwrap_or_default().as_secs_f64(), stale_alpha),
-                )?;
+                let limit = stale_after.unwrap_or_default().as_secs_f64();
+                let (_, bytes) =
+                    journal_alarm(&journal, &s, AlarmKind::Cleared, STALE_SCORE, (0.0, limit, stale_alpha))?;
                 let labels = RobotScoreLabels { robot: s.robot.to_string(), score: STALE_SCORE.into() };
                 metrics.cleared.get_or_create(&labels).inc();
                 metrics.alarmed.get_or_create(&labels).set(0);
@@ -431,25 +430,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             }
             let Some(kind) = f.change else { continue };
             let d = f.rule;
-            let (alarm, bytes) = {
-                let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
-                let alarm = Alarm {
-                    seq: j.next_seq(),
-                    kind,
-                    robot: s.robot.clone(),
-                    episode: s.episode.clone(),
-                    score: d.score.clone(),
-                    filtered: f.value,
-                    threshold: d.threshold,
-                    alpha: d.alpha,
-                    step: s.step,
-                    capture_time_ns: s.capture_time_ns,
-                    time_ns: wmwatch_runtime::unix_time_ns(),
-                };
-                // Durable before anyone is told.
-                let bytes = j.append(alarm.clone())?;
-                (alarm, bytes)
-            };
+            let (alarm, bytes) = journal_alarm(&journal, &s, kind, &d.score, (f.value, d.threshold, d.alpha))?;
             match kind {
                 AlarmKind::Raised => {
                     metrics.raised.get_or_create(labels).inc();
@@ -477,32 +458,32 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     Ok(report)
 }
 
-/// Journals a robot's `stale` alarm (raised after `silent` seconds without scores, or cleared by
-/// its next score `last`) and returns its bytes.
-/// It carries the alpha of the alerter's first threshold (an alarm's alpha must lie in (0, 1);
-/// silence has none of its own).
-fn stale_alarm(
+/// Journals an alarm on `score` of the robot of sample `s` (the one that raised or cleared it,
+/// or for `stale`, the robot's last), with its `(filtered, threshold, alpha)`; returns it and
+/// its bytes. Durable before anyone is told.
+fn journal_alarm(
     journal: &std::sync::Mutex<Journal>,
-    last: &ScoreSample,
+    s: &ScoreSample,
     kind: AlarmKind,
-    (silent, limit, alpha): (f64, f64, f64),
-) -> anyhow::Result<Vec<u8>> {
+    score: &str,
+    (filtered, threshold, alpha): (f64, f64, f64),
+) -> anyhow::Result<(Alarm, Vec<u8>)> {
     let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
     let alarm = Alarm {
         seq: j.next_seq(),
         kind,
-        robot: last.robot.clone(),
-        episode: last.episode.clone(),
-        score: STALE_SCORE.into(),
-        filtered: silent,
-        threshold: limit,
+        robot: s.robot.clone(),
+        episode: s.episode.clone(),
+        score: score.to_string(),
+        filtered,
+        threshold,
         alpha,
-        step: last.step,
-        capture_time_ns: last.capture_time_ns,
+        step: s.step,
+        capture_time_ns: s.capture_time_ns,
         time_ns: wmwatch_runtime::unix_time_ns(),
     };
-    // Durable before anyone is told.
-    Ok(j.append(alarm)?)
+    let bytes = j.append(alarm.clone())?;
+    Ok((alarm, bytes))
 }
 
 /// Publishes an alarm's bytes on the robot's alarm key (reliable, blocking).
