@@ -89,9 +89,9 @@ fn zenoh_configs_parse() {
     // A service config can name the TLS file; wmwatch's own settings go on top.
     let z = wmwatch_runtime::zenoh_session::ZenohConfig {
         config_file: Some(deploy().join("zenoh/service-tls.json5")),
-        connect: vec!["tls/router.site-a.example:7448".into()],
-        listen: vec![],
-        mode: wmwatch_runtime::zenoh_session::ZenohMode::Client,
+        connect: Some(vec!["tls/router.site-a.example:7448".into()]),
+        listen: Some(vec![]),
+        mode: Some(wmwatch_runtime::zenoh_session::ZenohMode::Client),
         ..Default::default()
     };
     z.validate().unwrap();

@@ -1,7 +1,7 @@
 //! Zenoh key expressions and iceoryx2 service names, built in one place.
 //!
 //! Layout: `wmwatch/<fleet>/<robot>/<leaf>` for per-robot data (`frames`, `status`, `score`,
-//! `alarm`), and `wmwatch/<fleet>/<robot>/alive/<service>` for liveliness tokens. Ids are
+//! `alarm`, `latents`), and `wmwatch/<fleet>/<robot>/alive/<service>` for liveliness tokens. Ids are
 //! validated ([`crate::ids`]), so every string built here is a valid key expression.
 
 use crate::ids::{FleetId, RobotId};
@@ -47,6 +47,8 @@ pub enum Leaf {
     Score,
     /// Alarms.
     Alarm,
+    /// [`crate::messages::LatentSample`] messages (latents for a scorer on another host).
+    Latents,
 }
 
 impl Leaf {
@@ -57,6 +59,7 @@ impl Leaf {
             Leaf::Status => "status",
             Leaf::Score => "score",
             Leaf::Alarm => "alarm",
+            Leaf::Latents => "latents",
         }
     }
 }

@@ -7,7 +7,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::ids::{EpisodeId, RobotId};
-use crate::shm::{FrameShape, FrameView, ShapeError};
+use crate::latent::{LATENT_LAYOUT_VERSION, LatentHeader, LatentShape, LatentView};
+use crate::shm::{FrameShape, FrameView, ShapeError, ShmId};
 
 /// The kind byte of the envelope. May grow; numbers are never reused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -18,13 +19,19 @@ pub enum MessageKind {
     Frame = 1,
     /// [`StreamStatus`].
     StreamStatus = 2,
-    /// [`Alarm`].
-    Alarm = 4,
+    /// [`AlarmV1`]: an alarm before [`Alarm::journaled`]. Read from journals written before
+    /// it; never sent.
+    AlarmV1 = 4,
+    /// [`Alarm`], version 2: with `journaled` at the end. Kind 4 was version 1 ([`AlarmV1`]);
+    /// a reader of either version refuses the other with a wrong-kind error.
+    Alarm = 7,
     /// [`ScoreSample`], version 2: the model hash as a number, the ensemble size, and the
     /// scores of [`crate::latent::SCORE_ORDER`]. Kind 3 was version 1 (a hex string hash, two
     /// scores); it is never reused, so a reader of either version refuses the other with a
     /// wrong-kind error rather than misreading it.
     ScoreSample = 5,
+    /// [`LatentSample`].
+    LatentSample = 6,
 }
 
 /// A message's sizes or values break its limits.
@@ -183,6 +190,98 @@ impl WireMessage for Frame {
     }
 }
 
+/// One frame's latents over Zenoh (`wmwatch/<fleet>/<robot>/latents`): what the tokenizer
+/// writes into shared memory for a scorer on its host, for a scorer on another host.
+///
+/// The content of a shared-memory latent sample ([`crate::latent`]): the header's fields and
+/// the payload split into its three parts. [`LatentSample::to_shm`] gives back the header and
+/// payload, so a scorer checks both paths' latents with the one [`LatentView::parse`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LatentSample {
+    /// Robot that captured the frame.
+    pub robot: RobotId,
+    /// Episode it belongs to.
+    pub episode: EpisodeId,
+    /// The frame's sequence number in its robot's stream.
+    pub sequence: u64,
+    /// Step within the episode.
+    pub step: u64,
+    /// Capture time of the frame, ns since the Unix epoch.
+    pub capture_time_ns: u64,
+    /// FNV-1a 64 of the encoder model's bytes.
+    pub encoder_hash: u64,
+    /// Bit set; bit 0 = first frame of an episode.
+    pub flags: u32,
+    /// Dimensions.
+    pub shape: LatentShape,
+    /// `shape.latents_len()` floats, view-major, each `[C, h, w]`.
+    pub latents: Vec<f32>,
+    /// Proprioceptive state (`shape.state_dim` floats).
+    pub state: Vec<f32>,
+    /// Action (`shape.action_dim` floats).
+    pub action: Vec<f32>,
+}
+
+impl LatentSample {
+    /// Copies a checked latent sample (shared memory) into an owned message.
+    pub fn from_view(view: &LatentView<'_>) -> Self {
+        let h = view.header();
+        LatentSample {
+            robot: h.robot().expect("LatentView validated the robot id"),
+            episode: h.episode().expect("LatentView validated the episode id"),
+            sequence: h.sequence,
+            step: h.step,
+            capture_time_ns: h.capture_time_ns,
+            encoder_hash: h.encoder_hash,
+            flags: h.flags,
+            shape: view.shape(),
+            latents: view.latents().to_vec(),
+            state: view.state().to_vec(),
+            action: view.action().to_vec(),
+        }
+    }
+
+    /// The shared-memory header and payload of the same latents (`publish_mono_ns` and
+    /// `frame_publish_mono_ns` are 0: monotonic clocks do not cross hosts).
+    pub fn to_shm(&self) -> (LatentHeader, Vec<f32>) {
+        let mut h = LatentHeader {
+            sequence: self.sequence,
+            step: self.step,
+            capture_time_ns: self.capture_time_ns,
+            encoder_hash: self.encoder_hash,
+            layout_version: LATENT_LAYOUT_VERSION,
+            flags: self.flags,
+            robot: ShmId::new(self.robot.as_str()),
+            episode: ShmId::new(self.episode.as_str()),
+            ..LatentHeader::default()
+        };
+        h.set_shape(self.shape);
+        let mut payload = Vec::with_capacity(self.shape.payload_len());
+        payload.extend_from_slice(&self.latents);
+        payload.extend_from_slice(&self.state);
+        payload.extend_from_slice(&self.action);
+        (h, payload)
+    }
+}
+
+impl WireMessage for LatentSample {
+    const KIND: MessageKind = MessageKind::LatentSample;
+
+    fn validate(&self) -> Result<(), ValidationError> {
+        self.shape.validate()?;
+        length("latents", self.shape.latents_len(), self.latents.len())?;
+        length("state", self.shape.state_dim as usize, self.state.len())?;
+        length("action", self.shape.action_dim as usize, self.action.len())?;
+        finite("latents", &self.latents)?;
+        finite("state", &self.state)?;
+        finite("action", &self.action)
+    }
+
+    fn size_hint(&self) -> usize {
+        256 + 4 * (self.latents.len() + self.state.len() + self.action.len())
+    }
+}
+
 /// Once a second, per robot stream: what a publishing service has done so far.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StreamStatus {
@@ -324,18 +423,74 @@ pub struct Alarm {
     pub capture_time_ns: u64,
     /// When the alerter decided, ns since the Unix epoch.
     pub time_ns: u64,
+    /// Whether the alarm is in the alerter's journal on disk. `false` when the journal could
+    /// not be written (a full disk): the alarm is published all the same, but a restarted
+    /// alerter will not have it in its history.
+    pub journaled: bool,
 }
 
 impl WireMessage for Alarm {
     const KIND: MessageKind = MessageKind::Alarm;
 
     fn validate(&self) -> Result<(), ValidationError> {
-        name("score", &self.score)?;
-        finite64("filtered", self.filtered)?;
-        finite64("threshold", self.threshold)?;
-        if !(self.alpha > 0.0 && self.alpha < 1.0) {
-            return Err(ValidationError::NonFinite { field: "alpha", index: 0 });
+        alarm_values(&self.score, self.filtered, self.threshold, self.alpha)
+    }
+}
+
+fn alarm_values(score: &str, filtered: f64, threshold: f64, alpha: f64) -> Result<(), ValidationError> {
+    name("score", score)?;
+    finite64("filtered", filtered)?;
+    finite64("threshold", threshold)?;
+    if !(alpha > 0.0 && alpha < 1.0) {
+        return Err(ValidationError::NonFinite { field: "alpha", index: 0 });
+    }
+    Ok(())
+}
+
+/// An [`Alarm`] of wire version 1 (kind 4): the same fields without `journaled`. Alerters
+/// before version 2 journalled these; they are read back as alarms that were journalled.
+/// Its fields are those of [`Alarm`], documented there.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AlarmV1 {
+    pub seq: u64,
+    pub kind: AlarmKind,
+    pub robot: RobotId,
+    pub episode: EpisodeId,
+    pub score: String,
+    pub filtered: f64,
+    pub threshold: f64,
+    pub alpha: f64,
+    pub step: u64,
+    pub capture_time_ns: u64,
+    pub time_ns: u64,
+}
+
+impl WireMessage for AlarmV1 {
+    const KIND: MessageKind = MessageKind::AlarmV1;
+
+    fn validate(&self) -> Result<(), ValidationError> {
+        alarm_values(&self.score, self.filtered, self.threshold, self.alpha)
+    }
+}
+
+impl From<AlarmV1> for Alarm {
+    /// A version-1 alarm was only ever published once it was in the journal.
+    fn from(old: AlarmV1) -> Self {
+        let AlarmV1 { seq, kind, robot, episode, score, filtered, threshold, alpha, step, capture_time_ns, time_ns } =
+            old;
+        Alarm {
+            seq,
+            kind,
+            robot,
+            episode,
+            score,
+            filtered,
+            threshold,
+            alpha,
+            step,
+            capture_time_ns,
+            time_ns,
+            journaled: true,
         }
-        Ok(())
     }
 }

@@ -5,7 +5,7 @@
 
 use proptest::prelude::*;
 use wmwatch_proto::codec::{ENVELOPE_LEN, MAGIC};
-use wmwatch_proto::messages::{Alarm, AlarmKind, Frame, Score, ScoreSample, StreamStatus};
+use wmwatch_proto::messages::{Alarm, AlarmKind, AlarmV1, Frame, Score, ScoreSample, StreamStatus};
 use wmwatch_proto::shm::FrameShape;
 use wmwatch_proto::{DecodeError, EpisodeId, RobotId, WIRE_VERSION, decode, encode};
 
@@ -90,26 +90,29 @@ fn alarm() -> impl Strategy<Value = Alarm> {
         id_string(),
         id_string(),
         score_name(),
-        any::<(u64, u64, u64, u64, bool)>(),
+        any::<(u64, u64, u64, u64, bool, bool)>(),
         -1e6f64..1e6,
         -1e6f64..1e6,
         0.001f64..0.999,
     )
-        .prop_map(|(r, e, score, (seq, step, capture_time_ns, time_ns, raised), filtered, threshold, alpha)| {
-            Alarm {
-                seq,
-                kind: if raised { AlarmKind::Raised } else { AlarmKind::Cleared },
-                robot: RobotId::new(r).unwrap(),
-                episode: EpisodeId::new(e).unwrap(),
-                score,
-                filtered,
-                threshold,
-                alpha,
-                step,
-                capture_time_ns,
-                time_ns,
-            }
-        })
+        .prop_map(
+            |(r, e, score, (seq, step, capture_time_ns, time_ns, raised, journaled), filtered, threshold, alpha)| {
+                Alarm {
+                    seq,
+                    kind: if raised { AlarmKind::Raised } else { AlarmKind::Cleared },
+                    robot: RobotId::new(r).unwrap(),
+                    episode: EpisodeId::new(e).unwrap(),
+                    score,
+                    filtered,
+                    threshold,
+                    alpha,
+                    step,
+                    capture_time_ns,
+                    time_ns,
+                    journaled,
+                }
+            },
+        )
 }
 
 proptest! {
@@ -304,9 +307,10 @@ fn alarm_bytes_match_the_documented_layout() {
         step: 42,
         capture_time_ns: 1000,
         time_ns: 2000,
+        journaled: true,
     };
     let b = encode(&a).unwrap();
-    let mut want = b"WMWT\x01\x04\x00\x00".to_vec();
+    let mut want = b"WMWT\x01\x07\x00\x00".to_vec();
     want.extend_from_slice(&7u64.to_le_bytes());
     want.extend_from_slice(&0u32.to_le_bytes()); // kind: Raised = variant 0
     for s in ["r", "e", "wm_uncertainty"] {
@@ -319,9 +323,21 @@ fn alarm_bytes_match_the_documented_layout() {
     for v in [42u64, 1000, 2000] {
         want.extend_from_slice(&v.to_le_bytes());
     }
+    want.push(1); // journaled
     assert_eq!(b, want);
-    let bad = Alarm { score: "Bad Name".into(), ..a };
+    let bad = Alarm { score: "Bad Name".into(), ..a.clone() };
     assert!(encode(&bad).is_err());
+
+    // Version 1 (kind 4, as old journals hold it): the same bytes without `journaled`. It
+    // decodes as an `AlarmV1` and reads as a journalled alarm; the version-2 decoder refuses
+    // it by its kind instead of misreading it, and the other way round.
+    let mut v1 = want.clone();
+    v1.pop();
+    v1[5] = 4;
+    let old: AlarmV1 = decode(&v1).unwrap();
+    assert_eq!(Alarm::from(old), a);
+    assert!(matches!(decode::<Alarm>(&v1), Err(DecodeError::WrongKind { found: 4, .. })));
+    assert!(matches!(decode::<AlarmV1>(&want), Err(DecodeError::WrongKind { found: 7, .. })));
 }
 
 #[test]
@@ -348,4 +364,37 @@ fn a_version_1_score_sample_is_refused_by_its_kind() {
     }
     let zero = ScoreSample { members: 0, ..s };
     assert!(encode(&zero).is_err(), "members must be at least 1");
+}
+
+#[test]
+fn latent_sample_round_trips_and_gives_back_its_shared_memory_layout() {
+    use wmwatch_proto::latent::{LatentShape, LatentView};
+    use wmwatch_proto::messages::LatentSample;
+    let shape = LatentShape { views: 2, channels: 3, height: 2, width: 2, state_dim: 2, action_dim: 1 };
+    let s = LatentSample {
+        robot: RobotId::new("pusht-3").unwrap(),
+        episode: EpisodeId::new("pusht-3-000002").unwrap(),
+        sequence: 41,
+        step: 7,
+        capture_time_ns: 1_700_000_000_000_000_000,
+        encoder_hash: 0xfeed_beef,
+        flags: 1,
+        shape,
+        latents: (0..shape.latents_len()).map(|i| i as f32 * 0.5).collect(),
+        state: vec![1.0, -2.0],
+        action: vec![3.5],
+    };
+    let back: LatentSample = decode(&encode(&s).unwrap()).unwrap();
+    assert_eq!(back, s);
+    // The shared-memory form parses as a checked view with the same content.
+    let (h, payload) = s.to_shm();
+    let v = LatentView::parse(&h, &payload).unwrap();
+    assert_eq!(LatentSample::from_view(&v), s);
+    // NaN latents are refused by the codec on both sides.
+    let mut bad = s.clone();
+    bad.latents[5] = f32::NAN;
+    assert!(encode(&bad).unwrap_err().to_string().contains("latents[5]"), "{}", encode(&bad).unwrap_err());
+    let mut short = s;
+    short.latents.pop();
+    assert!(encode(&short).is_err());
 }

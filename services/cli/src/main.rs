@@ -2,12 +2,15 @@
 
 mod alarms;
 mod baseline;
+mod certs;
 mod dataset;
 mod encode;
 mod eval;
 mod frames;
 mod metrics_text;
+mod probe;
 mod procstat;
+mod router;
 mod run;
 mod sim;
 mod train;
@@ -59,6 +62,13 @@ enum Command {
     Calibrate(eval::CalibrateArgs),
     /// The paper's Table I and per-mode figures for every score, with plots, as JSON and Markdown.
     Eval(eval::EvalArgs),
+    /// Certificates for a fleet across hosts: a CA, one certificate per host and role, the
+    /// router's Zenoh file (mutual TLS, access control) and each host's Zenoh file.
+    Certs(certs::CertsArgs),
+    /// Try what a Zenoh identity (e.g. a host's certificate) may do: put, subscribe, query, liveliness.
+    Probe(Box<probe::ProbeArgs>),
+    /// A Zenoh router from a config file (e.g. the one `wmwatch certs` writes).
+    Router(router::RouterArgs),
     /// Data sets: summarise, index, split.
     #[command(subcommand)]
     Dataset(dataset::DatasetCmd),
@@ -94,6 +104,9 @@ async fn run_command(command: Command) -> Exit {
             unreachable!("main launches the services")
         }
         Command::Alarms(a) => alarms::run(*a).await,
+        Command::Certs(a) => certs::run(a),
+        Command::Router(a) => router::run(a).await,
+        Command::Probe(a) => probe::run(*a).await,
         Command::Frames(a) => frames::frames(a).await,
         Command::Dataset(c) => dataset::run(c),
         Command::Sim(c) => sim::run(c),

@@ -227,8 +227,8 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     // The host's Zenoh rendezvous: services connect here and find each other by gossip. If a
     // router (zenohd) already holds the port, join it instead.
     let rendezvous = match (wmwatch_runtime::zenoh_session::ZenohConfig {
-        listen: vec![wmwatch_runtime::zenoh_session::LOCAL_RENDEZVOUS.into()],
-        connect: vec![],
+        listen: Some(vec![wmwatch_runtime::zenoh_session::LOCAL_RENDEZVOUS.into()]),
+        connect: Some(vec![]),
         ..Default::default()
     })
     .open()

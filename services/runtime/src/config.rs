@@ -81,10 +81,10 @@ impl CommonArgs {
             c.metrics_listen = Some(m);
         }
         if let Some(l) = &self.zenoh_listen {
-            c.zenoh.listen = l.clone();
+            c.zenoh.listen = Some(l.clone());
         }
         if let Some(l) = &self.zenoh_connect {
-            c.zenoh.connect = l.clone();
+            c.zenoh.connect = Some(l.clone());
         }
         if let Some(p) = &self.zenoh_config {
             c.zenoh.config_file = Some(p.clone());

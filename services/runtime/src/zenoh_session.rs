@@ -25,44 +25,48 @@ pub enum ZenohMode {
     Client,
 }
 
-/// How a service joins Zenoh.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ZenohConfig {
-    /// `peer` or `client`.
-    pub mode: ZenohMode,
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:0`.
-    pub listen: Vec<String>,
-    /// Endpoints to connect to (routers or peers), e.g. `tcp/127.0.0.1:7447`.
-    pub connect: Vec<String>,
-    /// UDP multicast scouting (off by default: it opens UDP sockets on every interface).
-    pub multicast_scouting: bool,
-    /// Gossip scouting: learn other peers through the ones already connected.
-    pub gossip_scouting: bool,
-    /// A complete Zenoh configuration file (JSON5), e.g. for TLS and access control.
-    /// `listen`/`connect`/`mode` above still apply on top of it when set.
-    pub config_file: Option<PathBuf>,
-}
-
-impl Default for ZenohConfig {
-    fn default() -> Self {
-        Self {
-            mode: ZenohMode::Peer,
-            listen: vec!["tcp/127.0.0.1:0".into()],
-            connect: vec![LOCAL_RENDEZVOUS.into()],
-            multicast_scouting: false,
-            gossip_scouting: true,
-            config_file: None,
+impl ZenohMode {
+    fn as_str(self) -> &'static str {
+        match self {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
         }
     }
 }
+
+/// How a service joins Zenoh.
+///
+/// Without `config_file`, an unset field takes the loopback default below. With one, the file
+/// says everything and only the fields set here (in the TOML or by a flag) go on top of it, so a
+/// file's `mode`, TLS endpoints and scouting are used as written.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohConfig {
+    /// `peer` or `client` (default `peer`).
+    pub mode: Option<ZenohMode>,
+    /// Endpoints to listen on (default `["tcp/127.0.0.1:0"]`).
+    pub listen: Option<Vec<String>>,
+    /// Endpoints to connect to, routers or peers (default the host's rendezvous,
+    /// `["tcp/127.0.0.1:7447"]`).
+    pub connect: Option<Vec<String>>,
+    /// UDP multicast scouting (default off: it opens UDP sockets on every interface).
+    pub multicast_scouting: Option<bool>,
+    /// Gossip scouting: learn other peers through the ones already connected (default on).
+    pub gossip_scouting: Option<bool>,
+    /// A complete Zenoh configuration file (JSON5), e.g. for TLS and access control
+    /// (`wmwatch certs` writes one per host and role).
+    pub config_file: Option<PathBuf>,
+}
+
+/// The loopback defaults of a service without a Zenoh file.
+const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:0";
 
 /// A loopback-only config that listens on `listen_port` and connects to `connect_ports`;
 /// for tests and the local supervisor.
 pub fn loopback(listen_port: Option<u16>, connect_ports: &[u16]) -> ZenohConfig {
     ZenohConfig {
-        listen: listen_port.map(|p| vec![format!("tcp/127.0.0.1:{p}")]).unwrap_or_default(),
-        connect: connect_ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect(),
+        listen: Some(listen_port.map(|p| vec![format!("tcp/127.0.0.1:{p}")]).unwrap_or_default()),
+        connect: Some(connect_ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect()),
         ..ZenohConfig::default()
     }
 }
@@ -71,19 +75,26 @@ impl ZenohConfig {
     /// Checks the endpoints and the config file, without opening anything.
     pub fn validate(&self) -> anyhow::Result<()> {
         for (field, list) in [("zenoh.listen", &self.listen), ("zenoh.connect", &self.connect)] {
-            for e in list {
+            for e in list.iter().flatten() {
                 e.parse::<zenoh::config::EndPoint>()
                     .map_err(|err| anyhow::anyhow!("{field}: {e:?} is not a Zenoh endpoint: {err}"))?;
             }
         }
-        if let Some(path) = &self.config_file {
-            zenoh::Config::from_file(path).map_err(|e| anyhow::anyhow!("zenoh.config_file {}: {e}", path.display()))?;
+        self.to_zenoh().map(|_| ())
+    }
+
+    /// The endpoints this connects to, as they will be used (for messages).
+    pub fn connect_endpoints(&self) -> Vec<String> {
+        match (&self.connect, &self.config_file) {
+            (Some(c), _) => c.clone(),
+            (None, Some(_)) => vec!["(from the Zenoh file)".into()],
+            (None, None) => vec![LOCAL_RENDEZVOUS.into()],
         }
-        Ok(())
     }
 
     /// The `zenoh::Config` this describes.
     pub fn to_zenoh(&self) -> anyhow::Result<zenoh::Config> {
+        let file = self.config_file.is_some();
         let mut c = match &self.config_file {
             Some(path) => zenoh::Config::from_file(path)
                 .map_err(|e| anyhow::anyhow!("zenoh.config_file {}: {e}", path.display()))?,
@@ -92,20 +103,25 @@ impl ZenohConfig {
         let set = |c: &mut zenoh::Config, key: &str, value: String| {
             c.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))
         };
-        let mode = match self.mode {
-            ZenohMode::Peer => "peer",
-            ZenohMode::Client => "client",
-        };
-        set(&mut c, "mode", format!("{mode:?}"))?;
-        let json_list = |v: &[String]| serde_json_list(v);
-        if self.config_file.is_none() || !self.listen.is_empty() {
-            set(&mut c, "listen/endpoints", json_list(&self.listen))?;
+        // Unset fields: the file's value, or the loopback default when there is no file.
+        let pick = |v: Option<String>, default: String| if file { v } else { Some(v.unwrap_or(default)) };
+        if let Some(mode) = pick(self.mode.map(|m| format!("{:?}", m.as_str())), "\"peer\"".into()) {
+            set(&mut c, "mode", mode)?;
         }
-        if self.config_file.is_none() || !self.connect.is_empty() {
-            set(&mut c, "connect/endpoints", json_list(&self.connect))?;
+        if let Some(l) = pick(self.listen.as_deref().map(serde_json_list), serde_json_list(&[DEFAULT_LISTEN.into()])) {
+            set(&mut c, "listen/endpoints", l)?;
         }
-        set(&mut c, "scouting/multicast/enabled", self.multicast_scouting.to_string())?;
-        set(&mut c, "scouting/gossip/enabled", self.gossip_scouting.to_string())?;
+        if let Some(l) =
+            pick(self.connect.as_deref().map(serde_json_list), serde_json_list(&[LOCAL_RENDEZVOUS.into()]))
+        {
+            set(&mut c, "connect/endpoints", l)?;
+        }
+        if let Some(m) = pick(self.multicast_scouting.map(|b| b.to_string()), "false".into()) {
+            set(&mut c, "scouting/multicast/enabled", m)?;
+        }
+        if let Some(g) = pick(self.gossip_scouting.map(|b| b.to_string()), "true".into()) {
+            set(&mut c, "scouting/gossip/enabled", g)?;
+        }
         Ok(c)
     }
 
@@ -113,7 +129,7 @@ impl ZenohConfig {
     pub async fn open(&self) -> anyhow::Result<zenoh::Session> {
         let cfg = self.to_zenoh()?;
         zenoh::open(cfg).await.map_err(|e| anyhow::anyhow!("{e}")).with_context(|| {
-            format!("cannot open the Zenoh session (listen {:?}, connect {:?})", self.listen, self.connect)
+            format!("cannot open the Zenoh session (listen {:?}, connect {:?})", self.listen, self.connect_endpoints())
         })
     }
 }
@@ -129,7 +145,7 @@ mod tests {
 
     #[test]
     fn bad_endpoint_names_the_field() {
-        let c = ZenohConfig { connect: vec!["nonsense".into()], ..Default::default() };
+        let c = ZenohConfig { connect: Some(vec!["nonsense".into()]), ..Default::default() };
         let e = c.validate().unwrap_err().to_string();
         assert!(e.starts_with("zenoh.connect:"), "{e}");
         assert!(ZenohConfig::default().validate().is_ok());

@@ -28,6 +28,10 @@ pub struct ScorerArgs {
     /// `baselines`): any `wmwatch baseline train` directory trained on the same encoder's latents (ae-recon and ae-zsim: the scorer then reads the frames too).
     #[arg(long = "baseline", value_name = "DIR")]
     pub baselines: Vec<PathBuf>,
+    /// Where the latents come from: `shm` (this host's tokenizer) or `zenoh` (tokenizers on
+    /// other hosts run with --zenoh-latents) (overrides `latents_from`).
+    #[arg(long, value_enum)]
+    pub latents_from: Option<crate::LatentSource>,
 }
 
 impl ScorerArgs {
@@ -49,6 +53,9 @@ impl ScorerArgs {
         }
         if !self.baselines.is_empty() {
             c.baselines = self.baselines;
+        }
+        if let Some(l) = self.latents_from {
+            c.latents_from = l;
         }
         c.validate()?;
         Ok(c)

@@ -29,6 +29,23 @@ pub struct ScorerConfig {
     /// the same latents, each under its score name (e.g. `logpzo`) in every score sample.
     /// For a method in pixel space (ae-recon, ae-zsim) the scorer subscribes to the frames too.
     pub baselines: Vec<PathBuf>,
+    /// Where the latents come from: `shm` (the tokenizer on this host) or `zenoh` (tokenizers on
+    /// other hosts, run with `zenoh_latents = true`).
+    pub latents_from: LatentSource,
+    /// Latent samples from Zenoh waiting for the scoring thread at most; past it a sample is
+    /// dropped and counted (`latents_dropped{reason="queue_full"}`).
+    pub zenoh_queue: usize,
+}
+
+/// Where the scorer takes its latents.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LatentSource {
+    /// iceoryx2 shared memory, from the tokenizer on this host.
+    #[default]
+    Shm,
+    /// Zenoh, from tokenizers anywhere.
+    Zenoh,
 }
 
 impl Default for ScorerConfig {
@@ -41,6 +58,8 @@ impl Default for ScorerConfig {
             max_batch: 64,
             max_wait_ms: 5.0,
             baselines: Vec::new(),
+            latents_from: LatentSource::Shm,
+            zenoh_queue: 1024,
         }
     }
 }
@@ -70,6 +89,11 @@ impl ScorerConfig {
             self.model.join("model.json").exists() || self.model.join(wmwatch_model::ensemble::ENSEMBLE_FILE).exists(),
             "model {}: no model.json or ensemble.json (train one with wmwatch train)",
             self.model.display()
+        );
+        anyhow::ensure!(
+            (1..=1 << 20).contains(&self.zenoh_queue),
+            "zenoh_queue = {} is out of range 1..=1048576",
+            self.zenoh_queue
         );
         for dir in &self.baselines {
             anyhow::ensure!(

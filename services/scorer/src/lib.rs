@@ -31,8 +31,8 @@ use wmwatch_baselines::{Baseline, BaselineState, NonConformity};
 use wmwatch_dataset::latent_cache;
 use wmwatch_model::{Ensemble, ScoreState, StepInput, score_batch};
 use wmwatch_proto::keys::{self, Leaf, ServiceKind};
-use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, ScoreHeader};
-use wmwatch_proto::messages::{Score, ScoreSample};
+use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, LatentView, ScoreHeader};
+use wmwatch_proto::messages::{LatentSample, Score, ScoreSample};
 use wmwatch_proto::shm::ShmId;
 use wmwatch_proto::{RobotId, RobotKey};
 use wmwatch_runtime::log_limit::{LogLimit, PER_SAMPLE_INTERVAL};
@@ -44,7 +44,7 @@ use wmwatch_shm::frames::SubscriberMetrics;
 use wmwatch_shm::latents::LatentSubscriber;
 use wmwatch_shm::scores::ScorePublisher;
 
-pub use config::ScorerConfig;
+pub use config::{LatentSource, ScorerConfig};
 
 /// Sets up a scoring process; call it at the top of `main`, before any other thread exists.
 ///
@@ -64,11 +64,16 @@ pub fn prepare_scoring_process() {
 /// Names of the scores, in publishing order.
 pub const SCORE_NAMES: [&str; 7] = wmwatch_proto::latent::SCORE_ORDER;
 
+/// The reasons of `latents_dropped`, whose counters start at zero for each robot seen.
+pub const DROP_REASONS: [&str; 3] = ["encoder_mismatch", "shape_mismatch", "score_error"];
+
 /// Every scorer metric.
 #[derive(Debug, Clone)]
 pub struct ScorerMetrics {
     /// Latents in (received, lost or malformed on the shared-memory path).
     pub latents: SubscriberMetrics,
+    /// Latents taken from Zenoh (`latents_from = "zenoh"`), per robot.
+    pub zenoh_latents: Family<RobotLabels, Counter>,
     /// Latents refused here (encoder or shape mismatch, scoring errors).
     pub latents_dropped: Family<RobotReasonLabels, Counter>,
     /// Score samples published.
@@ -91,6 +96,7 @@ impl ScorerMetrics {
         let r = registry.sub_registry_with_prefix("wmwatch_scorer");
         let m = Self {
             latents: SubscriberMetrics::register(r, "in", "latents"),
+            zenoh_latents: Family::default(),
             latents_dropped: Family::default(),
             scores_published: Family::default(),
             batch_robots: Histogram::new(exponential_buckets(1.0, 2.0, 12)),
@@ -101,6 +107,7 @@ impl ScorerMetrics {
         };
         r.register("baseline_errors", "Baseline scores that failed, by method (reason)", m.baseline_errors.clone());
         r.register("baseline_seconds", "Time of one baseline's score of one step", m.baseline_seconds.clone());
+        r.register("zenoh_latents", "Latent samples taken from Zenoh", m.zenoh_latents.clone());
         r.register("latents_dropped", "Latents refused by the scorer, by reason", m.latents_dropped.clone());
         r.register("scores_published", "Score samples published", m.scores_published.clone());
         r.register("batch_robots", "Robots per scoring batch", m.batch_robots.clone());
@@ -133,14 +140,12 @@ struct Robot {
 }
 
 impl Robot {
-    fn new(key: RobotKey) -> Self {
-        Self {
-            id: key.to_robot_id(),
-            labels: RobotMetricLabels::new(key),
-            state: ScoreState::default(),
-            baselines: Vec::new(),
-            last: None,
-        }
+    /// A robot first seen; its drop counters start at zero, so that the first drop shows in a
+    /// `rate()`.
+    fn new(key: RobotKey, metrics: &ScorerMetrics) -> Self {
+        let mut labels = RobotMetricLabels::new(key);
+        labels.zero_reasons(&metrics.latents_dropped, &DROP_REASONS);
+        Self { id: key.to_robot_id(), labels, state: ScoreState::default(), baselines: Vec::new(), last: None }
     }
 
     /// Scores one step with every baseline, through this robot's streams; a failed method is
@@ -230,7 +235,8 @@ fn parse_hash(hex: &str) -> Option<u64> {
     u64::from_str_radix(hex, 16).ok()
 }
 
-/// The scoring loop, on one thread, until `shutdown`. Every sample goes to `emit`.
+/// The scoring loop, on one thread, until `shutdown`. Every sample goes to `emit`. The latents
+/// come from shared memory, or from `zenoh_latents` when given (see [`subscribe_latents`]).
 #[allow(clippy::too_many_arguments)]
 pub fn run_worker(
     config: &ScorerConfig,
@@ -240,12 +246,24 @@ pub fn run_worker(
     model_hash: u64,
     metrics: &ScorerMetrics,
     shutdown: &Shutdown,
+    zenoh_latents: Option<&std::sync::mpsc::Receiver<LatentSample>>,
     mut emit: impl FnMut(ScoreSample),
 ) -> anyhow::Result<ScorerReport> {
     let fleet = &config.service.fleet;
-    let mut latents = LatentSubscriber::open(fleet, &config.shm, Some(metrics.latents.clone()))?;
+    // Latents from shared memory (the scorer on the tokenizer's host), or from Zenoh.
+    let mut latents = match zenoh_latents {
+        None => Some(LatentSubscriber::open(fleet, &config.shm, Some(metrics.latents.clone()))?),
+        Some(_) => None,
+    };
     // A baseline in pixel space (ae-recon, ae-zsim) needs each step's frame: the scorer then
     // subscribes to the frames too, and keeps each robot's last few until their latents come.
+    if let Some(b) = baselines.iter().find(|b| b.method().needs_frames()) {
+        anyhow::ensure!(
+            zenoh_latents.is_none(),
+            "baseline {:?} scores frames, which only shared memory carries: run it with latents_from = \"shm\"",
+            b.method()
+        );
+    }
     let mut frames = if baselines.iter().any(|b| b.method().needs_frames()) {
         Some(FrameSubscriber::open(fleet, &config.shm, None)?)
     } else {
@@ -276,13 +294,14 @@ pub fn run_worker(
                 q.pop_front();
             }
         }
-        while let Some(r) = latents.receive()? {
-            took = true;
-            let v = r.view();
+        {
+            // One latent sample, from shared memory or from Zenoh: checked and queued.
+            let mut accept = |v: LatentView<'_>| {
+                took = true;
             let h = v.header();
             // Checked on receive: the id is valid.
             let key = h.robot.robot_key().unwrap_or(RobotKey::UNKNOWN);
-            let robot = robots.entry(key).or_insert_with(|| Robot::new(key));
+            let robot = robots.entry(key).or_insert_with(|| Robot::new(key, metrics));
             if let Some(want_hash) = encoder_hash.filter(|w| *w != h.encoder_hash) {
                 if metrics.latents_dropped.get_or_create(robot.labels.reason("encoder_mismatch")).get() == 0 {
                     // Once per robot.
@@ -295,7 +314,7 @@ pub fn run_worker(
                 }
                 metrics.drop(robot, "encoder_mismatch");
                 report.dropped += 1;
-                continue;
+                return;
             }
             let s = v.shape();
             let got = (
@@ -312,7 +331,7 @@ pub fn run_worker(
                 }
                 metrics.drop(robot, "shape_mismatch");
                 report.dropped += 1;
-                continue;
+                return;
             }
             queue.entry(key).or_default().push_back(Pending {
                 robot: key,
@@ -326,6 +345,25 @@ pub fn run_worker(
                 action: v.action().to_vec(),
             });
             oldest.get_or_insert_with(Instant::now);
+            };
+            if let Some(shm) = latents.as_mut() {
+                while let Some(r) = shm.receive()? {
+                    accept(r.view());
+                }
+            }
+            if let Some(rx) = zenoh_latents {
+                while let Ok(sample) = rx.try_recv() {
+                    let (header, payload) = sample.to_shm();
+                    match LatentView::parse(&header, &payload) {
+                        Ok(v) => accept(v),
+                        // The codec checked what parse checks; kept for a layout change.
+                        Err(e) => {
+                            tracing::warn!(robot = %sample.robot, error = %e, "latents from Zenoh do not parse");
+                            metrics.latents_dropped.get_or_create(&RobotReasonLabels { robot: sample.robot.to_string(), reason: e.reason().into() }).inc();
+                        }
+                    }
+                }
+            }
         }
         let robots_waiting = queue.values().filter(|q| !q.is_empty()).count();
         let due = robots_waiting >= config.max_batch || oldest.is_some_and(|t| t.elapsed() >= max_wait);
@@ -373,7 +411,7 @@ fn score_and_emit(
     emit: &mut impl FnMut(ScoreSample),
 ) {
     for p in batch {
-        robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot));
+        robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot, metrics));
     }
     // Disjoint mutable borrows of the robots' states, in batch order.
     let mut picked: Vec<(&RobotKey, &mut Robot)> =
@@ -403,7 +441,7 @@ fn score_and_emit(
                 tracing::warn!(error = %e, robots = batch.len(), suppressed, "scoring failed; the batch is dropped");
             }
             for p in batch {
-                metrics.drop(robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot)), "score_error");
+                metrics.drop(robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot, metrics)), "score_error");
                 report.dropped += 1;
             }
             return;
@@ -428,7 +466,7 @@ fn score_and_emit(
             };
             Ok(true)
         });
-        let robot = robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot));
+        let robot = robots.entry(p.robot).or_insert_with(|| Robot::new(p.robot, metrics));
         // The step's frame, for a baseline in pixel space; older frames of the robot go.
         let frame = recent_frames.get_mut(&p.robot).and_then(|q| {
             while q.front().is_some_and(|f| !(f.episode == p.episode_id && f.step == p.step)) {
@@ -516,6 +554,51 @@ pub fn load_baselines(config: &ScorerConfig) -> anyhow::Result<Vec<Baseline>> {
     Ok(out)
 }
 
+/// Subscribes to every robot's latents of the fleet on Zenoh (`wmwatch/<fleet>/*/latents`),
+/// for a scorer on another host than the tokenizers. Each sample is decoded and checked in
+/// Zenoh's callback and queued for the scoring thread in a queue of `capacity`; a sample that
+/// does not decode, whose robot is not its key's, or that finds the queue full is dropped and
+/// counted in `wmwatch_scorer_latents_dropped` (reasons `malformed`, `key_mismatch`,
+/// `queue_full`).
+pub async fn subscribe_latents(
+    session: &zenoh::Session,
+    fleet: &wmwatch_proto::FleetId,
+    capacity: usize,
+    metrics: &ScorerMetrics,
+) -> anyhow::Result<(zenoh::pubsub::Subscriber<()>, std::sync::mpsc::Receiver<LatentSample>)> {
+    let (tx, rx) = std::sync::mpsc::sync_channel(capacity);
+    let (dropped, received) = (metrics.latents_dropped.clone(), metrics.zenoh_latents.clone());
+    let log = LogLimit::every(PER_SAMPLE_INTERVAL);
+    let key = keys::fleet_key(fleet, Leaf::Latents);
+    let sub = session
+        .declare_subscriber(key.clone())
+        .callback(move |sample| {
+            let key_robot = keys::robot_of(sample.key_expr().as_str());
+            let name = key_robot.as_ref().map_or("unknown", |r| r.as_str()).to_string();
+            let reason = match wmwatch_proto::decode::<LatentSample>(&sample.payload().to_bytes()) {
+                Err(e) => {
+                    if let Some(suppressed) = log.allow((name.clone(), "malformed")) {
+                        tracing::warn!(key = %sample.key_expr(), error = %e, suppressed, "malformed latents on Zenoh; dropped");
+                    }
+                    "malformed"
+                }
+                Ok(l) if key_robot.as_ref() != Some(&l.robot) => "key_mismatch",
+                Ok(l) => match tx.try_send(l) {
+                    Ok(()) => {
+                        received.get_or_create(&RobotLabels { robot: name }).inc();
+                        return;
+                    }
+                    Err(std::sync::mpsc::TrySendError::Full(_)) => "queue_full",
+                    Err(std::sync::mpsc::TrySendError::Disconnected(_)) => return,
+                },
+            };
+            dropped.get_or_create(&RobotReasonLabels { robot: name, reason: reason.into() }).inc();
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("subscriber {key}: {e}"))?;
+    Ok((sub, rx))
+}
+
 /// Runs the scorer until `shutdown`.
 pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutdown) -> anyhow::Result<ScorerReport> {
     config.validate()?;
@@ -527,11 +610,18 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
     }
     let session = config.service.zenoh.open().await?;
     let fleet = config.service.fleet.clone();
+    let (zenoh_sub, zenoh_rx) = match config.latents_from {
+        LatentSource::Zenoh => {
+            let (sub, rx) = subscribe_latents(&session, &fleet, config.zenoh_queue, &metrics).await?;
+            (Some(sub), Some(rx))
+        }
+        LatentSource::Shm => (None, None),
+    };
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<ScoreSample>();
     let worker = {
         let (cfg, stop) = (config.clone(), shutdown.clone());
         std::thread::Builder::new().name("scorer".into()).spawn(move || {
-            let r = run_worker(&cfg, &model, &baselines, encoder_hash, model_hash, &metrics, &stop, |s| {
+            let r = run_worker(&cfg, &model, &baselines, encoder_hash, model_hash, &metrics, &stop, zenoh_rx.as_ref(), |s| {
                 let _ = tx.send(s);
             });
             stop.trigger();
@@ -592,6 +682,7 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
         .map_err(|_| anyhow::anyhow!("the scorer thread panicked"))??;
     drop(tokens);
     drop(publishers);
+    drop(zenoh_sub);
     session.close().await.ok();
     tracing::info!(?report, "scorer stopped");
     Ok(report)

@@ -69,7 +69,7 @@ fn robots_whose_ids_share_a_prefix_keep_their_own_history() {
     let emitted: Mutex<Vec<ScoreSample>> = Mutex::new(Vec::new());
     let report = std::thread::scope(|s| {
         let worker = s.spawn(|| {
-            run_worker(&cfg, &model, &[], Some(encoder_hash), model_hash, &metrics, &shutdown, |x| {
+            run_worker(&cfg, &model, &[], Some(encoder_hash), model_hash, &metrics, &shutdown, None, |x| {
                 emitted.lock().unwrap().push(x);
             })
         });

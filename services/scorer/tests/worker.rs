@@ -80,7 +80,7 @@ fn with_worker(
     let emitted = Mutex::new(Vec::new());
     let report = std::thread::scope(|s| {
         let worker = s.spawn(|| {
-            run_worker(cfg, &model, &[], encoder_hash, model_hash, &metrics, &shutdown, |x| {
+            run_worker(cfg, &model, &[], encoder_hash, model_hash, &metrics, &shutdown, None, |x| {
                 emitted.lock().unwrap().push((Instant::now(), x));
             })
         });

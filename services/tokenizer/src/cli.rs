@@ -26,6 +26,9 @@ pub struct TokenizerArgs {
     /// Longest wait for a batch to fill, ms (overrides `max_wait_ms`).
     #[arg(long)]
     pub max_wait_ms: Option<f64>,
+    /// Also publish the latents on Zenoh, for a scorer on another host (sets `zenoh_latents`).
+    #[arg(long)]
+    pub zenoh_latents: bool,
 }
 
 impl TokenizerArgs {
@@ -46,6 +49,9 @@ impl TokenizerArgs {
         }
         if let Some(w) = self.max_wait_ms {
             c.max_wait_ms = w;
+        }
+        if self.zenoh_latents {
+            c.zenoh_latents = true;
         }
         c.validate()?;
         Ok(c)

@@ -22,6 +22,13 @@ pub struct TokenizerConfig {
     pub max_batch: usize,
     /// Longest a view waits for its batch to fill, in milliseconds.
     pub max_wait_ms: f64,
+    /// Also publish every frame's latents on Zenoh (`wmwatch/<fleet>/<robot>/latents`), for a
+    /// scorer on another host (`latents_from = "zenoh"` there). Shared memory stays the path
+    /// on this host.
+    pub zenoh_latents: bool,
+    /// Latent samples waiting for Zenoh at most; past it a sample is dropped and counted
+    /// (`wmwatch_tokenizer_frames_dropped{reason="zenoh_queue_full"}`), not the encoder held up.
+    pub zenoh_queue: usize,
 }
 
 impl Default for TokenizerConfig {
@@ -32,6 +39,8 @@ impl Default for TokenizerConfig {
             encoder: EncoderConfig::default(),
             max_batch: 32,
             max_wait_ms: 5.0,
+            zenoh_latents: false,
+            zenoh_queue: 256,
         }
     }
 }
@@ -57,6 +66,11 @@ impl TokenizerConfig {
             self.max_wait_ms.is_finite() && (0.0..=10_000.0).contains(&self.max_wait_ms),
             "max_wait_ms = {} is out of range 0..=10000",
             self.max_wait_ms
+        );
+        anyhow::ensure!(
+            (1..=65_536).contains(&self.zenoh_queue),
+            "zenoh_queue = {} is out of range 1..=65536",
+            self.zenoh_queue
         );
         anyhow::ensure!(
             matches!(self.encoder.provider.as_str(), "cpu" | "cuda"),

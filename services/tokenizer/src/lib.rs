@@ -64,21 +64,54 @@ pub async fn run(
     let session = config.service.zenoh.open().await?;
     let fleet = config.service.fleet.clone();
     let (robots_tx, mut robots_rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+    // Latents for Zenoh, when asked for: a bounded queue, so a slow network drops (and counts)
+    // samples instead of holding up the encoder.
+    let (zenoh_tx, mut zenoh_rx) = match config.zenoh_latents {
+        true => {
+            let (tx, rx) = tokio::sync::mpsc::channel(config.zenoh_queue);
+            (Some(tx), Some(rx))
+        }
+        false => (None, None),
+    };
     let worker = {
         let (fleet, shm, stop) = (fleet.clone(), config.shm.clone(), shutdown.clone());
         let (max_batch, max_wait) = (config.max_batch, Duration::from_secs_f64(config.max_wait_ms / 1e3));
+        let worker_metrics = metrics.clone();
         std::thread::Builder::new().name("tokenizer".into()).spawn(move || {
-            let r = worker::run_worker(&fleet, &shm, encoder, max_batch, max_wait, &metrics, &stop, |robot| {
-                let _ = robots_tx.send(robot.to_string());
-            });
+            let r = worker::run_worker(
+                &fleet,
+                &shm,
+                encoder,
+                max_batch,
+                max_wait,
+                &worker_metrics,
+                &stop,
+                zenoh_tx.as_ref(),
+                |robot| {
+                    let _ = robots_tx.send(robot.to_string());
+                },
+            );
             stop.trigger();
             r
         })?
     };
     let mut tokens = Vec::new();
+    let mut publishers: std::collections::HashMap<wmwatch_proto::RobotKey, zenoh::pubsub::Publisher<'static>> =
+        std::collections::HashMap::new();
+    let log = wmwatch_runtime::log_limit::LogLimit::every(wmwatch_runtime::log_limit::PER_SAMPLE_INTERVAL);
     loop {
         tokio::select! {
             _ = shutdown.wait() => break,
+            sample = async { zenoh_rx.as_mut()?.recv().await }, if zenoh_rx.is_some() => {
+                let Some(sample) = sample else { break };
+                let robot = wmwatch_proto::RobotKey::new(&sample.robot);
+                if let Err(e) = publish_latents(&session, &fleet, &mut publishers, &sample).await {
+                    metrics.drop(sample.robot.as_str(), "zenoh_error");
+                    if let Some(suppressed) = log.allow((robot, "zenoh")) {
+                        tracing::warn!(robot = %sample.robot, error = %e, suppressed, "cannot publish latents on Zenoh");
+                    }
+                }
+            }
             robot = robots_rx.recv() => {
                 let Some(robot) = robot else { break };
                 let Ok(robot) = robot.parse() else { continue };
@@ -94,7 +127,30 @@ pub async fn run(
         .await?
         .map_err(|_| anyhow::anyhow!("the tokenizer thread panicked"))??;
     drop(tokens);
+    drop(publishers);
     session.close().await.ok();
     tracing::info!(?report, "tokenizer stopped");
     Ok(report)
+}
+
+/// Puts one latent sample on `wmwatch/<fleet>/<robot>/latents` (a publisher per robot, made
+/// on its first sample).
+async fn publish_latents(
+    session: &zenoh::Session,
+    fleet: &wmwatch_proto::FleetId,
+    publishers: &mut std::collections::HashMap<wmwatch_proto::RobotKey, zenoh::pubsub::Publisher<'static>>,
+    sample: &wmwatch_proto::messages::LatentSample,
+) -> anyhow::Result<()> {
+    let robot = wmwatch_proto::RobotKey::new(&sample.robot);
+    if !publishers.contains_key(&robot) {
+        let key = keys::robot_key(fleet, &sample.robot, keys::Leaf::Latents);
+        let p = session
+            .declare_publisher(key.clone())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .map_err(|e| anyhow::anyhow!("publisher {key}: {e}"))?;
+        publishers.insert(robot, p);
+    }
+    let bytes = wmwatch_proto::encode(sample)?;
+    publishers[&robot].put(bytes).await.map_err(|e| anyhow::anyhow!("{e}"))
 }

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use wmwatch_encoder::{Encoder, InputBatch, Latents};
 use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, LatentHeader, LatentShape};
+use wmwatch_proto::messages::LatentSample;
 use wmwatch_proto::{FleetId, RobotKey};
 use wmwatch_runtime::log_limit::{LogLimit, PER_SAMPLE_INTERVAL};
 use wmwatch_runtime::{Shutdown, monotonic_ns};
@@ -41,7 +42,11 @@ pub struct WorkerReport {
     pub dropped: u64,
 }
 
-/// Runs until `shutdown`. `new_robot` is called once per robot seen (for liveliness).
+/// Where the latents go on Zenoh too: a bounded queue to the service's Zenoh task.
+pub type ZenohOut = tokio::sync::mpsc::Sender<LatentSample>;
+
+/// Runs until `shutdown`. `new_robot` is called once per robot seen (for liveliness). With
+/// `zenoh`, each frame's latents are also queued for Zenoh; a full queue drops and counts them.
 #[allow(clippy::too_many_arguments)]
 pub fn run_worker(
     fleet: &FleetId,
@@ -51,6 +56,7 @@ pub fn run_worker(
     max_wait: Duration,
     metrics: &TokenizerMetrics,
     shutdown: &Shutdown,
+    zenoh: Option<&ZenohOut>,
     mut new_robot: impl FnMut(&str),
 ) -> anyhow::Result<WorkerReport> {
     let mut frames = FrameSubscriber::open(fleet, shm, Some(metrics.frames.clone()))?;
@@ -82,7 +88,7 @@ pub fn run_worker(
             // Checked on receive: the id is valid.
             let robot = h.robot.robot_key().unwrap_or(RobotKey::UNKNOWN);
             let labels = robots.entry(robot).or_insert_with(|| {
-                let labels = RobotMetricLabels::new(robot);
+                let labels = metrics.robot_labels(robot);
                 new_robot(labels.name());
                 labels
             });
@@ -148,6 +154,7 @@ pub fn run_worker(
                 &mut latents,
                 &mut pending,
                 &mut publisher,
+                zenoh,
                 metrics,
                 &mut robots,
                 &mut report,
@@ -158,6 +165,29 @@ pub fn run_worker(
         }
     }
     Ok(report)
+}
+
+/// The Zenoh message of a frame's latents, as just written into shared memory.
+fn zenoh_sample(p: &Pending, latents: &Latents) -> Result<LatentSample, wmwatch_proto::latent::LatentError> {
+    let h = &p.header;
+    let shape = h.shape();
+    let mut all = Vec::with_capacity(shape.latents_len());
+    for v in 0..p.views {
+        all.extend_from_slice(latents.frame(p.first + v));
+    }
+    Ok(LatentSample {
+        robot: h.robot()?,
+        episode: h.episode()?,
+        sequence: h.sequence,
+        step: h.step,
+        capture_time_ns: h.capture_time_ns,
+        encoder_hash: h.encoder_hash,
+        flags: h.flags,
+        shape,
+        latents: all,
+        state: p.state.clone(),
+        action: p.action.clone(),
+    })
 }
 
 /// A robot's labels (every pending frame's robot has them, made when its frame was taken).
@@ -172,6 +202,7 @@ fn encode_and_publish(
     latents: &mut Latents,
     pending: &mut Vec<Pending>,
     publisher: &mut LatentPublisher,
+    zenoh: Option<&ZenohOut>,
     metrics: &TokenizerMetrics,
     robots: &mut HashMap<RobotKey, RobotMetricLabels>,
     report: &mut WorkerReport,
@@ -222,6 +253,17 @@ fn encode_and_publish(
                 let now = wmwatch_runtime::unix_time_ns();
                 metrics.stage("capture_to_latent", now.saturating_sub(p.header.capture_time_ns) as f64 * 1e-9);
                 report.encoded += 1;
+                if let Some(out) = zenoh {
+                    let reason = match zenoh_sample(&p, latents).map(|s| out.try_send(s)) {
+                        Ok(Ok(())) => None,
+                        Ok(Err(tokio::sync::mpsc::error::TrySendError::Full(_))) => Some("zenoh_queue_full"),
+                        Ok(Err(tokio::sync::mpsc::error::TrySendError::Closed(_))) => Some("zenoh_closed"),
+                        Err(_) => Some("zenoh_bad_header"),
+                    };
+                    if let Some(reason) = reason {
+                        metrics.frames_dropped.get_or_create(labels_of(robots, p.robot).reason(reason)).inc();
+                    }
+                }
             }
             Err(e) => {
                 let labels = labels_of(robots, p.robot);

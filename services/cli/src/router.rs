@@ -1,0 +1,38 @@
+//! `wmwatch router`: a Zenoh router from a Zenoh config file (`wmwatch certs` writes one with
+//! mutual TLS and access control; `deploy/zenoh/` has the plain site router). It is the router
+//! of the zenoh crate the services link, at the same version, so the project builds it: no
+//! `zenohd` needs to be found on the machine. The file is used as written; it must say
+//! `mode: "router"`.
+
+use std::path::PathBuf;
+
+use wmwatch_runtime::Shutdown;
+
+/// Flags of `wmwatch router`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RouterArgs {
+    /// The router's Zenoh config file (JSON5).
+    #[arg(long)]
+    pub config: PathBuf,
+}
+
+/// Runs the router until SIGINT/SIGTERM.
+pub async fn run(args: RouterArgs) -> anyhow::Result<()> {
+    let path = &args.config;
+    let cfg = zenoh::Config::from_file(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let mode = cfg.get_json("mode").unwrap_or_default();
+    anyhow::ensure!(mode == "\"router\"", "{}: mode is {mode}, a router needs mode: \"router\"", path.display());
+    let listen = cfg.get_json("listen/endpoints").unwrap_or_default();
+    let acl = cfg.get_json("access_control/enabled").unwrap_or_default() == "true";
+    let session = zenoh::open(cfg).await.map_err(|e| anyhow::anyhow!("cannot start the router ({}): {e}", path.display()))?;
+    println!(
+        "wmwatch router: {} listening on {listen}, access control {}",
+        session.zid(),
+        if acl { "on" } else { "off" }
+    );
+    let shutdown = Shutdown::new();
+    shutdown.trigger_on_signals();
+    shutdown.wait().await;
+    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
