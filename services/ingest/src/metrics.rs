@@ -9,6 +9,10 @@ use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
 
+/// The drop reasons of every stream, whose counters each stream starts at zero (a bad input's
+/// reason is the source's, and its counter appears with the first one).
+pub const DROP_REASONS: [&str; 3] = ["source_behind", "no_free_slot", "send_failed"];
+
 /// Every ingest metric, labelled by robot (and reason for drops).
 #[derive(Debug, Clone)]
 pub struct IngestMetrics {

@@ -12,7 +12,7 @@ use wmwatch_runtime::metrics::RobotLabels;
 use wmwatch_shm::frames::{FramePublisher, PublishError, ShmConfig};
 
 use crate::config::{Pacing, StreamConfig};
-use crate::metrics::IngestMetrics;
+use crate::metrics::{DROP_REASONS, IngestMetrics};
 use crate::source::{FrameSource, SourceError};
 
 /// Live counters of a stream, read by the status task.
@@ -72,6 +72,9 @@ pub fn run_stream(
         metrics.source_lag_seconds.get_or_create(&labels).clone(),
         metrics.fill_seconds.get_or_create(&labels).clone(),
     );
+    for reason in DROP_REASONS {
+        metrics.drop(&robot, reason, 0);
+    }
     let count_drop = |report: &mut StreamReport, reason: &str, n: u64| {
         metrics.drop(&robot, reason, n);
         counters.dropped.fetch_add(n, Ordering::Relaxed);

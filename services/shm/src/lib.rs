@@ -407,8 +407,14 @@ struct Stream {
 }
 
 impl Stream {
-    fn new(robot: RobotKey) -> Self {
-        Self { labels: RobotMetricLabels::new(robot), last_sequence: None, counts: StreamCounts::default() }
+    /// A robot's stream; its `overflow` counter starts at zero, so that the first loss shows in
+    /// a `rate()`.
+    fn new(robot: RobotKey, metrics: Option<&SubscriberMetrics>) -> Self {
+        let mut labels = RobotMetricLabels::new(robot);
+        if let Some(m) = metrics {
+            labels.zero_reasons(&m.dropped, &["overflow"]);
+        }
+        Self { labels, last_sequence: None, counts: StreamCounts::default() }
     }
 
     fn robot(&self) -> &str {
@@ -471,7 +477,7 @@ impl<C: ShmChannel> ShmSubscriber<C> {
             let key = C::robot(&header).robot_key().unwrap_or(RobotKey::UNKNOWN);
             let seq = C::sequence(&header);
             let checked = C::check(sample.user_header(), sample.payload());
-            let stream = self.streams.entry(key).or_insert_with(|| Stream::new(key));
+            let stream = self.streams.entry(key).or_insert_with(|| Stream::new(key, self.metrics.as_ref()));
             let checked = match checked {
                 Ok(checked) => checked,
                 Err(e) => {

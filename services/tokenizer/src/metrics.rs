@@ -5,7 +5,8 @@ use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
-use wmwatch_runtime::metrics::{RobotLabels, RobotReasonLabels};
+use wmwatch_proto::RobotKey;
+use wmwatch_runtime::metrics::{RobotLabels, RobotMetricLabels, RobotReasonLabels};
 use wmwatch_shm::frames::SubscriberMetrics;
 
 /// Stage of the per-frame latency breakdown.
@@ -15,6 +16,10 @@ pub struct StageLabels {
     /// `preprocess`, `encode` (per batch), `publish`, `capture_to_latent` (end to end).
     pub stage: String,
 }
+
+/// The reasons of `frames_dropped` on every tokenizer's path, whose counters start at zero for
+/// each robot seen (those of the Zenoh latents, `zenoh_*`, appear with their first drop).
+pub const DROP_REASONS: [&str; 3] = ["preprocess_error", "encoder_error", "no_free_slot"];
 
 /// Every tokenizer metric.
 #[derive(Debug, Clone)]
@@ -51,6 +56,14 @@ impl TokenizerMetrics {
         r.register("encode_seconds", "Time of one encoder run", m.encode_seconds.clone());
         r.register("stage_seconds", "Per-frame latency by pipeline stage", m.stage_seconds.clone());
         m
+    }
+
+    /// A robot's metric labels, built once when the robot is first seen; its drop counters
+    /// start at zero, so that the first drop shows in a `rate()`.
+    pub fn robot_labels(&self, robot: RobotKey) -> RobotMetricLabels {
+        let mut labels = RobotMetricLabels::new(robot);
+        labels.zero_reasons(&self.frames_dropped, &DROP_REASONS);
+        labels
     }
 
     /// Observes one stage's latency.
