@@ -2,12 +2,14 @@
 //! filter over the score stream, an alarm the first time the filtered score exceeds the
 //! conformal threshold, and a clear once it has stayed at or below it for `clear_after`.
 
+use std::borrow::Borrow;
 use std::collections::HashMap;
 
 use wmwatch_conformal::thresholds::Threshold;
 use wmwatch_conformal::{FilterSpec, TriangularFilter};
+use wmwatch_proto::EpisodeId;
 use wmwatch_proto::RobotKey;
-use wmwatch_proto::messages::{AlarmKind, ScoreSample};
+use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
 
 /// One score of one sample, through its rule's filter.
 #[derive(Debug, Clone, PartialEq)]
@@ -64,29 +66,30 @@ impl Detector {
     /// restarted alerter neither raises them again nor leaves them open for good: each becomes
     /// its robot's alarmed track for that score and episode, with an empty filter, and clears
     /// as any alarm does once the filtered score has stayed at or below the threshold for
-    /// `clear_after`. Alarms of scores without a rule here are left alone. Returns how many
-    /// were reopened.
-    pub fn restore(&mut self, journal: &[wmwatch_proto::messages::Alarm]) -> usize {
-        // The last word on each (robot, score, episode), in journal order.
-        let mut open: HashMap<(RobotKey, usize), &wmwatch_proto::messages::Alarm> = HashMap::new();
+    /// `clear_after`. Alarms of scores without a rule here are left alone. `journal` is read
+    /// once, in order (it may stream from disk). Returns how many were reopened.
+    pub fn restore<A: Borrow<Alarm>>(&mut self, journal: impl IntoIterator<Item = A>) -> usize {
+        // The last word on each (robot, score): the episode and step of an open alarm.
+        let mut open: HashMap<(RobotKey, usize), (EpisodeId, u64)> = HashMap::new();
         for a in journal {
+            let a = a.borrow();
             let Some(index) = self.rules.iter().position(|r| r.score == a.score) else { continue };
             let key = (RobotKey::new(&a.robot), index);
             match a.kind {
                 AlarmKind::Raised => {
-                    open.insert(key, a);
+                    open.insert(key, (a.episode.clone(), a.step));
                 }
                 _ => {
-                    if open.get(&key).is_some_and(|o| o.episode == a.episode) {
+                    if open.get(&key).is_some_and(|(episode, _)| *episode == a.episode) {
                         open.remove(&key);
                     }
                 }
             }
         }
         let n = self.rules.len();
-        for ((robot, index), a) in &open {
+        for ((robot, index), (episode, step)) in &open {
             let tracks = self.tracks.entry(*robot).or_insert_with(|| (0..n).map(|_| None).collect());
-            let mut track = Track::new(a.episode.as_str(), a.step, self.rules[*index].filter());
+            let mut track = Track::new(episode.as_str(), *step, self.rules[*index].filter());
             track.alarmed = true;
             tracks[*index] = Some(track);
         }
@@ -198,6 +201,7 @@ mod tests {
             step: 1,
             capture_time_ns: 0,
             time_ns: 0,
+            journaled: true,
         };
         let journal = [
             alarm(1, "r1", "a", AlarmKind::Raised),

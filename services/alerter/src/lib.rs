@@ -7,12 +7,20 @@
 //! `clear_after_s`. Every alarm is appended to the durable [`journal::Journal`] (synced)
 //! before it is published on `wmwatch/<fleet>/<robot>/alarm` (reliable, blocking congestion
 //! control); a queryable on `wmwatch/<fleet>/alarms/history` serves the journal (selector
-//! parameters `since_seq`, `since_ns`, `robot`), so a technician who was away gets what was
-//! missed. Scores of another model than the thresholds' are dropped and counted.
+//! parameters `since_seq`, `since_ns`, `robot`; [`history`]), so a technician who was away
+//! gets what was missed. Scores of another model than the thresholds' are dropped and counted.
+//!
+//! The journal is bounded on disk and in memory, and locked against a second alerter (which
+//! exits with code 2). A journal that cannot be written (a full disk) does not stop the
+//! alarms: they are published marked `journaled: false`, counted in
+//! `wmwatch_alerter_journal_errors_total`, `wmwatch_alerter_journal_healthy` drops to 0, and
+//! the next alarm tries the disk again.
 
 pub mod detector;
+pub mod history;
 pub mod journal;
 mod launch;
+pub use history::HistoryQuery;
 pub use launch::launch;
 
 use std::collections::HashMap;
@@ -36,10 +44,11 @@ use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
 use wmwatch_runtime::config::{HasCommon, ServiceCommon};
 use wmwatch_runtime::metrics::{RobotLabels, RobotMetricLabels, RobotReasonLabels};
+use wmwatch_runtime::service::UsageError;
 use wmwatch_runtime::{SharedRegistry, Shutdown};
 
 use crate::detector::Detector;
-use crate::journal::Journal;
+use crate::journal::{Journal, JournalError, JournalOptions};
 
 /// The alerter service.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,8 +62,17 @@ pub struct AlerterConfig {
     pub scores: Vec<String>,
     /// Seconds the filtered score must stay at or below the threshold before a clear.
     pub clear_after_s: f64,
-    /// The durable alarm journal.
+    /// The durable alarm journal: a directory of segment files (a file here, the single-file
+    /// journal of before, is moved into it as its first segment).
     pub journal: PathBuf,
+    /// A new journal segment starts once the current one has this many bytes (at least 4096).
+    pub journal_segment_bytes: u64,
+    /// The oldest journal segments are deleted once all of them together pass this many bytes
+    /// (at least twice `journal_segment_bytes`).
+    pub journal_max_bytes: u64,
+    /// The newest alarms kept in memory for history queries (older ones are read from the
+    /// journal's segments).
+    pub history_memory_alarms: usize,
     /// Silence is an alarm: a robot whose scores stop for this many seconds gets a `stale`
     /// alarm (score name [`STALE_SCORE`]), cleared by its next score. Absent: off.
     pub stale_after_s: Option<f64>,
@@ -71,7 +89,22 @@ impl Default for AlerterConfig {
             scores: Vec::new(),
             clear_after_s: 2.0,
             journal: PathBuf::from("alarms.journal"),
+            journal_segment_bytes: JournalOptions::new("").segment_bytes,
+            journal_max_bytes: JournalOptions::new("").max_bytes,
+            history_memory_alarms: JournalOptions::new("").memory_alarms,
             stale_after_s: None,
+        }
+    }
+}
+
+impl AlerterConfig {
+    /// The journal's directory and bounds.
+    pub fn journal_options(&self) -> JournalOptions {
+        JournalOptions {
+            dir: self.journal.clone(),
+            segment_bytes: self.journal_segment_bytes,
+            max_bytes: self.journal_max_bytes,
+            memory_alarms: self.history_memory_alarms,
         }
     }
 }
@@ -97,6 +130,22 @@ impl AlerterConfig {
                 "stale_after_s = {s} is out of range 0.1..=86400"
             );
         }
+        anyhow::ensure!(
+            (4096..=1 << 30).contains(&self.journal_segment_bytes),
+            "journal_segment_bytes = {} is out of range 4096..=1073741824",
+            self.journal_segment_bytes
+        );
+        anyhow::ensure!(
+            self.journal_max_bytes >= 2 * self.journal_segment_bytes,
+            "journal_max_bytes = {} is less than twice journal_segment_bytes = {}",
+            self.journal_max_bytes,
+            self.journal_segment_bytes
+        );
+        anyhow::ensure!(
+            (1..=10_000_000).contains(&self.history_memory_alarms),
+            "history_memory_alarms = {} is out of range 1..=10000000",
+            self.history_memory_alarms
+        );
         let t = ThresholdsFile::load(&self.thresholds)?;
         for s in &self.scores {
             anyhow::ensure!(
@@ -131,6 +180,8 @@ pub struct AlerterMetrics {
     scores_received: Family<RobotLabels, Counter>,
     scores_dropped: Family<RobotReasonLabels, Counter>,
     capture_to_alarm_seconds: Histogram,
+    journal_errors: Counter,
+    journal_healthy: Gauge,
 }
 
 impl AlerterMetrics {
@@ -146,6 +197,8 @@ impl AlerterMetrics {
             scores_received: Family::default(),
             scores_dropped: Family::default(),
             capture_to_alarm_seconds: Histogram::new(exponential_buckets(1e-4, 2.0, 20)),
+            journal_errors: Counter::default(),
+            journal_healthy: Gauge::default(),
         };
         r.register("filtered_score", "Current filtered (triangular) score per robot", m.filtered.clone());
         r.register("threshold", "Conformal threshold per score", m.threshold.clone());
@@ -163,6 +216,16 @@ impl AlerterMetrics {
             "Time from frame capture to the alarm's publication",
             m.capture_to_alarm_seconds.clone(),
         );
+        r.register(
+            "journal_errors",
+            "Alarms that could not be written to the journal (published all the same, marked not journalled)",
+            m.journal_errors.clone(),
+        );
+        r.register(
+            "journal_healthy",
+            "1 while the last alarm reached the journal on disk, 0 after a failed write",
+            m.journal_healthy.clone(),
+        );
         m
     }
 }
@@ -177,12 +240,19 @@ struct RobotLabelSets {
 }
 
 impl RobotLabelSets {
-    fn new(robot: RobotKey, rules: &[Threshold]) -> Self {
-        let labels = RobotMetricLabels::new(robot);
-        let scores = rules
+    /// A robot first heard from; its alarm and drop counters start at zero, so that the first
+    /// alarm or drop shows in a `rate()` or `increase()`.
+    fn new(robot: RobotKey, rules: &[Threshold], metrics: &AlerterMetrics) -> Self {
+        let mut labels = RobotMetricLabels::new(robot);
+        labels.zero_reasons(&metrics.scores_dropped, &["model_mismatch"]);
+        let scores: Vec<RobotScoreLabels> = rules
             .iter()
             .map(|r| RobotScoreLabels { robot: labels.name().to_string(), score: r.score.clone() })
             .collect();
+        for s in &scores {
+            drop(metrics.raised.get_or_create(s));
+            drop(metrics.cleared.get_or_create(s));
+        }
         Self { labels, scores }
     }
 
@@ -206,63 +276,44 @@ pub struct AlerterReport {
     pub dropped: u64,
 }
 
-/// What a history query asks for: alarms with `seq > since_seq` and `time_ns >= since_ns`,
-/// optionally of one robot (selector parameters `since_seq`, `since_ns`, `robot`).
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct HistoryQuery {
-    /// Alarms after this journal sequence number.
-    pub since_seq: u64,
-    /// Alarms decided at or after this time, ns since the Unix epoch.
-    pub since_ns: u64,
-    /// Only this robot.
-    pub robot: Option<wmwatch_proto::RobotId>,
-}
-
-impl HistoryQuery {
-    /// Reads a selector's parameters (zenoh's `a=1;b=2`). An unknown key or a bad value is an
-    /// error naming it, so that a typo is answered with an error instead of the whole history.
-    pub fn from_parameters(params: &zenoh::query::Parameters<'_>) -> Result<Self, String> {
-        let mut q = Self::default();
-        for (k, v) in params.iter() {
-            let number = |v: &str| v.parse::<u64>().map_err(|e| format!("history parameter {k}={v:?}: {e}"));
-            match k {
-                "since_seq" => q.since_seq = number(v)?,
-                "since_ns" => q.since_ns = number(v)?,
-                "robot" => q.robot = Some(v.parse().map_err(|e| format!("history parameter robot={v:?}: {e}"))?),
-                // Zenoh's own selector parameters (`_time`, `_anyke`, ...).
-                _ if k.starts_with('_') => {}
-                _ => return Err(format!("unknown history parameter {k:?} (known: since_seq, since_ns, robot)")),
-            }
-        }
-        Ok(q)
-    }
-
-    /// The selector parameters that ask for this query (the inverse of `from_parameters`).
-    pub fn to_parameters(&self) -> zenoh::query::Parameters<'static> {
-        let mut p = zenoh::query::Parameters::empty();
-        p.insert("since_seq", self.since_seq.to_string());
-        p.insert("since_ns", self.since_ns.to_string());
-        if let Some(r) = &self.robot {
-            p.insert("robot", r.as_str());
-        }
-        p
-    }
-}
-
 /// Runs the alerter until `shutdown`.
 pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shutdown) -> anyhow::Result<AlerterReport> {
     let thresholds = config.validate()?;
-    let journal = Arc::new(Mutex::new(Journal::open(&config.journal)?));
+    let journal = open_journal(&config)?;
     let rules: Vec<_> = thresholds
         .thresholds
         .iter()
         .filter(|t| config.scores.is_empty() || config.scores.contains(&t.score))
         .cloned()
         .collect();
+    // Alarms the journal leaves open stay open after a restart, and clear normally; so do
+    // stale alarms (the robot's next score clears them). One pass over the segments.
+    let mut detector = Detector::new(rules.clone(), config.clear_after_s);
+    let mut stale: std::collections::HashSet<RobotKey> = std::collections::HashSet::new();
+    {
+        let mut unreadable = None;
+        let alarms = journal.replay().map_while(|a| a.map_err(|e| unreadable = Some(e)).ok()).inspect(|a| {
+            if a.score == STALE_SCORE {
+                let robot = RobotKey::new(&a.robot);
+                match a.kind {
+                    AlarmKind::Raised => stale.insert(robot),
+                    _ => stale.remove(&robot),
+                };
+            }
+        });
+        let reopened = detector.restore(alarms);
+        if let Some(e) = unreadable {
+            return Err(e.into());
+        }
+        if reopened + stale.len() > 0 {
+            tracing::info!(reopened, stale = stale.len(), "open alarms from the journal");
+        }
+    }
     let metrics = AlerterMetrics::register(&mut registry.lock().unwrap_or_else(|p| p.into_inner()));
     for r in &rules {
         metrics.threshold.get_or_create(&ScoreLabels { score: r.score.clone() }).set(r.threshold);
     }
+    let journal = Journalling::new(journal, &metrics);
     if let Some(addr) = config.service.metrics_listen {
         wmwatch_runtime::metrics::serve(addr, registry.clone(), shutdown.clone()).await?;
     }
@@ -270,44 +321,16 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     let fleet = config.service.fleet.clone();
     let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
 
-    // History, straight from the journal.
+    // History, from the journal.
     let history_key = keys::alarm_history_key(&fleet);
     let queryable = session
         .declare_queryable(history_key.clone())
         .await
         .map_err(zerr)
         .with_context(|| format!("queryable {history_key}"))?;
-    let history_task = {
-        let journal = journal.clone();
-        tokio::spawn(async move {
-            while let Ok(query) = queryable.recv_async().await {
-                let asked = match HistoryQuery::from_parameters(query.parameters()) {
-                    Ok(q) => q,
-                    Err(msg) => {
-                        tracing::warn!(selector = %query.selector(), "refusing a history query: {msg}");
-                        if let Err(e) = query.reply_err(msg).await {
-                            tracing::warn!(error = %e, "cannot send an error reply to a history query");
-                        }
-                        continue;
-                    }
-                };
-                let replies: Vec<Vec<u8>> = {
-                    let j = journal.lock().unwrap_or_else(|p| p.into_inner());
-                    j.since(asked.since_seq, asked.since_ns, asked.robot.as_ref().map(|r| r.as_str()))
-                        .filter_map(|a| wmwatch_proto::encode(a).ok())
-                        .collect()
-                };
-                // Replies carry the history key (a reply must match the query); the robot is in
-                // each alarm.
-                for bytes in replies {
-                    if let Err(e) = query.reply(query.key_expr().clone(), bytes).await {
-                        tracing::warn!(error = %e, "cannot reply to a history query");
-                    }
-                }
-            }
-        })
-    };
+    let history_task = tokio::spawn(history::serve(queryable, journal.journal.clone()));
     // The alerter serves the whole fleet: its token sits under the pseudo-robot `alerter`.
+    // (Declared after the queryable: a client that sees the token can ask for the history.)
     let me: wmwatch_proto::RobotId = "alerter".parse().expect("valid id");
     let token = session
         .liveliness()
@@ -316,35 +339,15 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         .map_err(zerr)?;
     let scores = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.map_err(zerr)?;
     let mut label_sets: HashMap<RobotKey, RobotLabelSets> = HashMap::new();
-    let mut detector = Detector::new(rules.clone(), config.clear_after_s);
-    // Alarms the journal leaves open stay open after a restart, and clear normally.
-    {
-        let j = journal.lock().unwrap_or_else(|p| p.into_inner());
-        let reopened = detector.restore(j.alarms());
-        if reopened > 0 {
-            tracing::info!(reopened, "open alarms from the journal");
-        }
-    }
     let mut publishers = HashMap::new();
     let mut report = AlerterReport::default();
     let mut warned_model = false;
     let malformed_log = wmwatch_runtime::log_limit::LogLimit::every(wmwatch_runtime::log_limit::PER_SAMPLE_INTERVAL);
     let want_model = thresholds.model_hash();
-    // Each robot's last score (when, and what it was), and the robots whose stale alarm is open.
+    // Each robot's last score (when, and what it was); `stale` holds the robots whose stale
+    // alarm is open.
     let stale_after = config.stale_after_s.map(std::time::Duration::from_secs_f64);
     let mut last_seen: HashMap<RobotKey, (tokio::time::Instant, ScoreSample)> = HashMap::new();
-    let mut stale: std::collections::HashSet<RobotKey> = std::collections::HashSet::new();
-    // Stale alarms the journal leaves open stay open: the robot's next score clears them.
-    {
-        let j = journal.lock().unwrap_or_else(|p| p.into_inner());
-        for a in j.alarms().iter().filter(|a| a.score == STALE_SCORE) {
-            let robot = RobotKey::new(&a.robot);
-            match a.kind {
-                AlarmKind::Raised => stale.insert(robot),
-                _ => stale.remove(&robot),
-            };
-        }
-    }
     let mut stale_tick = tokio::time::interval(std::time::Duration::from_millis(100));
     let stale_alpha = rules.first().map_or(0.5, |r| r.alpha);
     tracing::info!(thresholds = %config.thresholds.display(), journal = %config.journal.display(), "alerter running");
@@ -365,7 +368,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
                     let silent = now.duration_since(*t).as_secs_f64();
                     // A stale alarm carries the alerter's first threshold's alpha (an alarm's alpha must
                     // lie in (0, 1); silence has none of its own).
-                    let (_, bytes) = journal_alarm(&journal, last, AlarmKind::Raised, STALE_SCORE, (silent, limit.as_secs_f64(), stale_alpha))?;
+                    let (_, bytes) = journal.alarm(last, AlarmKind::Raised, STALE_SCORE, (silent, limit.as_secs_f64(), stale_alpha))?;
                     let labels = RobotScoreLabels { robot: last.robot.to_string(), score: STALE_SCORE.into() };
                     metrics.raised.get_or_create(&labels).inc();
                     metrics.alarmed.get_or_create(&labels).set(1);
@@ -382,7 +385,8 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             Ok(s) => s,
             Err(e) => {
                 let robot = keys::robot_of(sample.key_expr().as_str()).map_or(RobotKey::UNKNOWN, |r| RobotKey::new(&r));
-                let robot_labels = label_sets.entry(robot).or_insert_with(|| RobotLabelSets::new(robot, &rules));
+                let robot_labels =
+                    label_sets.entry(robot).or_insert_with(|| RobotLabelSets::new(robot, &rules, &metrics));
                 if let Some(suppressed) = malformed_log.allow((robot, e.reason())) {
                     tracing::warn!(robot = robot_labels.name(), error = %e, suppressed, "dropping a malformed score message");
                 }
@@ -392,7 +396,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             }
         };
         let robot = RobotKey::new(&s.robot);
-        let robot_labels = label_sets.entry(robot).or_insert_with(|| RobotLabelSets::new(robot, &rules));
+        let robot_labels = label_sets.entry(robot).or_insert_with(|| RobotLabelSets::new(robot, &rules, &metrics));
         if Some(s.model) != want_model {
             if !warned_model {
                 // Once.
@@ -412,8 +416,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         if stale_after.is_some() {
             if stale.remove(&robot) {
                 let limit = stale_after.unwrap_or_default().as_secs_f64();
-                let (_, bytes) =
-                    journal_alarm(&journal, &s, AlarmKind::Cleared, STALE_SCORE, (0.0, limit, stale_alpha))?;
+                let (_, bytes) = journal.alarm(&s, AlarmKind::Cleared, STALE_SCORE, (0.0, limit, stale_alpha))?;
                 let labels = RobotScoreLabels { robot: s.robot.to_string(), score: STALE_SCORE.into() };
                 metrics.cleared.get_or_create(&labels).inc();
                 metrics.alarmed.get_or_create(&labels).set(0);
@@ -430,7 +433,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             }
             let Some(kind) = f.change else { continue };
             let d = f.rule;
-            let (alarm, bytes) = journal_alarm(&journal, &s, kind, &d.score, (f.value, d.threshold, d.alpha))?;
+            let (alarm, bytes) = journal.alarm(&s, kind, &d.score, (f.value, d.threshold, d.alpha))?;
             match kind {
                 AlarmKind::Raised => {
                     metrics.raised.get_or_create(labels).inc();
@@ -451,39 +454,90 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
                 .observe(wmwatch_runtime::unix_time_ns().saturating_sub(s.capture_time_ns) as f64 * 1e-9);
         }
     }
+    // The history task holds the journal too: wait until it is gone, so that the journal's
+    // lock is free when `run` returns (a restart in the same process takes it at once).
     history_task.abort();
+    let _ = history_task.await;
+    drop(journal);
     drop(token);
     session.close().await.ok();
     tracing::info!(?report, "alerter stopped");
     Ok(report)
 }
 
-/// Journals an alarm on `score` of the robot of sample `s` (the one that raised or cleared it,
-/// or for `stale`, the robot's last), with its `(filtered, threshold, alpha)`; returns it and
-/// its bytes. Durable before anyone is told.
-fn journal_alarm(
-    journal: &std::sync::Mutex<Journal>,
-    s: &ScoreSample,
-    kind: AlarmKind,
-    score: &str,
-    (filtered, threshold, alpha): (f64, f64, f64),
-) -> anyhow::Result<(Alarm, Vec<u8>)> {
-    let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
-    let alarm = Alarm {
-        seq: j.next_seq(),
-        kind,
-        robot: s.robot.clone(),
-        episode: s.episode.clone(),
-        score: score.to_string(),
-        filtered,
-        threshold,
-        alpha,
-        step: s.step,
-        capture_time_ns: s.capture_time_ns,
-        time_ns: wmwatch_runtime::unix_time_ns(),
-    };
-    let bytes = j.append(alarm.clone())?;
-    Ok((alarm, bytes))
+/// Opens the journal; another alerter on it is a [`UsageError`] (exit 2: restarting will not
+/// help while the other one runs).
+fn open_journal(config: &AlerterConfig) -> anyhow::Result<Journal> {
+    Journal::open(&config.journal_options()).map_err(|e| match e {
+        JournalError::Locked { .. } => anyhow::Error::new(UsageError(Box::new(e))),
+        e => anyhow::Error::new(e),
+    })
+}
+
+/// The journal as the alarm loop writes it: a failed write is counted, logged (at most once
+/// per [`PER_SAMPLE_INTERVAL`](wmwatch_runtime::log_limit::PER_SAMPLE_INTERVAL)) and leaves
+/// the alarm marked not journalled, but never stops it.
+struct Journalling {
+    journal: Arc<Mutex<Journal>>,
+    errors: Counter,
+    healthy: Gauge,
+    failure_log: wmwatch_runtime::log_limit::LogLimit<()>,
+}
+
+impl Journalling {
+    fn new(journal: Journal, metrics: &AlerterMetrics) -> Self {
+        metrics.journal_healthy.set(1);
+        Self {
+            journal: Arc::new(Mutex::new(journal)),
+            errors: metrics.journal_errors.clone(),
+            healthy: metrics.journal_healthy.clone(),
+            failure_log: wmwatch_runtime::log_limit::LogLimit::every(wmwatch_runtime::log_limit::PER_SAMPLE_INTERVAL),
+        }
+    }
+
+    /// Journals an alarm on `score` of the robot of sample `s` (the one that raised or
+    /// cleared it, or for `stale`, the robot's last), with its `(filtered, threshold, alpha)`;
+    /// returns it and its bytes. Durable before anyone is told, if the disk allows.
+    fn alarm(
+        &self,
+        s: &ScoreSample,
+        kind: AlarmKind,
+        score: &str,
+        (filtered, threshold, alpha): (f64, f64, f64),
+    ) -> anyhow::Result<(Alarm, Vec<u8>)> {
+        let mut j = self.journal.lock().unwrap_or_else(|p| p.into_inner());
+        let alarm = Alarm {
+            seq: j.next_seq(),
+            kind,
+            robot: s.robot.clone(),
+            episode: s.episode.clone(),
+            score: score.to_string(),
+            filtered,
+            threshold,
+            alpha,
+            step: s.step,
+            capture_time_ns: s.capture_time_ns,
+            time_ns: wmwatch_runtime::unix_time_ns(),
+            journaled: true,
+        };
+        let appended = j.append(alarm)?;
+        drop(j);
+        match &appended.failed {
+            None => {
+                if self.healthy.set(1) == 0 {
+                    tracing::info!("the alarm journal is written again");
+                }
+            }
+            Some(e) => {
+                self.errors.inc();
+                self.healthy.set(0);
+                if let Some(suppressed) = self.failure_log.allow(()) {
+                    tracing::error!(error = %e, seq = appended.alarm.seq, suppressed, "cannot write the alarm journal; publishing the alarm marked not journalled");
+                }
+            }
+        }
+        Ok((appended.alarm, appended.bytes))
+    }
 }
 
 /// Publishes an alarm's bytes on the robot's alarm key (reliable, blocking).
@@ -519,7 +573,7 @@ pub struct AlerterArgs {
     /// Thresholds file (overrides `thresholds`).
     #[arg(long)]
     pub thresholds: Option<PathBuf>,
-    /// Alarm journal (overrides `journal`).
+    /// Alarm journal directory (overrides `journal`).
     #[arg(long)]
     pub journal: Option<PathBuf>,
     /// Seconds below the threshold before a clear (overrides `clear_after_s`).
@@ -550,38 +604,5 @@ impl AlerterArgs {
         }
         c.validate()?;
         Ok(c)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::HistoryQuery;
-    use zenoh::query::Parameters;
-
-    fn parse(s: &str) -> Result<HistoryQuery, String> {
-        HistoryQuery::from_parameters(&Parameters::from(s))
-    }
-
-    #[test]
-    fn history_parameters_parse() {
-        let r1 = Some("r1".parse().unwrap());
-        assert_eq!(parse("since_seq=3;robot=r1"), Ok(HistoryQuery { since_seq: 3, since_ns: 0, robot: r1.clone() }));
-        assert_eq!(parse("since_ns=99"), Ok(HistoryQuery { since_seq: 0, since_ns: 99, robot: None }));
-        assert_eq!(parse(""), Ok(HistoryQuery::default()));
-        assert_eq!(parse("_anyke;since_seq=2"), Ok(HistoryQuery { since_seq: 2, ..Default::default() }));
-        let q = HistoryQuery { since_seq: 7, since_ns: 12, robot: r1 };
-        assert_eq!(parse(q.to_parameters().as_str()), Ok(q));
-    }
-
-    #[test]
-    fn bad_history_parameters_are_errors_naming_them() {
-        let e = parse("since_seq=abc").unwrap_err();
-        assert!(e.contains("since_seq") && e.contains("abc"), "{e}");
-        let e = parse("since_ns=-1").unwrap_err();
-        assert!(e.contains("since_ns"), "{e}");
-        let e = parse("robot=has space").unwrap_err();
-        assert!(e.contains("robot"), "{e}");
-        let e = parse("since_sequence=1").unwrap_err();
-        assert!(e.contains("unknown") && e.contains("since_sequence"), "{e}");
     }
 }

@@ -87,8 +87,15 @@ async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
     };
     assert_eq!(history("since_seq=0;robot=r1").await, vec![Ok(1)]);
     assert_eq!(history("since_seq=1").await, vec![]);
-    let refused = history("since_seq=one").await;
-    assert!(matches!(refused.as_slice(), [Err(e)] if e.contains("since_seq") && e.contains("one")), "{refused:?}");
+    for (params, named) in [
+        ("since_seq=one", "since_seq"),
+        ("since_ns=yesterday", "since_ns"),
+        ("robot=no%20such", "robot"),
+        ("count=3", "count"),
+    ] {
+        let refused = history(params).await;
+        assert!(matches!(refused.as_slice(), [Err(e)] if e.contains(named)), "{params}: {refused:?}");
+    }
 
     shutdown.trigger();
     tokio::time::timeout(Duration::from_secs(20), task).await.unwrap().unwrap().unwrap();

@@ -89,6 +89,7 @@ async fn a_robot_whose_scores_stop_raises_stale_and_its_next_score_clears_it() {
     shutdown.trigger();
     tokio::time::timeout(Duration::from_secs(20), task).await.unwrap().unwrap().unwrap();
     // Both are in the journal.
-    let journal = std::fs::read(dir.join("j.journal")).unwrap();
-    assert!(!journal.is_empty());
+    let journal = wmwatch_alerter::journal::Journal::open(&cfg.journal_options()).unwrap();
+    let kept: Vec<_> = journal.replay().map(|a| a.unwrap()).map(|a| (a.seq, a.kind, a.journaled)).collect();
+    assert_eq!(kept, [(raised.seq, AlarmKind::Raised, true), (cleared.seq, AlarmKind::Cleared, true)]);
 }

@@ -19,8 +19,24 @@ pub enum Exit {
     /// does not load, a lost connection, a failed offline command).
     Failure = 1,
     /// 2: bad usage, nothing started: an unknown flag, a bad flag value, or a service config
-    /// that cannot be read, parsed or validated.
+    /// that cannot be read, parsed or validated; or a [`UsageError`] of a starting service
+    /// (its state directory locked by another instance). Supervisors do not restart on it.
     Usage = 2,
+}
+
+/// A service's refusal to start that a restart cannot mend, found once it runs rather than
+/// in its config (another instance holds the alerter's journal directory): [`launch`] exits
+/// with [`Exit::Usage`] for it, as for a bad config, so that supervisors do not restart it.
+/// Anywhere in an error's chain (under `.context(...)` too).
+#[derive(Debug, thiserror::Error)]
+#[error(transparent)]
+pub struct UsageError(pub Box<dyn std::error::Error + Send + Sync + 'static>);
+
+impl Exit {
+    /// [`Exit::Usage`] for an error with a [`UsageError`] in its chain, [`Exit::Failure`] else.
+    pub fn of_error(e: &anyhow::Error) -> Self {
+        if e.chain().any(|c| c.is::<UsageError>()) { Exit::Usage } else { Exit::Failure }
+    }
 }
 
 impl Exit {
@@ -61,7 +77,8 @@ where
 /// The whole life of a service process after its flags are parsed, for `wmwatch-<service>`
 /// and `wmwatch <service>` alike: tracing, the config (`config` builds it from the flags; an
 /// error is one line `<program>: ...` and [`Exit::Usage`]), a two-worker async runtime, and
-/// the service until a signal ([`Exit::Ok`]) or an error (one line, [`Exit::Failure`]).
+/// the service until a signal ([`Exit::Ok`]) or an error (one line, [`Exit::Failure`], or
+/// [`Exit::Usage`] for a [`UsageError`]).
 pub fn launch<C, R, Fut>(
     program: &str,
     config: impl FnOnce() -> anyhow::Result<C>,
@@ -89,7 +106,7 @@ where
         Ok(_) => Exit::Ok,
         Err(e) => {
             eprintln!("{program}: {e:#}");
-            Exit::Failure
+            Exit::of_error(&e)
         }
     }
 }
@@ -158,5 +175,19 @@ mod tests {
         assert_eq!(failing, Exit::Failure);
         let ok = launch("demo", || anyhow::Ok(()), |(), _, _| async { anyhow::Ok(()) });
         assert_eq!(ok, Exit::Ok);
+    }
+
+    #[test]
+    fn a_usage_error_of_a_running_service_is_usage_under_context_too() {
+        use anyhow::Context;
+        let locked = || -> anyhow::Result<()> {
+            Err(UsageError("locked by another instance".into())).context("journal /var/lib/x")
+        };
+        let e = locked().unwrap_err();
+        assert_eq!(Exit::of_error(&e), Exit::Usage);
+        assert_eq!(format!("{e:#}"), "journal /var/lib/x: locked by another instance");
+        assert_eq!(Exit::of_error(&anyhow::anyhow!("lost the router")), Exit::Failure);
+        let code = launch("demo", || anyhow::Ok(()), |(), _, _| async move { locked() });
+        assert_eq!(code, Exit::Usage);
     }
 }
