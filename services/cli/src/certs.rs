@@ -14,9 +14,11 @@
 //! | `technician.<name>` | subscribe to alarms, query the history, see liveliness |
 //! | `guest.<name>` | nothing (a valid certificate with no right: to check that access control is on) |
 //!
-//! Everything else is denied, to every subject, in both directions (Zenoh checks egress
+//! Everything else is denied, to every subject, in both directions. Zenoh checks egress
 //! messages against the receiving subject, so each right that delivers something to a role is
-//! an egress rule of that role).
+//! an egress rule of that role: the samples it subscribes to, the replies to its queries, and,
+//! for a role that publishes, the subscriber declarations of its keys (without them a client's
+//! publisher learns of no subscriber and sends nothing after its first sample).
 
 use std::net::IpAddr;
 use std::path::{Path, PathBuf};
@@ -138,18 +140,27 @@ fn rights(fleet: &FleetId, c: &Client) -> Vec<(&'static [&'static str], &'static
                 .flat_map(|r| ["frames", "status", "latents", "score"].map(|leaf| format!("{f}/{r}/{leaf}")))
                 .collect();
             let alive: Vec<String> = c.robots.iter().map(|r| format!("{f}/{r}/alive/*")).collect();
-            vec![(&["put"], "ingress", data), (&["liveliness_token"], "ingress", alive)]
+            // Subscribers declare the fleet's pattern (`<fleet>/*/score`): the declaration must
+            // be allowed to reach the robot as that pattern, not only its own keys.
+            let patterns: Vec<String> = ["frames", "status", "latents", "score"].map(|l| format!("{f}/*/{l}")).to_vec();
+            vec![
+                (&["put"], "ingress", data),
+                (&["declare_subscriber"], "egress", patterns),
+                (&["liveliness_token"], "ingress", alive),
+            ]
         }
         "scorer" => vec![
             (&["declare_subscriber"], "ingress", vec![format!("{f}/*/latents")]),
             (&["put"], "egress", vec![format!("{f}/*/latents")]),
             (&["put"], "ingress", vec![format!("{f}/*/score")]),
+            (&["declare_subscriber"], "egress", vec![format!("{f}/*/score")]),
             (&["liveliness_token"], "ingress", vec![format!("{f}/*/alive/scorer")]),
         ],
         "alerter" => vec![
             (&["declare_subscriber"], "ingress", vec![format!("{f}/*/score")]),
             (&["put"], "egress", vec![format!("{f}/*/score")]),
             (&["put"], "ingress", vec![format!("{f}/*/alarm")]),
+            (&["declare_subscriber"], "egress", vec![format!("{f}/*/alarm")]),
             (&["declare_queryable", "reply"], "ingress", vec![history.clone()]),
             (&["query"], "egress", vec![history]),
             (&["liveliness_token"], "ingress", vec![format!("{f}/alerter/alive/alerter")]),
@@ -158,7 +169,7 @@ fn rights(fleet: &FleetId, c: &Client) -> Vec<(&'static [&'static str], &'static
             (&["declare_subscriber"], "ingress", vec![format!("{f}/*/alarm")]),
             (&["put"], "egress", vec![format!("{f}/*/alarm")]),
             (&["query"], "ingress", vec![history.clone()]),
-            (&["reply"], "egress", vec![history]),
+            (&["reply", "declare_queryable"], "egress", vec![history]),
             (&["declare_liveliness_subscriber", "liveliness_query"], "ingress", vec![format!("{f}/*/alive/**")]),
             (&["liveliness_token"], "egress", vec![format!("{f}/*/alive/**")]),
         ],
@@ -232,10 +243,14 @@ fn write(dir: &Path, name: &str, text: &str, private: bool) -> anyhow::Result<Pa
 /// Writes everything; prints what goes where.
 pub fn run(args: CertsArgs) -> anyhow::Result<()> {
     let clients = clients(&args)?;
-    anyhow::ensure!(!clients.is_empty(), "no host or technician given (--robot-host, --alerter-host, --technician, ...)");
+    anyhow::ensure!(
+        !clients.is_empty(),
+        "no host or technician given (--robot-host, --alerter-host, --technician, ...)"
+    );
     for a in &args.router_addresses {
         anyhow::ensure!(
-            a.parse::<IpAddr>().is_ok() || (!a.is_empty() && a.bytes().all(|b| b.is_ascii_alphanumeric() || b"-.".contains(&b))),
+            a.parse::<IpAddr>().is_ok()
+                || (!a.is_empty() && a.bytes().all(|b| b.is_ascii_alphanumeric() || b"-.".contains(&b))),
             "--router-address {a:?}: not an IP address or DNS name"
         );
     }

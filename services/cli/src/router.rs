@@ -24,7 +24,8 @@ pub async fn run(args: RouterArgs) -> anyhow::Result<()> {
     anyhow::ensure!(mode == "\"router\"", "{}: mode is {mode}, a router needs mode: \"router\"", path.display());
     let listen = cfg.get_json("listen/endpoints").unwrap_or_default();
     let acl = cfg.get_json("access_control/enabled").unwrap_or_default() == "true";
-    let session = zenoh::open(cfg).await.map_err(|e| anyhow::anyhow!("cannot start the router ({}): {e}", path.display()))?;
+    let session =
+        zenoh::open(cfg).await.map_err(|e| anyhow::anyhow!("cannot start the router ({}): {e}", path.display()))?;
     println!(
         "wmwatch router: {} listening on {listen}, access control {}",
         session.zid(),

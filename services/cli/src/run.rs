@@ -33,6 +33,10 @@ pub struct RunArgs {
     /// Robot streams.
     #[arg(long, default_value_t = 4)]
     pub robots: usize,
+    /// Robot ids are `<PREFIX>-0`, `<PREFIX>-1`, ... (default: the source's, `pusht` for sim);
+    /// hosts of one fleet need prefixes of their own.
+    #[arg(long)]
+    pub robot_prefix: Option<String>,
     /// Frames per second per robot (default: the source's, 10 for sim, 60 for wr1).
     #[arg(long)]
     pub fps: Option<f64>,
@@ -76,6 +80,21 @@ pub struct RunArgs {
     /// First metrics port: ingest on it, the tokenizer on the next.
     #[arg(long, default_value_t = 9101)]
     pub metrics_port: u16,
+    /// Every stage's Zenoh file (and this command's own session's), e.g. a host's file from
+    /// `wmwatch certs`: the stages then join the Zenoh it names (a router over TLS) instead of
+    /// this host's loopback rendezvous, which is not started.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<std::path::PathBuf>,
+    /// The alerter's own Zenoh file (its certificate), when it is not --zenoh-config's.
+    #[arg(long, value_name = "FILE", requires = "zenoh_config")]
+    pub alerter_zenoh_config: Option<std::path::PathBuf>,
+    /// The tokenizer's encoder (`bundled`, `mobilenet` or a path; default: the one --model was
+    /// trained on, else `bundled`), e.g. for a robot host whose scorer runs elsewhere.
+    #[arg(long)]
+    pub encoder: Option<String>,
+    /// The tokenizer publishes the latents on Zenoh too, for a scorer on another host.
+    #[arg(long)]
+    pub zenoh_latents: bool,
 }
 
 struct Child {
@@ -183,6 +202,7 @@ struct PlannedFault {
 
 /// Fills in the shipped model, the default fault plan, and returns the fault of each robot.
 fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
+    let prefix = args.robot_prefix.clone().unwrap_or_else(|| "pusht".into());
     let default = std::path::Path::new(DEFAULT_MODEL);
     let sim = matches!(args.source, SourceArg::Sim) && args.image_size == 128;
     if args.model.is_none() && !args.no_detection && !args.ingest_only && sim && default.is_dir() {
@@ -194,7 +214,7 @@ fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
     }
     if args.fault.is_empty() && !args.no_faults && args.thresholds.is_some() && sim {
         args.fault = (1..args.robots)
-            .map(|i| format!("pusht-{i}={}@{DEMO_ONSET_S}", DEMO_FAULTS[(i - 1) % DEMO_FAULTS.len()]))
+            .map(|i| format!("{prefix}-{i}={}@{DEMO_ONSET_S}", DEMO_FAULTS[(i - 1) % DEMO_FAULTS.len()]))
             .collect();
     }
     let mut out = BTreeMap::new();
@@ -205,7 +225,7 @@ fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
             Some(r) => {
                 out.insert(r.to_string(), fault);
             }
-            None => out.extend((0..args.robots).map(|i| (format!("pusht-{i}"), fault.clone()))),
+            None => out.extend((0..args.robots).map(|i| (format!("{prefix}-{i}"), fault.clone()))),
         }
     }
     Ok(out)
@@ -225,17 +245,23 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     let fleet =
         args.fleet.clone().unwrap_or_else(|| FleetId::new(format!("run-{}", std::process::id())).expect("valid"));
     // The host's Zenoh rendezvous: services connect here and find each other by gossip. If a
-    // router (zenohd) already holds the port, join it instead.
-    let rendezvous = match (wmwatch_runtime::zenoh_session::ZenohConfig {
-        listen: Some(vec![wmwatch_runtime::zenoh_session::LOCAL_RENDEZVOUS.into()]),
-        connect: Some(vec![]),
-        ..Default::default()
-    })
-    .open()
-    .await
-    {
-        Ok(s) => s,
-        Err(_) => wmwatch_runtime::zenoh_session::ZenohConfig::default().open().await?,
+    // router already holds the port, join it instead. With a Zenoh file, its Zenoh instead.
+    let own_file = args.alerter_zenoh_config.clone().or(args.zenoh_config.clone());
+    let rendezvous = match own_file {
+        Some(file) => {
+            wmwatch_runtime::zenoh_session::ZenohConfig { config_file: Some(file), ..Default::default() }.open().await?
+        }
+        None => match (wmwatch_runtime::zenoh_session::ZenohConfig {
+            listen: Some(vec![wmwatch_runtime::zenoh_session::LOCAL_RENDEZVOUS.into()]),
+            connect: Some(vec![]),
+            ..Default::default()
+        })
+        .open()
+        .await
+        {
+            Ok(s) => s,
+            Err(_) => wmwatch_runtime::zenoh_session::ZenohConfig::default().open().await?,
+        },
     };
     let alive = rendezvous
         .liveliness()
@@ -251,11 +277,28 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     };
     // Every stage's command line starts with its subcommand, the fleet and its metrics address.
     let stage_args = |name: &str, port: u16| -> Vec<String> {
-        vec![name.into(), "--fleet".into(), fleet.to_string(), "--metrics-listen".into(), format!("127.0.0.1:{port}")]
+        let mut a = vec![
+            name.into(),
+            "--fleet".into(),
+            fleet.to_string(),
+            "--metrics-listen".into(),
+            format!("127.0.0.1:{port}"),
+        ];
+        let file = match name {
+            "alerter" => args.alerter_zenoh_config.as_ref().or(args.zenoh_config.as_ref()),
+            _ => args.zenoh_config.as_ref(),
+        };
+        if let Some(f) = file {
+            a.extend(["--zenoh-config".into(), f.display().to_string()]);
+        }
+        a
     };
     let mut ingest_args = stage_args("ingest", args.metrics_port);
     ingest_args.extend(["--source".into(), source.into(), "--robots".into(), args.robots.to_string()]);
     ingest_args.extend(["--image-size".into(), args.image_size.to_string()]);
+    if let Some(p) = &args.robot_prefix {
+        ingest_args.extend(["--robot-prefix".into(), p.clone()]);
+    }
     if let Some(f) = args.fps {
         ingest_args.extend(["--fps".into(), f.to_string()]);
     }
@@ -274,13 +317,17 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         let port = args.metrics_port + 1;
         let input = if matches!(args.image_size, 96 | 128) { args.image_size } else { 128 };
         // The encoder the model was trained on (the bundled one without a model).
-        let encoder = match &args.model {
-            Some(m) => model_encoder(m)?,
-            None => "bundled".to_string(),
+        let encoder = match (&args.encoder, &args.model) {
+            (Some(e), _) => e.clone(),
+            (None, Some(m)) => model_encoder(m)?,
+            (None, None) => "bundled".to_string(),
         };
         let mut tok = stage_args("tokenizer", port);
         tok.extend(["--input-size".into(), input.to_string(), "--threads".into(), "1".into()]);
         tok.extend(["--encoder".into(), encoder.clone()]);
+        if args.zenoh_latents {
+            tok.push("--zenoh-latents".into());
+        }
         children.push(spawn("tokenizer", &tok, port)?);
         if let Some(model) = &args.model {
             let mut a = stage_args("scorer", args.metrics_port + 2);

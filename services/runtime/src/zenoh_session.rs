@@ -111,8 +111,7 @@ impl ZenohConfig {
         if let Some(l) = pick(self.listen.as_deref().map(serde_json_list), serde_json_list(&[DEFAULT_LISTEN.into()])) {
             set(&mut c, "listen/endpoints", l)?;
         }
-        if let Some(l) =
-            pick(self.connect.as_deref().map(serde_json_list), serde_json_list(&[LOCAL_RENDEZVOUS.into()]))
+        if let Some(l) = pick(self.connect.as_deref().map(serde_json_list), serde_json_list(&[LOCAL_RENDEZVOUS.into()]))
         {
             set(&mut c, "connect/endpoints", l)?;
         }

@@ -298,53 +298,53 @@ pub fn run_worker(
             // One latent sample, from shared memory or from Zenoh: checked and queued.
             let mut accept = |v: LatentView<'_>| {
                 took = true;
-            let h = v.header();
-            // Checked on receive: the id is valid.
-            let key = h.robot.robot_key().unwrap_or(RobotKey::UNKNOWN);
-            let robot = robots.entry(key).or_insert_with(|| Robot::new(key, metrics));
-            if let Some(want_hash) = encoder_hash.filter(|w| *w != h.encoder_hash) {
-                if metrics.latents_dropped.get_or_create(robot.labels.reason("encoder_mismatch")).get() == 0 {
-                    // Once per robot.
-                    tracing::error!(
-                        robot = robot.labels.name(),
-                        model_encoder = format!("{want_hash:016x}"),
-                        latent_encoder = format!("{:016x}", h.encoder_hash),
-                        "latents of another encoder than the model's; dropping them"
-                    );
+                let h = v.header();
+                // Checked on receive: the id is valid.
+                let key = h.robot.robot_key().unwrap_or(RobotKey::UNKNOWN);
+                let robot = robots.entry(key).or_insert_with(|| Robot::new(key, metrics));
+                if let Some(want_hash) = encoder_hash.filter(|w| *w != h.encoder_hash) {
+                    if metrics.latents_dropped.get_or_create(robot.labels.reason("encoder_mismatch")).get() == 0 {
+                        // Once per robot.
+                        tracing::error!(
+                            robot = robot.labels.name(),
+                            model_encoder = format!("{want_hash:016x}"),
+                            latent_encoder = format!("{:016x}", h.encoder_hash),
+                            "latents of another encoder than the model's; dropping them"
+                        );
+                    }
+                    metrics.drop(robot, "encoder_mismatch");
+                    report.dropped += 1;
+                    return;
                 }
-                metrics.drop(robot, "encoder_mismatch");
-                report.dropped += 1;
-                return;
-            }
-            let s = v.shape();
-            let got = (
-                s.views as usize,
-                s.channels as usize,
-                s.height as usize,
-                s.width as usize,
-                s.state_dim as usize,
-                s.action_dim as usize,
-            );
-            if got != want {
-                if let Some(suppressed) = log.per_robot.allow((key, "shape_mismatch")) {
-                    tracing::warn!(robot = robot.labels.name(), expected = ?want, found = ?got, suppressed, "latents of another shape than the model's; dropped");
+                let s = v.shape();
+                let got = (
+                    s.views as usize,
+                    s.channels as usize,
+                    s.height as usize,
+                    s.width as usize,
+                    s.state_dim as usize,
+                    s.action_dim as usize,
+                );
+                if got != want {
+                    if let Some(suppressed) = log.per_robot.allow((key, "shape_mismatch")) {
+                        tracing::warn!(robot = robot.labels.name(), expected = ?want, found = ?got, suppressed, "latents of another shape than the model's; dropped");
+                    }
+                    metrics.drop(robot, "shape_mismatch");
+                    report.dropped += 1;
+                    return;
                 }
-                metrics.drop(robot, "shape_mismatch");
-                report.dropped += 1;
-                return;
-            }
-            queue.entry(key).or_default().push_back(Pending {
-                robot: key,
-                robot_id: h.robot,
-                episode_id: h.episode,
-                sequence: h.sequence,
-                step: h.step,
-                capture_time_ns: h.capture_time_ns,
-                latents: v.latents().to_vec(),
-                state: v.state().to_vec(),
-                action: v.action().to_vec(),
-            });
-            oldest.get_or_insert_with(Instant::now);
+                queue.entry(key).or_default().push_back(Pending {
+                    robot: key,
+                    robot_id: h.robot,
+                    episode_id: h.episode,
+                    sequence: h.sequence,
+                    step: h.step,
+                    capture_time_ns: h.capture_time_ns,
+                    latents: v.latents().to_vec(),
+                    state: v.state().to_vec(),
+                    action: v.action().to_vec(),
+                });
+                oldest.get_or_insert_with(Instant::now);
             };
             if let Some(shm) = latents.as_mut() {
                 while let Some(r) = shm.receive()? {
@@ -359,7 +359,13 @@ pub fn run_worker(
                         // The codec checked what parse checks; kept for a layout change.
                         Err(e) => {
                             tracing::warn!(robot = %sample.robot, error = %e, "latents from Zenoh do not parse");
-                            metrics.latents_dropped.get_or_create(&RobotReasonLabels { robot: sample.robot.to_string(), reason: e.reason().into() }).inc();
+                            metrics
+                                .latents_dropped
+                                .get_or_create(&RobotReasonLabels {
+                                    robot: sample.robot.to_string(),
+                                    reason: e.reason().into(),
+                                })
+                                .inc();
                         }
                     }
                 }
@@ -621,9 +627,19 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
     let worker = {
         let (cfg, stop) = (config.clone(), shutdown.clone());
         std::thread::Builder::new().name("scorer".into()).spawn(move || {
-            let r = run_worker(&cfg, &model, &baselines, encoder_hash, model_hash, &metrics, &stop, zenoh_rx.as_ref(), |s| {
-                let _ = tx.send(s);
-            });
+            let r = run_worker(
+                &cfg,
+                &model,
+                &baselines,
+                encoder_hash,
+                model_hash,
+                &metrics,
+                &stop,
+                zenoh_rx.as_ref(),
+                |s| {
+                    let _ = tx.send(s);
+                },
+            );
             stop.trigger();
             r
         })?

@@ -1,0 +1,444 @@
+//! A fleet across hosts, on this machine: network namespaces for a router, robot hosts, a
+//! central host and a technician, joined by veth links on a bridge in the router's namespace
+//! (10.77.x.1 the router, .2 on the hosts). Every Zenoh link off a host is mutual TLS to the
+//! router (`wmwatch router`), with the certificates and access control of `wmwatch certs`.
+//! Each robot host's processes also get their own /dev/shm and /tmp (a mount namespace), so
+//! two hosts share no iceoryx2 service, as two machines would not.
+//!
+//! - `local_layout_...`: one robot host runs ingest, tokenizer, scorer and alerter (`wmwatch
+//!   run`, the alerter with its own certificate). The technician receives live alarms and the
+//!   history through the router; a client without a certificate and a guest with a valid
+//!   certificate but no right can neither subscribe to alarms nor forge one, and a robot's
+//!   certificate cannot publish an alarm. With access control switched off on the router, the
+//!   same forged alarm does reach the technician: the checks above are what the ACL does.
+//! - `central_layout_...`: two robot hosts run ingest and tokenizer only and publish latents on
+//!   Zenoh; a central host runs the scorer (`--latents-from zenoh`) and the alerter; the
+//!   technician gets alarms of both hosts' robots.
+//!
+//! Needs root (network and mount namespaces, as CI has). Without it the tests say so and
+//! fail when `CI` is set, and are skipped otherwise.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use wmwatch_tests::{ChildGuard, bin};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+/// Whether namespaces can be made here; else the test is skipped (failed under CI).
+fn can_run() -> bool {
+    // SAFETY: geteuid has no preconditions.
+    let ok = unsafe { libc::geteuid() } == 0
+        && Command::new("ip").args(["netns", "list"]).stdout(Stdio::null()).status().is_ok_and(|s| s.success());
+    if !ok {
+        assert!(std::env::var_os("CI").is_none(), "the multi-host tests need root and iproute2 (ip netns) in CI");
+        eprintln!("skipped: needs root and iproute2 (ip netns)");
+    }
+    ok
+}
+
+fn sh(args: &[&str]) {
+    let out = Command::new(args[0]).args(&args[1..]).output().expect("run");
+    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// The namespaces of one test; deleted on drop.
+struct Net {
+    tag: String,
+    hosts: Vec<String>,
+}
+
+impl Net {
+    /// A router namespace `<tag>r` with a bridge on 10.77.`subnet`.1, and one namespace per host
+    /// at .2, .3, ... in the order given.
+    fn new(tag: &str, subnet: u8, hosts: &[&str]) -> Net {
+        let net = Net { tag: tag.into(), hosts: hosts.iter().map(|h| h.to_string()).collect() };
+        net.down();
+        let r = net.ns("r");
+        sh(&["ip", "netns", "add", &r]);
+        sh(&["ip", "-n", &r, "link", "set", "lo", "up"]);
+        sh(&["ip", "-n", &r, "link", "add", "br0", "type", "bridge"]);
+        sh(&["ip", "-n", &r, "link", "set", "br0", "up"]);
+        sh(&["ip", "-n", &r, "addr", "add", &format!("10.77.{subnet}.1/24"), "dev", "br0"]);
+        for (i, h) in hosts.iter().enumerate() {
+            let (n, v, p) = (net.ns(h), format!("{tag}v{i}"), format!("{tag}p{i}"));
+            sh(&["ip", "netns", "add", &n]);
+            sh(&["ip", "-n", &n, "link", "set", "lo", "up"]);
+            sh(&["ip", "link", "add", &v, "type", "veth", "peer", "name", &p]);
+            sh(&["ip", "link", "set", &v, "netns", &n]);
+            sh(&["ip", "link", "set", &p, "netns", &r]);
+            sh(&["ip", "-n", &r, "link", "set", &p, "master", "br0"]);
+            sh(&["ip", "-n", &r, "link", "set", &p, "up"]);
+            sh(&["ip", "-n", &n, "addr", "add", &format!("10.77.{subnet}.{}/24", i + 2), "dev", &v]);
+            sh(&["ip", "-n", &n, "link", "set", &v, "up"]);
+        }
+        net
+    }
+
+    fn ns(&self, host: &str) -> String {
+        format!("{}{host}", self.tag)
+    }
+
+    fn down(&self) {
+        for h in self.hosts.iter().map(String::as_str).chain(["r"]) {
+            let _ = Command::new("ip").args(["netns", "del", &self.ns(h)]).stderr(Stdio::null()).status();
+        }
+    }
+
+    /// `wmwatch ARGS` in a host's namespace, output into `log`.
+    fn spawn(&self, host: &str, args: &[String], log: &Path) -> ChildGuard {
+        self.spawn_with(host, false, args, log)
+    }
+
+    /// As [`Net::spawn`]; with `own_shm`, in a mount namespace of its own with a fresh /dev/shm
+    /// and /tmp (what a robot host's processes share with each other and with no other host).
+    fn spawn_with(&self, host: &str, own_shm: bool, args: &[String], log: &Path) -> ChildGuard {
+        let mut cmd = Command::new("ip");
+        cmd.args(["netns", "exec", &self.ns(host)]);
+        if own_shm {
+            cmd.args(["unshare", "--mount", "--propagation", "private", "--kill-child", "sh", "-c"]);
+            cmd.arg("mount -t tmpfs none /dev/shm && mount -t tmpfs none /tmp && exec \"$@\"").arg("sh");
+        }
+        let out = std::fs::File::create(log).unwrap();
+        cmd.arg(bin("wmwatch")).args(args).current_dir(repo()).stdin(Stdio::null());
+        cmd.stdout(out.try_clone().unwrap()).stderr(out);
+        ChildGuard(cmd.spawn().expect("spawn"))
+    }
+
+    /// `wmwatch ARGS` in a host's namespace to the end; its stdout and whether it succeeded.
+    fn output(&self, host: &str, args: &[String]) -> (String, bool) {
+        let out = Command::new("ip")
+            .args(["netns", "exec", &self.ns(host)])
+            .arg(bin("wmwatch"))
+            .args(args)
+            .current_dir(repo())
+            .output()
+            .expect("run");
+        let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+        (text, out.status.success())
+    }
+}
+
+impl Drop for Net {
+    fn drop(&mut self) {
+        self.down();
+    }
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn args(v: &[&str]) -> Vec<String> {
+    v.iter().map(|x| x.to_string()).collect()
+}
+
+/// Polls a log file until `f` finds what it wants in it, or panics with the log.
+fn wait_log(what: &str, log: &Path, timeout: Duration, f: impl Fn(&str) -> bool) -> String {
+    let end = Instant::now() + timeout;
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if f(&text) {
+            return text;
+        }
+        assert!(Instant::now() < end, "timed out after {timeout:?} waiting for {what}; {}:\n{text}", log.display());
+        std::thread::sleep(Duration::from_millis(250));
+    }
+}
+
+/// A count printed by `wmwatch probe` (`received N`, `replies N`, `tokens N`).
+fn count(text: &str, word: &str) -> u64 {
+    text.lines()
+        .find_map(|l| l.strip_prefix(word).and_then(|r| r.split_whitespace().next()).and_then(|n| n.parse().ok()))
+        .unwrap_or_else(|| panic!("no `{word} N` in:\n{text}"))
+}
+
+/// A Zenoh file for the router's TLS port that trusts the CA but presents no certificate.
+fn no_certificate_file(dir: &Path, technician_file: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(technician_file).unwrap();
+    let body = &text[text.find('{').unwrap()..];
+    let mut v: serde_json::Value = serde_json::from_str(body).unwrap();
+    let tls = v["transport"]["link"]["tls"].as_object_mut().unwrap();
+    tls.remove("connect_certificate");
+    tls.remove("connect_private_key");
+    let path = dir.join("no-certificate.json5");
+    std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    path
+}
+
+/// The router's file with access control switched off.
+fn acl_off_file(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(dir.join("router.json5")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text[text.find('{').unwrap()..]).unwrap();
+    v["access_control"]["enabled"] = false.into();
+    let path = dir.join("router-acl-off.json5");
+    std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    path
+}
+
+fn tmp(tag: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(tag).tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap()
+}
+
+#[test]
+fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_forge_them() {
+    if !can_run() {
+        return;
+    }
+    let dir = tmp("mh-local");
+    let d = dir.path();
+    let fleet = format!("mhl{}", std::process::id() % 100_000);
+    let tag = format!("wl{}", std::process::id() % 1000);
+    let net = Net::new(&tag, 61, &["a", "t"]);
+    let certs = d.join("certs");
+    let (out, ok) = net.output(
+        "t",
+        &args(&[
+            "certs",
+            "--out",
+            &s(&certs),
+            "--fleet",
+            &fleet,
+            "--router-address",
+            "10.77.61.1",
+            "--robot-host",
+            "host-a=pusht-0,pusht-1",
+            "--alerter-host",
+            "host-a",
+            "--technician",
+            "alice",
+            "--guest",
+            "eve",
+        ]),
+    );
+    assert!(ok, "{out}");
+    let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
+    let _router = net.spawn("r", &args(&["router", "--config", &file("router")]), &d.join("router.log"));
+    wait_log("the router", &d.join("router.log"), Duration::from_secs(30), |t| t.contains("access control on"));
+
+    // The technician follows alarms; the guest and a client without a certificate try to.
+    let z = |f: String| args(&["--fleet", &fleet, "--zenoh-config", &f]);
+    let tech_log = d.join("technician.log");
+    let _tech = net.spawn(
+        "t",
+        &[args(&["alarms", "--follow", "--json", "--seconds", "150"]), z(file("technician-alice"))].concat(),
+        &tech_log,
+    );
+    let alarm_key = format!("wmwatch/{fleet}/*/alarm");
+    let guest_log = d.join("guest.log");
+    let _guest = net.spawn(
+        "t",
+        &[z(file("guest-eve")), args(&["probe", "sub", &alarm_key, "--seconds", "60"])].concat().rotate_probe(),
+        &guest_log,
+    );
+    let no_cert = no_certificate_file(d, &certs.join("technician-alice.json5"));
+    let (out, ok) = net
+        .output("t", &[z(s(&no_cert)), args(&["probe", "sub", &alarm_key, "--seconds", "2"])].concat().rotate_probe());
+    assert!(!ok, "a client without a certificate opened a session to the mTLS router:\n{out}");
+
+    // The robot host: the pipeline, robot pusht-1 with a fault from 3 s on.
+    let run_log = d.join("run.log");
+    let _run = net.spawn_with(
+        "a",
+        true,
+        &args(&[
+            "run",
+            "--robots",
+            "2",
+            "--fault",
+            "pusht-1=recolor-orange@3",
+            "--fleet",
+            &fleet,
+            "--zenoh-config",
+            &file("robots-host-a"),
+            "--alerter-zenoh-config",
+            &file("alerter-host-a"),
+            "--journal",
+            &s(&d.join("journal")),
+            "--seconds",
+            "150",
+        ]),
+        &run_log,
+    );
+    let text = wait_log("a live alarm of pusht-1 at the technician", &tech_log, Duration::from_secs(120), |t| {
+        t.contains("\"robot\":\"pusht-1\"") && t.contains("\"kind\":\"raised\"")
+    });
+    assert!(!text.contains("-probe"), "{text}");
+
+    // Forgeries: a robot's certificate, the guest's, and no certificate put fake alarms.
+    let fake = |who: &str| -> Vec<String> {
+        let k = format!("wmwatch/{fleet}/pusht-0/alarm");
+        match who {
+            "none" => [z(s(&no_cert)), args(&["probe", "put", &k, "--alarm", "pusht-0"])].concat(),
+            f => [z(file(f)), args(&["probe", "put", &k, "--alarm", "pusht-0"])].concat(),
+        }
+        .rotate_probe()
+    };
+    let (out, ok) = net.output("a", &fake("robots-host-a"));
+    assert!(ok, "{out}");
+    let (out, ok) = net.output("t", &fake("guest-eve"));
+    assert!(ok, "{out}");
+    let (_, ok) = net.output("t", &fake("none"));
+    assert!(!ok, "a client without a certificate could open a session");
+
+    // History and liveliness: the technician gets them, the guest gets nothing.
+    let history = format!("wmwatch/{fleet}/alarms/history");
+    let (out, _) =
+        net.output("t", &[z(file("technician-alice")), args(&["probe", "query", &history])].concat().rotate_probe());
+    assert!(count(&out, "replies") >= 1, "{out}");
+    let (out, _) =
+        net.output("t", &[z(file("guest-eve")), args(&["probe", "query", &history])].concat().rotate_probe());
+    assert_eq!(count(&out, "replies"), 0, "{out}");
+    let (hist, ok) = net.output("t", &[args(&["alarms", "--json"]), z(file("technician-alice"))].concat());
+    assert!(ok && hist.contains("\"robot\":\"pusht-1\""), "history without pusht-1's alarm:\n{hist}");
+    let alive = format!("wmwatch/{fleet}/*/alive/**");
+    let (out, _) =
+        net.output("t", &[z(file("technician-alice")), args(&["probe", "liveliness", &alive])].concat().rotate_probe());
+    assert!(count(&out, "tokens") >= 4, "ingest, tokenizer and scorer of 2 robots and the alerter:\n{out}");
+    let (out, _) =
+        net.output("t", &[z(file("guest-eve")), args(&["probe", "liveliness", &alive])].concat().rotate_probe());
+    assert_eq!(count(&out, "tokens"), 0, "{out}");
+
+    // Nothing forged arrived; the guest saw no alarm at all.
+    std::thread::sleep(Duration::from_secs(2));
+    let text = std::fs::read_to_string(&tech_log).unwrap();
+    assert!(!text.contains("-probe"), "a forged alarm reached the technician:\n{text}");
+    drop(_guest);
+    let guest = std::fs::read_to_string(&guest_log).unwrap();
+    assert!(!guest.contains("first sample"), "the guest received alarms:\n{guest}");
+
+    // The control: the same router without access control lets the robot's forgery through.
+    drop(_router);
+    let _open = net.spawn("r", &args(&["router", "--config", &s(&acl_off_file(&certs))]), &d.join("router-off.log"));
+    wait_log("the router without ACL", &d.join("router-off.log"), Duration::from_secs(30), |t| {
+        t.contains("access control off")
+    });
+    let sub_log = d.join("control.log");
+    let _sub = net.spawn(
+        "t",
+        &[z(file("technician-alice")), args(&["probe", "sub", &alarm_key, "--seconds", "20"])].concat().rotate_probe(),
+        &sub_log,
+    );
+    wait_log("the control subscriber", &sub_log, Duration::from_secs(20), |t| t.contains("subscribed"));
+    let (out, ok) = net.output("a", &fake("robots-host-a"));
+    assert!(ok, "{out}");
+    wait_log("the forged alarm without access control", &sub_log, Duration::from_secs(30), |t| {
+        t.contains("first sample on") && t.contains("pusht-0/alarm")
+    });
+}
+
+#[test]
+fn central_layout_one_scorer_and_alerter_take_latents_from_two_robot_hosts() {
+    if !can_run() {
+        return;
+    }
+    let dir = tmp("mh-central");
+    let d = dir.path();
+    let fleet = format!("mhc{}", std::process::id() % 100_000);
+    let tag = format!("wc{}", std::process::id() % 1000);
+    let net = Net::new(&tag, 62, &["a", "b", "c", "t"]);
+    let certs = d.join("certs");
+    let (out, ok) = net.output(
+        "t",
+        &args(&[
+            "certs",
+            "--out",
+            &s(&certs),
+            "--fleet",
+            &fleet,
+            "--router-address",
+            "10.77.62.1",
+            "--robot-host",
+            "host-a=a-0",
+            "--robot-host",
+            "host-b=b-0",
+            "--scorer-host",
+            "hq",
+            "--alerter-host",
+            "hq",
+            "--technician",
+            "alice",
+        ]),
+    );
+    assert!(ok, "{out}");
+    let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
+    let _router = net.spawn("r", &args(&["router", "--config", &file("router")]), &d.join("router.log"));
+    wait_log("the router", &d.join("router.log"), Duration::from_secs(30), |t| t.contains("access control on"));
+    let z = |f: String| args(&["--fleet", &fleet, "--zenoh-config", &f]);
+    let tech_log = d.join("technician.log");
+    let _tech = net.spawn(
+        "t",
+        &[args(&["alarms", "--follow", "--json", "--seconds", "150"]), z(file("technician-alice"))].concat(),
+        &tech_log,
+    );
+    // The central host: scorer on Zenoh latents, alerter with the shipped thresholds.
+    let model = repo().join("models/pusht-wm");
+    let _scorer = net.spawn(
+        "c",
+        &[
+            args(&["scorer", "--model", &s(&model), "--encoder", "mobilenet", "--latents-from", "zenoh"]),
+            z(file("scorer-hq")),
+        ]
+        .concat(),
+        &d.join("scorer.log"),
+    );
+    let _alerter = net.spawn(
+        "c",
+        &[
+            args(&["alerter", "--thresholds", &s(&model.join("thresholds.json")), "--journal", &s(&d.join("journal"))]),
+            z(file("alerter-hq")),
+        ]
+        .concat(),
+        &d.join("alerter.log"),
+    );
+    // Two robot hosts, ingest and tokenizer only, latents on Zenoh; each robot with a fault.
+    let robot_host = |host: &str, prefix: &str| {
+        net.spawn_with(
+            host,
+            true,
+            &args(&[
+                "run",
+                "--robots",
+                "1",
+                "--robot-prefix",
+                prefix,
+                "--no-detection",
+                "--encoder",
+                "mobilenet",
+                "--fault",
+                &format!("{prefix}-0=recolor-orange@3"),
+                "--fleet",
+                &fleet,
+                "--zenoh-config",
+                &file(&format!("robots-host-{host}")),
+                "--zenoh-latents",
+                "--seconds",
+                "150",
+            ]),
+            &d.join(format!("run-{host}.log")),
+        )
+    };
+    let _a = robot_host("a", "a");
+    let _b = robot_host("b", "b");
+    wait_log("alarms of both hosts' robots at the technician", &tech_log, Duration::from_secs(120), |t| {
+        t.contains("\"robot\":\"a-0\"") && t.contains("\"robot\":\"b-0\"")
+    });
+}
+
+/// Puts the common flags of `wmwatch probe` after the subcommand name (they belong to it).
+trait RotateProbe {
+    fn rotate_probe(self) -> Vec<String>;
+}
+
+impl RotateProbe for Vec<String> {
+    fn rotate_probe(self) -> Vec<String> {
+        let at = self.iter().position(|a| a == "probe").expect("a probe command");
+        let mut out = vec!["probe".to_string()];
+        out.extend(self[..at].iter().cloned());
+        out.extend(self[at + 1..].iter().cloned());
+        out
+    }
+}
