@@ -1,6 +1,10 @@
 # Scrape every wmwatch process of a host. Ports are the services' metrics_listen defaults.
 global:
   scrape_interval: 5s
+  evaluation_interval: 15s
+# Alerting and recording rules (relative to this file).
+rule_files:
+  - rules.yml
 scrape_configs:
   - job_name: wmwatch-ingest
     static_configs:

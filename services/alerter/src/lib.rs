@@ -240,8 +240,9 @@ struct RobotLabelSets {
 }
 
 impl RobotLabelSets {
-    /// A robot first heard from; its alarm and drop counters start at zero, so that the first
-    /// alarm or drop shows in a `rate()` or `increase()`.
+    /// A robot first heard from; its `alarm_active` (unless a journalled open alarm set it
+    /// already) and its alarm and drop counters start at zero, so that a dashboard shows the
+    /// robot and the first alarm or drop shows in a `rate()` or `increase()`.
     fn new(robot: RobotKey, rules: &[Threshold], metrics: &AlerterMetrics) -> Self {
         let mut labels = RobotMetricLabels::new(robot);
         labels.zero_reasons(&metrics.scores_dropped, &["model_mismatch"]);
@@ -250,6 +251,7 @@ impl RobotLabelSets {
             .map(|r| RobotScoreLabels { robot: labels.name().to_string(), score: r.score.clone() })
             .collect();
         for s in &scores {
+            drop(metrics.alarmed.get_or_create(s));
             drop(metrics.raised.get_or_create(s));
             drop(metrics.cleared.get_or_create(s));
         }
