@@ -29,6 +29,16 @@ fn every_stage_has_a_config_that_parses() {
     let a: wmwatch_alerter::AlerterConfig = wmwatch_runtime::config::load_toml(&dir.join("alerter.toml")).unwrap();
     assert!(a.journal.starts_with("/var/lib/wmwatch"), "the journal is in the alerter unit's StateDirectory");
     assert_eq!(a.stale_after_s, Some(10.0));
+    // The rest of it validates too (the journal's bounds among it), with a thresholds file here.
+    let scratch = tempfile::Builder::new().prefix("wmwatch-deploy-").tempdir().unwrap();
+    let thresholds = scratch.path().join("thresholds.json");
+    std::fs::write(
+        &thresholds,
+        r#"{"format_version":1,"dataset":"d","model":"m","model_hash":"00000000000000aa","thresholds":[{"score":"wm_uncertainty","alpha":0.15,"threshold":0.5,"n":7,"window":1}]}"#,
+    )
+    .unwrap();
+    wmwatch_alerter::AlerterConfig { thresholds, ..a.clone() }.validate().unwrap();
+    assert_eq!((a.journal_segment_bytes, a.journal_max_bytes), (8 << 20, 64 << 20));
     // One fleet, and one iceoryx2 limit set on the host.
     let ingest: wmwatch_ingest::IngestConfig = wmwatch_runtime::config::load_toml(&dir.join("ingest.toml")).unwrap();
     for (name, fleet) in [("tokenizer", &t.service.fleet), ("scorer", &s.service.fleet), ("alerter", &a.service.fleet)]

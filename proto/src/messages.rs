@@ -401,7 +401,10 @@ impl AlarmKind {
 /// An alarm (or its clearing) for one robot, episode and score.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Alarm {
-    /// Sequence number in the alerter's journal, from 1, +1 per message, never reused.
+    /// Sequence number in the alerter's journal, from 1, +1 per message, never reused; except
+    /// that an alerter restarted before it journalled anything after an alarm that was not
+    /// journalled (`journaled: false`) numbers on from its journal, giving that number again
+    /// (`time_ns` tells the two apart).
     pub seq: u64,
     /// Raised or cleared.
     pub kind: AlarmKind,

@@ -1,8 +1,13 @@
 //! `wmwatch alarms`: the technician's client. Subscribes to live alarms first, then fetches
 //! the history it missed from the alerter's journal, prints the history in sequence order,
 //! then the live alarms, never one twice.
+//!
+//! Following, it watches the alerter's liveliness token: when the token appears again (the
+//! alerter restarted, or this client or the alerter got back to the router), the history is
+//! asked for again from the last alarm shown, so that alarms raised while the two could not
+//! hear each other are shown too (before the live ones that came in meanwhile).
 
-use std::collections::BTreeMap;
+use std::collections::BTreeSet;
 use std::time::Duration;
 
 use wmwatch_alerter::HistoryQuery;
@@ -47,10 +52,83 @@ fn line(a: &Alarm, json: bool) -> String {
         AlarmKind::Cleared => "cleared",
         other => other.as_str(),
     };
+    // An alarm the alerter could not write to its journal (a full disk) says so: a restarted
+    // alerter will not have it in its history.
+    let unjournaled = if a.journaled { "" } else { " [not journalled]" };
     format!(
-        "#{:<5} {kind} robot {} episode {} step {}: {} filtered {:.5} vs threshold {:.5} (alpha {})",
+        "#{:<5} {kind} robot {} episode {} step {}: {} filtered {:.5} vs threshold {:.5} (alpha {}){unjournaled}",
         a.seq, a.robot, a.episode, a.step, a.score, a.filtered, a.threshold, a.alpha
     )
+}
+
+/// The alarms printed so far, by sequence number and time (a number alone is not enough: an
+/// alarm the alerter could not journal may see its number again after a restart).
+#[derive(Debug, Default)]
+struct Shown {
+    seen: BTreeSet<(u64, u64)>,
+    last_seq: u64,
+}
+
+impl Shown {
+    /// The most remembered; past it the oldest are forgotten (they will not come again).
+    const MAX: usize = 100_000;
+
+    /// Prints, in sequence order, the alarms not printed yet.
+    fn print_new(&mut self, alarms: impl IntoIterator<Item = Alarm>, json: bool) {
+        let mut alarms: Vec<Alarm> = alarms.into_iter().collect();
+        alarms.sort_by_key(|a| a.seq);
+        for alarm in alarms {
+            if self.seen.insert((alarm.seq, alarm.time_ns)) {
+                println!("{}", line(&alarm, json));
+                self.last_seq = self.last_seq.max(alarm.seq);
+                if self.seen.len() > Self::MAX {
+                    self.seen.pop_first();
+                }
+            }
+        }
+    }
+}
+
+/// Asks the alerter for the history `asked` for, up to `attempts` times (half a second apart)
+/// until some alerter answers; `None` if none did.
+async fn history(
+    session: &zenoh::Session,
+    fleet: &FleetId,
+    asked: &HistoryQuery,
+    attempts: usize,
+) -> anyhow::Result<Option<Vec<Alarm>>> {
+    let selector = format!("{}?{}", keys::alarm_history_key(fleet), asked.to_parameters());
+    let mut history = Vec::new();
+    for attempt in 0..attempts {
+        if attempt > 0 {
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+        // Every reply has the history key: no consolidation, or only the last would be kept.
+        let replies = session
+            .get(selector.as_str())
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_secs(2))
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut answered = false;
+        while let Ok(reply) = replies.recv_async().await {
+            answered = true;
+            match reply.result() {
+                Ok(sample) => match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
+                    Ok(alarm) => history.push(alarm),
+                    Err(e) => eprintln!("skipping a malformed history reply: {e}"),
+                },
+                Err(e) => anyhow::bail!(
+                    "the alerter refused the history query: {}",
+                    e.payload().try_to_string().unwrap_or_default()
+                ),
+            }
+        }
+        if answered {
+            return Ok(Some(history));
+        }
+    }
+    Ok(None)
 }
 
 /// Runs the client.
@@ -71,47 +149,18 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
         Some(s) => s,
         None => 0,
     };
+    // The alerter's token: only changes from now on (no history), so each `Put` means the
+    // alerter (re)appeared.
+    let alerter: RobotId = "alerter".parse().expect("valid id");
+    let alerter_token = keys::liveliness_key(&fleet, &alerter, keys::ServiceKind::Alerter);
+    let alerter_seen = session.liveliness().declare_subscriber(&alerter_token).await.map_err(zerr)?;
     let asked = HistoryQuery { since_seq: a.since_seq, since_ns, robot: a.robot.clone() };
-    let selector = format!("{}?{}", keys::alarm_history_key(&fleet), asked.to_parameters());
     // The alerter may not be reachable at once (starting, or the route not yet known): retry
     // for up to about 20 s.
-    let mut history: BTreeMap<u64, Alarm> = BTreeMap::new();
-    let mut answered = false;
-    for _ in 0..40 {
-        // Every reply has the history key: no consolidation, or only the last would be kept.
-        let replies = session
-            .get(selector.as_str())
-            .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(Duration::from_secs(2))
-            .await
-            .map_err(zerr)?;
-        while let Ok(reply) = replies.recv_async().await {
-            answered = true;
-            match reply.result() {
-                Ok(sample) => match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
-                    Ok(alarm) => {
-                        history.insert(alarm.seq, alarm);
-                    }
-                    Err(e) => eprintln!("skipping a malformed history reply: {e}"),
-                },
-                Err(e) => anyhow::bail!(
-                    "the alerter refused the history query: {}",
-                    e.payload().try_to_string().unwrap_or_default()
-                ),
-            }
-        }
-        if answered {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(500)).await;
-    }
-    if !answered {
-        eprintln!("no alerter answered the history query (it may have no alarms yet, or be unreachable)");
-    }
-    let mut last = a.since_seq;
-    for alarm in history.values() {
-        println!("{}", line(alarm, a.json));
-        last = last.max(alarm.seq);
+    let mut shown = Shown::default();
+    match history(&session, &fleet, &asked, 40).await? {
+        Some(alarms) => shown.print_new(alarms, a.json),
+        None => eprintln!("no alerter answered the history query (it may have no alarms yet, or be unreachable)"),
     }
     if !a.follow {
         return Ok(());
@@ -130,14 +179,25 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
             _ = stop.wait() => break,
             _ = sleep => break,
             s = live.recv_async() => match s { Ok(s) => s, Err(_) => break },
+            t = alerter_seen.recv_async() => {
+                let Ok(t) = t else { break };
+                if t.kind() == zenoh::sample::SampleKind::Put {
+                    // Back: what it raised while we could not hear it (live alarms that came in
+                    // meanwhile wait in the subscriber's queue and are printed after).
+                    let since = HistoryQuery { since_seq: shown.last_seq.max(a.since_seq), ..asked.clone() };
+                    match history(&session, &fleet, &since, 3).await {
+                        Ok(Some(alarms)) => shown.print_new(alarms, a.json),
+                        // Nothing missed (an empty answer and none look the same).
+                        Ok(None) => {}
+                        Err(e) => eprintln!("the alerter is back; {e:#}"),
+                    }
+                }
+                continue;
+            }
         };
         match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
             // Skip what the history already printed (the live subscription overlaps it).
-            Ok(alarm) if alarm.seq > last => {
-                last = alarm.seq;
-                println!("{}", line(&alarm, a.json));
-            }
-            Ok(_) => {}
+            Ok(alarm) => shown.print_new([alarm], a.json),
             Err(e) => eprintln!("skipping a malformed alarm: {e}"),
         }
     }
@@ -162,6 +222,7 @@ mod tests {
             step: 17,
             capture_time_ns: 1_797_000_000_000_000_001,
             time_ns: 1_797_000_000_000_000_002,
+            journaled: true,
         }
     }
 
@@ -180,8 +241,12 @@ mod tests {
     }
 
     #[test]
-    fn text_lines_name_the_kind() {
+    fn text_lines_name_the_kind_and_an_alarm_not_journalled() {
         assert!(line(&alarm(AlarmKind::Raised), false).contains("ALARM"));
         assert!(line(&alarm(AlarmKind::Cleared), false).contains("cleared"));
+        assert!(!line(&alarm(AlarmKind::Raised), false).contains("journalled"));
+        let lost = Alarm { journaled: false, ..alarm(AlarmKind::Raised) };
+        assert!(line(&lost, false).ends_with("[not journalled]"), "{}", line(&lost, false));
+        assert_eq!(serde_json::from_str::<serde_json::Value>(&line(&lost, true)).unwrap()["journaled"], false);
     }
 }
