@@ -67,7 +67,10 @@ fn robots_whose_ids_share_a_prefix_stay_apart_and_the_longest_id_comes_out_whole
     assert!(text.contains(r#"wmwatch_test_frames_received_total{robot="bot"} 2"#), "{text}");
     assert!(text.contains(r#"wmwatch_test_frames_received_total{robot="bot-1"} 3"#), "{text}");
     assert!(text.contains(&format!(r#"wmwatch_test_frames_received_total{{robot="{longest}"}} 5"#)), "{text}");
-    assert!(!text.contains("frames_dropped_total{"), "nothing lost: {text}");
+    // Nothing lost: each robot's loss counter exists from its first frame on, and stays at 0.
+    let dropped: Vec<&str> = text.lines().filter(|l| l.starts_with("wmwatch_test_frames_dropped_total{")).collect();
+    assert_eq!(dropped.len(), ids.len(), "one overflow counter per robot: {text}");
+    assert!(dropped.iter().all(|l| l.ends_with(r#",reason="overflow"} 0"#)), "nothing lost: {text}");
 }
 
 #[test]
