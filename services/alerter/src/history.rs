@@ -52,8 +52,9 @@ impl HistoryQuery {
 /// Answers history queries until the queryable closes: the alarms asked for, one reply each
 /// (with the history key: a reply must match the query; the robot is in each alarm), from
 /// memory and, reaching further back, from the journal's segments (read off the async
-/// threads and without the journal's lock). A malformed selector, or a journal that cannot be
-/// read, gets one error reply saying so, never the whole history.
+/// threads and without the journal's lock). A malformed selector gets one error reply naming
+/// the parameter, never the whole history; a journal that cannot be read ends the answer with
+/// an error reply.
 pub(crate) async fn serve(
     queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
     journal: Arc<Mutex<Journal>>,
@@ -79,19 +80,26 @@ pub(crate) async fn serve(
             let j = journal.lock().unwrap_or_else(|p| p.into_inner());
             j.since(asked.since_seq, asked.since_ns, asked.robot.as_ref().map(|r| r.as_str()))
         };
-        let alarms = match tokio::task::spawn_blocking(move || history.read()).await {
-            Ok(Ok(alarms)) => alarms,
-            Ok(Err(e)) => {
-                refuse(format!("cannot read the alarm history: {e}")).await;
-                continue;
+        // Read off the async threads, through a short queue, so that a long history is never
+        // all in memory at once.
+        let (tx, mut rx) = tokio::sync::mpsc::channel(256);
+        let reader = tokio::task::spawn_blocking(move || {
+            for a in history.alarms() {
+                let stop = a.is_err();
+                if tx.blocking_send(a).is_err() || stop {
+                    break;
+                }
             }
-            Err(e) => {
-                refuse(format!("cannot read the alarm history: {e}")).await;
-                continue;
-            }
-        };
-        for a in &alarms {
-            let bytes = match wmwatch_proto::encode(a) {
+        });
+        while let Some(a) = rx.recv().await {
+            let a = match a {
+                Ok(a) => a,
+                Err(e) => {
+                    refuse(format!("cannot read the alarm history: {e}")).await;
+                    break;
+                }
+            };
+            let bytes = match wmwatch_proto::encode(&a) {
                 Ok(b) => b,
                 Err(e) => {
                     tracing::warn!(seq = a.seq, error = %e, "cannot encode a history alarm");
@@ -102,6 +110,8 @@ pub(crate) async fn serve(
                 tracing::warn!(error = %e, "cannot reply to a history query");
             }
         }
+        drop(rx);
+        let _ = reader.await;
     }
 }
 

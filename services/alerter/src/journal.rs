@@ -507,19 +507,22 @@ impl History {
         self.older.is_some()
     }
 
-    /// The alarms asked for, oldest first: those on disk older than memory, then memory's.
+    /// The alarms asked for, oldest first: those on disk older than memory (read as the
+    /// iterator goes, a segment at a time), then memory's.
+    pub fn alarms(self) -> impl Iterator<Item = Result<Alarm, JournalError>> {
+        let History { filter, older, recent } = self;
+        let (paths, first_in_memory) = older.unwrap_or_default();
+        SegmentReader::new(paths)
+            .filter(move |a| match a {
+                Ok(a) => a.seq < first_in_memory && filter.wants(a),
+                Err(_) => true,
+            })
+            .chain(recent.into_iter().map(Ok))
+    }
+
+    /// [`alarms`](Self::alarms), all at once.
     pub fn read(self) -> Result<Vec<Alarm>, JournalError> {
-        let mut out = Vec::new();
-        if let Some((paths, first_in_memory)) = self.older {
-            for a in SegmentReader::new(paths) {
-                let a = a?;
-                if a.seq < first_in_memory && self.filter.wants(&a) {
-                    out.push(a);
-                }
-            }
-        }
-        out.extend(self.recent);
-        Ok(out)
+        self.alarms().collect()
     }
 }
 
