@@ -18,6 +18,8 @@
 //! Needs root (network and mount namespaces, as CI has). Without it the tests say so and
 //! fail when `CI` is set, and are skipped otherwise.
 
+#![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

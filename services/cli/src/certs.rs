@@ -127,9 +127,11 @@ fn clients(args: &CertsArgs) -> anyhow::Result<Vec<Client>> {
     Ok(out)
 }
 
-/// The access-control rules of one client: `(message kinds, flow, key expressions)`, all
-/// allowing.
-fn rights(fleet: &FleetId, c: &Client) -> Vec<(&'static [&'static str], &'static str, Vec<String>)> {
+/// One allowing access-control rule: message kinds, flow, key expressions.
+type Right = (&'static [&'static str], &'static str, Vec<String>);
+
+/// The access-control rules of one client.
+fn rights(fleet: &FleetId, c: &Client) -> Vec<Right> {
     let f = format!("{ROOT}/{fleet}");
     let history = wmwatch_proto::keys::alarm_history_key(fleet);
     match c.role {
@@ -179,7 +181,7 @@ fn rights(fleet: &FleetId, c: &Client) -> Vec<(&'static [&'static str], &'static
 
 /// The router's `access_control` section: deny by default, each client's rights by its
 /// certificate's common name.
-pub fn access_control(clients: &[(String, Vec<(&[&str], &str, Vec<String>)>)]) -> Value {
+pub fn access_control(clients: &[(String, Vec<Right>)]) -> Value {
     let (mut rules, mut subjects, mut policies) = (Vec::new(), Vec::new(), Vec::new());
     for (cn, rights) in clients {
         if rights.is_empty() {

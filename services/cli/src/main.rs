@@ -7,6 +7,7 @@ mod dataset;
 mod encode;
 mod eval;
 mod frames;
+mod load;
 mod metrics_text;
 mod probe;
 mod procstat;
@@ -33,6 +34,9 @@ struct Cli {
 enum Command {
     /// Run the pipeline on the built-in defaults and print a per-second summary.
     Run(run::RunArgs),
+    /// Load test: N synthetic robots through every stage, for a sweep of N; throughput,
+    /// capture-to-score and capture-to-alarm latency, CPU, memory and drops per level.
+    Load(load::LoadArgs),
     /// Run the ingest service in this process (same as the wmwatch-ingest binary).
     Ingest(Box<wmwatch_ingest::cli::IngestArgs>),
     /// Run the tokenizer service in this process (same as the wmwatch-tokenizer binary).
@@ -100,6 +104,7 @@ async fn run_command(command: Command) -> Exit {
     wmwatch_runtime::telemetry::init_tracing();
     let result = match command {
         Command::Run(a) => run::run(a).await,
+        Command::Load(a) => load::run(a).await,
         Command::Ingest(_) | Command::Tokenizer(_) | Command::Scorer(_) | Command::Alerter(_) => {
             unreachable!("main launches the services")
         }

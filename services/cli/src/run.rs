@@ -115,10 +115,19 @@ const RESTART_FIRST: Duration = Duration::from_millis(250);
 /// The longest wait before a restart.
 const RESTART_MAX: Duration = Duration::from_secs(8);
 
-fn start(args: &[String]) -> anyhow::Result<tokio::process::Child> {
+pub(crate) fn start(args: &[String]) -> anyhow::Result<tokio::process::Child> {
+    start_logged(args, None)
+}
+
+/// [`start`], with the stage's stdout and stderr into `log` when given.
+pub(crate) fn start_logged(args: &[String], log: Option<&std::path::Path>) -> anyhow::Result<tokio::process::Child> {
     let exe = std::env::current_exe()?;
     let mut cmd = tokio::process::Command::new(exe);
     cmd.args(args).stdin(Stdio::null()).kill_on_drop(true);
+    if let Some(path) = log {
+        let file = fs_err::File::create(path)?.into_parts().0;
+        cmd.stdout(file.try_clone()?).stderr(file);
+    }
     // SAFETY: the closure runs in the child between fork and exec and calls only prctl(2),
     // which is async-signal-safe; it allocates nothing and touches no lock.
     unsafe {
@@ -628,7 +637,7 @@ fn watch(fleet: &FleetId, with_latents: bool, limit: Option<Duration>, stop: &Sh
     Ok(Totals { robots: totals, seconds: start.elapsed().as_secs_f64() })
 }
 
-async fn scrape(port: u16) -> Option<String> {
+pub(crate) async fn scrape(port: u16) -> Option<String> {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let fut = async {
         let mut s = tokio::net::TcpStream::connect(("127.0.0.1", port)).await.ok()?;

@@ -142,15 +142,18 @@ async fn publish_latents(
     sample: &wmwatch_proto::messages::LatentSample,
 ) -> anyhow::Result<()> {
     let robot = wmwatch_proto::RobotKey::new(&sample.robot);
-    if !publishers.contains_key(&robot) {
-        let key = keys::robot_key(fleet, &sample.robot, keys::Leaf::Latents);
-        let p = session
-            .declare_publisher(key.clone())
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .await
-            .map_err(|e| anyhow::anyhow!("publisher {key}: {e}"))?;
-        publishers.insert(robot, p);
-    }
+    let publisher = match publishers.entry(robot) {
+        std::collections::hash_map::Entry::Occupied(p) => p.into_mut(),
+        std::collections::hash_map::Entry::Vacant(slot) => {
+            let key = keys::robot_key(fleet, &sample.robot, keys::Leaf::Latents);
+            let p = session
+                .declare_publisher(key.clone())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .map_err(|e| anyhow::anyhow!("publisher {key}: {e}"))?;
+            slot.insert(p)
+        }
+    };
     let bytes = wmwatch_proto::encode(sample)?;
-    publishers[&robot].put(bytes).await.map_err(|e| anyhow::anyhow!("{e}"))
+    publisher.put(bytes).await.map_err(|e| anyhow::anyhow!("{e}"))
 }

@@ -254,11 +254,13 @@ fn encode_and_publish(
                 metrics.stage("capture_to_latent", now.saturating_sub(p.header.capture_time_ns) as f64 * 1e-9);
                 report.encoded += 1;
                 if let Some(out) = zenoh {
-                    let reason = match zenoh_sample(&p, latents).map(|s| out.try_send(s)) {
-                        Ok(Ok(())) => None,
-                        Ok(Err(tokio::sync::mpsc::error::TrySendError::Full(_))) => Some("zenoh_queue_full"),
-                        Ok(Err(tokio::sync::mpsc::error::TrySendError::Closed(_))) => Some("zenoh_closed"),
+                    let reason = match zenoh_sample(&p, latents) {
                         Err(_) => Some("zenoh_bad_header"),
+                        Ok(s) => match out.try_send(s) {
+                            Ok(()) => None,
+                            Err(tokio::sync::mpsc::error::TrySendError::Full(_)) => Some("zenoh_queue_full"),
+                            Err(tokio::sync::mpsc::error::TrySendError::Closed(_)) => Some("zenoh_closed"),
+                        },
                     };
                     if let Some(reason) = reason {
                         metrics.frames_dropped.get_or_create(labels_of(robots, p.robot).reason(reason)).inc();

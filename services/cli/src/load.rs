@@ -1,0 +1,483 @@
+//! `wmwatch load`: N synthetic robots through ingest, tokenizer, scorer and alerter, each stage
+//! its own process as in `wmwatch run`, for each N of a sweep; what the pipeline sustains.
+//!
+//! The robots are the pattern source's (moving patterns, `--views` views of `--image-size` px,
+//! realtime pacing at `--fps`), encoded by the bundled encoder. The scorer runs a world model of
+//! the default size for that latent shape, trained for one short epoch on synthetic data (a
+//! scoring step costs what a trained model's does: the same layers on the same shapes), and the
+//! alerter a threshold of 0 on `wm_uncertainty`, so that each robot raises one alarm per
+//! episode (`--episode-steps`): a stream of alarms to time. Neither says anything about
+//! detection; `wmwatch run` and `wmwatch eval` do.
+//!
+//! Measured per N, over `--seconds` after a warm-up, by a Zenoh subscriber in this process:
+//! throughput (score samples per second), capture-to-score and capture-to-alarm latency (the
+//! frame's capture time to the sample's arrival here; one host, one clock) p50/p99/max, CPU (%
+//! of one core) and resident memory of each process, and drops: gaps in each robot's frame
+//! sequence numbers among the scores received, and the stages' own drop counters. A level is
+//! sustained when drops stay under 0.1 % and capture-to-score p99 under 100 ms.
+//!
+//! `--layout central` sends the latents over Zenoh (the tokenizer's `--zenoh-latents`, the
+//! scorer's `--latents-from zenoh`) instead of shared memory: the central-scorer layout, with
+//! every hop on this host's loopback.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use wmwatch_proto::FleetId;
+use wmwatch_proto::keys::{self, Leaf};
+use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
+
+use crate::procstat::CpuMeter;
+
+/// Flags of `wmwatch load`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LoadArgs {
+    /// Robots, or a sweep of robot counts, e.g. `1,2,4,8,16`.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8")]
+    pub robots: Vec<usize>,
+    /// Frames per second per robot.
+    #[arg(long, default_value_t = 10.0)]
+    pub fps: f64,
+    /// Seconds measured per level (after the warm-up).
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Seconds of warm-up per level, not measured.
+    #[arg(long, default_value_t = 5.0)]
+    pub warmup: f64,
+    /// Camera views per robot.
+    #[arg(long, default_value_t = 2)]
+    pub views: u32,
+    /// View side in pixels (the bundled encoder takes 96 or 128).
+    #[arg(long, default_value_t = 128)]
+    pub image_size: u32,
+    /// Steps per episode of the pattern source (each robot raises one alarm per episode).
+    #[arg(long, default_value_t = 50)]
+    pub episode_steps: u64,
+    /// `local`: latents through shared memory; `central`: latents over Zenoh.
+    #[arg(long, value_enum, default_value = "local")]
+    pub layout: Layout,
+    /// Stop the sweep at the first level that is not sustained.
+    #[arg(long)]
+    pub stop_when_unsustained: bool,
+    /// Folder of the report (report.json, report.md, latency.png) and the load-test detector.
+    #[arg(long, default_value = "out/load")]
+    pub out: PathBuf,
+    /// First metrics port (one per stage from it).
+    #[arg(long, default_value_t = 9181)]
+    pub metrics_port: u16,
+}
+
+/// Where the latents go between tokenizer and scorer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Layout {
+    /// iceoryx2 shared memory (scorer on the robots' host).
+    Local,
+    /// Zenoh (a central scorer).
+    Central,
+}
+
+/// One level's figures.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Level {
+    /// Robots.
+    pub robots: usize,
+    /// Score samples per second received.
+    pub scores_per_s: f64,
+    /// What the robots sent per second (robots x fps).
+    pub expected_per_s: f64,
+    /// Capture to score, ms: p50, p99, max.
+    pub capture_to_score_ms: [f64; 3],
+    /// Capture to alarm, ms: p50, p99, max (NaN without alarms).
+    pub capture_to_alarm_ms: [f64; 3],
+    /// Alarms received.
+    pub alarms: u64,
+    /// Frames missing among the scores received (sequence gaps), over scores received + gaps.
+    pub drop_fraction: f64,
+    /// Sequence gaps.
+    pub gaps: u64,
+    /// The stages' drop counters (sum of every `*dropped*` and `*lost*` counter, by stage).
+    pub stage_drops: Vec<(String, f64)>,
+    /// Mean CPU over the window, % of one core, by process.
+    pub cpu_percent: Vec<(String, f64)>,
+    /// Resident memory at the end, MiB, by process.
+    pub rss_mib: Vec<(String, f64)>,
+    /// Drops < 0.1 % and capture-to-score p99 < 100 ms.
+    pub sustained: bool,
+}
+
+fn quantiles(v: &mut [f64]) -> [f64; 3] {
+    if v.is_empty() {
+        return [f64::NAN; 3];
+    }
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    [q(0.5), q(0.99), v[v.len() - 1]]
+}
+
+/// Resident set size of a process, MiB.
+fn rss_mib(pid: u32) -> Option<f64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let kb: f64 = status.lines().find_map(|l| l.strip_prefix("VmRSS:"))?.split_whitespace().next()?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// The load-test detector: a default-size world model for the bundled encoder's latents of
+/// `views` views, trained one short epoch on synthetic episodes, and a thresholds file with a
+/// threshold of 0 on `wm_uncertainty`. Made once per shape under `out`.
+fn detector(out: &Path, views: u32, image_size: u32) -> anyhow::Result<(PathBuf, PathBuf)> {
+    use wmwatch_model::data::{DataShape, EpisodeSource, TrainData};
+    let dir = out.join(format!("detector-{views}x{image_size}"));
+    let thresholds = dir.join("thresholds.json");
+    if thresholds.is_file() {
+        return Ok((dir, thresholds));
+    }
+    let cfg = wmwatch_tokenizer::EncoderConfig {
+        model: "bundled".into(),
+        input_size: image_size,
+        threads: 1,
+        ..Default::default()
+    };
+    let encoder = wmwatch_tokenizer::load_encoder(&cfg, views as usize)?;
+    let (c, h, w) = encoder.latent_shape();
+    let model = wmwatch_model::WorldModelConfig {
+        views: views as usize,
+        channels: c,
+        latent_height: h,
+        latent_width: w,
+        state_dim: 2,
+        action_dim: 2,
+        ..Default::default()
+    };
+    let shape = DataShape::of_config(&model);
+    let ep = |seed| Box::new(wmwatch_model::synthetic::blob_episode(shape, 40, seed)) as Box<dyn EpisodeSource>;
+    let data = TrainData {
+        train: (0..4).map(ep).collect(),
+        val: (100..101).map(ep).collect(),
+        dataset: "synthetic blobs (wmwatch load)".into(),
+        encoder: crate::encode::identity(&encoder),
+    };
+    let train = wmwatch_model::TrainConfig {
+        model,
+        max_epochs: 1,
+        samples_per_epoch: Some(32),
+        val_samples: Some(8),
+        ..Default::default()
+    };
+    println!(
+        "wmwatch load: making the load-test world model for {views} x {image_size} px views ({c}x{h}x{w} latents)"
+    );
+    let mut t = wmwatch_model::Trainer::new(train, &data, &wmwatch_model::Device::Cpu)?;
+    t.run(&mut |_| {})?;
+    t.save(&dir)?;
+    let file = wmwatch_conformal::thresholds::ThresholdsFile {
+        format_version: 1,
+        dataset: "synthetic (wmwatch load: a threshold of 0, one alarm per episode)".into(),
+        model: dir.display().to_string(),
+        model_hash: crate::train::model_hash(&dir)?,
+        thresholds: vec![wmwatch_conformal::thresholds::Threshold {
+            score: "wm_uncertainty".into(),
+            alpha: 0.5,
+            threshold: 0.0,
+            n: 1,
+            window: wmwatch_conformal::FilterSpec::default().window,
+            start: wmwatch_conformal::FilterSpec::default().start,
+        }],
+    };
+    fs_err::write(&thresholds, serde_json::to_string_pretty(&file)? + "\n")?;
+    Ok((dir, thresholds))
+}
+
+/// Sums every sample of the counters whose name has `dropped` or `lost` in it.
+fn drop_counters(text: &str) -> f64 {
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter(|l| {
+            let name = l.split(['{', ' ']).next().unwrap_or("");
+            name.ends_with("_total") && (name.contains("dropped") || name.contains("lost"))
+        })
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+/// Runs one level.
+async fn level(
+    args: &LoadArgs,
+    session: &zenoh::Session,
+    model: &Path,
+    thresholds: &Path,
+    robots: usize,
+) -> anyhow::Result<Level> {
+    let fleet = FleetId::new(format!("load-{}-{robots}", std::process::id()))?;
+    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let scores = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.map_err(zerr)?;
+    let alarms = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.map_err(zerr)?;
+    // This level's files: the shared-memory limits and the alerter's journal.
+    let files = args.out.join(format!("level-{robots}"));
+    if files.exists() {
+        fs_err::remove_dir_all(&files)?;
+    }
+    fs_err::create_dir_all(&files)?;
+    let port = args.metrics_port;
+    let common = |name: &str, p: u16| -> Vec<String> {
+        vec![name.into(), "--fleet".into(), fleet.to_string(), "--metrics-listen".into(), format!("127.0.0.1:{p}")]
+    };
+    // Limits of the shared-memory services sized for the level (the same on every stage).
+    let shm_cfg = files.join("shm.toml");
+    let publishers = (robots + 8).max(32);
+    let fan_in = (4 * robots).clamp(64, 4096);
+    fs_err::write(
+        &shm_cfg,
+        format!("[shm]\nmax_publishers = {publishers}\nfan_in_buffer = {fan_in}\nmax_nodes = {}\n", publishers + 16),
+    )?;
+    let cfg = ["--config".to_string(), shm_cfg.display().to_string()];
+    let size = args.image_size.to_string();
+    let mut stages: Vec<(&str, Vec<String>)> = Vec::new();
+    let mut tok = common("tokenizer", port + 1);
+    tok.extend(cfg.clone());
+    tok.extend(["--encoder", "bundled", "--input-size", &size, "--threads", "1"].map(String::from));
+    let mut scorer = common("scorer", port + 2);
+    scorer.extend(cfg.clone());
+    scorer.extend(["--model".into(), model.display().to_string(), "--encoder".into(), "bundled".into()]);
+    scorer.extend(["--input-size".into(), size.clone()]);
+    if args.layout == Layout::Central {
+        tok.push("--zenoh-latents".into());
+        scorer.extend(["--latents-from".into(), "zenoh".into()]);
+    }
+    let mut alerter = common("alerter", port + 3);
+    alerter.extend(["--thresholds".into(), thresholds.display().to_string()]);
+    alerter.extend(["--journal".into(), files.join("journal").display().to_string()]);
+    let mut ingest = common("ingest", port);
+    ingest.extend(cfg.clone());
+    ingest.extend(
+        [
+            "--source",
+            "pattern",
+            "--robot-prefix",
+            "load",
+            "--robots",
+            &robots.to_string(),
+            "--fps",
+            &args.fps.to_string(),
+            "--views",
+            &args.views.to_string(),
+            "--height",
+            &size,
+            "--width",
+            &size,
+            "--episode-steps",
+            &args.episode_steps.to_string(),
+        ]
+        .map(String::from),
+    );
+    stages.push(("tokenizer", tok));
+    stages.push(("scorer", scorer));
+    stages.push(("alerter", alerter));
+    stages.push(("ingest", ingest));
+    let mut children = Vec::new();
+    for (name, a) in &stages {
+        let child = crate::run::start_logged(a, Some(&files.join(format!("{name}.log"))))?;
+        let pid = child.id().unwrap_or(0);
+        children.push((*name, child, pid));
+        if *name != "ingest" {
+            // Each stage up before the next, ingest last, so the first frames find their path.
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+    }
+    let started = Instant::now();
+    let warm_end = started + Duration::from_secs_f64(args.warmup);
+    let end = warm_end + Duration::from_secs_f64(args.seconds);
+    let (mut score_ms, mut alarm_ms) = (Vec::new(), Vec::new());
+    let (mut received, mut gaps) = (0u64, 0u64);
+    let mut last_seq: HashMap<String, u64> = HashMap::new();
+    let mut cpu: Vec<(&str, CpuMeter)> = Vec::new();
+    let mut measuring = false;
+    loop {
+        let now = Instant::now();
+        if now >= end {
+            break;
+        }
+        if !measuring && now >= warm_end {
+            measuring = true;
+            cpu = children.iter().map(|(n, _, pid)| (*n, CpuMeter::new(*pid))).collect();
+        }
+        for (name, child, _) in &mut children {
+            if let Ok(Some(status)) = child.try_wait() {
+                anyhow::bail!("the {name} stage exited ({status}) at {robots} robots");
+            }
+        }
+        tokio::select! {
+            s = scores.recv_async() => {
+                let Ok(s) = s else { break };
+                let Ok(sample) = wmwatch_proto::decode::<ScoreSample>(&s.payload().to_bytes()) else { continue };
+                let robot = sample.robot.to_string();
+                let prev = last_seq.insert(robot, sample.sequence);
+                if measuring {
+                    received += 1;
+                    score_ms.push(wmwatch_runtime::unix_time_ns().saturating_sub(sample.capture_time_ns) as f64 * 1e-6);
+                    if let Some(p) = prev {
+                        gaps += sample.sequence.saturating_sub(p + 1);
+                    }
+                }
+            }
+            a = alarms.recv_async() => {
+                let Ok(a) = a else { break };
+                let Ok(alarm) = wmwatch_proto::decode::<Alarm>(&a.payload().to_bytes()) else { continue };
+                if measuring && alarm.kind == AlarmKind::Raised {
+                    alarm_ms.push(wmwatch_runtime::unix_time_ns().saturating_sub(alarm.capture_time_ns) as f64 * 1e-6);
+                }
+            }
+            _ = tokio::time::sleep(Duration::from_millis(100)) => {}
+        }
+    }
+    let window = args.seconds;
+    let cpu_percent: Vec<(String, f64)> =
+        cpu.iter_mut().map(|(n, m)| (n.to_string(), m.sample().unwrap_or(f64::NAN))).collect();
+    let rss: Vec<(String, f64)> =
+        children.iter().map(|(n, _, pid)| (n.to_string(), rss_mib(*pid).unwrap_or(f64::NAN))).collect();
+    let mut stage_drops = Vec::new();
+    for (i, name) in ["ingest", "tokenizer", "scorer", "alerter"].iter().enumerate() {
+        if let Some(text) = crate::run::scrape(port + i as u16).await {
+            stage_drops.push((name.to_string(), drop_counters(&text)));
+        }
+    }
+    for (_, child, _) in &mut children {
+        if let Some(pid) = child.id().and_then(|p| rustix::process::Pid::from_raw(p as i32)) {
+            rustix::process::kill_process(pid, rustix::process::Signal::TERM).ok();
+        }
+    }
+    for (_, child, _) in &mut children {
+        if tokio::time::timeout(Duration::from_secs(10), child.wait()).await.is_err() {
+            child.kill().await.ok();
+        }
+    }
+    let capture_to_score_ms = quantiles(&mut score_ms);
+    let drop_fraction = if received + gaps == 0 { 1.0 } else { gaps as f64 / (received + gaps) as f64 };
+    let expected_per_s = robots as f64 * args.fps;
+    let scores_per_s = received as f64 / window;
+    let stage_dropped: f64 = stage_drops.iter().map(|(_, d)| d).sum();
+    // Drops: the larger of the gaps seen here and what the stages counted (over the whole run,
+    // warm-up included), against the frames the robots sent. (Throughput alone is not a drop
+    // count: samples in flight at the window's edges make it a little under robots x fps.)
+    let counted = stage_dropped / (expected_per_s * (window + args.warmup)).max(1.0);
+    let drops = drop_fraction.max(counted);
+    let sustained = drops < 1e-3 && capture_to_score_ms[1] < 100.0;
+    Ok(Level {
+        robots,
+        scores_per_s,
+        expected_per_s,
+        capture_to_score_ms,
+        capture_to_alarm_ms: quantiles(&mut alarm_ms),
+        alarms: alarm_ms.len() as u64,
+        drop_fraction,
+        gaps,
+        stage_drops,
+        cpu_percent,
+        rss_mib: rss,
+        sustained,
+    })
+}
+
+fn table(levels: &[Level], args: &LoadArgs) -> String {
+    let mut s = String::from(
+        "| robots | scores/s (of) | capture->score p50 / p99 / max ms | capture->alarm p50 / p99 / max ms | gaps | stage drops | CPU % (ingest, tokenizer, scorer, alerter) | RSS MiB | sustained |\n|---:|---:|---|---|---:|---:|---|---|---|\n",
+    );
+    let by = |v: &[(String, f64)], name: &str| v.iter().find(|(n, _)| n == name).map_or(f64::NAN, |(_, x)| *x);
+    for l in levels {
+        let names = ["ingest", "tokenizer", "scorer", "alerter"];
+        let cpu: Vec<String> = names.iter().map(|n| format!("{:.0}", by(&l.cpu_percent, n))).collect();
+        let rss: Vec<String> = names.iter().map(|n| format!("{:.0}", by(&l.rss_mib, n))).collect();
+        let [a, b, c] = l.capture_to_score_ms;
+        let [d, e, f] = l.capture_to_alarm_ms;
+        s.push_str(&format!(
+            "| {} | {:.1} ({:.0}) | {a:.1} / {b:.1} / {c:.1} | {d:.1} / {e:.1} / {f:.1} | {} | {:.0} | {} | {} | {} |\n",
+            l.robots,
+            l.scores_per_s,
+            l.expected_per_s,
+            l.gaps,
+            l.stage_drops.iter().map(|(_, d)| d).sum::<f64>(),
+            cpu.join(", "),
+            rss.join(", "),
+            if l.sustained { "yes" } else { "no" }
+        ));
+    }
+    let best = levels.iter().filter(|l| l.sustained).map(|l| l.robots).max();
+    s.push_str(&format!(
+        "\nLayout {:?}, {} fps, {} view(s) of {} px, bundled encoder, {} s measured after {} s of warm-up per level. Largest sustained N (drops < 0.1 %, capture->score p99 < 100 ms): {}.\n",
+        args.layout,
+        args.fps,
+        args.views,
+        args.image_size,
+        args.seconds,
+        args.warmup,
+        best.map_or("none".to_string(), |n| n.to_string())
+    ));
+    s
+}
+
+fn plot(levels: &[Level], args: &LoadArgs) -> Vec<u8> {
+    use wmwatch_plot::{Axes, Marker, PALETTE, Series, line_chart};
+    let mut axes = Axes::new(
+        &format!("wmwatch load ({:?} layout, {} fps, {} x {} px)", args.layout, args.fps, args.views, args.image_size),
+        "robots",
+        "capture -> score (ms)",
+    );
+    axes.log_y = true;
+    let series = |name: &str, i: usize, color| Series {
+        name: name.into(),
+        color,
+        points: levels.iter().map(|l| (l.robots as f64, l.capture_to_score_ms[i].max(1e-3))).collect(),
+    };
+    line_chart(
+        &axes,
+        &[series("p50", 0, PALETTE[0]), series("p99", 1, PALETTE[1]), series("max", 2, PALETTE[2])],
+        &[],
+        &[Marker { at: 100.0, label: "100 ms".into(), color: [120, 120, 120] }],
+    )
+}
+
+/// Runs the sweep.
+pub async fn run(args: LoadArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(!args.robots.is_empty() && args.robots.iter().all(|&n| n >= 1), "--robots: counts of at least 1");
+    anyhow::ensure!(args.fps > 0.0 && args.fps.is_finite(), "--fps must be positive");
+    fs_err::create_dir_all(&args.out)?;
+    let (model, thresholds) = tokio::task::block_in_place(|| detector(&args.out, args.views, args.image_size))?;
+    // The host's rendezvous, as `wmwatch run` holds it.
+    let session = wmwatch_runtime::zenoh_session::ZenohConfig {
+        listen: Some(vec![wmwatch_runtime::zenoh_session::LOCAL_RENDEZVOUS.into()]),
+        connect: Some(vec![]),
+        ..Default::default()
+    }
+    .open()
+    .await?;
+    let mut levels = Vec::new();
+    for &n in &args.robots {
+        println!("wmwatch load: {n} robot(s), {:?} layout, {} s ...", args.layout, args.warmup + args.seconds);
+        let l = level(&args, &session, &model, &thresholds, n).await?;
+        println!(
+            "  {:.1} scores/s of {:.0}; capture->score p50 {:.1} p99 {:.1} max {:.1} ms; alarms {} (p99 {:.1} ms); gaps {}; {}",
+            l.scores_per_s,
+            l.expected_per_s,
+            l.capture_to_score_ms[0],
+            l.capture_to_score_ms[1],
+            l.capture_to_score_ms[2],
+            l.alarms,
+            l.capture_to_alarm_ms[1],
+            l.gaps,
+            if l.sustained { "sustained" } else { "NOT sustained" }
+        );
+        let stop = args.stop_when_unsustained && !l.sustained;
+        levels.push(l);
+        fs_err::write(args.out.join("report.json"), serde_json::to_string_pretty(&levels)? + "\n")?;
+        if stop {
+            break;
+        }
+    }
+    let md = table(&levels, &args);
+    fs_err::write(args.out.join("report.md"), &md)?;
+    fs_err::write(args.out.join("latency.png"), plot(&levels, &args))?;
+    println!("\n{md}\nwrote {}/report.md, report.json, latency.png", args.out.display());
+    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
