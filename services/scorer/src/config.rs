@@ -35,6 +35,12 @@ pub struct ScorerConfig {
     /// Latent samples from Zenoh waiting for the scoring thread at most; past it a sample is
     /// dropped and counted (`latents_dropped{reason="queue_full"}`).
     pub zenoh_queue: usize,
+    /// Most robots scored: a robot past it is dropped (`latents_dropped{robot="_overflow",
+    /// reason="too_many_robots"}`), so a flood of robot ids grows neither memory nor series.
+    pub max_robots: usize,
+    /// Most steps of one robot waiting to be scored; past it a step is dropped
+    /// (`reason="queue_full"`).
+    pub max_queue: usize,
 }
 
 /// Where the scorer takes its latents.
@@ -60,6 +66,8 @@ impl Default for ScorerConfig {
             baselines: Vec::new(),
             latents_from: LatentSource::Shm,
             zenoh_queue: 1024,
+            max_robots: 256,
+            max_queue: 64,
         }
     }
 }
@@ -94,6 +102,16 @@ impl ScorerConfig {
             (1..=1 << 20).contains(&self.zenoh_queue),
             "zenoh_queue = {} is out of range 1..=1048576",
             self.zenoh_queue
+        );
+        anyhow::ensure!(
+            (1..=65_536).contains(&self.max_robots),
+            "max_robots = {} is out of range 1..=65536",
+            self.max_robots
+        );
+        anyhow::ensure!(
+            (1..=65_536).contains(&self.max_queue),
+            "max_queue = {} is out of range 1..=65536",
+            self.max_queue
         );
         for dir in &self.baselines {
             anyhow::ensure!(

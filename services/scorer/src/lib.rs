@@ -65,7 +65,14 @@ pub fn prepare_scoring_process() {
 pub const SCORE_NAMES: [&str; 7] = wmwatch_proto::latent::SCORE_ORDER;
 
 /// The reasons of `latents_dropped`, whose counters start at zero for each robot seen.
-pub const DROP_REASONS: [&str; 3] = ["encoder_mismatch", "shape_mismatch", "score_error"];
+pub const DROP_REASONS: [&str; 4] = ["encoder_mismatch", "shape_mismatch", "score_error", "queue_full"];
+
+/// The robot label of everything past `max_robots` (not a valid robot id, so never a robot's).
+pub const OVERFLOW_ROBOT: &str = "_overflow";
+
+fn overflow_labels() -> RobotReasonLabels {
+    RobotReasonLabels { robot: OVERFLOW_ROBOT.into(), reason: "too_many_robots".into() }
+}
 
 /// Every scorer metric.
 #[derive(Debug, Clone)]
@@ -301,6 +308,20 @@ pub fn run_worker(
                 let h = v.header();
                 // Checked on receive: the id is valid.
                 let key = h.robot.robot_key().unwrap_or(RobotKey::UNKNOWN);
+                // A robot past `max_robots` gets no state and no metric series of its own: a
+                // flood of ids cannot grow either. Its latents count under one overflow series.
+                if !robots.contains_key(&key) && robots.len() >= config.max_robots {
+                    metrics.latents_dropped.get_or_create(&overflow_labels()).inc();
+                    if let Some(suppressed) = log.per_robot.allow((RobotKey::UNKNOWN, "too_many_robots")) {
+                        tracing::warn!(
+                            max_robots = config.max_robots,
+                            suppressed,
+                            "latents of one robot too many; dropped"
+                        );
+                    }
+                    report.dropped += 1;
+                    return;
+                }
                 let robot = robots.entry(key).or_insert_with(|| Robot::new(key, metrics));
                 if let Some(want_hash) = encoder_hash.filter(|w| *w != h.encoder_hash) {
                     if metrics.latents_dropped.get_or_create(robot.labels.reason("encoder_mismatch")).get() == 0 {
@@ -333,7 +354,15 @@ pub fn run_worker(
                     report.dropped += 1;
                     return;
                 }
-                queue.entry(key).or_default().push_back(Pending {
+                let q = queue.entry(key).or_default();
+                // A robot whose steps come faster than they are scored: its newest step goes
+                // (the older ones are its stream's next steps), counted.
+                if q.len() >= config.max_queue {
+                    metrics.drop(robot, "queue_full");
+                    report.dropped += 1;
+                    return;
+                }
+                q.push_back(Pending {
                     robot: key,
                     robot_id: h.robot,
                     episode_id: h.episode,
@@ -570,17 +599,30 @@ pub async fn subscribe_latents(
     session: &zenoh::Session,
     fleet: &wmwatch_proto::FleetId,
     capacity: usize,
+    max_robots: usize,
     metrics: &ScorerMetrics,
 ) -> anyhow::Result<(zenoh::pubsub::Subscriber<()>, std::sync::mpsc::Receiver<LatentSample>)> {
     let (tx, rx) = std::sync::mpsc::sync_channel(capacity);
     let (dropped, received) = (metrics.latents_dropped.clone(), metrics.zenoh_latents.clone());
     let log = LogLimit::every(PER_SAMPLE_INTERVAL);
+    // Robot names get series of their own up to `max_robots`; the rest go under the overflow.
+    let named = std::sync::Mutex::new(std::collections::HashSet::new());
     let key = keys::fleet_key(fleet, Leaf::Latents);
     let sub = session
         .declare_subscriber(key.clone())
         .callback(move |sample| {
             let key_robot = keys::robot_of(sample.key_expr().as_str());
-            let name = key_robot.as_ref().map_or("unknown", |r| r.as_str()).to_string();
+            let mut name = key_robot.as_ref().map_or("unknown", |r| r.as_str()).to_string();
+            {
+                let mut named = named.lock().unwrap_or_else(|p| p.into_inner());
+                if !named.contains(&name) {
+                    if named.len() < max_robots {
+                        named.insert(name.clone());
+                    } else {
+                        name = OVERFLOW_ROBOT.into();
+                    }
+                }
+            }
             let reason = match wmwatch_proto::decode::<LatentSample>(&sample.payload().to_bytes()) {
                 Err(e) => {
                     if let Some(suppressed) = log.allow((name.clone(), "malformed")) {
@@ -618,7 +660,8 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
     let fleet = config.service.fleet.clone();
     let (zenoh_sub, zenoh_rx) = match config.latents_from {
         LatentSource::Zenoh => {
-            let (sub, rx) = subscribe_latents(&session, &fleet, config.zenoh_queue, &metrics).await?;
+            let (sub, rx) =
+                subscribe_latents(&session, &fleet, config.zenoh_queue, config.max_robots, &metrics).await?;
             (Some(sub), Some(rx))
         }
         LatentSource::Shm => (None, None),

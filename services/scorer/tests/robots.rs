@@ -111,3 +111,67 @@ fn robots_whose_ids_share_a_prefix_keep_their_own_history() {
         assert_eq!(sample(&text, &series), Some(3.0), "{text}");
     }
 }
+
+#[test]
+fn a_flood_of_robot_ids_grows_neither_the_robots_scored_nor_the_metric_series() {
+    let mut cfg = ScorerConfig {
+        model: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/pusht-wm"),
+        max_robots: 4,
+        max_wait_ms: 1.0,
+        ..ScorerConfig::default()
+    };
+    cfg.service.fleet =
+        FleetId::new(format!("scf{}-{}", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000)).unwrap();
+    let (model, encoder_hash, model_hash) = load(&cfg).unwrap();
+    let encoder_hash = encoder_hash.unwrap();
+    let registry = new_registry();
+    let metrics = ScorerMetrics::register(&mut registry.lock().unwrap());
+    let shutdown = Shutdown::new();
+    let emitted: Mutex<Vec<ScoreSample>> = Mutex::new(Vec::new());
+    let flood = 40;
+    let report = std::thread::scope(|s| {
+        let worker = s.spawn(|| {
+            run_worker(&cfg, &model, &[], Some(encoder_hash), model_hash, &metrics, &shutdown, None, |x| {
+                emitted.lock().unwrap().push(x);
+            })
+        });
+        let mut p =
+            LatentPublisher::create(&cfg.service.fleet, "test-tokenizer", SHAPE.payload_len(), &cfg.shm).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while publish(&mut p, "flood-0", 0, 0, encoder_hash) == 0 {
+            assert!(Instant::now() < deadline, "the worker never subscribed");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        // One step each of 40 robots, a few at a time (the subscriber's queue is bounded).
+        for i in 1..flood {
+            publish(&mut p, &format!("flood-{i}"), i, 0, encoder_hash);
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let text = || render(&registry);
+        while Instant::now() < deadline {
+            let dropped =
+                sample(&text(), r#"wmwatch_scorer_latents_dropped_total{robot="_overflow",reason="too_many_robots"}"#);
+            if emitted.lock().unwrap().len() + dropped.unwrap_or(0.0) as usize >= flood {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        shutdown.trigger();
+        worker.join().unwrap().unwrap()
+    });
+    let emitted = emitted.into_inner().unwrap();
+    let robots: std::collections::BTreeSet<&str> = emitted.iter().map(|s| s.robot.as_str()).collect();
+    assert_eq!(robots.len(), 4, "scored robots {robots:?}");
+    assert_eq!((report.scored, report.dropped), (4, flood as u64 - 4), "{report:?}");
+    let text = render(&registry);
+    let overflow = r#"wmwatch_scorer_latents_dropped_total{robot="_overflow",reason="too_many_robots"}"#;
+    assert_eq!(sample(&text, overflow), Some(flood as f64 - 4.0), "{text}");
+    // The scorer's own series name 4 robots and the overflow, not 40 (the shared-memory
+    // subscriber's `in_` series have their own bound, `wmwatch_shm::MAX_STREAMS`).
+    let named: std::collections::BTreeSet<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("wmwatch_scorer_") && !l.starts_with("wmwatch_scorer_in_"))
+        .filter_map(|l| l.split("robot=\"").nth(1)?.split('"').next())
+        .collect();
+    assert_eq!(named.len(), 5, "{named:?}");
+}

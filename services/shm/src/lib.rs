@@ -14,10 +14,11 @@
 //!
 //! Modules: [`frames`] (ingest -> tokenizer), [`latents`] (tokenizer -> scorer), [`scores`]
 //! (scorer -> a co-located alerter), each a [`ShmChannel`] over the generic publisher and
-//! subscriber here.
+//! subscriber here; [`reclaim`]: the files of dead processes' nodes, removed at start.
 
 pub mod frames;
 pub mod latents;
+pub mod reclaim;
 pub mod scores;
 
 use std::collections::HashMap;
@@ -196,14 +197,35 @@ pub fn quiet_iceoryx2() {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
 }
 
-/// Creates an iceoryx2 node for this thread.
+/// Creates an iceoryx2 node for this thread. The first call in a process reclaims the files of
+/// dead processes' nodes first ([`reclaim::reclaim_dead_nodes`]), so that a stage restarted
+/// after a SIGKILL starts on a clean slate.
 pub fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
     quiet_iceoryx2();
+    static RECLAIM: std::sync::Once = std::sync::Once::new();
+    RECLAIM.call_once(log_reclaim);
     let mut b = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled);
     if let Ok(n) = NodeName::new(name) {
         b = b.name(&n);
     }
     b.create::<ipc::Service>().map_err(|source| ShmError::Node { source })
+}
+
+/// Reclaims dead nodes and logs each one (they name the process that died) and each failure.
+fn log_reclaim() {
+    let r = reclaim::reclaim_dead_nodes();
+    for n in &r.nodes {
+        tracing::info!(
+            node = n.name.as_deref().unwrap_or("?"),
+            pid = n.pid,
+            id = %n.id,
+            left = n.left.as_str(),
+            "reclaimed the shared memory of a dead process's iceoryx2 node"
+        );
+    }
+    for error in &r.errors {
+        tracing::warn!(%error, "could not reclaim a dead iceoryx2 node; the next process tries again");
+    }
 }
 
 type Service<C> = PortFactory<ipc::Service, [<C as ShmChannel>::Elem], <C as ShmChannel>::Header>;
@@ -398,6 +420,10 @@ impl<C: ShmChannel> Received<C> {
 
 pub use wmwatch_runtime::metrics::RobotMetricLabels;
 
+/// Most robots a subscriber keeps a stream (and metric series) of; samples of further robots
+/// are counted under `unknown`.
+pub const MAX_STREAMS: usize = 1024;
+
 /// One robot's stream as a subscriber sees it.
 #[derive(Debug)]
 struct Stream {
@@ -474,7 +500,12 @@ impl<C: ShmChannel> ShmSubscriber<C> {
                 Err(source) => return Err(ShmError::Receive { service: self.name.clone(), source }),
             };
             let header = *sample.user_header();
-            let key = C::robot(&header).robot_key().unwrap_or(RobotKey::UNKNOWN);
+            let mut key = C::robot(&header).robot_key().unwrap_or(RobotKey::UNKNOWN);
+            if self.streams.len() >= MAX_STREAMS && !self.streams.contains_key(&key) {
+                // Past the bound, every further robot counts as `unknown`: a flood of ids
+                // grows neither this map nor the metric series.
+                key = RobotKey::UNKNOWN;
+            }
             let seq = C::sequence(&header);
             let checked = C::check(sample.user_header(), sample.payload());
             let stream = self.streams.entry(key).or_insert_with(|| Stream::new(key, self.metrics.as_ref()));
