@@ -93,12 +93,14 @@ pub struct ShmConfig {
 impl Default for ShmConfig {
     fn default() -> Self {
         Self {
-            max_publishers: 32,
+            // Sized for 100 robots on a host: a publisher per robot stream, and room for a
+            // batch of every robot's latents or scores at once (twice over) on a fan-in channel.
+            max_publishers: 128,
             max_subscribers: 4,
             subscriber_buffer: 4,
             subscriber_max_borrowed: 2,
-            fan_in_buffer: 64,
-            max_nodes: 64,
+            fan_in_buffer: 256,
+            max_nodes: 160,
         }
     }
 }
