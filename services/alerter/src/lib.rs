@@ -76,10 +76,21 @@ pub struct AlerterConfig {
     /// Silence is an alarm: a robot whose scores stop for this many seconds gets a `stale`
     /// alarm (score name [`STALE_SCORE`]), cleared by its next score. Absent: off.
     pub stale_after_s: Option<f64>,
+    /// Most robots the alerter keeps detector state and metric series for; scores of further
+    /// robots are dropped and counted under robot `_overflow` (reason `too_many_robots`), so a
+    /// flood of robot ids grows neither.
+    pub max_robots: usize,
 }
 
 /// The score name of a robot's alarm that its scores stopped.
 pub const STALE_SCORE: &str = "stale";
+
+/// The robot label of scores dropped before they are a robot's (not a valid robot id).
+pub const OVERFLOW_ROBOT: &str = "_overflow";
+
+fn overflow_labels(reason: &str) -> wmwatch_runtime::metrics::RobotReasonLabels {
+    wmwatch_runtime::metrics::RobotReasonLabels { robot: OVERFLOW_ROBOT.into(), reason: reason.into() }
+}
 
 impl Default for AlerterConfig {
     fn default() -> Self {
@@ -93,6 +104,7 @@ impl Default for AlerterConfig {
             journal_max_bytes: JournalOptions::new("").max_bytes,
             history_memory_alarms: JournalOptions::new("").memory_alarms,
             stale_after_s: None,
+            max_robots: 1024,
         }
     }
 }
@@ -119,6 +131,11 @@ impl AlerterConfig {
     /// Checks the config and reads the thresholds, before anything is opened.
     pub fn validate(&self) -> anyhow::Result<ThresholdsFile> {
         self.service.zenoh.validate()?;
+        anyhow::ensure!(
+            (1..=1 << 20).contains(&self.max_robots),
+            "max_robots = {} is out of range 1..=1048576",
+            self.max_robots
+        );
         anyhow::ensure!(
             self.clear_after_s.is_finite() && (0.0..=86_400.0).contains(&self.clear_after_s),
             "clear_after_s = {} is out of range 0..=86400",
@@ -386,7 +403,11 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         let s = match wmwatch_proto::decode::<ScoreSample>(&bytes) {
             Ok(s) => s,
             Err(e) => {
-                let robot = keys::robot_of(sample.key_expr().as_str()).map_or(RobotKey::UNKNOWN, |r| RobotKey::new(&r));
+                let mut robot =
+                    keys::robot_of(sample.key_expr().as_str()).map_or(RobotKey::UNKNOWN, |r| RobotKey::new(&r));
+                if !label_sets.contains_key(&robot) && label_sets.len() >= config.max_robots {
+                    robot = RobotKey::UNKNOWN;
+                }
                 let robot_labels =
                     label_sets.entry(robot).or_insert_with(|| RobotLabelSets::new(robot, &rules, &metrics));
                 if let Some(suppressed) = malformed_log.allow((robot, e.reason())) {
@@ -398,6 +419,24 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             }
         };
         let robot = RobotKey::new(&s.robot);
+        // The robot is the key's, as the router's access control checked it, not only the
+        // payload's: a score put under another robot's key is refused.
+        if keys::robot_of(sample.key_expr().as_str()).as_ref() != Some(&s.robot) {
+            if let Some(suppressed) = malformed_log.allow((robot, "key_mismatch")) {
+                tracing::warn!(key = %sample.key_expr(), robot = %s.robot, suppressed, "a score under another robot's key; dropped");
+            }
+            metrics.scores_dropped.get_or_create(&overflow_labels("key_mismatch")).inc();
+            report.dropped += 1;
+            continue;
+        }
+        if !label_sets.contains_key(&robot) && label_sets.len() >= config.max_robots {
+            if let Some(suppressed) = malformed_log.allow((RobotKey::UNKNOWN, "too_many_robots")) {
+                tracing::warn!(robot = %s.robot, max_robots = config.max_robots, suppressed, "scores of one robot too many; dropped");
+            }
+            metrics.scores_dropped.get_or_create(&overflow_labels("too_many_robots")).inc();
+            report.dropped += 1;
+            continue;
+        }
         let robot_labels = label_sets.entry(robot).or_insert_with(|| RobotLabelSets::new(robot, &rules, &metrics));
         if Some(s.model) != want_model {
             if !warned_model {
