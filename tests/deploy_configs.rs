@@ -110,3 +110,40 @@ fn zenoh_configs_parse() {
 
 // deploy/prometheus and deploy/grafana are checked against the running services, with
 // promtool: tests/ops_prometheus.rs.
+
+/// The example TLS router is what `wmwatch certs` writes for the command its header gives:
+/// the same access control, rule for rule, so the example cannot drift from the tool.
+#[test]
+fn the_example_tls_router_is_what_wmwatch_certs_writes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(wmwatch_tests::bin("wmwatch"))
+        .args(["certs", "--out"])
+        .arg(dir.path())
+        .args(["--fleet", "site-a", "--router-address", "router.site-a.example"])
+        .args(["--robot-host", "host-a=wr1-01,wr1-02", "--scorer-host", "hq", "--alerter-host", "hq"])
+        .args(["--technician", "alice"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json = |path: &std::path::Path| -> serde_json::Value {
+        let text = std::fs::read_to_string(path).unwrap();
+        serde_json::from_str(&text[text.find('{').unwrap()..]).unwrap()
+    };
+    let example = json(&deploy().join("zenoh/router-tls-acl.json5"));
+    let made = json(&dir.path().join("router.json5"));
+    assert_eq!(example["access_control"], made["access_control"]);
+    assert_eq!(example["transport"]["link"]["tls"]["enable_mtls"], true);
+    assert_eq!(example["listen"], made["listen"]);
+    // And each host's file is used as written: its mode and TLS endpoint survive.
+    let z = wmwatch_runtime::zenoh_session::ZenohConfig {
+        config_file: Some(deploy().join("zenoh/service-tls.json5")),
+        ..Default::default()
+    };
+    let c = z.to_zenoh().unwrap();
+    assert_eq!(c.get_json("mode").unwrap(), "\"client\"");
+    assert_eq!(c.get_json("connect/endpoints").unwrap(), r#"["tls/router.site-a.example:7448"]"#);
+    assert_eq!(c.get_json("transport/link/tls/enable_mtls").unwrap(), "true");
+    // A flag still overrides the file's field.
+    let z = wmwatch_runtime::zenoh_session::ZenohConfig { connect: Some(vec!["tls/10.0.0.1:7448".into()]), ..z };
+    assert_eq!(z.to_zenoh().unwrap().get_json("connect/endpoints").unwrap(), r#"["tls/10.0.0.1:7448"]"#);
+}

@@ -1,7 +1,7 @@
 //! Opening the Zenoh session from a typed config.
 //!
 //! The default is peer-to-peer on loopback with no UDP: listen on an ephemeral loopback port,
-//! connect to the host's rendezvous at `tcp/127.0.0.1:7447` (a `zenohd` router, or the
+//! connect to the host's rendezvous at `tcp/127.0.0.1:7447` (a `wmwatch router`, or the
 //! `wmwatch run` supervisor, when one runs; the connection is retried in the background when
 //! none does), and learn the other local peers by gossip. Across sites, point `connect` at a
 //! router and give a full Zenoh config file for TLS and access control (see `deploy/zenoh/`).
