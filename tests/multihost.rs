@@ -11,6 +11,9 @@
 //!   certificate but no right can neither subscribe to alarms nor forge one, and a robot's
 //!   certificate cannot publish an alarm. With access control switched off on the router, the
 //!   same forged alarm does reach the technician: the checks above are what the ACL does.
+//! - `site_router_chain_...`: the robot host reaches a site router, which links up to the
+//!   central router (router to router, mutual TLS both ways); the technician at the central
+//!   router gets the alarms and the history, and the site router keeps the robot's rights.
 //! - `central_layout_...`: two robot hosts run ingest and tokenizer only and publish latents on
 //!   Zenoh; a central host runs the scorer (`--latents-from zenoh`) and the alerter; the
 //!   technician gets alarms of both hosts' robots.
@@ -428,6 +431,94 @@ fn central_layout_one_scorer_and_alerter_take_latents_from_two_robot_hosts() {
     wait_log("alarms of both hosts' robots at the technician", &tech_log, Duration::from_secs(120), |t| {
         t.contains("\"robot\":\"a-0\"") && t.contains("\"robot\":\"b-0\"")
     });
+}
+
+#[test]
+fn site_router_chain_carries_alarms_to_a_technician_at_the_central_router_and_keeps_robot_rights() {
+    if !can_run() {
+        return;
+    }
+    let dir = tmp("mh-site");
+    let d = dir.path();
+    let fleet = format!("mhs{}", std::process::id() % 100_000);
+    let tag = format!("ws{}", std::process::id() % 1000);
+    // The central router in `r` (.1), the site router in `s` (.2), the robot host (.3), the
+    // technician (.4).
+    let net = Net::new(&tag, 63, &["s", "a", "t"]);
+    let certs = d.join("certs");
+    let (out, ok) = net.output(
+        "t",
+        &args(&[
+            "certs",
+            "--out",
+            &s(&certs),
+            "--fleet",
+            &fleet,
+            "--router-address",
+            "10.77.63.1",
+            "--site-router",
+            "site1=10.77.63.2",
+            "--robot-host",
+            "host-a=pusht-0,pusht-1@site1",
+            "--alerter-host",
+            "host-a@site1",
+            "--technician",
+            "alice",
+        ]),
+    );
+    assert!(ok, "{out}");
+    let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
+    let _central = net.spawn("r", &args(&["router", "--config", &file("router")]), &d.join("central.log"));
+    wait_log("the central router", &d.join("central.log"), Duration::from_secs(30), |t| {
+        t.contains("access control on")
+    });
+    let _site = net.spawn("s", &args(&["router", "--config", &file("site-router-site1")]), &d.join("site.log"));
+    wait_log("the site router", &d.join("site.log"), Duration::from_secs(30), |t| t.contains("access control on"));
+    let z = |f: String| args(&["--fleet", &fleet, "--zenoh-config", &f]);
+    let tech_log = d.join("technician.log");
+    let _tech = net.spawn(
+        "t",
+        &[args(&["alarms", "--follow", "--json", "--seconds", "150"]), z(file("technician-alice"))].concat(),
+        &tech_log,
+    );
+    let _run = net.spawn_with(
+        "a",
+        true,
+        &args(&[
+            "run",
+            "--robots",
+            "2",
+            "--fault",
+            "pusht-1=recolor-orange@3",
+            "--fleet",
+            &fleet,
+            "--zenoh-config",
+            &file("robots-host-a"),
+            "--alerter-zenoh-config",
+            &file("alerter-host-a"),
+            "--journal",
+            &s(&d.join("journal")),
+            "--seconds",
+            "150",
+        ]),
+        &d.join("run.log"),
+    );
+    wait_log("pusht-1's alarm through the site and central routers", &tech_log, Duration::from_secs(120), |t| {
+        t.contains("\"robot\":\"pusht-1\"") && t.contains("\"kind\":\"raised\"")
+    });
+    // The site router enforces the robot host's rights: its forged alarm stops there.
+    let k = format!("wmwatch/{fleet}/pusht-0/alarm");
+    let (out, ok) = net.output(
+        "a",
+        &[z(file("robots-host-a")), args(&["probe", "put", &k, "--alarm", "pusht-0"])].concat().rotate_probe(),
+    );
+    assert!(ok, "{out}");
+    std::thread::sleep(Duration::from_secs(2));
+    let text = std::fs::read_to_string(&tech_log).unwrap();
+    assert!(!text.contains("-probe"), "a robot's forged alarm crossed the site router:\n{text}");
+    // The history through both routers.
+    let (hist, ok) = net.output("t", &[args(&["alarms", "--json"]), z(file("technician-alice"))].concat());
+    assert!(ok && hist.contains("\"robot\":\"pusht-1\""), "history without pusht-1's alarm:\n{hist}");
 }
 
 /// Puts the common flags of `wmwatch probe` after the subcommand name (they belong to it).

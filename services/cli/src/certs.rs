@@ -63,6 +63,12 @@ pub struct CertsArgs {
     /// A certificate with no right at all (repeatable).
     #[arg(long = "guest", value_name = "NAME")]
     pub guests: Vec<String>,
+    /// A site router between some hosts and the (central) router, `NAME=ADDR[,ADDR...]`
+    /// (repeatable): it enforces its hosts' rights, and the central router trusts it for the
+    /// fleet's keys. A host goes through it when its flag says `@NAME` (e.g. `--robot-host
+    /// host-a=wr1-01@site-a`); every other host and the technicians connect to the central one.
+    #[arg(long = "site-router", value_name = "NAME=ADDRS")]
+    pub site_routers: Vec<String>,
     /// Days the certificates are valid.
     #[arg(long, default_value_t = 825)]
     pub days: u32,
@@ -74,6 +80,16 @@ struct Client {
     role: &'static str,
     name: String,
     robots: Vec<RobotId>,
+    /// The site router it connects to (`@NAME`), if not the central router.
+    site: Option<String>,
+}
+
+/// `VALUE[@SITE]`.
+fn split_site(spec: &str) -> (&str, Option<String>) {
+    match spec.rsplit_once('@') {
+        Some((v, site)) => (v, Some(site.to_string())),
+        None => (spec, None),
+    }
 }
 
 impl Client {
@@ -99,7 +115,8 @@ fn check_name(what: &str, name: &str) -> anyhow::Result<()> {
 
 fn clients(args: &CertsArgs) -> anyhow::Result<Vec<Client>> {
     let mut out = Vec::new();
-    for spec in &args.robot_hosts {
+    for full in &args.robot_hosts {
+        let (spec, site) = split_site(full);
         let (host, robots) =
             spec.split_once('=').with_context(|| format!("--robot-host {spec:?}: expected HOST=ROBOT[,ROBOT...]"))?;
         check_name("--robot-host", host)?;
@@ -107,12 +124,13 @@ fn clients(args: &CertsArgs) -> anyhow::Result<Vec<Client>> {
             .split(',')
             .map(|r| r.parse::<RobotId>().map_err(|e| anyhow::anyhow!("--robot-host {spec:?}: robot {r:?}: {e}")))
             .collect::<anyhow::Result<Vec<_>>>()?;
-        out.push(Client { role: "robots", name: host.into(), robots });
+        out.push(Client { role: "robots", name: host.into(), robots, site });
     }
     let plain = |role: &'static str, flag: &str, names: &[String], out: &mut Vec<Client>| -> anyhow::Result<()> {
-        for n in names {
+        for full in names {
+            let (n, site) = split_site(full);
             check_name(flag, n)?;
-            out.push(Client { role, name: n.clone(), robots: Vec::new() });
+            out.push(Client { role, name: n.to_string(), robots: Vec::new(), site });
         }
         Ok(())
     };
@@ -227,6 +245,31 @@ macro_rules! date_in {
     }};
 }
 
+/// The central router's certificate common name (a site router's ACL names it).
+const CENTRAL_CN: &str = "wmwatch-router";
+
+/// Every message kind of Zenoh's access control.
+const ALL_MESSAGES: [&str; 9] = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+];
+
+fn check_address(flag: &str, a: &str) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.parse::<IpAddr>().is_ok()
+            || (!a.is_empty() && a.bytes().all(|b| b.is_ascii_alphanumeric() || b"-.".contains(&b))),
+        "{flag} {a:?}: not an IP address or DNS name"
+    );
+    Ok(())
+}
+
 /// An rcgen error, with what was being made.
 fn e(what: &str) -> impl Fn(rcgen::Error) -> anyhow::Error + '_ {
     move |err| anyhow::anyhow!("{what}: {err}")
@@ -272,34 +315,79 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
     let ca_pem = write(&out, "ca.pem", &ca_cert.pem(), false)?;
     write(&out, "ca-key.pem", &ca_key.serialize_pem(), true)?;
 
-    let leaf = |cn: &str, sans: Vec<String>, purpose: ExtendedKeyUsagePurpose| -> anyhow::Result<(String, String)> {
-        let key = KeyPair::generate().map_err(e("key"))?;
-        let mut p = CertificateParams::new(sans).map_err(e("subject alternative names"))?;
-        p.distinguished_name = DistinguishedName::new();
-        p.distinguished_name.push(DnType::CommonName, cn);
-        p.key_usages = vec![KeyUsagePurpose::DigitalSignature, KeyUsagePurpose::KeyEncipherment];
-        p.extended_key_usages = vec![purpose];
-        (p.not_before, p.not_after) = (date_in!(-1), date_in!(days));
-        let cert = p.signed_by(&key, &ca_cert, &ca_key).map_err(e(cn))?;
-        Ok((cert.pem(), key.serialize_pem()))
-    };
+    let leaf =
+        |cn: &str, sans: Vec<String>, purposes: &[ExtendedKeyUsagePurpose]| -> anyhow::Result<(String, String)> {
+            let key = KeyPair::generate().map_err(e("key"))?;
+            let mut p = CertificateParams::new(sans).map_err(e("subject alternative names"))?;
+            p.distinguished_name = DistinguishedName::new();
+            p.distinguished_name.push(DnType::CommonName, cn);
+            p.key_usages = vec![KeyUsagePurpose::DigitalSignature, KeyUsagePurpose::KeyEncipherment];
+            p.extended_key_usages = purposes.to_vec();
+            (p.not_before, p.not_after) = (date_in!(-1), date_in!(days));
+            let cert = p.signed_by(&key, &ca_cert, &ca_key).map_err(e(cn))?;
+            Ok((cert.pem(), key.serialize_pem()))
+        };
 
-    // The router.
-    let (pem, key) = leaf("wmwatch-router", args.router_addresses.clone(), ExtendedKeyUsagePurpose::ServerAuth)?;
-    let router_pem = write(&out, "router.pem", &pem, false)?;
-    let router_key = write(&out, "router-key.pem", &key, true)?;
-    let acl: Vec<_> = clients.iter().map(|c| (c.common_name(), rights(&args.fleet, c))).collect();
-    let router = json!({
-        "mode": "router",
-        "listen": { "endpoints": [format!("tls/0.0.0.0:{}", args.router_port)] },
-        "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
-        "transport": { "link": { "tls": {
+    // The site routers: name, addresses, and the rights of the central router through them.
+    let mut sites: Vec<(String, Vec<String>)> = Vec::new();
+    for spec in &args.site_routers {
+        let (name, addrs) =
+            spec.split_once('=').with_context(|| format!("--site-router {spec:?}: expected NAME=ADDR[,ADDR...]"))?;
+        check_name("--site-router", name)?;
+        let addrs: Vec<String> = addrs.split(',').map(String::from).collect();
+        for a in &addrs {
+            check_address("--site-router", a)?;
+        }
+        sites.push((name.to_string(), addrs));
+    }
+    for c in &clients {
+        if let Some(site) = &c.site {
+            anyhow::ensure!(
+                sites.iter().any(|(n, _)| n == site),
+                "{}: no --site-router named {site:?}",
+                c.common_name()
+            );
+        }
+    }
+    // A router trusted with everything of the fleet, both ways (the other end of a router link).
+    let trusted = |cn: String| -> (String, Vec<Right>) {
+        (
+            cn,
+            vec![
+                (&ALL_MESSAGES, "ingress", vec![format!("{ROOT}/{}/**", args.fleet)]),
+                (&ALL_MESSAGES, "egress", vec![format!("{ROOT}/{}/**", args.fleet)]),
+            ],
+        )
+    };
+    let tls = |listen: (&Path, &Path), connect: Option<(&Path, &Path)>| {
+        let mut t = json!({
             "root_ca_certificate": ca_pem,
-            "listen_certificate": router_pem,
-            "listen_private_key": router_key,
+            "listen_certificate": listen.0,
+            "listen_private_key": listen.1,
             "enable_mtls": true,
             "verify_name_on_connect": true,
-        } } },
+        });
+        if let Some((cert, key)) = connect {
+            t["connect_certificate"] = json!(cert);
+            t["connect_private_key"] = json!(key);
+        }
+        t
+    };
+    let port = args.router_port;
+    let central_connect = format!("tls/{}:{port}", args.router_addresses[0]);
+
+    // The central router.
+    let (pem, key) = leaf(CENTRAL_CN, args.router_addresses.clone(), &[ExtendedKeyUsagePurpose::ServerAuth])?;
+    let router_pem = write(&out, "router.pem", &pem, false)?;
+    let router_key = write(&out, "router-key.pem", &key, true)?;
+    let mut acl: Vec<_> =
+        clients.iter().filter(|c| c.site.is_none()).map(|c| (c.common_name(), rights(&args.fleet, c))).collect();
+    acl.extend(sites.iter().map(|(n, _)| trusted(format!("router.{n}"))));
+    let router = json!({
+        "mode": "router",
+        "listen": { "endpoints": [format!("tls/0.0.0.0:{port}")] },
+        "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
+        "transport": { "link": { "tls": tls((&router_pem, &router_key), None) } },
         "access_control": access_control(&acl),
     });
     let header = format!(
@@ -310,10 +398,47 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
     write(&out, "router.json5", &(header + &serde_json::to_string_pretty(&router)? + "\n"), false)?;
     println!("wmwatch certs: CA, router certificate and router.json5 in {}", out.display());
 
+    // Each site router: one certificate to serve its hosts and to connect up to the central one.
+    for (name, addrs) in &sites {
+        let cn = format!("router.{name}");
+        let (pem, key) =
+            leaf(&cn, addrs.clone(), &[ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth])?;
+        let stem = format!("site-router-{name}");
+        let cert = write(&out, &format!("{stem}.pem"), &pem, false)?;
+        let key = write(&out, &format!("{stem}-key.pem"), &key, true)?;
+        let mut acl: Vec<_> = clients
+            .iter()
+            .filter(|c| c.site.as_deref() == Some(name.as_str()))
+            .map(|c| (c.common_name(), rights(&args.fleet, c)))
+            .collect();
+        acl.push(trusted(CENTRAL_CN.to_string()));
+        let site = json!({
+            "mode": "router",
+            "listen": { "endpoints": [format!("tls/0.0.0.0:{port}")] },
+            "connect": { "endpoints": [central_connect] },
+            "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
+            "transport": { "link": { "tls": tls((&cert, &key), Some((&cert, &key))) } },
+            "access_control": access_control(&acl),
+        });
+        let header = format!(
+            "// Site router {name} of fleet {} (wmwatch certs): its hosts' rights, linked up to the central router over mutual TLS.\n// Run: wmwatch router --config {}\n",
+            args.fleet,
+            out.join(format!("{stem}.json5")).display()
+        );
+        write(&out, &format!("{stem}.json5"), &(header + &serde_json::to_string_pretty(&site)? + "\n"), false)?;
+        println!("  {stem}: {stem}.pem, {stem}-key.pem, {stem}.json5 (up to {central_connect})");
+    }
+
     // Every client: certificate, key and its Zenoh file.
-    let connect = format!("tls/{}:{}", args.router_addresses[0], args.router_port);
     for c in &clients {
-        let (pem, key) = leaf(&c.common_name(), Vec::new(), ExtendedKeyUsagePurpose::ClientAuth)?;
+        let connect = match &c.site {
+            Some(site) => {
+                let addr = &sites.iter().find(|(n, _)| n == site).expect("checked above").1[0];
+                format!("tls/{addr}:{port}")
+            }
+            None => central_connect.clone(),
+        };
+        let (pem, key) = leaf(&c.common_name(), Vec::new(), &[ExtendedKeyUsagePurpose::ClientAuth])?;
         let cert = write(&out, &format!("{}.pem", c.stem()), &pem, false)?;
         let key = write(&out, &format!("{}-key.pem", c.stem()), &key, true)?;
         let zenoh = json!({
@@ -337,9 +462,10 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
         write(&out, &format!("{}.json5", c.stem()), &(header + &serde_json::to_string_pretty(&zenoh)? + "\n"), false)?;
         let robots: Vec<&str> = c.robots.iter().map(RobotId::as_str).collect();
         println!(
-            "  {}: {0}.pem, {0}-key.pem, {0}.json5{}",
+            "  {}: {0}.pem, {0}-key.pem, {0}.json5{}{}",
             c.stem(),
-            if robots.is_empty() { String::new() } else { format!(" (robots {})", robots.join(", ")) }
+            if robots.is_empty() { String::new() } else { format!(" (robots {})", robots.join(", ")) },
+            c.site.as_ref().map_or(String::new(), |s| format!(" via site router {s}"))
         );
     }
     println!("Keep ca-key.pem off the hosts; give each host only its own files and ca.pem.");
