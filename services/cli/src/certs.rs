@@ -14,6 +14,12 @@
 //! | `technician.<name>` | subscribe to alarms, query the history, see liveliness |
 //! | `guest.<name>` | nothing (a valid certificate with no right: to check that access control is on) |
 //!
+//! With `--site-router NAME=ADDRS`, hosts marked `@NAME` connect to that site router instead:
+//! it holds their rights and links up to the central router (the first `--router-address`)
+//! over mutual TLS, with one certificate (`router.<NAME>`, server and client use). The central
+//! router trusts a site router for everything under the fleet, both ways, and the site router
+//! the central one (`wmwatch-router`) the same: access control happens at the edge.
+//!
 //! Everything else is denied, to every subject, in both directions. Zenoh checks egress
 //! messages against the receiving subject, so each right that delivers something to a role is
 //! an egress rule of that role: the samples it subscribes to, the replies to its queries, and,
