@@ -136,11 +136,11 @@ groups:
           severity: critical
         annotations:
           summary: "the alerter on {{ $labels.instance }} cannot write alarms to its journal"
-          description: "Alarms still go out (marked journaled: false) but a restart would lose them and history queries miss them: free space on the journal's disk (StateDirectory /var/lib/wmwatch)."
+          description: "Alarms still go out (marked journaled: false) and stay in the history in memory, but a restart of the alerter loses them: free space on the journal's disk (StateDirectory /var/lib/wmwatch)."
       - alert: WmwatchAlerterScoresDropped
         expr: rate(wmwatch_alerter_scores_dropped_total[5m]) > 0
         labels:
           severity: warning
         annotations:
           summary: "{{ $labels.robot }}: the alerter refuses scores ({{ $labels.reason }})"
-          description: "model_mismatch: the scorer runs other weights than the thresholds were calibrated on; others: malformed score messages."
+          description: "model_mismatch: the scorer runs other weights than the thresholds were calibrated on; key_mismatch: a score put under another robot's key; too_many_robots (robot _overflow): more robots than max_robots; others: malformed score messages."
