@@ -97,8 +97,8 @@ impl Detector {
     }
 
     /// Takes one score sample; returns, for each rule whose score it carries, the filtered
-    /// value and the alarm it raises or clears. A new episode (or a step that goes back) resets
-    /// the robot's filters and alarm state.
+    /// value and the alarm it raises or clears. A new episode resets the robot's filters and
+    /// alarm state; a step that goes back (the episode's stream starting over) its filters.
     pub fn push(&mut self, s: &ScoreSample) -> Vec<Filtered<'_>> {
         let n = self.rules.len();
         let tracks = self.tracks.entry(RobotKey::new(&s.robot)).or_insert_with(|| (0..n).map(|_| None).collect());
@@ -107,7 +107,12 @@ impl Detector {
             let Some(value) = s.get(&rule.score) else { continue };
             let track = slot.get_or_insert_with(|| Track::new(s.episode.as_str(), s.step, rule.filter()));
             if track.episode != s.episode.as_str() || s.step < track.last_step {
+                // An episode whose stream starts over (its ingest restarted, e.g. after a
+                // SIGKILL: the simulator replays it from step 0 under the same id) gets a fresh
+                // filter, but an alarm open on it stays open: raised once, cleared as usual.
+                let open = track.alarmed && track.episode == s.episode.as_str();
                 *track = Track::new(s.episode.as_str(), s.step, rule.filter());
+                track.alarmed = open;
             }
             track.last_step = s.step;
             let f = track.filter.push(value);
@@ -185,6 +190,25 @@ mod tests {
         assert_eq!(got, vec![(1, AlarmKind::Raised), (6, AlarmKind::Cleared), (7, AlarmKind::Raised)]);
         // A new episode starts clean: the same high score raises again at once.
         assert_eq!(kinds(&mut d, "b", &[(0, 2.0)]), vec![(0, AlarmKind::Raised)]);
+    }
+
+    #[test]
+    fn an_episode_whose_stream_starts_over_keeps_its_open_alarm() {
+        let mut d = Detector::new(rule(1.0, 1), 0.3);
+        let kinds = |d: &mut Detector, vals: &[(u64, f64)]| -> Vec<(u64, AlarmKind)> {
+            let mut out = Vec::new();
+            for &(t, v) in vals {
+                out.extend(d.push(&sample("a", t, v)).into_iter().filter_map(|x| x.change).map(|k| (t, k)));
+            }
+            out
+        };
+        assert_eq!(kinds(&mut d, &[(0, 0.5), (1, 2.0), (2, 3.0)]), vec![(1, AlarmKind::Raised)]);
+        // Episode "a" again from step 0, high: the alarm is open already, not raised again;
+        // low for 0.3 s: cleared; high: raised.
+        assert_eq!(
+            kinds(&mut d, &[(0, 2.0), (1, 0.5), (2, 0.5), (3, 0.5), (4, 0.5), (5, 2.0)]),
+            vec![(4, AlarmKind::Cleared), (5, AlarmKind::Raised)]
+        );
     }
 
     #[test]
