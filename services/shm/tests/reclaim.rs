@@ -116,15 +116,30 @@ fn one_cleanup_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     TURN.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-fn unique_prefix(tag: &str) -> String {
-    format!("wmr{tag}{}x{}_", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000)
+/// A file prefix of the test's own; its files in /dev/shm go when it is dropped (iceoryx2 keeps
+/// a global segment per prefix).
+struct Prefix(String);
+
+impl Drop for Prefix {
+    fn drop(&mut self) {
+        for e in std::fs::read_dir("/dev/shm").unwrap().flatten() {
+            if e.file_name().to_string_lossy().starts_with(&self.0) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+fn unique_prefix(tag: &str) -> Prefix {
+    Prefix(format!("wmr{tag}{}x{}_", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000))
 }
 
 #[test]
 fn a_killed_publishers_node_is_left_whole_and_reclaimed() {
     let _one = one_cleanup_at_a_time();
     let dir = tempfile::tempdir().unwrap();
-    let prefix = unique_prefix("d");
+    let prefix_files = unique_prefix("d");
+    let prefix = prefix_files.0.clone();
     let cfg = config(dir.path(), &prefix);
     let pid = killed_child(dir.path(), &prefix, true);
 
@@ -171,7 +186,8 @@ fn a_killed_publishers_node_is_left_whole_and_reclaimed() {
 fn a_node_killed_while_being_created_is_reclaimed_once_its_process_is_gone() {
     let _one = one_cleanup_at_a_time();
     let dir = tempfile::tempdir().unwrap();
-    let prefix = unique_prefix("h");
+    let prefix_files = unique_prefix("h");
+    let prefix = prefix_files.0.clone();
     let cfg = config(dir.path(), &prefix);
     let pid = killed_child(dir.path(), &prefix, false);
     let node = node_dirs_of(dir.path(), &prefix, pid).pop().unwrap();
@@ -249,7 +265,8 @@ type PortFactoryOf = iceoryx2::service::port_factory::publish_subscribe::PortFac
 fn a_dead_node_with_a_half_written_tag_is_reclaimed_and_leaves_its_service() {
     let _one = one_cleanup_at_a_time();
     let dir = tempfile::tempdir().unwrap();
-    let prefix = unique_prefix("t");
+    let prefix_files = unique_prefix("t");
+    let prefix = prefix_files.0.clone();
     let cfg = config(dir.path(), &prefix);
     let pid = killed_child(dir.path(), &prefix, true);
     let node = node_dirs_of(dir.path(), &prefix, pid).pop().unwrap();
@@ -272,7 +289,8 @@ fn a_dead_node_with_a_half_written_tag_is_reclaimed_and_leaves_its_service() {
 fn iceoryx2_alone_stops_at_a_half_written_tag_and_reclaim_removes_what_it_left() {
     let _one = one_cleanup_at_a_time();
     let dir = tempfile::tempdir().unwrap();
-    let prefix = unique_prefix("g");
+    let prefix_files = unique_prefix("g");
+    let prefix = prefix_files.0.clone();
     let cfg = config(dir.path(), &prefix);
     // iceoryx2 cleans a node whose details are gone under its global config: make it this
     // test's (the only test here that uses the global config).
