@@ -184,6 +184,63 @@ fn acl_off_file(dir: &Path) -> PathBuf {
     path
 }
 
+/// `wmwatch router --config FILE` in `host`'s namespace, once it says its access control is on.
+fn start_router(net: &Net, host: &str, config: &str, log: &Path) -> ChildGuard {
+    let router = net.spawn(host, &args(&["router", "--config", config]), log);
+    wait_log("the router", log, Duration::from_secs(30), |t| t.contains("access control on"));
+    router
+}
+
+/// The technician in `t`, following the fleet's alarms as JSON lines into `log`.
+fn follow_alarms(net: &Net, fleet: &str, zenoh_file: &str, log: &Path) -> ChildGuard {
+    net.spawn(
+        "t",
+        &args(&["alarms", "--follow", "--json", "--seconds", "150", "--fleet", fleet, "--zenoh-config", zenoh_file]),
+        log,
+    )
+}
+
+/// Robot host `a` running every stage (`wmwatch run` with its own /dev/shm and /tmp): robots
+/// pusht-0 and pusht-1, pusht-1 with a fault from 3 s on; the alerter with its own certificate.
+fn robot_host_pipeline(net: &Net, fleet: &str, certs: &Path, d: &Path) -> ChildGuard {
+    let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
+    net.spawn_with(
+        "a",
+        true,
+        &args(&[
+            "run",
+            "--robots",
+            "2",
+            "--fault",
+            "pusht-1=recolor-orange@3",
+            "--fleet",
+            fleet,
+            "--zenoh-config",
+            &file("robots-host-a"),
+            "--alerter-zenoh-config",
+            &file("alerter-host-a"),
+            "--journal",
+            &s(&d.join("journal")),
+            "--seconds",
+            "150",
+        ]),
+        &d.join("run.log"),
+    )
+}
+
+/// Waits for pusht-1's raised alarm in the technician's log.
+fn wait_for_pusht1_alarm(tech_log: &Path, what: &str) -> String {
+    wait_log(what, tech_log, Duration::from_secs(120), |t| {
+        t.contains("\"robot\":\"pusht-1\"") && t.contains("\"kind\":\"raised\"")
+    })
+}
+
+/// The history as the technician gets it holds pusht-1's alarm.
+fn assert_history_has_pusht1(net: &Net, fleet: &str, zenoh_file: &str) {
+    let (hist, ok) = net.output("t", &args(&["alarms", "--json", "--fleet", fleet, "--zenoh-config", zenoh_file]));
+    assert!(ok && hist.contains("\"robot\":\"pusht-1\""), "history without pusht-1's alarm:\n{hist}");
+}
+
 fn tmp(tag: &str) -> tempfile::TempDir {
     tempfile::Builder::new().prefix(tag).tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap()
 }
@@ -221,17 +278,12 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
     );
     assert!(ok, "{out}");
     let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
-    let _router = net.spawn("r", &args(&["router", "--config", &file("router")]), &d.join("router.log"));
-    wait_log("the router", &d.join("router.log"), Duration::from_secs(30), |t| t.contains("access control on"));
+    let _router = start_router(&net, "r", &file("router"), &d.join("router.log"));
 
     // The technician follows alarms; the guest and a client without a certificate try to.
     let z = |f: String| args(&["--fleet", &fleet, "--zenoh-config", &f]);
     let tech_log = d.join("technician.log");
-    let _tech = net.spawn(
-        "t",
-        &[args(&["alarms", "--follow", "--json", "--seconds", "150"]), z(file("technician-alice"))].concat(),
-        &tech_log,
-    );
+    let _tech = follow_alarms(&net, &fleet, &file("technician-alice"), &tech_log);
     let alarm_key = format!("wmwatch/{fleet}/*/alarm");
     let guest_log = d.join("guest.log");
     let _guest = net.spawn(
@@ -245,32 +297,8 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
     assert!(!ok, "a client without a certificate opened a session to the mTLS router:\n{out}");
 
     // The robot host: the pipeline, robot pusht-1 with a fault from 3 s on.
-    let run_log = d.join("run.log");
-    let _run = net.spawn_with(
-        "a",
-        true,
-        &args(&[
-            "run",
-            "--robots",
-            "2",
-            "--fault",
-            "pusht-1=recolor-orange@3",
-            "--fleet",
-            &fleet,
-            "--zenoh-config",
-            &file("robots-host-a"),
-            "--alerter-zenoh-config",
-            &file("alerter-host-a"),
-            "--journal",
-            &s(&d.join("journal")),
-            "--seconds",
-            "150",
-        ]),
-        &run_log,
-    );
-    let text = wait_log("a live alarm of pusht-1 at the technician", &tech_log, Duration::from_secs(120), |t| {
-        t.contains("\"robot\":\"pusht-1\"") && t.contains("\"kind\":\"raised\"")
-    });
+    let _run = robot_host_pipeline(&net, &fleet, &certs, d);
+    let text = wait_for_pusht1_alarm(&tech_log, "a live alarm of pusht-1 at the technician");
     assert!(!text.contains("-probe"), "{text}");
 
     // Forgeries: a robot's certificate, the guest's, and no certificate put fake alarms.
@@ -297,8 +325,7 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
     let (out, _) =
         net.output("t", &[z(file("guest-eve")), args(&["probe", "query", &history])].concat().rotate_probe());
     assert_eq!(count(&out, "replies"), 0, "{out}");
-    let (hist, ok) = net.output("t", &[args(&["alarms", "--json"]), z(file("technician-alice"))].concat());
-    assert!(ok && hist.contains("\"robot\":\"pusht-1\""), "history without pusht-1's alarm:\n{hist}");
+    assert_history_has_pusht1(&net, &fleet, &file("technician-alice"));
     let alive = format!("wmwatch/{fleet}/*/alive/**");
     let (out, _) =
         net.output("t", &[z(file("technician-alice")), args(&["probe", "liveliness", &alive])].concat().rotate_probe());
@@ -370,15 +397,10 @@ fn central_layout_one_scorer_and_alerter_take_latents_from_two_robot_hosts() {
     );
     assert!(ok, "{out}");
     let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
-    let _router = net.spawn("r", &args(&["router", "--config", &file("router")]), &d.join("router.log"));
-    wait_log("the router", &d.join("router.log"), Duration::from_secs(30), |t| t.contains("access control on"));
+    let _router = start_router(&net, "r", &file("router"), &d.join("router.log"));
     let z = |f: String| args(&["--fleet", &fleet, "--zenoh-config", &f]);
     let tech_log = d.join("technician.log");
-    let _tech = net.spawn(
-        "t",
-        &[args(&["alarms", "--follow", "--json", "--seconds", "150"]), z(file("technician-alice"))].concat(),
-        &tech_log,
-    );
+    let _tech = follow_alarms(&net, &fleet, &file("technician-alice"), &tech_log);
     // The central host: scorer on Zenoh latents, alerter with the shipped thresholds.
     let model = repo().join("models/pusht-wm");
     let _scorer = net.spawn(
@@ -468,44 +490,13 @@ fn site_router_chain_carries_alarms_to_a_technician_at_the_central_router_and_ke
     );
     assert!(ok, "{out}");
     let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
-    let _central = net.spawn("r", &args(&["router", "--config", &file("router")]), &d.join("central.log"));
-    wait_log("the central router", &d.join("central.log"), Duration::from_secs(30), |t| {
-        t.contains("access control on")
-    });
-    let _site = net.spawn("s", &args(&["router", "--config", &file("site-router-site1")]), &d.join("site.log"));
-    wait_log("the site router", &d.join("site.log"), Duration::from_secs(30), |t| t.contains("access control on"));
+    let _central = start_router(&net, "r", &file("router"), &d.join("central.log"));
+    let _site = start_router(&net, "s", &file("site-router-site1"), &d.join("site.log"));
     let z = |f: String| args(&["--fleet", &fleet, "--zenoh-config", &f]);
     let tech_log = d.join("technician.log");
-    let _tech = net.spawn(
-        "t",
-        &[args(&["alarms", "--follow", "--json", "--seconds", "150"]), z(file("technician-alice"))].concat(),
-        &tech_log,
-    );
-    let _run = net.spawn_with(
-        "a",
-        true,
-        &args(&[
-            "run",
-            "--robots",
-            "2",
-            "--fault",
-            "pusht-1=recolor-orange@3",
-            "--fleet",
-            &fleet,
-            "--zenoh-config",
-            &file("robots-host-a"),
-            "--alerter-zenoh-config",
-            &file("alerter-host-a"),
-            "--journal",
-            &s(&d.join("journal")),
-            "--seconds",
-            "150",
-        ]),
-        &d.join("run.log"),
-    );
-    wait_log("pusht-1's alarm through the site and central routers", &tech_log, Duration::from_secs(120), |t| {
-        t.contains("\"robot\":\"pusht-1\"") && t.contains("\"kind\":\"raised\"")
-    });
+    let _tech = follow_alarms(&net, &fleet, &file("technician-alice"), &tech_log);
+    let _run = robot_host_pipeline(&net, &fleet, &certs, d);
+    wait_for_pusht1_alarm(&tech_log, "pusht-1's alarm through the site and central routers");
     // The site router enforces the robot host's rights: its forged alarm stops there.
     let k = format!("wmwatch/{fleet}/pusht-0/alarm");
     let (out, ok) = net.output(
@@ -517,8 +508,7 @@ fn site_router_chain_carries_alarms_to_a_technician_at_the_central_router_and_ke
     let text = std::fs::read_to_string(&tech_log).unwrap();
     assert!(!text.contains("-probe"), "a robot's forged alarm crossed the site router:\n{text}");
     // The history through both routers.
-    let (hist, ok) = net.output("t", &[args(&["alarms", "--json"]), z(file("technician-alice"))].concat());
-    assert!(ok && hist.contains("\"robot\":\"pusht-1\""), "history without pusht-1's alarm:\n{hist}");
+    assert_history_has_pusht1(&net, &fleet, &file("technician-alice"));
 }
 
 /// Puts the common flags of `wmwatch probe` after the subcommand name (they belong to it).
