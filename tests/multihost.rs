@@ -184,6 +184,17 @@ fn acl_off_file(dir: &Path) -> PathBuf {
     path
 }
 
+/// `wmwatch certs` for `fleet` into `d/certs` (run on the technician host), the router at
+/// `router`, the hosts and people `extra` names.
+fn make_certs(net: &Net, d: &Path, fleet: &str, router: &str, extra: &[&str]) -> PathBuf {
+    let certs = d.join("certs");
+    let mut a = args(&["certs", "--out", &s(&certs), "--fleet", fleet, "--router-address", router]);
+    a.extend(args(extra));
+    let (out, ok) = net.output("t", &a);
+    assert!(ok, "{out}");
+    certs
+}
+
 /// `wmwatch router --config FILE` in `host`'s namespace, once it says its access control is on.
 fn start_router(net: &Net, host: &str, config: &str, log: &Path) -> ChildGuard {
     let router = net.spawn(host, &args(&["router", "--config", config]), log);
@@ -255,17 +266,12 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
     let fleet = format!("mhl{}", std::process::id() % 100_000);
     let tag = format!("wl{}", std::process::id() % 1000);
     let net = Net::new(&tag, 61, &["a", "t"]);
-    let certs = d.join("certs");
-    let (out, ok) = net.output(
-        "t",
-        &args(&[
-            "certs",
-            "--out",
-            &s(&certs),
-            "--fleet",
-            &fleet,
-            "--router-address",
-            "10.77.61.1",
+    let certs = make_certs(
+        &net,
+        d,
+        &fleet,
+        "10.77.61.1",
+        &[
             "--robot-host",
             "host-a=pusht-0,pusht-1",
             "--alerter-host",
@@ -274,9 +280,8 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
             "alice",
             "--guest",
             "eve",
-        ]),
+        ],
     );
-    assert!(ok, "{out}");
     let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
     let _router = start_router(&net, "r", &file("router"), &d.join("router.log"));
 
@@ -372,17 +377,12 @@ fn central_layout_one_scorer_and_alerter_take_latents_from_two_robot_hosts() {
     let fleet = format!("mhc{}", std::process::id() % 100_000);
     let tag = format!("wc{}", std::process::id() % 1000);
     let net = Net::new(&tag, 62, &["a", "b", "c", "t"]);
-    let certs = d.join("certs");
-    let (out, ok) = net.output(
-        "t",
-        &args(&[
-            "certs",
-            "--out",
-            &s(&certs),
-            "--fleet",
-            &fleet,
-            "--router-address",
-            "10.77.62.1",
+    let certs = make_certs(
+        &net,
+        d,
+        &fleet,
+        "10.77.62.1",
+        &[
             "--robot-host",
             "host-a=a-0",
             "--robot-host",
@@ -393,9 +393,8 @@ fn central_layout_one_scorer_and_alerter_take_latents_from_two_robot_hosts() {
             "hq",
             "--technician",
             "alice",
-        ]),
+        ],
     );
-    assert!(ok, "{out}");
     let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
     let _router = start_router(&net, "r", &file("router"), &d.join("router.log"));
     let z = |f: String| args(&["--fleet", &fleet, "--zenoh-config", &f]);
@@ -467,17 +466,12 @@ fn site_router_chain_carries_alarms_to_a_technician_at_the_central_router_and_ke
     // The central router in `r` (.1), the site router in `s` (.2), the robot host (.3), the
     // technician (.4).
     let net = Net::new(&tag, 63, &["s", "a", "t"]);
-    let certs = d.join("certs");
-    let (out, ok) = net.output(
-        "t",
-        &args(&[
-            "certs",
-            "--out",
-            &s(&certs),
-            "--fleet",
-            &fleet,
-            "--router-address",
-            "10.77.63.1",
+    let certs = make_certs(
+        &net,
+        d,
+        &fleet,
+        "10.77.63.1",
+        &[
             "--site-router",
             "site1=10.77.63.2",
             "--robot-host",
@@ -486,9 +480,8 @@ fn site_router_chain_carries_alarms_to_a_technician_at_the_central_router_and_ke
             "host-a@site1",
             "--technician",
             "alice",
-        ]),
+        ],
     );
-    assert!(ok, "{out}");
     let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
     let _central = start_router(&net, "r", &file("router"), &d.join("central.log"));
     let _site = start_router(&net, "s", &file("site-router-site1"), &d.join("site.log"));
