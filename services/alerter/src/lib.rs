@@ -74,7 +74,9 @@ pub struct AlerterConfig {
     /// journal's segments).
     pub history_memory_alarms: usize,
     /// Silence is an alarm: a robot whose scores stop for this many seconds gets a `stale`
-    /// alarm (score name [`STALE_SCORE`]), cleared by its next score. Absent: off.
+    /// alarm (score name [`STALE_SCORE`]), cleared by its next score. So does a robot whose
+    /// scorer's liveliness token (`wmwatch/<fleet>/<robot>/alive/scorer`) goes, at once
+    /// (its scorer died, or the link to it). Absent: off.
     pub stale_after_s: Option<f64>,
     /// Most robots the alerter keeps detector state and metric series for; scores of further
     /// robots are dropped and counted under robot `_overflow` (reason `too_many_robots`), so a
@@ -368,20 +370,47 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     let stale_after = config.stale_after_s.map(std::time::Duration::from_secs_f64);
     let mut last_seen: HashMap<RobotKey, (tokio::time::Instant, ScoreSample)> = HashMap::new();
     let mut stale_tick = tokio::time::interval(std::time::Duration::from_millis(100));
+    // Robots whose scorer's liveliness token went: stale at the next tick, not after the wait.
+    let mut token_gone: std::collections::HashSet<RobotKey> = std::collections::HashSet::new();
+    let scorer_tokens = match stale_after {
+        Some(_) => Some(
+            session
+                .liveliness()
+                .declare_subscriber(format!("{}/{fleet}/*/alive/{}", keys::ROOT, ServiceKind::Scorer.as_str()))
+                .await
+                .map_err(zerr)?,
+        ),
+        None => None,
+    };
     let stale_alpha = rules.first().map_or(0.5, |r| r.alpha);
     tracing::info!(thresholds = %config.thresholds.display(), journal = %config.journal.display(), "alerter running");
     loop {
         let sample = tokio::select! {
             _ = shutdown.wait() => break,
             s = scores.recv_async() => match s { Ok(s) => s, Err(_) => break },
+            token = async { scorer_tokens.as_ref()?.recv_async().await.ok() }, if scorer_tokens.is_some() => {
+                if let Some(t) = token.filter(|t| t.kind() == zenoh::sample::SampleKind::Delete) {
+                    if let Some(r) = keys::robot_of(t.key_expr().as_str()) {
+                        let robot = RobotKey::new(&r);
+                        if last_seen.contains_key(&robot) && !stale.contains(&robot) {
+                            tracing::warn!(robot = %r, "the robot's scorer liveliness token went");
+                            token_gone.insert(robot);
+                        }
+                    }
+                }
+                continue;
+            }
             _ = stale_tick.tick(), if stale_after.is_some() => {
                 let limit = stale_after.unwrap_or_default();
                 let now = tokio::time::Instant::now();
                 let due: Vec<RobotKey> = last_seen
                     .iter()
-                    .filter(|(r, (t, _))| !stale.contains(*r) && now.duration_since(*t) > limit)
+                    .filter(|(r, (t, _))| {
+                        !stale.contains(*r) && (now.duration_since(*t) > limit || token_gone.contains(*r))
+                    })
                     .map(|(r, _)| *r)
                     .collect();
+                token_gone.clear();
                 for robot in due {
                     let (t, last) = &last_seen[&robot];
                     let silent = now.duration_since(*t).as_secs_f64();
@@ -466,6 +495,8 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
                 publish_alarm(&session, &fleet, &mut publishers, robot, &s.robot, bytes).await?;
             }
             last_seen.insert(robot, (tokio::time::Instant::now(), s.clone()));
+            // Scores again after a token went: a new scorer took over; nothing is stale.
+            token_gone.remove(&robot);
         }
         for f in detector.push(&s) {
             let labels = &robot_labels.scores[f.index];

@@ -93,3 +93,52 @@ async fn a_robot_whose_scores_stop_raises_stale_and_its_next_score_clears_it() {
     let kept: Vec<_> = journal.replay().map(|a| a.unwrap()).map(|a| (a.seq, a.kind, a.journaled)).collect();
     assert_eq!(kept, [(raised.seq, AlarmKind::Raised, true), (cleared.seq, AlarmKind::Cleared, true)]);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_whose_scorer_token_goes_is_stale_at_once_and_its_next_score_clears_it() {
+    let scratch = tempfile::Builder::new().prefix("wmwatch-alerter-token-").tempdir().unwrap();
+    let port = free_port();
+    let hub = zenoh_session::loopback(Some(port), &[]).open().await.unwrap();
+    let fleet: wmwatch_proto::FleetId = format!("sl{}", std::process::id()).parse().unwrap();
+    // A wait of 60 s: only the token can make it stale within the test.
+    let cfg = AlerterConfig { stale_after_s: Some(60.0), ..support::config(scratch.path(), "journal", &fleet, port) };
+    let shutdown = Shutdown::new();
+    let task = tokio::spawn(wmwatch_alerter::run(cfg, new_registry(), shutdown.clone()));
+    let alarms = hub.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.unwrap();
+    let robot: wmwatch_proto::RobotId = "r2".parse().unwrap();
+    let token =
+        hub.liveliness().declare_token(keys::liveliness_key(&fleet, &robot, keys::ServiceKind::Scorer)).await.unwrap();
+    let key = keys::robot_key(&fleet, &robot, Leaf::Score);
+    let put = |step: u64| {
+        let sample = ScoreSample {
+            robot: robot.clone(),
+            episode: "e".parse().unwrap(),
+            sequence: step,
+            step,
+            capture_time_ns: step,
+            scored_time_ns: step,
+            model: 0xaa,
+            members: 1,
+            scores: vec![Score { name: "wm_uncertainty".into(), value: 0.1 }],
+        };
+        let (hub, key) = (&hub, key.clone());
+        async move { hub.put(&key, wmwatch_proto::encode(&sample).unwrap()).await.unwrap() }
+    };
+    for step in 0..20 {
+        put(step).await;
+        assert_eq!(support::next_alarm(&alarms, Duration::from_millis(100)).await, None, "an alarm while scores flow");
+    }
+    // The scorer goes (its token with it); its last score was a moment ago.
+    let gone = Instant::now();
+    drop(token);
+    let raised =
+        support::next_alarm(&alarms, Duration::from_secs(10)).await.expect("no stale alarm when the token went");
+    assert_eq!((raised.kind, raised.score.as_str(), raised.robot.as_str()), (AlarmKind::Raised, STALE_SCORE, "r2"));
+    assert!(gone.elapsed() < Duration::from_secs(10), "raised after {:?}", gone.elapsed());
+    // Scores again (a new scorer): cleared.
+    put(20).await;
+    let cleared = support::next_alarm(&alarms, Duration::from_secs(10)).await.expect("not cleared");
+    assert_eq!((cleared.kind, cleared.score.as_str()), (AlarmKind::Cleared, STALE_SCORE));
+    shutdown.trigger();
+    tokio::time::timeout(Duration::from_secs(20), task).await.unwrap().unwrap().unwrap();
+}

@@ -190,6 +190,9 @@ fn rights(fleet: &FleetId, c: &Client) -> Vec<Right> {
             (&["declare_queryable", "reply"], "ingress", vec![history.clone()]),
             (&["query"], "egress", vec![history]),
             (&["liveliness_token"], "ingress", vec![format!("{f}/alerter/alive/alerter")]),
+            // Its stale alarms: a robot whose scorer's token goes.
+            (&["declare_liveliness_subscriber"], "ingress", vec![format!("{f}/*/alive/scorer")]),
+            (&["liveliness_token"], "egress", vec![format!("{f}/*/alive/scorer")]),
         ],
         "technician" => vec![
             (&["declare_subscriber"], "ingress", vec![format!("{f}/*/alarm")]),
