@@ -443,14 +443,19 @@ pub async fn run(args: LoadArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.fps > 0.0 && args.fps.is_finite(), "--fps must be positive");
     fs_err::create_dir_all(&args.out)?;
     let (model, thresholds) = tokio::task::block_in_place(|| detector(&args.out, args.views, args.image_size))?;
-    // The host's rendezvous, as `wmwatch run` holds it.
-    let session = wmwatch_runtime::zenoh_session::ZenohConfig {
+    // The host's rendezvous, as `wmwatch run` holds it (or joined, when a router or another
+    // run holds it already: each level's fleet is its own).
+    let session = match (wmwatch_runtime::zenoh_session::ZenohConfig {
         listen: Some(vec![wmwatch_runtime::zenoh_session::LOCAL_RENDEZVOUS.into()]),
         connect: Some(vec![]),
         ..Default::default()
-    }
+    })
     .open()
-    .await?;
+    .await
+    {
+        Ok(s) => s,
+        Err(_) => wmwatch_runtime::zenoh_session::ZenohConfig::default().open().await?,
+    };
     let mut levels = Vec::new();
     for &n in &args.robots {
         println!("wmwatch load: {n} robot(s), {:?} layout, {} s ...", args.layout, args.warmup + args.seconds);
