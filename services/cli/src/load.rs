@@ -2,9 +2,10 @@
 //! its own process as in `wmwatch run`, for each N of a sweep; what the pipeline sustains.
 //!
 //! The robots are the pattern source's (moving patterns, `--views` views of `--image-size` px,
-//! realtime pacing at `--fps`), encoded by the bundled encoder. The scorer runs a world model of
-//! the default size for that latent shape, trained for one short epoch on synthetic data (a
-//! scoring step costs what a trained model's does: the same layers on the same shapes), and the
+//! realtime pacing at `--fps`), encoded by the bundled encoder. The scorer runs one world model
+//! of the paper's default configuration (`WorldModelConfig::default()`) for that latent shape,
+//! trained for one short epoch on synthetic data (a scoring step costs what a trained model's
+//! does: the same layers on the same shapes), and the
 //! alerter a threshold of 0 on `wm_uncertainty`, so that each robot raises one alarm per
 //! episode (`--episode-steps`): a stream of alarms to time. Neither says anything about
 //! detection; `wmwatch run` and `wmwatch eval` do.
@@ -123,7 +124,7 @@ fn rss_mib(pid: u32) -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-/// The load-test detector: a default-size world model for the bundled encoder's latents of
+/// The load-test detector: one world model of the default configuration for the bundled encoder's latents of
 /// `views` views, trained one short epoch on synthetic episodes, and a thresholds file with a
 /// threshold of 0 on `wm_uncertainty`. Made once per shape under `out`.
 fn detector(out: &Path, views: u32, image_size: u32) -> anyhow::Result<(PathBuf, PathBuf)> {
