@@ -2,7 +2,7 @@
 //! central host and a technician, joined by veth links on a bridge in the router's namespace
 //! (10.77.x.1 the router, .2 on the hosts). Every Zenoh link off a host is mutual TLS to the
 //! router (`wmwatch router`), with the certificates and access control of `wmwatch certs`.
-//! Each robot host's processes also get their own /dev/shm and /tmp (a mount namespace), so
+//! Each robot host's processes also get their own /dev/shm and /tmp/iceoryx2 (a mount namespace), so
 //! two hosts share no iceoryx2 service, as two machines would not.
 //!
 //! - `local_layout_...`: one robot host runs ingest, tokenizer, scorer and alerter (`wmwatch
@@ -99,13 +99,19 @@ impl Net {
     }
 
     /// As [`Net::spawn`]; with `own_shm`, in a mount namespace of its own with a fresh /dev/shm
-    /// and /tmp (what a robot host's processes share with each other and with no other host).
+    /// and /tmp/iceoryx2 (what a robot host's processes share with each other and with no other
+    /// host).
     fn spawn_with(&self, host: &str, own_shm: bool, args: &[String], log: &Path) -> ChildGuard {
         let mut cmd = Command::new("ip");
         cmd.args(["netns", "exec", &self.ns(host)]);
         if own_shm {
             cmd.args(["unshare", "--mount", "--propagation", "private", "--kill-child", "sh", "-c"]);
-            cmd.arg("mount -t tmpfs none /dev/shm && mount -t tmpfs none /tmp && exec \"$@\"").arg("sh");
+            // Not a tmpfs on all of /tmp: the checkout (and this test's files) may live there.
+            cmd.arg(
+                "mount -t tmpfs none /dev/shm && mkdir -p /tmp/iceoryx2 && mount -t tmpfs none /tmp/iceoryx2 \
+                 && exec \"$@\"",
+            )
+            .arg("sh");
         }
         let out = std::fs::File::create(log).unwrap();
         cmd.arg(bin("wmwatch")).args(args).current_dir(repo()).stdin(Stdio::null());
@@ -211,7 +217,7 @@ fn follow_alarms(net: &Net, fleet: &str, zenoh_file: &str, log: &Path) -> ChildG
     )
 }
 
-/// Robot host `a` running every stage (`wmwatch run` with its own /dev/shm and /tmp): robots
+/// Robot host `a` running every stage (`wmwatch run` with its own /dev/shm and /tmp/iceoryx2): robots
 /// pusht-0 and pusht-1, pusht-1 with a fault from 3 s on; the alerter with its own certificate.
 fn robot_host_pipeline(net: &Net, fleet: &str, certs: &Path, d: &Path) -> ChildGuard {
     let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
