@@ -389,13 +389,13 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             _ = shutdown.wait() => break,
             s = scores.recv_async() => match s { Ok(s) => s, Err(_) => break },
             token = async { scorer_tokens.as_ref()?.recv_async().await.ok() }, if scorer_tokens.is_some() => {
-                if let Some(t) = token.filter(|t| t.kind() == zenoh::sample::SampleKind::Delete) {
-                    if let Some(r) = keys::robot_of(t.key_expr().as_str()) {
-                        let robot = RobotKey::new(&r);
-                        if last_seen.contains_key(&robot) && !stale.contains(&robot) {
-                            tracing::warn!(robot = %r, "the robot's scorer liveliness token went");
-                            token_gone.insert(robot);
-                        }
+                if let Some(t) = token.filter(|t| t.kind() == zenoh::sample::SampleKind::Delete)
+                    && let Some(r) = keys::robot_of(t.key_expr().as_str())
+                {
+                    let robot = RobotKey::new(&r);
+                    if last_seen.contains_key(&robot) && !stale.contains(&robot) {
+                        tracing::warn!(robot = %r, "the robot's scorer liveliness token went");
+                        token_gone.insert(robot);
                     }
                 }
                 continue;
