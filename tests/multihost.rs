@@ -392,7 +392,8 @@ fn central_layout_one_scorer_and_alerter_take_latents_from_two_robot_hosts() {
             "--robot-host",
             "host-a=a-0",
             "--robot-host",
-            "host-b=b-0",
+            // b-1 runs nowhere: the key another host tries to speak for.
+            "host-b=b-0,b-1",
             "--scorer-host",
             "hq",
             "--alerter-host",
@@ -458,6 +459,29 @@ fn central_layout_one_scorer_and_alerter_take_latents_from_two_robot_hosts() {
     wait_log("alarms of both hosts' robots at the technician", &tech_log, Duration::from_secs(120), |t| {
         t.contains("\"robot\":\"a-0\"") && t.contains("\"robot\":\"b-0\"")
     });
+    // A robot host publishes only under its own robots' keys: host-a's latents for b-1 (host-b's
+    // robot) reach no scorer; host-b's own do (the control).
+    let key = format!("wmwatch/{fleet}/b-1/latents");
+    let received_from = |host: &str| -> u64 {
+        let log = d.join(format!("b-1-from-{host}.log"));
+        let _sub = net.spawn(
+            "c",
+            &[z(file("scorer-hq")), args(&["probe", "sub", &key, "--seconds", "6"])].concat().rotate_probe(),
+            &log,
+        );
+        wait_log("the scorer's subscriber", &log, Duration::from_secs(20), |t| t.contains("subscribed"));
+        let (out, ok) = net.output(
+            host,
+            &[z(file(&format!("robots-host-{host}"))), args(&["probe", "put", &key])].concat().rotate_probe(),
+        );
+        assert!(ok, "{out}");
+        count(
+            &wait_log("the subscriber's count", &log, Duration::from_secs(30), |t| t.contains("received ")),
+            "received",
+        )
+    };
+    assert_eq!(received_from("a"), 0, "host-a published under host-b's robot");
+    assert!(received_from("b") > 0, "host-b's own robot's latents did not arrive: the check above proves nothing");
 }
 
 #[test]
