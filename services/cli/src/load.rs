@@ -108,20 +108,10 @@ pub struct Level {
     pub sustained: bool,
 }
 
+/// p50, p99 and max (NaN when empty).
 fn quantiles(v: &mut [f64]) -> [f64; 3] {
-    if v.is_empty() {
-        return [f64::NAN; 3];
-    }
     v.sort_by(f64::total_cmp);
-    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    [q(0.5), q(0.99), v[v.len() - 1]]
-}
-
-/// Resident set size of a process, MiB.
-fn rss_mib(pid: u32) -> Option<f64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let kb: f64 = status.lines().find_map(|l| l.strip_prefix("VmRSS:"))?.split_whitespace().next()?.parse().ok()?;
-    Some(kb / 1024.0)
+    [crate::run::pct(v, 0.5), crate::run::pct(v, 0.99), crate::run::pct(v, 1.0)]
 }
 
 /// The load-test detector: one world model of the default configuration for the bundled encoder's latents of
@@ -335,8 +325,10 @@ async fn level(
     let window = args.seconds;
     let cpu_percent: Vec<(String, f64)> =
         cpu.iter_mut().map(|(n, m)| (n.to_string(), m.sample().unwrap_or(f64::NAN))).collect();
-    let rss: Vec<(String, f64)> =
-        children.iter().map(|(n, _, pid)| (n.to_string(), rss_mib(*pid).unwrap_or(f64::NAN))).collect();
+    let rss: Vec<(String, f64)> = children
+        .iter()
+        .map(|(n, _, pid)| (n.to_string(), crate::procstat::rss_mib(*pid).unwrap_or(f64::NAN)))
+        .collect();
     let mut stage_drops = Vec::new();
     for (i, name) in ["ingest", "tokenizer", "scorer", "alerter"].iter().enumerate() {
         if let Some(text) = crate::run::scrape(port + i as u16).await {
@@ -444,19 +436,8 @@ pub async fn run(args: LoadArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.fps > 0.0 && args.fps.is_finite(), "--fps must be positive");
     fs_err::create_dir_all(&args.out)?;
     let (model, thresholds) = tokio::task::block_in_place(|| detector(&args.out, args.views, args.image_size))?;
-    // The host's rendezvous, as `wmwatch run` holds it (or joined, when a router or another
-    // run holds it already: each level's fleet is its own).
-    let session = match (wmwatch_runtime::zenoh_session::ZenohConfig {
-        listen: Some(vec![wmwatch_runtime::zenoh_session::LOCAL_RENDEZVOUS.into()]),
-        connect: Some(vec![]),
-        ..Default::default()
-    })
-    .open()
-    .await
-    {
-        Ok(s) => s,
-        Err(_) => wmwatch_runtime::zenoh_session::ZenohConfig::default().open().await?,
-    };
+    // The host's rendezvous, as `wmwatch run` holds it (or joined: each level's fleet is its own).
+    let session = wmwatch_runtime::zenoh_session::hold_or_join_rendezvous().await?;
     let mut levels = Vec::new();
     for &n in &args.robots {
         println!("wmwatch load: {n} robot(s), {:?} layout, {} s ...", args.layout, args.warmup + args.seconds);

@@ -1,4 +1,5 @@
-//! CPU time of a process, read from `/proc` (Linux), for the CPU-use figures in summaries.
+//! CPU time and resident memory of a process, read from `/proc` (Linux), for the figures in
+//! summaries.
 
 use std::time::Duration;
 
@@ -15,6 +16,13 @@ pub fn cpu_time(pid: u32) -> Option<Duration> {
         t => t,
     };
     Some(Duration::from_secs_f64((utime + stime) as f64 / ticks as f64))
+}
+
+/// Resident set size of process `pid`, MiB.
+pub fn rss_mib(pid: u32) -> Option<f64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let kb: f64 = status.lines().find_map(|l| l.strip_prefix("VmRSS:"))?.split_whitespace().next()?.parse().ok()?;
+    Some(kb / 1024.0)
 }
 
 /// CPU use between two readings, as a percentage of one core.

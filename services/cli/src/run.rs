@@ -188,7 +188,8 @@ struct Tally {
     lags: Vec<f64>,
 }
 
-fn pct(sorted: &[f64], q: f64) -> f64 {
+/// The `q` quantile of sorted values (nearest rank; NaN when empty).
+pub(crate) fn pct(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() { f64::NAN } else { sorted[((sorted.len() - 1) as f64 * q).round() as usize] }
 }
 
@@ -260,17 +261,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         Some(file) => {
             wmwatch_runtime::zenoh_session::ZenohConfig { config_file: Some(file), ..Default::default() }.open().await?
         }
-        None => match (wmwatch_runtime::zenoh_session::ZenohConfig {
-            listen: Some(vec![wmwatch_runtime::zenoh_session::LOCAL_RENDEZVOUS.into()]),
-            connect: Some(vec![]),
-            ..Default::default()
-        })
-        .open()
-        .await
-        {
-            Ok(s) => s,
-            Err(_) => wmwatch_runtime::zenoh_session::ZenohConfig::default().open().await?,
-        },
+        None => wmwatch_runtime::zenoh_session::hold_or_join_rendezvous().await?,
     };
     let alive = rendezvous
         .liveliness()

@@ -133,6 +133,17 @@ impl ZenohConfig {
     }
 }
 
+/// Holds the host's rendezvous ([`LOCAL_RENDEZVOUS`]): a session listening there, which the
+/// services on the host connect to and find each other through by gossip. If a router or
+/// another supervisor holds the port already, joins it instead (the default config).
+pub async fn hold_or_join_rendezvous() -> anyhow::Result<zenoh::Session> {
+    let hold = ZenohConfig { listen: Some(vec![LOCAL_RENDEZVOUS.into()]), connect: Some(vec![]), ..Default::default() };
+    match hold.open().await {
+        Ok(s) => Ok(s),
+        Err(_) => ZenohConfig::default().open().await,
+    }
+}
+
 fn serde_json_list(v: &[String]) -> String {
     let items: Vec<String> = v.iter().map(|s| format!("{s:?}")).collect();
     format!("[{}]", items.join(","))
