@@ -87,12 +87,7 @@ pub struct AlerterConfig {
 /// The score name of a robot's alarm that its scores stopped.
 pub const STALE_SCORE: &str = "stale";
 
-/// The robot label of scores dropped before they are a robot's (not a valid robot id).
-pub const OVERFLOW_ROBOT: &str = "_overflow";
-
-fn overflow_labels(reason: &str) -> wmwatch_runtime::metrics::RobotReasonLabels {
-    wmwatch_runtime::metrics::RobotReasonLabels { robot: OVERFLOW_ROBOT.into(), reason: reason.into() }
-}
+pub use wmwatch_runtime::metrics::OVERFLOW_ROBOT;
 
 impl Default for AlerterConfig {
     fn default() -> Self {
@@ -454,7 +449,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             if let Some(suppressed) = malformed_log.allow((robot, "key_mismatch")) {
                 tracing::warn!(key = %sample.key_expr(), robot = %s.robot, suppressed, "a score under another robot's key; dropped");
             }
-            metrics.scores_dropped.get_or_create(&overflow_labels("key_mismatch")).inc();
+            metrics.scores_dropped.get_or_create(&RobotReasonLabels::overflow("key_mismatch")).inc();
             report.dropped += 1;
             continue;
         }
@@ -462,7 +457,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             if let Some(suppressed) = malformed_log.allow((RobotKey::UNKNOWN, "too_many_robots")) {
                 tracing::warn!(robot = %s.robot, max_robots = config.max_robots, suppressed, "scores of one robot too many; dropped");
             }
-            metrics.scores_dropped.get_or_create(&overflow_labels("too_many_robots")).inc();
+            metrics.scores_dropped.get_or_create(&RobotReasonLabels::overflow("too_many_robots")).inc();
             report.dropped += 1;
             continue;
         }

@@ -112,6 +112,18 @@ pub struct RobotReasonLabels {
     pub reason: String,
 }
 
+/// The robot label of what a service counts without giving it a robot of its own: robots past
+/// its `max_robots`, a sample under another robot's key. Not a valid robot id, so never a
+/// robot's.
+pub const OVERFLOW_ROBOT: &str = "_overflow";
+
+impl RobotReasonLabels {
+    /// The [`OVERFLOW_ROBOT`] series of `reason`.
+    pub fn overflow(reason: &str) -> Self {
+        Self { robot: OVERFLOW_ROBOT.into(), reason: reason.into() }
+    }
+}
+
 /// Labels with only a robot.
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct RobotLabels {

@@ -67,12 +67,7 @@ pub const SCORE_NAMES: [&str; 7] = wmwatch_proto::latent::SCORE_ORDER;
 /// The reasons of `latents_dropped`, whose counters start at zero for each robot seen.
 pub const DROP_REASONS: [&str; 4] = ["encoder_mismatch", "shape_mismatch", "score_error", "queue_full"];
 
-/// The robot label of everything past `max_robots` (not a valid robot id, so never a robot's).
-pub const OVERFLOW_ROBOT: &str = "_overflow";
-
-fn overflow_labels() -> RobotReasonLabels {
-    RobotReasonLabels { robot: OVERFLOW_ROBOT.into(), reason: "too_many_robots".into() }
-}
+pub use wmwatch_runtime::metrics::OVERFLOW_ROBOT;
 
 /// Every scorer metric.
 #[derive(Debug, Clone)]
@@ -311,7 +306,7 @@ pub fn run_worker(
                 // A robot past `max_robots` gets no state and no metric series of its own: a
                 // flood of ids cannot grow either. Its latents count under one overflow series.
                 if !robots.contains_key(&key) && robots.len() >= config.max_robots {
-                    metrics.latents_dropped.get_or_create(&overflow_labels()).inc();
+                    metrics.latents_dropped.get_or_create(&RobotReasonLabels::overflow("too_many_robots")).inc();
                     if let Some(suppressed) = log.per_robot.allow((RobotKey::UNKNOWN, "too_many_robots")) {
                         tracing::warn!(
                             max_robots = config.max_robots,
