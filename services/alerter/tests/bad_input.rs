@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use wmwatch_alerter::AlerterConfig;
 use wmwatch_proto::keys::{self, Leaf};
-use wmwatch_proto::messages::{Score, ScoreSample};
+use wmwatch_proto::messages::ScoreSample;
 use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
@@ -30,17 +30,8 @@ async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
     let alarms = hub.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.unwrap();
     let robot: wmwatch_proto::RobotId = "r1".parse().unwrap();
     let key = keys::robot_key(&fleet, &robot, Leaf::Score);
-    let sample_of = |model: u64, step: u64, value: f64| ScoreSample {
-        robot: robot.clone(),
-        episode: "e".parse().unwrap(),
-        sequence: step,
-        step,
-        capture_time_ns: step,
-        scored_time_ns: step,
-        model,
-        members: 1,
-        scores: vec![Score { name: "wm_uncertainty".into(), value }],
-    };
+    let sample_of =
+        |model: u64, step: u64, value: f64| ScoreSample { model, ..support::score(robot.as_str(), step, value) };
     // Keep sending until the alerter has seen a good alarm-raising sample.
     let got = tokio::time::timeout(Duration::from_secs(30), async {
         let mut step = 0;

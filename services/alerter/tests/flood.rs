@@ -10,24 +10,9 @@ mod support;
 use std::time::Duration;
 
 use wmwatch_proto::keys::{self, Leaf};
-use wmwatch_proto::messages::{Score, ScoreSample};
 use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
-
-fn score(robot: &str, step: u64, value: f64) -> ScoreSample {
-    ScoreSample {
-        robot: robot.parse().unwrap(),
-        episode: "e".parse().unwrap(),
-        sequence: step,
-        step,
-        capture_time_ns: step,
-        scored_time_ns: step,
-        model: 0xaa,
-        members: 1,
-        scores: vec![Score { name: "wm_uncertainty".into(), value }],
-    }
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn robots_past_max_robots_and_scores_under_another_key_are_dropped_and_counted() {
@@ -43,7 +28,7 @@ async fn robots_past_max_robots_and_scores_under_another_key_are_dropped_and_cou
     let alarms = hub.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.unwrap();
     let put = |robot: &str, key_robot: &str, step: u64, value: f64| {
         let key = keys::robot_key(&fleet, &key_robot.parse().unwrap(), Leaf::Score);
-        let bytes = wmwatch_proto::encode(&score(robot, step, value)).unwrap();
+        let bytes = wmwatch_proto::encode(&support::score(robot, step, value)).unwrap();
         let hub = &hub;
         async move { hub.put(key, bytes).await.unwrap() }
     };

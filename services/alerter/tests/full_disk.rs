@@ -19,7 +19,7 @@ use std::time::Duration;
 
 use wmwatch_alerter::AlerterConfig;
 use wmwatch_proto::keys::{self, Leaf};
-use wmwatch_proto::messages::{Alarm, AlarmKind, Score, ScoreSample};
+use wmwatch_proto::messages::{Alarm, AlarmKind};
 use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
@@ -101,17 +101,7 @@ async fn alarms_go_on_when_the_journal_disk_is_full_and_journalling_resumes() {
     let mut next = async |published: &mut Vec<Alarm>| -> Alarm {
         let raise = published.last().is_none_or(|a| a.kind != AlarmKind::Raised);
         for _ in 0..100 {
-            let sample = ScoreSample {
-                robot: "r1".parse().unwrap(),
-                episode: "e".parse().unwrap(),
-                sequence: step,
-                step,
-                capture_time_ns: step,
-                scored_time_ns: step,
-                model: 0xaa,
-                members: 1,
-                scores: vec![Score { name: "wm_uncertainty".into(), value: if raise { 9.0 } else { 0.1 } }],
-            };
+            let sample = support::score("r1", step, if raise { 9.0 } else { 0.1 });
             hub.put(&key, wmwatch_proto::encode(&sample).unwrap()).await.unwrap();
             step += 1;
             if let Some(a) = support::next_alarm(&alarms, Duration::from_millis(200)).await {

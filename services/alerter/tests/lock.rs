@@ -10,7 +10,6 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use wmwatch_proto::keys::{self, Leaf};
-use wmwatch_proto::messages::{Score, ScoreSample};
 use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::new_registry;
 use wmwatch_runtime::{Shutdown, zenoh_session};
@@ -65,17 +64,7 @@ async fn a_second_alerter_on_the_journal_exits_2_naming_the_directory() {
     let key = keys::robot_key(&fleet, &"r1".parse().unwrap(), Leaf::Score);
     let mut step = 0;
     let raised = loop {
-        let sample = ScoreSample {
-            robot: "r1".parse().unwrap(),
-            episode: "e".parse().unwrap(),
-            sequence: step,
-            step,
-            capture_time_ns: step,
-            scored_time_ns: step,
-            model: 0xaa,
-            members: 1,
-            scores: vec![Score { name: "wm_uncertainty".into(), value: 9.0 }],
-        };
+        let sample = support::score("r1", step, 9.0);
         hub.put(&key, wmwatch_proto::encode(&sample).unwrap()).await.unwrap();
         step += 1;
         assert!(step < 300, "no alarm raised");

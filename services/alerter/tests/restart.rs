@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use wmwatch_alerter::AlerterConfig;
 use wmwatch_proto::keys::{self, Leaf};
-use wmwatch_proto::messages::{AlarmKind, Score, ScoreSample};
+use wmwatch_proto::messages::{AlarmKind, ScoreSample};
 use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::new_registry;
 use wmwatch_runtime::{Shutdown, zenoh_session};
@@ -28,16 +28,10 @@ async fn an_open_alarm_stays_open_across_a_restart_and_clears_normally() {
     let robot: wmwatch_proto::RobotId = "r1".parse().unwrap();
     let key = keys::robot_key(&fleet, &robot, Leaf::Score);
     let sample = |step: u64, value: f64| ScoreSample {
-        robot: robot.clone(),
-        episode: "e".parse().unwrap(),
-        sequence: step,
-        step,
         // 0.1 s per step.
         capture_time_ns: step * 100_000_000,
         scored_time_ns: 0,
-        model: 0xaa,
-        members: 1,
-        scores: vec![Score { name: "wm_uncertainty".into(), value }],
+        ..support::score(robot.as_str(), step, value)
     };
     let next_alarm = |within: Duration| support::next_alarm(&alarms, within);
 

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use wmwatch_alerter::{AlerterConfig, STALE_SCORE};
 use wmwatch_proto::keys::{self, Leaf};
-use wmwatch_proto::messages::{AlarmKind, Score, ScoreSample};
+use wmwatch_proto::messages::AlarmKind;
 use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::new_registry;
 use wmwatch_runtime::{Shutdown, zenoh_session};
@@ -30,18 +30,8 @@ async fn a_robot_whose_scores_stop_raises_stale_and_its_next_score_clears_it() {
     let robot: wmwatch_proto::RobotId = "r1".parse().unwrap();
     let key = keys::robot_key(&fleet, &robot, Leaf::Score);
     let put = |step: u64| {
-        let sample = ScoreSample {
-            robot: robot.clone(),
-            episode: "e".parse().unwrap(),
-            sequence: step,
-            step,
-            capture_time_ns: step,
-            scored_time_ns: step,
-            model: 0xaa,
-            members: 1,
-            // Below the threshold: no score alarm, only silence can raise one.
-            scores: vec![Score { name: "wm_uncertainty".into(), value: 0.1 }],
-        };
+        // Below the threshold: no score alarm, only silence can raise one.
+        let sample = support::score(robot.as_str(), step, 0.1);
         let hub = &hub;
         let key = key.clone();
         async move { hub.put(&key, wmwatch_proto::encode(&sample).unwrap()).await.unwrap() }
@@ -110,17 +100,7 @@ async fn a_robot_whose_scorer_token_goes_is_stale_at_once_and_its_next_score_cle
         hub.liveliness().declare_token(keys::liveliness_key(&fleet, &robot, keys::ServiceKind::Scorer)).await.unwrap();
     let key = keys::robot_key(&fleet, &robot, Leaf::Score);
     let put = |step: u64| {
-        let sample = ScoreSample {
-            robot: robot.clone(),
-            episode: "e".parse().unwrap(),
-            sequence: step,
-            step,
-            capture_time_ns: step,
-            scored_time_ns: step,
-            model: 0xaa,
-            members: 1,
-            scores: vec![Score { name: "wm_uncertainty".into(), value: 0.1 }],
-        };
+        let sample = support::score(robot.as_str(), step, 0.1);
         let (hub, key) = (&hub, key.clone());
         async move { hub.put(&key, wmwatch_proto::encode(&sample).unwrap()).await.unwrap() }
     };

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use wmwatch_alerter::AlerterConfig;
-use wmwatch_proto::messages::Alarm;
+use wmwatch_proto::messages::{Alarm, Score, ScoreSample};
 use wmwatch_runtime::zenoh_session;
 
 /// A thresholds file of one rule, `wm_uncertainty` > 0.5 (window 1), for model `..aa`.
@@ -18,6 +18,22 @@ pub fn thresholds(dir: &Path, alpha: f64) -> PathBuf {
     );
     std::fs::write(&p, text).unwrap();
     p
+}
+
+/// A score sample of `robot` (episode `e`, step and times `step`) for model `..aa`, with one
+/// score: `wm_uncertainty` = `value` (the rule of [`thresholds`] alarms above 0.5).
+pub fn score(robot: &str, step: u64, value: f64) -> ScoreSample {
+    ScoreSample {
+        robot: robot.parse().unwrap(),
+        episode: "e".parse().unwrap(),
+        sequence: step,
+        step,
+        capture_time_ns: step,
+        scored_time_ns: step,
+        model: 0xaa,
+        members: 1,
+        scores: vec![Score { name: "wm_uncertainty".into(), value }],
+    }
 }
 
 /// An alerter of `fleet` on the hub at `port`, its journal `dir/<journal>`, no metrics endpoint.
