@@ -48,17 +48,25 @@ fn publish(p: &mut LatentPublisher, robot: &str, i: usize, step: u64, encoder_ha
     sent.subscribers
 }
 
+/// `cfg` with the shipped model and a fleet of its own (`tag` and this process).
+fn shipped_config(tag: &str, mut cfg: ScorerConfig) -> ScorerConfig {
+    cfg.model = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/pusht-wm");
+    cfg.service.fleet =
+        FleetId::new(format!("{tag}{}-{}", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000)).unwrap();
+    cfg
+}
+
 #[test]
 fn robots_whose_ids_share_a_prefix_keep_their_own_history() {
-    let mut cfg = ScorerConfig {
-        model: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/pusht-wm"),
-        max_batch: 3,
-        // A batch forms only once all three robots wait (long before this).
-        max_wait_ms: 10_000.0,
-        ..ScorerConfig::default()
-    };
-    cfg.service.fleet =
-        FleetId::new(format!("scr{}-{}", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000)).unwrap();
+    let cfg = shipped_config(
+        "scr",
+        ScorerConfig {
+            max_batch: 3,
+            // A batch forms only once all three robots wait (long before this).
+            max_wait_ms: 10_000.0,
+            ..ScorerConfig::default()
+        },
+    );
     let longest = "r".repeat(MAX_ID_LEN - 1) + "9";
     let robots = ["r", "r1", longest.as_str()];
     let (model, encoder_hash, model_hash) = load(&cfg).unwrap();
@@ -114,14 +122,7 @@ fn robots_whose_ids_share_a_prefix_keep_their_own_history() {
 
 #[test]
 fn a_flood_of_robot_ids_grows_neither_the_robots_scored_nor_the_metric_series() {
-    let mut cfg = ScorerConfig {
-        model: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/pusht-wm"),
-        max_robots: 4,
-        max_wait_ms: 1.0,
-        ..ScorerConfig::default()
-    };
-    cfg.service.fleet =
-        FleetId::new(format!("scf{}-{}", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000)).unwrap();
+    let cfg = shipped_config("scf", ScorerConfig { max_robots: 4, max_wait_ms: 1.0, ..ScorerConfig::default() });
     let (model, encoder_hash, model_hash) = load(&cfg).unwrap();
     let encoder_hash = encoder_hash.unwrap();
     let registry = new_registry();
