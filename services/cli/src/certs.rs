@@ -294,6 +294,11 @@ fn write(dir: &Path, name: &str, text: &str, private: bool) -> anyhow::Result<Pa
     Ok(path)
 }
 
+/// A Zenoh file: its comment header, then the config (JSON, which JSON5 reads).
+fn write_json5(dir: &Path, name: &str, header: String, config: &Value) -> anyhow::Result<PathBuf> {
+    write(dir, name, &(header + &serde_json::to_string_pretty(config)? + "\n"), false)
+}
+
 /// Writes everything; prints what goes where.
 pub fn run(args: CertsArgs) -> anyhow::Result<()> {
     let clients = clients(&args)?;
@@ -368,14 +373,14 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
             ],
         )
     };
-    let tls = |listen: (&Path, &Path), connect: Option<(&Path, &Path)>| {
-        let mut t = json!({
-            "root_ca_certificate": ca_pem,
-            "listen_certificate": listen.0,
-            "listen_private_key": listen.1,
-            "enable_mtls": true,
-            "verify_name_on_connect": true,
-        });
+    // The TLS section of a Zenoh file: the CA, mutual TLS, and the certificate a router serves
+    // with and/or the one a node connects with.
+    let tls = |listen: Option<(&Path, &Path)>, connect: Option<(&Path, &Path)>| {
+        let mut t = json!({ "root_ca_certificate": ca_pem, "enable_mtls": true, "verify_name_on_connect": true });
+        if let Some((cert, key)) = listen {
+            t["listen_certificate"] = json!(cert);
+            t["listen_private_key"] = json!(key);
+        }
         if let Some((cert, key)) = connect {
             t["connect_certificate"] = json!(cert);
             t["connect_private_key"] = json!(key);
@@ -396,7 +401,7 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
         "mode": "router",
         "listen": { "endpoints": [format!("tls/0.0.0.0:{port}")] },
         "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
-        "transport": { "link": { "tls": tls((&router_pem, &router_key), None) } },
+        "transport": { "link": { "tls": tls(Some((&router_pem, &router_key)), None) } },
         "access_control": access_control(&acl),
     });
     let header = format!(
@@ -404,7 +409,7 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
         args.fleet,
         out.join("router.json5").display()
     );
-    write(&out, "router.json5", &(header + &serde_json::to_string_pretty(&router)? + "\n"), false)?;
+    write_json5(&out, "router.json5", header, &router)?;
     println!("wmwatch certs: CA, router certificate and router.json5 in {}", out.display());
 
     // Each site router: one certificate to serve its hosts and to connect up to the central one.
@@ -426,7 +431,7 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
             "listen": { "endpoints": [format!("tls/0.0.0.0:{port}")] },
             "connect": { "endpoints": [central_connect] },
             "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
-            "transport": { "link": { "tls": tls((&cert, &key), Some((&cert, &key))) } },
+            "transport": { "link": { "tls": tls(Some((&cert, &key)), Some((&cert, &key))) } },
             "access_control": access_control(&acl),
         });
         let header = format!(
@@ -434,7 +439,7 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
             args.fleet,
             out.join(format!("{stem}.json5")).display()
         );
-        write(&out, &format!("{stem}.json5"), &(header + &serde_json::to_string_pretty(&site)? + "\n"), false)?;
+        write_json5(&out, &format!("{stem}.json5"), header, &site)?;
         println!("  {stem}: {stem}.pem, {stem}-key.pem, {stem}.json5 (up to {central_connect})");
     }
 
@@ -454,13 +459,7 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
             "mode": "client",
             "connect": { "endpoints": [connect] },
             "scouting": { "multicast": { "enabled": false } },
-            "transport": { "link": { "tls": {
-                "root_ca_certificate": ca_pem,
-                "connect_certificate": cert,
-                "connect_private_key": key,
-                "enable_mtls": true,
-                "verify_name_on_connect": true,
-            } } },
+            "transport": { "link": { "tls": tls(None, Some((&cert, &key))) } },
         });
         let header = format!(
             "// {} of fleet {} (wmwatch certs): a Zenoh client of the router over mutual TLS.\n// Use: --zenoh-config {}\n",
@@ -468,7 +467,7 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
             args.fleet,
             out.join(format!("{}.json5", c.stem())).display()
         );
-        write(&out, &format!("{}.json5", c.stem()), &(header + &serde_json::to_string_pretty(&zenoh)? + "\n"), false)?;
+        write_json5(&out, &format!("{}.json5", c.stem()), header, &zenoh)?;
         let robots: Vec<&str> = c.robots.iter().map(RobotId::as_str).collect();
         println!(
             "  {}: {0}.pem, {0}-key.pem, {0}.json5{}{}",
