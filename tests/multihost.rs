@@ -167,6 +167,14 @@ fn count(text: &str, word: &str) -> u64 {
         .unwrap_or_else(|| panic!("no `{word} N` in:\n{text}"))
 }
 
+/// `wmwatch probe --fleet F --zenoh-config FILE WHAT...` (the flags belong to `probe`, before
+/// its subcommand).
+fn probe(fleet: &str, zenoh_file: &str, what: &[&str]) -> Vec<String> {
+    let mut a = args(&["probe", "--fleet", fleet, "--zenoh-config", zenoh_file]);
+    a.extend(args(what));
+    a
+}
+
 /// A Zenoh file for the router's TLS port that trusts the CA but presents no certificate.
 fn no_certificate_file(dir: &Path, technician_file: &Path) -> PathBuf {
     let text = std::fs::read_to_string(technician_file).unwrap();
@@ -292,19 +300,14 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
     let _router = start_router(&net, "r", &file("router"), &d.join("router.log"));
 
     // The technician follows alarms; the guest and a client without a certificate try to.
-    let z = |f: String| args(&["--fleet", &fleet, "--zenoh-config", &f]);
     let tech_log = d.join("technician.log");
     let _tech = follow_alarms(&net, &fleet, &file("technician-alice"), &tech_log);
     let alarm_key = format!("wmwatch/{fleet}/*/alarm");
     let guest_log = d.join("guest.log");
-    let _guest = net.spawn(
-        "t",
-        &[z(file("guest-eve")), args(&["probe", "sub", &alarm_key, "--seconds", "60"])].concat().rotate_probe(),
-        &guest_log,
-    );
+    let _guest =
+        net.spawn("t", &probe(&fleet, &file("guest-eve"), &["sub", &alarm_key, "--seconds", "60"]), &guest_log);
     let no_cert = no_certificate_file(d, &certs.join("technician-alice.json5"));
-    let (out, ok) = net
-        .output("t", &[z(s(&no_cert)), args(&["probe", "sub", &alarm_key, "--seconds", "2"])].concat().rotate_probe());
+    let (out, ok) = net.output("t", &probe(&fleet, &s(&no_cert), &["sub", &alarm_key, "--seconds", "2"]));
     assert!(!ok, "a client without a certificate opened a session to the mTLS router:\n{out}");
 
     // The robot host: the pipeline, robot pusht-1 with a fault from 3 s on.
@@ -315,11 +318,8 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
     // Forgeries: a robot's certificate, the guest's, and no certificate put fake alarms.
     let fake = |who: &str| -> Vec<String> {
         let k = format!("wmwatch/{fleet}/pusht-0/alarm");
-        match who {
-            "none" => [z(s(&no_cert)), args(&["probe", "put", &k, "--alarm", "pusht-0"])].concat(),
-            f => [z(file(f)), args(&["probe", "put", &k, "--alarm", "pusht-0"])].concat(),
-        }
-        .rotate_probe()
+        let zenoh_file = if who == "none" { s(&no_cert) } else { file(who) };
+        probe(&fleet, &zenoh_file, &["put", &k, "--alarm", "pusht-0"])
     };
     let (out, ok) = net.output("a", &fake("robots-host-a"));
     assert!(ok, "{out}");
@@ -330,19 +330,15 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
 
     // History and liveliness: the technician gets them, the guest gets nothing.
     let history = format!("wmwatch/{fleet}/alarms/history");
-    let (out, _) =
-        net.output("t", &[z(file("technician-alice")), args(&["probe", "query", &history])].concat().rotate_probe());
+    let (out, _) = net.output("t", &probe(&fleet, &file("technician-alice"), &["query", &history]));
     assert!(count(&out, "replies") >= 1, "{out}");
-    let (out, _) =
-        net.output("t", &[z(file("guest-eve")), args(&["probe", "query", &history])].concat().rotate_probe());
+    let (out, _) = net.output("t", &probe(&fleet, &file("guest-eve"), &["query", &history]));
     assert_eq!(count(&out, "replies"), 0, "{out}");
     assert_history_has_pusht1(&net, &fleet, &file("technician-alice"));
     let alive = format!("wmwatch/{fleet}/*/alive/**");
-    let (out, _) =
-        net.output("t", &[z(file("technician-alice")), args(&["probe", "liveliness", &alive])].concat().rotate_probe());
+    let (out, _) = net.output("t", &probe(&fleet, &file("technician-alice"), &["liveliness", &alive]));
     assert!(count(&out, "tokens") >= 4, "ingest, tokenizer and scorer of 2 robots and the alerter:\n{out}");
-    let (out, _) =
-        net.output("t", &[z(file("guest-eve")), args(&["probe", "liveliness", &alive])].concat().rotate_probe());
+    let (out, _) = net.output("t", &probe(&fleet, &file("guest-eve"), &["liveliness", &alive]));
     assert_eq!(count(&out, "tokens"), 0, "{out}");
 
     // Nothing forged arrived; the guest saw no alarm at all.
@@ -360,11 +356,8 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
         t.contains("access control off")
     });
     let sub_log = d.join("control.log");
-    let _sub = net.spawn(
-        "t",
-        &[z(file("technician-alice")), args(&["probe", "sub", &alarm_key, "--seconds", "20"])].concat().rotate_probe(),
-        &sub_log,
-    );
+    let _sub =
+        net.spawn("t", &probe(&fleet, &file("technician-alice"), &["sub", &alarm_key, "--seconds", "20"]), &sub_log);
     wait_log("the control subscriber", &sub_log, Duration::from_secs(20), |t| t.contains("subscribed"));
     let (out, ok) = net.output("a", &fake("robots-host-a"));
     assert!(ok, "{out}");
@@ -464,16 +457,9 @@ fn central_layout_one_scorer_and_alerter_take_latents_from_two_robot_hosts() {
     let key = format!("wmwatch/{fleet}/b-1/latents");
     let received_from = |host: &str| -> u64 {
         let log = d.join(format!("b-1-from-{host}.log"));
-        let _sub = net.spawn(
-            "c",
-            &[z(file("scorer-hq")), args(&["probe", "sub", &key, "--seconds", "6"])].concat().rotate_probe(),
-            &log,
-        );
+        let _sub = net.spawn("c", &probe(&fleet, &file("scorer-hq"), &["sub", &key, "--seconds", "6"]), &log);
         wait_log("the scorer's subscriber", &log, Duration::from_secs(20), |t| t.contains("subscribed"));
-        let (out, ok) = net.output(
-            host,
-            &[z(file(&format!("robots-host-{host}"))), args(&["probe", "put", &key])].concat().rotate_probe(),
-        );
+        let (out, ok) = net.output(host, &probe(&fleet, &file(&format!("robots-host-{host}")), &["put", &key]));
         assert!(ok, "{out}");
         count(
             &wait_log("the subscriber's count", &log, Duration::from_secs(30), |t| t.contains("received ")),
@@ -515,36 +501,17 @@ fn site_router_chain_carries_alarms_to_a_technician_at_the_central_router_and_ke
     let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
     let _central = start_router(&net, "r", &file("router"), &d.join("central.log"));
     let _site = start_router(&net, "s", &file("site-router-site1"), &d.join("site.log"));
-    let z = |f: String| args(&["--fleet", &fleet, "--zenoh-config", &f]);
     let tech_log = d.join("technician.log");
     let _tech = follow_alarms(&net, &fleet, &file("technician-alice"), &tech_log);
     let _run = robot_host_pipeline(&net, &fleet, &certs, d);
     wait_for_pusht1_alarm(&tech_log, "pusht-1's alarm through the site and central routers");
     // The site router enforces the robot host's rights: its forged alarm stops there.
     let k = format!("wmwatch/{fleet}/pusht-0/alarm");
-    let (out, ok) = net.output(
-        "a",
-        &[z(file("robots-host-a")), args(&["probe", "put", &k, "--alarm", "pusht-0"])].concat().rotate_probe(),
-    );
+    let (out, ok) = net.output("a", &probe(&fleet, &file("robots-host-a"), &["put", &k, "--alarm", "pusht-0"]));
     assert!(ok, "{out}");
     std::thread::sleep(Duration::from_secs(2));
     let text = std::fs::read_to_string(&tech_log).unwrap();
     assert!(!text.contains("-probe"), "a robot's forged alarm crossed the site router:\n{text}");
     // The history through both routers.
     assert_history_has_pusht1(&net, &fleet, &file("technician-alice"));
-}
-
-/// Puts the common flags of `wmwatch probe` after the subcommand name (they belong to it).
-trait RotateProbe {
-    fn rotate_probe(self) -> Vec<String>;
-}
-
-impl RotateProbe for Vec<String> {
-    fn rotate_probe(self) -> Vec<String> {
-        let at = self.iter().position(|a| a == "probe").expect("a probe command");
-        let mut out = vec!["probe".to_string()];
-        out.extend(self[..at].iter().cloned());
-        out.extend(self[at + 1..].iter().cloned());
-        out
-    }
 }
