@@ -32,6 +32,11 @@ pub enum DatasetCmd {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Import a rosbag2 recording (MCAP storage, CDR messages: camera images, a JointState
+    /// topic, an action topic) as a data set, resampled onto one step clock.
+    ImportRosbag(Box<crate::import_rosbag::ImportRosbagArgs>),
+    /// Import a LeRobot data set (meta/info.json, parquet tables, mp4 videos) as a data set.
+    ImportLerobot(Box<crate::import_lerobot::ImportLerobotArgs>),
 }
 
 /// Runs a dataset subcommand.
@@ -64,6 +69,8 @@ pub fn run(cmd: DatasetCmd) -> anyhow::Result<()> {
             ds.save()?;
             print!("{}", info(&ds));
         }
+        DatasetCmd::ImportRosbag(args) => crate::import_rosbag::run(*args)?,
+        DatasetCmd::ImportLerobot(args) => crate::import_lerobot::run(*args)?,
     }
     Ok(())
 }

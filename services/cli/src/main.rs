@@ -7,6 +7,8 @@ mod dataset;
 mod encode;
 mod eval;
 mod frames;
+mod import_lerobot;
+mod import_rosbag;
 mod load;
 mod metrics_text;
 mod probe;

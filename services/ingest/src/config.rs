@@ -46,6 +46,12 @@ pub enum SourceSpec {
         #[serde(default)]
         repeat: bool,
     },
+    /// Live ROS 2 topics carried over Zenoh (rmw_zenoh or zenoh-bridge-ros2dds key layouts),
+    /// resampled onto the stream's step clock.
+    Ros2(crate::ros2::Ros2SourceConfig),
+    /// A GStreamer pipeline (v4l2src, rtspsrc, filesrc ! decodebin, videotestsrc) ending in RGB
+    /// frames of the declared size.
+    Gstreamer(crate::gst::GstSourceConfig),
     /// The same moving patterns at any shape.
     Pattern {
         /// Camera views.
@@ -86,6 +92,8 @@ impl SourceSpec {
                 action_dim: *action_dim,
             }),
             SourceSpec::Sim(c) => Some(c.shape()),
+            SourceSpec::Ros2(c) => Some(c.shape()),
+            SourceSpec::Gstreamer(c) => Some(c.shape()),
             SourceSpec::Replay { .. } => None,
         }
     }

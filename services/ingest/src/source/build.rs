@@ -18,6 +18,8 @@ pub fn build(stream: &StreamConfig) -> Result<Box<dyn FrameSource>, BoxError> {
         SourceSpec::Sim(c) => {
             Ok(Box::new(crate::sim::SimSource::new(&stream.robot, c.clone(), stream.fps.unwrap_or(c.fps))?))
         }
+        SourceSpec::Ros2(c) => Ok(Box::new(crate::ros2::Ros2Source::open(&stream.robot, c, stream.fps)?)),
+        SourceSpec::Gstreamer(c) => Ok(Box::new(crate::gst::GstSource::open(&stream.robot, c, stream.fps)?)),
         SourceSpec::Replay { path, split, repeat } => {
             Ok(Box::new(crate::replay::ReplaySource::open(path, *split, *repeat)?))
         }
