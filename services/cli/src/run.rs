@@ -30,6 +30,10 @@ pub struct RunArgs {
     /// Frame source: the Push-T simulator, the WR1-shaped load (8 x 720p at 60 fps), patterns.
     #[arg(long, value_enum, default_value = "sim")]
     pub source: SourceArg,
+    /// The ingest stage's config file instead of --source/--robots: its streams are the robots
+    /// (ROS 2 topics, GStreamer cameras, replays; e.g. deploy/examples/ingest-ros2.toml).
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["robots", "fault", "robot_prefix"])]
+    pub ingest_config: Option<std::path::PathBuf>,
     /// Robot streams.
     #[arg(long, default_value_t = 4)]
     pub robots: usize,
@@ -214,7 +218,7 @@ struct PlannedFault {
 fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
     let prefix = args.robot_prefix.clone().unwrap_or_else(|| "pusht".into());
     let default = std::path::Path::new(DEFAULT_MODEL);
-    let sim = matches!(args.source, SourceArg::Sim) && args.image_size == 128;
+    let sim = matches!(args.source, SourceArg::Sim) && args.image_size == 128 && args.ingest_config.is_none();
     if args.model.is_none() && !args.no_detection && !args.ingest_only && sim && default.is_dir() {
         args.model = Some(default.to_path_buf());
         args.thresholds = Some(default.join("thresholds.json"));
@@ -270,10 +274,11 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
 
-    let source = match args.source {
-        SourceArg::Wr1 => "wr1",
-        SourceArg::Pattern => "pattern",
-        SourceArg::Sim => "sim",
+    // The source's command-line name (`configured` with --ingest-config).
+    let source = match &args.ingest_config {
+        Some(_) => "configured".to_string(),
+        None => clap::ValueEnum::to_possible_value(&args.source)
+            .map_or_else(|| format!("{:?}", args.source), |v| v.get_name().to_string()),
     };
     // Every stage's command line starts with its subcommand, the fleet and its metrics address.
     let stage_args = |name: &str, port: u16| -> Vec<String> {
@@ -294,8 +299,17 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         a
     };
     let mut ingest_args = stage_args("ingest", args.metrics_port);
-    ingest_args.extend(["--source".into(), source.into(), "--robots".into(), args.robots.to_string()]);
-    ingest_args.extend(["--image-size".into(), args.image_size.to_string()]);
+    if let Some(file) = &args.ingest_config {
+        // Read here too: a bad file fails now, with its name, and the robots are its streams.
+        let text = fs_err::read_to_string(file)?;
+        let cfg: wmwatch_ingest::IngestConfig =
+            wmwatch_runtime::config::parse_toml(&text, &file.display().to_string())?;
+        args.robots = cfg.streams.len();
+        ingest_args.extend(["--config".into(), file.display().to_string()]);
+    } else {
+        ingest_args.extend(["--source".into(), source.clone(), "--robots".into(), args.robots.to_string()]);
+        ingest_args.extend(["--image-size".into(), args.image_size.to_string()]);
+    }
     if let Some(p) = &args.robot_prefix {
         ingest_args.extend(["--robot-prefix".into(), p.clone()]);
     }
