@@ -61,7 +61,9 @@
 //! ```
 
 pub mod align;
+pub mod bag;
 pub mod image;
+pub mod import;
 pub mod msg;
 pub mod topic;
 pub mod vector;

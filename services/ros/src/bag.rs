@@ -1,0 +1,373 @@
+//! rosbag2 bags with MCAP storage, read message by message.
+//!
+//! A bag is a folder holding `metadata.yaml` and one or more `*.mcap` files (rosbag2 splits a
+//! long recording into `<name>_0.mcap`, `<name>_1.mcap`, …), or a single `.mcap` file. The
+//! files are read in the order `metadata.yaml`'s `relative_file_paths` lists them (else by
+//! the number at the end of their name), each from start to end with `mcap`'s streaming
+//! reader: memory holds one chunk at a time, never the bag. rosbag2 writes messages in the
+//! order it receives them, which is log-time order.
+//!
+//! Refused with a one-line reason: a folder with no MCAP file (an `sqlite3` bag names
+//! `ros2 bag convert`), a file-compressed bag (`.mcap.zstd`), a file that is not MCAP.
+
+use std::cell::Cell;
+use std::fs::File;
+use std::io::{BufReader, Read, Seek};
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+use std::sync::Arc;
+
+use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+
+/// Why a bag could not be opened or read.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum BagError {
+    /// The path does not exist or could not be read.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The folder holds no MCAP file.
+    #[error("{}: no .mcap file in the bag{hint}", path.display())]
+    NoMcap {
+        /// The folder.
+        path: PathBuf,
+        /// What the folder seems to hold instead.
+        hint: String,
+    },
+    /// The MCAP reader failed (not MCAP, corrupt, cut short).
+    #[error("{}: {source}", path.display())]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: mcap::McapError,
+    },
+}
+
+/// One topic of a bag, from the MCAP summaries.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicInfo {
+    /// The topic, e.g. `/joint_states`.
+    pub topic: String,
+    /// The ROS type (the MCAP schema name), e.g. `sensor_msgs/msg/JointState`.
+    pub ros_type: String,
+    /// The message encoding (`cdr` for ROS 2).
+    pub message_encoding: String,
+    /// Messages on the topic, over all files (when every file has statistics).
+    pub messages: Option<u64>,
+}
+
+/// The topics of a bag.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Topics {
+    /// Sorted by topic.
+    pub topics: Vec<TopicInfo>,
+    /// Whether every file had a summary (a recording cut short has none: its topics are known
+    /// only by reading it).
+    pub complete: bool,
+}
+
+impl Topics {
+    /// The topic named `topic`.
+    pub fn get(&self, topic: &str) -> Option<&TopicInfo> {
+        self.topics.iter().find(|t| t.topic == topic)
+    }
+
+    /// The topic names, for error messages.
+    pub fn names(&self) -> Vec<String> {
+        self.topics.iter().map(|t| t.topic.clone()).collect()
+    }
+}
+
+/// A rosbag2 bag with MCAP storage.
+#[derive(Debug, Clone)]
+pub struct Bag {
+    /// The path given.
+    pub path: PathBuf,
+    /// The bag's name: the folder's name, or a lone file's stem.
+    pub name: String,
+    /// Its MCAP files, in reading order.
+    pub files: Vec<PathBuf>,
+}
+
+/// One message of a bag.
+#[derive(Debug, Clone)]
+pub struct BagMessage {
+    /// The topic.
+    pub topic: Arc<str>,
+    /// The ROS type (schema name; empty if the channel has no schema).
+    pub ros_type: Arc<str>,
+    /// The message encoding.
+    pub message_encoding: Arc<str>,
+    /// Receive time, ns.
+    pub log_time: u64,
+    /// Publish time, ns (rosbag2 may write 0 or the log time).
+    pub publish_time: u64,
+    /// The serialized message.
+    pub data: Vec<u8>,
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> BagError + '_ {
+    move |source| BagError::Io { path: path.to_path_buf(), source }
+}
+
+/// The `relative_file_paths` list of a rosbag2 `metadata.yaml` (the few lines of YAML it
+/// needs; rosbag2 writes them as `relative_file_paths:` followed by `  - name` lines).
+fn relative_file_paths(yaml: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut lines = yaml.lines().skip_while(|l| l.trim_start() != "relative_file_paths:").skip(1);
+    for l in lines.by_ref() {
+        let Some(item) = l.trim_start().strip_prefix("- ") else { break };
+        out.push(item.trim().trim_matches(['"', '\'']).to_string());
+    }
+    out
+}
+
+/// `name_12.mcap` → 12, for ordering split files.
+fn split_number(p: &Path) -> u64 {
+    let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or("");
+    stem.rsplit('_').next().and_then(|n| n.parse().ok()).unwrap_or(0)
+}
+
+impl Bag {
+    /// Opens a bag folder or a single `.mcap` file (checks only that the files exist).
+    pub fn open(path: &Path) -> Result<Self, BagError> {
+        let meta = std::fs::metadata(path).map_err(io(path))?;
+        let file_name = |p: &Path| p.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        if meta.is_file() {
+            let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            return Ok(Self { path: path.to_path_buf(), name, files: vec![path.to_path_buf()] });
+        }
+        let yaml_path = path.join("metadata.yaml");
+        let listed = match std::fs::read_to_string(&yaml_path) {
+            Ok(text) => relative_file_paths(&text),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+            Err(e) => return Err(io(&yaml_path)(e)),
+        };
+        let mut files: Vec<PathBuf> = Vec::new();
+        let mut others = Vec::new();
+        for entry in std::fs::read_dir(path).map_err(io(path))? {
+            let p = entry.map_err(io(path))?.path();
+            let n = file_name(&p);
+            if n.ends_with(".mcap") {
+                files.push(p);
+            } else if n != "metadata.yaml" {
+                others.push(n);
+            }
+        }
+        if !listed.is_empty() {
+            let mut ordered = Vec::new();
+            for rel in &listed {
+                let p = path.join(rel);
+                if !p.exists() {
+                    others.sort();
+                    let hint = if rel.ends_with(".zstd") || rel.ends_with(".lz4") {
+                        format!(
+                            " (metadata.yaml lists {rel}, a file-compressed bag: decompress it, or record with \
+                             storage-level compression)"
+                        )
+                    } else {
+                        format!(" (metadata.yaml lists {rel}, which does not exist)")
+                    };
+                    return Err(BagError::NoMcap { path: path.to_path_buf(), hint });
+                }
+                if !rel.ends_with(".mcap") {
+                    let hint = if rel.ends_with(".db3") {
+                        format!(
+                            " (metadata.yaml lists {rel}: sqlite3 storage; convert with `ros2 bag convert` or \
+                             `rosbags-convert` to MCAP)"
+                        )
+                    } else {
+                        format!(" (metadata.yaml lists {rel}, which is not MCAP)")
+                    };
+                    return Err(BagError::NoMcap { path: path.to_path_buf(), hint });
+                }
+                ordered.push(p);
+            }
+            files = ordered;
+        } else {
+            files.sort_by_key(|p| (split_number(p), p.clone()));
+        }
+        if files.is_empty() {
+            others.sort();
+            let hint = if others.iter().any(|n| n.ends_with(".db3")) {
+                " (it holds .db3 files: sqlite3 storage; convert with `ros2 bag convert` or `rosbags-convert` to MCAP)"
+                    .to_string()
+            } else {
+                String::new()
+            };
+            return Err(BagError::NoMcap { path: path.to_path_buf(), hint });
+        }
+        let name = file_name(path);
+        Ok(Self { path: path.to_path_buf(), name, files })
+    }
+
+    /// The topics, from each file's MCAP summary.
+    pub fn topics(&self) -> Result<Topics, BagError> {
+        let mut by_topic: std::collections::BTreeMap<String, TopicInfo> = Default::default();
+        let mut complete = true;
+        let mut counts_known = true;
+        for path in &self.files {
+            let Some(summary) = read_summary(path)? else {
+                complete = false;
+                continue;
+            };
+            let counts = summary.stats.as_ref().map(|s| &s.channel_message_counts);
+            counts_known &= counts.is_some();
+            for (id, ch) in &summary.channels {
+                let n = counts.and_then(|c| c.get(id)).copied().unwrap_or(0);
+                let e = by_topic.entry(ch.topic.clone()).or_insert_with(|| TopicInfo {
+                    topic: ch.topic.clone(),
+                    ros_type: ch.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                    message_encoding: ch.message_encoding.clone(),
+                    messages: Some(0),
+                });
+                e.messages = e.messages.map(|m| m + n);
+            }
+        }
+        let mut topics: Vec<TopicInfo> = by_topic.into_values().collect();
+        if !(complete && counts_known) {
+            for t in &mut topics {
+                t.messages = None;
+            }
+        }
+        Ok(Topics { topics, complete })
+    }
+
+    /// Total bytes of the bag's files (for progress).
+    pub fn bytes(&self) -> u64 {
+        self.files.iter().filter_map(|p| std::fs::metadata(p).ok()).map(|m| m.len()).sum()
+    }
+
+    /// Every message, file after file, each file in its own order. `read` counts the bytes
+    /// read so far (for a progress bar).
+    pub fn messages(&self) -> Messages {
+        Messages { files: self.files.clone().into_iter(), current: None, read: Rc::new(Cell::new(0)), done: 0 }
+    }
+}
+
+fn read_summary(path: &Path) -> Result<Option<mcap::Summary>, BagError> {
+    let mut file = File::open(path).map_err(io(path))?;
+    let size = file.metadata().map_err(io(path))?.len();
+    let mcap_err = |source| BagError::Mcap { path: path.to_path_buf(), source };
+    let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
+    while let Some(event) = reader.next_event() {
+        match event.map_err(mcap_err)? {
+            SummaryReadEvent::ReadRequest(n) => {
+                let read = file.read(reader.insert(n)).map_err(io(path))?;
+                reader.notify_read(read);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let pos = file.seek(to).map_err(io(path))?;
+                reader.notify_seeked(pos);
+            }
+        }
+    }
+    Ok(reader.finish())
+}
+
+/// Counts bytes read, for progress.
+#[derive(Debug)]
+struct Counting<R> {
+    inner: R,
+    read: Rc<Cell<u64>>,
+}
+
+impl<R: Read> Read for Counting<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.read.set(self.read.get() + n as u64);
+        Ok(n)
+    }
+}
+
+/// The messages of a bag ([`Bag::messages`]); after an error in a file, reading goes on with
+/// the next file.
+pub struct Messages {
+    files: std::vec::IntoIter<PathBuf>,
+    current: Option<(PathBuf, mcap::io::MessageReader<Counting<BufReader<File>>>)>,
+    read: Rc<Cell<u64>>,
+    done: u64,
+}
+
+impl std::fmt::Debug for Messages {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Messages").field("file", &self.current.as_ref().map(|c| &c.0)).finish()
+    }
+}
+
+impl Messages {
+    /// Bytes of the bag's files read so far.
+    pub fn bytes_read(&self) -> u64 {
+        self.done + self.read.get()
+    }
+}
+
+impl Iterator for Messages {
+    type Item = Result<BagMessage, BagError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if self.current.is_none() {
+                let path = self.files.next()?;
+                self.done += self.read.replace(0);
+                let file = match File::open(&path) {
+                    Ok(f) => f,
+                    Err(source) => return Some(Err(BagError::Io { path, source })),
+                };
+                let reader = Counting { inner: BufReader::new(file), read: self.read.clone() };
+                self.current = Some((path, mcap::io::MessageReader::new(reader)));
+            }
+            let (path, reader) = self.current.as_mut().expect("set above");
+            match reader.next() {
+                Some(Ok(m)) => {
+                    let ch = &m.channel;
+                    return Some(Ok(BagMessage {
+                        topic: Arc::from(ch.topic.as_str()),
+                        ros_type: Arc::from(ch.schema.as_ref().map_or("", |s| s.name.as_str())),
+                        message_encoding: Arc::from(ch.message_encoding.as_str()),
+                        log_time: m.log_time,
+                        publish_time: m.publish_time,
+                        data: m.data.into_owned(),
+                    }));
+                }
+                Some(Err(source)) => {
+                    let path = path.clone();
+                    self.current = None;
+                    return Some(Err(BagError::Mcap { path, source }));
+                }
+                None => self.current = None,
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)] // tests fail loudly
+    use super::*;
+
+    #[test]
+    fn metadata_yaml_file_list() {
+        let yaml = "rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n  \
+                    relative_file_paths:\n  - run_0.mcap\n  - 'run_1.mcap'\n  duration:\n    nanoseconds: 5\n";
+        assert_eq!(relative_file_paths(yaml), ["run_0.mcap", "run_1.mcap"]);
+        assert!(relative_file_paths("x: 1\n").is_empty());
+        assert_eq!(split_number(Path::new("a/run_12.mcap")), 12);
+    }
+
+    #[test]
+    fn folders_without_mcap_say_why() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("bag_0.db3"), b"").unwrap();
+        let e = Bag::open(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("no .mcap file") && e.contains("sqlite3"), "{e}");
+        let e = Bag::open(&dir.path().join("nope")).unwrap_err().to_string();
+        assert!(e.contains("nope"), "{e}");
+    }
+}
