@@ -254,6 +254,15 @@ impl RgbPipeline {
         fps_of(&self.negotiated()?)
     }
 
+    /// The pipeline's running time now, in ns (its clock's time less its base time), on the
+    /// scale of a live source's timestamps: `running_time_ns() - pts_ns()` is how long ago a live
+    /// frame was captured. `None` before it plays.
+    pub fn running_time_ns(&self) -> Option<u64> {
+        let clock = self.pipeline.clock()?;
+        let now = clock.time();
+        Some(now.nseconds().saturating_sub(self.pipeline.base_time()?.nseconds()))
+    }
+
     /// The duration the pipeline reports (files, once prerolled).
     pub fn duration_ns(&self) -> Option<u64> {
         self.pipeline.query_duration::<gst::ClockTime>().map(|d| d.nseconds())
