@@ -557,3 +557,6 @@ impl FrameSource for Ros2Source {
 fn disconnected() -> SourceError {
     SourceError::Fatal { source: "the Zenoh subscribers of the ROS 2 topics are gone".into() }
 }
+
+#[cfg(test)]
+mod tests;
