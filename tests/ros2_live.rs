@@ -1,7 +1,8 @@
 //! Live ROS 2 over Zenoh, with no ROS installed: `tests/fixtures/ros2_publisher.py`, another
 //! process, publishes real CDR (Python `rosbags`) `sensor_msgs/msg/Image` from two cameras at 20
 //! and 10 Hz, `JointState` at 50 Hz and a `Float64MultiArray` action at 20 Hz, on rmw_zenoh keys
-//! (and, in the second test, on zenoh-bridge-ros2dds keys under a namespace). The ingest source
+//! (and, in the second test, on zenoh-bridge-ros2dds keys under a namespace, aligned with
+//! `nearest` instead of `last`). The ingest source
 //! of `deploy/examples/ingest-ros2.toml` subscribes over a Zenoh session of its own, aligns the
 //! topics on its 10 fps step clock and writes frames into shared memory: every frame's images
 //! are the camera messages the `last` policy picks at its step time (the publisher writes its
@@ -113,24 +114,23 @@ fn pixel_number(img: &[u8]) -> (u64, u8) {
     (px[0] as u64 + 256 * px[1] as u64, px[2])
 }
 
-/// Under `last`, message n of a topic with `period` and `phase` (ms) is the one at or before
-/// `t`: n = floor((t - t0 - phase) / period).
-fn last_before(t: u64, t0: u64, period_ms: u64, phase_ms: u64) -> u64 {
-    (t - t0 - phase_ms * MS) / (period_ms * MS)
+/// The message of a topic with `period` and `phase` (ms) that the policy picks at `t`: under
+/// `last` the one at or before `t`, n = floor((t - t0 - phase) / period); under `nearest` the
+/// nearest one, a tie going to the earlier.
+fn picked(nearest: bool, t: u64, t0: u64, period_ms: u64, phase_ms: u64) -> u64 {
+    let (d, p) = (t - t0 - phase_ms * MS, period_ms * MS);
+    d / p + u64::from(nearest && d % p > p / 2)
 }
 
-fn check_frame(f: &Seen, t0: u64) {
+fn check_frame(f: &Seen, t0: u64, nearest: bool) {
     let at = format!("frame {} step {} at t0 + {} ms", f.episode, f.step, (f.time_ns - t0) / MS);
-    assert_eq!(
-        f.views,
-        vec![(last_before(f.time_ns, t0, 50, 0), 10), (last_before(f.time_ns, t0, 100, 25), 20)],
-        "{at}"
-    );
-    let n = last_before(f.time_ns, t0, 20, 0) as f32;
+    let pick = |period, phase| picked(nearest, f.time_ns, t0, period, phase);
+    assert_eq!(f.views, vec![(pick(50, 0), 10), (pick(100, 25), 20)], "{at}");
+    let n = pick(20, 7) as f32;
     assert_eq!(f.state, vec![1000.0 + n, 2000.0 + n, 3000.0 + n], "{at}: shoulder, elbow, wrist, in that order");
     // The action has no header: it is placed at its receive time in the robot's clock, within
     // a message of its nominal time.
-    let a = last_before(f.time_ns, t0, 50, 10) as f32;
+    let a = pick(50, 10) as f32;
     assert!(f.action.len() == 2 && f.action[1] == f.action[0] / 2.0, "{at}: {:?}", f.action);
     assert!((f.action[0] - a).abs() <= 1.0, "{at}: action {:?}, nominal {a}", f.action);
 }
@@ -243,7 +243,7 @@ fn rmw_zenoh_topics_are_aligned_into_shared_memory_and_encoded() {
     assert_eq!((s.ended.as_str(), s.published), ("max_frames", FRAMES), "{s:?}");
     assert_eq!(frames.len() as u64, FRAMES, "{s:?}");
     for f in &frames {
-        check_frame(f, t0);
+        check_frame(f, t0, false);
     }
     // Consecutive steps of one episode, 100 ms apart.
     assert!(frames.windows(2).all(|w| w[1].step == w[0].step + 1 && w[1].time_ns - w[0].time_ns == 100 * MS));
@@ -266,13 +266,14 @@ fn rmw_zenoh_topics_are_aligned_into_shared_memory_and_encoded() {
 }
 
 #[test]
-fn bridge_topics_under_a_namespace_through_the_ingest_process() {
+fn bridge_topics_under_a_namespace_through_the_ingest_process_aligned_to_the_nearest() {
     let fleet = unique_fleet("ros2b");
     let (hub_port, ros_port) = (free_port(), free_port());
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let _hub = rt.block_on(zenoh_session::loopback(Some(hub_port), &[]).open()).unwrap();
 
-    // The example with the bridge layout: keys `bot1/<topic>`, types from the config.
+    // The example with the bridge layout (keys `bot1/<topic>`, types from the config) and the
+    // other policy.
     const FRAMES: u64 = 15;
     let text = std::fs::read_to_string(example_path()).unwrap();
     let mut edited = text.clone();
@@ -282,6 +283,7 @@ fn bridge_topics_under_a_namespace_through_the_ingest_process() {
         ("connect = [\"tcp/127.0.0.1:7447\"]", &format!("connect = [\"tcp/127.0.0.1:{ros_port}\"]")),
         ("pacing = \"fast\"", &format!("pacing = \"fast\"\nmax_frames = {FRAMES}")),
         ("max_gap_ms = 250", "max_gap_ms = 1000"),
+        ("align = \"last\"", "align = \"nearest\""),
         ("fleet = \"site-a\"", &format!("fleet = \"{fleet}\"")),
         ("metrics_listen = \"127.0.0.1:9101\"", &format!("metrics_listen = \"127.0.0.1:{}\"", free_port())),
     ] {
@@ -312,6 +314,6 @@ fn bridge_topics_under_a_namespace_through_the_ingest_process() {
     let (frames, _) = reader.join().unwrap();
     assert_eq!(frames.len() as u64, FRAMES);
     for f in &frames {
-        check_frame(f, publisher.t0_ns);
+        check_frame(f, publisher.t0_ns, true);
     }
 }

@@ -40,6 +40,8 @@ fn the_config_gives_the_shape_and_the_keys() {
     ));
     let keys: Vec<String> = c.validate().unwrap().iter().map(|t| t.key.to_string()).collect();
     assert_eq!(keys, ["bot1/cam/image_raw", "bot1/joint_states"]);
+    assert_eq!(wmwatch_ros::AlignPolicy::from(AlignPolicy::Last), wmwatch_ros::AlignPolicy::Last);
+    assert_eq!(wmwatch_ros::AlignPolicy::from(AlignPolicy::Nearest), wmwatch_ros::AlignPolicy::Nearest);
     let c = parse(&format!("{BASE}\nstate_type = \"sensor_msgs::msg::dds_::JointState_\""));
     assert_eq!(c.validate().unwrap()[1].key.as_str(), "0/joint_states/sensor_msgs::msg::dds_::JointState_/*");
 }
