@@ -126,11 +126,11 @@ fn check_frame(f: &Seen, t0: u64, nearest: bool) {
     let at = format!("frame {} step {} at t0 + {} ms", f.episode, f.step, (f.time_ns - t0) / MS);
     let pick = |period, phase| picked(nearest, f.time_ns, t0, period, phase);
     assert_eq!(f.views, vec![(pick(50, 0), 10), (pick(100, 25), 20)], "{at}");
-    let n = pick(20, 7) as f32;
+    let n = pick(20, 13) as f32;
     assert_eq!(f.state, vec![1000.0 + n, 2000.0 + n, 3000.0 + n], "{at}: shoulder, elbow, wrist, in that order");
     // The action has no header: it is placed at its receive time in the robot's clock, within
     // a message of its nominal time.
-    let a = pick(50, 10) as f32;
+    let a = pick(50, 0) as f32;
     assert!(f.action.len() == 2 && f.action[1] == f.action[0] / 2.0, "{at}: {:?}", f.action);
     assert!((f.action[0] - a).abs() <= 1.0, "{at}: action {:?}, nominal {a}", f.action);
 }
@@ -228,7 +228,9 @@ fn rmw_zenoh_topics_are_aligned_into_shared_memory_and_encoded() {
     // step a gap, only beyond a second.
     ros.max_gap_ms = 1000.0;
 
-    let publisher = publisher(ros_port, &["--seconds", "12", "--bad-at", "2.0"]);
+    // The first messages 2 s from now: the source has subscribed by then, so its clock starts
+    // at the wrist camera's first message, where `last` and `nearest` differ.
+    let publisher = publisher(ros_port, &["--start-in", "2", "--seconds", "12", "--bad-at", "2.0"]);
     let t0 = publisher.t0_ns;
     let report = rt
         .block_on(async {
@@ -299,7 +301,8 @@ fn bridge_topics_under_a_namespace_through_the_ingest_process_aligned_to_the_nea
     assert_eq!(ros.layout, wmwatch_ingest::ros2::KeyLayout::Bridge);
 
     let reader = read_frames(fleet.clone(), FRAMES as usize, 0, Duration::from_secs(40));
-    let publisher = publisher(ros_port, &["--layout", "bridge", "--namespace", "/bot1", "--seconds", "10"]);
+    let publisher =
+        publisher(ros_port, &["--layout", "bridge", "--namespace", "/bot1", "--start-in", "2", "--seconds", "10"]);
     let out = Command::new(bin("wmwatch"))
         .args(["ingest", "--config", &file.display().to_string()])
         .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{hub_port}"), "--zenoh-listen", "tcp/127.0.0.1:0"])
