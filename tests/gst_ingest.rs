@@ -253,3 +253,19 @@ fn a_pipeline_that_does_not_parse_is_refused_on_one_line_naming_the_robot() {
     assert!(!e.contains('\n'), "{e}");
     assert!(e.contains("robot cam-bad") && e.contains(r#"no element "nosuchelement""#), "{e}");
 }
+
+#[test]
+fn the_example_camera_config_validates_and_its_pipelines_parse() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/examples/ingest-camera.toml");
+    let cfg: IngestConfig = wmwatch_runtime::config::load_toml(&path).unwrap();
+    cfg.validate().unwrap();
+    assert_eq!(cfg.streams.len(), 2);
+    for s in &cfg.streams {
+        assert_eq!(s.pacing, Pacing::Fast, "{}", s.robot);
+        let SourceSpec::Gstreamer(c) = &s.source else { panic!("{}: {:?}", s.robot, s.source) };
+        assert_eq!((c.shape().state_dim, c.shape().action_dim), (0, 0));
+        // Parsing builds every element (v4l2src, rtspsrc, jpegdec ...) without opening a device.
+        let source = wmwatch_ingest::source::build(s).unwrap_or_else(|e| panic!("{}: {e}", s.robot));
+        assert_eq!(source.shape(), c.shape());
+    }
+}

@@ -330,7 +330,7 @@ pub fn run(args: ImportRosbagArgs) -> anyhow::Result<()> {
         let mut progress = |b: u64| bar.set_position(done_bytes + b);
         match import_bag(bag, &opts, (id.clone(), args.robot.clone()), label, &out, &mut progress) {
             Ok(r) => {
-                bar.println(summary(&r, &args.out));
+                bar.suspend(|| println!("{}", summary(&r, &args.out)));
                 let file = format!("{EPISODES_DIR}/{id}.mcap");
                 ds.manifest.episodes.push(entry(&r.meta, file, r.steps));
                 // Saved after every bag: an interrupted import keeps the bags it finished.
@@ -340,7 +340,7 @@ pub fn run(args: ImportRosbagArgs) -> anyhow::Result<()> {
                 imported += 1;
             }
             Err(e) => {
-                bar.println(format!("{}: not imported: {e}", bag.name));
+                bar.suspend(|| eprintln!("{}: not imported: {e}", bag.name));
                 failed.push(e.to_string());
             }
         }

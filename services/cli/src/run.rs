@@ -304,6 +304,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         let text = fs_err::read_to_string(file)?;
         let cfg: wmwatch_ingest::IngestConfig =
             wmwatch_runtime::config::parse_toml(&text, &file.display().to_string())?;
+        cfg.validate().map_err(|e| anyhow::anyhow!("{}: {e:#}", file.display()))?;
         args.robots = cfg.streams.len();
         ingest_args.extend(["--config".into(), file.display().to_string()]);
     } else {

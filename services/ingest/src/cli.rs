@@ -15,6 +15,8 @@ pub enum SourceArg {
     Pattern,
     /// The live Push-T simulator at --image-size, with an optional --fault.
     Sim,
+    /// A GStreamer camera: one --pipeline per view, scaled to --width x --height.
+    Gstreamer,
 }
 
 /// Runs the ingest service: frame sources into iceoryx2 shared memory.
@@ -50,10 +52,10 @@ pub struct IngestArgs {
     /// Pattern source: views.
     #[arg(long, default_value_t = 1)]
     pub views: u32,
-    /// Pattern source: image height.
+    /// Pattern and gstreamer sources: image height.
     #[arg(long, default_value_t = 128)]
     pub height: u32,
-    /// Pattern source: image width.
+    /// Pattern and gstreamer sources: image width.
     #[arg(long, default_value_t = 128)]
     pub width: u32,
     /// Pattern source: state dimension.
@@ -73,6 +75,14 @@ pub struct IngestArgs {
     /// pusht-1=recolor-orange@10); repeatable, one fault per stream.
     #[arg(long, value_name = "[ROBOT=]MODE[@SECONDS]")]
     pub fault: Vec<String>,
+    /// GStreamer source: a pipeline head producing video, in gst-launch syntax (e.g.
+    /// "v4l2src device=/dev/video0"); repeat for more views.
+    #[arg(long, value_name = "PIPELINE")]
+    pub pipeline: Vec<String>,
+    /// GStreamer source: `live` (a camera; late frames dropped and counted, end of stream
+    /// reconnects) or `file` (played at its rate, nothing dropped, its end ends the stream).
+    #[arg(long, value_enum, default_value_t = crate::gst::CameraMode::Live)]
+    pub camera_mode: crate::gst::CameraMode,
 }
 
 /// Parses `[ROBOT=]MODE[@SECONDS]`: the robot it is for (`None`: every stream) and the fault.
@@ -99,6 +109,10 @@ pub fn parse_scheduled_fault(s: &str) -> anyhow::Result<crate::sim::ScheduledFau
 impl IngestArgs {
     /// The layered, validated config.
     pub fn into_config(self) -> anyhow::Result<IngestConfig> {
+        anyhow::ensure!(
+            self.pipeline.is_empty() || self.source == Some(SourceArg::Gstreamer),
+            "--pipeline needs --source gstreamer"
+        );
         let mut cfg: IngestConfig = self.common.load()?;
         if self.source.is_some() || self.robots.is_some() {
             let source = self.source.unwrap_or(SourceArg::Wr1);
@@ -106,6 +120,10 @@ impl IngestArgs {
             anyhow::ensure!(
                 faults.is_empty() || source == SourceArg::Sim,
                 "--fault needs --source sim (faults are the simulator's)"
+            );
+            anyhow::ensure!(
+                source != SourceArg::Gstreamer || !self.pipeline.is_empty(),
+                "--source gstreamer needs --pipeline (one per view)"
             );
             let spec = match source {
                 SourceArg::Sim => SourceSpec::Sim(crate::sim::SimSourceConfig {
@@ -121,12 +139,20 @@ impl IngestArgs {
                     state_dim: self.state_dim,
                     action_dim: self.action_dim,
                 }),
+                SourceArg::Gstreamer => SourceSpec::Gstreamer(crate::gst::GstSourceConfig {
+                    pipelines: self.pipeline.clone(),
+                    mode: self.camera_mode,
+                    ..crate::gst::GstSourceConfig::live("", self.width, self.height)
+                }),
             };
             let prefix = self.robot_prefix.clone().unwrap_or_else(|| match source {
                 SourceArg::Wr1 => "wr1".into(),
                 SourceArg::Pattern => "pattern".into(),
                 SourceArg::Sim => "pusht".into(),
+                SourceArg::Gstreamer => "camera".into(),
             });
+            // A camera paces itself (see docs/cameras.md).
+            let pacing = if source == SourceArg::Gstreamer { Pacing::Fast } else { Pacing::Realtime };
             let n = self.robots.unwrap_or(1);
             anyhow::ensure!(n >= 1, "--robots must be at least 1");
             cfg.streams = (0..n)
@@ -141,7 +167,7 @@ impl IngestArgs {
                         anyhow::ensure!(mine.len() <= 1, "--fault: more than one fault for robot {robot}");
                         c.fault = mine.first().map(|(_, f)| f.clone());
                     }
-                    Ok(StreamConfig { robot, source, ..StreamConfig::default() })
+                    Ok(StreamConfig { robot, source, pacing, ..StreamConfig::default() })
                 })
                 .collect::<anyhow::Result<_>>()?;
             for (r, _) in &faults {

@@ -199,6 +199,16 @@ impl IngestConfig {
             if let SourceSpec::Replay { path, .. } = &s.source {
                 anyhow::ensure!(path.exists(), "{at}: replay path {} does not exist", path.display());
             }
+            // The sources' own checks, here too, so that a bad file is a usage error before
+            // anything starts (and `wmwatch run --ingest-config` refuses it up front).
+            match &s.source {
+                SourceSpec::Ros2(c) => {
+                    c.validate().map_err(|e| anyhow::anyhow!("{at}: {e}"))?;
+                    anyhow::ensure!(s.fps.is_some(), "{at}: {}", crate::ros2::Ros2OpenError::NoFps);
+                }
+                SourceSpec::Gstreamer(c) => c.validate().map_err(|e| anyhow::anyhow!("{at}: {e}"))?,
+                _ => {}
+            }
             if let Some(shape) = s.source.shape() {
                 shape.validate().map_err(|e| anyhow::anyhow!("{at}: {e}"))?;
                 shm_bytes += self.shm.publisher_segment_bytes(&shape);

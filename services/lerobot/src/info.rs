@@ -257,7 +257,7 @@ impl Info {
         Ok(info)
     }
 
-    /// Camera features (dtype `video` or `image`) in the order info.json lists them.
+    /// Camera features (dtype `video` or `image`) sorted by key (the features are a sorted map, not info.json's order).
     pub fn cameras(&self) -> impl Iterator<Item = (&str, &Feature)> {
         self.features.iter().filter(|(_, f)| f.is_camera()).map(|(k, f)| (k.as_str(), f))
     }

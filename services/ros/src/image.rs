@@ -54,7 +54,7 @@ impl FromStr for ImageSize {
 #[non_exhaustive]
 pub enum ImageError {
     /// `sensor_msgs/msg/Image` with an encoding wmwatch does not convert.
-    #[error("unknown image encoding {encoding:?} (wmwatch reads rgb8, bgr8, rgba8, bgra8, mono8)")]
+    #[error("unknown image encoding {encoding:?} (wmwatch reads rgb8, bgr8, rgba8, bgra8, mono8, 8UC1)")]
     UnknownEncoding {
         /// The encoding field.
         encoding: String,

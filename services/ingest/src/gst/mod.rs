@@ -35,7 +35,7 @@ use self::camera::{Camera, Next, Policy};
 use crate::source::{BoxError, FrameSource, SourceError};
 
 /// What kind of source the pipelines are.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum CameraMode {
     /// A camera that does not wait (v4l2src, rtspsrc, `videotestsrc is-live=true`): a frame

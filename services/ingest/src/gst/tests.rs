@@ -160,3 +160,27 @@ fn fractions_and_episode_ids() {
     let id = episode_id(&long, 12);
     assert!(id.as_str().ends_with("-cam0012") && id.as_str().len() == 48, "{id}");
 }
+
+#[test]
+fn a_camera_that_cannot_connect_is_retried_and_logged_with_robot_pipeline_and_element() {
+    // Nothing listens on this port: tcpclientsrc fails as it starts.
+    let port = wmwatch_runtime::config::free_port();
+    let head = format!("tcpclientsrc host=127.0.0.1 port={port} ! gdpdepay");
+    let c = GstSourceConfig { reconnect_initial_ms: 100, reconnect_max_ms: 200, ..cfg(&head, CameraMode::Live) };
+    let mut src = GstSource::open(&"ipcam-3".parse().unwrap(), &c, None).unwrap();
+    let (got, log) = wmwatch_runtime::telemetry::capture_log(|| (0..30).map(|_| fill(&mut src)).collect::<Vec<_>>());
+    let reasons: Vec<&str> = got.iter().map(|f| if let Filled::Dropped(r, _) = f { *r } else { "frame" }).collect();
+    // Attempts at 0, +100 ms, +200 ms, +200 ms ...: each failure counted once, the waits in
+    // between one frame period (30 fps) each.
+    let failures = reasons.iter().filter(|r| **r == "source_reconnect").count();
+    assert!((3..=7).contains(&failures), "{reasons:?}");
+    assert!(reasons.iter().all(|r| ["source_reconnect", "source_down"].contains(r)), "{reasons:?}");
+    let Filled::Dropped(_, why) = &got[0] else { unreachable!() };
+    assert!(why.contains("GstTCPClientSrc") && why.contains(&head), "{why}");
+    let line = log.lines().find(|l| l.contains("camera failed; reconnecting")).unwrap_or_else(|| panic!("{log}"));
+    assert!(
+        line.contains("WARN") && line.contains(r#"robot="ipcam-3""#) && line.contains(&format!("pipeline={head:?}")),
+        "{line}"
+    );
+    assert!(line.contains("GstTCPClientSrc") && line.contains("retry_in_ms=100"), "{line}");
+}

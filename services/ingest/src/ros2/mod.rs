@@ -120,6 +120,15 @@ pub enum Ros2InputError {
         /// The sample's key.
         key: String,
     },
+    /// `stamp = "header"` and the header stamp is 0: a publisher that never sets it. Refused,
+    /// as by the bag import, rather than read as a clock jump that restarts the step clock.
+    #[error("topic {topic}, key {key}: header stamp is 0 (unset); use stamp = \"receive\"")]
+    ZeroStamp {
+        /// The topic.
+        topic: String,
+        /// The sample's key.
+        key: String,
+    },
     /// A header-less message before any stamped one: nothing to place it by yet.
     #[error("topic {topic}, key {key}: no header stamp, and no stamped message yet to place it by")]
     NoClock {
@@ -183,6 +192,7 @@ impl Ros2InputError {
             Ros2InputError::WrongType { .. } => "wrong_type",
             Ros2InputError::WrongDim { .. } => "wrong_dim",
             Ros2InputError::NoAttachment { .. } => "no_attachment",
+            Ros2InputError::ZeroStamp { .. } => "bad_stamp",
             Ros2InputError::NoClock { .. } => "no_clock",
             Ros2InputError::Push { source: PushError::Late { .. }, .. } => "late",
             Ros2InputError::Push { .. } => "out_of_order",
@@ -374,6 +384,9 @@ impl Ros2Source {
         };
         let t_ns = match (self.stamp, stamped) {
             (StampSource::Receive, _) => m.recv_ns,
+            (StampSource::Header, Some(0)) => {
+                return Err(Ros2InputError::ZeroStamp { topic: self.topic_of(m.input), key: key.to_string() });
+            }
             (_, Some(stamp)) => {
                 let d = m.recv_ns as i128 - stamp as i128;
                 if self.transit.is_jump(d) {
@@ -542,13 +555,15 @@ impl FrameSource for Ros2Source {
             }
             match self.link.rx.recv_timeout(self.wait_time(now)) {
                 Ok(m) => self.accept(m).map_err(bad)?,
-                Err(RecvTimeoutError::Timeout) => {
-                    if self.clock.t0().is_none() && self.last_waiting_report.elapsed() >= WAITING_REPORT {
-                        self.last_waiting_report = Instant::now();
-                        return Err(bad(self.waiting_error()));
-                    }
-                }
+                Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => return Err(disconnected()),
+            }
+            // Checked whether or not a message came: a fast topic (joints at 50 Hz) while a
+            // camera is still silent must not keep this call from returning, or the stream
+            // loop would neither count the wait nor see a shutdown.
+            if self.clock.t0().is_none() && self.last_waiting_report.elapsed() >= WAITING_REPORT {
+                self.last_waiting_report = Instant::now();
+                return Err(bad(self.waiting_error()));
             }
         }
     }

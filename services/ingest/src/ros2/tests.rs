@@ -242,3 +242,41 @@ fn before_the_first_messages_it_says_which_topics_are_silent() {
     assert_eq!(reason, "ros_waiting");
     assert!(text.contains("/cam/image_raw (bot/cam/image_raw), /joint_states (bot/joint_states)"), "{text}");
 }
+
+/// Joints every 20 ms, the camera silent: the wait is still reported (once a second) and the
+/// call returns, so the stream loop counts it and sees a shutdown. Before the fix the joint
+/// messages kept the call waiting for ever.
+#[test]
+fn a_fast_topic_does_not_hide_a_silent_one() {
+    let port = wmwatch_runtime::config::free_port();
+    let ros = zenoh_session::loopback(Some(port), &[]).to_zenoh().map(|c| zenoh::open(c).wait().unwrap()).unwrap();
+    let mut src = source(port, "");
+    let joint_key = "0/joint_states/sensor_msgs::msg::dds_::JointState_/TypeHashNotSupported";
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let publisher = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut n = 0;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                ros.put(joint_key, joints(wmwatch_runtime::unix_time_ns(), n)).wait().unwrap();
+                n += 1;
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    let filler = std::thread::spawn(move || {
+        for _ in 0..2 {
+            tx.send(fill_once(&mut src)).unwrap();
+        }
+    });
+    for _ in 0..2 {
+        let got = rx.recv_timeout(Duration::from_secs(20)).expect("fill never returned while the camera was silent");
+        let (reason, text) = got.unwrap_err();
+        assert_eq!(reason, "ros_waiting", "{text}");
+        assert!(text.contains("/cam/image_raw") && !text.contains("/joint_states ("), "{text}");
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    filler.join().unwrap();
+    publisher.join().unwrap();
+}
