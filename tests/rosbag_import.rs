@@ -296,7 +296,13 @@ fn bad_bags_fail_with_one_line_naming_bag_topic_and_message() {
     write_bags(&bags);
     let out = s(&dir.join("data"));
     let fails = |extra: &[&str], bag: &str| -> String {
-        let mut args = import_args(&out, extra);
+        let mut args = import_args(&out, &[]);
+        // --state and --action are given once: an extra one replaces the default.
+        for flag in extra.iter().filter(|f| ["--state", "--action"].contains(f)) {
+            let at = args.iter().position(|a| a == flag).unwrap();
+            args.drain(at..at + 2);
+        }
+        args.extend_from_slice(extra);
         let path = s(&bags.join(bag));
         args.push(&path);
         let o = wmwatch(&args);
