@@ -127,7 +127,7 @@ async fn run_command(command: Command) -> Exit {
     match result {
         Ok(()) => Exit::Ok,
         Err(e) => {
-            eprintln!("wmwatch: {e:#}");
+            eprintln!("wmwatch: {}", wmwatch_runtime::service::error_line(&e));
             Exit::Failure
         }
     }

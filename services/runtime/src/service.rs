@@ -91,7 +91,7 @@ where
     let config = match config() {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("{program}: {e:#}");
+            eprintln!("{program}: {}", error_line(&e));
             return Exit::Usage;
         }
     };
@@ -105,10 +105,28 @@ where
     match runtime.block_on(run_service(config, run)) {
         Ok(_) => Exit::Ok,
         Err(e) => {
-            eprintln!("{program}: {e:#}");
+            eprintln!("{program}: {}", error_line(&e));
             Exit::of_error(&e)
         }
     }
+}
+
+/// An error as the one line a command or service ends with: the chain of causes joined by
+/// `: ` like `{e:#}`, except that a cause is left out where the message before it already ends
+/// with it (an error type that writes its source into its own message, `"{file}: {source}"`,
+/// would otherwise print that source twice).
+pub fn error_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if line.is_empty() {
+            line = text;
+        } else if !line.ends_with(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line
 }
 
 /// Checks a service binary against the exit-code table, for each service's own test: `--help`
@@ -186,8 +204,23 @@ mod tests {
         let e = locked().unwrap_err();
         assert_eq!(Exit::of_error(&e), Exit::Usage);
         assert_eq!(format!("{e:#}"), "journal /var/lib/x: locked by another instance");
+        assert_eq!(error_line(&e), "journal /var/lib/x: locked by another instance");
         assert_eq!(Exit::of_error(&anyhow::anyhow!("lost the router")), Exit::Failure);
         let code = launch("demo", || anyhow::Ok(()), |(), _, _| async move { locked() });
         assert_eq!(code, Exit::Usage);
+    }
+
+    #[test]
+    fn a_source_written_into_its_message_is_printed_once() {
+        #[derive(Debug, thiserror::Error)]
+        #[error("meta/info.json: {source}")]
+        struct Bad {
+            source: std::io::Error,
+        }
+        let e = anyhow::Error::new(Bad { source: std::io::Error::other("key must be a string") });
+        assert_eq!(format!("{e:#}"), "meta/info.json: key must be a string: key must be a string");
+        assert_eq!(error_line(&e), "meta/info.json: key must be a string");
+        let chained = anyhow::anyhow!("cannot start").context("wmwatch-x");
+        assert_eq!(error_line(&chained), "wmwatch-x: cannot start");
     }
 }
