@@ -135,6 +135,9 @@ fn check_frame(f: &Seen, t0: u64, nearest: bool) {
     assert!((f.action[0] - a).abs() <= 1.0, "{at}: action {:?}, nominal {a}", f.action);
 }
 
+/// Latent samples as read: (capture time in ns, the state vector they carry).
+type Latents = Vec<(u64, Vec<f32>)>;
+
 /// Reads frames (and, with `latents`, the tokenizer's latents of the robot) until `frames`
 /// frames and `want_latents` latents have come or `timeout` passes.
 fn read_frames(
@@ -142,7 +145,7 @@ fn read_frames(
     frames: usize,
     want_latents: usize,
     timeout: Duration,
-) -> std::thread::JoinHandle<(Vec<Seen>, Vec<(u64, Vec<f32>)>)> {
+) -> std::thread::JoinHandle<(Vec<Seen>, Latents)> {
     // Subscribed before this returns, so before the ingest starts: no frame is missed.
     let (ready, subscribed) = channel();
     let handle = std::thread::spawn(move || {

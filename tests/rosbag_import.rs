@@ -218,7 +218,7 @@ fn rosbag2_bags_import_and_evaluate_like_a_simulator_data_set() {
             assert_eq!(px(&got.images[0], 4, 16), rgb(a), "{at}: cam_a");
             // The bar (white, 6 of 48 columns) is somewhere in the right half of every frame.
             let row: Vec<[u8; 3]> = (16..32).map(|x| px(&got.images[0], x, 10)).collect();
-            assert!(row.iter().any(|p| p[0] > 120) && row.iter().any(|p| *p == [40, 40, 40]), "{at}: {row:?}");
+            assert!(row.iter().any(|p| p[0] > 120) && row.contains(&[40, 40, 40]), "{at}: {row:?}");
             // cam_b is one colour: every pixel of the decoded, enlarged PNG.
             assert_eq!(got.images[1], rgb(b).repeat(32 * 32), "{at}: cam_b");
         }

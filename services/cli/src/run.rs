@@ -216,6 +216,11 @@ struct PlannedFault {
 
 /// Fills in the shipped model, the default fault plan, and returns the fault of each robot.
 fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
+    anyhow::ensure!(
+        !matches!(args.source, SourceArg::Gstreamer) || args.ingest_config.is_some(),
+        "--source gstreamer: give the cameras' pipelines in an ingest config, --ingest-config FILE \
+         (e.g. deploy/examples/ingest-camera.toml; docs/cameras.md)"
+    );
     let prefix = args.robot_prefix.clone().unwrap_or_else(|| "pusht".into());
     let default = std::path::Path::new(DEFAULT_MODEL);
     let sim = matches!(args.source, SourceArg::Sim) && args.image_size == 128 && args.ingest_config.is_none();

@@ -48,7 +48,7 @@ pub enum SourceSpec {
     },
     /// Live ROS 2 topics carried over Zenoh (rmw_zenoh or zenoh-bridge-ros2dds key layouts),
     /// resampled onto the stream's step clock.
-    Ros2(crate::ros2::Ros2SourceConfig),
+    Ros2(Box<crate::ros2::Ros2SourceConfig>),
     /// A GStreamer pipeline (v4l2src, rtspsrc, filesrc ! decodebin, videotestsrc) ending in RGB
     /// frames of the declared size.
     Gstreamer(crate::gst::GstSourceConfig),

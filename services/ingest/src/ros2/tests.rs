@@ -14,7 +14,7 @@ const MS: u64 = 1_000_000;
 fn parse(text: &str) -> Ros2SourceConfig {
     let spec: crate::SourceSpec = toml::from_str(text).unwrap();
     match spec {
-        crate::SourceSpec::Ros2(c) => c,
+        crate::SourceSpec::Ros2(c) => *c,
         other => panic!("{other:?}"),
     }
 }
