@@ -154,11 +154,14 @@ fn parse_csv(file: &Path, text: &str, default: &EpisodeLabel) -> Result<BTreeMap
         let fault_onset_frame = get(3)
             .map(|v| v.parse::<u64>().map_err(|_| bad(n, format!("fault_onset_step {v:?} is not a frame index"))))
             .transpose()?;
+        if let (Label::Nominal, Some(f)) = (label, fault_onset_frame) {
+            return Err(bad(n, format!("fault_onset_step {f} on a nominal episode")));
+        }
         let success = match get(4) {
             None => None,
             Some("true" | "1") => Some(true),
             Some("false" | "0") => Some(false),
-            Some(other) => return Err(bad(n, format!("success {other:?}: must be true or false"))),
+            Some(other) => return Err(bad(n, format!("success {other:?}: must be true or false (or 1 or 0)"))),
         };
         let entry = EpisodeLabel { label, fault_mode, fault_onset_frame, success };
         if out.insert(index, entry).is_some() {
@@ -203,6 +206,8 @@ mod tests {
         assert!(e.contains("line 1: unknown column \"episode\""), "{e}");
         let e = csv("episode_index,label,fault_mode\n1,nominal,slip\n").unwrap_err().to_string();
         assert!(e.contains("line 2: fault_mode \"slip\" on a nominal episode"), "{e}");
+        let e = csv("episode_index,label,fault_onset_step\n1,nominal,30\n").unwrap_err().to_string();
+        assert!(e.contains("line 2: fault_onset_step 30 on a nominal episode"), "{e}");
         let e = csv("episode_index\n1\n1\n").unwrap_err().to_string();
         assert!(e.contains("line 3: episode_index 1 is listed twice"), "{e}");
         let e = csv("episode_index,label\n1\n").unwrap_err().to_string();
