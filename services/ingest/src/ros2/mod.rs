@@ -177,7 +177,7 @@ pub enum Ros2InputError {
     /// No clock yet: some topics have sent nothing.
     #[error("waiting {waited_s:.0} s for the first message on {silent}")]
     Waiting {
-        /// How long since the source opened.
+        /// How long since the source opened or its step clock restarted.
         waited_s: f64,
         /// The silent topics with their keys.
         silent: String,
@@ -214,7 +214,7 @@ struct Input {
     topic: InputTopic,
     /// One decoder per type seen (exactly one when the type is configured).
     decoders: Vec<TopicDecoder>,
-    /// Messages accepted onto the clock.
+    /// Messages accepted onto the clock since it (re)started.
     received: u64,
     /// The newest time pushed (header-less messages are kept in order with it).
     newest_ns: Option<u64>,
@@ -314,8 +314,12 @@ impl Ros2Source {
         self.next_step = 0;
         self.episode = None;
         self.transit.reset();
+        // Every topic must speak again: the wait is reported from now, naming those that
+        // have not.
+        self.opened = Instant::now();
         for i in &mut self.inputs {
             i.newest_ns = None;
+            i.received = 0;
         }
     }
 

@@ -280,3 +280,62 @@ fn a_fast_topic_does_not_hide_a_silent_one() {
     filler.join().unwrap();
     publisher.join().unwrap();
 }
+
+/// After a clock jump every topic must speak again: the wait names the topics that have not
+/// since the jump (here the camera), not none because each spoke once before it.
+#[test]
+fn after_a_clock_jump_the_wait_names_the_topics_not_heard_since() {
+    let port = wmwatch_runtime::config::free_port();
+    let ros = zenoh_session::loopback(Some(port), &[]).to_zenoh().map(|c| zenoh::open(c).wait().unwrap()).unwrap();
+    let mut src = source(port, "");
+    let cam_key = "0/cam/image_raw/sensor_msgs::msg::dds_::Image_/RIHS01_x";
+    let joint_key = "0/joint_states/sensor_msgs::msg::dds_::JointState_/TypeHashNotSupported";
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let probe = ros.declare_publisher(cam_key).wait().unwrap();
+    while !probe.matching_status().wait().unwrap().matching() {
+        assert!(Instant::now() < deadline, "the source never subscribed");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(probe);
+    // Both topics, stamped now, until a frame comes out.
+    let mut n = 0;
+    let frame = loop {
+        let t = wmwatch_runtime::unix_time_ns();
+        ros.put(cam_key, image(t, 1)).wait().unwrap();
+        ros.put(joint_key, joints(t, n)).wait().unwrap();
+        n += 1;
+        std::thread::sleep(Duration::from_millis(20));
+        // Each fill returns once a step is decided (or a gap or wait is counted).
+        if let Ok(f) = fill_once(&mut src) {
+            break f;
+        }
+        assert!(Instant::now() < deadline, "no frame from both topics");
+    };
+    assert_eq!(frame.1, 1);
+    // The robot's clock jumps back a minute; from then on only the joints speak.
+    let jumped = |t: u64| t - 60_000 * MS;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let publisher = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                ros.put(joint_key, joints(jumped(wmwatch_runtime::unix_time_ns()), n)).wait().unwrap();
+                n += 1;
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
+    let mut reasons = Vec::new();
+    let waiting = loop {
+        match fill_once(&mut src) {
+            Err(("ros_waiting", text)) => break text,
+            Err((reason, _)) => reasons.push(reason),
+            Ok(_) => {}
+        }
+        assert!(Instant::now() < deadline + Duration::from_secs(20), "never waiting: {reasons:?}");
+    };
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    publisher.join().unwrap();
+    assert!(reasons.contains(&"time_jump"), "{reasons:?}");
+    assert!(waiting.contains("/cam/image_raw (") && !waiting.contains("/joint_states ("), "{waiting}");
+}
