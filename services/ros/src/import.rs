@@ -368,6 +368,23 @@ fn add_gap(gaps: &mut Vec<GapRange>, gap: &Gap, t0: u64) {
 pub fn import_bag(
     bag: &Bag,
     opts: &ImportOptions,
+    ids: (EpisodeId, Option<RobotId>),
+    label: &EpisodeLabel,
+    out: &Path,
+    progress: &mut dyn FnMut(u64),
+) -> Result<ImportReport, ImportError> {
+    let result = import(bag, opts, ids, label, out, progress);
+    if result.is_err() {
+        // Best effort: the episode writer's partial file has no use.
+        let _ = std::fs::remove_file(out.with_extension("mcap.tmp"));
+    }
+    result
+}
+
+/// [`import_bag`] without the clean-up of the partial file.
+fn import(
+    bag: &Bag,
+    opts: &ImportOptions,
     (id, robot): (EpisodeId, Option<RobotId>),
     label: &EpisodeLabel,
     out: &Path,
@@ -404,29 +421,6 @@ pub fn import_bag(
     let names: Vec<String> = streams.iter().map(|s| s.topic.clone()).collect();
     let mut clock: StepClock<Arc<SampleValue>> = StepClock::new(names, opts.fps, opts.policy, opts.max_gap)?;
 
-    let tmp = out.with_extension("mcap.tmp");
-    let result = run(bag, opts, (id, robot), label, out, progress, &mut streams, &by_topic, &mut clock, n_cams);
-    if result.is_err() {
-        // Best effort: the partial file has no use.
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
-}
-
-#[allow(clippy::too_many_arguments)] // the pieces of one import, split from import_bag for the clean-up
-fn run(
-    bag: &Bag,
-    opts: &ImportOptions,
-    (id, robot): (EpisodeId, Option<RobotId>),
-    label: &EpisodeLabel,
-    out: &Path,
-    progress: &mut dyn FnMut(u64),
-    streams: &mut [Stream],
-    by_topic: &BTreeMap<String, Vec<usize>>,
-    clock: &mut StepClock<Arc<SampleValue>>,
-    n_cams: usize,
-) -> Result<ImportReport, ImportError> {
-    let bag_path = bag.path.as_path();
     let mut writer: Option<EpisodeWriter> = None;
     let mut meta: Option<EpisodeMeta> = None;
     let mut gaps = Vec::new();
@@ -559,11 +553,11 @@ fn run(
                 Err(e @ PushError::UnknownStream { .. }) => unreachable!("stream indices come from the clock: {e}"),
             }
         }
-        drain(clock, &mut writer, &mut meta)?;
+        drain(&mut clock, &mut writer, &mut meta)?;
     }
     progress(messages.bytes_read());
     clock.finish();
-    drain(clock, &mut writer, &mut meta)?;
+    drain(&mut clock, &mut writer, &mut meta)?;
 
     for s in streams.iter() {
         if s.stats.messages == 0 {
