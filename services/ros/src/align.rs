@@ -448,15 +448,18 @@ mod tests {
     #[test]
     fn a_silent_stream_gives_gaps_naming_it() {
         // /s0 at 100 Hz for 0..2 s; /s1 at 50 Hz but silent in [0.5, 1.5) s.
-        let mut c = clock(2, 10.0, AlignPolicy::Nearest, 100);
-        for i in 0..200u64 {
-            c.push(0, i * 10 * MS, i).unwrap();
-            if i % 2 == 0 && !(50..150).contains(&i) {
-                c.push(1, i * 10 * MS, i).unwrap();
+        let run = |policy| {
+            let mut c = clock(2, 10.0, policy, 100);
+            for i in 0..200u64 {
+                c.push(0, i * 10 * MS, i).unwrap();
+                if i % 2 == 0 && !(50..150).contains(&i) {
+                    c.push(1, i * 10 * MS, i).unwrap();
+                }
             }
-        }
-        c.finish();
-        let out = drain(&mut c);
+            c.finish();
+            drain(&mut c)
+        };
+        let out = run(AlignPolicy::Nearest);
         // Steps at 0.0, 0.1, ..., 1.9 s (ends at s1's last message, 1.98 s): 20 steps. Nearest
         // s1 message to t: 0.48 or 1.5; more than 100 ms away for t in (0.58, 1.4) -> 0.6 .. 1.3
         // (8 steps).
@@ -467,15 +470,7 @@ mod tests {
         assert_eq!(gaps[0].streams[0].message_ns, 480 * MS);
         assert!(gaps[0].to_string().contains("/s1 has no message within the max gap"), "{}", gaps[0]);
         // Under Last the hold grows from 0.48 s: gaps for t - 0.48 > 0.1, t in 0.6 .. 1.4.
-        let mut c = clock(2, 10.0, AlignPolicy::Last, 100);
-        for i in 0..200u64 {
-            c.push(0, i * 10 * MS, i).unwrap();
-            if i % 2 == 0 && !(50..150).contains(&i) {
-                c.push(1, i * 10 * MS, i).unwrap();
-            }
-        }
-        c.finish();
-        let gaps: Vec<u64> = drain(&mut c).into_iter().filter_map(|r| r.err()).map(|g| g.index).collect();
+        let gaps: Vec<u64> = run(AlignPolicy::Last).into_iter().filter_map(|r| r.err()).map(|g| g.index).collect();
         assert_eq!(gaps, (6..=14).collect::<Vec<_>>());
     }
 
