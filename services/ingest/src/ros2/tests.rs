@@ -93,6 +93,51 @@ fn config_errors_name_the_field() {
     assert!(e.starts_with("fps: a ros2 stream needs"), "{e}");
 }
 
+const CAM_KEY: &str = "0/cam/image_raw/sensor_msgs::msg::dds_::Image_/RIHS01_x";
+const JOINT_KEY: &str = "0/joint_states/sensor_msgs::msg::dds_::JointState_/TypeHashNotSupported";
+
+/// The ROS side: a Zenoh peer listening on `port`, for [`source`] to connect to.
+fn ros_peer(port: u16) -> zenoh::Session {
+    zenoh_session::loopback(Some(port), &[]).to_zenoh().map(|c| zenoh::open(c).wait().unwrap()).unwrap()
+}
+
+/// Waits (until `deadline`) for the source's subscriptions to reach the ROS side.
+fn wait_subscribed(ros: &zenoh::Session, deadline: Instant) {
+    let probe = ros.declare_publisher(CAM_KEY).wait().unwrap();
+    while !probe.matching_status().wait().unwrap().matching() {
+        assert!(Instant::now() < deadline, "the source never subscribed");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Joint states every 20 ms, numbered from `n` and stamped `stamp(now)`, until stopped.
+struct Joints {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Joints {
+    fn publish(ros: zenoh::Session, mut n: u64, stamp: fn(u64) -> u64) -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let thread = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    ros.put(JOINT_KEY, joints(stamp(wmwatch_runtime::unix_time_ns()), n)).wait().unwrap();
+                    n += 1;
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            })
+        };
+        Self { stop, thread }
+    }
+
+    fn stop(self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().unwrap();
+    }
+}
+
 /// A peer of the ROS side on a loopback port of its own, and a source connected to it.
 fn source(port: u16, extra: &str) -> Ros2Source {
     let mut c = parse(&format!("{BASE}\n{extra}"));
@@ -150,18 +195,10 @@ fn fill_once(src: &mut Ros2Source) -> Filled {
 #[test]
 fn live_topics_become_aligned_frames_with_gaps_and_drops_counted() {
     let port = wmwatch_runtime::config::free_port();
-    let ros = zenoh_session::loopback(Some(port), &[]).to_zenoh().map(|c| zenoh::open(c).wait().unwrap()).unwrap();
+    let ros = ros_peer(port);
     let mut src = source(port, "episode_gap_s = 0.2\nmax_gap_ms = 60");
-    let cam_key = "0/cam/image_raw/sensor_msgs::msg::dds_::Image_/RIHS01_x";
-    let joint_key = "0/joint_states/sensor_msgs::msg::dds_::JointState_/TypeHashNotSupported";
-    // Wait until the source's subscriptions have reached the publisher.
     let deadline = Instant::now() + Duration::from_secs(20);
-    let probe = ros.declare_publisher(cam_key).wait().unwrap();
-    while !probe.matching_status().wait().unwrap().matching() {
-        assert!(Instant::now() < deadline, "the source never subscribed");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    drop(probe);
+    wait_subscribed(&ros, deadline);
     let t0 = wmwatch_runtime::unix_time_ns() / MS * MS;
     let publisher = std::thread::spawn(move || {
         // 0..1.4 s: joints every 20 ms; camera every 50 ms but silent in [0.6, 1.0) s.
@@ -173,13 +210,13 @@ fn live_topics_become_aligned_frames_with_gaps_and_drops_counted() {
                 std::thread::sleep(wait);
             }
             if ms % 20 == 0 {
-                ros.put(joint_key, joints(t, ms / 20)).wait().unwrap();
+                ros.put(JOINT_KEY, joints(t, ms / 20)).wait().unwrap();
             }
             if ms % 50 == 0 && !(600..1000).contains(&ms) {
-                ros.put(cam_key, image(t, (ms / 50) as u8)).wait().unwrap();
+                ros.put(CAM_KEY, image(t, (ms / 50) as u8)).wait().unwrap();
             }
             if ms == 200 {
-                ros.put(cam_key, image(t, 99)[..30].to_vec()).wait().unwrap();
+                ros.put(CAM_KEY, image(t, 99)[..30].to_vec()).wait().unwrap();
             }
         }
         ros
@@ -208,7 +245,7 @@ fn live_topics_become_aligned_frames_with_gaps_and_drops_counted() {
     let malformed: Vec<&&(&str, String)> = drops.iter().filter(|d| d.0 == "malformed_cdr").collect();
     assert_eq!(malformed.len(), 1, "{drops:?}");
     assert!(
-        malformed[0].1.starts_with(&format!("key {cam_key}: topic /cam/image_raw, message ")),
+        malformed[0].1.starts_with(&format!("key {CAM_KEY}: topic /cam/image_raw, message ")),
         "{}",
         malformed[0].1
     );
@@ -236,7 +273,7 @@ fn live_topics_become_aligned_frames_with_gaps_and_drops_counted() {
 #[test]
 fn before_the_first_messages_it_says_which_topics_are_silent() {
     let port = wmwatch_runtime::config::free_port();
-    let _ros = zenoh_session::loopback(Some(port), &[]).to_zenoh().map(|c| zenoh::open(c).wait().unwrap()).unwrap();
+    let _ros = ros_peer(port);
     let mut src = source(port, "layout = \"bridge\"\nnamespace = \"/bot\"");
     let (reason, text) = fill_once(&mut src).unwrap_err();
     assert_eq!(reason, "ros_waiting");
@@ -249,21 +286,9 @@ fn before_the_first_messages_it_says_which_topics_are_silent() {
 #[test]
 fn a_fast_topic_does_not_hide_a_silent_one() {
     let port = wmwatch_runtime::config::free_port();
-    let ros = zenoh_session::loopback(Some(port), &[]).to_zenoh().map(|c| zenoh::open(c).wait().unwrap()).unwrap();
+    let ros = ros_peer(port);
     let mut src = source(port, "");
-    let joint_key = "0/joint_states/sensor_msgs::msg::dds_::JointState_/TypeHashNotSupported";
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let publisher = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let mut n = 0;
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                ros.put(joint_key, joints(wmwatch_runtime::unix_time_ns(), n)).wait().unwrap();
-                n += 1;
-                std::thread::sleep(Duration::from_millis(20));
-            }
-        })
-    };
+    let publisher = Joints::publish(ros, 0, |t| t);
     let (tx, rx) = std::sync::mpsc::channel();
     let filler = std::thread::spawn(move || {
         for _ in 0..2 {
@@ -276,9 +301,8 @@ fn a_fast_topic_does_not_hide_a_silent_one() {
         assert_eq!(reason, "ros_waiting", "{text}");
         assert!(text.contains("/cam/image_raw") && !text.contains("/joint_states ("), "{text}");
     }
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    publisher.stop();
     filler.join().unwrap();
-    publisher.join().unwrap();
 }
 
 /// After a clock jump every topic must speak again: the wait names the topics that have not
@@ -286,23 +310,16 @@ fn a_fast_topic_does_not_hide_a_silent_one() {
 #[test]
 fn after_a_clock_jump_the_wait_names_the_topics_not_heard_since() {
     let port = wmwatch_runtime::config::free_port();
-    let ros = zenoh_session::loopback(Some(port), &[]).to_zenoh().map(|c| zenoh::open(c).wait().unwrap()).unwrap();
+    let ros = ros_peer(port);
     let mut src = source(port, "");
-    let cam_key = "0/cam/image_raw/sensor_msgs::msg::dds_::Image_/RIHS01_x";
-    let joint_key = "0/joint_states/sensor_msgs::msg::dds_::JointState_/TypeHashNotSupported";
     let deadline = Instant::now() + Duration::from_secs(20);
-    let probe = ros.declare_publisher(cam_key).wait().unwrap();
-    while !probe.matching_status().wait().unwrap().matching() {
-        assert!(Instant::now() < deadline, "the source never subscribed");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    drop(probe);
+    wait_subscribed(&ros, deadline);
     // Both topics, stamped now, until a frame comes out.
     let mut n = 0;
     let frame = loop {
         let t = wmwatch_runtime::unix_time_ns();
-        ros.put(cam_key, image(t, 1)).wait().unwrap();
-        ros.put(joint_key, joints(t, n)).wait().unwrap();
+        ros.put(CAM_KEY, image(t, 1)).wait().unwrap();
+        ros.put(JOINT_KEY, joints(t, n)).wait().unwrap();
         n += 1;
         std::thread::sleep(Duration::from_millis(20));
         // Each fill returns once a step is decided (or a gap or wait is counted).
@@ -314,17 +331,7 @@ fn after_a_clock_jump_the_wait_names_the_topics_not_heard_since() {
     assert_eq!(frame.1, 1);
     // The robot's clock jumps back a minute; from then on only the joints speak.
     let jumped = |t: u64| t - 60_000 * MS;
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let publisher = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                ros.put(joint_key, joints(jumped(wmwatch_runtime::unix_time_ns()), n)).wait().unwrap();
-                n += 1;
-                std::thread::sleep(Duration::from_millis(20));
-            }
-        })
-    };
+    let publisher = Joints::publish(ros, n, jumped);
     let mut reasons = Vec::new();
     let waiting = loop {
         match fill_once(&mut src) {
@@ -334,8 +341,7 @@ fn after_a_clock_jump_the_wait_names_the_topics_not_heard_since() {
         }
         assert!(Instant::now() < deadline + Duration::from_secs(20), "never waiting: {reasons:?}");
     };
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    publisher.join().unwrap();
+    publisher.stop();
     assert!(reasons.contains(&"time_jump"), "{reasons:?}");
     assert!(waiting.contains("/cam/image_raw (") && !waiting.contains("/joint_states ("), "{waiting}");
 }
