@@ -421,8 +421,8 @@ fn import(
     let names: Vec<String> = streams.iter().map(|s| s.topic.clone()).collect();
     let mut clock: StepClock<Arc<SampleValue>> = StepClock::new(names, opts.fps, opts.policy, opts.max_gap)?;
 
-    let mut writer: Option<EpisodeWriter> = None;
-    let mut meta: Option<EpisodeMeta> = None;
+    // The episode file and its metadata, from the first step on.
+    let mut episode: Option<(EpisodeWriter, EpisodeMeta)> = None;
     let mut gaps = Vec::new();
     let mut gap_steps = 0u64;
     let mut last_step_ns = None;
@@ -432,10 +432,7 @@ fn import(
     let mut n = 0u64;
 
     // Writes or records every step the clock has ready.
-    let mut drain = |clock: &mut StepClock<Arc<SampleValue>>,
-                     writer: &mut Option<EpisodeWriter>,
-                     meta: &mut Option<EpisodeMeta>|
-     -> Result<(), ImportError> {
+    let mut drain = |clock: &mut StepClock<Arc<SampleValue>>| -> Result<(), ImportError> {
         while let Some(step) = clock.pop() {
             let t0 = clock.t0().expect("a step implies t0");
             let step = match step {
@@ -451,7 +448,7 @@ fn import(
                 SampleValue::Rgb(_) => unreachable!("vector streams hold vectors"),
             };
             let (state, action) = (vec_of(&step.values[n_cams]), vec_of(&step.values[n_cams + 1]));
-            if writer.is_none() {
+            if episode.is_none() {
                 for (topic, dim, max) in [
                     (&opts.state.topic, state.len(), wmwatch_proto::shm::MAX_STATE_DIM),
                     (&opts.action.topic, action.len(), wmwatch_proto::shm::MAX_ACTION_DIM),
@@ -477,8 +474,7 @@ fn import(
                     robot: robot.clone(),
                     source: Some(format!("wmwatch import-rosbag {}: {}", env!("CARGO_PKG_VERSION"), bag.name)),
                 };
-                *writer = Some(EpisodeWriter::create(out, &m, ImageEncoding::Png)?);
-                *meta = Some(m);
+                episode = Some((EpisodeWriter::create(out, &m, ImageEncoding::Png)?, m));
             }
             let images: Vec<&[u8]> = step.values[..n_cams]
                 .iter()
@@ -487,7 +483,8 @@ fn import(
                     SampleValue::Vector(_) => unreachable!("camera streams hold images"),
                 })
                 .collect();
-            writer.as_mut().expect("created above").write_step(step.time_ns, &images, &state, &action)?;
+            let (writer, _) = episode.as_mut().expect("created above");
+            writer.write_step(step.time_ns, &images, &state, &action)?;
             last_step_ns = Some(step.time_ns);
         }
         Ok(())
@@ -553,11 +550,11 @@ fn import(
                 Err(e @ PushError::UnknownStream { .. }) => unreachable!("stream indices come from the clock: {e}"),
             }
         }
-        drain(&mut clock, &mut writer, &mut meta)?;
+        drain(&mut clock)?;
     }
     progress(messages.bytes_read());
     clock.finish();
-    drain(&mut clock, &mut writer, &mut meta)?;
+    drain(&mut clock)?;
 
     for s in streams.iter() {
         if s.stats.messages == 0 {
@@ -575,7 +572,7 @@ fn import(
             });
         }
     }
-    let (Some(writer), Some(meta)) = (writer, meta) else {
+    let Some((writer, meta)) = episode else {
         let reason = match clock.t0() {
             None => {
                 let silent: Vec<&str> =
