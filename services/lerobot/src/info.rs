@@ -35,11 +35,6 @@ impl Version {
             Version::V3_0 => "v3.0",
         }
     }
-
-    /// Whether episodes share files (v3.0) or have one file each (v2.x).
-    pub fn is_file_based(self) -> bool {
-        self == Version::V3_0
-    }
 }
 
 /// The versions read, as the error text lists them.
