@@ -209,31 +209,28 @@ fn read_v3(root: &Path, info: &Info) -> Result<Vec<EpisodeRecord>, EpisodesError
     let mut out = Vec::new();
     let files = parquet_files(&dir)?;
     if files.is_empty() {
-        return Err(EpisodesError::Missing { file: dir.join("chunk-000/file-000.parquet"), version: "v3.0" });
+        return Err(EpisodesError::Missing {
+            file: dir.join("chunk-000/file-000.parquet"),
+            version: info.version.as_str(),
+        });
     }
     for file in files {
         let table = Table::open(&file)?;
         // Optional columns: read when present.
         let mut cols: Vec<&str> = columns.iter().map(String::as_str).collect();
-        let has_tasks = table.has("tasks");
-        if has_tasks {
+        if table.has("tasks") {
             cols.push("tasks");
         }
         let to_cols: Vec<String> = keys.iter().map(|k| format!("videos/{k}/to_timestamp")).collect();
         cols.extend(to_cols.iter().filter(|c| table.has(c)).map(String::as_str));
         for cells in table.rows(&cols)? {
-            let named: BTreeMap<&str, &parquet::record::Field> = cols.iter().copied().zip(&cells.fields).collect();
-            // Every name asked for is in `named`; optional ones are looked up with `get`.
+            // The cell of column `name`, if it was asked for (optional columns may not be).
             let cell = |name: &str| {
-                let reader = CellReader {
-                    file: &file,
-                    column: cols[cols.iter().position(|c| *c == name).unwrap_or(0)],
-                    row: cells.row,
-                };
-                (reader, named.get(name).copied().unwrap_or(&parquet::record::Field::Null))
+                let i = cols.iter().position(|c| *c == name)?;
+                Some((CellReader { file: &file, column: cols[i], row: cells.row }, &cells.fields[i]))
             };
             let index_of = |name: &str| {
-                let (r, f) = cell(name);
+                let (r, f) = cell(name).expect("a required column, asked for above");
                 r.index(f)
             };
             let index = index_of("episode_index")?;
@@ -247,26 +244,15 @@ fn read_v3(root: &Path, info: &Info) -> Result<Vec<EpisodeRecord>, EpisodesError
             for k in &keys {
                 let (chunk, file_index) =
                     (index_of(&format!("videos/{k}/chunk_index"))?, index_of(&format!("videos/{k}/file_index"))?);
-                let (r, f) = cell(&format!("videos/{k}/from_timestamp"));
+                let (r, f) = cell(&format!("videos/{k}/from_timestamp")).expect("a required column, asked for above");
                 let from = r.number(f)?;
-                let to_name = format!("videos/{k}/to_timestamp");
-                let to = if named.contains_key(to_name.as_str()) {
-                    let (r, f) = cell(&to_name);
-                    Some(r.number(f)?)
-                } else {
-                    None
-                };
+                let to = cell(&format!("videos/{k}/to_timestamp")).map(|(r, f)| r.number(f)).transpose()?;
                 if let Some(path) = info.video_file(k, index, chunk, file_index) {
                     let path = path.map_err(template(info, "video_path"))?;
                     videos.insert(k.to_string(), VideoLocation { file: path, from_timestamp: from, to_timestamp: to });
                 }
             }
-            let tasks = if has_tasks {
-                let (r, f) = cell("tasks");
-                r.strings(f)?
-            } else {
-                Vec::new()
-            };
+            let tasks = cell("tasks").map(|(r, f)| r.strings(f)).transpose()?.unwrap_or_default();
             out.push(EpisodeRecord {
                 index,
                 length: index_of("length")?,
