@@ -282,9 +282,8 @@ pub enum ImportError {
 /// How many skip messages a topic's stats keep.
 const FIRST_ERRORS: usize = 3;
 
-/// One stream of the clock: its topic's decoder and counts.
+/// One stream of the clock: its topic's decoder and counts (the topic is `stats.topic`).
 struct Stream {
-    topic: String,
     role: Role,
     decoder: Option<TopicDecoder>,
     stats: TopicStats,
@@ -308,7 +307,7 @@ impl Stream {
     fn build(&mut self, bag: &Path, ros_type: &str, size: ImageSize) -> Result<(), ImportError> {
         let topic_err = |source| ImportError::Topic { bag: bag.to_path_buf(), source };
         self.decoder = Some(match &self.role {
-            Role::Camera => TopicDecoder::camera(&self.topic, ros_type, size).map_err(topic_err)?,
+            Role::Camera => TopicDecoder::camera(&self.stats.topic, ros_type, size).map_err(topic_err)?,
             Role::Vector(spec) => TopicDecoder::vector(spec, ros_type).map_err(topic_err)?,
         });
         Ok(())
@@ -318,22 +317,22 @@ impl Stream {
 /// Checks the asked topics against the bag's summary, where it has one.
 fn check_topics(bag: &Path, topics: &Topics, streams: &[Stream]) -> Result<(), ImportError> {
     for s in streams {
-        match topics.get(&s.topic) {
+        match topics.get(&s.stats.topic) {
             None if topics.complete => {
                 return Err(ImportError::MissingTopic {
                     bag: bag.to_path_buf(),
-                    topic: s.topic.clone(),
+                    topic: s.stats.topic.clone(),
                     available: topics.names(),
                 });
             }
             None => {}
             Some(t) if t.messages == Some(0) => {
-                return Err(ImportError::NoMessages { bag: bag.to_path_buf(), topic: s.topic.clone() });
+                return Err(ImportError::NoMessages { bag: bag.to_path_buf(), topic: s.stats.topic.clone() });
             }
             Some(t) if t.message_encoding != "cdr" => {
                 return Err(ImportError::MessageEncoding {
                     bag: bag.to_path_buf(),
-                    topic: s.topic.clone(),
+                    topic: s.stats.topic.clone(),
                     encoding: t.message_encoding.clone(),
                 });
             }
@@ -399,26 +398,21 @@ fn import(
             (opts.state.topic.clone(), Role::Vector(opts.state.clone())),
             (opts.action.topic.clone(), Role::Vector(opts.action.clone())),
         ])
-        .map(|(topic, role)| Stream {
-            stats: TopicStats { topic: topic.clone(), ..Default::default() },
-            topic,
-            role,
-            decoder: None,
-        })
+        .map(|(topic, role)| Stream { stats: TopicStats { topic, ..Default::default() }, role, decoder: None })
         .collect();
     let n_cams = opts.cameras.len();
     let topics = bag.topics()?;
     check_topics(bag_path, &topics, &streams)?;
     for s in &mut streams {
-        if let Some(t) = topics.get(&s.topic) {
+        if let Some(t) = topics.get(&s.stats.topic) {
             s.build(bag_path, &t.ros_type, opts.size)?;
         }
     }
     let mut by_topic: BTreeMap<String, Vec<usize>> = BTreeMap::new();
     for (i, s) in streams.iter().enumerate() {
-        by_topic.entry(s.topic.clone()).or_default().push(i);
+        by_topic.entry(s.stats.topic.clone()).or_default().push(i);
     }
-    let names: Vec<String> = streams.iter().map(|s| s.topic.clone()).collect();
+    let names: Vec<String> = streams.iter().map(|s| s.stats.topic.clone()).collect();
     let mut clock: StepClock<Arc<SampleValue>> = StepClock::new(names, opts.fps, opts.policy, opts.max_gap)?;
 
     // The episode file and its metadata, from the first step on.
@@ -513,7 +507,7 @@ fn import(
                 if &*msg.message_encoding != "cdr" {
                     return Err(ImportError::MessageEncoding {
                         bag: bag_path.to_path_buf(),
-                        topic: s.topic.clone(),
+                        topic: s.stats.topic.clone(),
                         encoding: msg.message_encoding.to_string(),
                     });
                 }
@@ -535,7 +529,7 @@ fn import(
                 (StampSource::Header, Some(0)) => {
                     s.skip(
                         "bad_stamp",
-                        format!("topic {}, message {index}: header stamp is 0 (unset); use --stamp log", s.topic),
+                        format!("topic {}, message {index}: header stamp is 0 (unset); use --stamp log", s.stats.topic),
                     );
                     continue;
                 }
@@ -545,7 +539,7 @@ fn import(
             match clock.push(i, t, Arc::new(sample.value)) {
                 Ok(()) => s.stats.used += 1,
                 Err(e @ (PushError::OutOfOrder { .. } | PushError::Late { .. })) => {
-                    s.skip("out_of_order", format!("topic {}, message {index}: {e}", s.topic));
+                    s.skip("out_of_order", format!("topic {}, message {index}: {e}", s.stats.topic));
                 }
                 Err(e @ PushError::UnknownStream { .. }) => unreachable!("stream indices come from the clock: {e}"),
             }
@@ -558,13 +552,13 @@ fn import(
 
     for s in streams.iter() {
         if s.stats.messages == 0 {
-            return Err(ImportError::NoMessages { bag: bag_path.to_path_buf(), topic: s.topic.clone() });
+            return Err(ImportError::NoMessages { bag: bag_path.to_path_buf(), topic: s.stats.topic.clone() });
         }
         let bad = s.stats.bad();
         if bad as f64 > opts.max_bad_fraction * s.stats.messages as f64 {
             return Err(ImportError::TooManyBad {
                 bag: bag_path.to_path_buf(),
-                topic: s.topic.clone(),
+                topic: s.stats.topic.clone(),
                 bad,
                 total: s.stats.messages,
                 max_fraction: opts.max_bad_fraction,
@@ -576,7 +570,7 @@ fn import(
         let reason = match clock.t0() {
             None => {
                 let silent: Vec<&str> =
-                    streams.iter().filter(|s| s.stats.used == 0).map(|s| s.topic.as_str()).collect();
+                    streams.iter().filter(|s| s.stats.used == 0).map(|s| s.stats.topic.as_str()).collect();
                 format!("no usable message on {}", silent.join(", "))
             }
             Some(_) if gap_steps > 0 => format!("all {gap_steps} steps were gaps"),
