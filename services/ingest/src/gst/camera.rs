@@ -25,7 +25,15 @@ enum State {
     /// Parsed, not started yet.
     Ready(RgbPipeline),
     /// Playing since `since`; the last frame (or the start) at `last_frame`.
-    Up { pipeline: RgbPipeline, since: Instant, last_frame: Instant },
+    Up {
+        pipeline: RgbPipeline,
+        since: Instant,
+        last_frame: Instant,
+        /// Leaky-queue drops of this pipeline already turned into pending drops.
+        dropped_seen: u64,
+        /// This pipeline has delivered a frame.
+        delivering: bool,
+    },
     /// Torn down after a failure; rebuilt at `until`.
     Down { until: Instant },
     /// End of file.
@@ -53,14 +61,10 @@ pub(super) struct Camera {
     policy: Policy,
     backoff: Backoff,
     state: State,
-    /// Leaky-queue drops of the current pipeline already turned into pending drops.
-    dropped_seen: u64,
     /// Drops not yet reported to the stream loop (one per `fill`).
     pending_dropped: u64,
     /// The negotiated frame rate of the last pipeline that delivered frames.
     fps: Option<f64>,
-    /// The current pipeline has delivered a frame.
-    delivering: bool,
 }
 
 impl Camera {
@@ -82,10 +86,8 @@ impl Camera {
             policy,
             backoff,
             state: State::Ready(pipeline),
-            dropped_seen: 0,
             pending_dropped: 0,
             fps: None,
-            delivering: false,
         })
     }
 
@@ -109,10 +111,10 @@ impl Camera {
     }
 
     fn collect_dropped(&mut self) {
-        if let State::Up { pipeline, .. } = &self.state {
+        if let State::Up { pipeline, dropped_seen, .. } = &mut self.state {
             let now = pipeline.dropped();
-            self.pending_dropped += now - self.dropped_seen;
-            self.dropped_seen = now;
+            self.pending_dropped += now - *dropped_seen;
+            *dropped_seen = now;
         }
     }
 
@@ -129,8 +131,8 @@ impl Camera {
                             unreachable!("matched above")
                         };
                         let now = Instant::now();
-                        self.dropped_seen = 0;
-                        self.state = State::Up { pipeline, since: now, last_frame: now };
+                        self.state =
+                            State::Up { pipeline, since: now, last_frame: now, dropped_seen: 0, delivering: false };
                     }
                     Err(e) => return Err(self.fail(e)),
                 },
@@ -148,15 +150,15 @@ impl Camera {
                         Err(e) => return Err(self.fail(e)),
                     }
                 }
-                State::Up { pipeline, since, last_frame } => match pipeline.pull(POLL) {
+                State::Up { pipeline, since, last_frame, delivering, .. } => match pipeline.pull(POLL) {
                     Ok(Pulled::Frame(sample)) => {
                         let now = Instant::now();
                         *last_frame = now;
                         if now - *since >= self.policy.healthy_after {
                             self.backoff.reset();
                         }
-                        if !self.delivering {
-                            self.delivering = true;
+                        if !*delivering {
+                            *delivering = true;
                             self.fps = pipeline.framerate().or(self.fps);
                             tracing::info!(
                                 robot = self.robot,
@@ -209,7 +211,6 @@ impl Camera {
         let wait = self.backoff.failed();
         // Dropping the pipeline sets it to NULL, closing the device or socket.
         self.state = State::Down { until: Instant::now() + wait };
-        self.delivering = false;
         tracing::warn!(
             robot = self.robot,
             view = self.view,
