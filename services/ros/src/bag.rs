@@ -150,14 +150,15 @@ impl Bag {
             Err(e) => return Err(io(&yaml_path)(e)),
         };
         let mut files: Vec<PathBuf> = Vec::new();
-        let mut others = Vec::new();
+        // Whether the folder holds sqlite3 files, for the hint when it has no MCAP file.
+        let mut has_db3 = false;
         for entry in std::fs::read_dir(path).map_err(io(path))? {
             let p = entry.map_err(io(path))?.path();
             let n = file_name(&p);
             if n.ends_with(".mcap") {
                 files.push(p);
-            } else if n != "metadata.yaml" {
-                others.push(n);
+            } else {
+                has_db3 |= n.ends_with(".db3");
             }
         }
         if !listed.is_empty() {
@@ -165,7 +166,6 @@ impl Bag {
             for rel in &listed {
                 let p = path.join(rel);
                 if !p.exists() {
-                    others.sort();
                     let hint = if rel.ends_with(".zstd") || rel.ends_with(".lz4") {
                         format!(
                             " (metadata.yaml lists {rel}, a file-compressed bag: decompress it, or record with \
@@ -194,8 +194,7 @@ impl Bag {
             files.sort_by_key(|p| (split_number(p), p.clone()));
         }
         if files.is_empty() {
-            others.sort();
-            let hint = if others.iter().any(|n| n.ends_with(".db3")) {
+            let hint = if has_db3 {
                 " (it holds .db3 files: sqlite3 storage; convert with `ros2 bag convert` or `rosbags-convert` to MCAP)"
                     .to_string()
             } else {
