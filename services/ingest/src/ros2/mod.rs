@@ -214,9 +214,8 @@ struct Input {
     topic: InputTopic,
     /// One decoder per type seen (exactly one when the type is configured).
     decoders: Vec<TopicDecoder>,
-    /// Messages accepted onto the clock since it (re)started.
-    received: u64,
-    /// The newest time pushed (header-less messages are kept in order with it).
+    /// The newest time pushed since the clock (re)started (header-less messages are kept in
+    /// order with it); `None` while the topic is silent.
     newest_ns: Option<u64>,
 }
 
@@ -272,7 +271,7 @@ impl Ros2Source {
                 }
                 None => Vec::new(),
             };
-            inputs.push(Input { topic: t, decoders, received: 0, newest_ns: None });
+            inputs.push(Input { topic: t, decoders, newest_ns: None });
         }
         let max_gap = Duration::from_secs_f64(cfg.max_gap_ms / 1e3);
         let clock = new_clock(&inputs, fps, cfg.align, max_gap);
@@ -319,7 +318,6 @@ impl Ros2Source {
         self.opened = Instant::now();
         for i in &mut self.inputs {
             i.newest_ns = None;
-            i.received = 0;
         }
     }
 
@@ -413,9 +411,7 @@ impl Ros2Source {
         if let Err(source) = self.clock.push(m.input, t_ns, Arc::new(sample.value)) {
             return Err(Ros2InputError::Push { topic: self.topic_of(m.input), key: key.to_string(), source });
         }
-        let input = &mut self.inputs[m.input];
-        input.received += 1;
-        input.newest_ns = Some(t_ns);
+        self.inputs[m.input].newest_ns = Some(t_ns);
         Ok(())
     }
 
@@ -467,7 +463,7 @@ impl Ros2Source {
         let silent: Vec<String> = self
             .inputs
             .iter()
-            .filter(|i| i.received == 0)
+            .filter(|i| i.newest_ns.is_none())
             .map(|i| format!("{} ({})", i.topic.topic, i.topic.key))
             .collect();
         Ros2InputError::Waiting { waited_s: self.opened.elapsed().as_secs_f64(), silent: silent.join(", ") }
