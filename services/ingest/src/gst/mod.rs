@@ -166,7 +166,6 @@ pub struct GstSource {
     robot: RobotId,
     shape: FrameShape,
     cameras: Vec<Camera>,
-    live: bool,
     fps: f64,
     episode_index: u64,
     episode: EpisodeId,
@@ -214,7 +213,6 @@ impl GstSource {
             robot: robot.clone(),
             shape: cfg.shape(),
             cameras,
-            live: cfg.mode == CameraMode::Live,
             fps: fps.unwrap_or(FALLBACK_FPS),
             episode_index: 0,
             episode: episode_id(robot, 0),
@@ -288,10 +286,8 @@ impl FrameSource for GstSource {
             self.step = 0;
         }
         let now = wmwatch_runtime::unix_time_ns();
-        let capture_time_ns = match capture_age {
-            Some(age) if self.live => now.saturating_sub(age.as_nanos() as u64),
-            _ => now,
-        };
+        // Only a live camera knows the age of its frames; a file's are due now.
+        let capture_time_ns = capture_age.map_or(now, |age| now.saturating_sub(age.as_nanos() as u64));
         let meta = FrameMeta { episode: self.episode.clone(), step: self.step, capture_time_ns };
         self.step += 1;
         Ok(Some(meta))
