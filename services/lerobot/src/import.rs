@@ -541,13 +541,14 @@ pub fn summary_text(skipped: &BTreeMap<SkipReason, u64>) -> String {
 fn read_rows(file: &Path, plan: &Plan) -> Result<BTreeMap<u64, Vec<FrameRow>>, TableError> {
     let table = Table::open(file)?;
     let mut cols: Vec<&str> = vec!["episode_index", "frame_index", "timestamp"];
+    // (column position, declared length) of the state and the action.
     let state_at = plan.state.as_ref().map(|v| {
         cols.push(&v.key);
-        cols.len() - 1
+        (cols.len() - 1, v.len)
     });
     let action_at = plan.action.as_ref().map(|v| {
         cols.push(&v.key);
-        cols.len() - 1
+        (cols.len() - 1, v.len)
     });
     let image_first = cols.len();
     for c in plan.cameras.iter().filter(|c| c.kind == CameraKind::Image) {
@@ -562,17 +563,14 @@ fn read_rows(file: &Path, plan: &Plan) -> Result<BTreeMap<u64, Vec<FrameRow>>, T
     for cells in table.rows(&cols)? {
         let f = &cells.fields;
         let cell = |i: usize| CellReader { file, column: cols[i], row: cells.row };
-        let vector = |at: Option<usize>, len: Option<usize>| -> Result<Option<Vec<f32>>, TableError> {
-            match (at, len) {
-                (Some(i), Some(len)) => cell(i).vector(&f[i], len),
-                _ => Ok(None),
-            }
+        let vector = |at: Option<(usize, usize)>| -> Result<Option<Vec<f32>>, TableError> {
+            at.map_or(Ok(None), |(i, len)| cell(i).vector(&f[i], len))
         };
         let row = FrameRow {
             frame_index: cell(1).index(&f[1])?,
             timestamp: cell(2).number(&f[2])?,
-            state: vector(state_at, plan.state.as_ref().map(|v| v.len))?,
-            action: vector(action_at, plan.action.as_ref().map(|v| v.len))?,
+            state: vector(state_at)?,
+            action: vector(action_at)?,
             images: (image_first..image_end).map(|i| cell(i).image_bytes(&f[i])).collect::<Result<_, _>>()?,
             success: success_at.map(|i| cell(i).flag(&f[i])).transpose()?.flatten(),
         };
