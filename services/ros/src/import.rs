@@ -437,10 +437,12 @@ fn import(
                     continue;
                 }
             };
-            let vec_of = |v: &SampleValue| match v {
-                SampleValue::Vector(v) => v.clone(),
-                SampleValue::Rgb(_) => unreachable!("vector streams hold vectors"),
-            };
+            fn vec_of(v: &SampleValue) -> &[f32] {
+                match v {
+                    SampleValue::Vector(v) => v,
+                    SampleValue::Rgb(_) => unreachable!("vector streams hold vectors"),
+                }
+            }
             let (state, action) = (vec_of(&step.values[n_cams]), vec_of(&step.values[n_cams + 1]));
             if episode.is_none() {
                 for (topic, dim, max) in [
@@ -478,7 +480,7 @@ fn import(
                 })
                 .collect();
             let (writer, _) = episode.as_mut().expect("created above");
-            writer.write_step(step.time_ns, &images, &state, &action)?;
+            writer.write_step(step.time_ns, &images, state, action)?;
             last_step_ns = Some(step.time_ns);
         }
         Ok(())
