@@ -23,42 +23,13 @@ use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
 use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::zenoh_session;
-use wmwatch_tests::{ChildGuard, bin, unique_fleet, wait_for};
+use wmwatch_tests::{ChildGuard, bin, unique_fleet, wait_for, wm};
 
-fn wm(args: &[&str]) -> String {
-    let out = Command::new(bin("wmwatch")).args(args).output().expect("run wmwatch");
-    assert!(
-        out.status.success(),
-        "wmwatch {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// Starts a service and waits for its ready line (`<name> running`, logged once its
-/// shared-memory and Zenoh endpoints are open); its log still goes to this test's stderr.
+/// A `wmwatch` service process (`args[0]` its subcommand), once its log says it runs.
 fn ready_service(args: &[String]) -> ChildGuard {
-    let mut child = Command::new(bin("wmwatch"))
-        .args(args)
-        .stdin(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn a service");
-    let stderr = child.stderr.take().unwrap();
-    let marker = format!("{} running", args[0]);
-    let (tx, rx) = std::sync::mpsc::channel::<()>();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            eprintln!("{line}");
-            if line.contains(&marker) {
-                let _ = tx.send(());
-            }
-        }
-    });
-    let guard = ChildGuard(child);
-    rx.recv_timeout(Duration::from_secs(120)).unwrap_or_else(|_| panic!("{} never logged its ready line", args[0]));
-    guard
+    let mut cmd = Command::new(bin("wmwatch"));
+    cmd.args(args);
+    wmwatch_tests::ready_service(cmd, &args[0], Duration::from_secs(120))
 }
 
 /// The sum of a counter over all its label sets in a Prometheus text page.

@@ -13,12 +13,12 @@
 #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
 use serde_json::Value;
 use wmwatch_dataset::{Dataset, EpisodeReader, Label, Split};
 use wmwatch_eval::{SCORES_FILE, ScoreFile};
-use wmwatch_tests::bin;
+use wmwatch_tests::{succeeded, wmwatch};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -45,22 +45,14 @@ fn write_lerobot(dir: &Path, args: &[&str]) -> Value {
     serde_json::from_str(&std::fs::read_to_string(expect).unwrap()).unwrap()
 }
 
-fn run(args: &[&str]) -> Output {
-    Command::new(bin("wmwatch")).args(args).output().expect("run wmwatch")
-}
-
 /// Runs wmwatch, which must succeed; returns stdout and stderr.
 fn wm(args: &[&str]) -> (String, String) {
-    let out = run(args);
-    let (stdout, stderr) =
-        (String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned());
-    assert!(out.status.success(), "wmwatch {args:?} failed:\n{stdout}\n{stderr}");
-    (stdout, stderr)
+    succeeded(args, &wmwatch(args))
 }
 
 /// Runs wmwatch, which must fail; returns stderr.
 fn wm_fails(args: &[&str]) -> String {
-    let out = run(args);
+    let out = wmwatch(args);
     assert!(!out.status.success(), "wmwatch {args:?} should have failed:\n{}", String::from_utf8_lossy(&out.stdout));
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
@@ -345,7 +337,7 @@ fn bad_inputs_are_named_in_one_line() {
     // A missing video refuses that episode only.
     let video = src.join("videos/chunk-000/observation.images.wrist/episode_000001.mp4");
     std::fs::remove_file(&video).unwrap();
-    let out = run(&import("o4", &[]).iter().map(String::as_str).collect::<Vec<_>>());
+    let out = wmwatch(&import("o4", &[]).iter().map(String::as_str).collect::<Vec<_>>());
     let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "{stdout}\n{stderr}");
     assert!(

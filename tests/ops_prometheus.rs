@@ -12,7 +12,7 @@
 #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -74,31 +74,11 @@ fn promtool_accepts_the_scrape_config_the_rules_and_their_unit_tests() {
 
 /// A stage's process: its subcommand, ready once it logged `<stage> running`.
 fn start_stage(stage: &str, args: &[String]) -> ChildGuard {
-    let mut child = Command::new(bin("wmwatch"))
-        .arg(stage)
-        .args(args)
-        // The shipped model's encoder runtime is found from here (.local/onnxruntime).
-        .current_dir(root())
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = child.stderr.take().unwrap();
-    let marker = format!("{stage} running");
-    let (tx, rx) = std::sync::mpsc::channel::<()>();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            eprintln!("{line}");
-            if line.contains(&marker) {
-                let _ = tx.send(());
-            }
-        }
-    });
-    let guard = ChildGuard(child);
+    let mut cmd = Command::new(bin("wmwatch"));
+    // The shipped model's encoder runtime is found from here (.local/onnxruntime).
+    cmd.arg(stage).args(args).current_dir(root()).stdout(Stdio::null());
     // Generous: the scorer loads five world models, and the machine may be busy building.
-    rx.recv_timeout(Duration::from_secs(180)).unwrap_or_else(|_| panic!("{stage} never logged its ready line"));
-    guard
+    wmwatch_tests::ready_service(cmd, stage, Duration::from_secs(180))
 }
 
 /// The body of `GET /metrics` as a client without OpenMetrics gets it (promtool's input).

@@ -75,24 +75,11 @@ fn publisher(port: u16, args: &[&str]) -> Publisher {
     Publisher { _child: guard, t0_ns, lines }
 }
 
-/// A `wmwatch` service process, once its log says it runs.
+/// A `wmwatch` service process (`args[0]` its subcommand), once its log says it runs.
 fn ready_service(args: &[String]) -> ChildGuard {
-    let mut child =
-        Command::new(bin("wmwatch")).args(args).stdin(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
-    let stderr = child.stderr.take().unwrap();
-    let marker = format!("{} running", args[0]);
-    let (tx, rx) = channel::<()>();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            eprintln!("{line}");
-            if line.contains(&marker) {
-                let _ = tx.send(());
-            }
-        }
-    });
-    let guard = ChildGuard(child);
-    rx.recv_timeout(Duration::from_secs(120)).unwrap_or_else(|_| panic!("{} never logged its ready line", args[0]));
-    guard
+    let mut cmd = Command::new(bin("wmwatch"));
+    cmd.args(args);
+    wmwatch_tests::ready_service(cmd, &args[0], Duration::from_secs(120))
 }
 
 /// A frame as the test saw it in shared memory.

@@ -12,12 +12,12 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
 use serde::Deserialize;
 use wmwatch_dataset::{Dataset, EpisodeReader, Label, Split};
 use wmwatch_eval::{SCORES_FILE, ScoreFile};
-use wmwatch_tests::bin;
+use wmwatch_tests::{wm, wmwatch};
 
 const CAM_A: &str = "/cam_a/image_raw";
 const CAM_B: &str = "/cam_b/image_raw/compressed";
@@ -32,21 +32,6 @@ fn root() -> PathBuf {
 
 fn s(p: &Path) -> String {
     p.display().to_string()
-}
-
-fn wmwatch(args: &[&str]) -> Output {
-    Command::new(bin("wmwatch")).args(args).output().expect("run wmwatch")
-}
-
-fn wm(args: &[&str]) -> String {
-    let out = wmwatch(args);
-    assert!(
-        out.status.success(),
-        "wmwatch {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 fn write_bags(dir: &Path) {

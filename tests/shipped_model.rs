@@ -15,7 +15,7 @@ use std::process::Command;
 use wmwatch_conformal::thresholds::ThresholdsFile;
 use wmwatch_eval::{SCORES_FILE, ScoreFile};
 use wmwatch_model::Ensemble;
-use wmwatch_tests::bin;
+use wmwatch_tests::{bin, succeeded};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
@@ -27,13 +27,7 @@ fn shipped() -> PathBuf {
 
 fn wm(args: &[&str]) -> String {
     let out = Command::new(bin("wmwatch")).current_dir(root()).args(args).output().expect("run wmwatch");
-    assert!(
-        out.status.success(),
-        "wmwatch {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
+    succeeded(args, &out).0
 }
 
 #[test]

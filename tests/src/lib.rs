@@ -17,6 +17,48 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// Runs `wmwatch ARGS` (the binary of this `cargo test` run) to its end.
+pub fn wmwatch(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(bin("wmwatch")).args(args).output().expect("run wmwatch")
+}
+
+/// The stdout and stderr of a `wmwatch ARGS` that must have succeeded; a failure panics with
+/// both.
+pub fn succeeded(args: &[&str], out: &std::process::Output) -> (String, String) {
+    let (stdout, stderr) =
+        (String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned());
+    assert!(out.status.success(), "wmwatch {args:?} failed:\n{stdout}\n{stderr}");
+    (stdout, stderr)
+}
+
+/// Runs `wmwatch ARGS`, which must succeed; its stdout.
+pub fn wm(args: &[&str]) -> String {
+    succeeded(args, &wmwatch(args)).0
+}
+
+/// Starts a service process (`cmd`, whose stdin is closed and stderr taken here) and waits
+/// up to `timeout` for its ready line, `<stage> running` (logged once its shared-memory and
+/// Zenoh endpoints are open); its log still goes to this test's stderr.
+pub fn ready_service(mut cmd: std::process::Command, stage: &str, timeout: Duration) -> ChildGuard {
+    use std::io::BufRead;
+    use std::process::Stdio;
+    let mut child = cmd.stdin(Stdio::null()).stderr(Stdio::piped()).spawn().expect("spawn a service");
+    let stderr = child.stderr.take().expect("piped");
+    let marker = format!("{stage} running");
+    let (tx, rx) = std::sync::mpsc::channel::<()>();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            if line.contains(&marker) {
+                let _ = tx.send(());
+            }
+        }
+    });
+    let guard = ChildGuard(child);
+    rx.recv_timeout(timeout).unwrap_or_else(|_| panic!("{stage} never logged its ready line"));
+    guard
+}
+
 /// A fleet id no other test or run uses.
 pub fn unique_fleet(tag: &str) -> wmwatch_proto::FleetId {
     wmwatch_proto::FleetId::new(format!(
