@@ -2,6 +2,9 @@
 
 use std::time::Duration;
 
+use gstreamer as gst;
+use gstreamer::prelude::*;
+
 /// Why a pipeline or a video file could not give a frame.
 ///
 /// Every variant names `origin`: the video file (`file /data/ep0.mp4`) or the pipeline
@@ -80,6 +83,16 @@ impl GstError {
             debug: debug.map(|d| one_line(&d)),
         }
     }
+
+    /// The error an element posted on the bus (`msg` is the message `e` is the view of).
+    pub(crate) fn posted(origin: &str, msg: &gst::Message, e: &gst::message::Error) -> Self {
+        GstError::element(origin, source_path(msg), e.error().message().to_string(), e.debug().map(|d| d.to_string()))
+    }
+}
+
+/// The path of the element that posted `msg`, or `pipeline` when it names none.
+pub(crate) fn source_path(msg: &gst::Message) -> String {
+    msg.src().map(|s| s.path_string().to_string()).unwrap_or_else(|| "pipeline".into())
 }
 
 /// GStreamer's messages can span lines; a log line should not.

@@ -25,7 +25,7 @@ use gstreamer_video::prelude::*;
 use gstreamer_video::{VideoFormat, VideoFrameRef, VideoInfo};
 
 use crate::GstError;
-use crate::error::one_line;
+use crate::error::{one_line, source_path};
 
 /// Name of the appended queue, appsink and capsfilter (unlikely to clash with a user's names).
 const QUEUE: &str = "wmwatch_queue";
@@ -194,17 +194,10 @@ impl RgbPipeline {
     /// at debug level).
     fn bus_error(&self) -> Option<GstError> {
         while let Some(msg) = self.bus.pop_filtered(&[gst::MessageType::Error, gst::MessageType::Warning]) {
-            let element = msg.src().map(|s| s.path_string().to_string()).unwrap_or_else(|| "pipeline".into());
             match msg.view() {
-                gst::MessageView::Error(e) => {
-                    return Some(GstError::element(
-                        &self.origin,
-                        element,
-                        e.error().message().to_string(),
-                        e.debug().map(|d| d.to_string()),
-                    ));
-                }
+                gst::MessageView::Error(e) => return Some(GstError::posted(&self.origin, &msg, e)),
                 gst::MessageView::Warning(w) => {
+                    let element = source_path(&msg);
                     tracing::debug!(origin = %self.origin, element, warning = %w.error(), "GStreamer warning");
                 }
                 _ => {}

@@ -87,12 +87,7 @@ impl TestVideo {
                 )
                 .ok_or(GstError::Stalled { origin: origin.clone(), waited: timeout })?;
             match msg.view() {
-                gst::MessageView::Error(e) => Err(GstError::element(
-                    &origin,
-                    msg.src().map(|s| s.path_string().to_string()).unwrap_or_else(|| "pipeline".into()),
-                    e.error().message().to_string(),
-                    e.debug().map(|d| d.to_string()),
-                )),
+                gst::MessageView::Error(e) => Err(GstError::posted(&origin, &msg, e)),
                 _ => Ok(()),
             }
         })();
