@@ -182,9 +182,9 @@ impl Ros2SourceConfig {
     /// `action_dim`, or from their specs when those list every element (0 when neither says:
     /// [`Ros2SourceConfig::validate`] refuses that).
     pub fn shape(&self) -> FrameShape {
-        let dim = |spec: Option<&str>, ty: Option<&str>, default: MsgType, given: Option<u32>| {
+        let dim = |spec: &str, ty: Option<&str>, default: MsgType, given: Option<u32>| {
             given.or_else(|| {
-                let spec: VectorSpec = spec?.parse().ok()?;
+                let spec: VectorSpec = spec.parse().ok()?;
                 let ty = ty.map_or(Some(default), MsgType::from_ros_name)?;
                 TopicDecoder::vector(&spec, ty.ros_name()).ok()?.dim().map(|d| d as u32)
             })
@@ -193,12 +193,11 @@ impl Ros2SourceConfig {
             views: self.cameras.len() as u32,
             height: self.height,
             width: self.width,
-            state_dim: dim(Some(&self.state), self.state_type.as_deref(), MsgType::JointState, self.state_dim)
-                .unwrap_or(0),
+            state_dim: dim(&self.state, self.state_type.as_deref(), MsgType::JointState, self.state_dim).unwrap_or(0),
             action_dim: match &self.action {
                 None => self.action_dim.unwrap_or(0),
                 Some(a) => {
-                    dim(Some(a), self.action_type.as_deref(), MsgType::Float64MultiArray, self.action_dim).unwrap_or(0)
+                    dim(a, self.action_type.as_deref(), MsgType::Float64MultiArray, self.action_dim).unwrap_or(0)
                 }
             },
         }
