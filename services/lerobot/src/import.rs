@@ -241,8 +241,6 @@ pub struct ImportSummary {
     pub imported: Vec<EpisodeReport>,
     /// Episodes refused.
     pub refused: Vec<EpisodeError>,
-    /// Episodes the target data set held before.
-    pub existing: usize,
 }
 
 /// One table row, as read.
@@ -602,7 +600,7 @@ pub fn import(
     mut progress: impl FnMut(&Result<EpisodeReport, EpisodeError>),
 ) -> Result<ImportSummary, ImportError> {
     let mut out = open_target(out_dir)?;
-    let mut summary = ImportSummary { existing: out.manifest.episodes.len(), ..ImportSummary::default() };
+    let mut summary = ImportSummary::default();
     let mut importer = Importer::new(ds, plan, opts, open_video);
     for rec in ds.episodes.iter().filter(|e| plan.episodes.binary_search(&e.index).is_ok()) {
         let result = importer.import_episode(rec, &out);
