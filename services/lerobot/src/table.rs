@@ -141,12 +141,9 @@ impl Table {
             })?;
             picked.push(Arc::clone(f));
         }
-        let root = self.reader.metadata().file_metadata().schema();
-        let projection = Type::group_type_builder(root.name())
-            .with_fields(picked)
-            .build()
-            .map_err(|source| TableError::Parquet { file: self.file.clone(), source })?;
         let parquet = |source| TableError::Parquet { file: self.file.clone(), source };
+        let root = self.reader.metadata().file_metadata().schema();
+        let projection = Type::group_type_builder(root.name()).with_fields(picked).build().map_err(parquet)?;
         let iter = self.reader.get_row_iter(Some(projection)).map_err(parquet)?;
         let mut out = Vec::with_capacity(self.num_rows() as usize);
         for (i, row) in iter.enumerate() {
