@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use wmwatch_dataset::manifest::{EPISODES_DIR, MANIFEST_FILE, entry};
+use wmwatch_dataset::manifest::{EPISODES_DIR, entry};
 use wmwatch_dataset::{Dataset, Label};
 use wmwatch_proto::{EpisodeId, RobotId};
 use wmwatch_ros::bag::Bag;
@@ -289,9 +289,7 @@ pub fn run(args: ImportRosbagArgs) -> anyhow::Result<()> {
             }
         }
     }
-    fs_err::create_dir_all(args.out.join(EPISODES_DIR))?;
-    let mut ds =
-        if args.out.join(MANIFEST_FILE).exists() { Dataset::open(&args.out)? } else { Dataset::new(&args.out) };
+    let mut ds = Dataset::open_or_new(&args.out)?;
     for (bag, id, _) in &jobs {
         anyhow::ensure!(
             !ds.manifest.episodes.iter().any(|e| e.id == id.as_str()),

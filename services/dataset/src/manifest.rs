@@ -246,6 +246,14 @@ impl Dataset {
         Self { dir: dir.to_path_buf(), manifest: Manifest { format_version: MANIFEST_VERSION, episodes: Vec::new() } }
     }
 
+    /// The data set in `dir` to add episodes to, its `episodes/` folder made: the one there,
+    /// or a new, empty one (the manifest not yet written) where `dir` has no manifest.
+    pub fn open_or_new(dir: &Path) -> Result<Self, DatasetError> {
+        let episodes = dir.join(EPISODES_DIR);
+        std::fs::create_dir_all(&episodes).map_err(|source| DatasetError::Io { file: episodes, source })?;
+        if dir.join(MANIFEST_FILE).exists() { Self::open(dir) } else { Ok(Self::new(dir)) }
+    }
+
     /// The folder.
     pub fn dir(&self) -> &Path {
         &self.dir
@@ -384,6 +392,20 @@ mod tests {
             });
         }
         d
+    }
+
+    #[test]
+    fn open_or_new_starts_a_data_set_and_then_opens_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("data");
+        let mut d = Dataset::open_or_new(&out).unwrap();
+        assert!(d.manifest.episodes.is_empty() && out.join(EPISODES_DIR).is_dir());
+        d.manifest.episodes = ds(2, 1).manifest.episodes;
+        for e in &d.manifest.episodes {
+            std::fs::write(out.join(&e.file), b"").unwrap();
+        }
+        d.save().unwrap();
+        assert_eq!(Dataset::open_or_new(&out).unwrap().manifest.episodes.len(), 3);
     }
 
     #[test]
