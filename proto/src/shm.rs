@@ -407,12 +407,14 @@ impl<'a> FrameView<'a> {
     }
 }
 
-/// Copies `src` into uninitialised `dst` of the same length.
+/// Copies `src` into uninitialised `dst` of the same length: a memcpy in every build (a
+/// per-byte loop costs milliseconds per 720p view in a debug build; sources call this per
+/// frame).
 pub fn write_bytes(dst: &mut [MaybeUninit<u8>], src: &[u8]) {
     assert_eq!(dst.len(), src.len(), "write_bytes: length mismatch");
-    for (d, s) in dst.iter_mut().zip(src) {
-        d.write(*s);
-    }
+    // SAFETY: both slices are valid for `len` bytes and do not overlap (`dst` is borrowed
+    // mutably); MaybeUninit<u8> has the size and alignment of u8.
+    unsafe { std::ptr::copy_nonoverlapping(src.as_ptr(), dst.as_mut_ptr().cast::<u8>(), src.len()) };
 }
 
 /// Zeroes uninitialised bytes and returns them as an ordinary slice, for sources that draw
