@@ -138,6 +138,18 @@ id_type!(
     EpisodeId,
     "episode"
 );
+impl EpisodeId {
+    /// `base` (a valid id, e.g. a robot's) cut short where needed so that `base` + `suffix`
+    /// fits in [`MAX_ID_LEN`]: the suffix, which tells episodes apart, is always kept whole.
+    pub fn suffixed(base: &str, suffix: &str) -> Result<Self, IdError> {
+        let keep = base.len().min(MAX_ID_LEN.saturating_sub(suffix.len()));
+        // Ids are ASCII (validated), so any byte index is a character boundary; an invalid
+        // `base` is refused by `new` below, so cut on a boundary in any case.
+        let cut = (0..=keep).rev().find(|&i| base.is_char_boundary(i)).unwrap_or(0);
+        Self::new(format!("{}{suffix}", &base[..cut]))
+    }
+}
+
 id_type!(
     /// One camera view of a robot, e.g. `left-gripper-below`.
     CameraId,
@@ -230,6 +242,15 @@ impl fmt::Debug for RobotKey {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_suffixed_episode_id_keeps_its_suffix_whole() {
+        assert_eq!(EpisodeId::suffixed("arm-0", "-cam0001").unwrap().as_str(), "arm-0-cam0001");
+        let long = "r".repeat(MAX_ID_LEN);
+        let id = EpisodeId::suffixed(&long, "-ep000007").unwrap();
+        assert_eq!((id.as_str().len(), id.as_str().ends_with("-ep000007")), (MAX_ID_LEN, true));
+        assert!(EpisodeId::suffixed("arm", "/x").is_err(), "the suffix is checked too");
+    }
 
     #[test]
     fn accepts_ordinary_ids() {

@@ -151,10 +151,7 @@ impl ReplaySource {
 }
 
 fn suffixed(id: &EpisodeId, pass: u64) -> EpisodeId {
-    let suffix = format!(".r{pass}");
-    let mut s = id.to_string();
-    s.truncate(wmwatch_proto::ids::MAX_ID_LEN - suffix.len());
-    EpisodeId::new(s + &suffix).expect("an id plus a suffix of valid characters")
+    EpisodeId::suffixed(id.as_str(), &format!(".r{pass}")).expect("an id plus a suffix of valid characters")
 }
 
 impl FrameSource for ReplaySource {

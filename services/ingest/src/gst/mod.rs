@@ -234,10 +234,7 @@ fn fraction(fps: f64) -> (i32, i32) {
 
 /// `<robot>-cam<index>`, the robot part shortened to fit an id.
 fn episode_id(robot: &RobotId, index: u64) -> EpisodeId {
-    let suffix = format!("-cam{index:04}");
-    let mut s = robot.to_string();
-    s.truncate(wmwatch_proto::ids::MAX_ID_LEN - suffix.len());
-    EpisodeId::new(format!("{s}{suffix}")).expect("robot ids are valid episode ids plus a suffix")
+    EpisodeId::suffixed(robot.as_str(), &format!("-cam{index:04}")).expect("a robot id and a suffix make an episode id")
 }
 
 impl FrameSource for GstSource {

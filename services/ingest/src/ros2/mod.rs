@@ -500,10 +500,8 @@ fn new_clock(inputs: &[Input], fps: f64, policy: AlignPolicy, max_gap: Duration)
 fn episode_id(robot: &RobotId, previous: Option<&EpisodeId>) -> EpisodeId {
     let mut ms = wmwatch_runtime::unix_time_ns() / 1_000_000;
     loop {
-        let suffix = format!("-{ms}");
-        let mut s = robot.to_string();
-        s.truncate(wmwatch_proto::ids::MAX_ID_LEN - suffix.len());
-        let id = EpisodeId::new(s + &suffix).expect("a robot id and digits make an episode id");
+        let id =
+            EpisodeId::suffixed(robot.as_str(), &format!("-{ms}")).expect("a robot id and digits make an episode id");
         if previous != Some(&id) {
             return id;
         }
