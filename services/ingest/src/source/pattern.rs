@@ -48,9 +48,10 @@ impl PatternSource {
 }
 
 fn episode_id(robot: &RobotId, index: u64) -> EpisodeId {
-    let mut s = format!("{robot}-ep{index:06}");
-    s.truncate(wmwatch_proto::ids::MAX_ID_LEN);
-    EpisodeId::new(s).expect("robot ids are valid episode ids plus a suffix")
+    // The robot part is cut, not the suffix: cutting the whole id gave a robot id of 40 or
+    // more characters one episode id for every episode.
+    EpisodeId::suffixed(robot.as_str(), &format!("-ep{index:06}"))
+        .expect("robot ids are valid episode ids plus a suffix")
 }
 
 impl FrameSource for PatternSource {
@@ -113,6 +114,13 @@ mod tests {
     use wmwatch_proto::shm::{FrameHeader, FrameView};
 
     use super::*;
+
+    #[test]
+    fn a_long_robot_id_still_gives_each_episode_its_own_id() {
+        let robot: RobotId = "r".repeat(wmwatch_proto::ids::MAX_ID_LEN).parse().unwrap();
+        assert_ne!(episode_id(&robot, 1), episode_id(&robot, 2));
+        assert!(episode_id(&robot, 2).as_str().ends_with("-ep000002"));
+    }
 
     #[test]
     fn pattern_writes_every_byte_and_rolls_episodes() {
