@@ -11,7 +11,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use wmwatch_dataset::manifest::{EPISODES_DIR, MANIFEST_FILE, entry};
+use wmwatch_dataset::manifest::{MANIFEST_FILE, entry};
 use wmwatch_dataset::writer::WriteError;
 use wmwatch_dataset::{Dataset, DatasetError, EpisodeMeta, EpisodeWriter, Label};
 use wmwatch_proto::{EpisodeId, IdError};
@@ -224,14 +224,6 @@ pub enum ImportError {
     /// The target data set could not be opened, created or saved.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
-    /// Its folder could not be created.
-    #[error("{}: {source}", file.display())]
-    Io {
-        /// The folder.
-        file: PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
 }
 
 /// What the import did.
@@ -577,16 +569,6 @@ fn read_rows(file: &Path, plan: &Plan) -> Result<BTreeMap<u64, Vec<FrameRow>>, T
     Ok(out)
 }
 
-/// Opens the wmwatch data set at `dir` to append to, or starts a new one there.
-pub fn open_target(dir: &Path) -> Result<Dataset, ImportError> {
-    if dir.join(MANIFEST_FILE).exists() {
-        return Ok(Dataset::open(dir)?);
-    }
-    let episodes = dir.join(EPISODES_DIR);
-    std::fs::create_dir_all(&episodes).map_err(|source| ImportError::Io { file: episodes, source })?;
-    Ok(Dataset::new(dir))
-}
-
 /// Imports the plan's episodes of `ds` into the wmwatch data set at `out_dir` (created if
 /// need be, appended to otherwise; new episodes have no split), saving the manifest after each
 /// episode so that an interrupted import leaves a usable data set. `progress` is called after
@@ -599,7 +581,7 @@ pub fn import(
     open_video: VideoOpener,
     mut progress: impl FnMut(&Result<EpisodeReport, EpisodeError>),
 ) -> Result<ImportSummary, ImportError> {
-    let mut out = open_target(out_dir)?;
+    let mut out = Dataset::open_or_new(out_dir)?;
     let mut summary = ImportSummary::default();
     let mut importer = Importer::new(ds, plan, opts, open_video);
     for rec in ds.episodes.iter().filter(|e| plan.episodes.binary_search(&e.index).is_ok()) {
