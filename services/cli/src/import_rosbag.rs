@@ -111,11 +111,7 @@ fn episode_label(
     fault_onset_step: Option<u64>,
     success: Option<bool>,
 ) -> Result<EpisodeLabel, String> {
-    let label = match label {
-        "nominal" => Label::Nominal,
-        "failure" => Label::Failure,
-        other => return Err(format!("label {other:?}: expected nominal or failure")),
-    };
+    let label = Label::parse(label).ok_or_else(|| format!("label {label:?}: expected nominal or failure"))?;
     let fault_mode = match (label, fault_mode) {
         (Label::Nominal, None | Some("none")) => "none".to_string(),
         (Label::Nominal, Some(m)) => return Err(format!("a nominal bag has fault_mode none, not {m:?}")),

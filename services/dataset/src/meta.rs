@@ -25,6 +25,12 @@ impl Label {
             Label::Failure => "failure",
         }
     }
+
+    /// The label a metadata value names (`nominal` or `failure`), the inverse of
+    /// [`Label::as_str`].
+    pub fn parse(s: &str) -> Option<Self> {
+        [Label::Nominal, Label::Failure].into_iter().find(|l| l.as_str() == s)
+    }
 }
 
 /// A metadata value is missing or malformed.
@@ -121,11 +127,8 @@ impl EpisodeMeta {
         }
         let id = required("episode_id")?;
         let episode_id = EpisodeId::new(id).map_err(|_| bad("episode_id", id, "not a valid id (A-Z a-z 0-9 _ . -)"))?;
-        let label = match required("label")? {
-            "nominal" => Label::Nominal,
-            "failure" => Label::Failure,
-            other => return Err(bad("label", other, "must be \"nominal\" or \"failure\"")),
-        };
+        let label_s = required("label")?;
+        let label = Label::parse(label_s).ok_or_else(|| bad("label", label_s, "must be \"nominal\" or \"failure\""))?;
         let fps_s = required("fps")?;
         let fps: f64 = fps_s.parse().map_err(|_| bad("fps", fps_s, "not a number"))?;
         if !(fps.is_finite() && fps > 0.0) {
@@ -223,6 +226,14 @@ mod tests {
             robot: None,
             source: Some("test".into()),
         }
+    }
+
+    #[test]
+    fn a_label_parses_back_from_its_metadata_value() {
+        for l in [Label::Nominal, Label::Failure] {
+            assert_eq!(Label::parse(l.as_str()), Some(l));
+        }
+        assert_eq!(Label::parse("Nominal"), None);
     }
 
     #[test]

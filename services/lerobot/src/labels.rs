@@ -140,9 +140,7 @@ fn parse_csv(file: &Path, text: &str, default: &EpisodeLabel) -> Result<BTreeMap
             .map_err(|_| bad(n, format!("episode_index {index_text:?} is not a non-negative integer")))?;
         let label = match get(1) {
             None => default.label,
-            Some("nominal") => Label::Nominal,
-            Some("failure") => Label::Failure,
-            Some(other) => return Err(bad(n, format!("label {other:?}: must be nominal or failure"))),
+            Some(l) => Label::parse(l).ok_or_else(|| bad(n, format!("label {l:?}: must be nominal or failure")))?,
         };
         let fault_mode = match (label, get(2)) {
             (Label::Nominal, None | Some("none")) => "none".to_string(),
