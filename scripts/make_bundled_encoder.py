@@ -2,7 +2,7 @@
 """Write wmwatch's bundled image encoder: a fixed 8x8 block DCT of YCbCr, as one ONNX Conv.
 
 The bundled encoder honours the same contract as the Cosmos encoders wmwatch runs
-(services/encoder): input [B,3,H,W] float32 RGB in [-1, 1], output [B,16,H/8,W/8] float32.
+(crates/ml/encoder): input [B,3,H,W] float32 RGB in [-1, 1], output [B,16,H/8,W/8] float32.
 It is no learned model and has no weights to download; models/README.md says what it is and
 why it stands in for Cosmos.
 
@@ -174,7 +174,7 @@ def pooled_model(name, in_channels, out_channels, size=128, pool=BLOCK, dtype=Te
 
 
 def fixtures():
-    """Malformed encoders for services/encoder/tests/fixtures (each well under 1 KB)."""
+    """Malformed encoders for crates/ml/encoder/tests/fixtures (each well under 1 KB)."""
     return {
         "wrong-input-channels.onnx": pooled_model("wrong_input_channels", 1, 16),
         "wrong-output-channels.onnx": pooled_model("wrong_output_channels", 3, 8),

@@ -7,12 +7,12 @@
 2. From an eval report's scores.json, per fault mode: the mean WM uncertainty over steps 0-29,
    30-59 and 200-299, and the median trajectory statistic (maximum of the causal triangular
    filter of window 50, renormalised over the samples that exist at an episode's start, as in
-   services/conformal).
+   crates/ml/conformal).
 
     .local/venv/bin/python scripts/pusht_analysis.py out/pusht out/pusht-cache out/pusht-model \
         out/pusht-report/scores.json
 
-Reads the latent cache format of services/dataset/src/latent_cache.rs. Needs numpy (in the
+Reads the latent cache format of crates/data/dataset/src/latent_cache.rs. Needs numpy (in the
 venv that scripts/setup makes).
 """
 

@@ -226,7 +226,7 @@ async fn an_encoder_of_the_wrong_shape_is_refused_at_start() {
     let fleet = fleet("shape");
     let mut cfg = tokenizer_config(&fleet, free_port());
     cfg.encoder.model = wmwatch_encoder::workspace_root()
-        .join("services/encoder/tests/fixtures/wrong-input-channels.onnx")
+        .join("crates/ml/encoder/tests/fixtures/wrong-input-channels.onnx")
         .display()
         .to_string();
     let err = wmwatch_tokenizer::run(cfg, new_registry(), Shutdown::new()).await.unwrap_err();

@@ -6,7 +6,7 @@ batch sizes; each round times back-to-back session.run calls for about --seconds
 frames/s; the median of --rounds rounds is printed. Needs numpy and onnxruntime==1.31.1
 (scripts/setup installs both into .local/venv).
 
-  .local/venv/bin/python services/encoder/benches/ort_python.py [--threads 2] [--batches 1 8 32]
+  .local/venv/bin/python crates/ml/encoder/benches/ort_python.py [--threads 2] [--batches 1 8 32]
 
 Output, one line per batch: `batch <B> fps <frames per second>`.
 """

@@ -12,7 +12,7 @@ use std::path::PathBuf;
 
 /// The workspace root (two folders above this crate).
 pub fn workspace() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../..")
 }
 
 /// The bundled encoder for `size x size` inputs.

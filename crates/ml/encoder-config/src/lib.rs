@@ -58,7 +58,7 @@ pub struct UnknownInputSize {
 /// The workspace root this crate was built in (for tests, examples and benches that load the
 /// bundled encoders).
 pub fn workspace_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../..")
 }
 
 /// Where the bundled models are: `$WMWATCH_MODELS`, `./models`, next to the executable's

@@ -120,7 +120,7 @@ impl RustCase {
 fn python_fps(args: &Args, model: &std::path::Path) -> anyhow::Result<Vec<(usize, f64)>> {
     let root = workspace_root();
     let python = root.join(".local/venv/bin/python");
-    let script = root.join("services/encoder/benches/ort_python.py");
+    let script = root.join("crates/ml/encoder/benches/ort_python.py");
     let output = Command::new(&python)
         .arg(&script)
         .arg("--model")

@@ -62,7 +62,7 @@ fn unix_ns() -> u64 {
 
 /// The repository root (the shipped model lives there).
 fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().unwrap()
 }
 
 /// `GET /metrics` from a loopback port (None while nothing answers).

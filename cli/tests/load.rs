@@ -14,7 +14,7 @@ fn one_robot_through_every_stage_gives_a_full_report() {
         .args(["load", "--robots", "1", "--seconds", "4", "--warmup", "3", "--episode-steps", "20"])
         .args(["--metrics-port", &port.to_string(), "--out"])
         .arg(dir.path())
-        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);

@@ -1,4 +1,4 @@
-"""Reference SPARC values pinned by services/baselines/src/sparc.rs's tests.
+"""Reference SPARC values pinned by crates/ml/baselines/src/sparc.rs's tests.
 
 `sparc` is the authors' reference implementation (Balasubramanian et al. 2015, the `sparc`
 function of their public SPARC code), copied verbatim. `sparc_capped` is the same with the
