@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use wmwatch_dataset::manifest::{PAPER_PROPORTIONS, entry};
 use wmwatch_dataset::{Dataset, EpisodeMeta, EpisodeWriter, ImageEncoding, Label};
-use wmwatch_sim::{Episode, FaultMode, FaultSpec, SUCCESS_COVERAGE, SimConfig};
+use wmwatch_sim::{Episode, FaultMode, FaultSpec, SUCCESS_COVERAGE, SimConfig, TimeVariation, Twin};
 
 use wmwatch_plot::font::{draw_text, text_width};
 
@@ -58,6 +58,30 @@ pub struct RecordArgs {
     /// Worker threads (default: the number of cores).
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// Nominal variation in time: each episode (nominal or not) idles at its start for a
+    /// number of steps drawn uniformly from 0 to this many seconds.
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.0)]
+    pub max_start_delay: f64,
+    /// Nominal variation in pace: each episode's expert runs at a pace drawn uniformly from
+    /// MIN:MAX times the nominal speed (e.g. 0.8:1.2).
+    #[arg(long, value_name = "MIN:MAX", default_value = "1:1", value_parser = parse_pace)]
+    pub pace: [f32; 2],
+}
+
+/// Parses `MIN:MAX` (or one number for both) as a pace range inside the simulator's limits.
+fn parse_pace(s: &str) -> Result<[f32; 2], String> {
+    let (lo, hi) = s.split_once(':').unwrap_or((s, s));
+    let num = |v: &str| v.trim().parse::<f32>().map_err(|_| format!("{v:?} is not a number"));
+    let (lo, hi) = (num(lo)?, num(hi)?);
+    let ok = |p: f32| (wmwatch_sim::MIN_PACE..=wmwatch_sim::MAX_PACE).contains(&p);
+    if !(ok(lo) && ok(hi) && lo <= hi) {
+        return Err(format!(
+            "pace {s:?} must be MIN:MAX with {} <= MIN <= MAX <= {}",
+            wmwatch_sim::MIN_PACE,
+            wmwatch_sim::MAX_PACE
+        ));
+    }
+    Ok([lo, hi])
 }
 
 /// Flags of `wmwatch sim check`.
@@ -125,9 +149,18 @@ fn parse_fault_arg(s: &str) -> anyhow::Result<(FaultMode, usize, u32)> {
 }
 
 fn jobs(a: &RecordArgs) -> anyhow::Result<Vec<Job>> {
-    let base = SimConfig { seed: 0, image_size: a.size, fps: a.fps, steps: a.steps, fault: None };
+    anyhow::ensure!(
+        a.max_start_delay.is_finite() && a.max_start_delay >= 0.0,
+        "--max-start-delay {} must be a non-negative number of seconds",
+        a.max_start_delay
+    );
+    let timing = TimeVariation { max_start_delay_s: a.max_start_delay, pace: a.pace };
+    let base = SimConfig { seed: 0, image_size: a.size, fps: a.fps, steps: a.steps, ..SimConfig::default() };
     let mut jobs: Vec<Job> = (0..a.nominal)
-        .map(|i| Job { id: format!("nominal-{i:05}"), cfg: SimConfig { seed: a.seed + i as u64, ..base.clone() } })
+        .map(|i| Job {
+            id: format!("nominal-{i:05}"),
+            cfg: timing.apply(SimConfig { seed: a.seed + i as u64, ..base.clone() }),
+        })
         .collect();
     // A mode given more than once (e.g. at two onsets) numbers its episodes on from where its
     // previous --fault left off, so ids and seeds stay distinct.
@@ -143,11 +176,11 @@ fn jobs(a: &RecordArgs) -> anyhow::Result<Vec<Job>> {
         let first = next.get(&mode).copied().unwrap_or(0);
         next.insert(mode, first + count);
         for j in first..first + count {
-            let cfg = SimConfig {
+            let cfg = timing.apply(SimConfig {
                 seed: a.seed + 1_000_000 * (m + 1) + j as u64,
                 fault: Some(FaultSpec::new(mode, onset)),
                 ..base.clone()
-            };
+            });
             jobs.push(Job { id: format!("{}-{j:05}", mode.name()), cfg });
         }
     }
@@ -167,6 +200,13 @@ struct Recorded {
     bytes: u64,
 }
 
+impl Recorded {
+    /// Steps from the onset to the first evidence, where both exist.
+    fn evidence_lag(&self) -> Option<u64> {
+        Some(self.meta.first_evidence_step? - self.meta.fault_onset_step?)
+    }
+}
+
 fn record_one(ds: &Dataset, job: &Job, encoding: ImageEncoding) -> anyhow::Result<Recorded> {
     let cfg = &job.cfg;
     let fault = cfg.fault.map(|f| f.mode.name().to_string()).unwrap_or_else(|| "none".into());
@@ -176,6 +216,9 @@ fn record_one(ds: &Dataset, job: &Job, encoding: ImageEncoding) -> anyhow::Resul
         fault_mode: fault.clone(),
         fault_onset_step: cfg.fault.map(|f| u64::from(f.onset_step)),
         fault_strength: cfg.fault.map(|f| f64::from(f.strength)),
+        first_evidence_step: None,
+        start_delay_steps: None,
+        pace: None,
         seed: Some(cfg.seed),
         fps: cfg.fps,
         cameras: vec!["top".parse()?],
@@ -187,9 +230,13 @@ fn record_one(ds: &Dataset, job: &Job, encoding: ImageEncoding) -> anyhow::Resul
         robot: None,
         source: Some(format!("wmwatch-sim {}", env!("CARGO_PKG_VERSION"))),
     };
-    // Success is only known at the end, but the metadata goes first: run the episode once to
-    // learn it (physics is cheap next to encoding), then record it for real.
+    meta.start_delay_steps = (cfg.start_delay_steps > 0).then_some(u64::from(cfg.start_delay_steps));
+    meta.pace = (cfg.pace != 1.0).then_some(f64::from(cfg.pace));
+    // Success and the fault's first evidence are only known at the end, but the metadata goes
+    // first: run the episode once beside its fault-free twin to learn them (physics is cheap
+    // next to encoding), then record it for real.
     let mut probe = Episode::new(cfg.clone())?;
+    let mut twin = cfg.fault.is_some().then(|| Twin::new(cfg)).transpose()?;
     let mut scratch = vec![0u8; probe.frame_len()];
     let mut first_success = None;
     while !probe.is_done() {
@@ -197,8 +244,12 @@ fn record_one(ds: &Dataset, job: &Job, encoding: ImageEncoding) -> anyhow::Resul
         if first_success.is_none() && r.coverage > SUCCESS_COVERAGE {
             first_success = Some(r.step);
         }
+        if let Some(t) = &mut twin {
+            t.observe(&probe, &r);
+        }
     }
     meta.success = Some(first_success.is_some());
+    meta.first_evidence_step = twin.and_then(|t| t.first_evidence()).map(u64::from);
 
     let path = ds.episode_path(&job.id);
     let mut w = EpisodeWriter::create(&path, &meta, encoding)?;
@@ -275,7 +326,10 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
         a.out.display(),
         bytes as f64 / 1e6
     );
-    println!("{:<16} {:>8} {:>9} {:>22}", "mode", "episodes", "success", "steps to success (mean)");
+    println!(
+        "{:<16} {:>8} {:>9} {:>22} {:>14} {:>22}",
+        "mode", "episodes", "success", "steps to success (mean)", "with evidence", "onset->evidence median"
+    );
     let mut modes: Vec<String> = recorded.iter().map(|r| r.fault.clone()).collect();
     modes.dedup();
     for m in modes {
@@ -287,7 +341,20 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
             format!("{:.1}", ok.iter().map(|&s| f64::from(s) + 1.0).sum::<f64>() / ok.len() as f64)
         };
         let name = if m == "none" { "nominal" } else { &m };
-        println!("{name:<16} {:>8} {:>8.1}% {mean:>22}", rs.len(), 100.0 * ok.len() as f64 / rs.len() as f64);
+        let mut lags: Vec<u64> = rs.iter().filter_map(|r| r.evidence_lag()).collect();
+        lags.sort_unstable();
+        let (with, lag) = if m == "none" {
+            ("-".to_string(), "-".to_string())
+        } else if lags.is_empty() {
+            ("0".to_string(), "-".to_string())
+        } else {
+            (lags.len().to_string(), format!("{} steps", lags[lags.len() / 2]))
+        };
+        println!(
+            "{name:<16} {:>8} {:>8.1}% {mean:>22} {with:>14} {lag:>22}",
+            rs.len(),
+            100.0 * ok.len() as f64 / rs.len() as f64
+        );
     }
     print!("{}", crate::dataset::info(&ds));
     Ok(())

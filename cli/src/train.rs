@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use wmwatch_dataset::latent_cache::LatentCache;
 use wmwatch_dataset::{Dataset, Split};
 use wmwatch_eval::{EpisodeScores, SCORES_FILE, ScoreFile};
-use wmwatch_model::{Curriculum, Ensemble, TrainConfig, TrainEvent, VarianceLoss, WorldModelConfig};
+use wmwatch_model::{
+    Curriculum, Ensemble, MemberEvent, Preset, PresetValues, TrainConfig, TrainEvent, VarianceLoss, WorldModelConfig,
+};
 use wmwatch_plot::{Axes, Marker, PALETTE, Series, line_chart};
 
 use crate::say;
@@ -28,8 +30,8 @@ pub struct TrainArgs {
     /// What the other defaults are: `detector` (an ensemble of small members with randomized
     /// priors, trained at horizon 1: docs/pusht/ablation.md) or `paper` (one world model, the
     /// paper's width and curriculum). Any flag below overrides its preset value.
-    #[arg(long, value_enum, default_value_t = Preset::Detector)]
-    pub preset: Preset,
+    #[arg(long, value_enum, default_value_t = PresetArg::Detector)]
+    pub preset: PresetArg,
     /// Most epochs (detector: 16, paper: 200).
     #[arg(long)]
     pub epochs: Option<u32>,
@@ -92,7 +94,7 @@ pub struct TrainArgs {
 
 /// `--preset`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Preset {
+pub enum PresetArg {
     /// The default detector: 5 members of width 64, randomized prior 1, horizon 1, lr 2e-3,
     /// 16 epochs of 4096 windows, 512 validation windows.
     Detector,
@@ -101,34 +103,22 @@ pub enum Preset {
     Paper,
 }
 
-/// The values `--preset` gives the flags left out.
-struct Resolved {
-    epochs: u32,
-    samples_per_epoch: Option<usize>,
-    val_samples: Option<usize>,
-    lr: f64,
-    max_horizon: usize,
-    d_model: usize,
-    members: usize,
-    prior_scale: f32,
-}
-
-impl Resolved {
-    fn of(a: &TrainArgs) -> Self {
-        let (epochs, samples, val, lr, horizon, d_model, members, prior) = match a.preset {
-            Preset::Detector => (16, Some(4096), Some(512), 2e-3, 1, 64, 5, 1.0),
-            Preset::Paper => (200, None, None, 3e-4, 32, 128, 1, 0.0),
-        };
-        Self {
-            epochs: a.epochs.unwrap_or(epochs),
-            samples_per_epoch: a.samples_per_epoch.or(samples),
-            val_samples: a.val_samples.or(val),
-            lr: a.lr.unwrap_or(lr),
-            max_horizon: a.max_horizon.unwrap_or(horizon),
-            d_model: a.d_model.unwrap_or(d_model),
-            members: a.members.unwrap_or(members),
-            prior_scale: a.prior_scale.unwrap_or(prior),
-        }
+/// The preset's values, with every flag given overriding its own.
+fn resolve(a: &TrainArgs) -> PresetValues {
+    let p = match a.preset {
+        PresetArg::Detector => Preset::Detector,
+        PresetArg::Paper => Preset::Paper,
+    }
+    .values();
+    PresetValues {
+        epochs: a.epochs.unwrap_or(p.epochs),
+        samples_per_epoch: a.samples_per_epoch.or(p.samples_per_epoch),
+        val_samples: a.val_samples.or(p.val_samples),
+        lr: a.lr.unwrap_or(p.lr),
+        max_horizon: a.max_horizon.unwrap_or(p.max_horizon),
+        d_model: a.d_model.unwrap_or(p.d_model),
+        members: a.members.unwrap_or(p.members),
+        prior_scale: a.prior_scale.unwrap_or(p.prior_scale),
     }
 }
 
@@ -202,7 +192,7 @@ impl NominalData {
 
 /// Runs `wmwatch train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
-    let r = Resolved::of(&a);
+    let r = resolve(&a);
     let NominalData { cache, train_ids, val_ids, data } = a.data.open()?;
     let first = cache.episode(&train_ids[0])?;
     let h = first.header();
@@ -267,36 +257,46 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         r.prior_scale
     );
     let start = std::time::Instant::now();
-    if r.members == 1 {
-        train_one(cfg, &data, "")?;
-    } else {
-        let ensemble_file = a.out.join(wmwatch_model::ensemble::ENSEMBLE_FILE);
-        anyhow::ensure!(
-            a.resume || !ensemble_file.exists(),
-            "{}: already holds an ensemble; pass --resume to continue it or choose another folder",
-            a.out.display()
-        );
-        fs_err::create_dir_all(&a.out)?;
-        let mut members = Vec::new();
-        for k in 0..r.members {
-            let dir = format!("member-{k}");
-            let seed = a.seed + k as u64;
-            let out = a.out.join(&dir);
-            let done = wmwatch_model::ModelCard::read(&out).is_ok_and(|c| c.stopped.is_some());
-            if done && a.resume {
-                println!("member {k} (seed {seed}): already trained, kept");
-            } else {
-                println!("member {k} of {} (seed {seed}) -> {}", r.members, out.display());
-                let member = TrainConfig { seed, checkpoint_dir: Some(out), ..cfg.clone() };
-                train_one(member, &data, &format!("member {k}: "))?;
-            }
-            members.push(wmwatch_model::MemberEntry { dir, seed });
+    let bar = indicatif::ProgressBar::new(0).with_style(
+        indicatif::ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {msg}")
+            .expect("valid")
+            .progress_chars("=> "),
+    );
+    let ensemble = r.members > 1;
+    let label = |k: usize| if ensemble { format!("member {k}: ") } else { String::new() };
+    let member_dir = |k: usize| if ensemble { a.out.join(wmwatch_model::member_dir_name(k)) } else { a.out.clone() };
+    let cards = wmwatch_model::train_ensemble(&cfg, r.members, &a.out, &data, &mut |e| match e {
+        MemberEvent::Kept { member, seed } => {
+            say(&bar, format!("member {member} (seed {seed}): already trained, kept"))
         }
-        wmwatch_model::EnsembleCard { format_version: 1, members }.write(&a.out)?;
-        let cards: Vec<_> = wmwatch_model::ensemble::member_dirs(&a.out)?
-            .iter()
-            .map(|d| wmwatch_model::ModelCard::read(d))
-            .collect::<Result<_, _>>()?;
+        MemberEvent::Started { member, seed } if ensemble => {
+            say(&bar, format!("member {member} of {} (seed {seed}) -> {}", r.members, member_dir(member).display()))
+        }
+        MemberEvent::Train { member, event } => show_train_event(&bar, &label(member), event),
+        MemberEvent::Finished { member, outcome } => {
+            let card = &outcome.card;
+            let out = member_dir(member);
+            if let Err(e) = fs_err::write(out.join("loss-curve.png"), loss_curve(card)) {
+                say(&bar, format!("{}could not write the loss curve: {e}", label(member)));
+            }
+            say(
+                &bar,
+                format!(
+                    "{}best epoch {:?}, val loss {:?}, {} epochs in {:.0} s -> {} (model.safetensors, model.json, loss-curve.png)",
+                    label(member),
+                    card.best_epoch,
+                    card.best_val_loss,
+                    card.epochs.len(),
+                    card.training_seconds,
+                    out.display()
+                ),
+            );
+            say(&bar, format!("{}pixel term: {}; scaled: {}", label(member), card.pixel_term, card.scaled.join("; ")));
+        }
+        _ => {}
+    })?;
+    bar.finish_and_clear();
+    if ensemble {
         fs_err::write(a.out.join("loss-curve.png"), ensemble_loss_curve(&cards))?;
         let secs: f64 = cards.iter().map(|c| c.training_seconds).sum();
         println!("ensemble of {} members ({secs:.0} s of training in all) -> {}", cards.len(), a.out.display());
@@ -326,15 +326,9 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Trains one model (or ensemble member) into `cfg.checkpoint_dir`, with a progress bar.
-fn train_one(cfg: TrainConfig, data: &wmwatch_model::TrainData, label: &str) -> anyhow::Result<()> {
-    let out = cfg.checkpoint_dir.clone().expect("train sets a checkpoint folder");
-    let bar = indicatif::ProgressBar::new(0).with_style(
-        indicatif::ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {msg}")
-            .expect("valid")
-            .progress_chars("=> "),
-    );
-    let mut on_event = |e: &TrainEvent| match e {
+/// One training event on the progress bar.
+fn show_train_event(bar: &indicatif::ProgressBar, label: &str, e: &TrainEvent) {
+    match e {
         TrainEvent::EpochStarted { epoch, horizon, batches, .. } => {
             bar.reset();
             bar.set_length(*batches as u64);
@@ -349,7 +343,7 @@ fn train_one(cfg: TrainConfig, data: &wmwatch_model::TrainData, label: &str) -> 
         }
         TrainEvent::EpochFinished { record, improved } => {
             say(
-                &bar,
+                bar,
                 format!(
                     "{label}epoch {:>3} horizon {:>2}: train {:.5} val {:.5} (z {:.6} nll {:.4}){} {:.1} s",
                     record.epoch,
@@ -363,24 +357,9 @@ fn train_one(cfg: TrainConfig, data: &wmwatch_model::TrainData, label: &str) -> 
                 ),
             );
         }
-        TrainEvent::Stopped(reason) => say(&bar, format!("{label}stopped: {reason:?}")),
+        TrainEvent::Stopped(reason) => say(bar, format!("{label}stopped: {reason:?}")),
         _ => {}
-    };
-    let outcome = wmwatch_model::train(cfg, data, &mut on_event)?;
-    bar.finish_and_clear();
-    let card = &outcome.card;
-    let png = loss_curve(card);
-    fs_err::write(out.join("loss-curve.png"), png)?;
-    println!(
-        "{label}best epoch {:?}, val loss {:?}, {} epochs in {:.0} s -> {} (model.safetensors, model.json, loss-curve.png)",
-        card.best_epoch,
-        card.best_val_loss,
-        card.epochs.len(),
-        card.training_seconds,
-        out.display()
-    );
-    println!("{label}pixel term: {}; scaled: {}", card.pixel_term, card.scaled.join("; "));
-    Ok(())
+    }
 }
 
 /// Every member's validation loss per epoch, one line each.
@@ -516,6 +495,7 @@ fn score_one(
         label: e.label,
         fault_mode: e.fault_mode.clone(),
         fault_onset_step: e.fault_onset_step,
+        first_evidence_step: e.first_evidence_step,
         fps: e.fps,
         scores,
     })

@@ -6,7 +6,7 @@ use std::borrow::Borrow;
 use std::collections::HashMap;
 
 use wmwatch_conformal::thresholds::Threshold;
-use wmwatch_conformal::{FilterSpec, TriangularFilter};
+use wmwatch_conformal::{AlarmChange, AlarmState, FilterSpec, TriangularFilter};
 use wmwatch_proto::EpisodeId;
 use wmwatch_proto::RobotKey;
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
@@ -29,9 +29,7 @@ struct Track {
     episode: String,
     last_step: u64,
     filter: TriangularFilter,
-    alarmed: bool,
-    /// Capture time since which the filtered score has been at or below the threshold.
-    below_since_ns: Option<u64>,
+    alarm: AlarmState,
 }
 
 impl Track {
@@ -41,8 +39,7 @@ impl Track {
             episode: episode.to_string(),
             last_step: step,
             filter: TriangularFilter::new(filter),
-            alarmed: false,
-            below_since_ns: None,
+            alarm: AlarmState::new(),
         }
     }
 }
@@ -90,7 +87,7 @@ impl Detector {
         for ((robot, index), (episode, step)) in &open {
             let tracks = self.tracks.entry(*robot).or_insert_with(|| (0..n).map(|_| None).collect());
             let mut track = Track::new(episode.as_str(), *step, self.rules[*index].filter());
-            track.alarmed = true;
+            track.alarm = AlarmState::open();
             tracks[*index] = Some(track);
         }
         open.len()
@@ -110,27 +107,19 @@ impl Detector {
                 // An episode whose stream starts over (its ingest restarted, e.g. after a
                 // SIGKILL: the simulator replays it from step 0 under the same id) gets a fresh
                 // filter, but an alarm open on it stays open: raised once, cleared as usual.
-                let open = track.alarmed && track.episode == s.episode.as_str();
+                let open = track.alarm.is_alarmed() && track.episode == s.episode.as_str();
                 *track = Track::new(s.episode.as_str(), s.step, rule.filter());
-                track.alarmed = open;
+                if open {
+                    track.alarm = AlarmState::open();
+                }
             }
             track.last_step = s.step;
             let f = track.filter.push(value);
-            let mut change = None;
-            if wmwatch_conformal::flagged(f, rule.threshold) {
-                track.below_since_ns = None;
-                if !track.alarmed {
-                    track.alarmed = true;
-                    change = Some(AlarmKind::Raised);
-                }
-            } else if track.alarmed {
-                let since = *track.below_since_ns.get_or_insert(s.capture_time_ns);
-                if s.capture_time_ns.saturating_sub(since) >= self.clear_after_ns {
-                    track.alarmed = false;
-                    track.below_since_ns = None;
-                    change = Some(AlarmKind::Cleared);
-                }
-            }
+            let exceeded = wmwatch_conformal::flagged(f, rule.threshold);
+            let change = track.alarm.update(exceeded, s.capture_time_ns, self.clear_after_ns).map(|c| match c {
+                AlarmChange::Raised => AlarmKind::Raised,
+                AlarmChange::Cleared => AlarmKind::Cleared,
+            });
             out.push(Filtered { rule, index, value: f, change });
         }
         out

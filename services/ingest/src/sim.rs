@@ -91,7 +91,7 @@ impl SimSource {
                 image_size: cfg.image_size,
                 fps: cfg.fps,
                 steps: cfg.steps,
-                fault: None,
+                ..SimConfig::default()
             })?,
             episode_id: episode_id(robot, cfg.seed, 0),
             cfg,
@@ -124,7 +124,14 @@ impl SimSource {
         if let Some(f) = &fault {
             tracing::info!(robot = %self.robot, episode = index, mode = %f.mode, onset_step = f.onset_step, "fault scheduled in this episode");
         }
-        let cfg = SimConfig { seed, image_size: self.cfg.image_size, fps: self.cfg.fps, steps: self.cfg.steps, fault };
+        let cfg = SimConfig {
+            seed,
+            image_size: self.cfg.image_size,
+            fps: self.cfg.fps,
+            steps: self.cfg.steps,
+            fault,
+            ..SimConfig::default()
+        };
         self.episode = Episode::new(cfg)?;
         self.episode_id = episode_id(&self.robot, self.cfg.seed, index);
         self.episode_index = index;

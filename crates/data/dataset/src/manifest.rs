@@ -81,6 +81,9 @@ pub struct EpisodeEntry {
     /// Fault onset step, if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fault_onset_step: Option<u64>,
+    /// The first step at which the fault can be seen, if known ([`crate::EpisodeMeta::first_evidence_step`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub first_evidence_step: Option<u64>,
     /// Split, once assigned.
     #[serde(default)]
     pub split: Option<Split>,
@@ -333,6 +336,7 @@ pub fn entry(meta: &EpisodeMeta, file: String, steps: u64) -> EpisodeEntry {
         label: meta.label,
         fault_mode: meta.fault_mode.clone(),
         fault_onset_step: meta.fault_onset_step,
+        first_evidence_step: meta.first_evidence_step,
         split: None,
         steps,
         fps: meta.fps,
@@ -384,6 +388,7 @@ mod tests {
                 label: if failure { Label::Failure } else { Label::Nominal },
                 fault_mode: if failure { "friction-zero".into() } else { "none".into() },
                 fault_onset_step: None,
+                first_evidence_step: None,
                 split: None,
                 steps: 10,
                 fps: 10.0,

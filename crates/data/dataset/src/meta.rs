@@ -58,6 +58,14 @@ pub struct EpisodeMeta {
     pub fault_onset_step: Option<u64>,
     /// Fault strength, if any.
     pub fault_strength: Option<f64>,
+    /// The first step at which the fault can be seen in what a monitor receives (frames, state),
+    /// if known: for the simulator, the first step at which the episode departs from its
+    /// fault-free twin by a pixel (`wmwatch_sim::Twin`). A fault that never shows has none.
+    pub first_evidence_step: Option<u64>,
+    /// Steps the robot stayed idle before starting its task, if known (nominal variation in time).
+    pub start_delay_steps: Option<u64>,
+    /// The pace of the task relative to nominal, if known (nominal variation in time).
+    pub pace: Option<f64>,
     /// Seed that generated the episode, if generated.
     pub seed: Option<u64>,
     /// Frames (steps) per second.
@@ -100,6 +108,15 @@ impl EpisodeMeta {
         }
         if let Some(v) = self.fault_strength {
             m.insert("fault_strength".into(), format_f64(v));
+        }
+        if let Some(v) = self.first_evidence_step {
+            m.insert("first_evidence_step".into(), v.to_string());
+        }
+        if let Some(v) = self.start_delay_steps {
+            m.insert("start_delay_steps".into(), v.to_string());
+        }
+        if let Some(v) = self.pace {
+            m.insert("pace".into(), format_f64(v));
         }
         if let Some(v) = self.seed {
             m.insert("seed".into(), v.to_string());
@@ -159,14 +176,18 @@ impl EpisodeMeta {
         let (image_width, image_height) = (dim("image_width", 1, side)?, dim("image_height", 1, side)?);
         let state_dim = dim("state_dim", 0, wmwatch_proto::shm::MAX_STATE_DIM)?;
         let action_dim = dim("action_dim", 0, wmwatch_proto::shm::MAX_ACTION_DIM)?;
-        let fault_strength = get("fault_strength")
-            .map(|v| {
-                v.parse::<f64>()
-                    .ok()
-                    .filter(|x| x.is_finite())
-                    .ok_or_else(|| bad("fault_strength", v, "not a finite number"))
-            })
-            .transpose()?;
+        let finite = |key: &'static str| -> Result<Option<f64>, MetaError> {
+            get(key)
+                .map(|v| {
+                    v.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| bad(key, v, "not a finite number"))
+                })
+                .transpose()
+        };
+        let fault_strength = finite("fault_strength")?;
+        let pace = finite("pace")?;
+        if pace.is_some_and(|p| p <= 0.0) {
+            return Err(bad("pace", get("pace").unwrap_or_default(), "must be a positive number"));
+        }
         let success = get("success")
             .map(|v| match v {
                 "true" => Ok(true),
@@ -185,6 +206,9 @@ impl EpisodeMeta {
             fault_mode,
             fault_onset_step: parse_u64("fault_onset_step")?,
             fault_strength,
+            first_evidence_step: parse_u64("first_evidence_step")?,
+            start_delay_steps: parse_u64("start_delay_steps")?,
+            pace,
             seed: parse_u64("seed")?,
             fps,
             cameras,
@@ -215,6 +239,9 @@ mod tests {
             fault_mode: "friction-zero".into(),
             fault_onset_step: Some(40),
             fault_strength: Some(1.0),
+            first_evidence_step: Some(52),
+            start_delay_steps: Some(12),
+            pace: Some(0.9),
             seed: Some(7),
             fps: 10.0,
             cameras: vec!["top".parse().unwrap()],
@@ -258,5 +285,11 @@ mod tests {
         let mut map = meta().to_map();
         map.insert("format_version".into(), "2".into());
         assert_eq!(EpisodeMeta::from_map(&map).unwrap_err().key, "format_version");
+        let mut map = meta().to_map();
+        map.insert("pace".into(), "-1".into());
+        assert_eq!(EpisodeMeta::from_map(&map).unwrap_err().key, "pace");
+        let mut map = meta().to_map();
+        map.insert("first_evidence_step".into(), "soon".into());
+        assert_eq!(EpisodeMeta::from_map(&map).unwrap_err().key, "first_evidence_step");
     }
 }

@@ -27,6 +27,8 @@ use crate::world::World;
 const START_STREAM: u64 = 1;
 /// PRNG stream of the fault (action noise, drift direction).
 const FAULT_STREAM: u64 = 2;
+/// PRNG stream of the nominal variation in time ([`TimeVariation`]).
+const TIMING_STREAM: u64 = 3;
 
 /// How to run one episode. `#[serde(default)]`: any field may be left out.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -42,11 +44,54 @@ pub struct SimConfig {
     pub steps: u32,
     /// The fault to inject, if any.
     pub fault: Option<FaultSpec>,
+    /// Steps the robot stays idle at its start before the expert begins (nominal variation in
+    /// time: a task that does not start at once). During them the agent holds its start.
+    pub start_delay_steps: u32,
+    /// The expert's speed relative to nominal (travel and push speeds scaled by it): nominal
+    /// variation in pace. In `[MIN_PACE, MAX_PACE]`.
+    pub pace: f32,
 }
+
+/// The slowest pace an episode may run at.
+pub const MIN_PACE: f32 = 0.25;
+/// The fastest pace an episode may run at.
+pub const MAX_PACE: f32 = 4.0;
 
 impl Default for SimConfig {
     fn default() -> Self {
-        Self { seed: 0, image_size: 96, fps: 10.0, steps: 300, fault: None }
+        Self { seed: 0, image_size: 96, fps: 10.0, steps: 300, fault: None, start_delay_steps: 0, pace: 1.0 }
+    }
+}
+
+/// Nominal variation in time, drawn per episode from its seed (a PRNG stream of its own, so it
+/// moves neither the start nor the fault): an idle start of 0 to `max_start_delay_s` seconds
+/// and a pace uniform in `pace`. Tasks in a fleet do not start alike or run at one pace; a
+/// detector whose nominal data never shows that mistakes it for a fault.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeVariation {
+    /// The longest idle start, in seconds (uniform in whole steps from 0).
+    pub max_start_delay_s: f64,
+    /// The range of the expert's pace, `[slowest, fastest]` (uniform).
+    pub pace: [f32; 2],
+}
+
+impl TimeVariation {
+    /// No variation: every episode starts at once at the nominal pace.
+    pub const NONE: Self = Self { max_start_delay_s: 0.0, pace: [1.0, 1.0] };
+
+    /// `cfg` with its idle start and pace drawn from its seed. With [`TimeVariation::NONE`],
+    /// `cfg` unchanged.
+    pub fn apply(&self, cfg: SimConfig) -> SimConfig {
+        if *self == Self::NONE {
+            return cfg;
+        }
+        let mut rng = rng::stream(cfg.seed, TIMING_STREAM);
+        let max_steps = (self.max_start_delay_s.max(0.0) * cfg.fps).round() as u64;
+        let start_delay_steps = (rng.next_u64() % (max_steps + 1)) as u32;
+        let [lo, hi] = self.pace;
+        let pace = rng.range(f64::from(lo), f64::from(hi)) as f32;
+        SimConfig { start_delay_steps, pace, ..cfg }
     }
 }
 
@@ -66,6 +111,12 @@ pub enum SimConfigError {
     /// The fault's strength is unusable.
     #[error(transparent)]
     Fault(#[from] FaultSpecError),
+    /// The pace is outside `[MIN_PACE, MAX_PACE]`.
+    #[error("pace {pace} must be in [{MIN_PACE}, {MAX_PACE}]")]
+    Pace {
+        /// The pace given.
+        pace: f32,
+    },
 }
 
 /// What one step recorded. Angles are radians in `(-pi, pi]`; positions are workspace units.
@@ -104,6 +155,17 @@ pub struct Episode {
     /// The frame the camera delivered last (the reset frame before any step); under an active
     /// `camera-freeze` it stays the last frame before onset.
     frame: Vec<u8>,
+    /// What that frame shows.
+    shown: Shown,
+}
+
+/// What a delivered frame shows: a rendered scene, or nothing (a black frame).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shown {
+    /// The scene drawn in the frame (for a frozen camera, the scene it froze on).
+    Scene(Scene),
+    /// A black frame.
+    Black,
 }
 
 impl std::fmt::Debug for Episode {
@@ -126,6 +188,9 @@ impl Episode {
         if let Some(f) = &cfg.fault {
             f.validate()?;
         }
+        if !(MIN_PACE..=MAX_PACE).contains(&cfg.pace) {
+            return Err(SimConfigError::Pace { pace: cfg.pace });
+        }
         let renderer = Renderer::new(cfg.image_size)?;
         let (t_pose, agent) = start_state(cfg.seed);
         let mut fault_rng = rng::stream(cfg.seed, FAULT_STREAM);
@@ -134,7 +199,7 @@ impl Episode {
         let world = World::new(t_pose, agent, 1.0 / cfg.fps);
         let start_agent = world.agent();
         let mut ep = Self {
-            expert: Expert::new(cfg.fps),
+            expert: Expert::with_pace(cfg.fps, cfg.pace),
             world,
             renderer,
             step: 0,
@@ -144,11 +209,13 @@ impl Episode {
             drift_dir,
             history: VecDeque::new(),
             frame: Vec::new(),
+            shown: Shown::Black,
             cfg,
         };
         ep.frame = vec![0; ep.frame_len()];
         let scene = ep.scene(BLOCK_BLUE);
         ep.renderer.render(&scene, &mut ep.frame);
+        ep.shown = Shown::Scene(scene);
         Ok(ep)
     }
 
@@ -197,6 +264,11 @@ impl Episode {
         coverage(self.world.t_pose(), GOAL_POSE)
     }
 
+    /// What the last delivered frame shows (the reset frame's scene before any step).
+    pub fn shown(&self) -> Shown {
+        self.shown
+    }
+
     /// Write the current observation's frame, as the camera delivered it, into `out` (RGB HWC,
     /// every byte written): the frame of the last step, faults included, or the reset frame
     /// before any step. A copy, not a second rendering.
@@ -219,7 +291,9 @@ impl Episode {
         let active = self.active(k);
         let mode = self.fault_mode();
 
-        let action = self.expert.act(&self.observation());
+        // An idle start holds the agent where it is; the expert starts after it, fresh.
+        let action =
+            if k < self.cfg.start_delay_steps { self.start_agent } else { self.expert.act(&self.observation()) };
         let executed = self.execute(action, k, active);
         self.world.set_damping_scale(match self.cfg.fault {
             Some(f) if active => f.damping_scale(),
@@ -242,11 +316,13 @@ impl Episode {
             Some(FaultMode::CameraBlackout) if active => {
                 image_out.fill(0);
                 self.frame.fill(0);
+                self.shown = Shown::Black;
             }
             _ => {
                 let scene = self.scene(self.block_colour(k));
                 self.renderer.render(&scene, image_out);
                 self.frame.copy_from_slice(image_out);
+                self.shown = Shown::Scene(scene);
             }
         }
         self.step += 1;

@@ -76,6 +76,8 @@ enum Mode {
 #[derive(Debug, Clone)]
 pub struct Expert {
     dt: f32,
+    /// Speed relative to nominal: travel and push speeds are scaled by it.
+    pace: f32,
     goal: [f32; 3],
     rho: f32,
     contacts: Vec<Contact>,
@@ -89,8 +91,16 @@ pub struct Expert {
 impl Expert {
     /// An expert acting every `1 / fps` seconds towards the standard goal pose.
     pub fn new(fps: f64) -> Self {
+        Self::with_pace(fps, 1.0)
+    }
+
+    /// An expert moving `pace` times as fast as the nominal one (travel and push speeds scaled;
+    /// its planning and timing rules unchanged): nominal variation in pace, as a slower or
+    /// faster operator's demonstrations would show.
+    pub fn with_pace(fps: f64, pace: f32) -> Self {
         Self {
             dt: (1.0 / fps) as f32,
+            pace,
             goal: GOAL_POSE,
             rho: t_radius_of_gyration(),
             contacts: contacts(),
@@ -160,7 +170,7 @@ impl Expert {
                         self.mode = Mode::Choose;
                         continue;
                     };
-                    let lag = TRAVEL_SPEED * TRACKING_LAG;
+                    let lag = TRAVEL_SPEED * self.pace * TRACKING_LAG;
                     // Sweep past the hull's corners at speed (outside a corner is outside the
                     // hull); slow down only where the agent must stop.
                     if corner {
@@ -196,7 +206,8 @@ impl Expert {
                     }
                     self.mode = Mode::Push { c, steps: steps + 1, still };
                     let err = (want[0] * want[0] + want[1] * want[1] + want[2] * want[2]).sqrt();
-                    let speed = (PUSH_GAIN * err * score).clamp(PUSH_MIN_SPEED, PUSH_MAX_SPEED);
+                    let speed = (PUSH_GAIN * err * score * self.pace)
+                        .clamp(PUSH_MIN_SPEED * self.pace, PUSH_MAX_SPEED * self.pace);
                     let target = centre - n * (speed * TRACKING_LAG + 1.0);
                     return [target.x, target.y];
                 }

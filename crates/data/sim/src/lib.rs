@@ -24,6 +24,7 @@
 
 mod effects;
 mod episode;
+mod evidence;
 mod expert;
 mod fault;
 mod geometry;
@@ -35,7 +36,8 @@ mod world;
 pub use effects::{
     FaultEffect, SUCCESS_COVERAGE, all_faults, fault_effects, first_success, post_contact_travel, run_episode,
 };
-pub use episode::{Episode, SimConfig, SimConfigError, StepRecord};
+pub use episode::{Episode, MAX_PACE, MIN_PACE, Shown, SimConfig, SimConfigError, StepRecord, TimeVariation};
+pub use evidence::{EVIDENCE_PIXELS, Twin, first_evidence};
 pub use expert::{Expert, Observation};
 pub use fault::{FaultMode, FaultSpec, FaultSpecError, ParseFaultModeError, ParseFaultSpecError};
 pub use geometry::{AGENT_RADIUS, GOAL_POSE, T_AREA, WORKSPACE_SIZE, coverage, wrap_angle};

@@ -10,11 +10,14 @@
 //!   statistics with the finite-sample correction.
 //! - [`jackknife`]: the delete-d jackknife over K random half splits of the held-out nominal
 //!   set, reporting nominal, failure and count-weighted accuracy as mean ± std.
+//! - [`AlarmState`]: when an alarm is raised and cleared, for the alerter and the evaluation.
 //! - [`auroc`] and [`first_crossing`] for reports.
 
+mod alarm;
 mod jackknife;
 pub mod thresholds;
 
+pub use alarm::{AlarmChange, AlarmState, raised_at};
 pub use jackknife::{FoldResult, Jackknife, JackknifeConfig, MeanStd, jackknife};
 pub use thresholds::Threshold;
 

@@ -205,6 +205,7 @@ mod tests {
             label,
             fault_mode: mode.into(),
             fault_onset_step: onset,
+            first_evidence_step: onset,
             fps: 10.0,
             scores: BTreeMap::from([("s".to_string(), series.to_vec())]),
         }

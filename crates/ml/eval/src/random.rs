@@ -64,6 +64,7 @@ mod tests {
             label: Label::Nominal,
             fault_mode: "nominal".into(),
             fault_onset_step: None,
+            first_evidence_step: None,
             fps: 10.0,
             scores: BTreeMap::from([("a".to_string(), vec![None; steps]), ("b".to_string(), vec![Some(1.0); 2])]),
         };
@@ -109,6 +110,7 @@ mod tests {
                 label,
                 fault_mode: if label == Label::Nominal { "nominal".into() } else { "fault".into() },
                 fault_onset_step: (label != Label::Nominal).then_some(10),
+                first_evidence_step: None,
                 fps: 10.0,
                 scores: BTreeMap::from([("x".to_string(), vec![Some(0.0); 100])]),
             };

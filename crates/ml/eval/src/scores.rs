@@ -24,6 +24,9 @@ pub struct EpisodeScores {
     pub fault_mode: String,
     /// Fault onset step.
     pub fault_onset_step: Option<u64>,
+    /// The first step at which the fault can be seen, if the data set records it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub first_evidence_step: Option<u64>,
     /// Steps per second.
     pub fps: f64,
     /// Per score name, one value per step (`null` where the score does not exist, e.g. the
@@ -112,6 +115,7 @@ mod tests {
             label: Label::Failure,
             fault_mode: "friction-zero".into(),
             fault_onset_step: Some(5),
+            first_evidence_step: None,
             fps: 10.0,
             scores: BTreeMap::from([("wm_uncertainty".to_string(), vec![None, Some(1.0), Some(0.5)])]),
         }
