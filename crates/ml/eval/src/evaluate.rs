@@ -104,6 +104,12 @@ impl<'a> EvalSet<'a> {
         Ok(Self { nominal, calibration, failures, modes, groups })
     }
 
+    /// The held-out nominal episodes no threshold is fitted on: those of `nominal` outside the
+    /// calibration split.
+    pub fn evaluation_nominal(&self) -> Vec<&'a EpisodeScores> {
+        self.nominal.iter().copied().filter(|e| e.split != Some(Split::Calibration)).collect()
+    }
+
     /// Whether a failure episode belongs to the row `group` (its mode, or its `mode@onset`).
     pub fn in_group(e: &EpisodeScores, group: &str) -> bool {
         e.fault_mode == group || mode_at_onset(e) == group

@@ -5,16 +5,20 @@
 //! - [`EvalSet`] and [`evaluate_method`]: the paper's Table I for one method (jackknife
 //!   accuracy) and per fault mode its AUROC, detection rate and median detection delay;
 //! - [`Report`] / [`MethodReport`]: `report.json`, and [`markdown`] for `report.md`;
+//! - [`evaluate_events`]: the event-level table (alarms before the onset, detections after it,
+//!   delays from the onset and the first evidence, false alarms per robot-hour);
 //! - [`random::add_random`]: the Random baseline.
 //!
 //! A method is a score name in the score file: a baseline adds its series to each episode's
 //! `scores` and is evaluated like the world model's scores.
 
 mod evaluate;
+mod events;
 pub mod random;
 mod report;
 mod scores;
 
 pub use evaluate::{EvalError, EvalSet, EvalSettings, common_scores, evaluate_method, median};
+pub use events::{DEFAULT_CLEAR_AFTER_S, Delays, EventReport, EventRow, NominalAlarms, evaluate_events};
 pub use report::{DEFAULT_SCORES, MethodReport, Report, markdown};
 pub use scores::{EpisodeScores, SCORES_FILE, ScoreFile, ScoreFileError, leading_missing, present};

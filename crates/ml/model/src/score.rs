@@ -126,6 +126,25 @@ pub struct ScoreState {
     window: VecDeque<Vec<f32>>,
     /// The prediction for the next step.
     predicted: Option<Predicted>,
+    /// Per-token diagnostics of the last step, when asked for ([`ScoreState::with_token_scores`]).
+    tokens: Option<TokenScores>,
+    token_features: usize,
+}
+
+/// Per token of one step's latents: its prediction error (MSE over the token's elements) and
+/// surprise (mean NLL over them) against the previous step's prediction.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TokenScores {
+    /// Prediction error per token.
+    pub error: Vec<f32>,
+    /// Surprise per token.
+    pub surprise: Vec<f32>,
+    /// Per token, the mean square of the sum of the last 5 steps' signed residuals
+    /// (observed minus predicted), and of the last 10.
+    pub drift5: Vec<f32>,
+    /// As `drift5`, over 10 steps.
+    pub drift10: Vec<f32>,
+    residuals: std::collections::VecDeque<Vec<f32>>,
 }
 
 impl ScoreState {
@@ -134,9 +153,20 @@ impl ScoreState {
         Self::default()
     }
 
+    /// A stream that also keeps per-token scores of each step (diagnostics; costs a pass over
+    /// the elements), for tokens of `token_features` elements.
+    pub fn with_token_scores(token_features: usize) -> Self {
+        Self { token_features, ..Self::default() }
+    }
+
+    /// The last step's per-token scores (none at an episode's first step, or when not asked for).
+    pub fn token_scores(&self) -> Option<&TokenScores> {
+        self.tokens.as_ref()
+    }
+
     /// Forgets the window (the next push starts as at an episode's start).
     pub fn reset(&mut self) {
-        *self = Self::default();
+        *self = Self { token_features: self.token_features, ..Self::default() };
     }
 
     /// The latents predicted (the mixture mean) for the step after the last one pushed, `[V, C, h, w]`.
@@ -178,7 +208,37 @@ impl ScoreState {
         }
         self.last_step = Some(input.step);
         match self.predicted.take() {
-            Some(p) => (Some(mse(&p.mean, tokens)), Some(surprise_of(&p.mu, &p.log_sigma, &p.inv_sigma, tokens))),
+            Some(p) => {
+                if self.token_features > 0 {
+                    let f = self.token_features;
+                    let (error, surprise) = tokens
+                        .chunks(f)
+                        .enumerate()
+                        .map(|(i, z)| {
+                            let at = |v: &[f32]| -> Vec<f32> {
+                                v.chunks(tokens.len()).flat_map(|m| m[i * f..(i + 1) * f].to_vec()).collect()
+                            };
+                            let (mu, ls, inv) = (at(&p.mu), at(&p.log_sigma), at(&p.inv_sigma));
+                            (mse(&p.mean[i * f..(i + 1) * f], z), surprise_of(&mu, &ls, &inv, z))
+                        })
+                        .unzip();
+                    let mut residuals = self.tokens.take().map(|t| t.residuals).unwrap_or_default();
+                    residuals.push_front(tokens.iter().zip(&p.mean).map(|(z, m)| z - m).collect());
+                    residuals.truncate(10);
+                    let drift = |k: usize| -> Vec<f32> {
+                        let mut sum = vec![0.0f32; tokens.len()];
+                        for r in residuals.iter().take(k) {
+                            for (s, v) in sum.iter_mut().zip(r) {
+                                *s += v;
+                            }
+                        }
+                        sum.chunks(f).map(|c| c.iter().map(|v| v * v).sum::<f32>() / f as f32).collect()
+                    };
+                    let (drift5, drift10) = (drift(5), drift(10));
+                    self.tokens = Some(TokenScores { error, surprise, drift5, drift10, residuals });
+                }
+                (Some(mse(&p.mean, tokens)), Some(surprise_of(&p.mu, &p.log_sigma, &p.inv_sigma, tokens)))
+            }
             None => (None, None),
         }
     }
