@@ -150,6 +150,7 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
         model: i.model.display().to_string(),
         model_hash: model_hash(&i.model)?,
         thresholds,
+        detectors: vec![],
     };
     fs_err::write(&a.out, serde_json::to_string_pretty(&t)? + "\n")?;
     for th in &t.thresholds {

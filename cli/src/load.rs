@@ -175,6 +175,7 @@ fn detector(out: &Path, views: u32, image_size: u32) -> anyhow::Result<(PathBuf,
             window: wmwatch_conformal::FilterSpec::default().window,
             start: wmwatch_conformal::FilterSpec::default().start,
         }],
+        detectors: vec![],
     };
     fs_err::write(&thresholds, serde_json::to_string_pretty(&file)? + "\n")?;
     Ok((dir, thresholds))

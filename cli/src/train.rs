@@ -481,8 +481,12 @@ fn score_one(
     let lat = cache.episode(&e.id)?;
     let s = wmwatch_model::score_episode(model, &lat).map_err(|err| anyhow::anyhow!("episode {}: {err}", e.id))?;
     let mut scores = BTreeMap::new();
-    for (i, name) in SCORE_NAMES.iter().enumerate() {
-        let series: Vec<Option<f64>> = s.iter().map(|x| x.values()[i]).collect();
+    let measured: Vec<Vec<Option<f64>>> = s.iter().map(|x| x.measurements().to_vec()).collect();
+    let values: Vec<Vec<Option<f64>>> = s.iter().map(|x| x.values().to_vec()).collect();
+    let columns = SCORE_NAMES.iter().enumerate().map(|(i, n)| (*n, &values, i));
+    let columns = columns.chain(wmwatch_model::MEASUREMENT_NAMES.iter().enumerate().map(|(i, n)| (*n, &measured, i)));
+    for (name, rows, i) in columns {
+        let series: Vec<Option<f64>> = rows.iter().map(|x| x[i]).collect();
         // A score the model does not provide at all (an ensemble score of one model, a
         // nominal one without statistics) is left out rather than written as all-null.
         if series.iter().any(Option::is_some) {

@@ -11,9 +11,12 @@
 //! - [`jackknife`]: the delete-d jackknife over K random half splits of the held-out nominal
 //!   set, reporting nominal, failure and count-weighted accuracy as mean ± std.
 //! - [`AlarmState`]: when an alarm is raised and cleared, for the alerter and the evaluation.
+//! - [`detector`]: deployment detectors, channels standardised in the robot's motion context,
+//!   spikes and CUSUMs, with a conformal threshold per channel.
 //! - [`auroc`] and [`first_crossing`] for reports.
 
 mod alarm;
+pub mod detector;
 mod jackknife;
 pub mod thresholds;
 

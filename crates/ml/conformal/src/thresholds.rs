@@ -1,9 +1,11 @@
-//! The thresholds file that `wmwatch calibrate` writes and the alerter reads.
+//! The thresholds file that `wmwatch calibrate` writes and the alerter reads: per-score
+//! thresholds on the paper's filtered scores, and deployment detectors ([`crate::detector`]).
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::detector::{ChannelInput, Detector};
 use crate::{FilterSpec, FilterStart};
 
 /// One score's calibrated threshold.
@@ -48,8 +50,12 @@ pub struct ThresholdsFile {
     pub model: String,
     /// Hash of the model's weights: an alerter refuses scores of another model.
     pub model_hash: String,
-    /// One entry per score.
+    /// One entry per score (the paper's rule: a threshold on the filtered score).
     pub thresholds: Vec<Threshold>,
+    /// Deployment detectors: channels in the robot's motion context, a conformal threshold per
+    /// channel (a file written before detectors existed has none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub detectors: Vec<Detector>,
 }
 
 impl ThresholdsFile {
@@ -68,7 +74,7 @@ impl ThresholdsFile {
         if t.format_version != 1 {
             return Err(ThresholdsError::Version { file, found: t.format_version });
         }
-        if t.thresholds.is_empty() {
+        if t.thresholds.is_empty() && t.detectors.is_empty() {
             return Err(ThresholdsError::Empty { file });
         }
         if t.model_hash().is_none() {
@@ -91,7 +97,46 @@ impl ThresholdsFile {
                 return Err(bad("window (must be >= 1)"));
             }
         }
+        for d in &t.detectors {
+            let bad = |field: &'static str| ThresholdsError::Field { file: file.clone(), score: d.name.clone(), field };
+            if !(d.alpha > 0.0 && d.alpha < 1.0) {
+                return Err(bad("alpha (must be in (0, 1))"));
+            }
+            if d.channels.is_empty() {
+                return Err(bad("channels (at least one)"));
+            }
+            if !d.context.edges.windows(2).all(|w| w[0] < w[1]) || d.context.edges.iter().any(|e| !e.is_finite()) {
+                return Err(bad("context.edges (finite and increasing)"));
+            }
+            let bins = d.context.bins();
+            for c in &d.channels {
+                if !c.threshold.is_finite() {
+                    return Err(bad("channels[].threshold (must be finite)"));
+                }
+                let ok = match &c.input {
+                    ChannelInput::Score { center, scale, .. } => {
+                        center.len() == bins
+                            && scale.len() == bins
+                            && center.iter().all(|v| v.is_finite())
+                            && scale.iter().all(|v| v.is_finite() && *v > 0.0)
+                    }
+                    ChannelInput::Stillness { floor, eps, .. } => {
+                        floor.len() == bins && floor.iter().all(|v| v.is_finite() && *v >= 0.0) && *eps > 0.0
+                    }
+                };
+                if !ok {
+                    return Err(bad("channels[].input (one finite centre, positive scale or floor per context bin)"));
+                }
+            }
+        }
         Ok(t)
+    }
+
+    /// Writes the file (pretty JSON, a newline at the end).
+    pub fn save(&self, path: &Path) -> Result<(), ThresholdsError> {
+        let text = serde_json::to_string_pretty(self).expect("a thresholds file serializes") + "\n";
+        std::fs::write(path, text)
+            .map_err(|e| ThresholdsError::Read { file: path.display().to_string(), reason: e.to_string() })
     }
 }
 
@@ -158,5 +203,45 @@ mod tests {
         ));
         let e = ThresholdsFile::load(write("junk.json", "{").path()).unwrap_err().to_string();
         assert!(e.contains("junk.json"), "{e}");
+    }
+
+    #[test]
+    fn a_detector_round_trips_and_a_bad_one_is_refused() {
+        use crate::detector::{Accumulate, Channel, MotionContext};
+        let d = Detector {
+            name: "wm_event".into(),
+            alpha: 0.01,
+            n: 400,
+            reference: 148,
+            context: MotionContext { measurement: "agent_motion".into(), edges: vec![0.0, 0.5] },
+            channels: vec![Channel {
+                name: "s:spike".into(),
+                input: ChannelInput::Score { score: "s".into(), center: vec![0.0; 3], scale: vec![1.0; 3] },
+                accumulate: Accumulate::None,
+                alpha: 0.01,
+                threshold: 4.0,
+            }],
+        };
+        let file = ThresholdsFile {
+            format_version: 1,
+            dataset: "d".into(),
+            model: "m".into(),
+            model_hash: "ab".into(),
+            thresholds: vec![],
+            detectors: vec![d],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.json");
+        file.save(&path).unwrap();
+        assert_eq!(ThresholdsFile::load(&path).unwrap(), file);
+        let mut bad = file.clone();
+        bad.detectors[0].channels[0].input =
+            ChannelInput::Score { score: "s".into(), center: vec![0.0; 2], scale: vec![1.0; 3] };
+        bad.save(&path).unwrap();
+        let e = ThresholdsFile::load(&path).unwrap_err();
+        assert!(
+            matches!(&e, ThresholdsError::Field { score, field, .. } if score == "wm_event" && field.starts_with("channels[].input")),
+            "{e}"
+        );
     }
 }

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use wmwatch_conformal::{self as conformal, CalibrateError, FilterSpec, JackknifeConfig};
 use wmwatch_dataset::{Label, Split};
 
-use crate::{EpisodeScores, MethodReport, ScoreFile, leading_missing, present};
+use crate::{EpisodeScores, MethodReport, ScoreFile};
 
 /// How to evaluate.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -136,8 +136,8 @@ pub fn median(mut v: Vec<f64>) -> Option<f64> {
 ///   every failure;
 /// - per row of `set.groups`: the fraction of its episodes flagged (averaged over folds), the
 ///   AUROC of their trajectory statistics against every nominal one, and the median delay
-///   from onset to the first filtered score above the threshold fitted on the calibration
-///   split, over the episodes that cross it (a crossing before the onset counts as 0).
+///   from onset to the first alarm raised at or after it against the threshold fitted on the
+///   calibration split (an alarm before the onset is a false alarm, not a detection).
 pub fn evaluate_method(set: &EvalSet<'_>, score: &str, settings: &EvalSettings) -> Result<MethodReport, EvalError> {
     let filter = settings.filter;
     let stats = |episodes: &[&EpisodeScores]| -> Result<Vec<f64>, EvalError> {
@@ -167,9 +167,11 @@ pub fn evaluate_method(set: &EvalSet<'_>, score: &str, settings: &EvalSettings) 
         let (mut steps, mut secs) = (vec![], vec![]);
         for &k in &idx {
             let e = set.failures[k];
-            let raw = &e.scores[score];
-            if let Some(t) = conformal::first_crossing(filter, &present(raw), cal_threshold) {
-                let d = (t + leading_missing(raw)).saturating_sub(e.fault_onset_step.unwrap_or(0) as usize) as f64;
+            let onset = e.fault_onset_step.unwrap_or(0) as usize;
+            let Some(series) = crate::filtered_series(e, score, filter) else { continue };
+            let raised = conformal::raised_at(&series, cal_threshold, e.fps, crate::DEFAULT_CLEAR_AFTER_S);
+            if let Some(t) = raised.into_iter().find(|&t| t >= onset) {
+                let d = (t - onset) as f64;
                 steps.push(d);
                 secs.push(d / e.fps);
             }
@@ -267,10 +269,11 @@ mod tests {
         // Every nominal statistic is below a's and above b's.
         assert_eq!((m.auroc["a"], m.auroc["b"], m.auroc["a@2"]), (1.0, 0.0, 1.0));
         // a2 crosses 0.3 at present step 2 = episode step 3, one after its onset (0.1 s at 10 fps);
-        // a4 at step 1, before its onset at 4: 0. b never crosses.
+        // a4 raises its alarm at step 1, before its onset at 4, and it stays open: a false alarm,
+        // not a detection with delay 0. b never crosses.
         assert_eq!((m.median_delay_steps["a@2"], m.median_delay_seconds["a@2"]), (Some(1.0), Some(0.1)));
-        assert_eq!((m.median_delay_steps["a@4"], m.median_delay_seconds["a@4"]), (Some(0.0), Some(0.0)));
-        assert_eq!((m.median_delay_steps["a"], m.median_delay_seconds["a"]), (Some(0.5), Some(0.05)));
+        assert_eq!((m.median_delay_steps["a@4"], m.median_delay_seconds["a@4"]), (None, None));
+        assert_eq!((m.median_delay_steps["a"], m.median_delay_seconds["a"]), (Some(1.0), Some(0.1)));
         assert_eq!((m.median_delay_steps["b"], m.median_delay_seconds["b"]), (None, None));
     }
 

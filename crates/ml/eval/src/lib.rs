@@ -12,12 +12,14 @@
 //! A method is a score name in the score file: a baseline adds its series to each episode's
 //! `scores` and is evaluated like the world model's scores.
 
+mod calibrate;
 mod evaluate;
 mod events;
 pub mod random;
 mod report;
 mod scores;
 
+pub use calibrate::{ScoreThresholdError, detector, detector_statistic, filtered_series, score_thresholds};
 pub use evaluate::{EvalError, EvalSet, EvalSettings, common_scores, evaluate_method, median};
 pub use events::{DEFAULT_CLEAR_AFTER_S, Delays, EventReport, EventRow, NominalAlarms, evaluate_events};
 pub use report::{DEFAULT_SCORES, MethodReport, Report, markdown};

@@ -3,7 +3,10 @@
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
+use wmwatch_conformal::detector::Detector;
 use wmwatch_conformal::{FilterStart, MeanStd};
+
+use crate::EventReport;
 
 /// The scores the default thresholds (and so the alerter) use: the first the model provides.
 /// The phase-normalised WM uncertainty where the model has a step profile (it detects on the
@@ -29,8 +32,9 @@ pub struct MethodReport {
     pub detection_rate: BTreeMap<String, f64>,
     /// Per fault mode: AUROC of the trajectory statistic against all held-out nominals.
     pub auroc: BTreeMap<String, f64>,
-    /// Per fault mode: median steps from onset to the first filtered score above the
-    /// calibration threshold, over detected episodes (crossings before the onset count as 0).
+    /// Per fault mode: median steps from onset to the first alarm raised at or after it (the
+    /// filtered score above the calibration threshold, through the alerter's alarm logic), over
+    /// the episodes with one; an alarm before the onset is a false alarm, not a detection.
     pub median_delay_steps: BTreeMap<String, Option<f64>>,
     /// The same in seconds.
     pub median_delay_seconds: BTreeMap<String, Option<f64>>,
@@ -68,6 +72,13 @@ pub struct Report {
     pub n_failure: BTreeMap<String, usize>,
     /// One row per method.
     pub methods: Vec<MethodReport>,
+    /// Event-level tables beside Table I: every method at its calibration threshold, then the
+    /// deployment detectors.
+    #[serde(default)]
+    pub events: Vec<EventReport>,
+    /// The deployment detectors evaluated, as fitted (reference and calibration splits).
+    #[serde(default)]
+    pub detectors: Vec<Detector>,
     /// What is not in this report.
     pub notes: Vec<String>,
 }
@@ -142,6 +153,9 @@ pub fn markdown(r: &Report) -> String {
             ));
         }
     }
+    if !r.events.is_empty() {
+        s.push_str(&events_markdown(&r.events));
+    }
     s.push_str("\n![accuracy](accuracy.png)\n\n");
     for m in &r.methods {
         s.push_str(&format!("![{0} histograms](hist-{0}.png)\n", m.score));
@@ -149,6 +163,53 @@ pub fn markdown(r: &Report) -> String {
     s.push_str("\n![one episode](episode.png)\n\n## Notes\n\n");
     for n in &r.notes {
         s.push_str(&format!("- {n}\n"));
+    }
+    s
+}
+
+fn delays(d: &Option<crate::Delays>) -> String {
+    d.map_or("-".into(), |d| format!("{:.1} / {:.1}", d.median, d.p90))
+}
+
+/// The event-level tables as Markdown.
+pub fn events_markdown(events: &[EventReport]) -> String {
+    let mut s = String::from(
+        "\n## Alarms, event level\n\nEach episode replayed through the alerter's alarm logic (raised when the \
+         statistic exceeds its threshold, cleared after the hold below it). An alarm before the onset is a false \
+         alarm on a failure episode; detected means an alarm raised at or after the onset; the first evidence is \
+         the first step at which the episode departs from its fault-free twin by a pixel (recorded by the \
+         simulator). Delays are median / p90 in seconds.\n",
+    );
+    for e in events {
+        let n = &e.nominal;
+        s.push_str(&format!(
+            "\n### {} (alpha {}, threshold {:.4}, hold {} s)\n\nHeld-out nominal episodes: {:.1} % raise an alarm ({} of {}; {} alarms in {:.2} robot-hours, {:.1} per robot-hour).\n\n",
+            e.statistic,
+            e.alpha,
+            e.threshold,
+            e.clear_after_s,
+            100.0 * n.with_alarm,
+            (n.with_alarm * n.episodes as f64).round(),
+            n.episodes,
+            n.alarms,
+            n.hours,
+            n.per_robot_hour
+        ));
+        s.push_str("| mode | episodes | with evidence | alarm before onset (%) | detected after onset (%) | of those with evidence (%) | from onset (s) | from evidence (s) |\n|---|---:|---:|---:|---:|---:|---:|---:|\n");
+        for r in &e.rows {
+            s.push_str(&format!(
+                "| {} | {} | {} | {:.1} | {:.1} | {} | {} | {}{} |\n",
+                r.group,
+                r.episodes,
+                r.with_evidence.map_or("-".into(), |v| v.to_string()),
+                100.0 * r.alarm_before_onset,
+                100.0 * r.detected,
+                r.detected_with_evidence.map_or("-".into(), |v| format!("{:.1}", 100.0 * v)),
+                delays(&r.delay_from_onset),
+                delays(&r.delay_from_evidence),
+                if r.before_evidence > 0 { format!(" ({} before it)", r.before_evidence) } else { String::new() }
+            ));
+        }
     }
     s
 }
@@ -186,6 +247,8 @@ mod tests {
             n_nominal: 10,
             n_failure: BTreeMap::from([("a".into(), 4), ("b".into(), 2)]),
             methods: vec![method],
+            events: vec![],
+            detectors: vec![],
             notes: vec!["a note".into()],
         };
         let md = markdown(&report);

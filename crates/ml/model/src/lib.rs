@@ -46,7 +46,9 @@ pub use model::{Prediction, WorldModel};
 pub use net::MemberPredictions;
 pub use nominal::NominalStats;
 pub use preset::{Preset, PresetValues};
-pub use score::{FORWARD_ROWS, SCORE_NAMES, ScoreState, StepInput, StepScores, score_batch, score_episode};
+pub use score::{
+    FORWARD_ROWS, MEASUREMENT_NAMES, SCORE_NAMES, ScoreState, StepInput, StepScores, score_batch, score_episode,
+};
 pub use train::{Curriculum, FedBackState, TrainConfig, TrainEvent, TrainOutcome, Trainer, train};
 
 /// Makes glibc's allocator keep memory it gets back instead of returning it to the kernel

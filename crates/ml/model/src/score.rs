@@ -41,6 +41,12 @@ use crate::fastmath;
 /// scorer's messages, so that the two cannot drift apart.
 pub const SCORE_NAMES: [&str; 7] = wmwatch_proto::latent::SCORE_ORDER;
 
+/// Names of the step's measurements ([`StepScores::measurements`]): not non-conformity scores
+/// but what the detector rules condition on. `agent_motion`: the root-mean-square change of the
+/// (standardised) proprioceptive state since the previous step; `latent_motion`: the mean square
+/// change of the (standardised) latents since the previous step.
+pub const MEASUREMENT_NAMES: [&str; 2] = ["agent_motion", "latent_motion"];
+
 /// `0.5 ln(2 pi)`.
 const HALF_LN_TAU: f64 = 0.918_938_533_204_672_8;
 
@@ -69,6 +75,12 @@ pub struct StepScores {
     /// WM uncertainty, phase-normalised: standardised against the nominal WM uncertainty at this
     /// episode step (`None` without a step profile in the nominal statistics).
     pub uncertainty_phase: Option<f32>,
+    /// How much the robot moved since the previous step: the root-mean-square change of its
+    /// standardised state (`None` where the prediction error is).
+    pub agent_motion: Option<f32>,
+    /// How much the scene changed since the previous step: the mean square change of the
+    /// standardised latents (`None` where the prediction error is).
+    pub latent_motion: Option<f32>,
 }
 
 impl StepScores {
@@ -83,6 +95,11 @@ impl StepScores {
             self.sigma_deviation.map(f64::from),
             self.uncertainty_phase.map(f64::from),
         ]
+    }
+
+    /// The measurements in [`MEASUREMENT_NAMES`] order.
+    pub fn measurements(&self) -> [Option<f64>; MEASUREMENT_NAMES.len()] {
+        [self.agent_motion.map(f64::from), self.latent_motion.map(f64::from)]
     }
 }
 
@@ -100,6 +117,15 @@ pub struct StepInput<'a> {
     pub state: &'a [f32],
     /// The action taken at this step `[A]`.
     pub action: &'a [f32],
+}
+
+/// What a step's tokens give against the previous step: the errors of its prediction and the
+/// motion since it (`(agent, latent)`).
+#[derive(Debug, Clone, Copy)]
+struct StepErrors {
+    prediction_error: Option<f32>,
+    surprise: Option<f32>,
+    motion: Option<(f32, f32)>,
 }
 
 /// What the members predicted for the next step, token layout.
@@ -126,6 +152,9 @@ pub struct ScoreState {
     window: VecDeque<Vec<f32>>,
     /// The prediction for the next step.
     predicted: Option<Predicted>,
+    /// The last step's standardised tokens and state, for the step's motion measurements.
+    last_tokens: Vec<f32>,
+    last_state: Vec<f32>,
     /// Per-token diagnostics of the last step, when asked for ([`ScoreState::with_token_scores`]).
     tokens: Option<TokenScores>,
     token_features: usize,
@@ -197,9 +226,32 @@ impl ScoreState {
         Ok(score_batch(model, &mut [self], &[input])?[0])
     }
 
-    /// Takes in a step's tokens; restarts the window if the step does not follow the last one,
-    /// and returns the prediction error and surprise against the last prediction, if any.
-    fn begin_step(&mut self, input: &StepInput<'_>, tokens: &[f32]) -> (Option<f32>, Option<f32>) {
+    /// Takes in a step's tokens and standardised state; restarts the window if the step does
+    /// not follow the last one, and returns the prediction error and surprise against the last
+    /// prediction and the motion since the last step, if any.
+    fn begin_step(&mut self, input: &StepInput<'_>, tokens: &[f32], state: &[f32]) -> StepErrors {
+        let (prediction_error, surprise) = self.errors(input, tokens);
+        let follows = prediction_error.is_some() && self.last_tokens.len() == tokens.len();
+        let motion = follows.then(|| {
+            let agent = if state.is_empty() {
+                0.0
+            } else {
+                (state.iter().zip(&self.last_state).map(|(a, b)| f64::from(a - b).powi(2)).sum::<f64>()
+                    / state.len() as f64)
+                    .sqrt() as f32
+            };
+            (agent, mse(tokens, &self.last_tokens))
+        });
+        self.last_tokens.clear();
+        self.last_tokens.extend_from_slice(tokens);
+        self.last_state.clear();
+        self.last_state.extend_from_slice(state);
+        StepErrors { prediction_error, surprise, motion }
+    }
+
+    /// The prediction error and surprise of a step's tokens against the last prediction, if
+    /// any; restarts the window if the step does not follow the last one.
+    fn errors(&mut self, input: &StepInput<'_>, tokens: &[f32]) -> (Option<f32>, Option<f32>) {
         let follows = self.episode.as_deref() == Some(input.episode_id)
             && self.last_step.is_some_and(|s| s.checked_add(1) == Some(input.step));
         if !follows {
@@ -370,10 +422,10 @@ pub fn score_batch(
         let mut sa = Vec::with_capacity(rows * sa_dim);
         let mut errors = Vec::with_capacity(rows);
         for (st, input) in states.iter_mut().zip(inputs) {
-            let from = tokens.len();
+            let (from, at) = (tokens.len(), sa.len());
             layout.patchify_into(input.latents, &mut tokens);
-            errors.push(st.begin_step(input, &tokens[from..]));
             layout.state_action_into(input.state, input.action, &mut sa);
+            errors.push(st.begin_step(input, &tokens[from..], &sa[at..at + c.state_dim]));
         }
         let tokens = Tensor::from_vec(tokens, (rows, n, f), dev)?;
         let sa = Tensor::from_vec(sa, (rows, sa_dim), dev)?;
@@ -459,9 +511,10 @@ fn step_scores(
     model: &Ensemble,
     step: u64,
     mut p: Predicted,
-    (prediction_error, surprise): (Option<f32>, Option<f32>),
+    errors: StepErrors,
     features: Option<(&[f32], usize, usize)>,
 ) -> (StepScores, Predicted) {
+    let StepErrors { prediction_error, surprise, motion } = errors;
     let l = p.mean.len();
     let k = p.mu.len() / l;
     let kf = k as f64;
@@ -522,6 +575,8 @@ fn step_scores(
         feature_distance,
         sigma_deviation,
         uncertainty_phase,
+        agent_motion: motion.map(|m| m.0),
+        latent_motion: motion.map(|m| m.1),
     };
     (scores, p)
 }

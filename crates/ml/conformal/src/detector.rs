@@ -1,0 +1,691 @@
+//! Deployment detectors: alarms within a step or two of the evidence at a false-alarm budget a
+//! fleet can live with, with split-conformal coverage of whole episodes.
+//!
+//! The paper's rule (one score, a triangular filter of 50 steps, one threshold on its maximum)
+//! classifies trajectories well but speaks late: a 50-step filter needs seconds to move, and
+//! the nominal spread of a raw score during pushing hides what is plain at rest. A
+//! [`Detector`] runs several *channels* side by side and raises an alarm when any of them
+//! exceeds its own conformal threshold:
+//!
+//! - each channel reads one non-conformity score, **standardised in the robot's motion
+//!   context**: the scorer's `agent_motion` measurement (how far the proprioceptive state moved
+//!   since the previous step) picks a bin ([`MotionContext`]), and the score is centred and
+//!   scaled by the nominal score's median and upper spread in that bin. A still robot is
+//!   compared with still robots, a moving one with moving ones; no step index is involved, so
+//!   a task that starts late or runs slower is not mistaken for a fault (Mondrian conformal
+//!   prediction, with the taxonomy read from proprioception);
+//! - a channel either takes the standardised value as it is ([`Accumulate::None`], a spike: a
+//!   recoloured block is one wildly improbable frame) or accumulates it in a one-sided CUSUM
+//!   (`C_t = max(0, C_{t-1} + u_t - drift)`, Page 1954), which adds up small persistent excesses
+//!   (a block that keeps sliding) and forgets nominal wobble;
+//! - the **stillness** channel ([`ChannelInput::Stillness`]) reads how much the scene changed
+//!   (`latent_motion`) against the least change nominal steps of the same motion bin show:
+//!   `ln((floor_b + eps) / (latent_motion + eps))`. A frozen camera delivers the same frame
+//!   while the robot moves, something no nominal step does.
+//!
+//! Calibration ([`fit_detector`]): the context bins, centres, scales and stillness floors come
+//! from *reference* nominal episodes (the world model's training split), and each channel's
+//! threshold is the split-conformal `(1 - alpha / J)` quantile of its per-episode maximum over
+//! the *calibration* nominal episodes, for `J` channels. By the union bound a nominal episode
+//! exchangeable with the calibration ones raises an alarm with probability at most alpha.
+//!
+//! The statistic a detector reports per step ([`DetectorState::push`]) is the largest excess of
+//! a channel's value over its threshold (in the channel's standardised units): above 0 is an
+//! alarm, by the same [`crate::AlarmState`] the alerter and the evaluation share.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{CalibrateError, conformal_threshold};
+
+/// The measurement the motion context reads (published by the scorer with every score).
+pub const AGENT_MOTION: &str = "agent_motion";
+/// The measurement the stillness channel reads.
+pub const LATENT_MOTION: &str = "latent_motion";
+
+/// Bins of the robot's motion: bin `b` holds the values above `b` of the edges.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MotionContext {
+    /// The measurement binned.
+    pub measurement: String,
+    /// Increasing bin edges.
+    pub edges: Vec<f64>,
+}
+
+impl MotionContext {
+    /// The bin of a value; a missing one (an episode's first step) is bin 0.
+    pub fn bin(&self, x: Option<f64>) -> usize {
+        x.map_or(0, |x| self.edges.iter().filter(|&&e| x > e).count())
+    }
+
+    /// Number of bins.
+    pub fn bins(&self) -> usize {
+        self.edges.len() + 1
+    }
+}
+
+/// What a channel reads each step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ChannelInput {
+    /// A score, standardised per motion bin: `(x - center[b]) / scale[b]`.
+    Score {
+        /// The score's name.
+        score: String,
+        /// Nominal median per bin.
+        center: Vec<f64>,
+        /// Nominal upper spread per bin (`(q99 - median) / 2.326`, floored).
+        scale: Vec<f64>,
+    },
+    /// The scene standing still while the robot moves: `ln((floor[b] + eps) / (m + eps))` for
+    /// the latent motion `m`.
+    Stillness {
+        /// The latent-motion measurement.
+        measurement: String,
+        /// The least latent motion of nominal steps per bin (1st percentile).
+        floor: Vec<f64>,
+        /// Keeps the ratio finite for a frame identical to the last.
+        eps: f64,
+    },
+}
+
+/// How a channel turns its per-step values into the value compared with its threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Accumulate {
+    /// The value itself.
+    None,
+    /// A one-sided CUSUM with the given drift (in standardised units).
+    Cusum {
+        /// Subtracted every step before accumulating.
+        drift: f64,
+    },
+}
+
+/// One channel of a detector.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Channel {
+    /// A name for reports and alarms, e.g. `wm_surprise:spike`.
+    pub name: String,
+    /// What it reads.
+    pub input: ChannelInput,
+    /// How it accumulates.
+    pub accumulate: Accumulate,
+    /// Its share of the detector's alpha.
+    pub alpha: f64,
+    /// Its conformal threshold.
+    pub threshold: f64,
+}
+
+/// A calibrated detector: an alarm when any channel exceeds its threshold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Detector {
+    /// The name alarms carry as their score, e.g. `wm_event`.
+    pub name: String,
+    /// The false-alarm budget per nominal episode.
+    pub alpha: f64,
+    /// Calibration trajectories the thresholds were fitted on.
+    pub n: usize,
+    /// Reference episodes the standardisation was fitted on.
+    pub reference: usize,
+    /// The motion bins.
+    pub context: MotionContext,
+    /// The channels.
+    pub channels: Vec<Channel>,
+}
+
+/// One robot's running state of a detector over an episode.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DetectorState {
+    cusum: Vec<f64>,
+}
+
+impl DetectorState {
+    /// A fresh episode.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Takes one step (`get` gives a score or measurement of the step by name) and returns the
+    /// detector statistic: the largest excess of a channel's value over its threshold (`NaN`
+    /// when no channel has its input this step); above [`Detector::THRESHOLD`] is an alarm.
+    pub fn push(&mut self, d: &Detector, get: &dyn Fn(&str) -> Option<f64>) -> f64 {
+        self.push_channels(d, get).into_iter().flatten().fold(f64::NAN, f64::max)
+    }
+
+    /// As [`DetectorState::push`], each channel's excess over its threshold.
+    pub fn push_channels(&mut self, d: &Detector, get: &dyn Fn(&str) -> Option<f64>) -> Vec<Option<f64>> {
+        self.cusum.resize(d.channels.len(), 0.0);
+        let bin = d.context.bin(get(&d.context.measurement));
+        d.channels
+            .iter()
+            .zip(self.cusum.iter_mut())
+            .map(|(c, acc)| {
+                let u = c.input.value(bin, get)?;
+                let v = match c.accumulate {
+                    Accumulate::None => u,
+                    Accumulate::Cusum { drift } => {
+                        *acc = (*acc + u - drift).max(0.0);
+                        *acc
+                    }
+                };
+                Some(v - c.threshold)
+            })
+            .collect()
+    }
+}
+
+impl ChannelInput {
+    /// The standardised value in motion bin `bin`, if the step has the input.
+    fn value(&self, bin: usize, get: &dyn Fn(&str) -> Option<f64>) -> Option<f64> {
+        match self {
+            ChannelInput::Score { score, center, scale } => {
+                let x = get(score).filter(|x| x.is_finite())?;
+                Some((x - center[bin]) / scale[bin])
+            }
+            ChannelInput::Stillness { measurement, floor, eps } => {
+                let m = get(measurement).filter(|x| x.is_finite())?.max(0.0);
+                Some(((floor[bin] + eps) / (m + eps)).ln())
+            }
+        }
+    }
+
+    /// The name of what it reads.
+    pub fn reads(&self) -> &str {
+        match self {
+            ChannelInput::Score { score, .. } => score,
+            ChannelInput::Stillness { measurement, .. } => measurement,
+        }
+    }
+}
+
+impl Detector {
+    /// The detector statistic is compared with this: an alarm when some channel is above its
+    /// own threshold.
+    pub const THRESHOLD: f64 = 0.0;
+
+    /// The detector statistic of a whole episode, step by step (`series(name)` gives a score or
+    /// measurement's series, `None` per missing step).
+    pub fn statistic<'a>(&self, steps: usize, series: &dyn Fn(&str) -> Option<&'a [Option<f64>]>) -> Vec<f64> {
+        let mut st = DetectorState::new();
+        (0..steps).map(|t| st.push(self, &|name| series(name).and_then(|s| s.get(t).copied().flatten()))).collect()
+    }
+
+    /// The scores and measurements it reads.
+    pub fn inputs(&self) -> Vec<&str> {
+        let mut v: Vec<&str> = std::iter::once(self.context.measurement.as_str())
+            .chain(self.channels.iter().map(|c| c.input.reads()))
+            .collect();
+        v.dedup();
+        v
+    }
+}
+
+/// What a channel is to be, before calibration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ChannelSpec {
+    /// A score's standardised value, step by step.
+    Spike {
+        /// The score.
+        score: String,
+    },
+    /// A score's standardised value accumulated in a CUSUM.
+    Cusum {
+        /// The score.
+        score: String,
+        /// The CUSUM's drift.
+        drift: f64,
+    },
+    /// The scene standing still while the robot moves.
+    Stillness,
+}
+
+impl ChannelSpec {
+    /// Its channel name (`score:spike`, `score:cusum2`, `stillness`).
+    pub fn name(&self) -> String {
+        match self {
+            ChannelSpec::Spike { score } => format!("{score}:spike"),
+            ChannelSpec::Cusum { score, drift } => format!("{score}:cusum{drift}"),
+            ChannelSpec::Stillness => "stillness".into(),
+        }
+    }
+
+    /// Parses `SCORE:spike`, `SCORE:cusumDRIFT` or `stillness`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        if s == "stillness" {
+            return Ok(ChannelSpec::Stillness);
+        }
+        let (score, how) =
+            s.rsplit_once(':').ok_or_else(|| format!("{s:?}: expected SCORE:spike, SCORE:cusumDRIFT or stillness"))?;
+        if how == "spike" {
+            return Ok(ChannelSpec::Spike { score: score.into() });
+        }
+        let drift = how
+            .strip_prefix("cusum")
+            .and_then(|d| d.parse::<f64>().ok())
+            .filter(|d| d.is_finite() && *d >= 0.0)
+            .ok_or_else(|| format!("{s:?}: expected SCORE:spike, SCORE:cusumDRIFT (a drift >= 0) or stillness"))?;
+        Ok(ChannelSpec::Cusum { score: score.into(), drift })
+    }
+}
+
+/// A detector to calibrate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectorSpec {
+    /// Its name.
+    pub name: String,
+    /// The false-alarm budget per nominal episode.
+    pub alpha: f64,
+    /// Its channels.
+    pub channels: Vec<ChannelSpec>,
+}
+
+/// The deployment detector's name.
+pub const EVENT_DETECTOR: &str = "wm_event";
+
+impl DetectorSpec {
+    /// The default detector (screened in docs/pusht/ablation.md, "Deployment detector"): the
+    /// stillness channel, the WM surprise as a spike and in a CUSUM of drift 2, and the WM
+    /// disagreement in a CUSUM of drift 2.
+    pub fn default_at(alpha: f64) -> Self {
+        Self {
+            name: EVENT_DETECTOR.into(),
+            alpha,
+            channels: vec![
+                ChannelSpec::Stillness,
+                ChannelSpec::Spike { score: "wm_surprise".into() },
+                ChannelSpec::Cusum { score: "wm_surprise".into(), drift: 2.0 },
+                ChannelSpec::Cusum { score: "wm_disagreement".into(), drift: 2.0 },
+            ],
+        }
+    }
+}
+
+/// One episode's series, as [`fit_detector`] reads them.
+pub trait EpisodeSeries {
+    /// Steps in the episode.
+    fn steps(&self) -> usize;
+    /// A score's or measurement's series (`None` per missing step), if the episode has it.
+    fn series(&self, name: &str) -> Option<&[Option<f64>]>;
+}
+
+impl<T: EpisodeSeries + ?Sized> EpisodeSeries for &T {
+    fn steps(&self) -> usize {
+        (**self).steps()
+    }
+    fn series(&self, name: &str) -> Option<&[Option<f64>]> {
+        (**self).series(name)
+    }
+}
+
+/// Bins with fewer reference values than this use the pooled centre and scale.
+const MIN_BIN_VALUES: usize = 100;
+/// The floor of a bin's scale, as a fraction of the pooled scale.
+const SCALE_FLOOR: f64 = 0.02;
+/// The stillness channel's `eps`.
+const STILLNESS_EPS: f64 = 1e-6;
+
+/// Why a detector cannot be fitted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum FitDetectorError {
+    /// A reference or calibration episode lacks an input.
+    #[error("detector {detector}: episode {index} of the {set} set has no {input:?} series")]
+    MissingInput {
+        /// The detector.
+        detector: String,
+        /// `reference` or `calibration`.
+        set: &'static str,
+        /// The episode's index in its set.
+        index: usize,
+        /// The input.
+        input: String,
+    },
+    /// No reference values of an input.
+    #[error("detector {detector}: no reference values of {input:?}")]
+    NoReference {
+        /// The detector.
+        detector: String,
+        /// The input.
+        input: String,
+    },
+    /// A threshold cannot be fitted.
+    #[error("detector {detector}, channel {channel}")]
+    Calibrate {
+        /// The detector.
+        detector: String,
+        /// The channel.
+        channel: String,
+        /// Why.
+        #[source]
+        source: CalibrateError,
+    },
+}
+
+/// The `q`-quantile (linear interpolation between order statistics) of sorted values.
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let x = q * (sorted.len() - 1) as f64;
+    let (i, f) = (x.floor() as usize, x - x.floor());
+    if i + 1 < sorted.len() { sorted[i] + f * (sorted[i + 1] - sorted[i]) } else { sorted[i] }
+}
+
+/// Fits `spec`: the motion bins, centres, scales and stillness floors on `reference`, each
+/// channel's threshold on `calibration` at `alpha / channels`.
+pub fn fit_detector<E: EpisodeSeries>(
+    spec: &DetectorSpec,
+    reference: &[E],
+    calibration: &[E],
+) -> Result<Detector, FitDetectorError> {
+    let name = &spec.name;
+    let values = |input: &str| -> Result<Vec<(Option<f64>, f64)>, FitDetectorError> {
+        let mut out = Vec::new();
+        for (index, e) in reference.iter().enumerate() {
+            let motion = e.series(AGENT_MOTION);
+            let s = e.series(input).ok_or_else(|| FitDetectorError::MissingInput {
+                detector: name.clone(),
+                set: "reference",
+                index,
+                input: input.into(),
+            })?;
+            for (t, v) in s.iter().enumerate() {
+                if let Some(v) = v.filter(|v| v.is_finite()) {
+                    out.push((motion.and_then(|m| m.get(t).copied().flatten()), v));
+                }
+            }
+        }
+        if out.is_empty() {
+            return Err(FitDetectorError::NoReference { detector: name.clone(), input: input.into() });
+        }
+        Ok(out)
+    };
+    // Motion bins: still (0) apart, then the quartiles of the moving steps.
+    let mut moving: Vec<f64> = values(AGENT_MOTION)?.into_iter().map(|(_, v)| v).filter(|&v| v > 0.0).collect();
+    moving.sort_by(f64::total_cmp);
+    let mut edges = vec![0.0];
+    if !moving.is_empty() {
+        for q in [0.25, 0.5, 0.75] {
+            let e = quantile(&moving, q);
+            if e > *edges.last().expect("not empty") {
+                edges.push(e);
+            }
+        }
+    }
+    let context = MotionContext { measurement: AGENT_MOTION.into(), edges };
+    let binned = |input: &str| -> Result<Vec<Vec<f64>>, FitDetectorError> {
+        let mut bins = vec![Vec::new(); context.bins()];
+        for (m, v) in values(input)? {
+            bins[context.bin(m)].push(v);
+        }
+        for b in &mut bins {
+            b.sort_by(f64::total_cmp);
+        }
+        Ok(bins)
+    };
+    let mut channels = Vec::new();
+    let share = spec.alpha / spec.channels.len().max(1) as f64;
+    for c in &spec.channels {
+        let (input, accumulate) = match c {
+            ChannelSpec::Spike { score } | ChannelSpec::Cusum { score, .. } => {
+                let bins = binned(score)?;
+                let mut all: Vec<f64> = bins.iter().flatten().copied().collect();
+                all.sort_by(f64::total_cmp);
+                let spread = |v: &[f64]| ((quantile(v, 0.99) - quantile(v, 0.5)) / 2.326).max(0.0);
+                let (c_all, s_all) = (quantile(&all, 0.5), spread(&all).max(f64::MIN_POSITIVE));
+                let (mut center, mut scale) = (Vec::new(), Vec::new());
+                for b in &bins {
+                    if b.len() < MIN_BIN_VALUES {
+                        center.push(c_all);
+                        scale.push(s_all);
+                    } else {
+                        center.push(quantile(b, 0.5));
+                        scale.push(spread(b).max(SCALE_FLOOR * s_all));
+                    }
+                }
+                let accumulate = match c {
+                    ChannelSpec::Cusum { drift, .. } => Accumulate::Cusum { drift: *drift },
+                    _ => Accumulate::None,
+                };
+                (ChannelInput::Score { score: score.clone(), center, scale }, accumulate)
+            }
+            ChannelSpec::Stillness => {
+                let bins = binned(LATENT_MOTION)?;
+                let floor = bins.iter().map(|b| if b.is_empty() { 0.0 } else { quantile(b, 0.01) }).collect();
+                let input = ChannelInput::Stillness { measurement: LATENT_MOTION.into(), floor, eps: STILLNESS_EPS };
+                (input, Accumulate::None)
+            }
+        };
+        channels.push(Channel { name: c.name(), input, accumulate, alpha: share, threshold: 0.0 });
+    }
+    let mut detector = Detector {
+        name: name.clone(),
+        alpha: spec.alpha,
+        n: calibration.len(),
+        reference: reference.len(),
+        context,
+        channels,
+    };
+    // Each channel's per-episode maximum on the calibration set (thresholds 0: raw values).
+    let mut maxima = vec![Vec::with_capacity(calibration.len()); detector.channels.len()];
+    for (index, e) in calibration.iter().enumerate() {
+        for input in detector.inputs() {
+            if e.series(input).is_none() {
+                return Err(FitDetectorError::MissingInput {
+                    detector: name.clone(),
+                    set: "calibration",
+                    index,
+                    input: input.into(),
+                });
+            }
+        }
+        let mut st = DetectorState::new();
+        let mut top = vec![f64::NEG_INFINITY; detector.channels.len()];
+        for t in 0..e.steps() {
+            let get = |n: &str| e.series(n).and_then(|s| s.get(t).copied().flatten());
+            for (k, v) in st.push_channels(&detector, &get).into_iter().enumerate() {
+                if let Some(v) = v {
+                    top[k] = top[k].max(v);
+                }
+            }
+        }
+        for (k, v) in top.into_iter().enumerate() {
+            maxima[k].push(v);
+        }
+    }
+    for (c, m) in detector.channels.iter_mut().zip(&maxima) {
+        c.threshold = conformal_threshold(m, c.alpha).map_err(|source| FitDetectorError::Calibrate {
+            detector: name.clone(),
+            channel: c.name.clone(),
+            source,
+        })?;
+    }
+    Ok(detector)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+    use crate::SplitMix64;
+
+    /// An episode as named series.
+    #[derive(Debug, Clone)]
+    struct Ep(BTreeMap<String, Vec<Option<f64>>>);
+
+    impl EpisodeSeries for Ep {
+        fn steps(&self) -> usize {
+            self.0.values().map(Vec::len).max().unwrap_or(0)
+        }
+        fn series(&self, name: &str) -> Option<&[Option<f64>]> {
+            self.0.get(name).map(Vec::as_slice)
+        }
+    }
+
+    fn ep(pairs: &[(&str, Vec<f64>)]) -> Ep {
+        Ep(pairs.iter().map(|(n, v)| (n.to_string(), v.iter().map(|&x| Some(x)).collect())).collect())
+    }
+
+    fn hand_detector() -> Detector {
+        Detector {
+            name: "d".into(),
+            alpha: 0.1,
+            n: 0,
+            reference: 0,
+            context: MotionContext { measurement: AGENT_MOTION.into(), edges: vec![0.0, 1.0] },
+            channels: vec![
+                Channel {
+                    name: "s:spike".into(),
+                    input: ChannelInput::Score {
+                        score: "s".into(),
+                        center: vec![1.0, 2.0, 3.0],
+                        scale: vec![0.5, 1.0, 2.0],
+                    },
+                    accumulate: Accumulate::None,
+                    alpha: 0.05,
+                    threshold: 3.0,
+                },
+                Channel {
+                    name: "s:cusum1".into(),
+                    input: ChannelInput::Score {
+                        score: "s".into(),
+                        center: vec![1.0, 2.0, 3.0],
+                        scale: vec![0.5, 1.0, 2.0],
+                    },
+                    accumulate: Accumulate::Cusum { drift: 1.0 },
+                    alpha: 0.05,
+                    threshold: 2.5,
+                },
+            ],
+        }
+    }
+
+    #[test]
+    fn standardised_in_the_motion_bin_and_accumulated_by_hand() {
+        let d = hand_detector();
+        assert_eq!([None, Some(0.0), Some(0.5), Some(1.0), Some(7.0)].map(|m| d.context.bin(m)), [0, 0, 1, 1, 2]);
+        // Still (motion 0): u = (s - 1) / 0.5.
+        let e = ep(&[(AGENT_MOTION, vec![0.0, 0.0, 0.0, 3.0]), ("s", vec![2.0, 2.0, 1.0, 9.0])]);
+        let stat = d.statistic(e.steps(), &|n| e.series(n));
+        // Step 0: u 2; spike 2 - 3 = -1; CUSUM max(0, 0 + 2 - 1) = 1 -> 1 - 2.5 = -1.5; max -1.
+        // Step 1: u 2; CUSUM 2 -> -0.5. Step 2: u 0; CUSUM max(0, 2 - 1) = 1 -> -1.5; spike -3.
+        // Step 3 (bin 2): u = (9 - 3) / 2 = 3; spike 0; CUSUM 1 + 3 - 1 = 3 -> 0.5.
+        let want = [-1.0, -0.5, -1.5, 0.5];
+        for (a, b) in stat.iter().zip(want) {
+            assert!((a - b).abs() < 1e-12, "{stat:?}");
+        }
+        // A step without the score: NaN (no channel has its input), CUSUMs unchanged.
+        let gap = ep(&[("s", vec![])]);
+        assert!(DetectorState::new().push(&d, &|n| gap.series(n).and_then(|s| s.first().copied().flatten())).is_nan());
+    }
+
+    #[test]
+    fn stillness_is_the_log_ratio_of_the_floor_to_the_scene_change() {
+        let input = ChannelInput::Stillness { measurement: LATENT_MOTION.into(), floor: vec![0.0, 0.01], eps: 1e-6 };
+        let v = |bin, m: f64| input.value(bin, &|_| Some(m)).unwrap();
+        // A frozen frame (m = 0) while moving: ln((0.01 + 1e-6) / 1e-6) = 9.21.
+        assert!((v(1, 0.0) - (0.010001f64 / 1e-6).ln()).abs() < 1e-9);
+        // Still robot, still scene: ln(1e-6 / 1e-6) = 0; at the moving floor itself: 0.
+        assert!(v(0, 0.0).abs() < 1e-12 && v(1, 0.01).abs() < 1e-12);
+        assert!(v(1, 0.1) < 0.0);
+    }
+
+    #[test]
+    fn fitted_by_hand() {
+        // Reference: motion 0 on odd steps, 2 on even; the score 1 when still, 5 + k/100 when moving.
+        let reference: Vec<Ep> = (0..4)
+            .map(|i| {
+                let motion = (0..100).map(|t| if t % 2 == 0 { 2.0 } else { 0.0 }).collect();
+                let s = (0..100).map(|t| if t % 2 == 0 { 5.0 + (t + i) as f64 / 100.0 } else { 1.0 }).collect();
+                ep(&[(AGENT_MOTION, motion), ("s", s)])
+            })
+            .collect();
+        // Calibration: constant scores; each episode's spike maximum is its still value's.
+        let calibration: Vec<Ep> =
+            (0..19).map(|i| ep(&[(AGENT_MOTION, vec![0.0; 5]), ("s", vec![1.0 + 0.1 * i as f64; 5])])).collect();
+        let spec =
+            DetectorSpec { name: "d".into(), alpha: 0.2, channels: vec![ChannelSpec::Spike { score: "s".into() }] };
+        let d = fit_detector(&spec, &reference, &calibration).unwrap();
+        // Moving values are all 2: one positive quartile edge, 2 (the quartiles coincide).
+        assert_eq!(d.context.edges, vec![0.0, 2.0]);
+        assert_eq!((d.n, d.reference), (19, 4));
+        let ChannelInput::Score { center, scale, .. } = &d.channels[0].input else { panic!() };
+        // Still bin: 200 values of 1: centre 1, scale floored at 2 % of the pooled one.
+        assert_eq!(center[0], 1.0);
+        assert!(scale[0] > 0.0 && scale[0] < 0.1 * scale[1].max(1e-9) + 1.0);
+        // Moving bin: 200 values of 5.00..5.52; no values above 2: pooled for bin 2.
+        assert!(
+            (center[1]
+                - quantile(
+                    &{
+                        let mut v: Vec<f64> = (0..4)
+                            .flat_map(|i| (0..100).step_by(2).map(move |t| 5.0 + (t + i) as f64 / 100.0))
+                            .collect();
+                        v.sort_by(f64::total_cmp);
+                        v
+                    },
+                    0.5
+                ))
+            .abs()
+                < 1e-12
+        );
+        // alpha 0.2 on 19: the ceil(20 * 0.8) = 16th smallest maximum, i = 15: u = 1.5 / scale[0].
+        let want = (1.0 + 0.1 * 15.0 - 1.0) / scale[0];
+        assert!((d.channels[0].threshold - want).abs() < 1e-9 * want, "{} {want}", d.channels[0].threshold);
+        // Too few calibration episodes for the share: an error naming the channel.
+        let strict = DetectorSpec { alpha: 0.01, ..spec };
+        let e = fit_detector(&strict, &reference, &calibration).unwrap_err().to_string();
+        assert!(e.contains("channel s:spike"), "{e}");
+    }
+
+    #[test]
+    fn a_channel_spec_parses_back_from_its_name() {
+        for s in [
+            ChannelSpec::Stillness,
+            ChannelSpec::Spike { score: "wm_surprise".into() },
+            ChannelSpec::Cusum { score: "wm_disagreement".into(), drift: 2.0 },
+        ] {
+            assert_eq!(ChannelSpec::parse(&s.name()).unwrap(), s);
+        }
+        assert!(ChannelSpec::parse("wm_surprise:cusum-1").is_err());
+        assert!(ChannelSpec::parse("wm_surprise").is_err());
+    }
+
+    /// On exchangeable episodes the union of the channels' thresholds keeps the false-alarm rate
+    /// at or below alpha: fit on n calibration episodes, test a fresh one, many times.
+    #[test]
+    fn the_union_of_channels_holds_alpha_by_simulation() {
+        let mut rng = SplitMix64::new(7);
+        let mut episode = |rng: &mut SplitMix64| {
+            let motion: Vec<f64> = (0..30).map(|_| if rng.next_f64() < 0.5 { 0.0 } else { rng.next_f64() }).collect();
+            let s: Vec<f64> = motion.iter().map(|&m| m * 3.0 + rng.normal()).collect();
+            let lat: Vec<f64> = motion.iter().map(|&m| m * 0.1 + 0.01 * rng.next_f64()).collect();
+            ep(&[(AGENT_MOTION, motion), ("s", s), (LATENT_MOTION, lat)])
+        };
+        let reference: Vec<Ep> = (0..20).map(|_| episode(&mut rng)).collect();
+        let spec = DetectorSpec {
+            name: "d".into(),
+            alpha: 0.2,
+            channels: vec![
+                ChannelSpec::Spike { score: "s".into() },
+                ChannelSpec::Cusum { score: "s".into(), drift: 1.0 },
+                ChannelSpec::Stillness,
+            ],
+        };
+        let (draws, n) = (1500, 29);
+        let mut alarms = 0;
+        for _ in 0..draws {
+            let cal: Vec<Ep> = (0..n).map(|_| episode(&mut rng)).collect();
+            let d = fit_detector(&spec, &reference, &cal).unwrap();
+            let test = episode(&mut rng);
+            let stat = d.statistic(test.steps(), &|name| test.series(name));
+            alarms += u32::from(stat.iter().any(|&v| crate::flagged(v, Detector::THRESHOLD)));
+        }
+        let rate = f64::from(alarms) / f64::from(draws);
+        let sigma = (0.2f64 * 0.8 / f64::from(draws)).sqrt();
+        assert!(rate <= 0.2 + 3.0 * sigma, "false-alarm rate {rate}");
+        assert!(rate > 0.02, "the channels should use some of the budget: {rate}");
+    }
+}
