@@ -84,6 +84,28 @@ pub fn fleet_liveliness(fleet: &FleetId) -> String {
     format!("{ROOT}/{fleet}/*/alive/**")
 }
 
+/// `wmwatch/<fleet>/<robot>/alive/*`: every liveliness token of one robot.
+pub fn robot_liveliness(fleet: &FleetId, robot: &RobotId) -> String {
+    format!("{ROOT}/{fleet}/{robot}/alive/*")
+}
+
+/// `wmwatch/<fleet>/*/alive/<service>`: one service's liveliness token for every robot of a fleet.
+pub fn fleet_service_liveliness(fleet: &FleetId, service: ServiceKind) -> String {
+    format!("{ROOT}/{fleet}/*/alive/{}", service.as_str())
+}
+
+/// `wmwatch/<fleet>/<service>/alive/<service>`: a service's own liveliness token, declared
+/// once the service serves, its name where a robot's would be. The alerter's (it serves the
+/// whole fleet, not one robot) is declared once its history is served.
+pub fn service_liveliness_key(fleet: &FleetId, service: ServiceKind) -> String {
+    format!("{ROOT}/{fleet}/{0}/alive/{0}", service.as_str())
+}
+
+/// `wmwatch/<fleet>/**`: every key of a fleet.
+pub fn fleet_tree(fleet: &FleetId) -> String {
+    format!("{ROOT}/{fleet}/**")
+}
+
 /// Robot id from a key built by [`robot_key`] or [`liveliness_key`], if it is one.
 pub fn robot_of(key: &str) -> Option<RobotId> {
     let mut parts = key.split('/');
@@ -117,5 +139,26 @@ mod tests {
         assert_eq!(robot_of("wmwatch/site-a/wr1-07/alive/ingest"), Some(r));
         assert_eq!(robot_of("other/site-a/wr1-07"), None);
         assert_eq!(shm_frames_service(&f), "wmwatch/site-a/frames");
+    }
+
+    #[test]
+    fn wildcard_keys_have_the_documented_shape() {
+        let f: FleetId = "site-a".parse().unwrap();
+        let r: RobotId = "wr1-07".parse().unwrap();
+        assert_eq!(robot_liveliness(&f, &r), "wmwatch/site-a/wr1-07/alive/*");
+        assert_eq!(fleet_service_liveliness(&f, ServiceKind::Scorer), "wmwatch/site-a/*/alive/scorer");
+        assert_eq!(fleet_liveliness(&f), "wmwatch/site-a/*/alive/**");
+        assert_eq!(service_liveliness_key(&f, ServiceKind::Alerter), "wmwatch/site-a/alerter/alive/alerter");
+        assert_eq!(fleet_tree(&f), "wmwatch/site-a/**");
+    }
+
+    #[test]
+    fn a_service_token_is_a_liveliness_key_under_the_service_name() {
+        let f: FleetId = "site-a".parse().unwrap();
+        for s in [ServiceKind::Ingest, ServiceKind::Tokenizer, ServiceKind::Scorer, ServiceKind::Alerter] {
+            let me: RobotId = s.as_str().parse().unwrap();
+            assert_eq!(service_liveliness_key(&f, s), liveliness_key(&f, &me, s));
+            assert_eq!(robot_of(&service_liveliness_key(&f, s)), Some(me));
+        }
     }
 }
