@@ -35,11 +35,12 @@ use serde::{Deserialize, Serialize};
 use wmwatch_latents::EncoderIdentity;
 use wmwatch_rng::SplitMix64;
 
-use crate::card::{BaselineCard, CARD_FORMAT_VERSION, EpochLoss, InputShape, MethodConfig, WEIGHTS_FILE};
+use crate::card::{BaselineCard, CARD_FORMAT_VERSION, CardConfig, EpochLoss, InputShape, WEIGHTS_FILE};
 use crate::error::{DirError, ScoreError, TrainError};
+use crate::method::Method;
 use crate::nearest::NearestIndex;
+use crate::nonconformity::{NonConformity, StepInput, Stored};
 use crate::weights::{self, Arrays, Values};
-use crate::{Method, NonConformity, StepInput};
 
 /// The autoencoder's settings (the same for both methods; `safe_stride` only matters to z-sim).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -500,10 +501,6 @@ fn card(
     summary: BTreeMap<String, f64>,
     start: Instant,
 ) -> BaselineCard {
-    let config_of = match method {
-        Method::AeZsim => MethodConfig::AeZsim(config.clone()),
-        _ => MethodConfig::AeRecon(config.clone()),
-    };
     let mut departures = vec![format!(
         "frames area-averaged to {s}x{s} px before the autoencoder ({p} parameters)",
         s = config.size,
@@ -514,7 +511,7 @@ fn card(
     }
     BaselineCard {
         format_version: CARD_FORMAT_VERSION,
-        config: config_of,
+        config: CardConfig::new(method, config),
         dataset: data.dataset.clone(),
         encoder: data.encoder.clone(),
         input: InputShape {
@@ -566,8 +563,14 @@ impl AeRecon {
     pub fn autoencoder(&self) -> &Autoencoder {
         &self.ae
     }
+}
 
-    pub(crate) fn load_with(config: AeConfig, card: BaselineCard, dir: &Path) -> Result<Self, DirError> {
+impl Stored for AeRecon {
+    const METHOD: Method = Method::AeRecon;
+
+    type Config = AeConfig;
+
+    fn from_dir(config: AeConfig, card: BaselineCard, dir: &Path) -> Result<Self, DirError> {
         let (ae, _, _) = Autoencoder::load(&config, &card, dir)?;
         Ok(Self { ae, card })
     }
@@ -668,8 +671,14 @@ impl AeZsim {
         ));
         Ok(Self { card, ae, safe })
     }
+}
 
-    pub(crate) fn load_with(config: AeConfig, card: BaselineCard, dir: &Path) -> Result<Self, DirError> {
+impl Stored for AeZsim {
+    const METHOD: Method = Method::AeZsim;
+
+    type Config = AeConfig;
+
+    fn from_dir(config: AeConfig, card: BaselineCard, dir: &Path) -> Result<Self, DirError> {
         let (ae, mut a, file) = Autoencoder::load(&config, &card, dir)?;
         let n = card.summary.get("safe_set_size").copied().unwrap_or(0.0) as usize;
         let z = weights::take_f32(&mut a, &file, "safe.z", &[n, config.latent_dim])?;

@@ -10,15 +10,13 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use wmwatch_latents::EncoderIdentity;
+use wmwatch_model::{EpisodeSource, TrainData};
 
-use crate::Method;
-use crate::autoencoder::AeConfig;
-use crate::error::{DirError, ScoreError};
-use crate::logpzo::LogpzoConfig;
-use crate::pca_kmeans::PcaKMeansConfig;
-use crate::sparc::SparcConfig;
+use crate::error::{DirError, ScoreError, TrainError};
+use crate::method::Method;
 
 /// File name of the card in a method directory.
 pub const CARD_FILE: &str = "card.json";
@@ -27,44 +25,28 @@ pub const WEIGHTS_FILE: &str = "weights.safetensors";
 /// The card format this build writes and reads.
 pub const CARD_FORMAT_VERSION: u32 = 1;
 
-/// A method and its settings.
+/// A method and its settings, as the card holds them: `{"method": "sparc", "settings": {...}}`.
+/// The settings are the method's own settings type (`SparcConfig`, ...), which reads them back
+/// ([`CardConfig::settings`]); the card itself knows no method's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "method", content = "settings", rename_all = "kebab-case")]
-#[non_exhaustive]
-pub enum MethodConfig {
-    /// SPARC.
-    Sparc(SparcConfig),
-    /// PCA K-means.
-    PcaKmeans(PcaKMeansConfig),
-    /// logpZO.
-    Logpzo(LogpzoConfig),
-    /// AE reconstruction error.
-    AeRecon(AeConfig),
-    /// AE z-sim.
-    AeZsim(AeConfig),
+#[serde(deny_unknown_fields)]
+pub struct CardConfig {
+    /// The method.
+    pub method: Method,
+    /// Its settings.
+    pub settings: serde_json::Value,
 }
 
-impl MethodConfig {
-    /// The method.
-    pub fn method(&self) -> Method {
-        match self {
-            Self::Sparc(_) => Method::Sparc,
-            Self::PcaKmeans(_) => Method::PcaKmeans,
-            Self::Logpzo(_) => Method::Logpzo,
-            Self::AeRecon(_) => Method::AeRecon,
-            Self::AeZsim(_) => Method::AeZsim,
-        }
+impl CardConfig {
+    /// `method` with `settings`.
+    pub fn new(method: Method, settings: &impl Serialize) -> Self {
+        let settings = serde_json::to_value(settings).expect("settings serialise: their keys are field names");
+        Self { method, settings }
     }
 
-    /// The method's default settings.
-    pub fn default_for(method: Method) -> Self {
-        match method {
-            Method::Sparc => Self::Sparc(SparcConfig::default()),
-            Method::PcaKmeans => Self::PcaKmeans(PcaKMeansConfig::default()),
-            Method::Logpzo => Self::Logpzo(LogpzoConfig::default()),
-            Method::AeRecon => Self::AeRecon(AeConfig::default()),
-            Method::AeZsim => Self::AeZsim(AeConfig::default()),
-        }
+    /// The settings as the method's settings type.
+    pub fn settings<S: DeserializeOwned>(&self) -> Result<S, serde_json::Error> {
+        S::deserialize(&self.settings)
     }
 }
 
@@ -117,7 +99,7 @@ pub struct BaselineCard {
     /// Card format version, [`CARD_FORMAT_VERSION`].
     pub format_version: u32,
     /// The method and its settings.
-    pub config: MethodConfig,
+    pub config: CardConfig,
     /// The data set's identity, as the training data gave it.
     pub dataset: String,
     /// The encoder whose latents the method was trained on.
@@ -145,7 +127,7 @@ pub struct BaselineCard {
 impl BaselineCard {
     /// The method.
     pub fn method(&self) -> Method {
-        self.config.method()
+        self.config.method
     }
 
     /// Writes `dir/card.json` (creating `dir`).
@@ -167,4 +149,31 @@ impl BaselineCard {
         }
         Ok(card)
     }
+}
+
+/// The step input shape of the training data, checked to be the same in every episode.
+pub(crate) fn input_shape(data: &TrainData, method: &'static str) -> Result<InputShape, TrainError> {
+    let first = data.train.first().ok_or(TrainError::NotEnoughData { method, needed: 1, found: 0 })?;
+    let s = first.shape();
+    let [c, h, w] = s.latent;
+    let shape =
+        InputShape { latent_len: s.latent_len(), latent: [s.views, c, h, w], state_dim: s.state_dim, image: None };
+    for (split, episodes) in [("train", &data.train), ("val", &data.val)] {
+        for (index, e) in episodes.iter().enumerate() {
+            let s = e.shape();
+            for (what, expected, found) in
+                [("latent length", shape.latent_len, s.latent_len()), ("state dimension", shape.state_dim, s.state_dim)]
+            {
+                if expected != found {
+                    return Err(TrainError::MixedShapes { split, index, what, expected, found });
+                }
+            }
+        }
+    }
+    Ok(shape)
+}
+
+/// Steps in a split.
+pub(crate) fn steps_in(episodes: &[Box<dyn EpisodeSource>]) -> usize {
+    episodes.iter().map(|e| e.steps()).sum()
 }

@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+use crate::method::Method;
+
 /// Why a baseline cannot be trained.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -44,13 +46,13 @@ pub enum TrainError {
     #[error("{method} scores camera frames: train it on the data set's frames")]
     NeedsFrames {
         /// The method.
-        method: crate::Method,
+        method: Method,
     },
     /// A method on latents was given frames.
     #[error("{method} scores latents: train it on the latent cache")]
     NeedsLatents {
         /// The method.
-        method: crate::Method,
+        method: Method,
     },
     /// linfa's PCA failed.
     #[error("PCA: {0}")]
@@ -77,11 +79,11 @@ pub enum ScoreError {
         /// Given.
         found: usize,
     },
-    /// A stream made by another method was passed to [`crate::Baseline::step`].
+    /// A stream made by another method was passed to the registry's `Baseline::step`.
     #[error("a {method} step was given another method's stream ({state})")]
     ForeignState {
         /// The method scoring.
-        method: crate::Method,
+        method: Method,
         /// The stream given.
         state: String,
     },
@@ -109,6 +111,16 @@ pub enum DirError {
         file: PathBuf,
         /// The cause.
         source: serde_json::Error,
+    },
+    /// The card names another method than the one loading it.
+    #[error("{}: a card of {found}, not of {expected}", file.display())]
+    Method {
+        /// The file.
+        file: PathBuf,
+        /// The method loading it.
+        expected: Method,
+        /// The method the card names.
+        found: Method,
     },
     /// The card's format version is not one this build reads.
     #[error("{}: card format version {found}, this build reads {expected}", file.display())]

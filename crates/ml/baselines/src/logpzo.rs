@@ -33,10 +33,13 @@ use serde::{Deserialize, Serialize};
 use wmwatch_model::{EpisodeSource, TrainData};
 use wmwatch_rng::SplitMix64;
 
-use crate::card::{BaselineCard, CARD_FORMAT_VERSION, EpochLoss, InputShape, MethodConfig, WEIGHTS_FILE};
+use crate::card::{
+    BaselineCard, CARD_FORMAT_VERSION, CardConfig, EpochLoss, InputShape, WEIGHTS_FILE, input_shape, steps_in,
+};
 use crate::error::{DirError, ScoreError, TrainError};
+use crate::method::Method;
+use crate::nonconformity::{NonConformity, StepInput, Stored};
 use crate::weights::{self, Arrays, Values};
-use crate::{NonConformity, StepInput, input_shape, steps_in};
 
 /// logpZO's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -361,7 +364,7 @@ impl Logpzo {
         }
         let card = BaselineCard {
             format_version: CARD_FORMAT_VERSION,
-            config: MethodConfig::Logpzo(config.clone()),
+            config: CardConfig::new(Method::Logpzo, config),
             dataset: data.dataset.clone(),
             encoder: data.encoder.clone(),
             input,
@@ -374,29 +377,6 @@ impl Logpzo {
             departures,
         };
         Ok(Self { config: config.clone(), card, net, norm, device })
-    }
-
-    /// Loads the weights of a method directory whose card is `card`.
-    pub(crate) fn load_with(config: LogpzoConfig, card: BaselineCard, dir: &Path) -> Result<Self, DirError> {
-        let file = dir.join(WEIGHTS_FILE);
-        let mut a = weights::read(&file)?;
-        let d = config.embedding_len(&card.input);
-        let device = Device::Cpu;
-        let bad = |e: candle_core::Error| DirError::Weights { file: file.clone(), what: e.to_string() };
-        let mut layers = Vec::new();
-        for (i, (fan_in, out)) in config.layer_sizes(d).into_iter().enumerate() {
-            let w = weights::take_f32(&mut a, &file, &format!("net.{i}.weight"), &[out, fan_in])?;
-            let b = weights::take_f32(&mut a, &file, &format!("net.{i}.bias"), &[out])?;
-            layers.push((
-                Var::from_vec(w, (out, fan_in), &device).map_err(bad)?,
-                Var::from_vec(b, out, &device).map_err(bad)?,
-            ));
-        }
-        let norm = Standardise {
-            mean: weights::take_f32(&mut a, &file, "norm.mean", &[d])?,
-            std: weights::take_f32(&mut a, &file, "norm.std", &[d])?,
-        };
-        Ok(Self { config, card, net: VelocityNet { layers }, norm, device })
     }
 
     /// The settings.
@@ -429,6 +409,34 @@ fn embed_into(config: &LogpzoConfig, input: &InputShape, latents: &[f32], state:
     }
     if config.include_state {
         out.extend_from_slice(state);
+    }
+}
+
+impl Stored for Logpzo {
+    const METHOD: Method = Method::Logpzo;
+
+    type Config = LogpzoConfig;
+
+    fn from_dir(config: LogpzoConfig, card: BaselineCard, dir: &Path) -> Result<Self, DirError> {
+        let file = dir.join(WEIGHTS_FILE);
+        let mut a = weights::read(&file)?;
+        let d = config.embedding_len(&card.input);
+        let device = Device::Cpu;
+        let bad = |e: candle_core::Error| DirError::Weights { file: file.clone(), what: e.to_string() };
+        let mut layers = Vec::new();
+        for (i, (fan_in, out)) in config.layer_sizes(d).into_iter().enumerate() {
+            let w = weights::take_f32(&mut a, &file, &format!("net.{i}.weight"), &[out, fan_in])?;
+            let b = weights::take_f32(&mut a, &file, &format!("net.{i}.bias"), &[out])?;
+            layers.push((
+                Var::from_vec(w, (out, fan_in), &device).map_err(bad)?,
+                Var::from_vec(b, out, &device).map_err(bad)?,
+            ));
+        }
+        let norm = Standardise {
+            mean: weights::take_f32(&mut a, &file, "norm.mean", &[d])?,
+            std: weights::take_f32(&mut a, &file, "norm.std", &[d])?,
+        };
+        Ok(Self { config, card, net: VelocityNet { layers }, norm, device })
     }
 }
 

@@ -23,11 +23,12 @@ use rand_xoshiro::rand_core::SeedableRng;
 use serde::{Deserialize, Serialize};
 use wmwatch_model::{EpisodeSource, TrainData};
 
-use crate::card::{BaselineCard, CARD_FORMAT_VERSION, MethodConfig, WEIGHTS_FILE};
+use crate::card::{BaselineCard, CARD_FORMAT_VERSION, CardConfig, WEIGHTS_FILE, input_shape, steps_in};
 use crate::error::{DirError, ScoreError, TrainError};
+use crate::method::Method;
 use crate::nearest::NearestIndex;
+use crate::nonconformity::{NonConformity, StepInput, Stored};
 use crate::weights::{self, Arrays, Values};
-use crate::{NonConformity, StepInput, input_shape, steps_in};
 
 /// PCA K-means' settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -148,7 +149,7 @@ impl PcaKMeans {
         let mut m = Self {
             card: BaselineCard {
                 format_version: CARD_FORMAT_VERSION,
-                config: MethodConfig::PcaKmeans(config.clone()),
+                config: CardConfig::new(Method::PcaKmeans, config),
                 dataset: data.dataset.clone(),
                 encoder: data.encoder.clone(),
                 input,
@@ -187,18 +188,6 @@ impl PcaKMeans {
         Ok(m)
     }
 
-    /// Loads the fitted arrays of a method directory whose card is `card`.
-    pub(crate) fn load_with(config: PcaKMeansConfig, card: BaselineCard, dir: &Path) -> Result<Self, DirError> {
-        let file = dir.join(WEIGHTS_FILE);
-        let mut a = weights::read(&file)?;
-        let (d, k, c) = (card.input.latent_len, config.components, config.clusters);
-        let mean = weights::take_f64(&mut a, &file, "pca.mean", &[d])?;
-        let components = weights::take_f64(&mut a, &file, "pca.components", &[k, d])?;
-        let centroids = weights::take_f64(&mut a, &file, "kmeans.centroids", &[c, k])?;
-        let centroids = NearestIndex::new(k, centroids).expect("checked shape");
-        Ok(Self { card, mean, components, centroids })
-    }
-
     /// The latents' coordinates in PCA space `[k]`.
     pub fn project(&self, latents: &[f32]) -> Vec<f64> {
         let d = self.mean.len();
@@ -213,6 +202,23 @@ impl PcaKMeans {
 
     fn distance(&self, latents: &[f32]) -> f64 {
         self.centroids.nearest(&self.project(latents)).map_or(f64::INFINITY, |n| n.squared_distance.sqrt())
+    }
+}
+
+impl Stored for PcaKMeans {
+    const METHOD: Method = Method::PcaKmeans;
+
+    type Config = PcaKMeansConfig;
+
+    fn from_dir(config: PcaKMeansConfig, card: BaselineCard, dir: &Path) -> Result<Self, DirError> {
+        let file = dir.join(WEIGHTS_FILE);
+        let mut a = weights::read(&file)?;
+        let (d, k, c) = (card.input.latent_len, config.components, config.clusters);
+        let mean = weights::take_f64(&mut a, &file, "pca.mean", &[d])?;
+        let components = weights::take_f64(&mut a, &file, "pca.components", &[k, d])?;
+        let centroids = weights::take_f64(&mut a, &file, "kmeans.centroids", &[c, k])?;
+        let centroids = NearestIndex::new(k, centroids).expect("checked shape");
+        Ok(Self { card, mean, components, centroids })
     }
 }
 

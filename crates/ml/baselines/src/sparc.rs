@@ -32,9 +32,10 @@ use rustfft::{Fft, FftPlanner};
 use serde::{Deserialize, Serialize};
 use wmwatch_model::TrainData;
 
-use crate::card::{BaselineCard, CARD_FORMAT_VERSION, MethodConfig};
+use crate::card::{BaselineCard, CARD_FORMAT_VERSION, CardConfig, input_shape, steps_in};
 use crate::error::{DirError, ScoreError, TrainError};
-use crate::{NonConformity, StepInput, input_shape, steps_in};
+use crate::method::Method;
+use crate::nonconformity::{NonConformity, StepInput, Stored};
 
 /// The settings of the spectral arc length itself (the reference function's parameters).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -187,7 +188,7 @@ impl Sparc {
         config.validate(input.state_dim)?;
         let card = BaselineCard {
             format_version: CARD_FORMAT_VERSION,
-            config: MethodConfig::Sparc(config.clone()),
+            config: CardConfig::new(Method::Sparc, config),
             dataset: data.dataset.clone(),
             encoder: data.encoder.clone(),
             input,
@@ -206,7 +207,7 @@ impl Sparc {
     }
 
     /// SPARC from its card (nothing else is stored).
-    pub(crate) fn from_card(config: SparcConfig, card: BaselineCard) -> Self {
+    fn from_card(config: SparcConfig, card: BaselineCard) -> Self {
         let mut planner = FftPlanner::new();
         let levels = config.window.max(1).next_power_of_two().trailing_zeros() as usize;
         let ffts = (0..=levels).map(|l| planner.plan_fft_forward((1usize << l) << config.spectrum.pad_level)).collect();
@@ -216,6 +217,16 @@ impl Sparc {
     /// The settings.
     pub fn config(&self) -> &SparcConfig {
         &self.config
+    }
+}
+
+impl Stored for Sparc {
+    const METHOD: Method = Method::Sparc;
+
+    type Config = SparcConfig;
+
+    fn from_dir(config: SparcConfig, card: BaselineCard, _: &Path) -> Result<Self, DirError> {
+        Ok(Self::from_card(config, card))
     }
 }
 
