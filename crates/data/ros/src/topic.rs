@@ -6,8 +6,11 @@
 //! the messages it is given, so every error names the topic and the message's index on it.
 
 use crate::image::{ImageError, ImageSize, compressed_to_rgb, raw_to_rgb, resize_area};
-use crate::msg::{CdrError, CompressedImage, Image, MsgType, Time, decode_cdr};
-use crate::vector::{SpecError, VectorError, VectorPicker, VectorSpec};
+use crate::msg::{
+    CdrError, CompressedImage, Float32MultiArray, Float64MultiArray, Image, JointState, JointTrajectory, MsgType, Time,
+    decode_cdr,
+};
+use crate::vector::{Numeric, SpecError, VectorError, VectorPicker, VectorSpec};
 
 /// What one message gave.
 #[derive(Debug, Clone, PartialEq)]
@@ -119,7 +122,7 @@ pub struct DecodeError {
     pub kind: DecodeErrorKind,
 }
 
-pub(crate) fn stamp_ns(t: Time) -> Result<u64, DecodeErrorKind> {
+fn stamp_ns(t: Time) -> Result<u64, DecodeErrorKind> {
     t.to_ns().ok_or(DecodeErrorKind::Stamp { sec: t.sec, nanosec: t.nanosec })
 }
 
@@ -221,18 +224,69 @@ impl TopicDecoder {
                 Ok(Sample { stamp_ns: Some(stamp_ns), value: SampleValue::Rgb(resize_area(&rgb, *size)) })
             }
             Role::Vector(picker) => {
-                let (stamp_ns, v) = picker.decode(payload)?;
+                let (stamp_ns, v) = decode_vector(picker, payload)?;
                 Ok(Sample { stamp_ns, value: SampleValue::Vector(v) })
             }
         }
     }
 }
 
+/// Decodes a numeric CDR payload as `picker`'s type and reads the vector it asks for.
+fn decode_vector(picker: &mut VectorPicker, payload: &[u8]) -> Result<(Option<u64>, Vec<f32>), DecodeErrorKind> {
+    let msg_type = picker.msg_type();
+    let cdr = |source| DecodeErrorKind::Cdr { msg_type, source };
+    let (stamp, values) = match msg_type {
+        MsgType::JointState => {
+            let m: JointState = decode_cdr(payload).map_err(cdr)?;
+            let stamp = stamp_ns(m.header.stamp)?;
+            let v = picker.pick(&Numeric::Joints {
+                names: &m.name,
+                arrays: &|f: &str| match f {
+                    "position" => &m.position,
+                    "velocity" => &m.velocity,
+                    _ => &m.effort,
+                },
+            })?;
+            (Some(stamp), v)
+        }
+        MsgType::JointTrajectory => {
+            let m: JointTrajectory = decode_cdr(payload).map_err(cdr)?;
+            let stamp = stamp_ns(m.header.stamp)?;
+            let p = m.points.first().ok_or(VectorError::NoPoints)?;
+            let v = picker.pick(&Numeric::Joints {
+                names: &m.joint_names,
+                arrays: &|f: &str| match f {
+                    "positions" => &p.positions,
+                    "velocities" => &p.velocities,
+                    "accelerations" => &p.accelerations,
+                    _ => &p.effort,
+                },
+            })?;
+            (Some(stamp), v)
+        }
+        MsgType::Float64MultiArray => {
+            let m: Float64MultiArray = decode_cdr(payload).map_err(cdr)?;
+            (None, picker.pick(&Numeric::Array(&m.data))?)
+        }
+        MsgType::Float32MultiArray => {
+            let m: Float32MultiArray = decode_cdr(payload).map_err(cdr)?;
+            let data: Vec<f64> = m.data.iter().map(|&x| f64::from(x)).collect();
+            (None, picker.pick(&Numeric::Array(&data))?)
+        }
+        MsgType::Image | MsgType::CompressedImage => unreachable!("refused in VectorPicker::new"),
+    };
+    Ok((stamp, values))
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)] // tests fail loudly
     use super::*;
-    use crate::msg::{Header, JointState, encode_cdr};
+    use crate::msg::{Header, JointTrajectoryPoint, encode_cdr};
+
+    fn spec(s: &str) -> VectorSpec {
+        s.parse().unwrap()
+    }
 
     fn rgb8(stamp_ns: u64, w: u32, h: u32, px: [u8; 3]) -> Vec<u8> {
         encode_cdr(&Image {
@@ -292,5 +346,74 @@ mod tests {
         };
         let s = d.decode(&encode_cdr(&js)).unwrap();
         assert_eq!(s, Sample { stamp_ns: Some(1_000_000_000), value: SampleValue::Vector(vec![0.25]) });
+    }
+
+    fn joints(names: &[&str], position: Vec<f64>, velocity: Vec<f64>) -> Vec<u8> {
+        encode_cdr(&JointState {
+            header: Header { stamp: Time { sec: 2, nanosec: 5 }, frame_id: String::new() },
+            name: names.iter().map(|s| s.to_string()).collect(),
+            position,
+            velocity,
+            effort: vec![],
+        })
+    }
+
+    #[test]
+    fn joints_are_picked_by_name_in_the_asked_order() {
+        let mut p = VectorPicker::new(&spec("/j:position[c,a],velocity[a]"), MsgType::JointState).unwrap();
+        let (stamp, v) =
+            decode_vector(&mut p, &joints(&["a", "b", "c"], vec![1.0, 2.0, 3.0], vec![10.0, 20.0, 30.0])).unwrap();
+        assert_eq!(stamp, Some(2_000_000_005));
+        assert_eq!(v, [3.0, 1.0, 10.0]);
+        // Another order in the next message: still by name.
+        let (_, v) =
+            decode_vector(&mut p, &joints(&["c", "a", "b"], vec![3.5, 1.5, 2.5], vec![0.0, 11.0, 0.0])).unwrap();
+        assert_eq!(v, [3.5, 1.5, 11.0]);
+        let e = decode_vector(&mut p, &joints(&["a", "b"], vec![1.0, 2.0], vec![1.0, 2.0])).unwrap_err();
+        assert!(e.to_string().contains("joint \"c\" is not in the message"), "{e}");
+        let e = decode_vector(&mut p, &joints(&["a", "b", "c"], vec![1.0, 2.0, 3.0], vec![])).unwrap_err();
+        assert!(e.to_string().contains("velocity has 0 elements, 3 needed"), "{e}");
+        let e = decode_vector(&mut p, &joints(&["a", "b", "c"], vec![1.0, 2.0, f64::NAN], vec![1.0; 3])).unwrap_err();
+        assert!(e.to_string().contains("position[2] is NaN"), "{e}");
+    }
+
+    #[test]
+    fn all_joints_follow_the_first_message() {
+        let mut p = VectorPicker::new(&spec("/j"), MsgType::JointState).unwrap();
+        let (_, v) = decode_vector(&mut p, &joints(&["b", "a"], vec![2.0, 1.0], vec![])).unwrap();
+        assert_eq!(v, [2.0, 1.0]);
+        assert_eq!(p.dim(), Some(2));
+        let (_, v) = decode_vector(&mut p, &joints(&["a", "b"], vec![1.0, 2.0], vec![])).unwrap();
+        assert_eq!(v, [2.0, 1.0]);
+    }
+
+    #[test]
+    fn arrays_and_trajectories() {
+        let mut p = VectorPicker::new(&spec("/c:data[2,0..2]"), MsgType::Float32MultiArray).unwrap();
+        let m = Float32MultiArray { data: vec![1.0, 2.0, 3.0], ..Default::default() };
+        assert_eq!(decode_vector(&mut p, &encode_cdr(&m)).unwrap(), (None, vec![3.0, 1.0, 2.0]));
+        let short = Float32MultiArray { data: vec![1.0, 2.0], ..Default::default() };
+        assert!(
+            decode_vector(&mut p, &encode_cdr(&short))
+                .unwrap_err()
+                .to_string()
+                .contains("data has 2 elements, 3 needed")
+        );
+        let mut p = VectorPicker::new(&spec("/t:positions[y],velocities"), MsgType::JointTrajectory).unwrap();
+        let t = JointTrajectory {
+            joint_names: vec!["x".into(), "y".into()],
+            points: vec![
+                JointTrajectoryPoint { positions: vec![1.0, 2.0], velocities: vec![3.0, 4.0], ..Default::default() },
+                JointTrajectoryPoint { positions: vec![9.0, 9.0], ..Default::default() },
+            ],
+            ..Default::default()
+        };
+        assert_eq!(decode_vector(&mut p, &encode_cdr(&t)).unwrap().1, [2.0, 3.0, 4.0]);
+        let empty = JointTrajectory { joint_names: vec!["x".into()], ..Default::default() };
+        assert!(decode_vector(&mut p, &encode_cdr(&empty)).unwrap_err().to_string().contains("no points"));
+        // f64 too large for f32 is not finite in wmwatch's f32 vectors.
+        let mut p = VectorPicker::new(&spec("/c"), MsgType::Float64MultiArray).unwrap();
+        let big = Float64MultiArray { data: vec![1e300], ..Default::default() };
+        assert!(decode_vector(&mut p, &encode_cdr(&big)).is_err());
     }
 }

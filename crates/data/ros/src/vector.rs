@@ -23,7 +23,7 @@
 
 use std::fmt;
 
-use crate::msg::{Float32MultiArray, Float64MultiArray, JointState, JointTrajectory, MsgType};
+use crate::msg::MsgType;
 
 /// A parsed `TOPIC[:FIELDS]`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -208,6 +208,11 @@ impl VectorPicker {
         Ok(Self { msg_type, fields })
     }
 
+    /// The message type it reads.
+    pub fn msg_type(&self) -> MsgType {
+        self.msg_type
+    }
+
     /// The vector length, once known (always after the first successful message).
     pub fn dim(&self) -> Option<usize> {
         let mut n = 0;
@@ -263,54 +268,6 @@ impl VectorPicker {
         }
         Ok(out)
     }
-
-    /// Decodes the CDR payload as this picker's type and reads the vector.
-    pub(crate) fn decode(&mut self, payload: &[u8]) -> Result<(Option<u64>, Vec<f32>), crate::topic::DecodeErrorKind> {
-        use crate::msg::decode_cdr;
-        use crate::topic::DecodeErrorKind as K;
-        let cdr = |source| K::Cdr { msg_type: self.msg_type, source };
-        let (stamp, values) = match self.msg_type {
-            MsgType::JointState => {
-                let m: JointState = decode_cdr(payload).map_err(cdr)?;
-                let stamp = crate::topic::stamp_ns(m.header.stamp)?;
-                let v = self.pick(&Numeric::Joints {
-                    names: &m.name,
-                    arrays: &|f: &str| match f {
-                        "position" => &m.position,
-                        "velocity" => &m.velocity,
-                        _ => &m.effort,
-                    },
-                })?;
-                (Some(stamp), v)
-            }
-            MsgType::JointTrajectory => {
-                let m: JointTrajectory = decode_cdr(payload).map_err(cdr)?;
-                let stamp = crate::topic::stamp_ns(m.header.stamp)?;
-                let p = m.points.first().ok_or(VectorError::NoPoints)?;
-                let v = self.pick(&Numeric::Joints {
-                    names: &m.joint_names,
-                    arrays: &|f: &str| match f {
-                        "positions" => &p.positions,
-                        "velocities" => &p.velocities,
-                        "accelerations" => &p.accelerations,
-                        _ => &p.effort,
-                    },
-                })?;
-                (Some(stamp), v)
-            }
-            MsgType::Float64MultiArray => {
-                let m: Float64MultiArray = decode_cdr(payload).map_err(cdr)?;
-                (None, self.pick(&Numeric::Array(&m.data))?)
-            }
-            MsgType::Float32MultiArray => {
-                let m: Float32MultiArray = decode_cdr(payload).map_err(cdr)?;
-                let data: Vec<f64> = m.data.iter().map(|&x| f64::from(x)).collect();
-                (None, self.pick(&Numeric::Array(&data))?)
-            }
-            MsgType::Image | MsgType::CompressedImage => unreachable!("refused in VectorPicker::new"),
-        };
-        Ok((stamp, values))
-    }
 }
 
 /// A decoded numeric message, seen the way a picker reads it.
@@ -351,7 +308,6 @@ fn parse_indices(items: &[String]) -> Result<Vec<usize>, String> {
 mod tests {
     #![allow(clippy::unwrap_used)] // tests fail loudly
     use super::*;
-    use crate::msg::{Header, JointTrajectoryPoint, Time, encode_cdr};
 
     fn spec(s: &str) -> VectorSpec {
         s.parse().unwrap()
@@ -381,67 +337,5 @@ mod tests {
         let p = VectorPicker::new(&spec("/c:data[0..2,7]"), MsgType::Float64MultiArray).unwrap();
         assert_eq!(p.dim(), Some(3));
         assert_eq!(VectorPicker::new(&spec("/j"), MsgType::JointState).unwrap().dim(), None);
-    }
-
-    fn joints(names: &[&str], position: Vec<f64>, velocity: Vec<f64>) -> Vec<u8> {
-        encode_cdr(&JointState {
-            header: Header { stamp: Time { sec: 2, nanosec: 5 }, frame_id: String::new() },
-            name: names.iter().map(|s| s.to_string()).collect(),
-            position,
-            velocity,
-            effort: vec![],
-        })
-    }
-
-    #[test]
-    fn joints_are_picked_by_name_in_the_asked_order() {
-        let mut p = VectorPicker::new(&spec("/j:position[c,a],velocity[a]"), MsgType::JointState).unwrap();
-        let (stamp, v) = p.decode(&joints(&["a", "b", "c"], vec![1.0, 2.0, 3.0], vec![10.0, 20.0, 30.0])).unwrap();
-        assert_eq!(stamp, Some(2_000_000_005));
-        assert_eq!(v, [3.0, 1.0, 10.0]);
-        // Another order in the next message: still by name.
-        let (_, v) = p.decode(&joints(&["c", "a", "b"], vec![3.5, 1.5, 2.5], vec![0.0, 11.0, 0.0])).unwrap();
-        assert_eq!(v, [3.5, 1.5, 11.0]);
-        let e = p.decode(&joints(&["a", "b"], vec![1.0, 2.0], vec![1.0, 2.0])).unwrap_err();
-        assert!(e.to_string().contains("joint \"c\" is not in the message"), "{e}");
-        let e = p.decode(&joints(&["a", "b", "c"], vec![1.0, 2.0, 3.0], vec![])).unwrap_err();
-        assert!(e.to_string().contains("velocity has 0 elements, 3 needed"), "{e}");
-        let e = p.decode(&joints(&["a", "b", "c"], vec![1.0, 2.0, f64::NAN], vec![1.0; 3])).unwrap_err();
-        assert!(e.to_string().contains("position[2] is NaN"), "{e}");
-    }
-
-    #[test]
-    fn all_joints_follow_the_first_message() {
-        let mut p = VectorPicker::new(&spec("/j"), MsgType::JointState).unwrap();
-        let (_, v) = p.decode(&joints(&["b", "a"], vec![2.0, 1.0], vec![])).unwrap();
-        assert_eq!(v, [2.0, 1.0]);
-        assert_eq!(p.dim(), Some(2));
-        let (_, v) = p.decode(&joints(&["a", "b"], vec![1.0, 2.0], vec![])).unwrap();
-        assert_eq!(v, [2.0, 1.0]);
-    }
-
-    #[test]
-    fn arrays_and_trajectories() {
-        let mut p = VectorPicker::new(&spec("/c:data[2,0..2]"), MsgType::Float32MultiArray).unwrap();
-        let m = Float32MultiArray { data: vec![1.0, 2.0, 3.0], ..Default::default() };
-        assert_eq!(p.decode(&encode_cdr(&m)).unwrap(), (None, vec![3.0, 1.0, 2.0]));
-        let short = Float32MultiArray { data: vec![1.0, 2.0], ..Default::default() };
-        assert!(p.decode(&encode_cdr(&short)).unwrap_err().to_string().contains("data has 2 elements, 3 needed"));
-        let mut p = VectorPicker::new(&spec("/t:positions[y],velocities"), MsgType::JointTrajectory).unwrap();
-        let t = JointTrajectory {
-            joint_names: vec!["x".into(), "y".into()],
-            points: vec![
-                JointTrajectoryPoint { positions: vec![1.0, 2.0], velocities: vec![3.0, 4.0], ..Default::default() },
-                JointTrajectoryPoint { positions: vec![9.0, 9.0], ..Default::default() },
-            ],
-            ..Default::default()
-        };
-        assert_eq!(p.decode(&encode_cdr(&t)).unwrap().1, [2.0, 3.0, 4.0]);
-        let empty = JointTrajectory { joint_names: vec!["x".into()], ..Default::default() };
-        assert!(p.decode(&encode_cdr(&empty)).unwrap_err().to_string().contains("no points"));
-        // f64 too large for f32 is not finite in wmwatch's f32 vectors.
-        let mut p = VectorPicker::new(&spec("/c"), MsgType::Float64MultiArray).unwrap();
-        let big = Float64MultiArray { data: vec![1e300], ..Default::default() };
-        assert!(p.decode(&encode_cdr(&big)).is_err());
     }
 }
