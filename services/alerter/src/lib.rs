@@ -16,270 +16,38 @@
 //! `wmwatch_alerter_journal_errors_total`, `wmwatch_alerter_journal_healthy` drops to 0, and
 //! the next alarm tries the disk again.
 
+pub mod cli;
+pub mod config;
 pub mod detector;
 pub mod history;
 pub mod journal;
 mod launch;
+mod metrics;
+pub use cli::AlerterArgs;
+pub use config::{AlerterConfig, STALE_SCORE};
 pub use history::HistoryQuery;
 pub use launch::launch;
+pub use metrics::AlerterMetrics;
 
 use std::collections::HashMap;
 use std::collections::hash_map::Entry;
-use std::path::PathBuf;
-use std::sync::atomic::AtomicU64;
 use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
-use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
-use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
-use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
-use prometheus_client::registry::Registry;
-use serde::{Deserialize, Serialize};
-use wmwatch_conformal::thresholds::Threshold;
-use wmwatch_conformal::thresholds::ThresholdsFile;
 use wmwatch_proto::RobotKey;
 use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
-use wmwatch_runtime::config::{HasCommon, ServiceCommon};
-use wmwatch_runtime::metrics::{RobotLabels, RobotMetricLabels, RobotReasonLabels};
+use wmwatch_runtime::metrics::RobotReasonLabels;
 use wmwatch_runtime::service::UsageError;
 use wmwatch_runtime::{SharedRegistry, Shutdown};
 
 use crate::detector::Detector;
-use crate::journal::{Journal, JournalError, JournalOptions};
-
-/// The alerter service.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct AlerterConfig {
-    /// Fleet, metrics endpoint, Zenoh.
-    pub service: ServiceCommon,
-    /// Thresholds file (`wmwatch calibrate`).
-    pub thresholds: PathBuf,
-    /// Scores to alarm on (default: every score in the thresholds file).
-    pub scores: Vec<String>,
-    /// Seconds the filtered score must stay at or below the threshold before a clear.
-    pub clear_after_s: f64,
-    /// The durable alarm journal: a directory of segment files (a file here, the single-file
-    /// journal of before, is moved into it as its first segment).
-    pub journal: PathBuf,
-    /// A new journal segment starts once the current one has this many bytes (at least 4096).
-    pub journal_segment_bytes: u64,
-    /// The oldest journal segments are deleted once all of them together pass this many bytes
-    /// (at least twice `journal_segment_bytes`).
-    pub journal_max_bytes: u64,
-    /// The newest alarms kept in memory for history queries (older ones are read from the
-    /// journal's segments).
-    pub history_memory_alarms: usize,
-    /// Silence is an alarm: a robot whose scores stop for this many seconds gets a `stale`
-    /// alarm (score name [`STALE_SCORE`]), cleared by its next score. So does a robot whose
-    /// scorer's liveliness token (`wmwatch/<fleet>/<robot>/alive/scorer`) goes, at once
-    /// (its scorer died, or the link to it). Absent: off.
-    pub stale_after_s: Option<f64>,
-    /// Most robots the alerter keeps detector state and metric series for; scores of further
-    /// robots are dropped and counted under robot `_overflow` (reason `too_many_robots`), so a
-    /// flood of robot ids grows neither.
-    pub max_robots: usize,
-}
-
-/// The score name of a robot's alarm that its scores stopped.
-pub const STALE_SCORE: &str = "stale";
+use crate::journal::{Journal, JournalError};
+use crate::metrics::{RobotLabelSets, RobotScoreLabels, ScoreLabels};
 
 pub use wmwatch_runtime::metrics::OVERFLOW_ROBOT;
-
-impl Default for AlerterConfig {
-    fn default() -> Self {
-        Self {
-            service: ServiceCommon::with_metrics_port(9104),
-            thresholds: PathBuf::from("thresholds.json"),
-            scores: Vec::new(),
-            clear_after_s: 2.0,
-            journal: PathBuf::from("alarms.journal"),
-            journal_segment_bytes: JournalOptions::new("").segment_bytes,
-            journal_max_bytes: JournalOptions::new("").max_bytes,
-            history_memory_alarms: JournalOptions::new("").memory_alarms,
-            stale_after_s: None,
-            max_robots: 1024,
-        }
-    }
-}
-
-impl AlerterConfig {
-    /// The journal's directory and bounds.
-    pub fn journal_options(&self) -> JournalOptions {
-        JournalOptions {
-            dir: self.journal.clone(),
-            segment_bytes: self.journal_segment_bytes,
-            max_bytes: self.journal_max_bytes,
-            memory_alarms: self.history_memory_alarms,
-        }
-    }
-}
-
-impl HasCommon for AlerterConfig {
-    fn common_mut(&mut self) -> &mut ServiceCommon {
-        &mut self.service
-    }
-}
-
-impl AlerterConfig {
-    /// Checks the config and reads the thresholds, before anything is opened.
-    pub fn validate(&self) -> anyhow::Result<ThresholdsFile> {
-        self.service.zenoh.validate()?;
-        anyhow::ensure!(
-            (1..=1 << 20).contains(&self.max_robots),
-            "max_robots = {} is out of range 1..=1048576",
-            self.max_robots
-        );
-        anyhow::ensure!(
-            self.clear_after_s.is_finite() && (0.0..=86_400.0).contains(&self.clear_after_s),
-            "clear_after_s = {} is out of range 0..=86400",
-            self.clear_after_s
-        );
-        if let Some(s) = self.stale_after_s {
-            anyhow::ensure!(
-                s.is_finite() && (0.1..=86_400.0).contains(&s),
-                "stale_after_s = {s} is out of range 0.1..=86400"
-            );
-        }
-        anyhow::ensure!(
-            (4096..=1 << 30).contains(&self.journal_segment_bytes),
-            "journal_segment_bytes = {} is out of range 4096..=1073741824",
-            self.journal_segment_bytes
-        );
-        anyhow::ensure!(
-            self.journal_max_bytes >= 2 * self.journal_segment_bytes,
-            "journal_max_bytes = {} is less than twice journal_segment_bytes = {}",
-            self.journal_max_bytes,
-            self.journal_segment_bytes
-        );
-        anyhow::ensure!(
-            (1..=10_000_000).contains(&self.history_memory_alarms),
-            "history_memory_alarms = {} is out of range 1..=10000000",
-            self.history_memory_alarms
-        );
-        let t = ThresholdsFile::load(&self.thresholds)?;
-        for s in &self.scores {
-            anyhow::ensure!(
-                t.thresholds.iter().any(|th| &th.score == s),
-                "scores: {s:?} has no threshold in {}",
-                self.thresholds.display()
-            );
-        }
-        Ok(t)
-    }
-}
-
-#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
-struct RobotScoreLabels {
-    robot: String,
-    score: String,
-}
-
-#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
-struct ScoreLabels {
-    score: String,
-}
-
-/// Every alerter metric.
-#[derive(Debug, Clone)]
-pub struct AlerterMetrics {
-    filtered: Family<RobotScoreLabels, Gauge<f64, AtomicU64>>,
-    threshold: Family<ScoreLabels, Gauge<f64, AtomicU64>>,
-    alarmed: Family<RobotScoreLabels, Gauge>,
-    raised: Family<RobotScoreLabels, Counter>,
-    cleared: Family<RobotScoreLabels, Counter>,
-    scores_received: Family<RobotLabels, Counter>,
-    scores_dropped: Family<RobotReasonLabels, Counter>,
-    capture_to_alarm_seconds: Histogram,
-    journal_errors: Counter,
-    journal_healthy: Gauge,
-}
-
-impl AlerterMetrics {
-    /// Creates and registers the metrics under `wmwatch_alerter_`.
-    pub fn register(registry: &mut Registry) -> Self {
-        let r = registry.sub_registry_with_prefix("wmwatch_alerter");
-        let m = Self {
-            filtered: Family::default(),
-            threshold: Family::default(),
-            alarmed: Family::default(),
-            raised: Family::default(),
-            cleared: Family::default(),
-            scores_received: Family::default(),
-            scores_dropped: Family::default(),
-            capture_to_alarm_seconds: Histogram::new(exponential_buckets(1e-4, 2.0, 20)),
-            journal_errors: Counter::default(),
-            journal_healthy: Gauge::default(),
-        };
-        r.register("filtered_score", "Current filtered (triangular) score per robot", m.filtered.clone());
-        r.register("threshold", "Conformal threshold per score", m.threshold.clone());
-        r.register("alarm_active", "1 while an alarm is raised and not cleared", m.alarmed.clone());
-        r.register("alarms_raised", "Alarms raised", m.raised.clone());
-        r.register("alarms_cleared", "Alarms cleared", m.cleared.clone());
-        r.register("scores_received", "Score samples received", m.scores_received.clone());
-        r.register(
-            "scores_dropped",
-            "Score samples refused, by reason (malformed, model_mismatch)",
-            m.scores_dropped.clone(),
-        );
-        r.register(
-            "capture_to_alarm_seconds",
-            "Time from frame capture to the alarm's publication",
-            m.capture_to_alarm_seconds.clone(),
-        );
-        r.register(
-            "journal_errors",
-            "Alarms that could not be written to the journal (published all the same, marked not journalled)",
-            m.journal_errors.clone(),
-        );
-        r.register(
-            "journal_healthy",
-            "1 while the last alarm reached the journal on disk, 0 after a failed write",
-            m.journal_healthy.clone(),
-        );
-        m
-    }
-}
-
-/// A robot the alerter has heard from: the label sets of its metrics, built once (not per
-/// score sample).
-#[derive(Debug)]
-struct RobotLabelSets {
-    labels: RobotMetricLabels,
-    /// One per rule, in the detector's order.
-    scores: Vec<RobotScoreLabels>,
-}
-
-impl RobotLabelSets {
-    /// A robot first heard from; its `alarm_active` (unless a journalled open alarm set it
-    /// already) and its alarm and drop counters start at zero, so that a dashboard shows the
-    /// robot and the first alarm or drop shows in a `rate()` or `increase()`.
-    fn new(robot: RobotKey, rules: &[Threshold], metrics: &AlerterMetrics) -> Self {
-        let mut labels = RobotMetricLabels::new(robot);
-        labels.zero_reasons(&metrics.scores_dropped, &["model_mismatch"]);
-        let scores: Vec<RobotScoreLabels> = rules
-            .iter()
-            .map(|r| RobotScoreLabels { robot: labels.name().to_string(), score: r.score.clone() })
-            .collect();
-        for s in &scores {
-            drop(metrics.alarmed.get_or_create(s));
-            drop(metrics.raised.get_or_create(s));
-            drop(metrics.cleared.get_or_create(s));
-        }
-        Self { labels, scores }
-    }
-
-    fn name(&self) -> &str {
-        self.labels.name()
-    }
-
-    fn reason(&mut self, reason: &str) -> &RobotReasonLabels {
-        self.labels.reason(reason)
-    }
-}
 
 /// What the alerter did.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -630,46 +398,4 @@ async fn publish_alarm<'a>(
         }
     };
     publisher.put(bytes).await.map_err(|e| anyhow::anyhow!("{e}"))
-}
-
-/// Command-line flags of the alerter, shared by `wmwatch-alerter` and `wmwatch alerter`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct AlerterArgs {
-    #[command(flatten)]
-    pub common: wmwatch_runtime::config::CommonArgs,
-    /// Thresholds file (overrides `thresholds`).
-    #[arg(long)]
-    pub thresholds: Option<PathBuf>,
-    /// Alarm journal directory (overrides `journal`).
-    #[arg(long)]
-    pub journal: Option<PathBuf>,
-    /// Seconds below the threshold before a clear (overrides `clear_after_s`).
-    #[arg(long)]
-    pub clear_after: Option<f64>,
-    /// Raise a `stale` alarm for a robot whose scores stop for this many seconds (overrides
-    /// `stale_after_s`; default: off).
-    #[arg(long, value_name = "SECONDS")]
-    pub stale_after: Option<f64>,
-}
-
-impl AlerterArgs {
-    /// The layered config, validated (so a bad thresholds file fails at the command line; `run`
-    /// validates again for callers that build the config themselves).
-    pub fn into_config(self) -> anyhow::Result<AlerterConfig> {
-        let mut c: AlerterConfig = self.common.load()?;
-        if let Some(t) = self.thresholds {
-            c.thresholds = t;
-        }
-        if let Some(j) = self.journal {
-            c.journal = j;
-        }
-        if let Some(s) = self.clear_after {
-            c.clear_after_s = s;
-        }
-        if let Some(s) = self.stale_after {
-            c.stale_after_s = Some(s);
-        }
-        c.validate()?;
-        Ok(c)
-    }
 }
