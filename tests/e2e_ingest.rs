@@ -7,10 +7,9 @@
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::sample;
 use wmwatch_shm::frames::{FrameSubscriber, ShmConfig};
-use wmwatch_tests::{ChildGuard, bin, scrape, unique_fleet, wait_for};
+use wmwatch_tests::{ChildGuard, bin, free_port, scrape, unique_fleet, wait_for};
 
 fn spawn_ingest(fleet: &str, metrics_port: u16, zenoh_port: u16) -> ChildGuard {
     let child = Command::new(bin("wmwatch"))

@@ -19,17 +19,18 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use wmwatch_eval::{SCORES_FILE, ScoreFile};
-use wmwatch_proto::keys::{self, Leaf};
+use wmwatch_proto::FleetId;
+use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::zenoh_session;
-use wmwatch_tests::{ChildGuard, bin, unique_fleet, wait_for, wm};
+use wmwatch_tests::{ChildGuard, bin, free_port, unique_fleet, wait_for, wm};
 
-/// A `wmwatch` service process (`args[0]` its subcommand), once its log says it runs.
-fn ready_service(args: &[String]) -> ChildGuard {
+/// A `wmwatch` service process of `stage` (`args[0]` its subcommand) on `session`'s Zenoh, once
+/// its readiness token is up.
+async fn ready_service(session: &zenoh::Session, fleet: &FleetId, stage: ServiceKind, args: &[String]) -> ChildGuard {
     let mut cmd = Command::new(bin("wmwatch"));
     cmd.args(args);
-    wmwatch_tests::ready_service(cmd, &args[0], Duration::from_secs(120))
+    wmwatch_tests::ready_service(cmd, session, fleet, stage, Duration::from_secs(120)).await
 }
 
 /// The sum of a counter over all its label sets in a Prometheus text page.
@@ -230,6 +231,9 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
     let tokenizer_cfg = dir.join("tokenizer.toml");
     std::fs::write(&tokenizer_cfg, shm).unwrap();
     let _tokenizer = ready_service(
+        &session,
+        &fleet,
+        ServiceKind::Tokenizer,
         &[
             common("tokenizer"),
             vec![
@@ -244,8 +248,12 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
             ],
         ]
         .concat(),
-    );
+    )
+    .await;
     let _scorer = ready_service(
+        &session,
+        &fleet,
+        ServiceKind::Scorer,
         &[
             common("scorer"),
             vec![
@@ -270,8 +278,9 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
             ],
         ]
         .concat(),
-    );
-    let mut alerter = ready_service(&alerter_args);
+    )
+    .await;
+    let mut alerter = ready_service(&session, &fleet, ServiceKind::Alerter, &alerter_args).await;
 
     let replay_cfg = dir.join("replay.toml");
     std::fs::write(
@@ -353,11 +362,15 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
     let first_round = alarms.len();
     assert!(first_round > 0, "the test needs at least one alarm; {n_eval} episodes, flagged {flagged:?}");
 
-    // SIGKILL the alerter and restart it on the same journal: nothing is lost.
+    // SIGKILL the alerter and restart it on the same journal: nothing is lost. The restarted
+    // one is ready once the killed one's token has gone and its own is up.
+    let alerter_token = wmwatch_tests::ReadyWatch::new(&session, &fleet, ServiceKind::Alerter).await;
+    assert!(alerter_token.wait(Duration::from_secs(30)).await, "the alerter's token is not up");
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(alerter.0.id() as i32, libc::SIGKILL) };
     alerter.0.wait().unwrap();
-    let _alerter2 = ready_service(&alerter_args);
+    assert!(alerter_token.wait_gone(Duration::from_secs(30)).await, "the killed alerter's token stayed");
+    let _alerter2 = ready_service(&session, &fleet, ServiceKind::Alerter, &alerter_args).await;
 
     // A technician's client started now: history first, then the live alarms of a second replay.
     let mut client = ChildGuard(

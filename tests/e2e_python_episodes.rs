@@ -82,7 +82,7 @@ fn python_written_episodes_are_indexed_read_and_replayed() {
     };
     cfg.service.fleet = fleet;
     cfg.service.metrics_listen = None;
-    cfg.service.zenoh = zenoh_session::loopback(None, &[wmwatch_runtime::config::free_port()]);
+    cfg.service.zenoh = zenoh_session::loopback(None, &[wmwatch_tests::free_port()]);
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let report = rt.block_on(async {
         tokio::time::timeout(Duration::from_secs(60), wmwatch_ingest::run(cfg, new_registry(), Shutdown::new())).await

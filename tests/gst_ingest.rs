@@ -81,7 +81,7 @@ fn config(fleet: &FleetId, robot: &str, camera: GstSourceConfig, max_frames: Opt
     };
     cfg.service.fleet = fleet.clone();
     cfg.service.metrics_listen = None;
-    cfg.service.zenoh = zenoh_session::loopback(None, &[wmwatch_runtime::config::free_port()]);
+    cfg.service.zenoh = zenoh_session::loopback(None, &[wmwatch_tests::free_port()]);
     cfg
 }
 
@@ -188,7 +188,7 @@ fn tcp_camera(port: u16, rgb: u32) -> ChildGuard {
 fn a_network_camera_that_goes_away_is_reconnected_after_the_back_off() {
     const RED: [u8; 3] = [255, 0, 0];
     const BLUE: [u8; 3] = [0, 0, 255];
-    let port = wmwatch_runtime::config::free_port();
+    let port = wmwatch_tests::free_port();
     let mut server = tcp_camera(port, 0xff0000);
     let fleet = unique_fleet("gst-tcp");
     let camera = GstSourceConfig {

@@ -260,6 +260,19 @@ fn wait_for_pusht1_alarm(tech_log: &Path, what: &str) -> String {
     })
 }
 
+/// After forged alarms: a legitimate one (the alerter's certificate from host `a`, robot
+/// `marker`, on the same routers) put after them, waited for in the technician's log. Once it
+/// is there, a forgery that got through would be too: each went to the routers before it.
+/// The technician's log then.
+fn after_forgeries(net: &Net, fleet: &str, alerter_file: &str, tech_log: &Path) -> String {
+    let key = format!("wmwatch/{fleet}/marker/alarm");
+    let (out, ok) = net.output("a", &probe(fleet, alerter_file, &["put", &key, "--alarm", "marker"]));
+    assert!(ok, "{out}");
+    wait_log("the legitimate alarm put after the forgeries", tech_log, Duration::from_secs(60), |t| {
+        t.contains("\"robot\":\"marker\"")
+    })
+}
+
 /// The history as the technician gets it holds pusht-1's alarm.
 fn assert_history_has_pusht1(net: &Net, fleet: &str, zenoh_file: &str) {
     let (hist, ok) = net.output("t", &args(&["alarms", "--json", "--fleet", fleet, "--zenoh-config", zenoh_file]));
@@ -341,10 +354,9 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
     let (out, _) = net.output("t", &probe(&fleet, &file("guest-eve"), &["liveliness", &alive]));
     assert_eq!(count(&out, "tokens"), 0, "{out}");
 
-    // Nothing forged arrived; the guest saw no alarm at all.
-    std::thread::sleep(Duration::from_secs(2));
-    let text = std::fs::read_to_string(&tech_log).unwrap();
-    assert!(!text.contains("-probe"), "a forged alarm reached the technician:\n{text}");
+    // Nothing forged arrived (the forgeries are pusht-0's); the guest saw no alarm at all.
+    let text = after_forgeries(&net, &fleet, &file("alerter-host-a"), &tech_log);
+    assert!(!text.contains("pusht-0-probe"), "a forged alarm reached the technician:\n{text}");
     drop(_guest);
     let guest = std::fs::read_to_string(&guest_log).unwrap();
     assert!(!guest.contains("first sample"), "the guest received alarms:\n{guest}");
@@ -509,9 +521,8 @@ fn site_router_chain_carries_alarms_to_a_technician_at_the_central_router_and_ke
     let k = format!("wmwatch/{fleet}/pusht-0/alarm");
     let (out, ok) = net.output("a", &probe(&fleet, &file("robots-host-a"), &["put", &k, "--alarm", "pusht-0"]));
     assert!(ok, "{out}");
-    std::thread::sleep(Duration::from_secs(2));
-    let text = std::fs::read_to_string(&tech_log).unwrap();
-    assert!(!text.contains("-probe"), "a robot's forged alarm crossed the site router:\n{text}");
+    let text = after_forgeries(&net, &fleet, &file("alerter-host-a"), &tech_log);
+    assert!(!text.contains("pusht-0-probe"), "a robot's forged alarm crossed the site router:\n{text}");
     // The history through both routers.
     assert_history_has_pusht1(&net, &fleet, &file("technician-alice"));
 }

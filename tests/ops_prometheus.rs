@@ -17,10 +17,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use wmwatch_runtime::config::free_port;
+use wmwatch_proto::FleetId;
+use wmwatch_proto::keys::ServiceKind;
 use wmwatch_runtime::metrics::{RobotReasonLabels, TextFormat, render_as, sample};
 use wmwatch_runtime::zenoh_session;
-use wmwatch_tests::{ChildGuard, bin, unique_fleet, wait_for};
+use wmwatch_tests::{ChildGuard, bin, free_port, unique_fleet, wait_for};
 
 /// The stages, in the order their metric prefixes and jobs name them.
 const STAGES: [&str; 4] = ["ingest", "tokenizer", "scorer", "alerter"];
@@ -72,13 +73,14 @@ fn promtool_accepts_the_scrape_config_the_rules_and_their_unit_tests() {
     }
 }
 
-/// A stage's process: its subcommand, ready once it logged `<stage> running`.
-fn start_stage(stage: &str, args: &[String]) -> ChildGuard {
+/// A stage's process (`stage` its subcommand) on `session`'s Zenoh, ready once its readiness
+/// token is up.
+async fn start_stage(session: &zenoh::Session, fleet: &FleetId, stage: ServiceKind, args: &[String]) -> ChildGuard {
     let mut cmd = Command::new(bin("wmwatch"));
     // The shipped model's encoder runtime is found from here (.local/onnxruntime).
-    cmd.arg(stage).args(args).current_dir(root()).stdout(Stdio::null());
+    cmd.arg(stage.as_str()).args(args).current_dir(root()).stdout(Stdio::null());
     // Generous: the scorer loads five world models, and the machine may be busy building.
-    wmwatch_tests::ready_service(cmd, stage, Duration::from_secs(180))
+    wmwatch_tests::ready_service(cmd, session, fleet, stage, Duration::from_secs(180)).await
 }
 
 /// The body of `GET /metrics` as a client without OpenMetrics gets it (promtool's input).
@@ -205,7 +207,7 @@ async fn every_stage_passes_promtool_and_the_dashboard_and_rules_name_only_its_m
     // The test's Zenoh session is the stages' rendezvous (the scorer's scores reach the
     // alerter through it).
     let zenoh_port = free_port();
-    let _rendezvous = zenoh_session::loopback(Some(zenoh_port), &[]).open().await.unwrap();
+    let rendezvous = zenoh_session::loopback(Some(zenoh_port), &[]).open().await.unwrap();
     let ports: BTreeMap<&str, u16> = STAGES.iter().map(|s| (*s, free_port())).collect();
     let common = |stage: &str, extra: &[&str]| -> Vec<String> {
         let mut v: Vec<String> = vec![
@@ -226,10 +228,15 @@ async fn every_stage_passes_promtool_and_the_dashboard_and_rules_name_only_its_m
     let journal = scratch.path().join("alarms.journal").display().to_string();
     // As `wmwatch run` starts them: the consumers first, so that they see the first frames.
     let encoder = ["--encoder", "mobilenet", "--input-size", "128"];
-    let tokenizer = start_stage("tokenizer", &common("tokenizer", &[&encoder[..], &["--threads", "1"]].concat()));
-    let scorer = start_stage("scorer", &common("scorer", &[&["--model", &model_arg][..], &encoder].concat()));
-    let alerter = start_stage("alerter", &common("alerter", &["--thresholds", &thresholds, "--journal", &journal]));
-    let ingest = start_stage("ingest", &common("ingest", &["--source", "sim", "--robots", "1", "--image-size", "128"]));
+    let (z, f) = (&rendezvous, &fleet);
+    let tokenizer_args = common("tokenizer", &[&encoder[..], &["--threads", "1"]].concat());
+    let tokenizer = start_stage(z, f, ServiceKind::Tokenizer, &tokenizer_args).await;
+    let scorer_args = common("scorer", &[&["--model", &model_arg][..], &encoder].concat());
+    let scorer = start_stage(z, f, ServiceKind::Scorer, &scorer_args).await;
+    let alerter_args = common("alerter", &["--thresholds", &thresholds, "--journal", &journal]);
+    let alerter = start_stage(z, f, ServiceKind::Alerter, &alerter_args).await;
+    let ingest_args = common("ingest", &["--source", "sim", "--robots", "1", "--image-size", "128"]);
+    let ingest = start_stage(z, f, ServiceKind::Ingest, &ingest_args).await;
 
     // Each stage's main series, for the simulated robot: the page is complete once they are on it.
     let main = [

@@ -19,12 +19,13 @@ use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
 use wmwatch_ingest::{IngestConfig, SourceSpec};
-use wmwatch_runtime::config::free_port;
+use wmwatch_proto::FleetId;
+use wmwatch_proto::keys::ServiceKind;
 use wmwatch_runtime::metrics::new_registry;
 use wmwatch_runtime::{Shutdown, zenoh_session};
 use wmwatch_shm::frames::{FrameSubscriber, ShmConfig};
 use wmwatch_shm::latents::LatentSubscriber;
-use wmwatch_tests::{ChildGuard, bin, unique_fleet};
+use wmwatch_tests::{ChildGuard, bin, free_port, unique_fleet};
 
 const MS: u64 = 1_000_000;
 const ROBOT: &str = "arm-0";
@@ -75,11 +76,18 @@ fn publisher(port: u16, args: &[&str]) -> Publisher {
     Publisher { _child: guard, t0_ns, lines }
 }
 
-/// A `wmwatch` service process (`args[0]` its subcommand), once its log says it runs.
-fn ready_service(args: &[String]) -> ChildGuard {
+/// A `wmwatch` service process of `stage` (`args[0]` its subcommand) on `hub`'s Zenoh, once its
+/// readiness token is up.
+fn ready_service(
+    rt: &tokio::runtime::Runtime,
+    hub: &zenoh::Session,
+    fleet: &FleetId,
+    stage: ServiceKind,
+    args: &[String],
+) -> ChildGuard {
     let mut cmd = Command::new(bin("wmwatch"));
     cmd.args(args);
-    wmwatch_tests::ready_service(cmd, &args[0], Duration::from_secs(120))
+    rt.block_on(wmwatch_tests::ready_service(cmd, hub, fleet, stage, Duration::from_secs(120)))
 }
 
 /// A frame as the test saw it in shared memory.
@@ -179,29 +187,35 @@ fn rmw_zenoh_topics_are_aligned_into_shared_memory_and_encoded() {
     let fleet = unique_fleet("ros2");
     let (hub_port, ros_port) = (free_port(), free_port());
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-    let _hub = rt.block_on(zenoh_session::loopback(Some(hub_port), &[]).open()).unwrap();
+    let hub = rt.block_on(zenoh_session::loopback(Some(hub_port), &[]).open()).unwrap();
 
     // The tokenizer first: it creates the frame service with the roomy queues.
     let scratch = tempfile::Builder::new().prefix("wmwatch-ros2-").tempdir().unwrap();
     let tokenizer_cfg = scratch.path().join("tokenizer.toml");
     std::fs::write(&tokenizer_cfg, "[shm]\nsubscriber_buffer = 64\nfan_in_buffer = 128\n").unwrap();
-    let _tokenizer = ready_service(&[
-        "tokenizer".into(),
-        "--fleet".into(),
-        fleet.to_string(),
-        "--zenoh-connect".into(),
-        format!("tcp/127.0.0.1:{hub_port}"),
-        "--zenoh-listen".into(),
-        "tcp/127.0.0.1:0".into(),
-        "--config".into(),
-        tokenizer_cfg.display().to_string(),
-        "--input-size".into(),
-        "96".into(),
-        "--threads".into(),
-        "1".into(),
-        "--metrics-listen".into(),
-        format!("127.0.0.1:{}", free_port()),
-    ]);
+    let _tokenizer = ready_service(
+        &rt,
+        &hub,
+        &fleet,
+        ServiceKind::Tokenizer,
+        &[
+            "tokenizer".into(),
+            "--fleet".into(),
+            fleet.to_string(),
+            "--zenoh-connect".into(),
+            format!("tcp/127.0.0.1:{hub_port}"),
+            "--zenoh-listen".into(),
+            "tcp/127.0.0.1:0".into(),
+            "--config".into(),
+            tokenizer_cfg.display().to_string(),
+            "--input-size".into(),
+            "96".into(),
+            "--threads".into(),
+            "1".into(),
+            "--metrics-listen".into(),
+            format!("127.0.0.1:{}", free_port()),
+        ],
+    );
     const FRAMES: u64 = 40;
     let reader = read_frames(fleet.clone(), FRAMES as usize, FRAMES as usize - 5, Duration::from_secs(40));
 

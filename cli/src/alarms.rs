@@ -151,8 +151,7 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
     };
     // The alerter's token: only changes from now on (no history), so each `Put` means the
     // alerter (re)appeared.
-    let alerter: RobotId = "alerter".parse().expect("valid id");
-    let alerter_token = keys::liveliness_key(&fleet, &alerter, keys::ServiceKind::Alerter);
+    let alerter_token = keys::service_liveliness_key(&fleet, keys::ServiceKind::Alerter);
     let alerter_seen = session.liveliness().declare_subscriber(&alerter_token).await.map_err(zerr)?;
     let asked = HistoryQuery { since_seq: a.since_seq, since_ns, robot: a.robot.clone() };
     // The alerter may not be reachable at once (starting, or the route not yet known): retry

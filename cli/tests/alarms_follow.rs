@@ -18,6 +18,7 @@ use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::messages::{Alarm, AlarmKind, Score, ScoreSample};
 use wmwatch_runtime::zenoh_session;
 use wmwatch_runtime::{Shutdown, metrics::new_registry};
+use wmwatch_test_support::{ReadyWatch, free_port};
 
 /// Kills the client when the test ends, however it ends.
 struct Killed(Child);
@@ -27,10 +28,6 @@ impl Drop for Killed {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
 /// An alerter of `fleet` on the hub at `port`, journal `dir/journal`: one rule,
@@ -65,11 +62,10 @@ impl Hub {
         Self { session, fleet: fleet.clone(), alarms, step: 0 }
     }
 
-    /// Waits until an alerter's token is up on this hub.
+    /// Waits until an alerter's readiness token is up on this hub.
     async fn alerter_up(&self) {
-        let key = keys::liveliness_key(&self.fleet, &"alerter".parse().unwrap(), ServiceKind::Alerter);
-        let tokens = self.session.liveliness().declare_subscriber(&key).history(true).await.unwrap();
-        tokio::time::timeout(Duration::from_secs(30), tokens.recv_async()).await.expect("the alerter came up").unwrap();
+        let ready = ReadyWatch::new(&self.session, &self.fleet, ServiceKind::Alerter).await;
+        assert!(ready.wait(Duration::from_secs(30)).await, "the alerter never came up");
     }
 
     /// Score samples of `value` for robot r1 until the alerter answers with an alarm.

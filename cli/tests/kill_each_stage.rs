@@ -5,8 +5,8 @@
 //! - the pipeline resumes: the time from the kill to the first score of a frame captured after
 //!   the kill, for every robot (ingest, tokenizer, scorer), or to the restarted alerter's first
 //!   score of every robot (alerter), is under 2 s (the first restart waits 0.25 s); the figures,
-//!   and where the time went (the `restarted` line, the stage's ready line, the capture of that
-//!   first frame), are printed;
+//!   and where the time went (the `restarted` line, the stage's readiness token, the capture of
+//!   that first frame), are printed;
 //! - no alarm is lost or raised twice: every alarm the technician's client (`wmwatch alarms
 //!   --follow --json`) saw live is in the journal directory, as it was seen; the journal's
 //!   sequence numbers run 1, 2, 3, ... with none twice; and no robot, episode and score has two
@@ -35,11 +35,22 @@ use std::time::{Duration, Instant};
 
 use rustix::process::{Pid, Signal, kill_process};
 use support::{Running, ShmRoot, free_ports, pid_of};
+use wmwatch_proto::keys::ServiceKind;
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
 use wmwatch_proto::{FleetId, keys};
 
 const ROBOTS: [&str; 2] = ["pusht-0", "pusht-1"];
 const STAGES: [&str; 4] = ["ingest", "tokenizer", "scorer", "alerter"];
+
+/// A stage's kind, by its subcommand.
+fn kind(stage: &str) -> ServiceKind {
+    match stage {
+        "ingest" => ServiceKind::Ingest,
+        "tokenizer" => ServiceKind::Tokenizer,
+        "scorer" => ServiceKind::Scorer,
+        _ => ServiceKind::Alerter,
+    }
+}
 /// The kill-to-resume bound.
 const RESUME_BOUND: Duration = Duration::from_secs(2);
 /// Capture to score under which the pipeline counts as keeping up before a kill.
@@ -88,7 +99,7 @@ struct Resume {
     stage: &'static str,
     /// To `wmwatch run`'s `restarted` line (its notice plus the back-off).
     restarted: Duration,
-    /// To the restarted stage's ready line (`<stage> running`).
+    /// To the restarted stage's readiness token (`wmwatch/<fleet>/<stage>/alive/<stage>`).
     ready: Duration,
     /// To the capture of the first frame scored after the kill (the latest over the robots;
     /// zero for the alerter, which scores nothing).
@@ -138,6 +149,19 @@ fn each_stage_killed_in_turn_is_restarted_and_loses_no_alarm() {
     let _scores_sub = rt
         .block_on(async {
             session.declare_subscriber(keys::fleet_key(&fleet, keys::Leaf::Score)).callback(on_score).await
+        })
+        .unwrap();
+    // Every liveliness token declared, with when it arrived: the stages' readiness.
+    let declared: Arc<Mutex<Vec<(Instant, String)>>> = Arc::default();
+    let sink = declared.clone();
+    let on_token = move |s: zenoh::sample::Sample| {
+        if s.kind() == zenoh::sample::SampleKind::Put {
+            sink.lock().unwrap().push((Instant::now(), s.key_expr().to_string()));
+        }
+    };
+    let _tokens_sub = rt
+        .block_on(async {
+            session.liveliness().declare_subscriber(keys::fleet_liveliness(&fleet)).callback(on_token).await
         })
         .unwrap();
 
@@ -237,7 +261,18 @@ fn each_stage_killed_in_turn_is_restarted_and_loses_no_alarm() {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        let ready = run.until(&format!("{stage} running"), Duration::from_secs(30)).0;
+        let ready_key = keys::service_liveliness_key(&fleet, kind(stage));
+        let mut ready = None;
+        let ready_by = kill_at + Duration::from_secs(30);
+        while ready.is_none() {
+            ready = declared.lock().unwrap().iter().find(|(at, k)| *at > kill_at && *k == ready_key).map(|(at, _)| *at);
+            assert!(
+                ready.is_some() || Instant::now() < ready_by,
+                "{stage}: no readiness token {ready_key} after its restart"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let ready = ready.expect("found above");
         resumes.push(Resume { stage, restarted: restart_at - kill_at, ready: ready - kill_at, captured, robots });
     }
     // The restarted ingest replays its episodes from step 0 under the same ids: go on until
@@ -279,7 +314,7 @@ fn each_stage_killed_in_turn_is_restarted_and_loses_no_alarm() {
         ));
     }
     eprintln!(
-        "from the SIGKILL to `restarted`, to the stage's ready line, to the capture of the first frame scored after the kill, and to that score's arrival (alerter: the restarted alerter's first score of every robot):\n{table}"
+        "from the SIGKILL to `restarted`, to the stage's readiness token, to the capture of the first frame scored after the kill, and to that score's arrival (alerter: the restarted alerter's first score of every robot):\n{table}"
     );
 
     // No alarm lost, none twice.

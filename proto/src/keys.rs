@@ -94,9 +94,10 @@ pub fn fleet_service_liveliness(fleet: &FleetId, service: ServiceKind) -> String
     format!("{ROOT}/{fleet}/*/alive/{}", service.as_str())
 }
 
-/// `wmwatch/<fleet>/<service>/alive/<service>`: a service's own liveliness token, declared
-/// once the service serves, its name where a robot's would be. The alerter's (it serves the
-/// whole fleet, not one robot) is declared once its history is served.
+/// `wmwatch/<fleet>/<service>/alive/<service>`: a service's readiness, its own liveliness token
+/// (its name where a robot's would be), declared by every stage once its endpoints are open
+/// (`wmwatch_runtime::ready`). The alerter's stands for the alerter, which serves the whole
+/// fleet, not one robot.
 pub fn service_liveliness_key(fleet: &FleetId, service: ServiceKind) -> String {
     format!("{ROOT}/{fleet}/{0}/alive/{0}", service.as_str())
 }

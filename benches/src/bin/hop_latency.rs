@@ -173,7 +173,7 @@ fn bench_iox(shape: FrameShape, count: usize, warmup: usize) -> Vec<u64> {
 }
 
 fn bench_zenoh(shape: FrameShape, count: usize, warmup: usize) -> Vec<u64> {
-    let port = wmwatch_runtime::config::free_port();
+    let port = wmwatch_test_support::free_port();
     let (child, out) = spawn_child("zenoh-sub", &["--port", &port.to_string()], count);
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
     rt.block_on(async {

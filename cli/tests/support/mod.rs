@@ -111,16 +111,9 @@ pub fn pid_of(line: &str, name: &str) -> i32 {
     rest.split(|c: char| !c.is_ascii_digit()).next().unwrap().parse().unwrap()
 }
 
-/// A free loopback port with the next three free too, a moment ago (`wmwatch run` puts its
-/// stages' metrics on consecutive ports).
-pub fn free_ports(n: u16) -> u16 {
-    loop {
-        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-        if port < u16::MAX - n && (1..n).all(|i| std::net::TcpListener::bind(("127.0.0.1", port + i)).is_ok()) {
-            return port;
-        }
-    }
-}
+/// The first of `n` consecutive free loopback ports (`wmwatch run` puts its stages' metrics
+/// on consecutive ports).
+pub use wmwatch_test_support::free_ports;
 
 /// iceoryx2's files of a run in `dir`: `dir/config/iceoryx2.toml` (found by every process
 /// started in `dir`) names the root `dir/iox2/` and a file prefix of its own, so that no other

@@ -113,14 +113,6 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         .map_err(zerr)
         .with_context(|| format!("queryable {history_key}"))?;
     let history_task = tokio::spawn(history::serve(queryable, journal.journal.clone()));
-    // The alerter serves the whole fleet: its token sits under the pseudo-robot `alerter`.
-    // (Declared after the queryable: a client that sees the token can ask for the history.)
-    let me: wmwatch_proto::RobotId = "alerter".parse().expect("valid id");
-    let token = session
-        .liveliness()
-        .declare_token(keys::liveliness_key(&fleet, &me, ServiceKind::Alerter))
-        .await
-        .map_err(zerr)?;
     let scores = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.map_err(zerr)?;
     let mut label_sets: HashMap<RobotKey, RobotLabelSets> = HashMap::new();
     let mut publishers = HashMap::new();
@@ -139,13 +131,17 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         Some(_) => Some(
             session
                 .liveliness()
-                .declare_subscriber(format!("{}/{fleet}/*/alive/{}", keys::ROOT, ServiceKind::Scorer.as_str()))
+                .declare_subscriber(keys::fleet_service_liveliness(&fleet, ServiceKind::Scorer))
                 .await
                 .map_err(zerr)?,
         ),
         None => None,
     };
     let stale_alpha = rules.first().map_or(0.5, |r| r.alpha);
+    // The alerter's token, which serves the whole fleet (the service's own, not a robot's):
+    // declared once the history is served and the scores are subscribed to, so that a client
+    // that sees it can ask for the history, and a scorer's scores reach it.
+    let token = wmwatch_runtime::ready::declare(&session, &fleet, ServiceKind::Alerter).await?;
     tracing::info!(thresholds = %config.thresholds.display(), journal = %config.journal.display(), "alerter running");
     loop {
         let sample = tokio::select! {

@@ -11,9 +11,9 @@ use std::time::Duration;
 use wmwatch_alerter::AlerterConfig;
 use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::ScoreSample;
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
+use wmwatch_test_support::free_port;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {

@@ -10,9 +10,9 @@ mod support;
 use std::time::Duration;
 
 use wmwatch_proto::keys::{self, Leaf};
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
+use wmwatch_test_support::free_port;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn robots_past_max_robots_and_scores_under_another_key_are_dropped_and_counted() {

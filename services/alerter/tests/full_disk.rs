@@ -20,9 +20,9 @@ use std::time::Duration;
 use wmwatch_alerter::AlerterConfig;
 use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::{Alarm, AlarmKind};
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
+use wmwatch_test_support::free_port;
 
 /// A tmpfs mounted on a directory, unmounted when dropped (when the test fails, too).
 struct Tmpfs(PathBuf);

@@ -10,9 +10,9 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use wmwatch_proto::keys::{self, Leaf};
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::new_registry;
 use wmwatch_runtime::{Shutdown, zenoh_session};
+use wmwatch_test_support::{ReadyWatch, free_port};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_second_alerter_on_the_journal_exits_2_naming_the_directory() {
@@ -27,9 +27,8 @@ async fn a_second_alerter_on_the_journal_exits_2_naming_the_directory() {
     let shutdown = Shutdown::new();
     let task = tokio::spawn(wmwatch_alerter::run(cfg.clone(), new_registry(), shutdown.clone()));
     // Ready once its token is up (the journal is locked before anything is opened).
-    let token_key = keys::liveliness_key(&fleet, &"alerter".parse().unwrap(), keys::ServiceKind::Alerter);
-    let tokens = hub.liveliness().declare_subscriber(&token_key).history(true).await.unwrap();
-    tokio::time::timeout(Duration::from_secs(30), tokens.recv_async()).await.expect("the alerter came up").unwrap();
+    let ready = ReadyWatch::new(&hub, &fleet, keys::ServiceKind::Alerter).await;
+    assert!(ready.wait(Duration::from_secs(30)).await, "the alerter never came up");
 
     // The second one, as a supervisor would start it.
     let started = Instant::now();

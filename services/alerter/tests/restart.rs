@@ -11,9 +11,9 @@ use std::time::Duration;
 use wmwatch_alerter::AlerterConfig;
 use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::{AlarmKind, ScoreSample};
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::new_registry;
 use wmwatch_runtime::{Shutdown, zenoh_session};
+use wmwatch_test_support::free_port;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_open_alarm_stays_open_across_a_restart_and_clears_normally() {

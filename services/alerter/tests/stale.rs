@@ -11,9 +11,9 @@ use std::time::{Duration, Instant};
 use wmwatch_alerter::{AlerterConfig, STALE_SCORE};
 use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::AlarmKind;
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::new_registry;
 use wmwatch_runtime::{Shutdown, zenoh_session};
+use wmwatch_test_support::free_port;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_robot_whose_scores_stop_raises_stale_and_its_next_score_clears_it() {

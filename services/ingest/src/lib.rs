@@ -133,6 +133,7 @@ pub async fn run_with_sources(
         handles.push(handle);
     }
     tracing::info!(fleet = %fleet, streams = handles.len(), "ingest running");
+    tokens.push(wmwatch_runtime::ready::declare(&session, &fleet, ServiceKind::Ingest).await?);
 
     // Status: one StreamStatus per stream per interval, until every stream has ended.
     let interval = Duration::from_millis(config.status_interval_ms);

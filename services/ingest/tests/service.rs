@@ -10,10 +10,10 @@ use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::StreamStatus;
 use wmwatch_proto::shm::{FrameShape, FrameWriter};
 use wmwatch_proto::{FleetId, RobotId};
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
 use wmwatch_shm::frames::{FrameMeta, ShmConfig};
+use wmwatch_test_support::free_port;
 
 const SMALL: FrameShape = FrameShape { views: 2, height: 32, width: 48, state_dim: 3, action_dim: 2 };
 

@@ -40,6 +40,7 @@ pub use config::{LatentSource, ScorerConfig};
 pub use load::{load, load_baselines};
 pub use metrics::{DROP_REASONS, ScorerMetrics};
 pub use subscription::subscribe_latents;
+use worker::run_worker_ready;
 pub use worker::{ScorerReport, run_worker};
 
 /// Sets up a scoring process; call it at the top of `main`, before any other thread exists.
@@ -82,10 +83,11 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
         LatentSource::Shm => (None, None),
     };
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<ScoreSample>();
+    let (ready_tx, mut ready_rx) = tokio::sync::oneshot::channel::<()>();
     let worker = {
         let (cfg, stop) = (config.clone(), shutdown.clone());
         std::thread::Builder::new().name("scorer".into()).spawn(move || {
-            let r = run_worker(
+            let r = run_worker_ready(
                 &cfg,
                 &model,
                 &baselines,
@@ -94,6 +96,9 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
                 &metrics,
                 &stop,
                 zenoh_rx.as_ref(),
+                || {
+                    let _ = ready_tx.send(());
+                },
                 |s| {
                     let _ = tx.send(s);
                 },
@@ -104,10 +109,23 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
     };
     let mut publishers = HashMap::new();
     let mut tokens = Vec::new();
+    // Declared once the worker's endpoints are open (None until then, or if it never opens them).
+    let mut ready = None;
+    let mut waiting_ready = true;
     let log = LogLimit::every(PER_SAMPLE_INTERVAL);
     loop {
         let sample = tokio::select! {
             _ = shutdown.wait() => None,
+            opened = &mut ready_rx, if waiting_ready => {
+                waiting_ready = false;
+                if opened.is_ok() {
+                    match wmwatch_runtime::ready::declare(&session, &fleet, ServiceKind::Scorer).await {
+                        Ok(t) => ready = Some(t),
+                        Err(e) => tracing::warn!(error = format!("{e:#}"), "cannot declare readiness"),
+                    }
+                }
+                continue;
+            }
             s = rx.recv() => s,
         };
         let Some(sample) = sample else { break };
@@ -154,6 +172,7 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
     let report = tokio::task::spawn_blocking(move || worker.join())
         .await?
         .map_err(|_| anyhow::anyhow!("the scorer thread panicked"))??;
+    drop(ready);
     drop(tokens);
     drop(publishers);
     drop(zenoh_sub);

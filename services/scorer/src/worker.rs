@@ -45,6 +45,25 @@ pub fn run_worker(
     metrics: &ScorerMetrics,
     shutdown: &Shutdown,
     zenoh_latents: Option<&std::sync::mpsc::Receiver<LatentSample>>,
+    emit: impl FnMut(ScoreSample),
+) -> anyhow::Result<ScorerReport> {
+    let ready = || {};
+    run_worker_ready(config, model, baselines, encoder_hash, model_hash, metrics, shutdown, zenoh_latents, ready, emit)
+}
+
+/// [`run_worker`], calling `on_ready` once its subscriptions and publisher are open (for the
+/// service's readiness token).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn run_worker_ready(
+    config: &ScorerConfig,
+    model: &Ensemble,
+    baselines: &[Baseline],
+    encoder_hash: Option<u64>,
+    model_hash: u64,
+    metrics: &ScorerMetrics,
+    shutdown: &Shutdown,
+    zenoh_latents: Option<&std::sync::mpsc::Receiver<LatentSample>>,
+    on_ready: impl FnOnce(),
     mut emit: impl FnMut(ScoreSample),
 ) -> anyhow::Result<ScorerReport> {
     let fleet = &config.service.fleet;
@@ -78,6 +97,7 @@ pub fn run_worker(
     let max_wait = Duration::from_secs_f64(config.max_wait_ms / 1e3);
     let mut report = ScorerReport::default();
     tracing::info!(model = %config.model.display(), shape = ?want, "scorer running");
+    on_ready();
     while !shutdown.is_triggered() {
         let mut took = false;
         // Frames first: a frame is published before the latents made of it.

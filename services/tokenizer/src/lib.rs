@@ -64,6 +64,7 @@ pub async fn run(
     let session = config.service.zenoh.open().await?;
     let fleet = config.service.fleet.clone();
     let (robots_tx, mut robots_rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+    let (ready_tx, mut ready_rx) = tokio::sync::oneshot::channel::<()>();
     // Latents for Zenoh, when asked for: a bounded queue, so a slow network drops (and counts)
     // samples instead of holding up the encoder.
     let (zenoh_tx, mut zenoh_rx) = match config.zenoh_latents {
@@ -87,6 +88,9 @@ pub async fn run(
                 &worker_metrics,
                 &stop,
                 zenoh_tx.as_ref(),
+                || {
+                    let _ = ready_tx.send(());
+                },
                 |robot| {
                     let _ = robots_tx.send(robot.to_string());
                 },
@@ -96,12 +100,24 @@ pub async fn run(
         })?
     };
     let mut tokens = Vec::new();
+    // Declared once the worker's endpoints are open (None until then, or if it never opens them).
+    let mut ready: Option<zenoh::liveliness::LivelinessToken> = None;
+    let mut waiting_ready = true;
     let mut publishers: std::collections::HashMap<wmwatch_proto::RobotKey, zenoh::pubsub::Publisher<'static>> =
         std::collections::HashMap::new();
     let log = wmwatch_runtime::log_limit::LogLimit::every(wmwatch_runtime::log_limit::PER_SAMPLE_INTERVAL);
     loop {
         tokio::select! {
             _ = shutdown.wait() => break,
+            opened = &mut ready_rx, if waiting_ready => {
+                waiting_ready = false;
+                if opened.is_ok() {
+                    match wmwatch_runtime::ready::declare(&session, &fleet, ServiceKind::Tokenizer).await {
+                        Ok(t) => ready = Some(t),
+                        Err(e) => tracing::warn!(error = format!("{e:#}"), "cannot declare readiness"),
+                    }
+                }
+            }
             sample = async { zenoh_rx.as_mut()?.recv().await }, if zenoh_rx.is_some() => {
                 let Some(sample) = sample else { break };
                 let robot = wmwatch_proto::RobotKey::new(&sample.robot);
@@ -126,6 +142,7 @@ pub async fn run(
     let report = tokio::task::spawn_blocking(move || worker.join())
         .await?
         .map_err(|_| anyhow::anyhow!("the tokenizer thread panicked"))??;
+    drop(ready);
     drop(tokens);
     drop(publishers);
     session.close().await.ok();

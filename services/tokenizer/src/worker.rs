@@ -45,7 +45,8 @@ pub struct WorkerReport {
 /// Where the latents go on Zenoh too: a bounded queue to the service's Zenoh task.
 pub type ZenohOut = tokio::sync::mpsc::Sender<LatentSample>;
 
-/// Runs until `shutdown`. `new_robot` is called once per robot seen (for liveliness). With
+/// Runs until `shutdown`. `on_ready` is called once the frames are subscribed to and the latents
+/// published (for the readiness token), `new_robot` once per robot seen (for liveliness). With
 /// `zenoh`, each frame's latents are also queued for Zenoh; a full queue drops and counts them.
 #[allow(clippy::too_many_arguments)]
 pub fn run_worker(
@@ -57,6 +58,7 @@ pub fn run_worker(
     metrics: &TokenizerMetrics,
     shutdown: &Shutdown,
     zenoh: Option<&ZenohOut>,
+    on_ready: impl FnOnce(),
     mut new_robot: impl FnMut(&str),
 ) -> anyhow::Result<WorkerReport> {
     let mut frames = FrameSubscriber::open(fleet, shm, Some(metrics.frames.clone()))?;
@@ -75,6 +77,7 @@ pub fn run_worker(
     let mut report = WorkerReport::default();
     let encoder_hash = encoder.content_hash();
     tracing::info!(encoder = encoder.identity(), input = ?(ih, iw), latent = ?(c, lh, lw), capacity, "tokenizer running");
+    on_ready();
 
     while !shutdown.is_triggered() {
         // Take frames while the batch has room for a whole frame.

@@ -13,11 +13,11 @@ use wmwatch_ingest::sim::SimSourceConfig;
 use wmwatch_ingest::{IngestConfig, Pacing, SourceSpec, StreamConfig};
 use wmwatch_proto::shm::{FrameHeader, FrameShape};
 use wmwatch_proto::{FleetId, RobotId};
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
 use wmwatch_shm::frames::{FramePublisher, FrameSubscriber, ShmConfig};
 use wmwatch_shm::latents::LatentSubscriber;
+use wmwatch_test_support::free_port;
 use wmwatch_tokenizer::TokenizerConfig;
 
 fn fleet(tag: &str) -> FleetId {

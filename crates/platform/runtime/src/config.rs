@@ -128,12 +128,6 @@ pub fn parse_toml<T: DeserializeOwned>(text: &str, origin: &str) -> anyhow::Resu
     })
 }
 
-/// A TCP port on loopback that was free a moment ago (for tests).
-#[cfg(any(test, feature = "test-support"))]
-pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("bind 127.0.0.1:0")
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,11 +1,13 @@
 //! Runtime glue shared by every wmwatch process: shutdown, tracing, metrics, configuration
-//! layering, the Zenoh session, the clock. The shared-memory transport is `wmwatch-shm`.
+//! layering, the Zenoh session, readiness, the clock. The shared-memory transport is
+//! `wmwatch-shm`.
 //!
 //! Algorithms do not live here; this crate only moves data and reports on it.
 
 pub mod config;
 pub mod log_limit;
 pub mod metrics;
+pub mod ready;
 pub mod service;
 pub mod shutdown;
 pub mod telemetry;

@@ -163,7 +163,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn two_loopback_peers_exchange_a_sample() {
-        let port = crate::config::free_port();
+        let port = wmwatch_test_support::free_port();
         let a = loopback(Some(port), &[]).open().await.unwrap();
         let b = loopback(None, &[port]).open().await.unwrap();
         let sub = a.declare_subscriber("wmwatch/test/x").await.unwrap();

@@ -164,7 +164,7 @@ fn fractions_and_episode_ids() {
 #[test]
 fn a_camera_that_cannot_connect_is_retried_and_logged_with_robot_pipeline_and_element() {
     // Nothing listens on this port: tcpclientsrc fails as it starts.
-    let port = wmwatch_runtime::config::free_port();
+    let port = wmwatch_test_support::free_port();
     let head = format!("tcpclientsrc host=127.0.0.1 port={port} ! gdpdepay");
     let c = GstSourceConfig { reconnect_initial_ms: 100, reconnect_max_ms: 200, ..cfg(&head, CameraMode::Live) };
     let mut src = GstSource::open(&"ipcam-3".parse().unwrap(), &c, None).unwrap();

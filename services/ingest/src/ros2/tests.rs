@@ -194,7 +194,7 @@ fn fill_once(src: &mut Ros2Source) -> Filled {
 /// publisher that stops gives gaps, not stale frames.
 #[test]
 fn live_topics_become_aligned_frames_with_gaps_and_drops_counted() {
-    let port = wmwatch_runtime::config::free_port();
+    let port = wmwatch_test_support::free_port();
     let ros = ros_peer(port);
     let mut src = source(port, "episode_gap_s = 0.2\nmax_gap_ms = 60");
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -272,7 +272,7 @@ fn live_topics_become_aligned_frames_with_gaps_and_drops_counted() {
 
 #[test]
 fn before_the_first_messages_it_says_which_topics_are_silent() {
-    let port = wmwatch_runtime::config::free_port();
+    let port = wmwatch_test_support::free_port();
     let _ros = ros_peer(port);
     let mut src = source(port, "layout = \"bridge\"\nnamespace = \"/bot\"");
     let (reason, text) = fill_once(&mut src).unwrap_err();
@@ -285,7 +285,7 @@ fn before_the_first_messages_it_says_which_topics_are_silent() {
 /// messages kept the call waiting for ever.
 #[test]
 fn a_fast_topic_does_not_hide_a_silent_one() {
-    let port = wmwatch_runtime::config::free_port();
+    let port = wmwatch_test_support::free_port();
     let ros = ros_peer(port);
     let mut src = source(port, "");
     let publisher = Joints::publish(ros, 0, |t| t);
@@ -309,7 +309,7 @@ fn a_fast_topic_does_not_hide_a_silent_one() {
 /// since the jump (here the camera), not none because each spoke once before it.
 #[test]
 fn after_a_clock_jump_the_wait_names_the_topics_not_heard_since() {
-    let port = wmwatch_runtime::config::free_port();
+    let port = wmwatch_test_support::free_port();
     let ros = ros_peer(port);
     let mut src = source(port, "");
     let deadline = Instant::now() + Duration::from_secs(20);
