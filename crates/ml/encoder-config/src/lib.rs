@@ -61,19 +61,68 @@ pub fn workspace_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../..")
 }
 
-/// Where the bundled models are: `$WMWATCH_MODELS`, `./models`, next to the executable's
-/// workspace (`<exe>/../../models`), or the source tree this was built from.
-pub fn models_dir() -> PathBuf {
-    if let Ok(d) = std::env::var("WMWATCH_MODELS") {
-        return PathBuf::from(d);
+/// The file whose presence marks a folder as the shipped models.
+const MODELS_MARKER: &str = "bundled-dct8-128.onnx";
+
+/// No folder of the candidates holds the shipped encoders.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "no models folder with the shipped encoders ({MODELS_MARKER}): tried {}; set WMWATCH_MODELS to the folder",
+    tried.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+)]
+pub struct NoModelsDir {
+    /// The folders looked in, in order.
+    pub tried: Vec<PathBuf>,
+}
+
+/// Where to look for the models, in order: `explicit` (`$WMWATCH_MODELS`) alone when given;
+/// else `./models`, the executable's workspace (`<exe dir>/../../models`: `target/<profile>/`),
+/// an installed layout (`<exe dir>/../share/wmwatch/models`: `/usr/local/bin/` and
+/// `/usr/local/share/wmwatch/models`), and last the source tree this was built from.
+fn models_candidates(explicit: Option<PathBuf>, exe: Option<&Path>, build_tree: PathBuf) -> Vec<PathBuf> {
+    if let Some(d) = explicit {
+        return vec![d];
     }
     let mut candidates = vec![PathBuf::from("models")];
-    let exe = std::env::current_exe().ok();
-    if let Some(root) = exe.as_deref().and_then(|e| e.parent()).and_then(|d| d.parent()).and_then(|d| d.parent()) {
-        candidates.push(root.join("models"));
+    if let Some(dir) = exe.and_then(Path::parent) {
+        if let Some(root) = dir.parent().and_then(Path::parent) {
+            candidates.push(root.join("models"));
+        }
+        if let Some(prefix) = dir.parent() {
+            candidates.push(prefix.join("share/wmwatch/models"));
+        }
     }
-    candidates.push(workspace_root().join("models"));
-    candidates.into_iter().find(|d| d.join("bundled-dct8-128.onnx").exists()).unwrap_or_else(|| PathBuf::from("models"))
+    candidates.push(build_tree);
+    candidates
+}
+
+/// The first of `candidates` that holds the shipped encoders.
+fn first_models_dir(candidates: Vec<PathBuf>) -> Result<PathBuf, NoModelsDir> {
+    match candidates.iter().position(|d| d.join(MODELS_MARKER).is_file()) {
+        Some(i) => Ok(candidates.into_iter().nth(i).expect("found at i")),
+        None => Err(NoModelsDir { tried: candidates }),
+    }
+}
+
+/// Where the shipped models are: `$WMWATCH_MODELS` if set, else the first of `./models`, the
+/// executable's workspace (`<exe dir>/../../models`), an installed layout (`<exe
+/// dir>/../share/wmwatch/models`) and the source tree this was built from that holds them.
+pub fn models_dir() -> Result<PathBuf, NoModelsDir> {
+    let explicit = std::env::var_os("WMWATCH_MODELS").map(PathBuf::from);
+    let exe = std::env::current_exe().ok();
+    first_models_dir(models_candidates(explicit, exe.as_deref(), workspace_root().join("models")))
+}
+
+/// Why [`model_path`] has no file for a config.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ModelPathError {
+    /// A shipped encoder at an input size it does not come in.
+    #[error(transparent)]
+    InputSize(#[from] UnknownInputSize),
+    /// The shipped encoders are nowhere to be found.
+    #[error(transparent)]
+    NoModelsDir(#[from] NoModelsDir),
 }
 
 /// The config name (`bundled`, `mobilenet`) of the shipped encoder whose file is called
@@ -89,8 +138,9 @@ pub fn shipped_encoder(name: &str) -> Option<&'static [(usize, &'static str)]> {
     SHIPPED_ENCODERS.iter().find(|(n, _)| *n == name).map(|(_, table)| *table)
 }
 
-/// The model file an encoder config names.
-pub fn model_path(cfg: &EncoderConfig) -> Result<PathBuf, UnknownInputSize> {
+/// The model file an encoder config names: a shipped encoder's in [`models_dir`], or the path
+/// the config gives.
+pub fn model_path(cfg: &EncoderConfig) -> Result<PathBuf, ModelPathError> {
     let Some(table) = shipped_encoder(&cfg.model) else {
         return Ok(PathBuf::from(&cfg.model));
     };
@@ -99,7 +149,7 @@ pub fn model_path(cfg: &EncoderConfig) -> Result<PathBuf, UnknownInputSize> {
         .find(|(s, _)| *s as u32 == cfg.input_size)
         .ok_or_else(|| UnknownInputSize { model: cfg.model.clone(), input_size: cfg.input_size })?;
     let file = Path::new(rel).file_name().map(PathBuf::from).expect("a file name");
-    Ok(models_dir().join(file))
+    Ok(models_dir()?.join(file))
 }
 
 #[cfg(test)]
@@ -120,7 +170,52 @@ mod tests {
         let cfg = EncoderConfig { model: "/m/cosmos.onnx".into(), input_size: 7, ..EncoderConfig::default() };
         assert_eq!(model_path(&cfg).unwrap(), PathBuf::from("/m/cosmos.onnx"));
         let cfg = EncoderConfig { input_size: 64, ..EncoderConfig::default() };
-        assert_eq!(model_path(&cfg).unwrap_err(), UnknownInputSize { model: "bundled".into(), input_size: 64 });
+        assert_eq!(
+            model_path(&cfg).unwrap_err(),
+            ModelPathError::InputSize(UnknownInputSize { model: "bundled".into(), input_size: 64 })
+        );
+    }
+
+    #[test]
+    fn the_models_folder_is_looked_for_in_order_with_the_build_tree_last() {
+        let exe = Path::new("/opt/wm/bin/wmwatch");
+        let tree = PathBuf::from("/src/wmwatch/models");
+        assert_eq!(
+            models_candidates(None, Some(exe), tree.clone()),
+            [
+                PathBuf::from("models"),
+                PathBuf::from("/opt/models"),
+                PathBuf::from("/opt/wm/share/wmwatch/models"),
+                tree.clone(),
+            ]
+        );
+        // An explicit folder is the only one.
+        assert_eq!(models_candidates(Some("/m".into()), Some(exe), tree.clone()), [PathBuf::from("/m")]);
+        assert_eq!(models_candidates(None, None, tree.clone()), [PathBuf::from("models"), tree]);
+    }
+
+    #[test]
+    fn the_first_folder_with_the_encoders_wins_and_none_is_an_error_naming_each() {
+        let dir = std::env::temp_dir().join(format!("wmwatch-models-{}", std::process::id()));
+        let (empty, full, later) = (dir.join("empty"), dir.join("full"), dir.join("later"));
+        for d in [&empty, &full, &later] {
+            std::fs::create_dir_all(d).unwrap();
+        }
+        std::fs::write(full.join(MODELS_MARKER), b"").unwrap();
+        std::fs::write(later.join(MODELS_MARKER), b"").unwrap();
+        assert_eq!(first_models_dir(vec![empty.clone(), full.clone(), later]).unwrap(), full);
+        let err = first_models_dir(vec![empty.clone(), dir.join("absent")]).unwrap_err();
+        assert_eq!(err.tried, [empty.clone(), dir.join("absent")]);
+        let text = err.to_string();
+        assert!(text.contains(&empty.display().to_string()) && text.contains("absent"), "{text}");
+        assert!(text.contains("WMWATCH_MODELS"), "{text}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_build_tree_holds_the_shipped_models() {
+        let dir = first_models_dir(models_candidates(None, None, workspace_root().join("models"))).unwrap();
+        assert!(dir.join(MODELS_MARKER).is_file(), "{}", dir.display());
     }
 
     #[test]
