@@ -10,6 +10,7 @@
 use std::collections::BTreeSet;
 use std::time::Duration;
 
+use anyhow::Context;
 use wmwatch_alerter::HistoryQuery;
 use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::{Alarm, AlarmKind};
@@ -109,7 +110,8 @@ async fn history(
             .consolidation(zenoh::query::ConsolidationMode::None)
             .timeout(Duration::from_secs(2))
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            .map_err(anyhow::Error::from_boxed)
+            .with_context(|| format!("history query {selector}"))?;
         let mut answered = false;
         while let Ok(reply) = replies.recv_async().await {
             answered = true;
@@ -137,13 +139,16 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
     common.zenoh.validate()?;
     let fleet: FleetId = common.fleet.clone();
     let session = common.zenoh.open().await?;
-    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let live_key = match &a.robot {
         Some(r) => keys::robot_key(&fleet, r, Leaf::Alarm),
         None => keys::fleet_key(&fleet, Leaf::Alarm),
     };
     // Live first, so that nothing published while the history is fetched is lost.
-    let live = session.declare_subscriber(live_key).await.map_err(zerr)?;
+    let live = session
+        .declare_subscriber(&live_key)
+        .await
+        .map_err(anyhow::Error::from_boxed)
+        .with_context(|| format!("subscriber {live_key}"))?;
     let since_ns = match a.since {
         Some(s) if s < 1_000_000_000_000 => wmwatch_runtime::unix_time_ns().saturating_sub(s * 1_000_000_000),
         Some(s) => s,
@@ -152,7 +157,12 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
     // The alerter's token: only changes from now on (no history), so each `Put` means the
     // alerter (re)appeared.
     let alerter_token = keys::service_liveliness_key(&fleet, keys::ServiceKind::Alerter);
-    let alerter_seen = session.liveliness().declare_subscriber(&alerter_token).await.map_err(zerr)?;
+    let alerter_seen = session
+        .liveliness()
+        .declare_subscriber(&alerter_token)
+        .await
+        .map_err(anyhow::Error::from_boxed)
+        .with_context(|| format!("liveliness subscriber {alerter_token}"))?;
     let asked = HistoryQuery { since_seq: a.since_seq, since_ns, robot: a.robot.clone() };
     // The alerter may not be reachable at once (starting, or the route not yet known): retry
     // for up to about 20 s.

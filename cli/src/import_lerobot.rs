@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use anyhow::Context;
 use wmwatch_dataset::{Dataset, ImageEncoding, Label};
 use wmwatch_lerobot::plan::{DEFAULT_ID_PREFIX, ImportOptions, LerobotDataset, Plan};
 use wmwatch_lerobot::{EpisodeError, EpisodeReport, Labels};
@@ -67,7 +68,7 @@ fn parse_camera(s: &str) -> anyhow::Result<(String, Option<CameraId>)> {
     match s.split_once('=') {
         None => Ok((s.trim().to_string(), None)),
         Some((k, id)) => {
-            let id = CameraId::new(id.trim()).map_err(|e| anyhow::anyhow!("--cameras {s:?}: {e}"))?;
+            let id = CameraId::new(id.trim()).with_context(|| format!("--cameras {s:?}"))?;
             Ok((k.trim().to_string(), Some(id)))
         }
     }
@@ -91,7 +92,7 @@ fn options(a: &ImportLerobotArgs) -> anyhow::Result<ImportOptions> {
         episodes: a
             .episodes
             .as_deref()
-            .map(|s| wmwatch_lerobot::episodes::parse_selection(s).map_err(|e| anyhow::anyhow!("--episodes: {e}")))
+            .map(|s| wmwatch_lerobot::episodes::parse_selection(s).map_err(anyhow::Error::msg).context("--episodes"))
             .transpose()?,
         labels,
         id_prefix: a.id_prefix.clone(),

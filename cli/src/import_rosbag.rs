@@ -169,7 +169,8 @@ fn parse_labels(path: &Path, text: &str) -> anyhow::Result<BTreeMap<String, Labe
             })
             .transpose()?;
         let label = episode_label(label, get("fault_mode"), onset, success)
-            .map_err(|e| anyhow::anyhow!("{}: line {n}: {e}", path.display()))?;
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("{}: line {n}", path.display()))?;
         anyhow::ensure!(
             out.insert(bag.to_string(), LabelRow { line: n, label }).is_none(),
             "{}: line {n}: bag {bag:?} is listed twice",
@@ -256,7 +257,8 @@ pub fn run(args: ImportRosbagArgs) -> anyhow::Result<()> {
         anyhow::ensure!(ids.insert(c.id.clone()), "--camera {}: camera id {} is used twice", c.topic, c.id);
     }
     let flag_label = episode_label(&args.label, args.fault_mode.as_deref(), args.fault_onset_step, args.success)
-        .map_err(|e| anyhow::anyhow!("--label/--fault-mode: {e}"))?;
+        .map_err(anyhow::Error::msg)
+        .context("--label/--fault-mode")?;
     let csv = match &args.labels {
         Some(p) => Some(parse_labels(p, &fs_err::read_to_string(p)?)?),
         None => None,

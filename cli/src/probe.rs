@@ -6,6 +6,7 @@
 
 use std::time::Duration;
 
+use anyhow::Context;
 use wmwatch_proto::messages::{Alarm, AlarmKind};
 use wmwatch_proto::{EpisodeId, RobotId};
 use wmwatch_runtime::config::CommonArgs;
@@ -76,7 +77,6 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
     let common: wmwatch_runtime::config::ServiceCommon = a.common.load()?;
     common.zenoh.validate()?;
     let session = common.zenoh.open().await?;
-    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
     // Give the session its routes (and a denied one its refusals) before acting.
     tokio::time::sleep(Duration::from_millis(500)).await;
     match a.what {
@@ -86,13 +86,21 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
                     Some(r) => wmwatch_proto::encode(&fake_alarm(r.clone(), 1_000_000 + u64::from(i))?)?,
                     None => b"probe".to_vec(),
                 };
-                session.put(&key, bytes).await.map_err(zerr)?;
+                session
+                    .put(&key, bytes)
+                    .await
+                    .map_err(anyhow::Error::from_boxed)
+                    .with_context(|| format!("put on {key}"))?;
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
             println!("put {count} on {key}");
         }
         ProbeCmd::Sub { key, seconds } => {
-            let sub = session.declare_subscriber(&key).await.map_err(zerr)?;
+            let sub = session
+                .declare_subscriber(&key)
+                .await
+                .map_err(anyhow::Error::from_boxed)
+                .with_context(|| format!("subscriber {key}"))?;
             println!("subscribed to {key}");
             let mut n = 0u64;
             let end = tokio::time::Instant::now() + Duration::from_secs_f64(seconds);
@@ -105,7 +113,12 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
             println!("received {n} on {key}");
         }
         ProbeCmd::Query { selector } => {
-            let replies = session.get(selector.as_str()).timeout(Duration::from_secs(3)).await.map_err(zerr)?;
+            let replies = session
+                .get(selector.as_str())
+                .timeout(Duration::from_secs(3))
+                .await
+                .map_err(anyhow::Error::from_boxed)
+                .with_context(|| format!("query {selector}"))?;
             let (mut ok, mut err) = (0u64, 0u64);
             while let Ok(r) = replies.recv_async().await {
                 match r.result() {
@@ -119,7 +132,13 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
             println!("replies {ok} errors {err} for {selector}");
         }
         ProbeCmd::Liveliness { key } => {
-            let replies = session.liveliness().get(&key).timeout(Duration::from_secs(3)).await.map_err(zerr)?;
+            let replies = session
+                .liveliness()
+                .get(&key)
+                .timeout(Duration::from_secs(3))
+                .await
+                .map_err(anyhow::Error::from_boxed)
+                .with_context(|| format!("liveliness query {key}"))?;
             let mut n = 0u64;
             while let Ok(r) = replies.recv_async().await {
                 if let Ok(s) = r.result() {
@@ -130,6 +149,6 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
             println!("tokens {n} under {key}");
         }
     }
-    session.close().await.map_err(zerr)?;
+    session.close().await.map_err(anyhow::Error::from_boxed).context("closing the session")?;
     Ok(())
 }

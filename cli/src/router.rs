@@ -6,6 +6,7 @@
 
 use std::path::PathBuf;
 
+use anyhow::Context;
 use wmwatch_runtime::Shutdown;
 
 /// Flags of `wmwatch router`.
@@ -19,13 +20,17 @@ pub struct RouterArgs {
 /// Runs the router until SIGINT/SIGTERM.
 pub async fn run(args: RouterArgs) -> anyhow::Result<()> {
     let path = &args.config;
-    let cfg = zenoh::Config::from_file(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let cfg = zenoh::Config::from_file(path)
+        .map_err(anyhow::Error::from_boxed)
+        .with_context(|| path.display().to_string())?;
     let mode = cfg.get_json("mode").unwrap_or_default();
     anyhow::ensure!(mode == "\"router\"", "{}: mode is {mode}, a router needs mode: \"router\"", path.display());
     let listen = cfg.get_json("listen/endpoints").unwrap_or_default();
     let acl = cfg.get_json("access_control/enabled").unwrap_or_default() == "true";
-    let session =
-        zenoh::open(cfg).await.map_err(|e| anyhow::anyhow!("cannot start the router ({}): {e}", path.display()))?;
+    let session = zenoh::open(cfg)
+        .await
+        .map_err(anyhow::Error::from_boxed)
+        .with_context(|| format!("cannot start the router ({})", path.display()))?;
     println!(
         "wmwatch router: {} listening on {listen}, access control {}",
         session.zid(),
@@ -34,6 +39,6 @@ pub async fn run(args: RouterArgs) -> anyhow::Result<()> {
     let shutdown = Shutdown::new();
     shutdown.trigger_on_signals();
     shutdown.wait().await;
-    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    session.close().await.map_err(anyhow::Error::from_boxed).context("closing the router's session")?;
     Ok(())
 }

@@ -103,17 +103,21 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     }
     let session = config.service.zenoh.open().await?;
     let fleet = config.service.fleet.clone();
-    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
 
     // History, from the journal.
     let history_key = keys::alarm_history_key(&fleet);
     let queryable = session
         .declare_queryable(history_key.clone())
         .await
-        .map_err(zerr)
+        .map_err(anyhow::Error::from_boxed)
         .with_context(|| format!("queryable {history_key}"))?;
     let history_task = tokio::spawn(history::serve(queryable, journal.journal.clone()));
-    let scores = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.map_err(zerr)?;
+    let scores_key = keys::fleet_key(&fleet, Leaf::Score);
+    let scores = session
+        .declare_subscriber(&scores_key)
+        .await
+        .map_err(anyhow::Error::from_boxed)
+        .with_context(|| format!("subscriber {scores_key}"))?;
     let mut label_sets: HashMap<RobotKey, RobotLabelSets> = HashMap::new();
     let mut publishers = HashMap::new();
     let mut report = AlerterReport::default();
@@ -133,7 +137,8 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
                 .liveliness()
                 .declare_subscriber(keys::fleet_service_liveliness(&fleet, ServiceKind::Scorer))
                 .await
-                .map_err(zerr)?,
+                .map_err(anyhow::Error::from_boxed)
+                .context("liveliness subscriber of the scorers' tokens")?,
         ),
         None => None,
     };
@@ -388,10 +393,10 @@ async fn publish_alarm<'a>(
                 .declare_publisher(key.clone())
                 .congestion_control(zenoh::qos::CongestionControl::Block)
                 .await
-                .map_err(|e| anyhow::anyhow!("{e}"))
+                .map_err(anyhow::Error::from_boxed)
                 .with_context(|| format!("publisher {key}"))?;
             slot.insert(p)
         }
     };
-    publisher.put(bytes).await.map_err(|e| anyhow::anyhow!("{e}"))
+    publisher.put(bytes).await.map_err(anyhow::Error::from_boxed).context("publishing an alarm")
 }

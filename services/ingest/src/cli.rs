@@ -1,5 +1,6 @@
 //! Command-line flags of the ingest service, shared by `wmwatch-ingest` and `wmwatch ingest`.
 
+use anyhow::Context;
 use wmwatch_proto::RobotId;
 use wmwatch_proto::shm::FrameShape;
 use wmwatch_runtime::config::CommonArgs;
@@ -89,7 +90,7 @@ pub struct IngestArgs {
 pub fn parse_robot_fault(s: &str) -> anyhow::Result<(Option<RobotId>, crate::sim::ScheduledFault)> {
     match s.split_once('=') {
         Some((robot, rest)) => {
-            let robot = RobotId::new(robot.to_string()).map_err(|e| anyhow::anyhow!("--fault {s:?}: robot: {e}"))?;
+            let robot = RobotId::new(robot.to_string()).with_context(|| format!("--fault {s:?}: robot"))?;
             Ok((Some(robot), parse_scheduled_fault(rest)?))
         }
         None => Ok((None, parse_scheduled_fault(s)?)),
@@ -99,7 +100,7 @@ pub fn parse_robot_fault(s: &str) -> anyhow::Result<(Option<RobotId>, crate::sim
 /// Parses `MODE[@SECONDS]`.
 pub fn parse_scheduled_fault(s: &str) -> anyhow::Result<crate::sim::ScheduledFault> {
     let (mode, at) = s.split_once('@').unwrap_or((s, "0"));
-    let mode = mode.parse().map_err(|e| anyhow::anyhow!("--fault {s:?}: {e}"))?;
+    let mode = mode.parse().with_context(|| format!("--fault {s:?}"))?;
     let at_seconds: f64 =
         at.parse().map_err(|_| anyhow::anyhow!("--fault {s:?}: {at:?} is not a number of seconds"))?;
     anyhow::ensure!(at_seconds.is_finite() && at_seconds >= 0.0, "--fault {s:?}: the time must be >= 0");
@@ -157,8 +158,7 @@ impl IngestArgs {
             anyhow::ensure!(n >= 1, "--robots must be at least 1");
             cfg.streams = (0..n)
                 .map(|i| {
-                    let robot =
-                        RobotId::new(format!("{prefix}-{i}")).map_err(|e| anyhow::anyhow!("--robot-prefix: {e}"))?;
+                    let robot = RobotId::new(format!("{prefix}-{i}")).context("--robot-prefix")?;
                     let mut source = spec.clone();
                     if let SourceSpec::Sim(c) = &mut source {
                         c.seed += 1000 * i as u64;

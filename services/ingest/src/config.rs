@@ -3,6 +3,7 @@
 use std::collections::HashSet;
 use std::path::PathBuf;
 
+use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use wmwatch_proto::RobotId;
 use wmwatch_proto::shm::FrameShape;
@@ -203,14 +204,14 @@ impl IngestConfig {
             // anything starts (and `wmwatch run --ingest-config` refuses it up front).
             match &s.source {
                 SourceSpec::Ros2(c) => {
-                    c.validate().map_err(|e| anyhow::anyhow!("{at}: {e}"))?;
+                    c.validate().with_context(|| at.clone())?;
                     anyhow::ensure!(s.fps.is_some(), "{at}: {}", crate::ros2::Ros2OpenError::NoFps);
                 }
-                SourceSpec::Gstreamer(c) => c.validate().map_err(|e| anyhow::anyhow!("{at}: {e}"))?,
+                SourceSpec::Gstreamer(c) => c.validate().map_err(anyhow::Error::msg).with_context(|| at.clone())?,
                 _ => {}
             }
             if let Some(shape) = s.source.shape() {
-                shape.validate().map_err(|e| anyhow::anyhow!("{at}: {e}"))?;
+                shape.validate().with_context(|| at.clone())?;
                 shm_bytes += self.shm.publisher_segment_bytes(&shape);
             }
         }
@@ -271,7 +272,7 @@ mod tests {
         let mut c = IngestConfig::default();
         c.streams[0].source =
             SourceSpec::pattern(FrameShape { views: 1, height: 100_000, width: 10, state_dim: 2, action_dim: 2 });
-        let e = c.validate().unwrap_err().to_string();
+        let e = format!("{:#}", c.validate().unwrap_err());
         assert!(e.starts_with("streams[0] (robot wr1-0): frame height = 100000 is out of range"), "{e}");
 
         let streams = (0..20)

@@ -49,7 +49,9 @@ pub async fn run(config: IngestConfig, registry: SharedRegistry, shutdown: Shutd
     config.validate()?;
     let mut sources = Vec::with_capacity(config.streams.len());
     for (i, s) in config.streams.iter().enumerate() {
-        let src = source::build(s).map_err(|e| anyhow::anyhow!("streams[{i}] (robot {}): {e}", s.robot))?;
+        let src = source::build(s)
+            .map_err(anyhow::Error::from_boxed)
+            .with_context(|| format!("streams[{i}] (robot {})", s.robot))?;
         sources.push(src);
     }
     run_with_sources(config, sources, registry, shutdown).await
@@ -80,7 +82,7 @@ pub async fn run_with_sources(
                 src.shape(),
             );
         }
-        src.shape().validate().map_err(|e| anyhow::anyhow!("streams[{i}] (robot {}): {e}", s.robot))?;
+        src.shape().validate().with_context(|| format!("streams[{i}] (robot {})", s.robot))?;
         shm_bytes += config.shm.publisher_segment_bytes(&src.shape());
     }
     config.check_shm_budget(shm_bytes)?;
@@ -112,7 +114,7 @@ pub async fn run_with_sources(
                 .liveliness()
                 .declare_token(live.clone())
                 .await
-                .map_err(|e| anyhow::anyhow!("{e}"))
+                .map_err(anyhow::Error::from_boxed)
                 .with_context(|| format!("liveliness token {live}"))?,
         );
         let status_key = keys::robot_key(&fleet, &stream_cfg.robot, Leaf::Status);
@@ -120,7 +122,7 @@ pub async fn run_with_sources(
             session
                 .declare_publisher(status_key.clone())
                 .await
-                .map_err(|e| anyhow::anyhow!("{e}"))
+                .map_err(anyhow::Error::from_boxed)
                 .with_context(|| format!("publisher {status_key}"))?,
         );
         let counters = Arc::new(stream::StreamCounters::default());

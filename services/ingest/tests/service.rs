@@ -285,10 +285,10 @@ async fn a_bad_config_fails_before_anything_is_opened() {
     let fleet = fleet("cfg");
     let mut s = stream("huge", 10.0, 1);
     s.source = SourceSpec::pattern(FrameShape { views: 9, ..SMALL });
-    let err = wmwatch_ingest::run(config(&fleet, free_port(), vec![s]), new_registry(), Shutdown::new())
-        .await
-        .unwrap_err()
-        .to_string();
+    let err =
+        wmwatch_ingest::run(config(&fleet, free_port(), vec![s]), new_registry(), Shutdown::new()).await.unwrap_err();
+    // The cause, under the stream's name.
+    let err = format!("{err:#}");
     assert!(err.contains("views = 9"), "{err}");
     // Nothing was created for this fleet: asked of iceoryx2 itself (its files in /dev/shm are
     // named by hashes, not by service names).

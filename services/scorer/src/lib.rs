@@ -30,6 +30,7 @@ mod worker;
 use std::collections::HashMap;
 use std::collections::hash_map::Entry;
 
+use anyhow::Context;
 use wmwatch_proto::RobotKey;
 use wmwatch_proto::keys::{self, Leaf, ServiceKind};
 use wmwatch_proto::messages::ScoreSample;
@@ -139,7 +140,8 @@ pub async fn run(config: ScorerConfig, registry: SharedRegistry, shutdown: Shutd
                     .declare_publisher(key.clone())
                     .congestion_control(zenoh::qos::CongestionControl::Block)
                     .await
-                    .map_err(|e| anyhow::anyhow!("publisher {key}: {e}"))?;
+                    .map_err(anyhow::Error::from_boxed)
+                    .with_context(|| format!("publisher {key}"))?;
                 let live = keys::liveliness_key(&fleet, robot, ServiceKind::Scorer);
                 match session.liveliness().declare_token(live.clone()).await {
                     Ok(t) => tokens.push(t),

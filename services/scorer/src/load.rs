@@ -46,7 +46,7 @@ pub fn load_baselines(config: &ScorerConfig) -> anyhow::Result<Vec<Baseline>> {
     let encoder = &cards[0].encoder;
     let mut out: Vec<Baseline> = Vec::new();
     for dir in &config.baselines {
-        let b = Baseline::load(dir).map_err(|e| anyhow::anyhow!("baseline {}: {e}", dir.display()))?;
+        let b = Baseline::load(dir).with_context(|| format!("baseline {}", dir.display()))?;
         let (method, card) = (b.method(), b.card());
         anyhow::ensure!(
             card.encoder.hash == encoder.hash,

@@ -1,5 +1,6 @@
 //! Latents over Zenoh, for a scorer on another host than the tokenizers.
 
+use anyhow::Context;
 use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::LatentSample;
 use wmwatch_runtime::log_limit::{LogLimit, PER_SAMPLE_INTERVAL};
@@ -61,6 +62,7 @@ pub async fn subscribe_latents(
             dropped.get_or_create(&RobotReasonLabels { robot: name, reason: reason.into() }).inc();
         })
         .await
-        .map_err(|e| anyhow::anyhow!("subscriber {key}: {e}"))?;
+        .map_err(anyhow::Error::from_boxed)
+        .with_context(|| format!("subscriber {key}"))?;
     Ok((sub, rx))
 }

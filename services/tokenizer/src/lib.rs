@@ -124,7 +124,7 @@ pub async fn run(
                 if let Err(e) = publish_latents(&session, &fleet, &mut publishers, &sample).await {
                     metrics.drop(sample.robot.as_str(), "zenoh_error");
                     if let Some(suppressed) = log.allow((robot, "zenoh")) {
-                        tracing::warn!(robot = %sample.robot, error = %e, suppressed, "cannot publish latents on Zenoh");
+                        tracing::warn!(robot = %sample.robot, error = format!("{e:#}"), suppressed, "cannot publish latents on Zenoh");
                     }
                 }
             }
@@ -167,10 +167,11 @@ async fn publish_latents(
                 .declare_publisher(key.clone())
                 .congestion_control(zenoh::qos::CongestionControl::Block)
                 .await
-                .map_err(|e| anyhow::anyhow!("publisher {key}: {e}"))?;
+                .map_err(anyhow::Error::from_boxed)
+                .with_context(|| format!("publisher {key}"))?;
             slot.insert(p)
         }
     };
     let bytes = wmwatch_proto::encode(sample)?;
-    publisher.put(bytes).await.map_err(|e| anyhow::anyhow!("{e}"))
+    publisher.put(bytes).await.map_err(anyhow::Error::from_boxed).context("publishing latents")
 }

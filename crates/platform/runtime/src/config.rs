@@ -6,6 +6,7 @@
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
+use anyhow::Context;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use wmwatch_proto::FleetId;
@@ -107,8 +108,7 @@ impl HasCommon for ServiceCommon {
 
 /// Reads and parses a TOML config file; errors are one line naming the file, line and column.
 pub fn load_toml<T: DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("cannot read config {}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
     parse_toml(&text, &path.display().to_string())
 }
 

@@ -97,11 +97,14 @@ impl ZenohConfig {
         let file = self.config_file.is_some();
         let mut c = match &self.config_file {
             Some(path) => zenoh::Config::from_file(path)
-                .map_err(|e| anyhow::anyhow!("zenoh.config_file {}: {e}", path.display()))?,
+                .map_err(anyhow::Error::from_boxed)
+                .with_context(|| format!("zenoh.config_file {}", path.display()))?,
             None => zenoh::Config::default(),
         };
         let set = |c: &mut zenoh::Config, key: &str, value: String| {
-            c.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))
+            c.insert_json5(key, &value)
+                .map_err(anyhow::Error::from_boxed)
+                .with_context(|| format!("zenoh config {key} = {value}"))
         };
         // Unset fields: the file's value, or the loopback default when there is no file.
         let pick = |v: Option<String>, default: String| if file { v } else { Some(v.unwrap_or(default)) };
@@ -127,7 +130,7 @@ impl ZenohConfig {
     /// Opens the session.
     pub async fn open(&self) -> anyhow::Result<zenoh::Session> {
         let cfg = self.to_zenoh()?;
-        zenoh::open(cfg).await.map_err(|e| anyhow::anyhow!("{e}")).with_context(|| {
+        zenoh::open(cfg).await.map_err(anyhow::Error::from_boxed).with_context(|| {
             format!("cannot open the Zenoh session (listen {:?}, connect {:?})", self.listen, self.connect_endpoints())
         })
     }

@@ -77,7 +77,7 @@ impl Link {
                 let connect = zenoh.connect_endpoints();
                 let session = zenoh
                     .to_zenoh()
-                    .and_then(|c| zenoh::open(c).wait().map_err(|e| anyhow::anyhow!("{e}")))
+                    .and_then(|c| zenoh::open(c).wait().map_err(anyhow::Error::from_boxed))
                     .map_err(|source| LinkError::Session { connect, source })?;
                 let (tx, rx) = sync_channel(queue);
                 let overflow = Arc::new(AtomicU64::new(0));
