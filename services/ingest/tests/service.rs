@@ -10,10 +10,10 @@ use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::StreamStatus;
 use wmwatch_proto::shm::{FrameShape, FrameWriter};
 use wmwatch_proto::{FleetId, RobotId};
-use wmwatch_runtime::config::free_port;
 use wmwatch_runtime::metrics::{new_registry, render, sample};
 use wmwatch_runtime::{Shutdown, zenoh_session};
 use wmwatch_shm::frames::{FrameMeta, ShmConfig};
+use wmwatch_test_support::free_port;
 
 const SMALL: FrameShape = FrameShape { views: 2, height: 32, width: 48, state_dim: 3, action_dim: 2 };
 
@@ -285,10 +285,10 @@ async fn a_bad_config_fails_before_anything_is_opened() {
     let fleet = fleet("cfg");
     let mut s = stream("huge", 10.0, 1);
     s.source = SourceSpec::pattern(FrameShape { views: 9, ..SMALL });
-    let err = wmwatch_ingest::run(config(&fleet, free_port(), vec![s]), new_registry(), Shutdown::new())
-        .await
-        .unwrap_err()
-        .to_string();
+    let err =
+        wmwatch_ingest::run(config(&fleet, free_port(), vec![s]), new_registry(), Shutdown::new()).await.unwrap_err();
+    // The cause, under the stream's name.
+    let err = format!("{err:#}");
     assert!(err.contains("views = 9"), "{err}");
     // Nothing was created for this fleet: asked of iceoryx2 itself (its files in /dev/shm are
     // named by hashes, not by service names).
