@@ -2,7 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
-use wmwatch_conformal::thresholds::{Threshold, ThresholdsFile};
+use wmwatch_conformal::detector::{self, ChannelSpec, DetectorSpec};
+use wmwatch_conformal::thresholds::ThresholdsFile;
 use wmwatch_conformal::{self as conformal, FilterSpec, FilterStart, TriangularFilter};
 use wmwatch_dataset::{Label, Split};
 use wmwatch_eval::{
@@ -13,6 +14,7 @@ use wmwatch_plot::{Axes, Bar, BarGroup, Marker, PALETTE, Series, bar_chart, hist
 use wmwatch_baselines::{Method, NonConformity};
 
 use crate::train::{NominalArgs, model_hash};
+use wmwatch_model::MEASUREMENT_NAMES;
 
 /// Flags shared by `calibrate` and `eval`.
 #[derive(Debug, Clone, clap::Args)]
@@ -71,11 +73,59 @@ pub struct CalibrateArgs {
     /// Output thresholds file.
     #[arg(long, default_value = "thresholds.json")]
     pub out: PathBuf,
-    /// Scores to calibrate (the alerter raises alarms on each), or `all` for every score the
-    /// model and the `--baseline` methods provide. Default: `wm_uncertainty_phase` where the model provides it, else the
-    /// paper's `wm_uncertainty`.
+    /// Scores to calibrate with the paper's rule (a threshold on the filtered score; the
+    /// alerter raises alarms on each), or `all` for every score the model and the `--baseline`
+    /// methods provide. Without it, only the deployment detector is calibrated.
     #[arg(long, value_delimiter = ',')]
     pub scores: Vec<String>,
+    #[command(flatten)]
+    pub detector: DetectorArgs,
+}
+
+/// Flags of the deployment detector, shared by `calibrate` and `eval`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DetectorArgs {
+    /// Calibrate the deployment detector (`wm_event`) too when --scores is given (it is the
+    /// default without --scores): channels standardised in the robot's motion context, each
+    /// with its own conformal threshold at alpha / channels. Its standardisation is fitted on
+    /// the train split's nominal episodes, its thresholds on the calibration split's.
+    #[arg(long)]
+    pub detector: bool,
+    /// The detector's channels: `SCORE:spike`, `SCORE:cusumDRIFT`, `stillness` (default:
+    /// stillness, wm_surprise:spike, wm_surprise:cusum2, wm_disagreement:cusum2; channels whose
+    /// score the model lacks are left out).
+    #[arg(long, value_delimiter = ',', value_name = "CHANNEL,...")]
+    pub channels: Vec<String>,
+}
+
+impl DetectorArgs {
+    /// The detector to fit at `alpha`, its channels checked against the scores `provided`.
+    pub fn spec(&self, alpha: f64, provided: &[String]) -> anyhow::Result<DetectorSpec> {
+        let has = |c: &ChannelSpec| match c {
+            ChannelSpec::Spike { score } | ChannelSpec::Cusum { score, .. } => provided.contains(score),
+            ChannelSpec::Stillness => provided.iter().any(|p| p == detector::LATENT_MOTION),
+        };
+        let mut spec = DetectorSpec::default_at(alpha);
+        if self.channels.is_empty() {
+            spec.channels.retain(has);
+        } else {
+            spec.channels = Vec::new();
+            for c in &self.channels {
+                let ch = ChannelSpec::parse(c).map_err(|e| anyhow::anyhow!("--channels {e}"))?;
+                anyhow::ensure!(
+                    has(&ch),
+                    "--channels {c}: the model provides no such score (it has {})",
+                    provided.join(", ")
+                );
+                spec.channels.push(ch);
+            }
+        }
+        anyhow::ensure!(
+            provided.iter().any(|p| p == detector::AGENT_MOTION) && !spec.channels.is_empty(),
+            "the model's scores have no motion measurements or no detector channel: a model of an older scorer?"
+        );
+        Ok(spec)
+    }
 }
 
 /// Flags of `wmwatch eval`.
@@ -102,62 +152,78 @@ pub struct EvalArgs {
     /// Where `--methods` finds and trains its method directories (default: `<out>/baselines`).
     #[arg(long, value_name = "DIR")]
     pub baseline_dir: Option<PathBuf>,
+    /// Leave the deployment detector out (it needs the train split scored as its reference).
+    #[arg(long)]
+    pub no_detector: bool,
+    /// The deployment detector's channels (as `wmwatch calibrate --channels`).
+    #[arg(long, value_delimiter = ',', value_name = "CHANNEL,...")]
+    pub channels: Vec<String>,
 }
 
 /// Runs `wmwatch calibrate`.
 pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     let i = &a.inputs;
     anyhow::ensure!(i.alpha > 0.0 && i.alpha < 1.0, "--alpha {} must be in (0, 1)", i.alpha);
-    // Only the calibration split is scored: the threshold sees nothing else.
+    let with_detector = a.detector.detector || a.scores.is_empty();
+    // The calibration split sets the thresholds; the train split (the world model's own
+    // nominal data) the detector's standardisation. Nothing else is scored.
+    let splits: &[Split] = if with_detector { &[Split::Train, Split::Calibration] } else { &[Split::Calibration] };
     let baselines = crate::baseline::load_all(&i.baselines)?;
-    let mut file = crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration])?;
+    let mut file = crate::train::compute_scores(&i.dataset, &i.model, &i.cache, splits)?;
     crate::baseline::add_scores(&mut file, &baselines, &i.dataset, &i.cache)?;
-    let cal: Vec<&EpisodeScores> =
-        file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
+    let nominal = |split: Split| -> Vec<&EpisodeScores> {
+        file.episodes.iter().filter(|e| e.split == Some(split) && e.label == Label::Nominal).collect()
+    };
+    let (cal, reference) = (nominal(Split::Calibration), nominal(Split::Train));
     let provided: Vec<String> = cal.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
+    let scores: Vec<String> = provided.iter().filter(|p| !MEASUREMENT_NAMES.contains(&p.as_str())).cloned().collect();
     let names: Vec<String> = if a.scores.iter().any(|n| n == "all") {
-        provided
-    } else if a.scores.is_empty() {
-        let first = DEFAULT_SCORES.iter().find(|n| provided.iter().any(|p| p == *n));
-        vec![first.ok_or_else(|| anyhow::anyhow!("the model provides none of {DEFAULT_SCORES:?}"))?.to_string()]
+        scores
     } else {
         for n in &a.scores {
             anyhow::ensure!(
-                provided.contains(n),
+                scores.contains(n),
                 "--scores {n}: neither the model nor a --baseline provides it (they have {})",
-                provided.join(", ")
+                scores.join(", ")
             );
         }
         a.scores.clone()
     };
-    let mut thresholds = Vec::new();
-    for name in names {
-        let stats: Vec<f64> = cal.iter().filter_map(|e| e.statistic(&name, i.filter())).collect();
-        let threshold =
-            conformal::conformal_threshold(&stats, i.alpha).map_err(|e| anyhow::anyhow!("score {name}: {e}"))?;
-        thresholds.push(Threshold {
-            score: name,
-            alpha: i.alpha,
-            threshold,
-            n: stats.len(),
-            window: i.window,
-            start: i.filter().start,
-        });
-    }
+    let thresholds = wmwatch_eval::score_thresholds(&cal, &names, i.alpha, i.filter())?;
+    let detectors = if with_detector {
+        let spec = a.detector.spec(i.alpha, &provided)?;
+        vec![wmwatch_eval::detector(&spec, &reference, &cal)?]
+    } else {
+        Vec::new()
+    };
     let t = ThresholdsFile {
         format_version: 1,
         dataset: i.dataset.display().to_string(),
         model: i.model.display().to_string(),
         model_hash: model_hash(&i.model)?,
         thresholds,
-        detectors: vec![],
+        detectors,
     };
-    fs_err::write(&a.out, serde_json::to_string_pretty(&t)? + "\n")?;
+    t.save(&a.out)?;
     for th in &t.thresholds {
         println!(
             "{:<22} alpha {:.3}  threshold {:.6}  (n = {} calibration trajectories)",
             th.score, th.alpha, th.threshold, th.n
         );
+    }
+    for d in &t.detectors {
+        println!(
+            "{} alpha {:.3}: {} channels, standardised on {} train episodes in {} motion bins, thresholds on {} calibration episodes",
+            d.name,
+            d.alpha,
+            d.channels.len(),
+            d.reference,
+            d.context.bins(),
+            d.n
+        );
+        for c in &d.channels {
+            println!("  {:<26} alpha {:.4}  threshold {:.4}", c.name, c.alpha, c.threshold);
+        }
     }
     println!("-> {}", a.out.display());
     Ok(())
@@ -171,11 +237,20 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let mut dirs = i.baselines.clone();
     dirs.extend(method_dirs(&a)?);
     let baselines = crate::baseline::load_all(&dirs)?;
-    let mut file =
-        crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration, Split::Evaluation])?;
+    let splits: &[Split] = if a.no_detector {
+        &[Split::Calibration, Split::Evaluation]
+    } else {
+        &[Split::Train, Split::Calibration, Split::Evaluation]
+    };
+    let mut file = crate::train::compute_scores(&i.dataset, &i.model, &i.cache, splits)?;
     let mut timings = crate::baseline::add_scores(&mut file, &baselines, &i.dataset, &i.cache)?;
-    file.save(&a.out.join(SCORES_FILE))?;
     let (wm_params, wm_timing) = crate::train::wm_cost(&i.model, &i.cache, &file)?;
+    // The train split is the detector's reference only: the scores file and the tables hold
+    // the held-out splits.
+    let reference: Vec<EpisodeScores> =
+        file.episodes.iter().filter(|e| e.split == Some(Split::Train)).cloned().collect();
+    file.episodes.retain(|e| e.split != Some(Split::Train));
+    file.save(&a.out.join(SCORES_FILE))?;
     wmwatch_eval::random::add_random(&mut file, a.seed);
     let set = EvalSet::new(&file)?;
     let settings = EvalSettings { alpha: i.alpha, folds: a.folds, seed: a.seed, filter: i.filter() };
@@ -200,6 +275,29 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         plot_histograms(&a.out, name, &set.nominal, &set.failures, &set.modes, i.filter(), m.calibration_threshold)?;
         methods.push(m);
     }
+    // Event level, beside Table I: every method at its calibration threshold, then the detector.
+    let clear = wmwatch_eval::DEFAULT_CLEAR_AFTER_S;
+    let mut events: Vec<wmwatch_eval::EventReport> = methods
+        .iter()
+        .map(|m| {
+            let stat = |e: &EpisodeScores| wmwatch_eval::filtered_series(e, &m.score, i.filter());
+            wmwatch_eval::evaluate_events(&set, &m.score, &stat, m.calibration_threshold, i.alpha, clear)
+        })
+        .collect();
+    let mut detectors = Vec::new();
+    if !a.no_detector {
+        let provided: Vec<String> =
+            set.calibration.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
+        let spec = DetectorArgs { detector: true, channels: a.channels.clone() }.spec(i.alpha, &provided)?;
+        let refs: Vec<&EpisodeScores> = reference.iter().filter(|e| e.label == Label::Nominal).collect();
+        let d = wmwatch_eval::detector(&spec, &refs, &set.calibration)?;
+        let stat = |e: &EpisodeScores| Some(wmwatch_eval::detector_statistic(&d, e));
+        events.insert(
+            0,
+            wmwatch_eval::evaluate_events(&set, &d.name, &stat, detector::Detector::THRESHOLD, i.alpha, clear),
+        );
+        detectors.push(d);
+    }
     let chance = chance_note(&methods, set.nominal.len(), set.failures.len(), i.alpha);
     let report = Report {
         command: std::env::args().collect::<Vec<_>>().join(" "),
@@ -213,6 +311,8 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         n_nominal: set.nominal.len(),
         n_failure: set.n_failure(),
         methods,
+        events,
+        detectors,
         notes: [baselines_note(&baselines), chance]
             .into_iter()
             .chain(baselines.iter().map(|l| {

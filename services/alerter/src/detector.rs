@@ -1,24 +1,89 @@
-//! The alarm logic, apart from any I/O: per robot and score, the paper's causal triangular
-//! filter over the score stream, an alarm the first time the filtered score exceeds the
-//! conformal threshold, and a clear once it has stayed at or below it for `clear_after`.
+//! The alarm logic, apart from any I/O. Per robot and rule: the paper's rule (the causal
+//! triangular filter over one score, an alarm the first time the filtered score exceeds its
+//! conformal threshold) or a deployment detector (channels standardised in the robot's motion
+//! context, [`wmwatch_conformal::detector`]); either way a clear once the statistic has stayed
+//! at or below the threshold for `clear_after`, by the same [`AlarmState`] `wmwatch eval`
+//! replays offline.
 
 use std::borrow::Borrow;
 use std::collections::HashMap;
 
+use wmwatch_conformal::detector::{Detector as EventDetector, DetectorState};
 use wmwatch_conformal::thresholds::Threshold;
-use wmwatch_conformal::{AlarmChange, AlarmState, FilterSpec, TriangularFilter};
+use wmwatch_conformal::{AlarmChange, AlarmState, TriangularFilter};
 use wmwatch_proto::EpisodeId;
 use wmwatch_proto::RobotKey;
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
 
-/// One score of one sample, through its rule's filter.
+/// One alarm rule of a thresholds file.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Rule {
+    /// The paper's rule: a threshold on one filtered score.
+    Score(Threshold),
+    /// A deployment detector.
+    Detector(EventDetector),
+}
+
+impl Rule {
+    /// The name alarms of the rule carry as their score.
+    pub fn name(&self) -> &str {
+        match self {
+            Rule::Score(t) => &t.score,
+            Rule::Detector(d) => &d.name,
+        }
+    }
+
+    /// The alpha it was calibrated at.
+    pub fn alpha(&self) -> f64 {
+        match self {
+            Rule::Score(t) => t.alpha,
+            Rule::Detector(d) => d.alpha,
+        }
+    }
+
+    /// What its statistic is compared with.
+    pub fn threshold(&self) -> f64 {
+        match self {
+            Rule::Score(t) => t.threshold,
+            Rule::Detector(_) => EventDetector::THRESHOLD,
+        }
+    }
+
+    /// The rule's statistic this sample, if the sample carries what the rule reads.
+    fn step(&self, state: &mut RuleState, s: &ScoreSample) -> Option<f64> {
+        match (self, state) {
+            (Rule::Score(t), RuleState::Filter(f)) => s.get(&t.score).map(|v| f.push(v)),
+            (Rule::Detector(d), RuleState::Detector(st)) => {
+                let v = st.push(d, &|name| s.get(name));
+                (!v.is_nan()).then_some(v)
+            }
+            _ => unreachable!("a track's state is made for its rule"),
+        }
+    }
+
+    fn fresh_state(&self) -> RuleState {
+        match self {
+            Rule::Score(t) => RuleState::Filter(TriangularFilter::new(t.filter())),
+            Rule::Detector(_) => RuleState::Detector(DetectorState::new()),
+        }
+    }
+}
+
+/// A rule's running state over one episode.
+#[derive(Debug)]
+enum RuleState {
+    Filter(TriangularFilter),
+    Detector(DetectorState),
+}
+
+/// One rule's statistic for one sample.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Filtered<'a> {
-    /// The threshold (score name, alpha, window) it was judged by.
-    pub rule: &'a Threshold,
+    /// The rule it was judged by.
+    pub rule: &'a Rule,
     /// The rule's index in the detector's rules (for per-rule state kept beside the detector).
     pub index: usize,
-    /// The filtered score.
+    /// The statistic: the filtered score, or the detector's excess over its thresholds.
     pub value: f64,
     /// An alarm raised or cleared by this sample, if any.
     pub change: Option<AlarmKind>,
@@ -28,49 +93,49 @@ pub struct Filtered<'a> {
 struct Track {
     episode: String,
     last_step: u64,
-    filter: TriangularFilter,
+    state: RuleState,
     alarm: AlarmState,
 }
 
 impl Track {
-    /// A fresh track at the start of `episode`: an empty filter, no alarm.
-    fn new(episode: &str, step: u64, filter: FilterSpec) -> Self {
-        Self {
-            episode: episode.to_string(),
-            last_step: step,
-            filter: TriangularFilter::new(filter),
-            alarm: AlarmState::new(),
-        }
+    /// A fresh track at the start of `episode`: an empty filter or detector, no alarm.
+    fn new(episode: &str, step: u64, rule: &Rule) -> Self {
+        Self { episode: episode.to_string(), last_step: step, state: rule.fresh_state(), alarm: AlarmState::new() }
     }
 }
 
 /// The detector for every robot of a fleet.
 #[derive(Debug)]
 pub struct Detector {
-    rules: Vec<Threshold>,
+    rules: Vec<Rule>,
     clear_after_ns: u64,
-    /// Per robot, one track per rule (`None` until the robot sends that score).
+    /// Per robot, one track per rule (`None` until the robot sends what that rule reads).
     tracks: HashMap<RobotKey, Vec<Option<Track>>>,
 }
 
 impl Detector {
     /// A detector for `rules`; an alarm clears after `clear_after_s` below its threshold.
-    pub fn new(rules: Vec<Threshold>, clear_after_s: f64) -> Self {
+    pub fn new(rules: Vec<Rule>, clear_after_s: f64) -> Self {
         Self { rules, clear_after_ns: (clear_after_s.max(0.0) * 1e9) as u64, tracks: HashMap::new() }
+    }
+
+    /// The rules of the paper's kind only (for tests and callers that hold plain thresholds).
+    pub fn of_thresholds(rules: Vec<Threshold>, clear_after_s: f64) -> Self {
+        Self::new(rules.into_iter().map(Rule::Score).collect(), clear_after_s)
     }
 
     /// Reopens the alarms a journal leaves open (raised, with no clear after them), so that a
     /// restarted alerter neither raises them again nor leaves them open for good: each becomes
-    /// its robot's alarmed track for that score and episode, with an empty filter, and clears
-    /// as any alarm does once the filtered score has stayed at or below the threshold for
-    /// `clear_after`. Alarms of scores without a rule here are left alone. `journal` is read
-    /// once, in order (it may stream from disk). Returns how many were reopened.
+    /// its robot's alarmed track for that rule and episode, with an empty filter, and clears
+    /// as any alarm does once the statistic has stayed at or below the threshold for
+    /// `clear_after`. Alarms of rules not here are left alone. `journal` is read once, in order
+    /// (it may stream from disk). Returns how many were reopened.
     pub fn restore<A: Borrow<Alarm>>(&mut self, journal: impl IntoIterator<Item = A>) -> usize {
-        // The last word on each (robot, score): the episode and step of an open alarm.
+        // The last word on each (robot, rule): the episode and step of an open alarm.
         let mut open: HashMap<(RobotKey, usize), (EpisodeId, u64)> = HashMap::new();
         for a in journal {
             let a = a.borrow();
-            let Some(index) = self.rules.iter().position(|r| r.score == a.score) else { continue };
+            let Some(index) = self.rules.iter().position(|r| r.name() == a.score) else { continue };
             let key = (RobotKey::new(&a.robot), index);
             match a.kind {
                 AlarmKind::Raised => {
@@ -86,36 +151,43 @@ impl Detector {
         let n = self.rules.len();
         for ((robot, index), (episode, step)) in &open {
             let tracks = self.tracks.entry(*robot).or_insert_with(|| (0..n).map(|_| None).collect());
-            let mut track = Track::new(episode.as_str(), *step, self.rules[*index].filter());
+            let mut track = Track::new(episode.as_str(), *step, &self.rules[*index]);
             track.alarm = AlarmState::open();
             tracks[*index] = Some(track);
         }
         open.len()
     }
 
-    /// Takes one score sample; returns, for each rule whose score it carries, the filtered
-    /// value and the alarm it raises or clears. A new episode resets the robot's filters and
-    /// alarm state; a step that goes back (the episode's stream starting over) its filters.
+    /// Takes one score sample; returns, for each rule whose inputs it carries, the statistic
+    /// and the alarm it raises or clears. A new episode resets the robot's filters, detector
+    /// states and alarm state; a step that goes back (the episode's stream starting over) its
+    /// filters and detector states.
     pub fn push(&mut self, s: &ScoreSample) -> Vec<Filtered<'_>> {
         let n = self.rules.len();
         let tracks = self.tracks.entry(RobotKey::new(&s.robot)).or_insert_with(|| (0..n).map(|_| None).collect());
         let mut out = Vec::new();
         for (index, (rule, slot)) in self.rules.iter().zip(tracks.iter_mut()).enumerate() {
-            let Some(value) = s.get(&rule.score) else { continue };
-            let track = slot.get_or_insert_with(|| Track::new(s.episode.as_str(), s.step, rule.filter()));
+            let reads = match rule {
+                Rule::Score(t) => s.get(&t.score).is_some(),
+                Rule::Detector(d) => d.channels.iter().any(|c| s.get(c.input.reads()).is_some()),
+            };
+            if !reads {
+                continue;
+            }
+            let track = slot.get_or_insert_with(|| Track::new(s.episode.as_str(), s.step, rule));
             if track.episode != s.episode.as_str() || s.step < track.last_step {
                 // An episode whose stream starts over (its ingest restarted, e.g. after a
                 // SIGKILL: the simulator replays it from step 0 under the same id) gets a fresh
-                // filter, but an alarm open on it stays open: raised once, cleared as usual.
+                // statistic, but an alarm open on it stays open: raised once, cleared as usual.
                 let open = track.alarm.is_alarmed() && track.episode == s.episode.as_str();
-                *track = Track::new(s.episode.as_str(), s.step, rule.filter());
+                *track = Track::new(s.episode.as_str(), s.step, rule);
                 if open {
                     track.alarm = AlarmState::open();
                 }
             }
             track.last_step = s.step;
-            let f = track.filter.push(value);
-            let exceeded = wmwatch_conformal::flagged(f, rule.threshold);
+            let Some(f) = rule.step(&mut track.state, s) else { continue };
+            let exceeded = wmwatch_conformal::flagged(f, rule.threshold());
             let change = track.alarm.update(exceeded, s.capture_time_ns, self.clear_after_ns).map(|c| match c {
                 AlarmChange::Raised => AlarmKind::Raised,
                 AlarmChange::Cleared => AlarmKind::Cleared,
@@ -129,6 +201,8 @@ impl Detector {
 #[cfg(test)]
 mod tests {
     use wmwatch_proto::messages::Score;
+
+    use wmwatch_conformal::FilterSpec;
 
     use super::*;
 
@@ -166,7 +240,7 @@ mod tests {
     fn raises_once_clears_after_the_hold_and_resets_per_episode() {
         // Window 1 (no smoothing) to make the arithmetic plain; clear after 0.3 s.
         let rules = rule(1.0, 1);
-        let mut d = Detector::new(rules, 0.3);
+        let mut d = Detector::of_thresholds(rules, 0.3);
         let kinds = |d: &mut Detector, ep: &str, vals: &[(u64, f64)]| -> Vec<(u64, AlarmKind)> {
             let mut out = Vec::new();
             for &(t, v) in vals {
@@ -183,7 +257,7 @@ mod tests {
 
     #[test]
     fn an_episode_whose_stream_starts_over_keeps_its_open_alarm() {
-        let mut d = Detector::new(rule(1.0, 1), 0.3);
+        let mut d = Detector::of_thresholds(rule(1.0, 1), 0.3);
         let kinds = |d: &mut Detector, vals: &[(u64, f64)]| -> Vec<(u64, AlarmKind)> {
             let mut out = Vec::new();
             for &(t, v) in vals {
@@ -221,7 +295,7 @@ mod tests {
             alarm(2, "r2", "a", AlarmKind::Raised),
             alarm(3, "r2", "a", AlarmKind::Cleared),
         ];
-        let mut d = Detector::new(rule(1.0, 1), 0.3);
+        let mut d = Detector::of_thresholds(rule(1.0, 1), 0.3);
         assert_eq!(d.restore(&journal), 1, "only r1's alarm is open");
         let kinds = |d: &mut Detector, robot: &str, vals: &[(u64, f64)]| -> Vec<(u64, AlarmKind)> {
             let mut out = Vec::new();
@@ -242,7 +316,7 @@ mod tests {
     #[test]
     fn the_live_filter_is_the_offline_filter() {
         let rules = rule(f64::INFINITY, 50);
-        let mut d = Detector::new(rules, 1.0);
+        let mut d = Detector::of_thresholds(rules, 1.0);
         let vals: Vec<f64> = (0..120).map(|i| ((i * 37) % 11) as f64 / 10.0).collect();
         // The paper's filter written out here, not through TriangularFilter: with W = 50,
         // F[t] = sum_{k=0}^{W-1} (W - k) S[t-k] / (W (W + 1) / 2), S = 0 before the episode.
@@ -266,7 +340,7 @@ mod tests {
     #[test]
     fn robots_whose_ids_share_a_prefix_keep_their_own_alarms() {
         let rules = rule(1.0, 1);
-        let mut d = Detector::new(rules, 10.0);
+        let mut d = Detector::of_thresholds(rules, 10.0);
         let longest = "r".repeat(wmwatch_proto::ids::MAX_ID_LEN);
         let robots = ["r", "r1", "r10", longest.as_str()];
         let change = |d: &mut Detector, robot: &str, step: u64, v: f64| {
@@ -284,5 +358,50 @@ mod tests {
             }
         }
         assert_eq!(d.tracks.len(), 4);
+    }
+
+    #[test]
+    fn a_deployment_detector_runs_live_as_offline() {
+        use wmwatch_conformal::detector::{Accumulate, Channel, ChannelInput, MotionContext};
+        let d = EventDetector {
+            name: "wm_event".into(),
+            alpha: 0.01,
+            n: 10,
+            reference: 10,
+            context: MotionContext { measurement: "agent_motion".into(), edges: vec![0.0] },
+            channels: vec![Channel {
+                name: "s:cusum1".into(),
+                input: ChannelInput::Score { score: "s".into(), center: vec![0.0, 1.0], scale: vec![1.0, 2.0] },
+                accumulate: Accumulate::Cusum { drift: 1.0 },
+                alpha: 0.01,
+                threshold: 1.0,
+            }],
+        };
+        let mut live = Detector::new(vec![Rule::Detector(d.clone())], 0.5);
+        let vals: Vec<f64> = (0..40).map(|i| ((i * 37) % 11) as f64 / 3.0).collect();
+        let motion: Vec<f64> = (0..40).map(|i| f64::from(i % 3)).collect();
+        let series: std::collections::BTreeMap<&str, Vec<Option<f64>>> = [
+            ("s", vals.iter().map(|&v| Some(v)).collect()),
+            ("agent_motion", motion.iter().map(|&v| Some(v)).collect()),
+        ]
+        .into_iter()
+        .collect();
+        let offline = d.statistic(40, &|n| series.get(n).map(Vec::as_slice));
+        let mut raised = Vec::new();
+        for t in 0..40 {
+            let mut sample = sample("a", t as u64, vals[t]);
+            sample.scores.push(Score { name: "agent_motion".into(), value: motion[t] });
+            let out = live.push(&sample);
+            assert_eq!(out.len(), 1);
+            assert_eq!(out[0].value, offline[t], "step {t}");
+            if out[0].change == Some(AlarmKind::Raised) {
+                raised.push(t);
+            }
+        }
+        // The offline alarms, by the evaluation's replay of the same statistic.
+        assert_eq!(raised, wmwatch_conformal::raised_at(&offline, EventDetector::THRESHOLD, 10.0, 0.5));
+        assert!(!raised.is_empty());
+        // A sample without the detector's scores is skipped.
+        assert!(live.push(&sample_of("r", "b", 0, 0.0)).iter().all(|f| f.index != 0 || f.value.is_finite()));
     }
 }

@@ -43,7 +43,7 @@ use wmwatch_runtime::metrics::RobotReasonLabels;
 use wmwatch_runtime::service::UsageError;
 use wmwatch_runtime::{SharedRegistry, Shutdown};
 
-use crate::detector::Detector;
+use crate::detector::{Detector, Rule};
 use crate::journal::{Journal, JournalError};
 use crate::metrics::{RobotLabelSets, RobotScoreLabels, ScoreLabels};
 
@@ -64,11 +64,13 @@ pub struct AlerterReport {
 pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shutdown) -> anyhow::Result<AlerterReport> {
     let thresholds = config.validate()?;
     let journal = open_journal(&config)?;
-    let rules: Vec<_> = thresholds
+    let rules: Vec<Rule> = thresholds
         .thresholds
         .iter()
-        .filter(|t| config.scores.is_empty() || config.scores.contains(&t.score))
         .cloned()
+        .map(Rule::Score)
+        .chain(thresholds.detectors.iter().cloned().map(Rule::Detector))
+        .filter(|r| config.scores.is_empty() || config.scores.iter().any(|s| s == r.name()))
         .collect();
     // Alarms the journal leaves open stay open after a restart, and clear normally; so do
     // stale alarms (the robot's next score clears them). One pass over the segments.
@@ -95,7 +97,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
     }
     let metrics = AlerterMetrics::register(&mut registry.lock().unwrap_or_else(|p| p.into_inner()));
     for r in &rules {
-        metrics.threshold.get_or_create(&ScoreLabels { score: r.score.clone() }).set(r.threshold);
+        metrics.threshold.get_or_create(&ScoreLabels { score: r.name().to_string() }).set(r.threshold());
     }
     let journal = Journalling::new(journal, &metrics);
     if let Some(addr) = config.service.metrics_listen {
@@ -142,7 +144,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         ),
         None => None,
     };
-    let stale_alpha = rules.first().map_or(0.5, |r| r.alpha);
+    let stale_alpha = rules.first().map_or(0.5, Rule::alpha);
     // The alerter's token, which serves the whole fleet (the service's own, not a robot's):
     // declared once the history is served and the scores are subscribed to, so that a client
     // that sees it can ask for the history, and a scorer's scores reach it.
@@ -269,19 +271,19 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
             }
             let Some(kind) = f.change else { continue };
             let d = f.rule;
-            let (alarm, bytes) = journal.alarm(&s, kind, &d.score, (f.value, d.threshold, d.alpha))?;
+            let (alarm, bytes) = journal.alarm(&s, kind, d.name(), (f.value, d.threshold(), d.alpha()))?;
             match kind {
                 AlarmKind::Raised => {
                     metrics.raised.get_or_create(labels).inc();
                     metrics.alarmed.get_or_create(labels).set(1);
                     report.raised += 1;
-                    tracing::info!(robot = %s.robot, episode = %s.episode, score = d.score, step = s.step, filtered = f.value, threshold = d.threshold, seq = alarm.seq, "ALARM raised");
+                    tracing::info!(robot = %s.robot, episode = %s.episode, score = d.name(), step = s.step, filtered = f.value, threshold = d.threshold(), seq = alarm.seq, "ALARM raised");
                 }
                 _ => {
                     metrics.cleared.get_or_create(labels).inc();
                     metrics.alarmed.get_or_create(labels).set(0);
                     report.cleared += 1;
-                    tracing::info!(robot = %s.robot, score = d.score, step = s.step, seq = alarm.seq, "alarm cleared");
+                    tracing::info!(robot = %s.robot, score = d.name(), step = s.step, seq = alarm.seq, "alarm cleared");
                 }
             }
             publish_alarm(&session, &fleet, &mut publishers, robot, &s.robot, bytes).await?;

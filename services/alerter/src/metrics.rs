@@ -3,13 +3,13 @@
 
 use std::sync::atomic::AtomicU64;
 
+use crate::detector::Rule;
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
-use wmwatch_conformal::thresholds::Threshold;
 use wmwatch_proto::RobotKey;
 use wmwatch_runtime::metrics::{RobotLabels, RobotMetricLabels, RobotReasonLabels};
 
@@ -98,12 +98,12 @@ impl RobotLabelSets {
     /// A robot first heard from; its `alarm_active` (unless a journalled open alarm set it
     /// already) and its alarm and drop counters start at zero, so that a dashboard shows the
     /// robot and the first alarm or drop shows in a `rate()` or `increase()`.
-    pub(crate) fn new(robot: RobotKey, rules: &[Threshold], metrics: &AlerterMetrics) -> Self {
+    pub(crate) fn new(robot: RobotKey, rules: &[Rule], metrics: &AlerterMetrics) -> Self {
         let mut labels = RobotMetricLabels::new(robot);
         labels.zero_reasons(&metrics.scores_dropped, &["model_mismatch"]);
         let scores: Vec<RobotScoreLabels> = rules
             .iter()
-            .map(|r| RobotScoreLabels { robot: labels.name().to_string(), score: r.score.clone() })
+            .map(|r| RobotScoreLabels { robot: labels.name().to_string(), score: r.name().to_string() })
             .collect();
         for s in &scores {
             drop(metrics.alarmed.get_or_create(s));

@@ -335,9 +335,12 @@ fn score_and_emit(
             scored_time_ns: wmwatch_runtime::unix_time_ns(),
             model: model_hash,
             members: model.members() as u32,
+            // The scores, then the step's measurements (what the alerter's detectors condition
+            // on), then the baselines'.
             scores: SCORE_NAMES
                 .iter()
                 .zip(values)
+                .chain(wmwatch_model::MEASUREMENT_NAMES.iter().zip(s.measurements()))
                 .filter_map(|(n, v)| v.map(|value| Score { name: n.to_string(), value }))
                 .chain(extra)
                 .collect(),
