@@ -7,7 +7,7 @@ use wmwatch_conformal::thresholds::ThresholdsFile;
 use wmwatch_conformal::{self as conformal, FilterSpec, FilterStart, TriangularFilter};
 use wmwatch_dataset::{Label, Split};
 use wmwatch_eval::{
-    DEFAULT_SCORES, EpisodeScores, EvalSet, EvalSettings, Report, SCORES_FILE, leading_missing, present,
+    DEFAULT_SCORES, EpisodeScores, EvalSet, EvalSettings, Report, SCORES_FILE, ScoreFile, leading_missing, present,
 };
 use wmwatch_plot::{Axes, Bar, BarGroup, Marker, PALETTE, Series, bar_chart, histograms, line_chart};
 
@@ -43,6 +43,26 @@ pub struct Inputs {
     /// the world model's.
     #[arg(long = "baseline", value_name = "DIR")]
     pub baselines: Vec<PathBuf>,
+    /// Where the deployment detector's reference nominal episodes come from (its
+    /// standardisation): the train split of this data set (default: DATASET itself, whose
+    /// train split then must hold the model's nominal data).
+    #[arg(long, value_name = "DIR")]
+    pub reference: Option<PathBuf>,
+    /// The latent cache of --reference (default: --cache).
+    #[arg(long, value_name = "DIR")]
+    pub reference_cache: Option<PathBuf>,
+}
+
+impl Inputs {
+    /// The detector's reference episodes: the train split's nominal episodes of --reference,
+    /// scored with the model (and the baselines).
+    fn reference_scores(&self, baselines: &[crate::baseline::Loaded]) -> anyhow::Result<Vec<EpisodeScores>> {
+        let dataset = self.reference.as_deref().unwrap_or(&self.dataset);
+        let cache = self.reference_cache.as_deref().unwrap_or(&self.cache);
+        let mut file = crate::train::compute_scores(dataset, &self.model, cache, &[Split::Train])?;
+        crate::baseline::add_scores(&mut file, baselines, dataset, cache)?;
+        Ok(file.episodes.into_iter().filter(|e| e.label == Label::Nominal).collect())
+    }
 }
 
 /// `--filter-start`.
@@ -152,12 +172,21 @@ pub struct EvalArgs {
     /// Where `--methods` finds and trains its method directories (default: `<out>/baselines`).
     #[arg(long, value_name = "DIR")]
     pub baseline_dir: Option<PathBuf>,
-    /// Leave the deployment detector out (it needs the train split scored as its reference).
+    /// Leave the deployment detector out (it needs the reference's train split scored).
     #[arg(long)]
     pub no_detector: bool,
     /// The deployment detector's channels (as `wmwatch calibrate --channels`).
     #[arg(long, value_delimiter = ',', value_name = "CHANNEL,...")]
     pub channels: Vec<String>,
+    /// Evaluate the series of a `wmwatch score` output (its scores.json, with the calibration
+    /// and evaluation splits, baselines included) instead of scoring the data set again: for
+    /// several alphas or detectors over one scoring run.
+    #[arg(long, value_name = "FILE")]
+    pub scores_file: Option<PathBuf>,
+    /// With --scores-file: the detector's reference series (a scores.json with the reference's
+    /// train split, e.g. `wmwatch score REF --splits train`).
+    #[arg(long, value_name = "FILE", requires = "scores_file")]
+    pub reference_scores: Option<PathBuf>,
 }
 
 /// Runs `wmwatch calibrate`.
@@ -165,16 +194,15 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     let i = &a.inputs;
     anyhow::ensure!(i.alpha > 0.0 && i.alpha < 1.0, "--alpha {} must be in (0, 1)", i.alpha);
     let with_detector = a.detector.detector || a.scores.is_empty();
-    // The calibration split sets the thresholds; the train split (the world model's own
-    // nominal data) the detector's standardisation. Nothing else is scored.
-    let splits: &[Split] = if with_detector { &[Split::Train, Split::Calibration] } else { &[Split::Calibration] };
+    // The calibration split sets the thresholds; the reference's train split (the world
+    // model's own nominal data) the detector's standardisation. Nothing else is scored.
     let baselines = crate::baseline::load_all(&i.baselines)?;
-    let mut file = crate::train::compute_scores(&i.dataset, &i.model, &i.cache, splits)?;
+    let mut file = crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration])?;
     crate::baseline::add_scores(&mut file, &baselines, &i.dataset, &i.cache)?;
-    let nominal = |split: Split| -> Vec<&EpisodeScores> {
-        file.episodes.iter().filter(|e| e.split == Some(split) && e.label == Label::Nominal).collect()
-    };
-    let (cal, reference) = (nominal(Split::Calibration), nominal(Split::Train));
+    let cal: Vec<&EpisodeScores> =
+        file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
+    let reference_scores = if with_detector { i.reference_scores(&baselines)? } else { Vec::new() };
+    let reference: Vec<&EpisodeScores> = reference_scores.iter().collect();
     let provided: Vec<String> = cal.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
     let scores: Vec<String> = provided.iter().filter(|p| !MEASUREMENT_NAMES.contains(&p.as_str())).cloned().collect();
     let names: Vec<String> = if a.scores.iter().any(|n| n == "all") {
@@ -237,13 +265,19 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let mut dirs = i.baselines.clone();
     dirs.extend(method_dirs(&a)?);
     let baselines = crate::baseline::load_all(&dirs)?;
-    let splits: &[Split] = if a.no_detector {
-        &[Split::Calibration, Split::Evaluation]
-    } else {
-        &[Split::Train, Split::Calibration, Split::Evaluation]
+    let (mut file, mut timings) = match &a.scores_file {
+        Some(path) => {
+            let mut f = ScoreFile::load(path)?;
+            f.episodes.retain(|e| matches!(e.split, Some(Split::Calibration | Split::Evaluation)));
+            (f, Default::default())
+        }
+        None => {
+            let mut f =
+                crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration, Split::Evaluation])?;
+            let t = crate::baseline::add_scores(&mut f, &baselines, &i.dataset, &i.cache)?;
+            (f, t)
+        }
     };
-    let mut file = crate::train::compute_scores(&i.dataset, &i.model, &i.cache, splits)?;
-    let mut timings = crate::baseline::add_scores(&mut file, &baselines, &i.dataset, &i.cache)?;
     let (wm_params, wm_timing) = crate::train::wm_cost(&i.model, &i.cache, &file)?;
     // The train split is the detector's reference only: the scores file and the tables hold
     // the held-out splits.
@@ -289,7 +323,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         let provided: Vec<String> =
             set.calibration.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
         let spec = DetectorArgs { detector: true, channels: a.channels.clone() }.spec(i.alpha, &provided)?;
-        let refs: Vec<&EpisodeScores> = reference.iter().filter(|e| e.label == Label::Nominal).collect();
+        let refs: Vec<&EpisodeScores> = reference.iter().collect();
         let d = wmwatch_eval::detector(&spec, &refs, &set.calibration)?;
         let stat = |e: &EpisodeScores| Some(wmwatch_eval::detector_statistic(&d, e));
         events.insert(
