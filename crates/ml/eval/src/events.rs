@@ -101,6 +101,27 @@ pub struct EventReport {
     pub rows: Vec<EventRow>,
 }
 
+/// What a faulty episode's alarms say about its fault: how many were raised before the onset
+/// (false alarms on that robot) and the first raised at or after it (the detection).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Outcome {
+    /// Alarms raised before the onset.
+    pub before_onset: usize,
+    /// The first alarm raised at or after the onset, if any.
+    pub first_after: Option<u64>,
+}
+
+impl Outcome {
+    /// The outcome of alarms raised at `alarms` (steps or frames, any order) for a fault from
+    /// `onset` on.
+    pub fn of(alarms: &[u64], onset: u64) -> Self {
+        Self {
+            before_onset: alarms.iter().filter(|&&t| t < onset).count(),
+            first_after: alarms.iter().copied().filter(|&t| t >= onset).min(),
+        }
+    }
+}
+
 /// The alarms one episode raises, as episode steps.
 fn alarms(e: &EpisodeScores, statistic: &[f64], threshold: f64, clear_after_s: f64) -> Vec<usize> {
     raised_at(statistic, threshold, e.fps, clear_after_s)
@@ -136,32 +157,28 @@ pub fn evaluate_events(
         per_robot_hour: if hours > 0.0 { n_alarms as f64 / hours } else { f64::NAN },
     };
     // Per failure: (group membership is checked per row) the alarms relative to onset and evidence.
-    struct Outcome<'a> {
+    struct Episode<'a> {
         e: &'a EpisodeScores,
         before_onset: bool,
-        first_after: Option<usize>,
+        first_after: Option<u64>,
     }
-    let outcomes: Vec<Outcome<'_>> = set
+    let outcomes: Vec<Episode<'_>> = set
         .failures
         .iter()
         .filter_map(|&e| {
             let s = statistic(e)?;
-            let onset = e.fault_onset_step.unwrap_or(0) as usize;
-            let a = alarms(e, &s, threshold, clear_after_s);
-            Some(Outcome {
-                e,
-                before_onset: a.iter().any(|&t| t < onset),
-                first_after: a.iter().copied().find(|&t| t >= onset),
-            })
+            let a: Vec<u64> = alarms(e, &s, threshold, clear_after_s).into_iter().map(|t| t as u64).collect();
+            let o = Outcome::of(&a, e.fault_onset_step.unwrap_or(0));
+            Some(Episode { e, before_onset: o.before_onset > 0, first_after: o.first_after })
         })
         .collect();
     let rows = set
         .groups
         .iter()
         .map(|g| {
-            let os: Vec<&Outcome<'_>> = outcomes.iter().filter(|o| EvalSet::in_group(o.e, g)).collect();
+            let os: Vec<&Episode<'_>> = outcomes.iter().filter(|o| EvalSet::in_group(o.e, g)).collect();
             let n = os.len().max(1) as f64;
-            let evidenced: Vec<&&Outcome<'_>> = os.iter().filter(|o| o.e.first_evidence_step.is_some()).collect();
+            let evidenced: Vec<&&Episode<'_>> = os.iter().filter(|o| o.e.first_evidence_step.is_some()).collect();
             let any_evidence = os.iter().any(|o| o.e.first_evidence_step.is_some());
             let (mut from_onset, mut from_evidence, mut before_evidence) = (vec![], vec![], 0);
             for o in &os {
@@ -170,7 +187,7 @@ pub fn evaluate_events(
                 from_onset.push((t as f64 - onset) / o.e.fps);
                 if let Some(ev) = o.e.first_evidence_step {
                     from_evidence.push((t as f64 - ev as f64) / o.e.fps);
-                    before_evidence += usize::from((t as u64) < ev);
+                    before_evidence += usize::from(t < ev);
                 }
             }
             EventRow {
@@ -259,6 +276,13 @@ mod tests {
         assert!((d.median - 0.3).abs() < 1e-12 && (d.p90 - 0.4).abs() < 1e-12, "{d:?}");
         let d = row.delay_from_evidence.unwrap();
         assert!(d.median.abs() < 1e-12 && (d.p90 - 0.2).abs() < 1e-12, "{d:?}");
+    }
+
+    #[test]
+    fn an_outcome_splits_false_alarms_from_the_detection() {
+        assert_eq!(Outcome::of(&[12, 3, 40, 25], 20), Outcome { before_onset: 2, first_after: Some(25) });
+        assert_eq!(Outcome::of(&[3], 20), Outcome { before_onset: 1, first_after: None });
+        assert_eq!(Outcome::of(&[20], 20), Outcome { before_onset: 0, first_after: Some(20) });
     }
 
     #[test]

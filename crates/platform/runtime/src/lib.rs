@@ -10,6 +10,7 @@ pub mod metrics;
 pub mod ready;
 pub mod service;
 pub mod shutdown;
+pub mod supervise;
 pub mod telemetry;
 pub mod zenoh_session;
 

@@ -9,8 +9,9 @@
 //! stage gets the parent-death signal SIGTERM, so that it stops when `wmwatch run` dies, even by
 //! SIGKILL. The restarts of each stage are in the final summary.
 
+mod summary;
+
 use std::collections::BTreeMap;
-use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use crate::metrics_text::{histogram_quantile, sample};
@@ -18,6 +19,7 @@ use crate::procstat::CpuMeter;
 use wmwatch_ingest::cli::SourceArg;
 use wmwatch_proto::FleetId;
 use wmwatch_runtime::Shutdown;
+use wmwatch_runtime::supervise::{RestartPolicy, Supervised, Supervision};
 use wmwatch_shm::frames::{FrameSubscriber, ShmConfig};
 use wmwatch_shm::latents::LatentSubscriber;
 
@@ -101,84 +103,43 @@ pub struct RunArgs {
     pub zenoh_latents: bool,
 }
 
+/// One stage under supervision, with its CPU meter and metrics port.
 struct Child {
     name: &'static str,
-    process: tokio::process::Child,
+    stage: Supervised,
     cpu: CpuMeter,
     metrics_port: u16,
-    /// Its command line, to start it again.
-    args: Vec<String>,
-    /// Times it was restarted.
-    restarts: u32,
-    /// When it is due to start again after an exit (back-off), if it is down.
-    restart_at: Option<tokio::time::Instant>,
 }
 
-/// The first restart waits this long; each next one twice as long, up to [`RESTART_MAX`].
-const RESTART_FIRST: Duration = Duration::from_millis(250);
-/// The longest wait before a restart.
-const RESTART_MAX: Duration = Duration::from_secs(8);
-
-pub(crate) fn start(args: &[String]) -> anyhow::Result<tokio::process::Child> {
-    start_logged(args, None)
-}
-
-/// [`start`], with the stage's stdout and stderr into `log` when given.
+/// Starts a stage (this executable with `args`), its stdout and stderr into `log` when given,
+/// with the parent-death signal.
 pub(crate) fn start_logged(args: &[String], log: Option<&std::path::Path>) -> anyhow::Result<tokio::process::Child> {
-    let exe = std::env::current_exe()?;
-    let mut cmd = tokio::process::Command::new(exe);
-    cmd.args(args).stdin(Stdio::null()).kill_on_drop(true);
-    if let Some(path) = log {
-        let file = fs_err::File::create(path)?.into_parts().0;
-        cmd.stdout(file.try_clone()?).stderr(file);
-    }
-    // SAFETY: the closure runs in the child between fork and exec and calls only prctl(2),
-    // which is async-signal-safe; it allocates nothing and touches no lock.
-    unsafe {
-        cmd.pre_exec(|| {
-            // The stage dies with `wmwatch run`, even when that is SIGKILLed.
-            rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
-                .map_err(std::io::Error::from)
-        });
-    }
-    Ok(cmd.spawn()?)
+    Ok(wmwatch_runtime::supervise::start(&std::env::current_exe()?, args, log)?)
 }
 
 fn spawn(name: &'static str, args: &[String], metrics_port: u16) -> anyhow::Result<Child> {
-    let process = start(args)?;
-    let cpu = CpuMeter::new(process.id().unwrap_or(0));
-    Ok(Child { name, process, cpu, metrics_port, args: args.to_vec(), restarts: 0, restart_at: None })
+    let stage = Supervised::start(name, &std::env::current_exe()?, args, RestartPolicy::default())?;
+    let cpu = CpuMeter::new(stage.pid().unwrap_or(0));
+    Ok(Child { name, stage, cpu, metrics_port })
 }
 
 impl Child {
-    /// Notices an exit and schedules the restart (with back-off); starts it when due. A stage
-    /// that exits with the bad-usage code (2: its configuration) is not restarted: it would
-    /// fail again.
+    /// Supervises the stage (wmwatch_runtime::supervise): reports an exit and its restart.
     fn supervise(&mut self) -> anyhow::Result<()> {
-        if let Some(at) = self.restart_at {
-            if tokio::time::Instant::now() >= at {
-                self.process = start(&self.args)?;
-                self.cpu = CpuMeter::new(self.process.id().unwrap_or(0));
-                self.restarts += 1;
-                self.restart_at = None;
+        match self.stage.poll()? {
+            Supervision::Exited { status, wait } => {
+                println!("wmwatch run: {} exited ({status}); restarting it in {:.2} s", self.name, wait.as_secs_f64());
+            }
+            Supervision::Restarted => {
+                self.cpu = CpuMeter::new(self.stage.pid().unwrap_or(0));
                 println!(
                     "wmwatch run: {} restarted (restart {}), pid {}",
                     self.name,
-                    self.restarts,
-                    self.process.id().unwrap_or(0)
+                    self.stage.restarts(),
+                    self.stage.pid().unwrap_or(0)
                 );
             }
-            return Ok(());
-        }
-        if let Ok(Some(status)) = self.process.try_wait() {
-            anyhow::ensure!(
-                status.code() != Some(wmwatch_runtime::service::Exit::Usage as i32),
-                "the {} process exited with a configuration error ({status}); not restarting it",
-                self.name
-            );
-            let wait = RESTART_FIRST.saturating_mul(1 << self.restarts.min(5)).min(RESTART_MAX);
-            println!("wmwatch run: {} exited ({status}); restarting it in {:.2} s", self.name, wait.as_secs_f64());
-            self.restart_at = Some(tokio::time::Instant::now() + wait);
+            _ => {}
         }
         Ok(())
     }
@@ -209,9 +170,9 @@ const DEMO_ONSET_S: f64 = 10.0;
 
 /// One robot's fault in this run.
 #[derive(Debug, Clone)]
-struct PlannedFault {
-    mode: String,
-    at_seconds: f64,
+pub(crate) struct PlannedFault {
+    pub(crate) mode: String,
+    pub(crate) at_seconds: f64,
 }
 
 /// Fills in the shipped model, the default fault plan, and returns the fault of each robot.
@@ -376,8 +337,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     let mut alarm_count = 0u64;
     let mut raised_alarms: Vec<wmwatch_proto::messages::Alarm> = Vec::new();
     children.insert(0, spawn("ingest", &ingest_args, args.metrics_port)?);
-    let pids: Vec<String> =
-        children.iter().map(|c| format!("{} pid {}", c.name, c.process.id().unwrap_or(0))).collect();
+    let pids: Vec<String> = children.iter().map(|c| format!("{} pid {}", c.name, c.stage.pid().unwrap_or(0))).collect();
     println!(
         "wmwatch run: {} x {source}, fleet {fleet}; {}; metrics from 127.0.0.1:{} on, one port per stage; Ctrl-C to stop",
         args.robots,
@@ -445,13 +405,13 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         }
     }
     for c in &mut children {
-        if let Some(pid) = c.process.id().and_then(|p| rustix::process::Pid::from_raw(p as i32)) {
+        if let Some(pid) = c.stage.pid().and_then(|p| rustix::process::Pid::from_raw(p as i32)) {
             rustix::process::kill_process(pid, rustix::process::Signal::TERM).ok();
         }
     }
     for c in &mut children {
-        if tokio::time::timeout(Duration::from_secs(10), c.process.wait()).await.is_err() {
-            c.process.kill().await.ok();
+        if tokio::time::timeout(Duration::from_secs(10), c.stage.process().wait()).await.is_err() {
+            c.stage.process().kill().await.ok();
         }
     }
     let mut alive_keys = std::collections::BTreeSet::new();
@@ -474,12 +434,19 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         cpu_sums.iter().map(|(n, (s, k))| format!("{n} {:.1}%", s / f64::from((*k).max(1)))).collect();
     println!("mean CPU over {:.0} s (100% = one core): {}", totals.seconds, cpu.join(", "));
     println!("liveliness seen on Zenoh: {}", alive_keys.into_iter().collect::<Vec<_>>().join(", "));
-    let restarts: Vec<String> = children.iter().map(|c| format!("{} {}", c.name, c.restarts)).collect();
+    let restarts: Vec<String> = children.iter().map(|c| format!("{} {}", c.name, c.stage.restarts())).collect();
     println!("restarts: {}", restarts.join(", "));
     if args.thresholds.is_some() {
         println!("alarms received over Zenoh: {alarm_count} (journal {})", args.journal.display());
         let robots: Vec<String> = totals.robots.keys().cloned().collect();
-        print!("{}", detection_summary(&robots, &faults, &raised_alarms, args.fps.unwrap_or(10.0), totals.seconds));
+        let live = summary::LiveRun {
+            prefix: args.robot_prefix.as_deref().unwrap_or("pusht"),
+            image_size: args.image_size,
+            fps: args.fps.unwrap_or(10.0),
+            seconds: totals.seconds,
+            simulated: matches!(args.source, SourceArg::Sim) && args.ingest_config.is_none(),
+        };
+        print!("{}", summary::detection(&robots, &faults, &raised_alarms, &live));
     } else if args.model.is_none() {
         println!("(no --model/--thresholds: scorer and alerter not started; see the README for training one)");
     }
@@ -510,69 +477,6 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
-}
-
-/// Steps of a live simulator episode (the ingest default).
-const SIM_EPISODE_STEPS: u64 = 300;
-
-/// The episode index in a simulator episode id (`<robot>-s<seed>-e<index>`).
-fn episode_index(episode: &str) -> Option<u64> {
-    episode.rsplit_once("-e")?.1.parse().ok()
-}
-
-/// The closing summary of a detection run: per robot, its fault, whether and when the alerter
-/// caught it, and the alarms raised where no fault was on.
-fn detection_summary(
-    robots: &[String],
-    faults: &BTreeMap<String, PlannedFault>,
-    raised: &[wmwatch_proto::messages::Alarm],
-    fps: f64,
-    seconds: f64,
-) -> String {
-    let mut out =
-        String::from("\ndetection (alarms raised by the alerter; time from the fault's onset to the first alarm):\n");
-    out.push_str(&format!("{:<10} {:<26} {:<28} {}\n", "robot", "fault", "caught", "false alarms (no fault on)"));
-    let (mut caught, mut faulty, mut false_alarms) = (0, 0, 0);
-    for robot in robots {
-        let mine: Vec<&wmwatch_proto::messages::Alarm> = raised.iter().filter(|a| a.robot.as_str() == robot).collect();
-        // An alarm's stream frame: its episode's start plus its step.
-        let frame = |a: &wmwatch_proto::messages::Alarm| {
-            episode_index(a.episode.as_str()).map(|e| e * SIM_EPISODE_STEPS + a.step)
-        };
-        let fault = faults.get(robot);
-        let onset = fault.map(|f| (f.at_seconds * fps).round() as u64);
-        let before: Vec<_> = mine.iter().filter(|a| onset.is_none_or(|o| frame(a).is_some_and(|f| f < o))).collect();
-        let after: Vec<u64> = mine.iter().filter_map(|a| frame(a)).filter(|f| onset.is_some_and(|o| *f >= o)).collect();
-        false_alarms += before.len();
-        let caught_text = match (fault, onset) {
-            (Some(_), Some(o)) => {
-                faulty += 1;
-                if (o as f64) / fps > seconds {
-                    "not reached (run ended first)".to_string()
-                } else if let Some(first) = after.iter().min() {
-                    caught += 1;
-                    format!("yes, {:.1} s after onset", (first - o) as f64 / fps)
-                } else {
-                    "no".to_string()
-                }
-            }
-            _ => "-".to_string(),
-        };
-        let what = fault.map_or("none".to_string(), |f| format!("{} at {:.0} s", f.mode, f.at_seconds));
-        let scores: Vec<String> = before
-            .iter()
-            .map(|a| format!("{} ep{} step {}", a.score, episode_index(a.episode.as_str()).unwrap_or(0), a.step))
-            .collect();
-        out.push_str(&format!(
-            "{robot:<10} {what:<26} {caught_text:<28} {}\n",
-            if scores.is_empty() { "0".to_string() } else { format!("{} ({})", scores.len(), scores.join(", ")) }
-        ));
-    }
-    out.push_str(&format!(
-        "faults caught: {caught} of {faulty}; false alarms: {false_alarms} over {} robots in {seconds:.0} s\n",
-        robots.len()
-    ));
-    out
 }
 
 struct Totals {

@@ -1,0 +1,191 @@
+//! The closing detection summary of `wmwatch run`: per robot, its fault, whether and when the
+//! alerter caught it (from the onset and from the fault's first evidence), and the alarms
+//! raised where no fault was on.
+//!
+//! On the simulator the first evidence is known exactly: the run's streams are deterministic
+//! (robot `i` plays episodes of seed `1000 i + e`, the ingest's rule), so the episode the fault
+//! falls in is replayed here beside its fault-free twin ([`wmwatch_sim::first_evidence`]).
+
+use std::collections::BTreeMap;
+
+use wmwatch_eval::Outcome;
+use wmwatch_proto::messages::Alarm;
+use wmwatch_sim::{FaultMode, FaultSpec, SimConfig};
+
+use super::PlannedFault;
+
+/// Steps of a live simulator episode (the ingest default).
+const SIM_EPISODE_STEPS: u64 = 300;
+
+/// What the summary needs of the run.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct LiveRun<'a> {
+    /// The robots' name prefix (robot `i` is `<prefix>-<i>`).
+    pub prefix: &'a str,
+    /// The simulator's frame side.
+    pub image_size: u32,
+    /// Frames per second of the streams.
+    pub fps: f64,
+    /// How long the run lasted.
+    pub seconds: f64,
+    /// Whether the streams are the built-in simulator's (so the evidence can be replayed).
+    pub simulated: bool,
+}
+
+/// The episode index in a simulator episode id (`<robot>-s<seed>-e<index>`).
+fn episode_index(episode: &str) -> Option<u64> {
+    episode.rsplit_once("-e")?.1.parse().ok()
+}
+
+/// An alarm's stream frame: its episode's start plus its step.
+fn frame(a: &Alarm) -> Option<u64> {
+    episode_index(a.episode.as_str()).map(|e| e * SIM_EPISODE_STEPS + a.step)
+}
+
+/// The stream frame of the first evidence of `robot`'s fault from stream frame `onset`: its
+/// episode replayed beside the fault-free twin.
+fn first_evidence(robot: &str, mode: &str, onset: u64, run: &LiveRun<'_>) -> Option<u64> {
+    let index: u64 = robot.strip_prefix(run.prefix)?.strip_prefix('-')?.parse().ok()?;
+    let mode: FaultMode = mode.parse().ok()?;
+    let episode = onset / SIM_EPISODE_STEPS;
+    let cfg = SimConfig {
+        seed: 1000 * index + episode,
+        image_size: run.image_size,
+        steps: SIM_EPISODE_STEPS as u32,
+        fault: Some(FaultSpec::new(mode, (onset % SIM_EPISODE_STEPS) as u32)),
+        ..SimConfig::default()
+    };
+    let step = wmwatch_sim::first_evidence(&cfg).ok()??;
+    Some(episode * SIM_EPISODE_STEPS + u64::from(step))
+}
+
+/// The summary's text.
+pub(crate) fn detection(
+    robots: &[String],
+    faults: &BTreeMap<String, PlannedFault>,
+    raised: &[Alarm],
+    run: &LiveRun<'_>,
+) -> String {
+    let fps = run.fps;
+    let mut out = String::from(
+        "\ndetection (alarms raised by the alerter; time from the fault's onset, and from its first evidence, to the first alarm):\n",
+    );
+    out.push_str(&format!("{:<10} {:<26} {:<44} {}\n", "robot", "fault", "caught", "false alarms (no fault on)"));
+    let (mut caught, mut faulty, mut false_alarms) = (0, 0, 0);
+    let (mut from_onset, mut from_evidence) = (Vec::new(), Vec::new());
+    for robot in robots {
+        let mine: Vec<&Alarm> = raised.iter().filter(|a| a.robot.as_str() == robot).collect();
+        let frames: Vec<u64> = mine.iter().filter_map(|a| frame(a)).collect();
+        let fault = faults.get(robot);
+        let onset = fault.map(|f| (f.at_seconds * fps).round() as u64);
+        let outcome = Outcome::of(&frames, onset.unwrap_or(u64::MAX));
+        let before: Vec<&&Alarm> =
+            mine.iter().filter(|a| onset.is_none_or(|o| frame(a).is_some_and(|f| f < o))).collect();
+        false_alarms += before.len();
+        let caught_text = match (fault, onset) {
+            (Some(f), Some(o)) => {
+                faulty += 1;
+                let evidence = if run.simulated { first_evidence(robot, &f.mode, o, run) } else { None };
+                if (o as f64) / fps > run.seconds {
+                    "not reached (run ended first)".to_string()
+                } else if let Some(first) = outcome.first_after {
+                    caught += 1;
+                    let d = (first - o) as f64 / fps;
+                    from_onset.push(d);
+                    match evidence {
+                        Some(ev) => {
+                            let e = (first as f64 - ev as f64) / fps;
+                            from_evidence.push(e);
+                            format!("yes, {d:.1} s after onset, {e:.1} s after evidence")
+                        }
+                        None if run.simulated => format!("yes, {d:.1} s after onset (no evidence)"),
+                        None => format!("yes, {d:.1} s after onset"),
+                    }
+                } else if run.simulated && evidence.is_none() {
+                    "no (the fault never showed)".to_string()
+                } else {
+                    "no".to_string()
+                }
+            }
+            _ => "-".to_string(),
+        };
+        let what = fault.map_or("none".to_string(), |f| format!("{} at {:.0} s", f.mode, f.at_seconds));
+        let scores: Vec<String> = before
+            .iter()
+            .map(|a| format!("{} ep{} step {}", a.score, episode_index(a.episode.as_str()).unwrap_or(0), a.step))
+            .collect();
+        out.push_str(&format!(
+            "{robot:<10} {what:<26} {caught_text:<44} {}\n",
+            if scores.is_empty() { "0".to_string() } else { format!("{} ({})", scores.len(), scores.join(", ")) }
+        ));
+    }
+    out.push_str(&format!(
+        "faults caught: {caught} of {faulty}; false alarms: {false_alarms} over {} robots in {:.0} s",
+        robots.len(),
+        run.seconds
+    ));
+    let hours = robots.len() as f64 * run.seconds / 3600.0;
+    if hours > 0.0 {
+        out.push_str(&format!(" ({:.1} per robot-hour)", false_alarms as f64 / hours));
+    }
+    out.push('\n');
+    if let Some(d) = wmwatch_eval::Delays::of(&from_onset) {
+        out.push_str(&format!("delay from the onset: median {:.1} s, p90 {:.1} s", d.median, d.p90));
+        if let Some(e) = wmwatch_eval::Delays::of(&from_evidence) {
+            out.push_str(&format!("; from the first evidence: median {:.1} s, p90 {:.1} s", e.median, e.p90));
+        }
+        out.push('\n');
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn alarm(robot: &str, episode: u64, step: u64) -> Alarm {
+        Alarm {
+            seq: 1,
+            kind: wmwatch_proto::messages::AlarmKind::Raised,
+            robot: robot.parse().unwrap(),
+            episode: format!("{robot}-s0-e{episode:05}").parse().unwrap(),
+            score: "wm_event".into(),
+            filtered: 1.0,
+            threshold: 0.0,
+            alpha: 0.01,
+            step,
+            capture_time_ns: 0,
+            time_ns: 0,
+            journaled: true,
+        }
+    }
+
+    #[test]
+    fn delays_count_from_the_onset_and_the_replayed_evidence() {
+        let run = LiveRun { prefix: "pusht", image_size: 64, fps: 10.0, seconds: 60.0, simulated: true };
+        let faults = BTreeMap::from([
+            ("pusht-1".to_string(), PlannedFault { mode: "recolor-orange".into(), at_seconds: 10.0 }),
+            ("pusht-2".to_string(), PlannedFault { mode: "friction-zero".into(), at_seconds: 10.0 }),
+        ]);
+        // A recolour shows at its onset (frame 100): an alarm at frame 101 is 0.1 s after both.
+        // pusht-2's alarm comes at frame 140; its evidence is replayed from seed 2000.
+        let raised = [alarm("pusht-0", 0, 50), alarm("pusht-1", 0, 101), alarm("pusht-2", 0, 140)];
+        let robots: Vec<String> = (0..3).map(|i| format!("pusht-{i}")).collect();
+        let text = detection(&robots, &faults, &raised, &run);
+        assert!(text.contains("yes, 0.1 s after onset, 0.1 s after evidence"), "{text}");
+        let ev = first_evidence("pusht-2", "friction-zero", 100, &run).unwrap();
+        let want = wmwatch_sim::first_evidence(&SimConfig {
+            seed: 2000,
+            image_size: 64,
+            fault: Some(FaultSpec::new(FaultMode::FrictionZero, 100)),
+            ..SimConfig::default()
+        })
+        .unwrap()
+        .unwrap();
+        assert_eq!(ev, u64::from(want));
+        let after_ev = (140.0 - ev as f64) / 10.0;
+        assert!(text.contains(&format!("yes, 4.0 s after onset, {after_ev:.1} s after evidence")), "{text}");
+        assert!(text.contains("false alarms: 1 over 3 robots in 60 s (20.0 per robot-hour)"), "{text}");
+        assert!(text.contains("delay from the onset: median 2.0 s, p90 4.0 s"), "{text}");
+    }
+}
