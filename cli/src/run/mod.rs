@@ -55,6 +55,14 @@ pub struct RunArgs {
     /// No faults at all (not even the default plan of the detection run).
     #[arg(long, conflicts_with = "fault")]
     pub no_faults: bool,
+    /// Simulator: nominal variation in time, each episode idling at its start for 0 to this
+    /// many seconds.
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.0)]
+    pub max_start_delay: f64,
+    /// Simulator: nominal variation in pace, each episode's expert at MIN:MAX times the nominal
+    /// speed (e.g. 0.8:1.2).
+    #[arg(long, value_name = "MIN:MAX", default_value = "1:1", value_parser = wmwatch_ingest::cli::parse_pace)]
+    pub pace: [f32; 2],
     /// Run without the scorer and alerter even where the default model is at hand.
     #[arg(long, conflicts_with_all = ["model", "thresholds"])]
     pub no_detection: bool,
@@ -286,6 +294,10 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     for f in &args.fault {
         ingest_args.extend(["--fault".into(), f.clone()]);
     }
+    if args.ingest_config.is_none() && matches!(args.source, SourceArg::Sim) {
+        ingest_args.extend(["--max-start-delay".into(), args.max_start_delay.to_string()]);
+        ingest_args.extend(["--pace".into(), format!("{}:{}", args.pace[0], args.pace[1])]);
+    }
     for (robot, f) in &faults {
         println!(
             "wmwatch run: fault plan: {robot} gets {} at {:.0} s (and keeps it in later episodes)",
@@ -445,6 +457,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
             fps: args.fps.unwrap_or(10.0),
             seconds: totals.seconds,
             simulated: matches!(args.source, SourceArg::Sim) && args.ingest_config.is_none(),
+            timing: wmwatch_sim::TimeVariation { max_start_delay_s: args.max_start_delay, pace: args.pace },
         };
         print!("{}", summary::detection(&robots, &faults, &raised_alarms, &live));
     } else if args.model.is_none() {

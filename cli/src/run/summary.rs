@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 
 use wmwatch_eval::Outcome;
 use wmwatch_proto::messages::Alarm;
-use wmwatch_sim::{FaultMode, FaultSpec, SimConfig};
+use wmwatch_sim::{FaultMode, FaultSpec, SimConfig, TimeVariation};
 
 use super::PlannedFault;
 
@@ -30,6 +30,8 @@ pub(crate) struct LiveRun<'a> {
     pub seconds: f64,
     /// Whether the streams are the built-in simulator's (so the evidence can be replayed).
     pub simulated: bool,
+    /// The simulator's nominal variation in time.
+    pub timing: TimeVariation,
 }
 
 /// The episode index in a simulator episode id (`<robot>-s<seed>-e<index>`).
@@ -48,13 +50,13 @@ fn first_evidence(robot: &str, mode: &str, onset: u64, run: &LiveRun<'_>) -> Opt
     let index: u64 = robot.strip_prefix(run.prefix)?.strip_prefix('-')?.parse().ok()?;
     let mode: FaultMode = mode.parse().ok()?;
     let episode = onset / SIM_EPISODE_STEPS;
-    let cfg = SimConfig {
+    let cfg = run.timing.apply(SimConfig {
         seed: 1000 * index + episode,
         image_size: run.image_size,
         steps: SIM_EPISODE_STEPS as u32,
         fault: Some(FaultSpec::new(mode, (onset % SIM_EPISODE_STEPS) as u32)),
         ..SimConfig::default()
-    };
+    });
     let step = wmwatch_sim::first_evidence(&cfg).ok()??;
     Some(episode * SIM_EPISODE_STEPS + u64::from(step))
 }
@@ -162,7 +164,14 @@ mod tests {
 
     #[test]
     fn delays_count_from_the_onset_and_the_replayed_evidence() {
-        let run = LiveRun { prefix: "pusht", image_size: 64, fps: 10.0, seconds: 60.0, simulated: true };
+        let run = LiveRun {
+            prefix: "pusht",
+            image_size: 64,
+            fps: 10.0,
+            seconds: 60.0,
+            simulated: true,
+            timing: TimeVariation::NONE,
+        };
         let faults = BTreeMap::from([
             ("pusht-1".to_string(), PlannedFault { mode: "recolor-orange".into(), at_seconds: 10.0 }),
             ("pusht-2".to_string(), PlannedFault { mode: "friction-zero".into(), at_seconds: 10.0 }),

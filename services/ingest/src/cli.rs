@@ -71,6 +71,14 @@ pub struct IngestArgs {
     /// Simulator: seed of the first episode (robot i adds 1000 * i).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Simulator: nominal variation in time, each episode idling at its start for 0 to this
+    /// many seconds (drawn from its seed).
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.0)]
+    pub max_start_delay: f64,
+    /// Simulator: nominal variation in pace, each episode's expert at MIN:MAX times the nominal
+    /// speed (drawn from its seed).
+    #[arg(long, value_name = "MIN:MAX", default_value = "1:1", value_parser = parse_pace)]
+    pub pace: [f32; 2],
     /// Simulator: inject a fault into the running streams, `MODE[@SECONDS]` (every stream, e.g.
     /// friction-zero@30) or `ROBOT=MODE[@SECONDS]` (one generated stream, e.g.
     /// pusht-1=recolor-orange@10); repeatable, one fault per stream.
@@ -84,6 +92,22 @@ pub struct IngestArgs {
     /// reconnects) or `file` (played at its rate, nothing dropped, its end ends the stream).
     #[arg(long, value_enum, default_value_t = crate::gst::CameraMode::Live)]
     pub camera_mode: crate::gst::CameraMode,
+}
+
+/// Parses `MIN:MAX` (or one number for both) as a pace range inside the simulator's limits.
+pub fn parse_pace(s: &str) -> Result<[f32; 2], String> {
+    let (lo, hi) = s.split_once(':').unwrap_or((s, s));
+    let num = |v: &str| v.trim().parse::<f32>().map_err(|_| format!("{v:?} is not a number"));
+    let (lo, hi) = (num(lo)?, num(hi)?);
+    let ok = |p: f32| (wmwatch_sim::MIN_PACE..=wmwatch_sim::MAX_PACE).contains(&p);
+    if !(ok(lo) && ok(hi) && lo <= hi) {
+        return Err(format!(
+            "pace {s:?} must be MIN:MAX with {} <= MIN <= MAX <= {}",
+            wmwatch_sim::MIN_PACE,
+            wmwatch_sim::MAX_PACE
+        ));
+    }
+    Ok([lo, hi])
 }
 
 /// Parses `[ROBOT=]MODE[@SECONDS]`: the robot it is for (`None`: every stream) and the fault.
@@ -127,11 +151,19 @@ impl IngestArgs {
                 "--source gstreamer needs --pipeline (one per view)"
             );
             let spec = match source {
-                SourceArg::Sim => SourceSpec::Sim(crate::sim::SimSourceConfig {
-                    image_size: self.image_size,
-                    seed: self.seed,
-                    ..Default::default()
-                }),
+                SourceArg::Sim => {
+                    anyhow::ensure!(
+                        self.max_start_delay.is_finite() && self.max_start_delay >= 0.0,
+                        "--max-start-delay {} must be a non-negative number of seconds",
+                        self.max_start_delay
+                    );
+                    SourceSpec::Sim(crate::sim::SimSourceConfig {
+                        image_size: self.image_size,
+                        seed: self.seed,
+                        timing: wmwatch_sim::TimeVariation { max_start_delay_s: self.max_start_delay, pace: self.pace },
+                        ..Default::default()
+                    })
+                }
                 SourceArg::Wr1 => SourceSpec::Wr1 {},
                 SourceArg::Pattern => SourceSpec::pattern(FrameShape {
                     views: self.views,

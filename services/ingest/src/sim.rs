@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use wmwatch_proto::shm::{FrameShape, FrameWriter, zeroed};
 use wmwatch_proto::{EpisodeId, RobotId};
 use wmwatch_shm::frames::FrameMeta;
-use wmwatch_sim::{Episode, FaultMode, FaultSpec, SimConfig};
+use wmwatch_sim::{Episode, FaultMode, FaultSpec, SimConfig, TimeVariation};
 
 use crate::source::{BoxError, FrameSource, SourceError};
 
@@ -50,11 +50,13 @@ pub struct SimSourceConfig {
     pub fps: f64,
     /// A fault to inject, if any.
     pub fault: Option<ScheduledFault>,
+    /// Nominal variation in time: each episode's idle start and pace, drawn from its seed.
+    pub timing: TimeVariation,
 }
 
 impl Default for SimSourceConfig {
     fn default() -> Self {
-        Self { seed: 0, image_size: 96, steps: 300, fps: 10.0, fault: None }
+        Self { seed: 0, image_size: 96, steps: 300, fps: 10.0, fault: None, timing: TimeVariation::NONE }
     }
 }
 
@@ -124,14 +126,14 @@ impl SimSource {
         if let Some(f) = &fault {
             tracing::info!(robot = %self.robot, episode = index, mode = %f.mode, onset_step = f.onset_step, "fault scheduled in this episode");
         }
-        let cfg = SimConfig {
+        let cfg = self.cfg.timing.apply(SimConfig {
             seed,
             image_size: self.cfg.image_size,
             fps: self.cfg.fps,
             steps: self.cfg.steps,
             fault,
             ..SimConfig::default()
-        };
+        });
         self.episode = Episode::new(cfg)?;
         self.episode_id = episode_id(&self.robot, self.cfg.seed, index);
         self.episode_index = index;

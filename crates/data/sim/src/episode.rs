@@ -76,6 +76,13 @@ pub struct TimeVariation {
     pub pace: [f32; 2],
 }
 
+impl Default for TimeVariation {
+    /// [`TimeVariation::NONE`].
+    fn default() -> Self {
+        Self::NONE
+    }
+}
+
 impl TimeVariation {
     /// No variation: every episode starts at once at the nominal pace.
     pub const NONE: Self = Self { max_start_delay_s: 0.0, pace: [1.0, 1.0] };
