@@ -279,12 +279,18 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         }
     };
     let (wm_params, wm_timing) = crate::train::wm_cost(&i.model, &i.cache, &file)?;
-    // The train split is the detector's reference only: the scores file and the tables hold
-    // the held-out splits.
-    let reference: Vec<EpisodeScores> =
-        file.episodes.iter().filter(|e| e.split == Some(Split::Train)).cloned().collect();
-    file.episodes.retain(|e| e.split != Some(Split::Train));
     file.save(&a.out.join(SCORES_FILE))?;
+    // The detector's reference: the train split's nominal episodes of --reference (or of a
+    // --reference-scores file).
+    let reference = match (&a.reference_scores, a.no_detector) {
+        (_, true) => Vec::new(),
+        (Some(path), false) => ScoreFile::load(path)?
+            .episodes
+            .into_iter()
+            .filter(|e| e.split == Some(Split::Train) && e.label == Label::Nominal)
+            .collect(),
+        (None, false) => i.reference_scores(&baselines)?,
+    };
     wmwatch_eval::random::add_random(&mut file, a.seed);
     let set = EvalSet::new(&file)?;
     let settings = EvalSettings { alpha: i.alpha, folds: a.folds, seed: a.seed, filter: i.filter() };
