@@ -89,14 +89,20 @@ fn main() -> std::process::ExitCode {
     let command = match cli.command {
         Command::Ingest(a) => return wmwatch_ingest::launch("wmwatch ingest", *a).into(),
         Command::Tokenizer(a) => return wmwatch_tokenizer::launch("wmwatch tokenizer", *a).into(),
-        Command::Scorer(a) => return wmwatch_scorer::launch("wmwatch scorer", *a).into(),
+        Command::Scorer(a) => {
+            // SAFETY: in `main` before any thread starts (the services' runtimes start inside
+            // `launch`, this command's in `run_command` below).
+            unsafe { wmwatch_scorer::prepare_scoring_process() };
+            return wmwatch_scorer::launch("wmwatch scorer", *a).into();
+        }
         Command::Alerter(a) => return wmwatch_alerter::launch("wmwatch alerter", *a).into(),
         other => other,
     };
     // The offline commands that score episodes on one worker per core: one matmul thread each
     // (see `wmwatch_scorer::prepare_scoring_process`).
     if matches!(command, Command::Score(_) | Command::Calibrate(_) | Command::Eval(_)) {
-        wmwatch_scorer::prepare_scoring_process();
+        // SAFETY: still one thread: the async runtime starts in `run_command`, below.
+        unsafe { wmwatch_scorer::prepare_scoring_process() };
     }
     run_command(command).into()
 }

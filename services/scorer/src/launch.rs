@@ -4,9 +4,9 @@
 use wmwatch_runtime::service::Exit;
 
 /// Runs the service from its parsed flags until a signal; `program` names it in error lines.
-/// Call it from `main` before any other thread starts ([`crate::prepare_scoring_process`]).
+/// Its caller sets the process up first, from `main` before any other thread starts
+/// ([`crate::prepare_scoring_process`]: it sets an environment variable, which only the caller
+/// can know to be safe).
 pub fn launch(program: &str, args: crate::cli::ScorerArgs) -> Exit {
-    // Before the async runtime starts its threads.
-    crate::prepare_scoring_process();
     wmwatch_runtime::service::launch(program, || args.into_config(), crate::run)
 }

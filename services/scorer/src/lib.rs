@@ -51,9 +51,15 @@ pub use worker::{ScorerReport, run_worker};
 ///   to the other stages. candle reads the variable at every matmul.
 /// - the allocator keeps freed memory ([`wmwatch_model::retain_freed_memory`]), so a step's
 ///   activations are not page-faulted in afresh at every step.
-pub fn prepare_scoring_process() {
+///
+/// # Safety
+///
+/// It sets an environment variable ([`std::env::set_var`]): call it before any other thread
+/// starts (first thing in `main`, before an async runtime or a thread pool), while no other
+/// thread can read or write the environment.
+pub unsafe fn prepare_scoring_process() {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // SAFETY: called first thing in `main`, while the process has one thread.
+        // SAFETY: the caller promises that no other thread exists yet (this function's contract).
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
     wmwatch_model::retain_freed_memory();

@@ -15,7 +15,12 @@ struct Cli {
 
 fn main() -> std::process::ExitCode {
     match wmwatch_runtime::service::parse_args::<Cli>() {
-        Ok(cli) => wmwatch_scorer::launch("wmwatch-scorer", cli.args).into(),
+        Ok(cli) => {
+            // SAFETY: first thing in `main` after parsing the flags: no other thread exists yet
+            // (the async runtime starts inside `launch`).
+            unsafe { wmwatch_scorer::prepare_scoring_process() };
+            wmwatch_scorer::launch("wmwatch-scorer", cli.args).into()
+        }
         Err(exit) => exit.into(),
     }
 }
