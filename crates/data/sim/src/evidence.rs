@@ -55,7 +55,7 @@ impl Twin {
     pub fn observe(&mut self, faulty: &Episode, record: &StepRecord) -> Option<u32> {
         let twin = self.twin.step(&mut self.scratch);
         debug_assert_eq!(twin.step, record.step, "the twin must be stepped with its episode");
-        let Some(onset) = self.onset else { return None };
+        let onset = self.onset?;
         if self.first.is_none() && record.step >= onset {
             // Units to pixels; a content change (infinite departure) stays infinite.
             let frame = shown_departure(faulty.shown(), self.twin.shown()) * self.pixels_per_unit;
