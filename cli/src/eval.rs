@@ -2,6 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
+use anyhow::Context;
+
 use wmwatch_conformal::detector::{self, ChannelSpec, DetectorSpec};
 use wmwatch_conformal::thresholds::ThresholdsFile;
 use wmwatch_conformal::{self as conformal, FilterSpec, FilterStart, TriangularFilter};
@@ -13,7 +15,11 @@ use wmwatch_plot::{Axes, Bar, BarGroup, Marker, PALETTE, Series, bar_chart, hist
 
 use wmwatch_baselines::{Method, NonConformity};
 
-use crate::train::{NominalArgs, model_hash};
+use wmwatch_pipeline::baselines::{Loaded, add_scores, load_all};
+use wmwatch_pipeline::{Timing, model_hash, score_dataset};
+
+use crate::Bars;
+use crate::train::NominalArgs;
 use wmwatch_model::MEASUREMENT_NAMES;
 
 /// Flags shared by `calibrate` and `eval`.
@@ -56,11 +62,11 @@ pub struct Inputs {
 impl Inputs {
     /// The detector's reference episodes: the train split's nominal episodes of --reference,
     /// scored with the model (and the baselines).
-    fn reference_scores(&self, baselines: &[crate::baseline::Loaded]) -> anyhow::Result<Vec<EpisodeScores>> {
+    fn reference_scores(&self, baselines: &[Loaded]) -> anyhow::Result<Vec<EpisodeScores>> {
         let dataset = self.reference.as_deref().unwrap_or(&self.dataset);
         let cache = self.reference_cache.as_deref().unwrap_or(&self.cache);
-        let mut file = crate::train::compute_scores(dataset, &self.model, cache, &[Split::Train])?;
-        crate::baseline::add_scores(&mut file, baselines, dataset, cache)?;
+        let mut file = score_dataset(dataset, &self.model, cache, &[Split::Train], &Bars::default())?;
+        add_scores(&mut file, baselines, dataset, cache, &Bars::default())?;
         Ok(file.episodes.into_iter().filter(|e| e.label == Label::Nominal).collect())
     }
 }
@@ -196,9 +202,9 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     let with_detector = a.detector.detector || a.scores.is_empty();
     // The calibration split sets the thresholds; the reference's train split (the world
     // model's own nominal data) the detector's standardisation. Nothing else is scored.
-    let baselines = crate::baseline::load_all(&i.baselines)?;
-    let mut file = crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration])?;
-    crate::baseline::add_scores(&mut file, &baselines, &i.dataset, &i.cache)?;
+    let baselines = load_all(&i.baselines).context("--baseline")?;
+    let mut file = score_dataset(&i.dataset, &i.model, &i.cache, &[Split::Calibration], &Bars::default())?;
+    add_scores(&mut file, &baselines, &i.dataset, &i.cache, &Bars::default())?;
     let cal: Vec<&EpisodeScores> =
         file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
     let reference_scores = if with_detector { i.reference_scores(&baselines)? } else { Vec::new() };
@@ -264,7 +270,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     fs_err::create_dir_all(&a.out)?;
     let mut dirs = i.baselines.clone();
     dirs.extend(method_dirs(&a)?);
-    let baselines = crate::baseline::load_all(&dirs)?;
+    let baselines = load_all(&dirs).context("--baseline")?;
     let (mut file, mut timings) = match &a.scores_file {
         Some(path) => {
             let mut f = ScoreFile::load(path)?;
@@ -272,13 +278,13 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             (f, Default::default())
         }
         None => {
-            let mut f =
-                crate::train::compute_scores(&i.dataset, &i.model, &i.cache, &[Split::Calibration, Split::Evaluation])?;
-            let t = crate::baseline::add_scores(&mut f, &baselines, &i.dataset, &i.cache)?;
+            let splits = [Split::Calibration, Split::Evaluation];
+            let mut f = score_dataset(&i.dataset, &i.model, &i.cache, &splits, &Bars::default())?;
+            let t = add_scores(&mut f, &baselines, &i.dataset, &i.cache, &Bars::default())?;
             (f, t)
         }
     };
-    let (wm_params, wm_timing) = crate::train::wm_cost(&i.model, &i.cache, &file)?;
+    let (wm_params, wm_timing) = wmwatch_pipeline::wm_cost(&i.model, &i.cache, &file)?;
     file.save(&a.out.join(SCORES_FILE))?;
     // The detector's reference: the train split's nominal episodes of --reference (or of a
     // --reference-scores file).
@@ -295,7 +301,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let set = EvalSet::new(&file)?;
     let settings = EvalSettings { alpha: i.alpha, folds: a.folds, seed: a.seed, filter: i.filter() };
     // Every score the model provides, in the scorer's order, then the baselines', then Random.
-    let names: Vec<&str> = wmwatch_eval::common_scores(&file, &crate::train::SCORE_NAMES)
+    let names: Vec<&str> = wmwatch_eval::common_scores(&file, &wmwatch_model::SCORE_NAMES)
         .into_iter()
         .chain(baselines.iter().map(|l| l.score_name()))
         .chain([wmwatch_eval::random::RANDOM])
@@ -405,7 +411,7 @@ fn method_dirs(a: &EvalArgs) -> anyhow::Result<Vec<PathBuf>> {
             let shared =
                 (method == Method::AeZsim && recon.join(wmwatch_baselines::CARD_FILE).exists()).then_some(recon);
             let config = wmwatch_baselines::MethodConfig::default_for(method);
-            crate::baseline::train_into(&config, &a.inputs.dataset, nominal, shared.as_deref(), &dir)?;
+            crate::baseline::train(&config, &a.inputs.dataset, nominal, shared.as_deref(), &dir)?;
         }
         dirs.push(dir);
     }
@@ -429,7 +435,7 @@ fn chance_note(methods: &[wmwatch_eval::MethodReport], n_nominal: usize, n_failu
 }
 
 /// What Random costs per step: one draw, timed like the other methods' streaming steps.
-fn random_timing() -> crate::baseline::Timing {
+fn random_timing() -> Timing {
     let mut rng = wmwatch_rng::SplitMix64::new(0);
     let steps = 100_000;
     let start = std::time::Instant::now();
@@ -438,11 +444,11 @@ fn random_timing() -> crate::baseline::Timing {
         sum += std::hint::black_box(rng.next_f64());
     }
     std::hint::black_box(sum);
-    crate::baseline::Timing { seconds_per_step: start.elapsed().as_secs_f64() / steps as f64, steps }
+    Timing::of(start.elapsed().as_secs_f64(), steps)
 }
 
 /// The report's note on which of the paper's baselines it holds.
-fn baselines_note(baselines: &[crate::baseline::Loaded]) -> String {
+fn baselines_note(baselines: &[Loaded]) -> String {
     let given: Vec<String> = baselines.iter().map(|l| format!("{} ({})", l.score_name(), l.dir.display())).collect();
     let missing: Vec<&str> = Method::ALL
         .iter()

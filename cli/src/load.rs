@@ -166,7 +166,7 @@ fn detector(out: &Path, views: u32, image_size: u32) -> anyhow::Result<(PathBuf,
         format_version: 1,
         dataset: "synthetic (wmwatch load: a threshold of 0, one alarm per episode)".into(),
         model: dir.display().to_string(),
-        model_hash: crate::train::model_hash(&dir)?,
+        model_hash: wmwatch_pipeline::model_hash(&dir)?,
         thresholds: vec![wmwatch_conformal::thresholds::Threshold {
             score: "wm_uncertainty".into(),
             alpha: 0.5,

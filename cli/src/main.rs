@@ -15,6 +15,7 @@ mod probe;
 mod procstat;
 mod router;
 mod run;
+mod score;
 mod sim;
 mod train;
 
@@ -63,7 +64,7 @@ enum Command {
     #[command(subcommand)]
     Baseline(baseline::BaselineCmd),
     /// Write every episode's non-conformity score series (offline, the scorer's own code).
-    Score(train::ScoreArgs),
+    Score(score::ScoreArgs),
     /// Fit the conformal thresholds on the calibration split and write a thresholds file.
     Calibrate(eval::CalibrateArgs),
     /// The paper's Table I and per-mode figures for every score, with plots, as JSON and Markdown.
@@ -126,7 +127,7 @@ async fn run_command(command: Command) -> Exit {
         Command::Encode(a) => encode::run(a),
         Command::Train(a) => train::train(*a),
         Command::Baseline(c) => baseline::run(c),
-        Command::Score(a) => train::score(a),
+        Command::Score(a) => score::run(a),
         Command::Calibrate(a) => eval::calibrate(a),
         Command::Eval(a) => eval::eval(a),
     };
@@ -142,4 +143,40 @@ async fn run_command(command: Command) -> Exit {
 /// A line above a progress bar, or on stdout when there is no terminal to draw the bar on.
 pub fn say(bar: &indicatif::ProgressBar, line: String) {
     if bar.is_hidden() { println!("{line}") } else { bar.println(line) }
+}
+
+/// A progress bar per stage of a library operation (`wmwatch_pipeline::Progress`):
+/// `<what> <elapsed> [bar] <unit> <pos>/<len> <msg>`.
+#[derive(Debug, Default)]
+pub struct Bars(std::sync::Mutex<Option<indicatif::ProgressBar>>);
+
+impl Bars {
+    fn slot(&self) -> std::sync::MutexGuard<'_, Option<indicatif::ProgressBar>> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+impl wmwatch_pipeline::Progress for Bars {
+    fn start(&self, what: &str, unit: &str, len: u64) {
+        let template = format!("{what} {{elapsed_precise}} [{{bar:40}}] {unit} {{pos}}/{{len}} {{msg}}");
+        let style = indicatif::ProgressStyle::with_template(&template).expect("valid").progress_chars("=> ");
+        if let Some(old) = self.slot().replace(indicatif::ProgressBar::new(len).with_style(style)) {
+            old.finish_and_clear();
+        }
+    }
+    fn inc(&self) {
+        if let Some(b) = &*self.slot() {
+            b.inc(1);
+        }
+    }
+    fn message(&self, text: String) {
+        if let Some(b) = &*self.slot() {
+            b.set_message(text);
+        }
+    }
+    fn finish(&self) {
+        if let Some(b) = self.slot().take() {
+            b.finish_and_clear();
+        }
+    }
 }

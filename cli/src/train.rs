@@ -1,14 +1,11 @@
-//! `wmwatch train` and `wmwatch score`: the world model offline.
+//! `wmwatch train`: the world model on a data set's nominal episodes.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use wmwatch_dataset::latent_cache::LatentCache;
-use wmwatch_dataset::{Dataset, Split};
-use wmwatch_eval::{EpisodeScores, SCORES_FILE, ScoreFile};
 use wmwatch_model::{
     Curriculum, Ensemble, MemberEvent, Preset, PresetValues, TrainConfig, TrainEvent, VarianceLoss, WorldModelConfig,
 };
+use wmwatch_pipeline::NominalData;
 use wmwatch_plot::{Axes, Marker, PALETTE, Series, line_chart};
 
 use crate::say;
@@ -146,47 +143,7 @@ pub struct NominalArgs {
 impl NominalArgs {
     /// The nominal train and val episodes these flags name.
     pub fn open(&self) -> anyhow::Result<NominalData> {
-        NominalData::open(&self.dataset, &self.cache)
-    }
-}
-
-/// A data set's nominal train and val episodes from its latent cache: what `wmwatch train` and
-/// `wmwatch baseline train` fit on.
-pub struct NominalData {
-    /// The latent cache, opened with the encoder it was written by.
-    pub cache: LatentCache,
-    /// Ids of the train split.
-    pub train_ids: Vec<String>,
-    /// Ids of the val split.
-    pub val_ids: Vec<String>,
-    /// The train and val episodes, mapped from the cache.
-    pub data: wmwatch_model::TrainData,
-}
-
-impl NominalData {
-    /// Opens the data set (its train and val splits must be nominal and non-empty) and maps
-    /// their episodes from the cache (each must be in it).
-    pub fn open(dataset: &Path, cache_dir: &Path) -> anyhow::Result<Self> {
-        let ds = Dataset::open(dataset)?;
-        ds.check_training_splits()?;
-        let cache = LatentCache::open(cache_dir, None)?;
-        let ids = |s: Split| -> Vec<String> { ds.split(s).map(|e| e.id.clone()).collect() };
-        let (train_ids, val_ids) = (ids(Split::Train), ids(Split::Val));
-        anyhow::ensure!(
-            !train_ids.is_empty(),
-            "{}: the train split is empty (wmwatch dataset split)",
-            dataset.display()
-        );
-        anyhow::ensure!(!val_ids.is_empty(), "{}: the val split is empty (wmwatch dataset split)", dataset.display());
-        for id in train_ids.iter().chain(&val_ids) {
-            anyhow::ensure!(
-                cache.index.episodes.contains(id),
-                "{}: episode {id} is not in the cache (re-run wmwatch encode)",
-                cache_dir.display()
-            );
-        }
-        let data = wmwatch_model::TrainData::from_cache(&cache, &train_ids, &val_ids)?;
-        Ok(Self { cache, train_ids, val_ids, data })
+        Ok(NominalData::open(&self.dataset, &self.cache)?)
     }
 }
 
@@ -391,169 +348,4 @@ pub fn loss_curve(card: &wmwatch_model::ModelCard) -> Vec<u8> {
         card.best_epoch.iter().map(|&e| Marker { at: f64::from(e), label: "best".into(), color: PALETTE[4] }).collect();
     // NLL goes negative as sigma shrinks: a linear axis.
     line_chart(&Axes::new("world model loss", "epoch", "loss (paper weights)"), &series, &marks, &[])
-}
-
-/// Flags of `wmwatch score`.
-#[derive(Debug, clap::Args)]
-pub struct ScoreArgs {
-    /// Data set folder.
-    pub dataset: PathBuf,
-    /// Model folder (`wmwatch train`).
-    #[arg(long)]
-    pub model: PathBuf,
-    /// Latent cache of the data set.
-    #[arg(long)]
-    pub cache: PathBuf,
-    /// Output folder: scores.json.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Only these splits (default: calibration and evaluation).
-    #[arg(long, value_delimiter = ',', default_value = "calibration,evaluation")]
-    pub splits: Vec<Split>,
-    /// A baseline's method directory (`wmwatch baseline train`), repeatable: its series is
-    /// written next to the world model's, under its score name (e.g. `logpzo`).
-    #[arg(long = "baseline", value_name = "DIR")]
-    pub baselines: Vec<PathBuf>,
-}
-
-/// Score names, in the order the scorer publishes them.
-pub const SCORE_NAMES: [&str; 7] = wmwatch_model::SCORE_NAMES;
-
-/// Hash of a model folder's weights (every member's, and its nominal statistics), hex.
-pub fn model_hash(dir: &Path) -> anyhow::Result<String> {
-    Ok(format!("{:016x}", wmwatch_model::model_hash(dir)?))
-}
-
-/// Scores every episode of `splits` with the model, offline, through the scorer's own code.
-pub fn compute_scores(dataset: &Path, model_dir: &Path, cache: &Path, splits: &[Split]) -> anyhow::Result<ScoreFile> {
-    let ds = Dataset::open(dataset)?;
-    let (model, cards) = Ensemble::load(model_dir)?;
-    let cache = LatentCache::open(cache, Some(&cards[0].encoder))?;
-    let episodes: Vec<_> =
-        ds.manifest.episodes.iter().filter(|e| e.split.is_some_and(|s| splits.contains(&s))).collect();
-    anyhow::ensure!(!episodes.is_empty(), "no episodes in splits {splits:?}");
-    let bar = indicatif::ProgressBar::new(episodes.len() as u64).with_style(
-        indicatif::ProgressStyle::with_template("[{bar:40}] {pos}/{len} episodes {msg}")
-            .expect("valid")
-            .progress_chars("=> "),
-    );
-    // Episodes are independent: one worker per core, each scoring whole episodes with candle's
-    // matmul on its own thread (the scoring process's setting; `main` sets it for this command).
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).min(episodes.len());
-    let results: Vec<(usize, anyhow::Result<EpisodeScores>)> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..workers)
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut done = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(e) = episodes.get(i) else { break };
-                        done.push((i, score_one(&model, &cache, e)));
-                        bar.inc(1);
-                    }
-                    done
-                })
-            })
-            .collect();
-        handles.into_iter().flat_map(|h| h.join().expect("a scoring worker panicked")).collect()
-    });
-    let mut out: Vec<Option<EpisodeScores>> = (0..episodes.len()).map(|_| None).collect();
-    for (i, r) in results {
-        out[i] = Some(r?);
-    }
-    let out: Vec<EpisodeScores> = out.into_iter().map(|e| e.expect("every episode scored")).collect();
-    bar.finish_and_clear();
-    Ok(ScoreFile {
-        model: model_dir.display().to_string(),
-        model_hash: model_hash(model_dir)?,
-        dataset: dataset.display().to_string(),
-        episodes: out,
-    })
-}
-
-/// One episode's score series.
-fn score_one(
-    model: &Ensemble,
-    cache: &LatentCache,
-    e: &wmwatch_dataset::manifest::EpisodeEntry,
-) -> anyhow::Result<EpisodeScores> {
-    let lat = cache.episode(&e.id)?;
-    let s = wmwatch_model::score_episode(model, &lat).map_err(|err| anyhow::anyhow!("episode {}: {err}", e.id))?;
-    let mut scores = BTreeMap::new();
-    let measured: Vec<Vec<Option<f64>>> = s.iter().map(|x| x.measurements().to_vec()).collect();
-    let values: Vec<Vec<Option<f64>>> = s.iter().map(|x| x.values().to_vec()).collect();
-    let columns = SCORE_NAMES.iter().enumerate().map(|(i, n)| (*n, &values, i));
-    let columns = columns.chain(wmwatch_model::MEASUREMENT_NAMES.iter().enumerate().map(|(i, n)| (*n, &measured, i)));
-    for (name, rows, i) in columns {
-        let series: Vec<Option<f64>> = rows.iter().map(|x| x[i]).collect();
-        // A score the model does not provide at all (an ensemble score of one model, a
-        // nominal one without statistics) is left out rather than written as all-null.
-        if series.iter().any(Option::is_some) {
-            scores.insert(name.to_string(), series);
-        }
-    }
-    Ok(EpisodeScores {
-        id: e.id.clone(),
-        split: e.split,
-        label: e.label,
-        fault_mode: e.fault_mode.clone(),
-        fault_onset_step: e.fault_onset_step,
-        first_evidence_step: e.first_evidence_step,
-        fps: e.fps,
-        scores,
-    })
-}
-
-/// Runs `wmwatch score`.
-pub fn score(a: ScoreArgs) -> anyhow::Result<()> {
-    let start = std::time::Instant::now();
-    let baselines = crate::baseline::load_all(&a.baselines)?;
-    let mut file = compute_scores(&a.dataset, &a.model, &a.cache, &a.splits)?;
-    crate::baseline::add_scores(&mut file, &baselines, &a.dataset, &a.cache)?;
-    let steps: usize = file.episodes.iter().map(|e| e.scores[SCORE_NAMES[0]].len()).sum();
-    fs_err::create_dir_all(&a.out)?;
-    let path = a.out.join(SCORES_FILE);
-    file.save(&path)?;
-    let secs = start.elapsed().as_secs_f64();
-    println!(
-        "scored {} episodes ({steps} steps) in {secs:.1} s ({:.0} steps/s) -> {}",
-        file.episodes.len(),
-        steps as f64 / secs.max(1e-9),
-        path.display()
-    );
-    Ok(())
-}
-
-/// The world model's trainable parameters (every member's) and the time of one streaming step
-/// of the ensemble (batch 1, every score at once), over the first evaluation episode of `file`
-/// (else its first), on this process's matmul threads.
-pub fn wm_cost(model_dir: &Path, cache: &Path, file: &ScoreFile) -> anyhow::Result<(usize, crate::baseline::Timing)> {
-    let (model, cards) = Ensemble::load(model_dir)?;
-    let params = cards.iter().map(|c| c.param_count).sum();
-    let cache = LatentCache::open(cache, Some(&cards[0].encoder))?;
-    let e = file
-        .episodes
-        .iter()
-        .find(|e| e.split == Some(Split::Evaluation))
-        .or(file.episodes.first())
-        .ok_or_else(|| anyhow::anyhow!("no episode to time the world model on"))?;
-    let lat = cache.episode(&e.id)?;
-    let mut state = wmwatch_model::ScoreState::new();
-    let start = std::time::Instant::now();
-    for t in 0..lat.steps() {
-        let input = wmwatch_model::StepInput {
-            episode_id: &e.id,
-            step: t as u64,
-            latents: lat.latents(t),
-            state: lat.state(t),
-            action: lat.action(t),
-        };
-        wmwatch_model::score_batch(&model, &mut [&mut state], &[input])?;
-    }
-    let steps = lat.steps();
-    Ok((
-        params,
-        crate::baseline::Timing { seconds_per_step: start.elapsed().as_secs_f64() / steps.max(1) as f64, steps },
-    ))
 }
