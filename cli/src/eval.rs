@@ -1,26 +1,20 @@
 //! `wmwatch calibrate` and `wmwatch eval`: conformal thresholds and the paper's Table I.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Context;
-
+use wmwatch_baselines::{Method, NonConformity};
 use wmwatch_conformal::detector::{self, ChannelSpec, DetectorSpec};
 use wmwatch_conformal::thresholds::ThresholdsFile;
-use wmwatch_conformal::{self as conformal, FilterSpec, FilterStart, TriangularFilter};
+use wmwatch_conformal::{self as conformal, FilterSpec, FilterStart};
 use wmwatch_dataset::{Label, Split};
-use wmwatch_eval::{
-    DEFAULT_SCORES, EpisodeScores, EvalSet, EvalSettings, Report, SCORES_FILE, ScoreFile, leading_missing, present,
-};
-use wmwatch_plot::{Axes, Bar, BarGroup, Marker, PALETTE, Series, bar_chart, histograms, line_chart};
-
-use wmwatch_baselines::{Method, NonConformity};
-
+use wmwatch_eval::{EpisodeScores, EvalSet, EvalSettings, Report, SCORES_FILE, ScoreFile, plots};
+use wmwatch_model::MEASUREMENT_NAMES;
 use wmwatch_pipeline::baselines::{Loaded, add_scores, load_all};
-use wmwatch_pipeline::{Timing, model_hash, score_dataset};
+use wmwatch_pipeline::{model_hash, score_dataset};
 
 use crate::Bars;
 use crate::train::NominalArgs;
-use wmwatch_model::MEASUREMENT_NAMES;
 
 /// Flags shared by `calibrate` and `eval`.
 #[derive(Debug, Clone, clap::Args)]
@@ -306,7 +300,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         .chain(baselines.iter().map(|l| l.score_name()))
         .chain([wmwatch_eval::random::RANDOM])
         .collect();
-    timings.insert(wmwatch_eval::random::RANDOM.to_string(), random_timing());
+    timings.insert(wmwatch_eval::random::RANDOM.to_string(), wmwatch_pipeline::random_timing());
     let mut methods = Vec::new();
     for name in names {
         let mut m = wmwatch_eval::evaluate_method(&set, name, &settings)?;
@@ -318,7 +312,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             m.param_count = Some(wm_params);
         }
         m.seconds_per_step = timings.get(name).map_or(Some(wm_timing.seconds_per_step), |t| Some(t.seconds_per_step));
-        plot_histograms(&a.out, name, &set.nominal, &set.failures, &set.modes, i.filter(), m.calibration_threshold)?;
+        let (t, hist) = (m.calibration_threshold, format!("hist-{name}.png"));
+        let png = plots::statistic_histograms(name, &set.nominal, &set.failures, &set.modes, i.filter(), t);
+        fs_err::write(a.out.join(hist), png)?;
         methods.push(m);
     }
     // Event level, beside Table I: every method at its calibration threshold, then the detector.
@@ -344,7 +340,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         );
         detectors.push(d);
     }
-    let chance = chance_note(&methods, set.nominal.len(), set.failures.len(), i.alpha);
+    let chance = wmwatch_eval::random::chance_note(&methods, set.nominal.len(), set.failures.len(), i.alpha);
     let report = Report {
         command: std::env::args().collect::<Vec<_>>().join(" "),
         dataset: i.dataset.display().to_string(),
@@ -359,7 +355,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         methods,
         events,
         detectors,
-        notes: [baselines_note(&baselines), chance]
+        notes: [wmwatch_pipeline::baselines::note(&baselines), chance]
             .into_iter()
             .chain(baselines.iter().map(|l| {
                 let card = l.baseline.card();
@@ -371,9 +367,11 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             ])
             .collect(),
     };
-    plot_accuracy(&a.out, &report)?;
-    plot_runtime(&a.out, &report)?;
-    plot_episode(&a.out, &report, &set.failures, i.filter())?;
+    fs_err::write(a.out.join("accuracy.png"), plots::accuracy(&report))?;
+    fs_err::write(a.out.join("runtime.png"), plots::runtime(&report))?;
+    if let Some(png) = plots::episode(&report, &set.failures, i.filter()) {
+        fs_err::write(a.out.join("episode.png"), png)?;
+    }
     fs_err::write(a.out.join("report.json"), serde_json::to_string_pretty(&report)? + "\n")?;
     let md = wmwatch_eval::markdown(&report);
     fs_err::write(a.out.join("report.md"), &md)?;
@@ -416,159 +414,4 @@ fn method_dirs(a: &EvalArgs) -> anyhow::Result<Vec<PathBuf>> {
         dirs.push(dir);
     }
     Ok(dirs)
-}
-
-/// Random against the accuracy chance predicts for this class balance: a check of the harness.
-fn chance_note(methods: &[wmwatch_eval::MethodReport], n_nominal: usize, n_failure: usize, alpha: f64) -> String {
-    let c = wmwatch_eval::random::chance_accuracy(n_nominal, n_failure, alpha);
-    let Some(r) = methods.iter().find(|m| m.score == wmwatch_eval::random::RANDOM) else { return String::new() };
-    format!(
-        "Random against chance for this class balance ({n_nominal} held-out nominal, {n_failure} failure trajectories, \
-         alpha {alpha}): nominal {:.1} % (chance {:.1} %), failure {:.1} % ({:.1} %), weighted {:.1} % ({:.1} %).",
-        100.0 * r.nominal.mean,
-        100.0 * c.nominal,
-        100.0 * r.failure.mean,
-        100.0 * c.failure,
-        100.0 * r.weighted.mean,
-        100.0 * c.weighted
-    )
-}
-
-/// What Random costs per step: one draw, timed like the other methods' streaming steps.
-fn random_timing() -> Timing {
-    let mut rng = wmwatch_rng::SplitMix64::new(0);
-    let steps = 100_000;
-    let start = std::time::Instant::now();
-    let mut sum = 0.0;
-    for _ in 0..steps {
-        sum += std::hint::black_box(rng.next_f64());
-    }
-    std::hint::black_box(sum);
-    Timing::of(start.elapsed().as_secs_f64(), steps)
-}
-
-/// The report's note on which of the paper's baselines it holds.
-fn baselines_note(baselines: &[Loaded]) -> String {
-    let given: Vec<String> = baselines.iter().map(|l| format!("{} ({})", l.score_name(), l.dir.display())).collect();
-    let missing: Vec<&str> = Method::ALL
-        .iter()
-        .map(|m| m.score_name())
-        .filter(|n| !baselines.iter().any(|l| l.score_name() == *n))
-        .collect();
-    let mut note = if given.is_empty() {
-        "Baselines evaluated: Random only.".to_string()
-    } else {
-        format!("Baselines evaluated: {}, and Random.", given.join(", "))
-    };
-    if !missing.is_empty() {
-        note.push_str(&format!(" Not given (--baseline or --methods all): {}.", missing.join(", ")));
-    }
-    note.push_str(
-        " Timing: mean wall-clock seconds per score step of each method's streaming path on one matmul thread, \
-         over every step scored here (the world model's scores share one forward pass: its time is one step of the \
-         ensemble, batch 1, over one evaluation episode).",
-    );
-    note
-}
-
-fn plot_runtime(dir: &Path, r: &Report) -> anyhow::Result<()> {
-    // One bar per method that costs its own step: the world model's scores share one pass.
-    let mut groups: Vec<BarGroup> = Vec::new();
-    let mut wm_done = false;
-    for m in &r.methods {
-        let Some(secs) = m.seconds_per_step else { continue };
-        let is_wm = m.score.starts_with("wm_");
-        if is_wm && wm_done {
-            continue;
-        }
-        wm_done |= is_wm;
-        let label = if is_wm { "world model (all wm scores)".to_string() } else { m.score.replace('_', " ") };
-        groups.push(BarGroup {
-            label,
-            bars: vec![Bar {
-                label: String::new(),
-                value: 1e3 * secs,
-                err: 0.0,
-                color: PALETTE[if is_wm { 2 } else { 0 }],
-            }],
-        });
-    }
-    let axes = Axes::new("time per score step, one core", "method", "milliseconds per step");
-    fs_err::write(dir.join("runtime.png"), bar_chart(&axes, &groups, &[], None))?;
-    Ok(())
-}
-
-fn plot_accuracy(dir: &Path, r: &Report) -> anyhow::Result<()> {
-    let groups: Vec<BarGroup> = r
-        .methods
-        .iter()
-        .map(|m| BarGroup {
-            label: m.score.replace('_', " "),
-            bars: [(&m.nominal, PALETTE[0]), (&m.failure, PALETTE[1]), (&m.weighted, PALETTE[2])]
-                .iter()
-                .map(|(v, c)| Bar { label: String::new(), value: v.mean, err: v.std, color: *c })
-                .collect(),
-        })
-        .collect();
-    let legend = vec![("nominal".into(), PALETTE[0]), ("failure".into(), PALETTE[1]), ("weighted".into(), PALETTE[2])];
-    let title = format!("accuracy at alpha {} ({} folds)", r.alpha, r.folds);
-    fs_err::write(
-        dir.join("accuracy.png"),
-        bar_chart(&Axes::new(&title, "method", "accuracy"), &groups, &legend, Some((0.0, 1.0))),
-    )?;
-    Ok(())
-}
-
-fn plot_histograms(
-    dir: &Path,
-    name: &str,
-    nominal: &[&EpisodeScores],
-    failures: &[&EpisodeScores],
-    modes: &[String],
-    window: FilterSpec,
-    threshold: f64,
-) -> anyhow::Result<()> {
-    let mut groups = vec![(
-        "nominal".to_string(),
-        PALETTE[0],
-        nominal.iter().filter_map(|e| e.statistic(name, window)).collect::<Vec<_>>(),
-    )];
-    for (k, m) in modes.iter().enumerate() {
-        let vals = failures.iter().filter(|e| &e.fault_mode == m).filter_map(|e| e.statistic(name, window)).collect();
-        groups.push((m.clone(), PALETTE[(k + 1) % PALETTE.len()], vals));
-    }
-    let marks = [Marker { at: threshold, label: "threshold".into(), color: [200, 0, 0] }];
-    let axes = Axes::new(&format!("{name}: trajectory statistic"), "max of the filtered score", "fraction of episodes");
-    fs_err::write(dir.join(format!("hist-{name}.png")), histograms(&axes, &groups, 30, &marks))?;
-    Ok(())
-}
-
-fn plot_episode(dir: &Path, r: &Report, failures: &[&EpisodeScores], window: FilterSpec) -> anyhow::Result<()> {
-    // The default thresholds' score (else the first).
-    let default = DEFAULT_SCORES.iter().find_map(|n| r.methods.iter().find(|m| m.score == *n));
-    let Some(m) = default.or(r.methods.first()) else { return Ok(()) };
-    // The first failure with a mid-episode onset, else the first.
-    let Some(e) = failures.iter().find(|e| e.fault_onset_step.unwrap_or(0) > 0).or(failures.first()) else {
-        return Ok(());
-    };
-    let raw = &e.scores[&m.score];
-    let offset = leading_missing(raw);
-    let series = present(raw);
-    let filtered = TriangularFilter::apply(window, &series);
-    let xs = |v: &[f64]| v.iter().enumerate().map(|(t, y)| ((t + offset) as f64, *y)).collect::<Vec<_>>();
-    let mut vmarks = vec![];
-    if let Some(onset) = e.fault_onset_step {
-        vmarks.push(Marker { at: onset as f64, label: format!("{} onset", e.fault_mode), color: PALETTE[4] });
-    }
-    if let Some(t) = conformal::first_crossing(window, &series, m.calibration_threshold) {
-        vmarks.push(Marker { at: (t + offset) as f64, label: "alarm".into(), color: [200, 0, 0] });
-    }
-    let lines = [
-        Series { name: m.score.replace('_', " "), color: PALETTE[5], points: xs(&series) },
-        Series { name: "filtered".into(), color: PALETTE[0], points: xs(&filtered) },
-    ];
-    let hmarks = [Marker { at: m.calibration_threshold, label: "threshold".into(), color: [200, 0, 0] }];
-    let axes = Axes::new(&format!("episode {} ({})", e.id, e.fault_mode), "step", &m.score);
-    fs_err::write(dir.join("episode.png"), line_chart(&axes, &lines, &vmarks, &hmarks))?;
-    Ok(())
 }

@@ -7,7 +7,8 @@
 //! - [`Report`] / [`MethodReport`]: `report.json`, and [`markdown`] for `report.md`;
 //! - [`evaluate_events`]: the event-level table (alarms before the onset, detections after it,
 //!   delays from the onset and the first evidence, false alarms per robot-hour);
-//! - [`random::add_random`]: the Random baseline.
+//! - [`random::add_random`]: the Random baseline;
+//! - [`plots`]: the report's figures (accuracy, runtime, the statistics' histograms, an episode).
 //!
 //! A method is a score name in the score file: a baseline adds its series to each episode's
 //! `scores` and is evaluated like the world model's scores.
@@ -15,6 +16,7 @@
 mod calibrate;
 mod evaluate;
 mod events;
+pub mod plots;
 pub mod random;
 mod report;
 mod scores;

@@ -2,7 +2,7 @@
 
 use wmwatch_conformal::SplitMix64;
 
-use crate::ScoreFile;
+use crate::{MethodReport, ScoreFile};
 
 /// The Random baseline's score name.
 pub const RANDOM: &str = "random";
@@ -45,6 +45,23 @@ pub struct Chance {
     pub failure: f64,
     /// Count-weighted total.
     pub weighted: f64,
+}
+
+/// The report's note comparing the Random row of `methods` with [`chance_accuracy`] for this
+/// class balance (a check of the harness); empty without a Random row.
+pub fn chance_note(methods: &[MethodReport], n_nominal: usize, n_failure: usize, alpha: f64) -> String {
+    let c = chance_accuracy(n_nominal, n_failure, alpha);
+    let Some(r) = methods.iter().find(|m| m.score == RANDOM) else { return String::new() };
+    format!(
+        "Random against chance for this class balance ({n_nominal} held-out nominal, {n_failure} failure trajectories, \
+         alpha {alpha}): nominal {:.1} % (chance {:.1} %), failure {:.1} % ({:.1} %), weighted {:.1} % ({:.1} %).",
+        100.0 * r.nominal.mean,
+        100.0 * c.nominal,
+        100.0 * r.failure.mean,
+        100.0 * c.failure,
+        100.0 * r.weighted.mean,
+        100.0 * c.weighted
+    )
 }
 
 #[cfg(test)]
@@ -149,5 +166,33 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn chance_note_sets_random_against_chance_by_hand() {
+        // 4 held-out nominal: 2 fit each fold's threshold at rank ceil(3 x 0.5) = 2 of 2, so a
+        // trajectory is flagged with p = (2 + 1 - 2) / 3 = 1/3: nominal 2/3, failure 1/3,
+        // weighted (2 x 2/3 + 2 x 1/3) / 4 = 1/2.
+        let ms = |mean: f64| wmwatch_conformal::MeanStd { mean, std: 0.0 };
+        let row = |score: &str| MethodReport {
+            score: score.into(),
+            nominal: ms(0.5),
+            failure: ms(0.25),
+            weighted: ms(0.375),
+            fold_threshold: ms(0.0),
+            calibration_threshold: 0.0,
+            detection_rate: BTreeMap::new(),
+            auroc: BTreeMap::new(),
+            median_delay_steps: BTreeMap::new(),
+            median_delay_seconds: BTreeMap::new(),
+            param_count: None,
+            seconds_per_step: None,
+        };
+        assert_eq!(
+            chance_note(&[row("wm_uncertainty"), row(RANDOM)], 4, 2, 0.5),
+            "Random against chance for this class balance (4 held-out nominal, 2 failure trajectories, alpha 0.5): \
+             nominal 50.0 % (chance 66.7 %), failure 25.0 % (33.3 %), weighted 37.5 % (50.0 %)."
+        );
+        assert_eq!(chance_note(&[row("wm_uncertainty")], 4, 2, 0.5), "");
     }
 }

@@ -361,6 +361,31 @@ pub fn add_scores(
     Ok(timings)
 }
 
+/// The report's note on which of the paper's baselines it holds (the others are named as not
+/// given) and how their time per step was measured.
+pub fn note(baselines: &[Loaded]) -> String {
+    let given: Vec<String> = baselines.iter().map(|l| format!("{} ({})", l.score_name(), l.dir.display())).collect();
+    let missing: Vec<&str> = Method::ALL
+        .iter()
+        .map(|m| m.score_name())
+        .filter(|n| !baselines.iter().any(|l| l.score_name() == *n))
+        .collect();
+    let mut note = if given.is_empty() {
+        "Baselines evaluated: Random only.".to_string()
+    } else {
+        format!("Baselines evaluated: {}, and Random.", given.join(", "))
+    };
+    if !missing.is_empty() {
+        note.push_str(&format!(" Not given (--baseline or --methods all): {}.", missing.join(", ")));
+    }
+    note.push_str(
+        " Timing: mean wall-clock seconds per score step of each method's streaming path on one matmul thread, \
+         over every step scored here (the world model's scores share one forward pass: its time is one step of the \
+         ensemble, batch 1, over one evaluation episode).",
+    );
+    note
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -412,6 +437,15 @@ mod tests {
         // A score the file holds already is not overwritten.
         let e = add_scores(&mut file, &loaded, &f.dataset, &f.cache, &crate::Silent).unwrap_err();
         assert!(e.to_string().ends_with("already has a score sparc"), "{e}");
+
+        let note = note(&loaded);
+        let want = format!(
+            "Baselines evaluated: sparc ({}), and Random. Not given (--baseline or --methods all): pca_kmeans, logpzo, \
+             ae_recon, ae_zsim. Timing:",
+            dir.display()
+        );
+        assert!(note.starts_with(&want), "{note}");
+        assert!(super::note(&[]).starts_with("Baselines evaluated: Random only. Not given"));
     }
 
     #[test]

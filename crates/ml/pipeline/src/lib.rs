@@ -22,4 +22,4 @@ mod fixture;
 
 pub use nominal::{NominalData, NominalError};
 pub use progress::{Progress, Silent};
-pub use score::{ScoreDatasetError, Timing, model_hash, score_dataset, score_episode, wm_cost};
+pub use score::{ScoreDatasetError, Timing, model_hash, random_timing, score_dataset, score_episode, wm_cost};

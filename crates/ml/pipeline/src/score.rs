@@ -154,6 +154,20 @@ impl Timing {
     }
 }
 
+/// What the Random baseline costs per step: one draw, timed like the other methods' streaming
+/// steps (over 100,000 draws).
+pub fn random_timing() -> Timing {
+    let mut rng = wmwatch_rng::SplitMix64::new(0);
+    let steps = 100_000;
+    let start = std::time::Instant::now();
+    let mut sum = 0.0;
+    for _ in 0..steps {
+        sum += std::hint::black_box(rng.next_f64());
+    }
+    std::hint::black_box(sum);
+    Timing::of(start.elapsed().as_secs_f64(), steps)
+}
+
 /// The world model's trainable parameters (every member's) and the time of one streaming step
 /// of the ensemble (batch 1, every score at once), over the first evaluation episode of `file`
 /// (else its first), on this process's matmul threads.
@@ -239,5 +253,8 @@ mod tests {
         assert!(timing.seconds_per_step > 0.0);
         assert_eq!(Timing::of(3.0, 4), Timing { seconds_per_step: 0.75, steps: 4 });
         assert_eq!(Timing::of(3.0, 0).seconds_per_step, 3.0);
+        let random = random_timing();
+        assert_eq!(random.steps, 100_000);
+        assert!(random.seconds_per_step.is_finite() && random.seconds_per_step > 0.0, "{random:?}");
     }
 }
