@@ -5,7 +5,9 @@
 //!   two-member ensemble with nominal statistics and of three baselines scored beside it, logpZO
 //!   and SPARC on the latents, the AE reconstruction error on the frames (1e-6),
 //! - alarms are raised on exactly the episodes whose trajectory statistic exceeds the
-//!   calibrated threshold (what `wmwatch eval` flags with that threshold),
+//!   calibrated threshold (what `wmwatch eval` flags with that threshold), and, for the
+//!   deployment detector calibrated beside them, on exactly the episodes whose offline detector
+//!   statistic goes above its thresholds: the live rule is the offline rule,
 //! - a technician's client started after the alarms gets all of them from history and then
 //!   the live ones of a second replay, none twice and none missing,
 //! - killing the alerter with SIGKILL and restarting it loses no journalled alarm.
@@ -58,8 +60,9 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         "record",
         "--out",
         &s(&data),
+        // 11 calibration episodes: enough for the detector's three channels at alpha 0.3.
         "--nominal",
-        "8",
+        "16",
         "--fault",
         "friction-zero:3@5",
         "--fault",
@@ -69,7 +72,7 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         "--seed",
         "3",
     ]);
-    wm(&["dataset", "split", &s(&data), "--weights", "2:1:3:2"]);
+    wm(&["dataset", "split", &s(&data), "--weights", "2:1:11:2"]);
     wm(&["encode", &s(&data), "--out", &s(&cache), "--threads", "1"]);
     wm(&[
         "train",
@@ -173,6 +176,9 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         "0.3",
         "--scores",
         "all",
+        "--detector",
+        "--channels",
+        "wm_surprise:spike,wm_surprise:cusum1,stillness",
         "--out",
         &s(&thresholds),
     ]);
@@ -188,6 +194,15 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         for e in &offline.episodes {
             if wmwatch_conformal::flagged(e.statistic(&t.score, t.filter()).unwrap(), t.threshold) {
                 flagged.entry(t.score.clone()).or_default().insert(e.id.clone());
+            }
+        }
+    }
+    assert_eq!(th.detectors.len(), 1, "calibrate --detector writes the deployment detector");
+    for d in &th.detectors {
+        for e in &offline.episodes {
+            let stat = wmwatch_eval::detector_statistic(d, e);
+            if stat.iter().any(|&v| wmwatch_conformal::flagged(v, wmwatch_conformal::detector::Detector::THRESHOLD)) {
+                flagged.entry(d.name.clone()).or_default().insert(e.id.clone());
             }
         }
     }
