@@ -29,7 +29,7 @@ use wmwatch_proto::FleetId;
 use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::{Alarm, AlarmKind, ScoreSample};
 
-use crate::procstat::CpuMeter;
+use wmwatch_runtime::procstat::{CpuMeter, rss_mib};
 
 /// Flags of `wmwatch load`.
 #[derive(Debug, Clone, clap::Args)]
@@ -181,18 +181,6 @@ fn detector(out: &Path, views: u32, image_size: u32) -> anyhow::Result<(PathBuf,
     Ok((dir, thresholds))
 }
 
-/// Sums every sample of the counters whose name has `dropped` or `lost` in it.
-fn drop_counters(text: &str) -> f64 {
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .filter(|l| {
-            let name = l.split(['{', ' ']).next().unwrap_or("");
-            name.ends_with("_total") && (name.contains("dropped") || name.contains("lost"))
-        })
-        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-        .sum()
-}
-
 /// Runs one level.
 async fn level(
     args: &LoadArgs,
@@ -326,14 +314,12 @@ async fn level(
     let window = args.seconds;
     let cpu_percent: Vec<(String, f64)> =
         cpu.iter_mut().map(|(n, m)| (n.to_string(), m.sample().unwrap_or(f64::NAN))).collect();
-    let rss: Vec<(String, f64)> = children
-        .iter()
-        .map(|(n, _, pid)| (n.to_string(), crate::procstat::rss_mib(*pid).unwrap_or(f64::NAN)))
-        .collect();
+    let rss: Vec<(String, f64)> =
+        children.iter().map(|(n, _, pid)| (n.to_string(), rss_mib(*pid).unwrap_or(f64::NAN))).collect();
     let mut stage_drops = Vec::new();
     for (i, name) in ["ingest", "tokenizer", "scorer", "alerter"].iter().enumerate() {
         if let Some(text) = crate::run::scrape(port + i as u16).await {
-            stage_drops.push((name.to_string(), drop_counters(&text)));
+            stage_drops.push((name.to_string(), wmwatch_runtime::exposition::dropped_total(&text)));
         }
     }
     for (_, child, _) in &mut children {

@@ -10,9 +10,7 @@ mod frames;
 mod import_lerobot;
 mod import_rosbag;
 mod load;
-mod metrics_text;
 mod probe;
-mod procstat;
 mod router;
 mod run;
 mod score;
@@ -20,6 +18,17 @@ mod sim;
 mod train;
 
 use clap::{Parser, Subcommand};
+
+/// The services' Prometheus text, read for `wmwatch run`'s summaries (runtime's exposition).
+mod metrics_text {
+    pub use wmwatch_runtime::exposition::histogram_quantile;
+    pub use wmwatch_runtime::metrics::sample;
+}
+
+/// CPU time and resident memory of the stages (runtime's procstat).
+mod procstat {
+    pub use wmwatch_runtime::procstat::CpuMeter;
+}
 use wmwatch_runtime::service::Exit;
 
 #[derive(Debug, Parser)]

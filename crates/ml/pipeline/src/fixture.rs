@@ -2,8 +2,6 @@
 //! model crate's synthetic blobs, of a made-up encoder) and, where asked, a world model trained
 //! one short epoch on them.
 
-#![allow(clippy::unwrap_used)] // test support: a failed unwrap is a failed test
-
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 

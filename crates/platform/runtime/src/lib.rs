@@ -5,8 +5,10 @@
 //! Algorithms do not live here; this crate only moves data and reports on it.
 
 pub mod config;
+pub mod exposition;
 pub mod log_limit;
 pub mod metrics;
+pub mod procstat;
 pub mod ready;
 pub mod service;
 pub mod shutdown;
