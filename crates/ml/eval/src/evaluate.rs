@@ -104,6 +104,28 @@ impl<'a> EvalSet<'a> {
         Ok(Self { nominal, calibration, failures, modes, groups })
     }
 
+    /// The episodes of a file judged by thresholds fitted elsewhere (`wmwatch eval
+    /// --thresholds`): every nominal episode outside a calibration split is held out, every
+    /// failure evaluated whatever its split; a file of nominal episodes only is allowed.
+    pub fn held_out(file: &'a ScoreFile) -> Self {
+        let nominal: Vec<&EpisodeScores> = file.episodes.iter().filter(|e| e.label == Label::Nominal).collect();
+        let failures: Vec<&EpisodeScores> = file.episodes.iter().filter(|e| e.label == Label::Failure).collect();
+        let mut modes: Vec<String> = failures.iter().map(|e| e.fault_mode.clone()).collect();
+        modes.sort();
+        modes.dedup();
+        let mut groups = modes.clone();
+        for m in &modes {
+            let mut onsets: Vec<String> =
+                failures.iter().filter(|e| &e.fault_mode == m).map(|e| mode_at_onset(e)).collect();
+            onsets.sort_by_key(|g| g.rsplit('@').next().and_then(|n| n.parse::<u64>().ok()));
+            onsets.dedup();
+            if onsets.len() > 1 {
+                groups.extend(onsets);
+            }
+        }
+        Self { nominal, calibration: Vec::new(), failures, modes, groups }
+    }
+
     /// The held-out nominal episodes no threshold is fitted on: those of `nominal` outside the
     /// calibration split.
     pub fn evaluation_nominal(&self) -> Vec<&'a EpisodeScores> {

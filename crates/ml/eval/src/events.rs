@@ -18,7 +18,9 @@
 //! any alarm and the false alarms per robot-hour.
 
 use serde::{Deserialize, Serialize};
+use wmwatch_conformal::detector::Detector;
 use wmwatch_conformal::raised_at;
+use wmwatch_conformal::thresholds::ThresholdsFile;
 
 use crate::{EpisodeScores, EvalSet};
 
@@ -208,6 +210,20 @@ pub fn evaluate_events(
     EventReport { statistic: name.to_string(), threshold, alpha, clear_after_s, nominal, rows }
 }
 
+/// The event tables of every rule of a thresholds file (its detectors first, then its
+/// per-score thresholds) over the episodes of `set`.
+pub fn apply_thresholds(set: &EvalSet<'_>, file: &ThresholdsFile, clear_after_s: f64) -> Vec<EventReport> {
+    let detectors = file.detectors.iter().map(|d| {
+        let stat = |e: &EpisodeScores| Some(crate::detector_statistic(d, e));
+        evaluate_events(set, &d.name, &stat, Detector::THRESHOLD, d.alpha, clear_after_s)
+    });
+    let scores = file.thresholds.iter().map(|t| {
+        let stat = |e: &EpisodeScores| crate::filtered_series(e, &t.score, t.filter());
+        evaluate_events(set, &t.score, &stat, t.threshold, t.alpha, clear_after_s)
+    });
+    detectors.chain(scores).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use std::collections::BTreeMap;
@@ -276,6 +292,43 @@ mod tests {
         assert!((d.median - 0.3).abs() < 1e-12 && (d.p90 - 0.4).abs() < 1e-12, "{d:?}");
         let d = row.delay_from_evidence.unwrap();
         assert!(d.median.abs() < 1e-12 && (d.p90 - 0.2).abs() < 1e-12, "{d:?}");
+    }
+
+    #[test]
+    fn thresholds_fitted_elsewhere_judge_a_file_of_nominal_episodes() {
+        use wmwatch_conformal::thresholds::Threshold;
+        let f = ScoreFile {
+            model: String::new(),
+            model_hash: String::new(),
+            dataset: String::new(),
+            episodes: vec![
+                episode("n1", Split::Evaluation, "nominal", None, None, &[0.0, 2.0, 0.0]),
+                episode("n2", Split::Evaluation, "nominal", None, None, &[0.0; 3]),
+                // A calibration episode is never held out.
+                episode("c", Split::Calibration, "nominal", None, None, &[5.0; 3]),
+            ],
+        };
+        let set = EvalSet::held_out(&f);
+        assert!(set.failures.is_empty() && set.groups.is_empty());
+        let th = ThresholdsFile {
+            format_version: 1,
+            dataset: String::new(),
+            model: String::new(),
+            model_hash: "0".into(),
+            thresholds: vec![Threshold {
+                score: "s".into(),
+                alpha: 0.01,
+                threshold: 1.0,
+                n: 400,
+                window: 1,
+                start: wmwatch_conformal::FilterStart::ZeroPadded,
+            }],
+            detectors: vec![],
+        };
+        let r = apply_thresholds(&set, &th, 2.0);
+        assert_eq!(r.len(), 1);
+        assert_eq!((r[0].statistic.as_str(), r[0].nominal.episodes, r[0].nominal.alarms), ("s", 2, 1));
+        assert_eq!(r[0].nominal.with_alarm, 0.5);
     }
 
     #[test]

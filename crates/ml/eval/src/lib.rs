@@ -23,6 +23,8 @@ mod scores;
 
 pub use calibrate::{ScoreThresholdError, detector, detector_statistic, filtered_series, score_thresholds};
 pub use evaluate::{EvalError, EvalSet, EvalSettings, common_scores, evaluate_method, median};
-pub use events::{DEFAULT_CLEAR_AFTER_S, Delays, EventReport, EventRow, NominalAlarms, Outcome, evaluate_events};
+pub use events::{
+    DEFAULT_CLEAR_AFTER_S, Delays, EventReport, EventRow, NominalAlarms, Outcome, apply_thresholds, evaluate_events,
+};
 pub use report::{DEFAULT_SCORES, MethodReport, Report, markdown};
 pub use scores::{EpisodeScores, SCORES_FILE, ScoreFile, ScoreFileError, leading_missing, present};
