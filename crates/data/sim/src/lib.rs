@@ -8,8 +8,9 @@
 //! injects the paper's faults (block recoloured, table friction halved or removed) and others on
 //! the camera, the actuator and the proprioceptive state, from a chosen step.
 //!
-//! A pure library: no files, sockets or threads, and no clock or hash-map order anywhere, so one
-//! [`SimConfig`] always gives byte-identical frames and identical numbers.
+//! The simulator is pure: no files, sockets or threads, and no clock or hash-map order anywhere,
+//! so one [`SimConfig`] always gives byte-identical frames and identical numbers. Only
+//! [`record`] writes: it records episodes into a data set (`wmwatch sim record`).
 //!
 //! ```
 //! use wmwatch_sim::{Episode, FaultMode, FaultSpec, SimConfig};
@@ -29,6 +30,7 @@ mod expert;
 mod fault;
 mod geometry;
 mod plan;
+pub mod record;
 mod render;
 mod rng;
 mod world;
