@@ -3,16 +3,16 @@
 //! The mappings, the clock rule and the errors are in `docs/rosbag.md`; the work is
 //! `wmwatch_ros::import`.
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::collections::BTreeSet;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use wmwatch_dataset::Dataset;
 use wmwatch_dataset::manifest::{EPISODES_DIR, entry};
-use wmwatch_dataset::{Dataset, Label};
-use wmwatch_proto::{EpisodeId, RobotId};
-use wmwatch_ros::bag::Bag;
-use wmwatch_ros::import::{CameraSpec, EpisodeLabel, ImportOptions, ImportReport, StampSource, import_bag};
+use wmwatch_proto::RobotId;
+use wmwatch_ros::batch::{self, episode_label, parse_labels};
+use wmwatch_ros::import::{CameraSpec, ImportOptions, StampSource, import_bag};
 use wmwatch_ros::{AlignPolicy, ImageSize, VectorSpec};
 
 /// `wmwatch dataset import-rosbag`.
@@ -97,142 +97,6 @@ pub struct ImportRosbagArgs {
     pub max_bad_fraction: f64,
 }
 
-/// A labels CSV row.
-#[derive(Debug, Clone, PartialEq, Eq)]
-struct LabelRow {
-    line: usize,
-    label: EpisodeLabel,
-}
-
-/// An episode label from its parts, checked as the episode metadata checks it.
-fn episode_label(
-    label: &str,
-    fault_mode: Option<&str>,
-    fault_onset_step: Option<u64>,
-    success: Option<bool>,
-) -> Result<EpisodeLabel, String> {
-    let label = Label::parse(label).ok_or_else(|| format!("label {label:?}: expected nominal or failure"))?;
-    let fault_mode = match (label, fault_mode) {
-        (Label::Nominal, None | Some("none")) => "none".to_string(),
-        (Label::Nominal, Some(m)) => return Err(format!("a nominal bag has fault_mode none, not {m:?}")),
-        (Label::Failure, None | Some("none")) => "failure".to_string(),
-        (Label::Failure, Some(m)) => {
-            EpisodeId::new(m).map_err(|e| format!("fault_mode {m:?}: {e}"))?;
-            m.to_string()
-        }
-    };
-    Ok(EpisodeLabel { label, fault_mode, fault_onset_step, success })
-}
-
-/// Parses the labels CSV (`bag,label,fault_mode,fault_onset_step,success`, header first; no
-/// quoting: the values are ids, numbers and booleans).
-fn parse_labels(path: &Path, text: &str) -> anyhow::Result<BTreeMap<String, LabelRow>> {
-    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
-    let (_, header) = lines.next().with_context(|| format!("{}: empty labels CSV", path.display()))?;
-    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-    const KNOWN: [&str; 5] = ["bag", "label", "fault_mode", "fault_onset_step", "success"];
-    for c in &cols {
-        anyhow::ensure!(
-            KNOWN.contains(c),
-            "{}: line 1: unknown column {c:?} (columns: {})",
-            path.display(),
-            KNOWN.join(",")
-        );
-    }
-    anyhow::ensure!(
-        cols.contains(&"bag") && cols.contains(&"label"),
-        "{}: line 1: the header must name at least the columns bag and label",
-        path.display()
-    );
-    let mut out = BTreeMap::new();
-    for (i, line) in lines {
-        let n = i + 1;
-        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
-        anyhow::ensure!(
-            cells.len() == cols.len(),
-            "{}: line {n}: {} cells, the header has {}",
-            path.display(),
-            cells.len(),
-            cols.len()
-        );
-        let get = |c: &str| cols.iter().position(|x| *x == c).map(|i| cells[i]).filter(|v| !v.is_empty());
-        let bag = get("bag").with_context(|| format!("{}: line {n}: empty bag", path.display()))?;
-        let label = get("label").with_context(|| format!("{}: line {n}: empty label", path.display()))?;
-        let onset = get("fault_onset_step")
-            .map(|v| v.parse::<u64>().with_context(|| format!("{}: line {n}: fault_onset_step {v:?}", path.display())))
-            .transpose()?;
-        let success = get("success")
-            .map(|v| match v {
-                "true" => Ok(true),
-                "false" => Ok(false),
-                _ => Err(anyhow::anyhow!("{}: line {n}: success {v:?}: expected true or false", path.display())),
-            })
-            .transpose()?;
-        let label = episode_label(label, get("fault_mode"), onset, success)
-            .map_err(anyhow::Error::msg)
-            .with_context(|| format!("{}: line {n}", path.display()))?;
-        anyhow::ensure!(
-            out.insert(bag.to_string(), LabelRow { line: n, label }).is_none(),
-            "{}: line {n}: bag {bag:?} is listed twice",
-            path.display()
-        );
-    }
-    Ok(out)
-}
-
-/// The episode id of a bag: its name, with characters an id cannot hold turned into `_`.
-fn episode_id(bag: &Bag) -> anyhow::Result<EpisodeId> {
-    let id: String = bag
-        .name
-        .trim_start_matches(['.', '-'])
-        .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '-' | '.' | '_') { c } else { '_' })
-        .collect();
-    EpisodeId::new(id.as_str())
-        .with_context(|| format!("{}: bag name {:?} as an episode id", bag.path.display(), bag.name))
-}
-
-/// The summary of one bag, several lines.
-fn summary(r: &ImportReport, dir: &Path) -> String {
-    let rel = r.file.strip_prefix(dir).unwrap_or(&r.file);
-    let mut s = format!(
-        "{}: {} steps ({:.2} s from t0) -> {}; {} steps skipped in gaps",
-        r.bag,
-        r.steps,
-        r.duration_s,
-        rel.display(),
-        r.gap_steps
-    );
-    for t in &r.topics {
-        s.push_str(&format!("\n  {:<32} {:>7} messages {:>7} used", t.topic, t.messages, t.used));
-        if t.bad() > 0 {
-            let reasons: Vec<String> = t.skipped.iter().map(|(k, v)| format!("{k} {v}")).collect();
-            s.push_str(&format!(", {} skipped ({})", t.bad(), reasons.join(", ")));
-            for e in &t.first_errors {
-                s.push_str(&format!("\n    {e}"));
-            }
-        }
-    }
-    if r.other_messages > 0 {
-        s.push_str(&format!("\n  {:<32} {:>7} messages (other topics, ignored)", "", r.other_messages));
-    }
-    for g in &r.gaps {
-        s.push_str(&format!(
-            "\n  gap: {} has no message within the max gap at {:.3}..{:.3} s after t0 (steps {}..={}, {} skipped)",
-            g.topic,
-            g.from_s,
-            g.to_s,
-            g.first_step,
-            g.last_step,
-            g.last_step - g.first_step + 1
-        ));
-    }
-    for e in &r.read_errors {
-        s.push_str(&format!("\n  read error (steps before it kept): {e}"));
-    }
-    s
-}
-
 /// Runs the import.
 pub fn run(args: ImportRosbagArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.fps.is_finite() && args.fps > 0.0, "--fps {}: must be a positive number", args.fps);
@@ -257,45 +121,15 @@ pub fn run(args: ImportRosbagArgs) -> anyhow::Result<()> {
         anyhow::ensure!(ids.insert(c.id.clone()), "--camera {}: camera id {} is used twice", c.topic, c.id);
     }
     let flag_label = episode_label(&args.label, args.fault_mode.as_deref(), args.fault_onset_step, args.success)
-        .map_err(anyhow::Error::msg)
         .context("--label/--fault-mode")?;
     let csv = match &args.labels {
         Some(p) => Some(parse_labels(p, &fs_err::read_to_string(p)?)?),
         None => None,
     };
-
     // Every bag, its id and label, checked before anything is written.
-    let mut jobs = Vec::new();
-    let mut seen = BTreeSet::new();
-    for path in &args.bags {
-        let bag = Bag::open(path)?;
-        let id = episode_id(&bag)?;
-        anyhow::ensure!(seen.insert(id.clone()), "{}: a second bag named {id}", path.display());
-        let label = match &csv {
-            Some(rows) => rows
-                .get(&bag.name)
-                .map(|r| r.label.clone())
-                .with_context(|| format!("{}: bag {:?} has no line in the labels CSV", path.display(), bag.name))?,
-            None => flag_label.clone(),
-        };
-        jobs.push((bag, id, label));
-    }
-    if let Some(rows) = &csv {
-        for (name, row) in rows {
-            if !jobs.iter().any(|(b, _, _)| &b.name == name) {
-                tracing::warn!("labels CSV line {}: bag {name:?} is not among the bags given", row.line);
-            }
-        }
-    }
+    let jobs = batch::plan(&args.bags, &flag_label, csv.as_ref())?;
     let mut ds = Dataset::open_or_new(&args.out)?;
-    for (bag, id, _) in &jobs {
-        anyhow::ensure!(
-            !ds.manifest.episodes.iter().any(|e| e.id == id.as_str()),
-            "{}: episode {id} is already in {}; remove it there or rename the bag",
-            bag.path.display(),
-            args.out.display()
-        );
-    }
+    batch::check_new(&jobs, &ds)?;
 
     let opts = ImportOptions {
         cameras: args.cameras.clone(),
@@ -326,7 +160,7 @@ pub fn run(args: ImportRosbagArgs) -> anyhow::Result<()> {
         let mut progress = |b: u64| bar.set_position(done_bytes + b);
         match import_bag(bag, &opts, (id.clone(), args.robot.clone()), label, &out, &mut progress) {
             Ok(r) => {
-                bar.suspend(|| println!("{}", summary(&r, &args.out)));
+                bar.suspend(|| println!("{}", batch::summary(&r, &args.out)));
                 let file = format!("{EPISODES_DIR}/{id}.mcap");
                 ds.manifest.episodes.push(entry(&r.meta, file, r.steps));
                 // Saved after every bag: an interrupted import keeps the bags it finished.
@@ -354,39 +188,4 @@ pub fn run(args: ImportRosbagArgs) -> anyhow::Result<()> {
         anyhow::bail!("{} of {} bags failed; first: {}", failed.len(), jobs.len(), failed[0]);
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn labels_csv_parses_or_names_the_line() {
-        let p = Path::new("labels.csv");
-        let rows = parse_labels(
-            p,
-            "bag,label,fault_mode,fault_onset_step,success\nrun-1,nominal,,,true\nrun-2,failure,slip,12,false\n",
-        )
-        .unwrap();
-        assert_eq!(rows["run-1"].label.fault_mode, "none");
-        let r2 = &rows["run-2"].label;
-        assert_eq!(
-            (r2.label, r2.fault_mode.as_str(), r2.fault_onset_step, r2.success),
-            (Label::Failure, "slip", Some(12), Some(false))
-        );
-        let rows = parse_labels(p, "label,bag\nfailure,run-3\n").unwrap();
-        assert_eq!(rows["run-3"].label.fault_mode, "failure");
-        for (text, want) in [
-            ("bag,label,colour\n", "unknown column \"colour\""),
-            ("bag\n", "at least the columns bag and label"),
-            ("bag,label\nrun-1,ok\n", "line 2: label \"ok\""),
-            ("bag,label\nrun-1\n", "line 2: 1 cells"),
-            ("bag,label,fault_mode\nrun-1,nominal,slip\n", "line 2: a nominal bag has fault_mode none"),
-            ("bag,label\nrun-1,nominal\nrun-1,failure\n", "line 3: bag \"run-1\" is listed twice"),
-            ("bag,label,success\nrun-1,nominal,yes\n", "success \"yes\""),
-        ] {
-            let e = parse_labels(p, text).unwrap_err().to_string();
-            assert!(e.contains(want), "{text:?}: {e}");
-        }
-    }
 }

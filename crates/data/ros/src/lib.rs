@@ -9,7 +9,8 @@
 //! - [`align`]: the [`StepClock`] resamples the topics onto one clock of `fps` steps per
 //!   second (`Nearest` or `Last`, with a max gap that skips and reports steps).
 //! - [`bag`] and [`import`]: rosbag2 MCAP bags read message by message, imported as wmwatch
-//!   episodes (`wmwatch dataset import-rosbag`; `docs/rosbag.md`).
+//!   episodes (`wmwatch dataset import-rosbag`; `docs/rosbag.md`); [`batch`]: several bags into
+//!   one data set, their ids and labels (flags or a labels CSV).
 //!
 //! The importer and the live ingest source (`wmwatch_ingest::ros2`) share the decoders and the
 //! clock. The intended use, live or offline:
@@ -62,6 +63,7 @@
 
 pub mod align;
 pub mod bag;
+pub mod batch;
 pub mod image;
 pub mod import;
 pub mod msg;
