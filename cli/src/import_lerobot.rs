@@ -172,7 +172,7 @@ pub fn run(a: ImportLerobotArgs) -> anyhow::Result<()> {
         anyhow::bail!("{}: nothing imported; first refusal: {first}", a.input.display());
     }
     let out = Dataset::open(&a.out)?;
-    print!("{}", crate::dataset::info(&out));
+    print!("{}", out.summary());
     if out.manifest.episodes.iter().any(|e| e.split.is_none()) {
         println!("new episodes have no split yet: run `wmwatch dataset split {}`", a.out.display());
     }

@@ -164,7 +164,7 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
         bytes as f64 / 1e6
     );
     print!("{}", record::mode_table(&recorded));
-    print!("{}", crate::dataset::info(&ds));
+    print!("{}", ds.summary());
     Ok(())
 }
 

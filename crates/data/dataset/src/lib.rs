@@ -13,6 +13,7 @@ pub mod format;
 pub mod manifest;
 pub mod meta;
 pub mod reader;
+pub mod summary;
 pub mod writer;
 
 /// The latent cache, a crate of its own (no MCAP in its dependencies), here under its old path.
