@@ -7,9 +7,8 @@ use std::time::Instant;
 
 use anyhow::Context;
 use wmwatch_dataset::{Dataset, ImageEncoding, Label};
-use wmwatch_lerobot::plan::{DEFAULT_ID_PREFIX, ImportOptions, LerobotDataset, Plan};
-use wmwatch_lerobot::{EpisodeError, EpisodeReport, Labels};
-use wmwatch_proto::CameraId;
+use wmwatch_lerobot::plan::{DEFAULT_ID_PREFIX, ImportOptions, LerobotDataset, Plan, parse_camera, parse_size};
+use wmwatch_lerobot::{EpisodeError, Labels};
 
 /// `wmwatch dataset import-lerobot`.
 #[derive(Debug, clap::Args)]
@@ -53,27 +52,6 @@ pub struct ImportLerobotArgs {
     pub raw: bool,
 }
 
-/// `WxH` -> (width, height).
-fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
-    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| anyhow::anyhow!("--size {s:?}: expected WxH, e.g. 96x96"))?;
-    let side = |v: &str| v.trim().parse::<u32>().ok().filter(|v| *v > 0);
-    match (side(w), side(h)) {
-        (Some(w), Some(h)) => Ok((w, h)),
-        _ => anyhow::bail!("--size {s:?}: width and height must be positive integers"),
-    }
-}
-
-/// `KEY[=ID]`.
-fn parse_camera(s: &str) -> anyhow::Result<(String, Option<CameraId>)> {
-    match s.split_once('=') {
-        None => Ok((s.trim().to_string(), None)),
-        Some((k, id)) => {
-            let id = CameraId::new(id.trim()).with_context(|| format!("--cameras {s:?}"))?;
-            Ok((k.trim().to_string(), Some(id)))
-        }
-    }
-}
-
 fn options(a: &ImportLerobotArgs) -> anyhow::Result<ImportOptions> {
     let label = if a.label == "failure" { Label::Failure } else { Label::Nominal };
     let mut labels = Labels::from_flags(Some(label), a.fault_mode.as_deref())?;
@@ -84,11 +62,14 @@ fn options(a: &ImportLerobotArgs) -> anyhow::Result<ImportOptions> {
         cameras: a
             .cameras
             .as_ref()
-            .map(|list| list.iter().filter(|c| !c.trim().is_empty()).map(|c| parse_camera(c)).collect())
+            .map(|list| {
+                let cameras = list.iter().filter(|c| !c.trim().is_empty());
+                cameras.map(|c| parse_camera(c).with_context(|| format!("--cameras {c:?}"))).collect()
+            })
             .transpose()?,
         state: Some(a.state.clone()),
         action: Some(a.action.clone()),
-        size: a.size.as_deref().map(parse_size).transpose()?,
+        size: a.size.as_deref().map(|s| parse_size(s).with_context(|| format!("--size {s:?}"))).transpose()?,
         episodes: a
             .episodes
             .as_deref()
@@ -98,18 +79,6 @@ fn options(a: &ImportLerobotArgs) -> anyhow::Result<ImportOptions> {
         id_prefix: a.id_prefix.clone(),
         encoding: if a.raw { ImageEncoding::Raw } else { ImageEncoding::Png },
     })
-}
-
-fn report_line(r: &EpisodeReport) -> String {
-    let label = if r.label == Label::Nominal { "nominal".to_string() } else { format!("failure ({})", r.fault_mode) };
-    let mut line = format!("episode {:>6} -> {}: {} rows, {} steps, {label}", r.index, r.id, r.rows, r.steps);
-    if !r.skipped.is_empty() {
-        line.push_str(&format!("; skipped {}", wmwatch_lerobot::import::summary_text(&r.skipped)));
-        for p in &r.problems {
-            line.push_str(&format!("\n    {p}"));
-        }
-    }
-    line
 }
 
 /// Runs the import.
@@ -142,7 +111,7 @@ pub fn run(a: ImportLerobotArgs) -> anyhow::Result<()> {
         match r {
             Ok(r) => {
                 steps += r.steps;
-                crate::say(&bar, report_line(r));
+                crate::say(&bar, r.summary_line());
             }
             Err(e) => bar.suspend(|| eprintln!("refused ({}): {e}", e.reason())),
         }
@@ -177,17 +146,4 @@ pub fn run(a: ImportLerobotArgs) -> anyhow::Result<()> {
         println!("new episodes have no split yet: run `wmwatch dataset split {}`", a.out.display());
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn sizes_and_cameras_parse_or_say_why() {
-        assert_eq!(super::parse_size("96x64").unwrap(), (96, 64));
-        assert!(super::parse_size("96").unwrap_err().to_string().contains("WxH"));
-        assert!(super::parse_size("0x5").is_err());
-        let (k, id) = super::parse_camera("observation.images.top=front").unwrap();
-        assert_eq!((k.as_str(), id.unwrap().as_str()), ("observation.images.top", "front"));
-        assert!(super::parse_camera("k=bad id").unwrap_err().to_string().contains("--cameras"));
-    }
 }

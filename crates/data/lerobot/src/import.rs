@@ -522,6 +522,24 @@ impl<'a> Importer<'a> {
     }
 }
 
+impl EpisodeReport {
+    /// The episode's line in the import's output: index, id, rows, steps and label, then the
+    /// rows skipped by reason and the first of them described, one per line.
+    pub fn summary_line(&self) -> String {
+        let label =
+            if self.label == Label::Nominal { "nominal".to_string() } else { format!("failure ({})", self.fault_mode) };
+        let mut line =
+            format!("episode {:>6} -> {}: {} rows, {} steps, {label}", self.index, self.id, self.rows, self.steps);
+        if !self.skipped.is_empty() {
+            line.push_str(&format!("; skipped {}", summary_text(&self.skipped)));
+            for p in &self.problems {
+                line.push_str(&format!("\n    {p}"));
+            }
+        }
+        line
+    }
+}
+
 /// `2 non_finite, 1 no_frame`.
 pub fn summary_text(skipped: &BTreeMap<SkipReason, u64>) -> String {
     if skipped.is_empty() {
@@ -605,4 +623,30 @@ pub fn import(
         }
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn summary_lines_name_the_label_and_what_was_skipped() {
+        let mut r = EpisodeReport {
+            index: 2,
+            id: EpisodeId::new("episode_000002").unwrap(),
+            rows: 22,
+            steps: 21,
+            skipped: BTreeMap::from([(SkipReason::NonFinite, 1)]),
+            problems: vec!["row 5: NaN".into()],
+            label: Label::Nominal,
+            fault_mode: "none".into(),
+            file: PathBuf::from("episodes/episode_000002.mcap"),
+        };
+        assert_eq!(
+            r.summary_line(),
+            "episode      2 -> episode_000002: 22 rows, 21 steps, nominal; skipped 1 non_finite\n    row 5: NaN"
+        );
+        (r.label, r.fault_mode, r.skipped) = (Label::Failure, "slip".into(), BTreeMap::new());
+        assert_eq!(r.summary_line(), "episode      2 -> episode_000002: 22 rows, 21 steps, failure (slip)");
+    }
 }

@@ -366,9 +366,50 @@ impl Plan {
     }
 }
 
+/// Why a `WxH` frame size does not parse.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum FrameSizeError {
+    /// No `x` between two numbers.
+    #[error("expected WxH, e.g. 96x96")]
+    Form,
+    /// A side that is not a positive integer.
+    #[error("width and height must be positive integers")]
+    Sides,
+}
+
+/// `WxH` (or `WXH`) as `(width, height)`, both positive: [`ImportOptions::size`].
+pub fn parse_size(s: &str) -> Result<(u32, u32), FrameSizeError> {
+    let (w, h) = s.split_once(['x', 'X']).ok_or(FrameSizeError::Form)?;
+    let side = |v: &str| v.trim().parse::<u32>().ok().filter(|v| *v > 0);
+    side(w).zip(side(h)).ok_or(FrameSizeError::Sides)
+}
+
+/// `KEY[=ID]`: a camera feature and the camera id it becomes (default: from the key, as
+/// [`ImportOptions::cameras`] says).
+pub fn parse_camera(s: &str) -> Result<(String, Option<CameraId>), wmwatch_proto::IdError> {
+    match s.split_once('=') {
+        None => Ok((s.trim().to_string(), None)),
+        Some((k, id)) => Ok((k.trim().to_string(), Some(CameraId::new(id.trim())?))),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sizes_and_cameras_parse_or_say_why() {
+        assert_eq!(parse_size("96x64"), Ok((96, 64)));
+        assert_eq!(parse_size(" 8 X 4 "), Ok((8, 4)));
+        assert_eq!(parse_size("96"), Err(FrameSizeError::Form));
+        assert_eq!(parse_size("0x5"), Err(FrameSizeError::Sides));
+        assert_eq!(parse_size("ax5"), Err(FrameSizeError::Sides));
+        let (k, id) = parse_camera("observation.images.top=front").unwrap();
+        assert_eq!((k.as_str(), id.unwrap().as_str()), ("observation.images.top", "front"));
+        assert_eq!(parse_camera(" observation.images.side ").unwrap(), ("observation.images.side".into(), None));
+        assert!(parse_camera("k=bad id").is_err());
+    }
 
     #[test]
     fn camera_ids_come_from_the_last_part_of_the_key() {
