@@ -1,11 +1,8 @@
-//! `wmwatch encode`: encode a whole data set once into a latent cache.
+//! `wmwatch encode`: encode a whole data set once into a latent cache (`wmwatch_pipeline::encode`).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
-use wmwatch_dataset::latent_cache::{self, CacheHeader, CacheIndex, EncoderIdentity, LatentCache, fnv1a_hex};
-use wmwatch_dataset::{Dataset, EpisodeReader};
-use wmwatch_encoder::Encoder;
 use wmwatch_tokenizer::EncoderConfig;
 
 /// Flags of `wmwatch encode`.
@@ -28,131 +25,37 @@ pub struct EncodeArgs {
     pub batch: usize,
 }
 
-/// The identity a cache records for an encoder.
-pub fn identity(encoder: &Encoder) -> EncoderIdentity {
-    let (h, w) = encoder.input_size();
-    let (c, lh, lw) = encoder.latent_shape();
-    let name = encoder.file().file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
-    EncoderIdentity {
-        name,
-        hash: format!("{:016x}", encoder.content_hash()),
-        input: [h as u32, w as u32],
-        latent: [c as u32, lh as u32, lw as u32],
-    }
-}
-
 /// The encoder config for `--encoder` and an image size.
-pub fn encoder_config(spec: &str, image_size: u32, threads: usize) -> EncoderConfig {
-    let input_size = if matches!(image_size, 96 | 128) { image_size } else { 128 };
+fn encoder_config(spec: &str, image_size: u32, threads: usize) -> EncoderConfig {
+    let input_size = wmwatch_pipeline::encode::input_size_for(image_size);
     EncoderConfig { model: spec.into(), input_size, threads, ..EncoderConfig::default() }
 }
 
 /// Runs `wmwatch encode`.
 pub fn run(a: EncodeArgs) -> anyhow::Result<()> {
-    let ds = Dataset::open(&a.dataset)?;
-    anyhow::ensure!(!ds.manifest.episodes.is_empty(), "{}: the data set has no episodes", a.dataset.display());
-    let first = EpisodeReader::open(&ds.path_of(&ds.manifest.episodes[0]))?;
-    let image_size = first.meta().image_height;
+    let image_size = wmwatch_pipeline::encode::image_size(&a.dataset)?;
     let cfg = encoder_config(&a.encoder, image_size, a.threads);
     let mut encoder = wmwatch_tokenizer::load_encoder(&cfg, a.batch.max(1))?;
-    let id = identity(&encoder);
-    fs_err::create_dir_all(&a.out)?;
-    if a.out.join(latent_cache::INDEX_FILE).exists() {
-        // Refuses a cache of another encoder; the same encoder resumes.
-        LatentCache::open(&a.out, Some(&id))?;
-    }
-    let manifest_bytes = fs_err::read(a.dataset.join(wmwatch_dataset::manifest::MANIFEST_FILE))?;
-    let bar = indicatif::ProgressBar::new(ds.manifest.episodes.len() as u64).with_style(
-        indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} episodes, {msg}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
     let start = Instant::now();
-    let (mut frames, mut bytes, mut done, mut reused) = (0u64, 0u64, Vec::new(), 0usize);
-    let mut skipped: Vec<String> = Vec::new();
-    let mut batch = encoder.input_batch();
-    let mut out = encoder.latents();
-    for e in &ds.manifest.episodes {
-        bar.inc(1);
-        let path = LatentCache::episode_path(&a.out, &e.id);
-        if latent_cache::EpisodeLatents::open(&path).is_ok_and(|existing| existing.header().encoder == id) {
-            done.push(e.id.clone());
-            reused += 1;
-            continue;
+    let r = wmwatch_pipeline::encode::encode_dataset(&a.dataset, &mut encoder, &a.out, &crate::Bars::default())?;
+    for s in &r.skipped {
+        match s.bad_steps {
+            0 => println!("skipped {}: {}", s.id, s.error),
+            n => println!("skipped {} ({n} bad steps): {}", s.id, s.error),
         }
-        let reader = match EpisodeReader::open(&ds.path_of(e)) {
-            Ok(r) => r,
-            Err(err) => {
-                crate::say(&bar, format!("skipped {}: {err}", e.id));
-                skipped.push(e.id.clone());
-                continue;
-            }
-        };
-        let (steps, errors) = reader.read_all();
-        if let Some(err) = errors.first() {
-            // A gap in an episode would break its time series: keep only whole episodes.
-            crate::say(&bar, format!("skipped {} ({} bad steps): {err}", e.id, errors.len()));
-            skipped.push(e.id.clone());
-            continue;
-        }
-        let m = reader.meta();
-        let (h, w) = (m.image_height as usize, m.image_width as usize);
-        let views = m.cameras.len();
-        let mut latents = Vec::with_capacity(steps.len() * views * out.frame_len());
-        let mut pending = 0;
-        for (i, step) in steps.iter().enumerate() {
-            for img in &step.images {
-                batch.push_rgb8(img, h, w)?;
-                pending += 1;
-            }
-            let last = i + 1 == steps.len();
-            if last || batch.len() + views > batch.capacity() {
-                encoder.encode_batch(&mut batch, &mut out)?;
-                for k in 0..pending {
-                    latents.extend_from_slice(out.frame(k));
-                }
-                batch.clear();
-                pending = 0;
-            }
-        }
-        let states: Vec<f32> = steps.iter().flat_map(|s| s.state.iter().copied()).collect();
-        let actions: Vec<f32> = steps.iter().flat_map(|s| s.action.iter().copied()).collect();
-        let header = CacheHeader {
-            format_version: 1,
-            episode_id: e.id.clone(),
-            encoder: id.clone(),
-            views: views as u32,
-            steps: steps.len() as u64,
-            state_dim: m.state_dim,
-            action_dim: m.action_dim,
-            fps: m.fps,
-        };
-        latent_cache::write_episode(&path, &header, &latents, &states, &actions)?;
-        frames += (steps.len() * views) as u64;
-        bytes += fs_err::metadata(&path).map(|m| m.len()).unwrap_or(0);
-        done.push(e.id.clone());
-        let secs = start.elapsed().as_secs_f64().max(1e-9);
-        bar.set_message(format!("{frames} frames, {:.0} frames/s", frames as f64 / secs));
     }
-    bar.finish_and_clear();
-    done.sort();
-    let index = CacheIndex {
-        format_version: 1,
-        dataset: a.dataset.display().to_string(),
-        manifest_hash: fnv1a_hex(&manifest_bytes),
-        encoder: id.clone(),
-        episodes: done.clone(),
-    };
-    LatentCache::write_index(&a.out, &index)?;
     let secs = start.elapsed().as_secs_f64();
     println!(
-        "encoded {} episodes ({frames} frames) in {secs:.1} s: {:.0} frames/s including decoding, {:.1} MB written; \
-         {reused} already cached, {} skipped",
-        done.len() - reused,
-        frames as f64 / secs.max(1e-9),
-        bytes as f64 / 1e6,
-        skipped.len()
+        "encoded {} episodes ({} frames) in {secs:.1} s: {:.0} frames/s including decoding, {:.1} MB written; \
+         {} already cached, {} skipped",
+        r.cached.len() - r.reused,
+        r.frames,
+        r.frames as f64 / secs.max(1e-9),
+        r.bytes as f64 / 1e6,
+        r.reused,
+        r.skipped.len()
     );
+    let id = &r.encoder;
     println!(
         "encoder {} ({}; input {}x{}, latent {}x{}x{}) -> {}",
         id.name,
@@ -164,8 +67,9 @@ pub fn run(a: EncodeArgs) -> anyhow::Result<()> {
         id.latent[2],
         a.out.display()
     );
-    if !skipped.is_empty() {
-        println!("skipped: {}", skipped.join(", "));
+    if !r.skipped.is_empty() {
+        let ids: Vec<&str> = r.skipped.iter().map(|s| s.id.as_str()).collect();
+        println!("skipped: {}", ids.join(", "));
     }
     Ok(())
 }

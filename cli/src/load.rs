@@ -147,7 +147,7 @@ fn detector(out: &Path, views: u32, image_size: u32) -> anyhow::Result<(PathBuf,
         train: (0..4).map(ep).collect(),
         val: (100..101).map(ep).collect(),
         dataset: "synthetic blobs (wmwatch load)".into(),
-        encoder: crate::encode::identity(&encoder),
+        encoder: wmwatch_pipeline::encode::identity(&encoder),
     };
     let train = wmwatch_model::TrainConfig {
         model,

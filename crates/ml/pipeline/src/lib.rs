@@ -1,6 +1,7 @@
 //! The offline pipeline over a data set, as library code that `wmwatch score`, `calibrate`,
 //! `eval`, `train` and `baseline train` drive:
 //!
+//! - [`encode`]: a data set encoded once into a latent cache;
 //! - [`NominalData`]: a data set's nominal train and val episodes from its latent cache, what the
 //!   world model and the baselines are fitted on;
 //! - [`score_dataset`]: every episode of some splits scored with the world model, offline,
@@ -13,6 +14,7 @@
 //! wants a progress bar passes a [`Progress`].
 
 pub mod baselines;
+pub mod encode;
 mod nominal;
 mod progress;
 mod score;
