@@ -70,25 +70,14 @@ pub fn run(cmd: BaselineCmd) -> anyhow::Result<()> {
 /// The method's default settings with `KEY=VALUE` overrides; an unknown key or a value of the
 /// wrong type is an error that names it.
 pub fn config_with(method: Method, sets: &[String]) -> anyhow::Result<MethodConfig> {
-    let mut json = serde_json::to_value(MethodConfig::default_for(method))?;
+    let mut config = MethodConfig::default_for(method);
     for kv in sets {
         let (key, value) =
             kv.split_once('=').with_context(|| format!("--set {kv:?}: expected KEY=VALUE, e.g. epochs=4"))?;
-        let settings = json
-            .get_mut("settings")
-            .and_then(serde_json::Value::as_object_mut)
-            .context("a method config serialises with its settings")?;
-        anyhow::ensure!(
-            settings.contains_key(key),
-            "--set {key}: {method} has no such setting (it has {})",
-            settings.keys().cloned().collect::<Vec<_>>().join(", ")
-        );
-        let value = serde_json::from_str(value).unwrap_or_else(|_| serde_json::Value::String(value.into()));
-        settings.insert(key.to_string(), value);
         // Each override on its own, so that the error names the one that is wrong.
-        serde_json::from_value::<MethodConfig>(json.clone()).map_err(|e| anyhow::anyhow!("--set {kv}: {e}"))?;
+        config = config.with_setting(key, value).with_context(|| format!("--set {key}"))?;
     }
-    Ok(serde_json::from_value(json)?)
+    Ok(config)
 }
 
 /// Trains `config` on the nominal data into the method directory `out`

@@ -46,5 +46,5 @@ pub use method::{Method, UnknownMethod};
 pub use nearest::NearestIndex;
 pub use nonconformity::{NonConformity, StepInput, Stored};
 pub use pca_kmeans::{PcaKMeans, PcaKMeansConfig};
-pub use registry::{Baseline, BaselineState, MethodConfig};
+pub use registry::{Baseline, BaselineState, MethodConfig, SettingError};
 pub use sparc::{Sparc, SparcConfig, SparcState};

@@ -80,6 +80,40 @@ impl MethodConfig {
     }
 }
 
+/// Why a setting cannot be set.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SettingError {
+    /// The method has no setting of that name.
+    #[error("{method} has no such setting (it has {})", known.join(", "))]
+    Unknown {
+        /// The method.
+        method: Method,
+        /// Its settings.
+        known: Vec<String>,
+    },
+    /// The value does not fit the setting.
+    #[error(transparent)]
+    Value(#[from] serde_json::Error),
+}
+
+impl MethodConfig {
+    /// This config with one setting `key` replaced by `value`: JSON (`4`, `[4,4,4]`, `true`),
+    /// or else a bare word taken as a string. An unknown key, or a value of the wrong type or
+    /// out of what the setting's type holds, is an error.
+    pub fn with_setting(&self, key: &str, value: &str) -> Result<Self, SettingError> {
+        let mut json = serde_json::to_value(self)?;
+        let settings =
+            json.get_mut("settings").and_then(serde_json::Value::as_object_mut).expect("a config has its settings");
+        if !settings.contains_key(key) {
+            return Err(SettingError::Unknown { method: self.method(), known: settings.keys().cloned().collect() });
+        }
+        let value = serde_json::from_str(value).unwrap_or_else(|_| serde_json::Value::String(value.into()));
+        settings.insert(key.to_string(), value);
+        Ok(serde_json::from_value(json)?)
+    }
+}
+
 /// Any method, chosen at run time.
 #[derive(Debug)]
 #[non_exhaustive]
@@ -214,6 +248,25 @@ mod tests {
         let json = serde_json::to_value(MethodConfig::default_for(Method::PcaKmeans)).unwrap();
         assert_eq!(json["method"], "pca-kmeans");
         assert!(json["settings"].is_object(), "{json}");
+    }
+
+    #[test]
+    fn one_setting_is_replaced_or_the_error_says_why() {
+        let config = MethodConfig::default_for(Method::Logpzo);
+        let MethodConfig::Logpzo(set) = config.with_setting("epochs", "4").unwrap() else { unreachable!() };
+        let MethodConfig::Logpzo(default) = &config else { unreachable!() };
+        assert_eq!(set, LogpzoConfig { epochs: 4, ..default.clone() });
+        let MethodConfig::AeRecon(ae) =
+            MethodConfig::default_for(Method::AeRecon).with_setting("channels", "[4,4,4]").unwrap()
+        else {
+            unreachable!()
+        };
+        assert_eq!(ae.channels, [4, 4, 4]);
+        let e = config.with_setting("widht", "3").unwrap_err();
+        assert!(e.to_string().starts_with("logpzo has no such setting (it has "), "{e}");
+        assert!(e.to_string().contains("epochs"), "{e}");
+        assert!(matches!(config.with_setting("epochs", "many"), Err(SettingError::Value(_))));
+        assert!(matches!(config.with_setting("epochs", "-1"), Err(SettingError::Value(_))));
     }
 
     #[test]
