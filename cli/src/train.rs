@@ -6,7 +6,6 @@ use wmwatch_model::{
     Curriculum, Ensemble, MemberEvent, Preset, PresetValues, TrainConfig, TrainEvent, VarianceLoss, WorldModelConfig,
 };
 use wmwatch_pipeline::NominalData;
-use wmwatch_plot::{Axes, Marker, PALETTE, Series, line_chart};
 
 use crate::say;
 
@@ -233,7 +232,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         MemberEvent::Finished { member, outcome } => {
             let card = &outcome.card;
             let out = member_dir(member);
-            if let Err(e) = fs_err::write(out.join("loss-curve.png"), loss_curve(card)) {
+            if let Err(e) = fs_err::write(out.join("loss-curve.png"), wmwatch_pipeline::figures::loss_curve(card)) {
                 say(&bar, format!("{}could not write the loss curve: {e}", label(member)));
             }
             say(
@@ -254,7 +253,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     })?;
     bar.finish_and_clear();
     if ensemble {
-        fs_err::write(a.out.join("loss-curve.png"), ensemble_loss_curve(&cards))?;
+        fs_err::write(a.out.join("loss-curve.png"), wmwatch_pipeline::figures::ensemble_loss_curve(&cards))?;
         let secs: f64 = cards.iter().map(|c| c.training_seconds).sum();
         println!("ensemble of {} members ({secs:.0} s of training in all) -> {}", cards.len(), a.out.display());
     }
@@ -317,35 +316,4 @@ fn show_train_event(bar: &indicatif::ProgressBar, label: &str, e: &TrainEvent) {
         TrainEvent::Stopped(reason) => say(bar, format!("{label}stopped: {reason:?}")),
         _ => {}
     }
-}
-
-/// Every member's validation loss per epoch, one line each.
-fn ensemble_loss_curve(cards: &[wmwatch_model::ModelCard]) -> Vec<u8> {
-    let series: Vec<Series> = cards
-        .iter()
-        .enumerate()
-        .map(|(k, c)| Series {
-            name: format!("member {k} val total"),
-            color: PALETTE[k % PALETTE.len()],
-            points: c.epochs.iter().map(|r| (f64::from(r.epoch), r.val.total)).collect(),
-        })
-        .collect();
-    line_chart(&Axes::new("ensemble members' validation loss", "epoch", "loss (paper weights)"), &series, &[], &[])
-}
-
-/// The loss curve of a model card: train and validation loss per epoch, per term.
-pub fn loss_curve(card: &wmwatch_model::ModelCard) -> Vec<u8> {
-    let pts = |f: &dyn Fn(&wmwatch_model::EpochRecord) -> f64| {
-        card.epochs.iter().map(|r| (f64::from(r.epoch), f(r))).collect::<Vec<_>>()
-    };
-    let series = vec![
-        Series { name: "train total".into(), color: PALETTE[0], points: pts(&|r| r.train.total) },
-        Series { name: "val total".into(), color: PALETTE[1], points: pts(&|r| r.val.total) },
-        Series { name: "val 2 l_z".into(), color: PALETTE[2], points: pts(&|r| 2.0 * r.val.latent) },
-        Series { name: "val l_nll".into(), color: PALETTE[3], points: pts(&|r| r.val.nll) },
-    ];
-    let marks: Vec<Marker> =
-        card.best_epoch.iter().map(|&e| Marker { at: f64::from(e), label: "best".into(), color: PALETTE[4] }).collect();
-    // NLL goes negative as sigma shrinks: a linear axis.
-    line_chart(&Axes::new("world model loss", "epoch", "loss (paper weights)"), &series, &marks, &[])
 }

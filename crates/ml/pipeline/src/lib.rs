@@ -8,13 +8,15 @@
 //!   through the scorer's own code, into a [`ScoreFile`](wmwatch_eval::ScoreFile);
 //! - [`baselines`]: the paper's baselines trained on the nominal data (from the latents, or from
 //!   the frames for the methods in pixel space) and their series added to a scores file;
-//! - [`wm_cost`] and [`Timing`]: what a method costs per scoring step.
+//! - [`wm_cost`] and [`Timing`]: what a method costs per scoring step;
+//! - [`figures`]: the world model's training figures (loss curves).
 //!
 //! No threads of its own beyond [`score_dataset`]'s scoped workers, no printing: a caller that
 //! wants a progress bar passes a [`Progress`].
 
 pub mod baselines;
 pub mod encode;
+pub mod figures;
 mod nominal;
 mod progress;
 mod score;
