@@ -327,18 +327,37 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         })
         .collect();
     let mut detectors = Vec::new();
+    let mut detector_note = None;
     if !a.no_detector {
         let provided: Vec<String> =
             set.calibration.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
         let spec = DetectorArgs { detector: true, channels: a.channels.clone() }.spec(i.alpha, &provided)?;
         let refs: Vec<&EpisodeScores> = reference.iter().collect();
-        let d = wmwatch_eval::detector(&spec, &refs, &set.calibration)?;
-        let stat = |e: &EpisodeScores| Some(wmwatch_eval::detector_statistic(&d, e));
-        events.insert(
-            0,
-            wmwatch_eval::evaluate_events(&set, &d.name, &stat, detector::Detector::THRESHOLD, i.alpha, clear),
-        );
-        detectors.push(d);
+        match wmwatch_eval::detector(&spec, &refs, &set.calibration) {
+            Ok(d) => {
+                let stat = |e: &EpisodeScores| Some(wmwatch_eval::detector_statistic(&d, e));
+                events.insert(
+                    0,
+                    wmwatch_eval::evaluate_events(&set, &d.name, &stat, detector::Detector::THRESHOLD, i.alpha, clear),
+                );
+                detectors.push(d);
+            }
+            // Too small a calibration split for alpha / J leaves the detector out, not Table I.
+            Err(
+                e @ detector::FitDetectorError::Calibrate {
+                    source: wmwatch_conformal::CalibrateError::TooFew { .. },
+                    ..
+                },
+            ) => {
+                let why = format!(
+                    "The deployment detector was left out: {}.",
+                    anyhow::Error::from(e).chain().map(|c| c.to_string()).collect::<Vec<_>>().join(": ")
+                );
+                eprintln!("wmwatch: {why}");
+                detector_note = Some(why);
+            }
+            Err(e) => return Err(e.into()),
+        }
     }
     let chance = wmwatch_eval::random::chance_note(&methods, set.nominal.len(), set.failures.len(), i.alpha);
     let report = Report {
@@ -357,6 +376,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         detectors,
         notes: [wmwatch_pipeline::baselines::note(&baselines), chance]
             .into_iter()
+            .chain(detector_note)
             .chain(baselines.iter().map(|l| {
                 let card = l.baseline.card();
                 format!("{} ({}): {}.", l.score_name(), l.dir.display(), card.departures.join("; "))
