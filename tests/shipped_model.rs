@@ -3,9 +3,12 @@
 //! - its files agree with each other: every member loads with the parameter counts its card
 //!   states, the thresholds belong to these exact weights (model hash), and the encoder the
 //!   members were trained on is a file of `models/` with the content hash the cards record;
+//!   `thresholds.json` is the deployment detector at alpha 0.01 on at least 99 calibration
+//!   episodes, `thresholds-paper.json` the paper's rule on the phase-normalised WM uncertainty;
 //! - it detects: on fresh simulator episodes (a seed the model never saw), every episode of the
-//!   subtlest paper fault, friction-half, has a trajectory statistic of the shipped score (the
-//!   phase-normalised WM uncertainty) above every nominal episode's and above the threshold.
+//!   subtlest paper fault, friction-half, has a trajectory statistic of the paper's rule's score
+//!   above every nominal episode's and above its threshold; the deployment detector raises an
+//!   alarm on every recolored T within two frames of the onset and none on the nominal episodes.
 
 #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
 
@@ -45,10 +48,17 @@ fn shipped_model_files_agree() {
         assert_eq!(format!("{:016x}", wmwatch_dataset::latent_cache::fnv1a(&bytes)), card.encoder.hash);
         assert_eq!(card.encoder.latent[0] as usize, card.config.channels);
     }
-    let thresholds = ThresholdsFile::load(&dir.join("thresholds.json")).unwrap();
-    assert_eq!(thresholds.model_hash(), Some(wmwatch_model::ensemble::model_hash(&dir).unwrap()));
+    let hash = Some(wmwatch_model::ensemble::model_hash(&dir).unwrap());
+    let deployment = ThresholdsFile::load(&dir.join("thresholds.json")).unwrap();
+    assert_eq!(deployment.model_hash(), hash);
+    assert!(deployment.thresholds.is_empty(), "the deployment thresholds hold the detector only");
+    let [d] = deployment.detectors.as_slice() else { panic!("one detector, not {}", deployment.detectors.len()) };
+    assert_eq!((d.name.as_str(), d.alpha), (wmwatch_conformal::detector::EVENT_DETECTOR, 0.01));
+    assert!(d.n >= 99, "alpha 0.01 on {} calibration episodes", d.n);
+    let thresholds = ThresholdsFile::load(&dir.join("thresholds-paper.json")).unwrap();
+    assert_eq!(thresholds.model_hash(), hash);
     let names: Vec<&str> = thresholds.thresholds.iter().map(|t| t.score.as_str()).collect();
-    assert_eq!(names, ["wm_uncertainty_phase"], "the shipped thresholds are the default score's");
+    assert_eq!(names, ["wm_uncertainty_phase"], "the paper's rule on the default score");
     let stats = wmwatch_model::NominalStats::load(&dir.join(wmwatch_model::nominal::NOMINAL_FILE)).unwrap();
     assert!(stats.step_profile.is_some_and(|p| p.mean().len() == 300), "a step profile of 300-step episodes");
     for n in names {
@@ -57,7 +67,7 @@ fn shipped_model_files_agree() {
 }
 
 #[test]
-fn shipped_model_ranks_friction_half_above_nominal() {
+fn shipped_model_ranks_friction_half_above_nominal_and_its_detector_sees_a_recolor_at_once() {
     // Removed when the test ends.
     let scratch_dir = tempfile::Builder::new().prefix("wmwatch-shipped-").tempdir().unwrap();
     let dir = scratch_dir.path().to_path_buf();
@@ -79,6 +89,8 @@ fn shipped_model_ranks_friction_half_above_nominal() {
         "3",
         "--fault",
         "friction-half:3@30",
+        "--fault",
+        "recolor-orange:3@30",
     ]);
     wm(&["encode", &s(&data), "--out", &s(&cache), "--encoder", "mobilenet", "--threads", "1"]);
     let model = shipped();
@@ -95,12 +107,31 @@ fn shipped_model_ranks_friction_half_above_nominal() {
         "train,val,calibration,evaluation",
     ]);
     let scores = ScoreFile::load(&out.join(SCORES_FILE)).unwrap();
-    let thresholds = ThresholdsFile::load(&model.join("thresholds.json")).unwrap();
+    let thresholds = ThresholdsFile::load(&model.join("thresholds-paper.json")).unwrap();
     let rule = &thresholds.thresholds[0];
     let (mut nominal, mut fault) = (vec![], vec![]);
-    for e in &scores.episodes {
+    for e in scores.episodes.iter().filter(|e| e.fault_mode != "recolor-orange") {
         let stat = e.statistic(&rule.score, rule.filter()).unwrap();
         if e.fault_mode == "friction-half" { fault.push(stat) } else { nominal.push(stat) }
+    }
+    // The deployment detector: its first alarm on each episode.
+    let deployment = ThresholdsFile::load(&model.join("thresholds.json")).unwrap();
+    let d = &deployment.detectors[0];
+    let first_alarm = |e: &wmwatch_eval::EpisodeScores| {
+        wmwatch_eval::detector_statistic(d, e)
+            .iter()
+            .position(|&v| v > wmwatch_conformal::detector::Detector::THRESHOLD)
+    };
+    for e in &scores.episodes {
+        match e.fault_mode.as_str() {
+            "recolor-orange" => {
+                let onset = e.fault_onset_step.unwrap() as usize;
+                let at = first_alarm(e);
+                assert!(at.is_some_and(|t| (onset..=onset + 2).contains(&t)), "{}: onset {onset}, alarm {at:?}", e.id);
+            }
+            "none" => assert_eq!(first_alarm(e), None, "{}: a false alarm", e.id),
+            _ => {}
+        }
     }
     assert_eq!((nominal.len(), fault.len()), (3, 3));
     let top_nominal = nominal.iter().copied().fold(f64::NEG_INFINITY, f64::max);

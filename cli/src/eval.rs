@@ -187,6 +187,12 @@ pub struct EvalArgs {
     /// train split, e.g. `wmwatch score REF --splits train`).
     #[arg(long, value_name = "FILE", requires = "scores_file")]
     pub reference_scores: Option<PathBuf>,
+    /// Judge the data set with a thresholds file fitted elsewhere (e.g. the shipped
+    /// `models/pusht-wm/thresholds.json`) instead of calibrating: no Table I, only the event
+    /// table of each of its rules over every nominal episode outside a calibration split and
+    /// every failure episode, whatever its split. For fresh sets: other seeds, start delays, paces.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["methods", "baseline"])]
+    pub thresholds: Option<PathBuf>,
 }
 
 /// Runs `wmwatch calibrate`.
@@ -262,6 +268,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let i = &a.inputs;
     anyhow::ensure!(i.alpha > 0.0 && i.alpha < 1.0, "--alpha {} must be in (0, 1)", i.alpha);
     fs_err::create_dir_all(&a.out)?;
+    if let Some(path) = &a.thresholds {
+        return judge(&a, path);
+    }
     let mut dirs = i.baselines.clone();
     dirs.extend(method_dirs(&a)?);
     let baselines = load_all(&dirs).context("--baseline")?;
@@ -434,4 +443,41 @@ fn method_dirs(a: &EvalArgs) -> anyhow::Result<Vec<PathBuf>> {
         dirs.push(dir);
     }
     Ok(dirs)
+}
+
+/// `wmwatch eval --thresholds`: the event tables of a thresholds file's rules over a data set.
+fn judge(a: &EvalArgs, path: &std::path::Path) -> anyhow::Result<()> {
+    let i = &a.inputs;
+    let th = ThresholdsFile::load(path)?;
+    let file = match &a.scores_file {
+        Some(scores) => ScoreFile::load(scores)?,
+        None => score_dataset(&i.dataset, &i.model, &i.cache, &Split::ALL, &Bars::default())?,
+    };
+    anyhow::ensure!(
+        file.model_hash == th.model_hash,
+        "{}: thresholds of model {}, scores of model {} ({}): the alerter would refuse them",
+        path.display(),
+        th.model_hash,
+        file.model_hash,
+        i.model.display()
+    );
+    let set = EvalSet::held_out(&file);
+    anyhow::ensure!(
+        !set.nominal.is_empty() || !set.failures.is_empty(),
+        "{}: no episodes to judge",
+        i.dataset.display()
+    );
+    let events = wmwatch_eval::apply_thresholds(&set, &th, wmwatch_eval::DEFAULT_CLEAR_AFTER_S);
+    let md = format!(
+        "# {} judged by {}\n\nCommand: `{}`\n{}",
+        i.dataset.display(),
+        path.display(),
+        std::env::args().collect::<Vec<_>>().join(" "),
+        wmwatch_eval::events_markdown(&events)
+    );
+    fs_err::write(a.out.join("events.md"), &md)?;
+    fs_err::write(a.out.join("events.json"), serde_json::to_vec_pretty(&events)?)?;
+    print!("{md}");
+    println!("-> {}", a.out.display());
+    Ok(())
 }

@@ -323,8 +323,13 @@ impl<T: EpisodeSeries + ?Sized> EpisodeSeries for &T {
 
 /// Bins with fewer reference values than this use the pooled centre and scale.
 const MIN_BIN_VALUES: usize = 100;
-/// The floor of a bin's scale, as a fraction of the pooled scale.
-const SCALE_FLOOR: f64 = 0.02;
+/// The floor of a bin's scale, as a fraction of the pooled scale. The reference is the world
+/// model's own training data, on which its scores spread less than on fresh episodes; in the
+/// still bin (mostly the first steps of an episode) the spread is near zero, and a floor of
+/// 0.02 made a still robot mid-episode an outlier of 20 scales, which set the calibrated
+/// thresholds so high that the first frame of a recolored T went unnoticed (docs/pusht/
+/// ablation.md, "Deployment detector": floors 0.02, 0.1, 0.25, 0.5, 0.75, 1 screened).
+pub const SCALE_FLOOR: f64 = 0.5;
 /// The stillness channel's `eps`.
 const STILLNESS_EPS: f64 = 1e-6;
 
@@ -612,9 +617,13 @@ mod tests {
         assert_eq!(d.context.edges, vec![0.0, 2.0]);
         assert_eq!((d.n, d.reference), (19, 4));
         let ChannelInput::Score { center, scale, .. } = &d.channels[0].input else { panic!() };
-        // Still bin: 200 values of 1: centre 1, scale floored at 2 % of the pooled one.
+        // Still bin: 200 values of 1: centre 1, no spread: scale floored at SCALE_FLOOR of the
+        // pooled spread ((p99 - median) / 2.326 over all 400 values).
         assert_eq!(center[0], 1.0);
-        assert!(scale[0] > 0.0 && scale[0] < 0.1 * scale[1].max(1e-9) + 1.0);
+        let mut all: Vec<f64> = reference.iter().flat_map(|e| e.0["s"].iter().map(|v| v.unwrap())).collect();
+        all.sort_by(f64::total_cmp);
+        let pooled = (quantile(&all, 0.99) - quantile(&all, 0.5)) / 2.326;
+        assert!((scale[0] - SCALE_FLOOR * pooled).abs() < 1e-12, "{} {pooled}", scale[0]);
         // Moving bin: 200 values of 5.00..5.52; no values above 2: pooled for bin 2.
         assert!(
             (center[1]

@@ -26,5 +26,5 @@ pub use evaluate::{EvalError, EvalSet, EvalSettings, common_scores, evaluate_met
 pub use events::{
     DEFAULT_CLEAR_AFTER_S, Delays, EventReport, EventRow, NominalAlarms, Outcome, apply_thresholds, evaluate_events,
 };
-pub use report::{DEFAULT_SCORES, MethodReport, Report, markdown};
+pub use report::{DEFAULT_SCORES, MethodReport, Report, events_markdown, markdown};
 pub use scores::{EpisodeScores, SCORES_FILE, ScoreFile, ScoreFileError, leading_missing, present};
