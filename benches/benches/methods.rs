@@ -102,6 +102,54 @@ fn main() {
     });
     rows.push(("world model (every wm score)".into(), wm_params, wm));
 
+    // What issue 22 added per robot-step: the scorer's motion measurements (inside the world
+    // model's row above, timed alone here: the change of the standardised state and of the
+    // latent since the last step) and the alerter's deployment detector step over the scores.
+    let latent = e.latents(0).len();
+    let (a, b) = (vec![0.25_f32; latent], vec![0.5_f32; latent]);
+    let (sa, sb) = ([0.1_f32, 0.2], [0.3_f32, 0.1]);
+    let measure = time(|| {
+        for _ in 0..e.steps() {
+            std::hint::black_box(wmwatch_model::score::motion_measurements(
+                std::hint::black_box(&a),
+                &b,
+                std::hint::black_box(&sa),
+                &sb,
+            ));
+        }
+        e.steps()
+    });
+    rows.push(("+ motion measurements (scorer)".into(), 0, measure));
+    let shipped =
+        wmwatch_conformal::thresholds::ThresholdsFile::load(&root.join("models/pusht-wm/thresholds.json")).unwrap();
+    let detector = &shipped.detectors[0];
+    let mut state = wmwatch_model::ScoreState::new();
+    let scored: Vec<wmwatch_model::StepScores> = (0..e.steps())
+        .map(|t| {
+            let input = wmwatch_model::StepInput {
+                episode_id: "bench",
+                step: t as u64,
+                latents: e.latents(t),
+                state: e.state(t),
+                action: e.action(t),
+            };
+            wmwatch_model::score_batch(&model, &mut [&mut state], &[input]).unwrap()[0]
+        })
+        .collect();
+    let names: Vec<&str> =
+        wmwatch_model::SCORE_NAMES.iter().chain(&wmwatch_model::MEASUREMENT_NAMES).copied().collect();
+    let series: Vec<Vec<Option<f64>>> =
+        scored.iter().map(|s| s.values().into_iter().chain(s.measurements()).collect()).collect();
+    let detect = time(|| {
+        let mut st = wmwatch_conformal::detector::DetectorState::new();
+        for row in &series {
+            let get = |n: &str| names.iter().position(|&m| m == n).and_then(|i| row[i]);
+            std::hint::black_box(st.push(detector, &get));
+        }
+        series.len()
+    });
+    rows.push(("+ deployment detector step (alerter)".into(), 0, detect));
+
     let data = TrainData {
         train: train.iter().map(|s| Box::new(s.episode.clone()) as Box<dyn EpisodeSource>).collect(),
         val: vec![Box::new(probe.episode.clone())],

@@ -191,7 +191,7 @@ pub struct EvalArgs {
     /// `models/pusht-wm/thresholds.json`) instead of calibrating: no Table I, only the event
     /// table of each of its rules over every nominal episode outside a calibration split and
     /// every failure episode, whatever its split. For fresh sets: other seeds, start delays, paces.
-    #[arg(long, value_name = "FILE", conflicts_with_all = ["methods", "baseline"])]
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["methods", "baselines"])]
     pub thresholds: Option<PathBuf>,
 }
 

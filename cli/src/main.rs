@@ -189,3 +189,13 @@ impl wmwatch_pipeline::Progress for Bars {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    /// Every subcommand's flags are consistent (an unknown id in `conflicts_with`, a duplicate
+    /// short flag, ...): clap checks these only when a debug build parses that subcommand.
+    #[test]
+    fn the_command_line_is_consistent() {
+        <super::Cli as clap::CommandFactory>::command().debug_assert();
+    }
+}

@@ -232,16 +232,7 @@ impl ScoreState {
     fn begin_step(&mut self, input: &StepInput<'_>, tokens: &[f32], state: &[f32]) -> StepErrors {
         let (prediction_error, surprise) = self.errors(input, tokens);
         let follows = prediction_error.is_some() && self.last_tokens.len() == tokens.len();
-        let motion = follows.then(|| {
-            let agent = if state.is_empty() {
-                0.0
-            } else {
-                (state.iter().zip(&self.last_state).map(|(a, b)| f64::from(a - b).powi(2)).sum::<f64>()
-                    / state.len() as f64)
-                    .sqrt() as f32
-            };
-            (agent, mse(tokens, &self.last_tokens))
-        });
+        let motion = follows.then(|| motion_measurements(tokens, &self.last_tokens, state, &self.last_state));
         self.last_tokens.clear();
         self.last_tokens.extend_from_slice(tokens);
         self.last_state.clear();
@@ -311,6 +302,19 @@ impl ScoreState {
 }
 
 /// Mean of `(a - b)^2`.
+/// A step's motion measurements from its standardised tokens and state and the last step's:
+/// `(agent_motion, latent_motion)` (see [`MEASUREMENT_NAMES`]); the agent's motion is 0 without
+/// a state.
+pub fn motion_measurements(tokens: &[f32], last_tokens: &[f32], state: &[f32], last_state: &[f32]) -> (f32, f32) {
+    let agent = if state.is_empty() {
+        0.0
+    } else {
+        (state.iter().zip(last_state).map(|(a, b)| f64::from(a - b).powi(2)).sum::<f64>() / state.len() as f64).sqrt()
+            as f32
+    };
+    (agent, mse(tokens, last_tokens))
+}
+
 fn mse(a: &[f32], b: &[f32]) -> f32 {
     let sum: f64 = a.iter().zip(b).map(|(m, z)| f64::from(m - z).powi(2)).sum();
     (sum / b.len() as f64) as f32
