@@ -243,7 +243,8 @@ async fn every_stage_passes_promtool_and_the_dashboard_and_rules_name_only_its_m
         ("ingest", r#"wmwatch_ingest_frames_published_total{robot="pusht-0"}"#),
         ("tokenizer", r#"wmwatch_tokenizer_frames_encoded_total{robot="pusht-0"}"#),
         ("scorer", r#"wmwatch_scorer_scores_published_total{robot="pusht-0"}"#),
-        ("alerter", r#"wmwatch_alerter_filtered_score{robot="pusht-0",score="wm_uncertainty_phase"}"#),
+        // The shipped thresholds hold the deployment detector: its statistic per robot.
+        ("alerter", r#"wmwatch_alerter_filtered_score{robot="pusht-0",score="wm_event"}"#),
     ];
     let mut pages = BTreeMap::new();
     for (stage, series) in main {

@@ -100,6 +100,14 @@ pub struct CalibrateArgs {
     pub scores: Vec<String>,
     #[command(flatten)]
     pub detector: DetectorArgs,
+    /// Calibrate from the series of a `wmwatch score` output (its calibration split's nominal
+    /// episodes) instead of scoring the data set again; its model must be --model.
+    #[arg(long, value_name = "FILE", conflicts_with = "baselines")]
+    pub scores_file: Option<PathBuf>,
+    /// With --scores-file: the detector's reference series (the train split's nominal episodes
+    /// of this scores.json, e.g. `wmwatch score REF --splits train`).
+    #[arg(long, value_name = "FILE", requires = "scores_file")]
+    pub reference_scores: Option<PathBuf>,
 }
 
 /// Flags of the deployment detector, shared by `calibrate` and `eval`.
@@ -203,11 +211,36 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     // The calibration split sets the thresholds; the reference's train split (the world
     // model's own nominal data) the detector's standardisation. Nothing else is scored.
     let baselines = load_all(&i.baselines).context("--baseline")?;
-    let mut file = score_dataset(&i.dataset, &i.model, &i.cache, &[Split::Calibration], &Bars::default())?;
-    add_scores(&mut file, &baselines, &i.dataset, &i.cache, &Bars::default())?;
+    let hash = model_hash(&i.model)?;
+    let file = match &a.scores_file {
+        Some(path) => {
+            let f = ScoreFile::load(path)?;
+            anyhow::ensure!(
+                f.model_hash == hash,
+                "{}: scores of model {}, not of --model {} ({hash})",
+                path.display(),
+                f.model_hash,
+                i.model.display()
+            );
+            f
+        }
+        None => {
+            let mut f = score_dataset(&i.dataset, &i.model, &i.cache, &[Split::Calibration], &Bars::default())?;
+            add_scores(&mut f, &baselines, &i.dataset, &i.cache, &Bars::default())?;
+            f
+        }
+    };
     let cal: Vec<&EpisodeScores> =
         file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
-    let reference_scores = if with_detector { i.reference_scores(&baselines)? } else { Vec::new() };
+    let reference_scores = match (&a.reference_scores, with_detector) {
+        (_, false) => Vec::new(),
+        (Some(path), true) => ScoreFile::load(path)?
+            .episodes
+            .into_iter()
+            .filter(|e| e.split == Some(Split::Train) && e.label == Label::Nominal)
+            .collect(),
+        (None, true) => i.reference_scores(&baselines)?,
+    };
     let reference: Vec<&EpisodeScores> = reference_scores.iter().collect();
     let provided: Vec<String> = cal.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
     let scores: Vec<String> = provided.iter().filter(|p| !MEASUREMENT_NAMES.contains(&p.as_str())).cloned().collect();
@@ -234,7 +267,7 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
         format_version: 1,
         dataset: i.dataset.display().to_string(),
         model: i.model.display().to_string(),
-        model_hash: model_hash(&i.model)?,
+        model_hash: hash,
         thresholds,
         detectors,
     };
