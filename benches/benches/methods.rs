@@ -86,17 +86,17 @@ fn main() {
     let (model, cards) = wmwatch_model::Ensemble::load(&root.join("models/pusht-wm")).unwrap();
     let wm_params: usize = cards.iter().map(|c| c.param_count).sum();
     let e = &probe.episode;
+    let input = |t: usize| wmwatch_model::StepInput {
+        episode_id: "bench",
+        step: t as u64,
+        latents: e.latents(t),
+        state: e.state(t),
+        action: e.action(t),
+    };
     let wm = time(|| {
         let mut state = wmwatch_model::ScoreState::new();
         for t in 0..e.steps() {
-            let input = wmwatch_model::StepInput {
-                episode_id: "bench",
-                step: t as u64,
-                latents: e.latents(t),
-                state: e.state(t),
-                action: e.action(t),
-            };
-            std::hint::black_box(wmwatch_model::score_batch(&model, &mut [&mut state], &[input]).unwrap());
+            std::hint::black_box(wmwatch_model::score_batch(&model, &mut [&mut state], &[input(t)]).unwrap());
         }
         e.steps()
     });
@@ -125,16 +125,7 @@ fn main() {
     let detector = &shipped.detectors[0];
     let mut state = wmwatch_model::ScoreState::new();
     let scored: Vec<wmwatch_model::StepScores> = (0..e.steps())
-        .map(|t| {
-            let input = wmwatch_model::StepInput {
-                episode_id: "bench",
-                step: t as u64,
-                latents: e.latents(t),
-                state: e.state(t),
-                action: e.action(t),
-            };
-            wmwatch_model::score_batch(&model, &mut [&mut state], &[input]).unwrap()[0]
-        })
+        .map(|t| wmwatch_model::score_batch(&model, &mut [&mut state], &[input(t)]).unwrap()[0])
         .collect();
     let names: Vec<&str> =
         wmwatch_model::SCORE_NAMES.iter().chain(&wmwatch_model::MEASUREMENT_NAMES).copied().collect();

@@ -234,11 +234,7 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
         file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
     let reference_scores = match (&a.reference_scores, with_detector) {
         (_, false) => Vec::new(),
-        (Some(path), true) => ScoreFile::load(path)?
-            .episodes
-            .into_iter()
-            .filter(|e| e.split == Some(Split::Train) && e.label == Label::Nominal)
-            .collect(),
+        (Some(path), true) => train_nominal(path)?,
         (None, true) => i.reference_scores(&baselines)?,
     };
     let reference: Vec<&EpisodeScores> = reference_scores.iter().collect();
@@ -326,11 +322,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     // --reference-scores file).
     let reference = match (&a.reference_scores, a.no_detector) {
         (_, true) => Vec::new(),
-        (Some(path), false) => ScoreFile::load(path)?
-            .episodes
-            .into_iter()
-            .filter(|e| e.split == Some(Split::Train) && e.label == Label::Nominal)
-            .collect(),
+        (Some(path), false) => train_nominal(path)?,
         (None, false) => i.reference_scores(&baselines)?,
     };
     wmwatch_eval::random::add_random(&mut file, a.seed);
@@ -513,4 +505,13 @@ fn judge(a: &EvalArgs, path: &std::path::Path) -> anyhow::Result<()> {
     print!("{md}");
     println!("-> {}", a.out.display());
     Ok(())
+}
+
+/// The train split's nominal episodes of a scores file: a `--reference-scores` file.
+fn train_nominal(path: &std::path::Path) -> anyhow::Result<Vec<EpisodeScores>> {
+    Ok(ScoreFile::load(path)?
+        .episodes
+        .into_iter()
+        .filter(|e| e.split == Some(Split::Train) && e.label == Label::Nominal)
+        .collect())
 }
