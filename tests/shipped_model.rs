@@ -67,6 +67,23 @@ fn shipped_model_files_agree() {
 }
 
 #[test]
+fn time_varied_model_files_agree() {
+    // models/pusht-wm-tv: trained on nominal episodes with start delays of 0-5 s and paces of
+    // 0.8-1.2, its detector calibrated on such episodes.
+    let dir = root().join("models/pusht-wm-tv");
+    let (model, cards) = Ensemble::load(&dir).unwrap();
+    assert_eq!(model.members(), 3);
+    for card in &cards {
+        assert_eq!(card.param_count, card.config.param_count());
+        assert!(card.dataset.starts_with("out/pusht-tv "), "{}", card.dataset);
+    }
+    let t = ThresholdsFile::load(&dir.join("thresholds.json")).unwrap();
+    assert_eq!(t.model_hash(), Some(wmwatch_model::ensemble::model_hash(&dir).unwrap()));
+    let [d] = t.detectors.as_slice() else { panic!("one detector") };
+    assert_eq!((d.alpha, d.n >= 99, t.thresholds.is_empty()), (0.01, true, true));
+}
+
+#[test]
 fn shipped_model_ranks_friction_half_above_nominal_and_its_detector_sees_a_recolor_at_once() {
     // Removed when the test ends.
     let scratch_dir = tempfile::Builder::new().prefix("wmwatch-shipped-").tempdir().unwrap();
