@@ -139,7 +139,7 @@ impl DetectorArgs {
         } else {
             spec.channels = Vec::new();
             for c in &self.channels {
-                let ch = ChannelSpec::parse(c).map_err(|e| anyhow::anyhow!("--channels {e}"))?;
+                let ch = ChannelSpec::parse(c).map_err(anyhow::Error::msg).context("--channels")?;
                 anyhow::ensure!(
                     has(&ch),
                     "--channels {c}: the model provides no such score (it has {})",
@@ -441,10 +441,7 @@ fn method_dirs(a: &EvalArgs) -> anyhow::Result<Vec<PathBuf>> {
     let methods: Vec<Method> = if a.methods.iter().any(|m| m == "all") {
         Method::ALL.to_vec()
     } else {
-        a.methods
-            .iter()
-            .map(|m| m.parse::<Method>().map_err(|e| anyhow::anyhow!("--methods: {e}")))
-            .collect::<Result<_, _>>()?
+        a.methods.iter().map(|m| m.parse::<Method>().context("--methods")).collect::<Result<_, _>>()?
     };
     let root = a.baseline_dir.clone().unwrap_or_else(|| a.out.join("baselines"));
     let mut nominal = None;

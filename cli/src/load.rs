@@ -21,6 +21,7 @@
 //! scorer's `--latents-from zenoh`) instead of shared memory: the central-scorer layout, with
 //! every hop on this host's loopback.
 
+use anyhow::Context;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -452,6 +453,6 @@ pub async fn run(args: LoadArgs) -> anyhow::Result<()> {
     fs_err::write(args.out.join("report.md"), &md)?;
     fs_err::write(args.out.join("latency.png"), plot(&levels, &args))?;
     println!("\n{md}\nwrote {}/report.md, report.json, latency.png", args.out.display());
-    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    session.close().await.map_err(anyhow::Error::from_boxed).context("closing the Zenoh session")?;
     Ok(())
 }

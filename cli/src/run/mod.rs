@@ -11,6 +11,7 @@
 
 mod summary;
 
+use anyhow::Context;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
@@ -246,7 +247,8 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         .declare_subscriber(wmwatch_proto::keys::fleet_liveliness(&fleet))
         .history(true)
         .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(anyhow::Error::from_boxed)
+        .context("subscribing to the fleet's liveliness tokens")?;
 
     // The source's command-line name (`configured` with --ingest-config).
     let source = match &args.ingest_config {
@@ -278,7 +280,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         let text = fs_err::read_to_string(file)?;
         let cfg: wmwatch_ingest::IngestConfig =
             wmwatch_runtime::config::parse_toml(&text, &file.display().to_string())?;
-        cfg.validate().map_err(|e| anyhow::anyhow!("{}: {e:#}", file.display()))?;
+        cfg.validate().with_context(|| file.display().to_string())?;
         args.robots = cfg.streams.len();
         ingest_args.extend(["--config".into(), file.display().to_string()]);
     } else {
@@ -345,7 +347,8 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     let alarms = rendezvous
         .declare_subscriber(wmwatch_proto::keys::fleet_key(&fleet, wmwatch_proto::keys::Leaf::Alarm))
         .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(anyhow::Error::from_boxed)
+        .context("subscribing to the fleet's alarms")?;
     let mut alarm_count = 0u64;
     let mut raised_alarms: Vec<wmwatch_proto::messages::Alarm> = Vec::new();
     children.insert(0, spawn("ingest", &ingest_args, args.metrics_port)?);

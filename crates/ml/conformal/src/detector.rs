@@ -667,7 +667,7 @@ mod tests {
     #[test]
     fn the_union_of_channels_holds_alpha_by_simulation() {
         let mut rng = SplitMix64::new(7);
-        let mut episode = |rng: &mut SplitMix64| {
+        let episode = |rng: &mut SplitMix64| {
             let motion: Vec<f64> = (0..30).map(|_| if rng.next_f64() < 0.5 { 0.0 } else { rng.next_f64() }).collect();
             let s: Vec<f64> = motion.iter().map(|&m| m * 3.0 + rng.normal()).collect();
             let lat: Vec<f64> = motion.iter().map(|&m| m * 0.1 + 0.01 * rng.next_f64()).collect();

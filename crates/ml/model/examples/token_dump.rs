@@ -46,7 +46,7 @@ fn main() {
                         }
                     }
                     out.lock().unwrap()[i] = buf;
-                    if i % 50 == 0 {
+                    if i.is_multiple_of(50) {
                         eprintln!("{i}/{}", ids.len());
                     }
                 }
