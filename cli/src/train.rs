@@ -265,11 +265,16 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
                 .progress_chars("=> "),
         );
         let t = std::time::Instant::now();
-        let stats =
-            wmwatch_model::nominal::fit_and_save(&a.out, &model, &data.train, a.nominal_windows, &mut |done, of| {
+        let stats = wmwatch_model::nominal_fit::fit_and_save(
+            &a.out,
+            &model,
+            &data.train,
+            a.nominal_windows,
+            &mut |done, of| {
                 bar.set_length(of as u64);
                 bar.set_position(done.min(of) as u64);
-            })?;
+            },
+        )?;
         bar.finish_and_clear();
         println!(
             "nominal statistics on {} training windows in {:.1} s -> {}",

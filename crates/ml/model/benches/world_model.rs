@@ -43,7 +43,7 @@ fn default_detector_ensemble(member: &WorldModelConfig) -> Ensemble {
     .unwrap();
     let eps = episodes(member, 4, 20);
     let mut stats = NominalStats::fit(&ensemble, &eps, 64, 64, &mut |_, _| {}).unwrap();
-    stats.step_profile = wmwatch_model::nominal::fit_step_profile(&ensemble, &eps).unwrap();
+    stats.step_profile = wmwatch_model::nominal_fit::fit_step_profile(&ensemble, &eps).unwrap();
     ensemble.with_nominal(stats).unwrap()
 }
 

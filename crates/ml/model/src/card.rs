@@ -12,7 +12,7 @@ use wmwatch_latents::EncoderIdentity;
 use crate::config::WorldModelConfig;
 use crate::error::ModelError;
 use crate::loss::LossTerms;
-use crate::train::TrainConfig;
+use crate::train_config::TrainConfig;
 
 pub use io::{CARD_FILE, LAST_WEIGHTS_FILE, OPTIMIZER_FILE, WEIGHTS_FILE, checkpoint_files, has_checkpoint};
 

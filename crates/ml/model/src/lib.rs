@@ -28,11 +28,13 @@ pub mod members;
 pub mod model;
 pub mod net;
 pub mod nominal;
+pub mod nominal_fit;
 mod params;
 pub mod preset;
 pub mod score;
 pub mod synthetic;
 pub mod train;
+pub mod train_config;
 
 pub use candle_core::Device;
 pub use card::{EpochRecord, ModelCard, StopReason};

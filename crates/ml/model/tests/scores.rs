@@ -281,7 +281,7 @@ fn ensemble_directories_load_hash_and_refuse_mixed_members() {
     let w1 = std::fs::read(dir.join("member-1/model.safetensors")).unwrap();
     let both: Vec<u8> = w0.iter().chain(&w1).copied().collect();
     assert_eq!(wmwatch_model::model_hash(&dir).unwrap(), wmwatch_latents::fnv1a(&both));
-    let stats = wmwatch_model::nominal::fit_and_save(&dir, &ens, &data.train, 50, &mut |_, _| {}).unwrap();
+    let stats = wmwatch_model::nominal_fit::fit_and_save(&dir, &ens, &data.train, 50, &mut |_, _| {}).unwrap();
     assert_eq!(stats.windows, 22);
     assert_ne!(wmwatch_model::model_hash(&dir).unwrap(), wmwatch_latents::fnv1a(&both));
     let (ens, _) = Ensemble::load(&dir).unwrap();
