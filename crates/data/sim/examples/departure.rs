@@ -5,24 +5,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use wmwatch_sim::{Episode, FaultSpec, Shown, SimConfig, first_evidence};
-
-fn corners(p: [f32; 3]) -> Vec<[f32; 2]> {
-    let (s, c) = p[2].sin_cos();
-    [
-        [-60.0f32, 0.0],
-        [60.0, 0.0],
-        [60.0, 30.0],
-        [15.0, 30.0],
-        [15.0, 120.0],
-        [-15.0, 120.0],
-        [-15.0, 30.0],
-        [-60.0, 30.0],
-    ]
-    .iter()
-    .map(|&[x, y]| [p[0] + c * x - s * y, p[1] + s * x + c * y])
-    .collect()
-}
+use wmwatch_sim::{Episode, FaultSpec, Shown, SimConfig, first_evidence, t_corners};
 
 fn main() {
     let a: Vec<String> = std::env::args().collect();
@@ -56,9 +39,9 @@ fn main() {
                 continue;
             };
             let d = |u: [f32; 2], v: [f32; 2]| ((u[0] - v[0]).powi(2) + (u[1] - v[1]).powi(2)).sqrt();
-            let m = corners(a.t_pose)
+            let m = t_corners(a.t_pose)
                 .iter()
-                .zip(corners(b.t_pose))
+                .zip(t_corners(b.t_pose))
                 .map(|(u, v)| d(*u, v))
                 .fold(d(a.agent, b.agent), f32::max);
             dep.push(m * size as f32 / 512.0);

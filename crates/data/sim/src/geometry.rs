@@ -101,6 +101,11 @@ impl Placement {
     }
 }
 
+/// The T's eight outline corners in workspace coordinates for a pose `[x, y, angle]`.
+pub fn t_corners(pose: [f32; 3]) -> [[f32; 2]; 8] {
+    Placement::new(pose).outline().map(|v| [v.x, v.y])
+}
+
 /// Outward unit normal of the outline edge `a -> b` (the outline has positive shoelace area).
 pub(crate) fn outward_normal(a: Vector, b: Vector) -> Vector {
     let d = (b - a).normalize_or_zero();

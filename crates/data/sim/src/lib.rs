@@ -42,7 +42,7 @@ pub use episode::{Episode, MAX_PACE, MIN_PACE, Shown, SimConfig, SimConfigError,
 pub use evidence::{EVIDENCE_PIXELS, Twin, first_evidence};
 pub use expert::{Expert, Observation};
 pub use fault::{FaultMode, FaultSpec, FaultSpecError, ParseFaultModeError, ParseFaultSpecError};
-pub use geometry::{AGENT_RADIUS, GOAL_POSE, T_AREA, WORKSPACE_SIZE, coverage, wrap_angle};
+pub use geometry::{AGENT_RADIUS, GOAL_POSE, T_AREA, WORKSPACE_SIZE, coverage, t_corners, wrap_angle};
 pub use render::{
     AGENT_BLUE, BACKGROUND, BLOCK_BLUE, FAULT_GREEN, FAULT_ORANGE, GOAL_GREEN, ImageSizeError, MAX_IMAGE_SIZE,
     MIN_IMAGE_SIZE, Renderer, Rgb, Scene, frame_len,

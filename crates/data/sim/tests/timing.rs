@@ -73,21 +73,7 @@ fn distance(u: [f32; 2], v: [f32; 2]) -> f32 {
 
 /// Largest distance of the agent or a corner of the T between two scenes, in workspace units.
 fn departure_units(agent_a: [f32; 2], t_a: [f32; 3], agent_b: [f32; 2], t_b: [f32; 3]) -> f32 {
-    let corners = |p: [f32; 3]| {
-        let (s, c) = p[2].sin_cos();
-        [
-            [-60.0f32, 0.0],
-            [60.0, 0.0],
-            [60.0, 30.0],
-            [15.0, 30.0],
-            [15.0, 120.0],
-            [-15.0, 120.0],
-            [-15.0, 30.0],
-            [-60.0, 30.0],
-        ]
-        .map(|[x, y]| [p[0] + c * x - s * y, p[1] + s * x + c * y])
-    };
-    let (ca, cb) = (corners(t_a), corners(t_b));
+    let (ca, cb) = (wmwatch_sim::t_corners(t_a), wmwatch_sim::t_corners(t_b));
     (0..8).map(|i| distance(ca[i], cb[i])).fold(distance(agent_a, agent_b), f32::max)
 }
 

@@ -78,6 +78,25 @@ fn mode_at_onset(e: &EpisodeScores) -> String {
     format!("{}@{}", e.fault_mode, e.fault_onset_step.unwrap_or(0))
 }
 
+/// The fault modes of `failures`, sorted, and the report's rows: every mode, then `mode@onset`
+/// for each mode with several onsets.
+fn modes_and_groups(failures: &[&EpisodeScores]) -> (Vec<String>, Vec<String>) {
+    let mut modes: Vec<String> = failures.iter().map(|e| e.fault_mode.clone()).collect();
+    modes.sort();
+    modes.dedup();
+    let mut groups = modes.clone();
+    for m in &modes {
+        let mut onsets: Vec<String> =
+            failures.iter().filter(|e| &e.fault_mode == m).map(|e| mode_at_onset(e)).collect();
+        onsets.sort_by_key(|g| g.rsplit('@').next().and_then(|n| n.parse::<u64>().ok()));
+        onsets.dedup();
+        if onsets.len() > 1 {
+            groups.extend(onsets);
+        }
+    }
+    (modes, groups)
+}
+
 impl<'a> EvalSet<'a> {
     /// Sorts the episodes of `file`; an error if there is no failure to evaluate on.
     pub fn new(file: &'a ScoreFile) -> Result<Self, EvalError> {
@@ -88,19 +107,7 @@ impl<'a> EvalSet<'a> {
         if failures.is_empty() {
             return Err(EvalError::NoFailures);
         }
-        let mut modes: Vec<String> = failures.iter().map(|e| e.fault_mode.clone()).collect();
-        modes.sort();
-        modes.dedup();
-        let mut groups = modes.clone();
-        for m in &modes {
-            let mut onsets: Vec<String> =
-                failures.iter().filter(|e| &e.fault_mode == m).map(|e| mode_at_onset(e)).collect();
-            onsets.sort_by_key(|g| g.rsplit('@').next().and_then(|n| n.parse::<u64>().ok()));
-            onsets.dedup();
-            if onsets.len() > 1 {
-                groups.extend(onsets);
-            }
-        }
+        let (modes, groups) = modes_and_groups(&failures);
         Ok(Self { nominal, calibration, failures, modes, groups })
     }
 
@@ -110,19 +117,7 @@ impl<'a> EvalSet<'a> {
     pub fn held_out(file: &'a ScoreFile) -> Self {
         let nominal: Vec<&EpisodeScores> = file.episodes.iter().filter(|e| e.label == Label::Nominal).collect();
         let failures: Vec<&EpisodeScores> = file.episodes.iter().filter(|e| e.label == Label::Failure).collect();
-        let mut modes: Vec<String> = failures.iter().map(|e| e.fault_mode.clone()).collect();
-        modes.sort();
-        modes.dedup();
-        let mut groups = modes.clone();
-        for m in &modes {
-            let mut onsets: Vec<String> =
-                failures.iter().filter(|e| &e.fault_mode == m).map(|e| mode_at_onset(e)).collect();
-            onsets.sort_by_key(|g| g.rsplit('@').next().and_then(|n| n.parse::<u64>().ok()));
-            onsets.dedup();
-            if onsets.len() > 1 {
-                groups.extend(onsets);
-            }
-        }
+        let (modes, groups) = modes_and_groups(&failures);
         Self { nominal, calibration: Vec::new(), failures, modes, groups }
     }
 

@@ -392,6 +392,25 @@ mod tests {
     use crate::fixture::{Counter, Fixture};
     use wmwatch_dataset::Split;
 
+    /// A scores file of `split`'s episodes with no series yet.
+    fn unscored(dataset: &std::path::Path, split: Split) -> ScoreFile {
+        let ds = Dataset::open(dataset).unwrap();
+        let episodes = ds
+            .split(split)
+            .map(|e| wmwatch_eval::EpisodeScores {
+                id: e.id.clone(),
+                split: e.split,
+                label: e.label,
+                fault_mode: e.fault_mode.clone(),
+                fault_onset_step: e.fault_onset_step,
+                first_evidence_step: e.first_evidence_step,
+                fps: e.fps,
+                scores: BTreeMap::new(),
+            })
+            .collect();
+        ScoreFile { model: "m".into(), model_hash: "0".into(), dataset: "d".into(), episodes }
+    }
+
     #[test]
     fn trains_loads_and_scores_a_latent_method_as_its_streaming_path() {
         let f = Fixture::new();
@@ -412,21 +431,8 @@ mod tests {
         let e = load_all(&[dir.clone(), dir.clone()]).unwrap_err();
         assert!(matches!(e, LoadError::SameScore { name: "sparc", .. }), "{e}");
 
-        let mut file = ScoreFile { model: "m".into(), model_hash: "0".into(), dataset: "d".into(), episodes: vec![] };
-        let ds = Dataset::open(&f.dataset).unwrap();
+        let mut file = unscored(&f.dataset, Split::Evaluation);
         let cache = LatentCache::open(&f.cache, None).unwrap();
-        for e in ds.split(Split::Evaluation) {
-            file.episodes.push(wmwatch_eval::EpisodeScores {
-                id: e.id.clone(),
-                split: e.split,
-                label: e.label,
-                fault_mode: e.fault_mode.clone(),
-                fault_onset_step: e.fault_onset_step,
-                first_evidence_step: e.first_evidence_step,
-                fps: e.fps,
-                scores: BTreeMap::new(),
-            });
-        }
         let counter = Counter::default();
         let timings = add_scores(&mut file, &loaded, &f.dataset, &f.cache, &counter).unwrap();
         assert_eq!(counter.get(), (2, 2, 1));
@@ -488,22 +494,9 @@ mod tests {
 
         // Scored on the frames: one score per cached step.
         let loaded = load_all(&[recon_dir]).unwrap();
-        let mut file = ScoreFile { model: "m".into(), model_hash: "0".into(), dataset: "d".into(), episodes: vec![] };
-        let ds = Dataset::open(&f.dataset).unwrap();
-        for e in ds.split(Split::Calibration) {
-            file.episodes.push(wmwatch_eval::EpisodeScores {
-                id: e.id.clone(),
-                split: e.split,
-                label: e.label,
-                fault_mode: e.fault_mode.clone(),
-                fault_onset_step: e.fault_onset_step,
-                first_evidence_step: e.first_evidence_step,
-                fps: e.fps,
-                scores: BTreeMap::new(),
-            });
-        }
+        let mut file = unscored(&f.dataset, Split::Calibration);
         add_scores(&mut file, &loaded, &f.dataset, &f.cache, &crate::Silent).unwrap();
-        let images = episode_images(&ds, &file.episodes[0].id).unwrap();
+        let images = episode_images(&Dataset::open(&f.dataset).unwrap(), &file.episodes[0].id).unwrap();
         let mut state = recon.new_state();
         for (t, step) in images.iter().enumerate() {
             let input = StepInput { latents: &[], state: &[], images: step };
