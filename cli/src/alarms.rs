@@ -7,11 +7,11 @@
 //! asked for again from the last alarm shown, so that alarms raised while the two could not
 //! hear each other are shown too (before the live ones that came in meanwhile).
 
-use std::collections::BTreeSet;
 use std::time::Duration;
 
 use anyhow::Context;
 use wmwatch_alerter::HistoryQuery;
+use wmwatch_alerter::client::{Shown, fetch_history};
 use wmwatch_proto::keys::{self, Leaf};
 use wmwatch_proto::messages::{Alarm, AlarmKind};
 use wmwatch_proto::{FleetId, RobotId};
@@ -62,75 +62,27 @@ fn line(a: &Alarm, json: bool) -> String {
     )
 }
 
-/// The alarms printed so far, by sequence number and time (a number alone is not enough: an
-/// alarm the alerter could not journal may see its number again after a restart).
-#[derive(Debug, Default)]
-struct Shown {
-    seen: BTreeSet<(u64, u64)>,
-    last_seq: u64,
-}
-
-impl Shown {
-    /// The most remembered; past it the oldest are forgotten (they will not come again).
-    const MAX: usize = 100_000;
-
-    /// Prints, in sequence order, the alarms not printed yet.
-    fn print_new(&mut self, alarms: impl IntoIterator<Item = Alarm>, json: bool) {
-        let mut alarms: Vec<Alarm> = alarms.into_iter().collect();
-        alarms.sort_by_key(|a| a.seq);
-        for alarm in alarms {
-            if self.seen.insert((alarm.seq, alarm.time_ns)) {
-                println!("{}", line(&alarm, json));
-                self.last_seq = self.last_seq.max(alarm.seq);
-                if self.seen.len() > Self::MAX {
-                    self.seen.pop_first();
-                }
-            }
-        }
+/// Prints the alarms `shown` has not shown yet.
+fn print_new(shown: &mut Shown, alarms: impl IntoIterator<Item = Alarm>, json: bool) {
+    for alarm in shown.take_new(alarms) {
+        println!("{}", line(&alarm, json));
     }
 }
 
-/// Asks the alerter for the history `asked` for, up to `attempts` times (half a second apart)
-/// until some alerter answers; `None` if none did.
+/// The history `asked` for, the malformed replies reported.
 async fn history(
     session: &zenoh::Session,
     fleet: &FleetId,
     asked: &HistoryQuery,
     attempts: usize,
 ) -> anyhow::Result<Option<Vec<Alarm>>> {
-    let selector = format!("{}?{}", keys::alarm_history_key(fleet), asked.to_parameters());
-    let mut history = Vec::new();
-    for attempt in 0..attempts {
-        if attempt > 0 {
-            tokio::time::sleep(Duration::from_millis(500)).await;
+    let got = fetch_history(session, fleet, asked, attempts).await?;
+    Ok(got.map(|(alarms, malformed)| {
+        if malformed > 0 {
+            eprintln!("skipped {malformed} malformed history replies");
         }
-        // Every reply has the history key: no consolidation, or only the last would be kept.
-        let replies = session
-            .get(selector.as_str())
-            .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(Duration::from_secs(2))
-            .await
-            .map_err(anyhow::Error::from_boxed)
-            .with_context(|| format!("history query {selector}"))?;
-        let mut answered = false;
-        while let Ok(reply) = replies.recv_async().await {
-            answered = true;
-            match reply.result() {
-                Ok(sample) => match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
-                    Ok(alarm) => history.push(alarm),
-                    Err(e) => eprintln!("skipping a malformed history reply: {e}"),
-                },
-                Err(e) => anyhow::bail!(
-                    "the alerter refused the history query: {}",
-                    e.payload().try_to_string().unwrap_or_default()
-                ),
-            }
-        }
-        if answered {
-            return Ok(Some(history));
-        }
-    }
-    Ok(None)
+        alarms
+    }))
 }
 
 /// Runs the client.
@@ -168,7 +120,7 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
     // for up to about 20 s.
     let mut shown = Shown::default();
     match history(&session, &fleet, &asked, 40).await? {
-        Some(alarms) => shown.print_new(alarms, a.json),
+        Some(alarms) => print_new(&mut shown, alarms, a.json),
         None => eprintln!("no alerter answered the history query (it may have no alarms yet, or be unreachable)"),
     }
     if !a.follow {
@@ -193,9 +145,9 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
                 if t.kind() == zenoh::sample::SampleKind::Put {
                     // Back: what it raised while we could not hear it (live alarms that came in
                     // meanwhile wait in the subscriber's queue and are printed after).
-                    let since = HistoryQuery { since_seq: shown.last_seq.max(a.since_seq), ..asked.clone() };
+                    let since = HistoryQuery { since_seq: shown.last_seq().max(a.since_seq), ..asked.clone() };
                     match history(&session, &fleet, &since, 3).await {
-                        Ok(Some(alarms)) => shown.print_new(alarms, a.json),
+                        Ok(Some(alarms)) => print_new(&mut shown, alarms, a.json),
                         // Nothing missed (an empty answer and none look the same).
                         Ok(None) => {}
                         Err(e) => eprintln!("the alerter is back; {e:#}"),
@@ -206,7 +158,7 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
         };
         match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
             // Skip what the history already printed (the live subscription overlaps it).
-            Ok(alarm) => shown.print_new([alarm], a.json),
+            Ok(alarm) => print_new(&mut shown, [alarm], a.json),
             Err(e) => eprintln!("skipping a malformed alarm: {e}"),
         }
     }

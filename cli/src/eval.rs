@@ -4,12 +4,11 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use wmwatch_baselines::{Method, NonConformity};
-use wmwatch_conformal::detector::{self, ChannelSpec, DetectorSpec};
+use wmwatch_conformal::detector::DetectorSpec;
 use wmwatch_conformal::thresholds::ThresholdsFile;
 use wmwatch_conformal::{self as conformal, FilterSpec, FilterStart};
 use wmwatch_dataset::{Label, Split};
 use wmwatch_eval::{EpisodeScores, EvalSet, EvalSettings, Report, SCORES_FILE, ScoreFile, plots};
-use wmwatch_model::MEASUREMENT_NAMES;
 use wmwatch_pipeline::baselines::{Loaded, add_scores, load_all};
 use wmwatch_pipeline::{model_hash, score_dataset};
 
@@ -129,30 +128,7 @@ pub struct DetectorArgs {
 impl DetectorArgs {
     /// The detector to fit at `alpha`, its channels checked against the scores `provided`.
     pub fn spec(&self, alpha: f64, provided: &[String]) -> anyhow::Result<DetectorSpec> {
-        let has = |c: &ChannelSpec| match c {
-            ChannelSpec::Spike { score } | ChannelSpec::Cusum { score, .. } => provided.contains(score),
-            ChannelSpec::Stillness => provided.iter().any(|p| p == detector::LATENT_MOTION),
-        };
-        let mut spec = DetectorSpec::default_at(alpha);
-        if self.channels.is_empty() {
-            spec.channels.retain(has);
-        } else {
-            spec.channels = Vec::new();
-            for c in &self.channels {
-                let ch = ChannelSpec::parse(c).map_err(anyhow::Error::msg).context("--channels")?;
-                anyhow::ensure!(
-                    has(&ch),
-                    "--channels {c}: the model provides no such score (it has {})",
-                    provided.join(", ")
-                );
-                spec.channels.push(ch);
-            }
-        }
-        anyhow::ensure!(
-            provided.iter().any(|p| p == detector::AGENT_MOTION) && !spec.channels.is_empty(),
-            "the model's scores have no motion measurements or no detector channel: a model of an older scorer?"
-        );
-        Ok(spec)
+        wmwatch_eval::detector_spec(alpha, provided, &self.channels).context("--channels")
     }
 }
 
@@ -239,19 +215,7 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     };
     let reference: Vec<&EpisodeScores> = reference_scores.iter().collect();
     let provided: Vec<String> = cal.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
-    let scores: Vec<String> = provided.iter().filter(|p| !MEASUREMENT_NAMES.contains(&p.as_str())).cloned().collect();
-    let names: Vec<String> = if a.scores.iter().any(|n| n == "all") {
-        scores
-    } else {
-        for n in &a.scores {
-            anyhow::ensure!(
-                scores.contains(n),
-                "--scores {n}: neither the model nor a --baseline provides it (they have {})",
-                scores.join(", ")
-            );
-        }
-        a.scores.clone()
-    };
+    let names = wmwatch_eval::rule_scores(&provided, &a.scores).context("--scores")?;
     let thresholds = wmwatch_eval::score_thresholds(&cal, &names, i.alpha, i.filter())?;
     let detectors = if with_detector {
         let spec = a.detector.spec(i.alpha, &provided)?;
@@ -367,30 +331,16 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             set.calibration.first().map(|e| e.scores.keys().cloned().collect()).unwrap_or_default();
         let spec = DetectorArgs { detector: true, channels: a.channels.clone() }.spec(i.alpha, &provided)?;
         let refs: Vec<&EpisodeScores> = reference.iter().collect();
-        match wmwatch_eval::detector(&spec, &refs, &set.calibration) {
-            Ok(d) => {
-                let stat = |e: &EpisodeScores| Some(wmwatch_eval::detector_statistic(&d, e));
-                events.insert(
-                    0,
-                    wmwatch_eval::evaluate_events(&set, &d.name, &stat, detector::Detector::THRESHOLD, i.alpha, clear),
-                );
+        match wmwatch_eval::detector_events(&set, &spec, &refs, clear)? {
+            Ok((d, e)) => {
+                events.insert(0, e);
                 detectors.push(d);
             }
             // Too small a calibration split for alpha / J leaves the detector out, not Table I.
-            Err(
-                e @ detector::FitDetectorError::Calibrate {
-                    source: wmwatch_conformal::CalibrateError::TooFew { .. },
-                    ..
-                },
-            ) => {
-                let why = format!(
-                    "The deployment detector was left out: {}.",
-                    anyhow::Error::from(e).chain().map(|c| c.to_string()).collect::<Vec<_>>().join(": ")
-                );
+            Err(why) => {
                 eprintln!("wmwatch: {why}");
                 detector_note = Some(why);
             }
-            Err(e) => return Err(e.into()),
         }
     }
     let chance = wmwatch_eval::random::chance_note(&methods, set.nominal.len(), set.failures.len(), i.alpha);
@@ -483,13 +433,8 @@ fn judge(a: &EvalArgs, path: &std::path::Path) -> anyhow::Result<()> {
         file.model_hash,
         i.model.display()
     );
-    let set = EvalSet::held_out(&file);
-    anyhow::ensure!(
-        !set.nominal.is_empty() || !set.failures.is_empty(),
-        "{}: no episodes to judge",
-        i.dataset.display()
-    );
-    let events = wmwatch_eval::apply_thresholds(&set, &th, wmwatch_eval::DEFAULT_CLEAR_AFTER_S);
+    let events = wmwatch_eval::judge(&file, &th, wmwatch_eval::DEFAULT_CLEAR_AFTER_S)
+        .with_context(|| format!("{} judged by {}", i.dataset.display(), path.display()))?;
     let md = format!(
         "# {} judged by {}\n\nCommand: `{}`\n{}",
         i.dataset.display(),
@@ -506,9 +451,5 @@ fn judge(a: &EvalArgs, path: &std::path::Path) -> anyhow::Result<()> {
 
 /// The train split's nominal episodes of a scores file: a `--reference-scores` file.
 fn train_nominal(path: &std::path::Path) -> anyhow::Result<Vec<EpisodeScores>> {
-    Ok(ScoreFile::load(path)?
-        .episodes
-        .into_iter()
-        .filter(|e| e.split == Some(Split::Train) && e.label == Label::Nominal)
-        .collect())
+    Ok(ScoreFile::load(path)?.nominal_in(Split::Train))
 }

@@ -9,26 +9,14 @@ mod eval;
 mod frames;
 mod import_lerobot;
 mod import_rosbag;
-mod load;
 mod probe;
 mod router;
-mod run;
 mod score;
 mod sim;
 mod train;
 
 use clap::{Parser, Subcommand};
 
-/// The services' Prometheus text, read for `wmwatch run`'s summaries (runtime's exposition).
-mod metrics_text {
-    pub use wmwatch_runtime::exposition::histogram_quantile;
-    pub use wmwatch_runtime::metrics::sample;
-}
-
-/// CPU time and resident memory of the stages (runtime's procstat).
-mod procstat {
-    pub use wmwatch_runtime::procstat::CpuMeter;
-}
 use wmwatch_runtime::service::Exit;
 
 #[derive(Debug, Parser)]
@@ -45,10 +33,10 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run the pipeline on the built-in defaults and print a per-second summary.
-    Run(run::RunArgs),
+    Run(Box<wmwatch_launch::run::RunArgs>),
     /// Load test: N synthetic robots through every stage, for a sweep of N; throughput,
     /// capture-to-score and capture-to-alarm latency, CPU, memory and drops per level.
-    Load(load::LoadArgs),
+    Load(wmwatch_launch::load::LoadArgs),
     /// Run the ingest service in this process (same as the wmwatch-ingest binary).
     Ingest(Box<wmwatch_ingest::cli::IngestArgs>),
     /// Run the tokenizer service in this process (same as the wmwatch-tokenizer binary).
@@ -121,8 +109,8 @@ fn main() -> std::process::ExitCode {
 async fn run_command(command: Command) -> Exit {
     wmwatch_runtime::telemetry::init_tracing();
     let result = match command {
-        Command::Run(a) => run::run(a).await,
-        Command::Load(a) => load::run(a).await,
+        Command::Run(a) => wmwatch_launch::run::run(*a).await,
+        Command::Load(a) => wmwatch_launch::load::run(a).await,
         Command::Ingest(_) | Command::Tokenizer(_) | Command::Scorer(_) | Command::Alerter(_) => {
             unreachable!("main launches the services")
         }

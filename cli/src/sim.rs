@@ -8,7 +8,7 @@ use anyhow::Context;
 use wmwatch_dataset::ImageEncoding;
 use wmwatch_plot::font::{draw_text, text_width};
 use wmwatch_sim::record::{self, FaultBatch, RecordPlan};
-use wmwatch_sim::{Episode, FaultMode, FaultSpec, SUCCESS_COVERAGE, SimConfig, TimeVariation};
+use wmwatch_sim::{Episode, FaultMode, FaultSpec, SimConfig, TimeVariation};
 
 /// `wmwatch sim ...`
 #[derive(Debug, clap::Subcommand)]
@@ -173,18 +173,7 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
     let faults = wmwatch_sim::all_faults(a.onset);
     let start = Instant::now();
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let rows: Vec<_> = std::thread::scope(|s| {
-        let chunks: Vec<_> = faults.chunks(faults.len().div_ceil(threads)).collect();
-        let handles: Vec<_> = chunks
-            .into_iter()
-            .map(|chunk| {
-                let base = base.clone();
-                s.spawn(move || wmwatch_sim::fault_effects(&base, a.seed..a.seed + a.seeds, chunk))
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().expect("no panic")).collect()
-    });
-    let rows: Vec<_> = rows.into_iter().collect::<Result<Vec<_>, _>>()?.into_iter().flatten().collect();
+    let rows = wmwatch_sim::fault_effects_parallel(&base, a.seed..a.seed + a.seeds, &faults, threads)?;
     println!(
         "{} seeds per row from seed {}, {} steps at {} fps, faults from step {} ({:.1} s)\n",
         a.seeds,
@@ -194,29 +183,7 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
         a.onset,
         start.elapsed().as_secs_f64()
     );
-    println!(
-        "{:<16} {:>9} {:>10} {:>13} {:>15} {:>22}",
-        "mode", "success", "at end", "mean steps", "final coverage", "T travel 1 s after push"
-    );
-    for r in &rows {
-        let name = r.fault.map(|f| f.mode.name().to_string()).unwrap_or_else(|| "nominal".into());
-        println!(
-            "{name:<16} {:>8.1}% {:>9.1}% {:>13} {:>15.3} {:>16.1} units ({} releases)",
-            100.0 * r.success_rate,
-            100.0 * r.final_success_rate,
-            if r.mean_steps_to_success.is_finite() { format!("{:.1}", r.mean_steps_to_success) } else { "-".into() },
-            r.mean_final_coverage,
-            r.mean_post_contact_travel,
-            r.release_events
-        );
-    }
-    let nominal = &rows[0];
-    println!(
-        "\nexpert: {:.1}% of {} nominal episodes reach coverage > {SUCCESS_COVERAGE} within {} steps (target >= 90%)",
-        100.0 * nominal.success_rate,
-        nominal.episodes,
-        base.steps
-    );
+    print!("{}", wmwatch_sim::effects_table(&rows, base.steps));
     Ok(())
 }
 

@@ -17,6 +17,7 @@
 //! the next alarm tries the disk again.
 
 pub mod cli;
+pub mod client;
 pub mod config;
 pub mod detector;
 pub mod history;

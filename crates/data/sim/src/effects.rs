@@ -47,6 +47,52 @@ pub fn post_contact_travel(records: &[StepRecord], window: usize) -> Vec<f32> {
     out
 }
 
+/// [`fault_effects`] with the faults shared out over `threads` scoped threads, in the order of
+/// `faults`.
+pub fn fault_effects_parallel(
+    base: &SimConfig,
+    seeds: Range<u64>,
+    faults: &[Option<FaultSpec>],
+    threads: usize,
+) -> Result<Vec<FaultEffect>, SimConfigError> {
+    let chunk = faults.len().div_ceil(threads.max(1)).max(1);
+    let rows: Vec<_> = std::thread::scope(|s| {
+        let handles: Vec<_> = faults.chunks(chunk).map(|c| s.spawn(|| fault_effects(base, seeds.clone(), c))).collect();
+        handles.into_iter().map(|h| h.join().expect("a fault's episodes do not panic")).collect()
+    });
+    Ok(rows.into_iter().collect::<Result<Vec<_>, _>>()?.into_iter().flatten().collect())
+}
+
+/// The table `wmwatch sim check` prints: one row per fault (nominal first, as
+/// [`all_faults`] orders them), then the expert's success rate on the nominal row.
+pub fn effects_table(rows: &[FaultEffect], steps: u32) -> String {
+    let mut out = format!(
+        "{:<16} {:>9} {:>10} {:>13} {:>15} {:>22}\n",
+        "mode", "success", "at end", "mean steps", "final coverage", "T travel 1 s after push"
+    );
+    for r in rows {
+        let name = r.fault.map_or("nominal", |f| f.mode.name());
+        let steps =
+            if r.mean_steps_to_success.is_finite() { format!("{:.1}", r.mean_steps_to_success) } else { "-".into() };
+        out.push_str(&format!(
+            "{name:<16} {:>8.1}% {:>9.1}% {steps:>13} {:>15.3} {:>16.1} units ({} releases)\n",
+            100.0 * r.success_rate,
+            100.0 * r.final_success_rate,
+            r.mean_final_coverage,
+            r.mean_post_contact_travel,
+            r.release_events
+        ));
+    }
+    if let Some(nominal) = rows.iter().find(|r| r.fault.is_none()) {
+        out.push_str(&format!(
+            "\nexpert: {:.1}% of {} nominal episodes reach coverage > {SUCCESS_COVERAGE} within {steps} steps (target >= 90%)\n",
+            100.0 * nominal.success_rate,
+            nominal.episodes,
+        ));
+    }
+    out
+}
+
 /// One fault's effect over a set of seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FaultEffect {
@@ -140,5 +186,24 @@ mod tests {
         assert_eq!(post_contact_travel(&rs, 3), vec![9.0]);
         // With a long window it stops at step 5, before the next contact (x = 15).
         assert_eq!(post_contact_travel(&rs, 20), vec![10.0]);
+    }
+
+    #[test]
+    fn the_parallel_effects_are_the_sequential_ones_in_order() {
+        let base = SimConfig { steps: 30, image_size: 64, ..SimConfig::default() };
+        let faults =
+            [None, Some(FaultSpec::new(FaultMode::FrictionZero, 5)), Some(FaultSpec::new(FaultMode::RecolorGreen, 5))];
+        let seq = fault_effects(&base, 0..2, &faults).unwrap();
+        for threads in [1, 2, 5] {
+            // Debug forms: a mean over no successes is NaN, which `==` never equals.
+            assert_eq!(
+                format!("{:?}", fault_effects_parallel(&base, 0..2, &faults, threads).unwrap()),
+                format!("{seq:?}")
+            );
+        }
+        let table = effects_table(&seq, base.steps);
+        let modes: Vec<&str> = table.lines().skip(1).take(3).map(|l| l.split_whitespace().next().unwrap()).collect();
+        assert_eq!(modes, ["nominal", "friction-zero", "recolor-green"]);
+        assert!(table.contains("nominal episodes reach coverage > 0.95 within 30 steps"), "{table}");
     }
 }

@@ -36,7 +36,8 @@ mod rng;
 mod world;
 
 pub use effects::{
-    FaultEffect, SUCCESS_COVERAGE, all_faults, fault_effects, first_success, post_contact_travel, run_episode,
+    FaultEffect, SUCCESS_COVERAGE, all_faults, effects_table, fault_effects, fault_effects_parallel, first_success,
+    post_contact_travel, run_episode,
 };
 pub use episode::{Episode, MAX_PACE, MIN_PACE, Shown, SimConfig, SimConfigError, StepRecord, TimeVariation};
 pub use evidence::{EVIDENCE_PIXELS, Twin, first_evidence};

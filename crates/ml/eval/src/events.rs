@@ -18,11 +18,11 @@
 //! any alarm and the false alarms per robot-hour.
 
 use serde::{Deserialize, Serialize};
-use wmwatch_conformal::detector::Detector;
-use wmwatch_conformal::raised_at;
+use wmwatch_conformal::detector::{Detector, DetectorSpec, FitDetectorError};
 use wmwatch_conformal::thresholds::ThresholdsFile;
+use wmwatch_conformal::{CalibrateError, raised_at};
 
-use crate::{EpisodeScores, EvalSet};
+use crate::{EpisodeScores, EvalSet, ScoreFile};
 
 /// The alerter's default hold before an alarm clears, in seconds.
 pub const DEFAULT_CLEAR_AFTER_S: f64 = 2.0;
@@ -222,6 +222,71 @@ pub fn apply_thresholds(set: &EvalSet<'_>, file: &ThresholdsFile, clear_after_s:
         evaluate_events(set, &t.score, &stat, t.threshold, t.alpha, clear_after_s)
     });
     detectors.chain(scores).collect()
+}
+
+/// Why a data set cannot be judged by a thresholds file.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum JudgeError {
+    /// The thresholds were fitted on another model's scores.
+    #[error("thresholds of model {thresholds}, scores of model {scores}: the alerter would refuse them")]
+    ModelMismatch {
+        /// The thresholds file's model hash.
+        thresholds: String,
+        /// The scores' model hash.
+        scores: String,
+    },
+    /// Neither a held-out nominal episode nor a failure episode.
+    #[error("no episodes to judge")]
+    Empty,
+}
+
+/// `wmwatch eval --thresholds`: the event tables of a thresholds file's rules over the held-out
+/// episodes of a scores file ([`EvalSet::held_out`]), after checking that both are of one model.
+pub fn judge(
+    file: &ScoreFile,
+    thresholds: &ThresholdsFile,
+    clear_after_s: f64,
+) -> Result<Vec<EventReport>, JudgeError> {
+    if file.model_hash != thresholds.model_hash {
+        return Err(JudgeError::ModelMismatch {
+            thresholds: thresholds.model_hash.clone(),
+            scores: file.model_hash.clone(),
+        });
+    }
+    let set = EvalSet::held_out(file);
+    if set.nominal.is_empty() && set.failures.is_empty() {
+        return Err(JudgeError::Empty);
+    }
+    Ok(apply_thresholds(&set, thresholds, clear_after_s))
+}
+
+/// The deployment detector fitted on `reference` (its standardisation) and the calibration
+/// split of `set` (its thresholds), with its event table over `set`. A calibration split too
+/// small for the detector's alpha per channel is `Ok(Err(why))`: the detector is left out with
+/// that note, the rest of an evaluation goes on.
+pub fn detector_events(
+    set: &EvalSet<'_>,
+    spec: &DetectorSpec,
+    reference: &[&EpisodeScores],
+    clear_after_s: f64,
+) -> Result<Result<(Detector, EventReport), String>, FitDetectorError> {
+    match crate::detector(spec, reference, &set.calibration) {
+        Ok(d) => {
+            let stat = |e: &EpisodeScores| Some(crate::detector_statistic(&d, e));
+            let events = evaluate_events(set, &d.name, &stat, Detector::THRESHOLD, spec.alpha, clear_after_s);
+            Ok(Ok((d, events)))
+        }
+        Err(e @ FitDetectorError::Calibrate { source: CalibrateError::TooFew { .. }, .. }) => {
+            let mut why = e.to_string();
+            let mut source = std::error::Error::source(&e);
+            while let Some(s) = source {
+                why.push_str(&format!(": {s}"));
+                source = s.source();
+            }
+            Ok(Err(format!("The deployment detector was left out: {why}.")))
+        }
+        Err(e) => Err(e),
+    }
 }
 
 #[cfg(test)]

@@ -21,10 +21,14 @@ pub mod random;
 mod report;
 mod scores;
 
-pub use calibrate::{ScoreThresholdError, detector, detector_statistic, filtered_series, score_thresholds};
+pub use calibrate::{
+    DetectorSpecError, ScoreThresholdError, UnknownScoreError, detector, detector_spec, detector_statistic,
+    filtered_series, rule_scores, score_thresholds,
+};
 pub use evaluate::{EvalError, EvalSet, EvalSettings, common_scores, evaluate_method, median};
 pub use events::{
-    DEFAULT_CLEAR_AFTER_S, Delays, EventReport, EventRow, NominalAlarms, Outcome, apply_thresholds, evaluate_events,
+    DEFAULT_CLEAR_AFTER_S, Delays, EventReport, EventRow, JudgeError, NominalAlarms, Outcome, apply_thresholds,
+    detector_events, evaluate_events, judge,
 };
 pub use report::{DEFAULT_SCORES, MethodReport, Report, events_markdown, markdown};
 pub use scores::{EpisodeScores, SCORES_FILE, ScoreFile, ScoreFileError, leading_missing, present};

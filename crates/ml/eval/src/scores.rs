@@ -86,6 +86,11 @@ impl ScoreFile {
         serde_json::from_slice(&bytes).map_err(|source| ScoreFileError::Parse { path: path.into(), source })
     }
 
+    /// The nominal episodes of one split (e.g. the train split of a `--reference-scores` file).
+    pub fn nominal_in(self, split: Split) -> Vec<EpisodeScores> {
+        self.episodes.into_iter().filter(|e| e.split == Some(split) && e.label == Label::Nominal).collect()
+    }
+
     /// Writes the file as compact JSON.
     pub fn save(&self, path: &Path) -> Result<(), ScoreFileError> {
         let bytes = serde_json::to_vec(self).expect("a score file serializes: its map keys are strings");

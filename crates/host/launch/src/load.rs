@@ -112,7 +112,7 @@ pub struct Level {
 /// p50, p99 and max (NaN when empty).
 fn quantiles(v: &mut [f64]) -> [f64; 3] {
     v.sort_by(f64::total_cmp);
-    [crate::run::pct(v, 0.5), crate::run::pct(v, 0.99), crate::run::pct(v, 1.0)]
+    [crate::pct(v, 0.5), crate::pct(v, 0.99), crate::pct(v, 1.0)]
 }
 
 /// The load-test detector: one world model of the default configuration for the bundled encoder's latents of
@@ -258,7 +258,7 @@ async fn level(
     stages.push(("ingest", ingest));
     let mut children = Vec::new();
     for (name, a) in &stages {
-        let child = crate::run::start_logged(a, Some(&files.join(format!("{name}.log"))))?;
+        let child = crate::stage::start_logged(a, Some(&files.join(format!("{name}.log"))))?;
         let pid = child.id().unwrap_or(0);
         children.push((*name, child, pid));
         if *name != "ingest" {
@@ -319,20 +319,11 @@ async fn level(
         children.iter().map(|(n, _, pid)| (n.to_string(), rss_mib(*pid).unwrap_or(f64::NAN))).collect();
     let mut stage_drops = Vec::new();
     for (i, name) in ["ingest", "tokenizer", "scorer", "alerter"].iter().enumerate() {
-        if let Some(text) = crate::run::scrape(port + i as u16).await {
+        if let Some(text) = crate::stage::scrape(port + i as u16).await {
             stage_drops.push((name.to_string(), wmwatch_runtime::exposition::dropped_total(&text)));
         }
     }
-    for (_, child, _) in &mut children {
-        if let Some(pid) = child.id().and_then(|p| rustix::process::Pid::from_raw(p as i32)) {
-            rustix::process::kill_process(pid, rustix::process::Signal::TERM).ok();
-        }
-    }
-    for (_, child, _) in &mut children {
-        if tokio::time::timeout(Duration::from_secs(10), child.wait()).await.is_err() {
-            child.kill().await.ok();
-        }
-    }
+    crate::stage::stop(&mut children.iter_mut().map(|(_, c, _)| c).collect::<Vec<_>>()).await;
     let capture_to_score_ms = quantiles(&mut score_ms);
     let drop_fraction = if received + gaps == 0 { 1.0 } else { gaps as f64 / (received + gaps) as f64 };
     let expected_per_s = robots as f64 * args.fps;

@@ -1,6 +1,6 @@
-//! The closing detection summary of `wmwatch run`: per robot, its fault, whether and when the
-//! alerter caught it (from the onset and from the fault's first evidence), and the alarms
-//! raised where no fault was on.
+//! The closing summaries of `wmwatch run`: the tokenizer's latencies from its metrics, and the
+//! detection summary: per robot, its fault, whether and when the alerter caught it (from the
+//! onset and from the fault's first evidence), and the alarms raised where no fault was on.
 //!
 //! On the simulator the first evidence is known exactly: the run's streams are deterministic
 //! (robot `i` plays episodes of seed `1000 i + e`, the ingest's rule), so the episode the fault
@@ -12,14 +12,14 @@ use wmwatch_eval::Outcome;
 use wmwatch_proto::messages::Alarm;
 use wmwatch_sim::{FaultMode, FaultSpec, SimConfig, TimeVariation};
 
-use super::PlannedFault;
+use crate::fault_plan::PlannedFault;
 
 /// Steps of a live simulator episode (the ingest default).
 const SIM_EPISODE_STEPS: u64 = 300;
 
 /// What the summary needs of the run.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct LiveRun<'a> {
+pub struct LiveRun<'a> {
     /// The robots' name prefix (robot `i` is `<prefix>-<i>`).
     pub prefix: &'a str,
     /// The simulator's frame side.
@@ -62,7 +62,7 @@ fn first_evidence(robot: &str, mode: &str, onset: u64, run: &LiveRun<'_>) -> Opt
 }
 
 /// The summary's text.
-pub(crate) fn detection(
+pub fn detection(
     robots: &[String],
     faults: &BTreeMap<String, PlannedFault>,
     raised: &[Alarm],
@@ -141,6 +141,33 @@ pub(crate) fn detection(
     out
 }
 
+/// The tokenizer's closing lines from its Prometheus text: each stage's latency p50/p99, and its
+/// encoder runs, views per run and frames dropped.
+pub fn tokenizer(text: &str) -> String {
+    use wmwatch_runtime::exposition::histogram_quantile;
+    use wmwatch_runtime::metrics::sample;
+    let mut parts = vec![];
+    for stage in ["frame_hop", "preprocess", "batch_wait", "encode", "publish", "capture_to_latent"] {
+        let labels = format!("stage=\"{stage}\"");
+        let q = |p| histogram_quantile(text, "wmwatch_tokenizer_stage_seconds", &labels, p).map(|v| v * 1e3);
+        if let (Some(a), Some(b)) = (q(0.5), q(0.99)) {
+            parts.push(format!("{stage} {a:.2}/{b:.2}"));
+        }
+    }
+    let dropped: f64 = ["wmwatch_tokenizer_frames_dropped_total", "wmwatch_tokenizer_in_frames_dropped_total"]
+        .iter()
+        .flat_map(|name| text.lines().filter(move |l| l.starts_with(name)))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum();
+    let runs = sample(text, "wmwatch_tokenizer_encode_seconds_count").unwrap_or(0.0);
+    let views = sample(text, "wmwatch_tokenizer_batch_size_views_sum").unwrap_or(0.0);
+    format!(
+        "tokenizer stage latency p50/p99, ms (from its /metrics): {}\ntokenizer: {runs:.0} encoder runs, {:.1} views per run, {dropped:.0} frames dropped\n",
+        parts.join(", "),
+        views / runs.max(1.0)
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -196,5 +223,23 @@ mod tests {
         assert!(text.contains(&format!("yes, 4.0 s after onset, {after_ev:.1} s after evidence")), "{text}");
         assert!(text.contains("false alarms: 1 over 3 robots in 60 s (20.0 per robot-hour)"), "{text}");
         assert!(text.contains("delay from the onset: median 2.0 s, p90 4.0 s"), "{text}");
+    }
+
+    #[test]
+    fn the_tokenizer_lines_read_its_histograms_and_counters() {
+        let text = "\
+wmwatch_tokenizer_stage_seconds_bucket{stage=\"encode\",le=\"0.001\"} 0
+wmwatch_tokenizer_stage_seconds_bucket{stage=\"encode\",le=\"0.002\"} 10
+wmwatch_tokenizer_stage_seconds_bucket{stage=\"encode\",le=\"+Inf\"} 10
+wmwatch_tokenizer_stage_seconds_count{stage=\"encode\"} 10
+wmwatch_tokenizer_frames_dropped_total{reason=\"full\"} 2
+wmwatch_tokenizer_in_frames_dropped_total 1
+wmwatch_tokenizer_encode_seconds_count 4
+wmwatch_tokenizer_batch_size_views_sum 10
+";
+        let lines = tokenizer(text);
+        assert!(lines.contains("encode 1."), "{lines}");
+        assert!(lines.contains("tokenizer: 4 encoder runs, 2.5 views per run, 3 frames dropped"), "{lines}");
+        assert!(!lines.contains("preprocess"), "{lines}");
     }
 }

@@ -7,22 +7,18 @@
 //! It supervises the stages: one that exits is started again after a back-off (0.25 s, doubling
 //! up to 8 s; not one that exits with the bad-usage code 2, which would fail again), and each
 //! stage gets the parent-death signal SIGTERM, so that it stops when `wmwatch run` dies, even by
-//! SIGKILL. The restarts of each stage are in the final summary.
-
-mod summary;
+//! SIGKILL ([`crate::stage`]). The restarts of each stage are in the final summary.
 
 use anyhow::Context;
 use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use crate::metrics_text::{histogram_quantile, sample};
-use crate::procstat::CpuMeter;
+use crate::fault_plan::{self, PlannedFault};
+use crate::stage::{Stage, StageEvent};
+use crate::summary;
 use wmwatch_ingest::cli::SourceArg;
 use wmwatch_proto::FleetId;
 use wmwatch_runtime::Shutdown;
-use wmwatch_runtime::supervise::{RestartPolicy, Supervised, Supervision};
-use wmwatch_shm::frames::{FrameSubscriber, ShmConfig};
-use wmwatch_shm::latents::LatentSubscriber;
 
 /// Flags of `wmwatch run`.
 #[derive(Debug, Clone, clap::Args)]
@@ -112,77 +108,9 @@ pub struct RunArgs {
     pub zenoh_latents: bool,
 }
 
-/// One stage under supervision, with its CPU meter and metrics port.
-struct Child {
-    name: &'static str,
-    stage: Supervised,
-    cpu: CpuMeter,
-    metrics_port: u16,
-}
-
-/// Starts a stage (this executable with `args`), its stdout and stderr into `log` when given,
-/// with the parent-death signal.
-pub(crate) fn start_logged(args: &[String], log: Option<&std::path::Path>) -> anyhow::Result<tokio::process::Child> {
-    Ok(wmwatch_runtime::supervise::start(&std::env::current_exe()?, args, log)?)
-}
-
-fn spawn(name: &'static str, args: &[String], metrics_port: u16) -> anyhow::Result<Child> {
-    let stage = Supervised::start(name, &std::env::current_exe()?, args, RestartPolicy::default())?;
-    let cpu = CpuMeter::new(stage.pid().unwrap_or(0));
-    Ok(Child { name, stage, cpu, metrics_port })
-}
-
-impl Child {
-    /// Supervises the stage (wmwatch_runtime::supervise): reports an exit and its restart.
-    fn supervise(&mut self) -> anyhow::Result<()> {
-        match self.stage.poll()? {
-            Supervision::Exited { status, wait } => {
-                println!("wmwatch run: {} exited ({status}); restarting it in {:.2} s", self.name, wait.as_secs_f64());
-            }
-            Supervision::Restarted => {
-                self.cpu = CpuMeter::new(self.stage.pid().unwrap_or(0));
-                println!(
-                    "wmwatch run: {} restarted (restart {}), pid {}",
-                    self.name,
-                    self.stage.restarts(),
-                    self.stage.pid().unwrap_or(0)
-                );
-            }
-            _ => {}
-        }
-        Ok(())
-    }
-}
-
-#[derive(Default)]
-struct Tally {
-    frames: u64,
-    latents: u64,
-    lost: u64,
-    lags: Vec<f64>,
-}
-
-/// The `q` quantile of sorted values (nearest rank; NaN when empty).
-pub(crate) fn pct(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() { f64::NAN } else { sorted[((sorted.len() - 1) as f64 * q).round() as usize] }
-}
-
 /// The world model that ships with the repository, and its thresholds, relative to the
 /// repository root (where `scripts/run` runs).
 pub const DEFAULT_MODEL: &str = "models/pusht-wm";
-
-/// Faults of the default detection run, given in turn to robots pusht-1, pusht-2, ...
-const DEMO_FAULTS: [&str; 4] = ["recolor-orange", "friction-zero", "recolor-green", "friction-half"];
-
-/// When the default plan's faults start, in seconds.
-const DEMO_ONSET_S: f64 = 10.0;
-
-/// One robot's fault in this run.
-#[derive(Debug, Clone)]
-pub(crate) struct PlannedFault {
-    pub(crate) mode: String,
-    pub(crate) at_seconds: f64,
-}
 
 /// Fills in the shipped model, the default fault plan, and returns the fault of each robot.
 fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
@@ -202,22 +130,9 @@ fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
         );
     }
     if args.fault.is_empty() && !args.no_faults && args.thresholds.is_some() && sim {
-        args.fault = (1..args.robots)
-            .map(|i| format!("{prefix}-{i}={}@{DEMO_ONSET_S}", DEMO_FAULTS[(i - 1) % DEMO_FAULTS.len()]))
-            .collect();
+        args.fault = fault_plan::demo_faults(&prefix, args.robots);
     }
-    let mut out = BTreeMap::new();
-    for f in &args.fault {
-        let (robot, fault) = wmwatch_ingest::cli::parse_robot_fault(f)?;
-        let fault = PlannedFault { mode: fault.mode.to_string(), at_seconds: fault.at_seconds };
-        match robot {
-            Some(r) => {
-                out.insert(r.to_string(), fault);
-            }
-            None => out.extend((0..args.robots).map(|i| (format!("{prefix}-{i}"), fault.clone()))),
-        }
-    }
-    Ok(out)
+    fault_plan::plan(&args.fault, &prefix, args.robots)
 }
 
 /// The tokenizer's `--encoder` for a model directory: the shipped encoder its card names
@@ -323,7 +238,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         if args.zenoh_latents {
             tok.push("--zenoh-latents".into());
         }
-        children.push(spawn("tokenizer", &tok, port)?);
+        children.push(Stage::start("tokenizer", &tok, port)?);
         if let Some(model) = &args.model {
             let mut a = stage_args("scorer", args.metrics_port + 2);
             a.extend(["--model".into(), model.display().to_string()]);
@@ -331,7 +246,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
             for b in &args.baselines {
                 a.extend(["--baseline".into(), b.display().to_string()]);
             }
-            children.push(spawn("scorer", &a, args.metrics_port + 2)?);
+            children.push(Stage::start("scorer", &a, args.metrics_port + 2)?);
         }
         if let Some(t) = &args.thresholds {
             let mut a = stage_args("alerter", args.metrics_port + 3);
@@ -341,7 +256,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
                 "--journal".into(),
                 args.journal.display().to_string(),
             ]);
-            children.push(spawn("alerter", &a, args.metrics_port + 3)?);
+            children.push(Stage::start("alerter", &a, args.metrics_port + 3)?);
         }
     }
     let alarms = rendezvous
@@ -351,8 +266,9 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         .context("subscribing to the fleet's alarms")?;
     let mut alarm_count = 0u64;
     let mut raised_alarms: Vec<wmwatch_proto::messages::Alarm> = Vec::new();
-    children.insert(0, spawn("ingest", &ingest_args, args.metrics_port)?);
-    let pids: Vec<String> = children.iter().map(|c| format!("{} pid {}", c.name, c.stage.pid().unwrap_or(0))).collect();
+    children.insert(0, Stage::start("ingest", &ingest_args, args.metrics_port)?);
+    let pids: Vec<String> =
+        children.iter().map(|c| format!("{} pid {}", c.name, c.process.pid().unwrap_or(0))).collect();
     println!(
         "wmwatch run: {} x {source}, fleet {fleet}; {}; metrics from 127.0.0.1:{} on, one port per stage; Ctrl-C to stop",
         args.robots,
@@ -364,7 +280,16 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     shutdown.trigger_on_signals();
     let limit = args.seconds.map(Duration::from_secs_f64);
     let (stop, watch_fleet, with_latents) = (shutdown.clone(), fleet.clone(), !args.ingest_only);
-    let watcher = tokio::task::spawn_blocking(move || watch(&watch_fleet, with_latents, limit, &stop));
+    let watcher = tokio::task::spawn_blocking(move || {
+        crate::watch::watch(&watch_fleet, with_latents, limit, &stop, &mut |at, second| {
+            if second.is_empty() {
+                println!("[{at:6.1}s] waiting for frames ...");
+            }
+            for (robot, t) in second.iter_mut() {
+                println!("[{at:6.1}s] {}", crate::watch::second_line(robot, t, with_latents));
+            }
+        })
+    });
     let mut cpu_ticker = tokio::time::interval(Duration::from_secs(1));
     // A stage's exit is noticed within 100 ms.
     let mut supervise_ticker = tokio::time::interval(Duration::from_millis(100));
@@ -391,9 +316,18 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
             }
             _ = supervise_ticker.tick() => {
                 for c in &mut children {
-                    if let Err(e) = c.supervise() {
-                        shutdown.trigger();
-                        return Err(e);
+                    match c.supervise() {
+                        Ok(Some(StageEvent::Exited { status, wait })) => {
+                            println!("wmwatch run: {} exited ({status}); restarting it in {:.2} s", c.name, wait.as_secs_f64());
+                        }
+                        Ok(Some(StageEvent::Restarted { restarts, pid })) => {
+                            println!("wmwatch run: {} restarted (restart {restarts}), pid {pid}", c.name);
+                        }
+                        Ok(None) => {}
+                        Err(e) => {
+                            shutdown.trigger();
+                            return Err(e);
+                        }
                     }
                 }
             }
@@ -415,20 +349,11 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     // Scrape before stopping the services.
     let mut scraped = BTreeMap::new();
     for c in &children {
-        if let Some(text) = scrape(c.metrics_port).await {
+        if let Some(text) = crate::stage::scrape(c.metrics_port).await {
             scraped.insert(c.name, text);
         }
     }
-    for c in &mut children {
-        if let Some(pid) = c.stage.pid().and_then(|p| rustix::process::Pid::from_raw(p as i32)) {
-            rustix::process::kill_process(pid, rustix::process::Signal::TERM).ok();
-        }
-    }
-    for c in &mut children {
-        if tokio::time::timeout(Duration::from_secs(10), c.stage.process().wait()).await.is_err() {
-            c.stage.process().kill().await.ok();
-        }
-    }
+    crate::stage::stop(&mut children.iter_mut().map(|c| c.process.process()).collect::<Vec<_>>()).await;
     let mut alive_keys = std::collections::BTreeSet::new();
     while let Ok(Some(s)) = alive.try_recv() {
         alive_keys.insert(s.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string());
@@ -449,7 +374,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         cpu_sums.iter().map(|(n, (s, k))| format!("{n} {:.1}%", s / f64::from((*k).max(1)))).collect();
     println!("mean CPU over {:.0} s (100% = one core): {}", totals.seconds, cpu.join(", "));
     println!("liveliness seen on Zenoh: {}", alive_keys.into_iter().collect::<Vec<_>>().join(", "));
-    let restarts: Vec<String> = children.iter().map(|c| format!("{} {}", c.name, c.stage.restarts())).collect();
+    let restarts: Vec<String> = children.iter().map(|c| format!("{} {}", c.name, c.process.restarts())).collect();
     println!("restarts: {}", restarts.join(", "));
     if args.thresholds.is_some() {
         println!("alarms received over Zenoh: {alarm_count} (journal {})", args.journal.display());
@@ -467,115 +392,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         println!("(no --model/--thresholds: scorer and alerter not started; see the README for training one)");
     }
     if let Some(text) = scraped.get("tokenizer") {
-        let mut parts = vec![];
-        for stage in ["frame_hop", "preprocess", "batch_wait", "encode", "publish", "capture_to_latent"] {
-            let labels = format!("stage=\"{stage}\"");
-            let q = |p| histogram_quantile(text, "wmwatch_tokenizer_stage_seconds", &labels, p).map(|v| v * 1e3);
-            if let (Some(a), Some(b)) = (q(0.5), q(0.99)) {
-                parts.push(format!("{stage} {a:.2}/{b:.2}"));
-            }
-        }
-        println!("tokenizer stage latency p50/p99, ms (from its /metrics): {}", parts.join(", "));
-        let dropped: f64 = text
-            .lines()
-            .filter(|l| {
-                l.starts_with("wmwatch_tokenizer_frames_dropped_total")
-                    || l.starts_with("wmwatch_tokenizer_in_frames_dropped_total")
-            })
-            .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-            .sum::<f64>()
-            + 0.0;
-        let runs = sample(text, "wmwatch_tokenizer_encode_seconds_count").unwrap_or(0.0);
-        let views = sample(text, "wmwatch_tokenizer_batch_size_views_sum").unwrap_or(0.0);
-        println!(
-            "tokenizer: {runs:.0} encoder runs, {:.1} views per run, {dropped:.0} frames dropped",
-            views / runs.max(1.0)
-        );
+        print!("{}", summary::tokenizer(text));
     }
     Ok(())
-}
-
-struct Totals {
-    robots: BTreeMap<String, Tally>,
-    seconds: f64,
-}
-
-/// Receives frames (and latents) until `stop` or `limit`, printing a line per robot per second.
-fn watch(fleet: &FleetId, with_latents: bool, limit: Option<Duration>, stop: &Shutdown) -> anyhow::Result<Totals> {
-    let mut frames = FrameSubscriber::open(fleet, &ShmConfig::default(), None)?;
-    let mut latents =
-        if with_latents { Some(LatentSubscriber::open(fleet, &ShmConfig::default(), None)?) } else { None };
-    let start = Instant::now();
-    let mut next_tick = start + Duration::from_secs(1);
-    let mut second: BTreeMap<String, Tally> = BTreeMap::new();
-    let mut totals: BTreeMap<String, Tally> = BTreeMap::new();
-    loop {
-        let now = Instant::now();
-        if stop.is_triggered() || limit.is_some_and(|l| now.duration_since(start) >= l) {
-            break;
-        }
-        if now >= next_tick {
-            let at = now.duration_since(start).as_secs_f64();
-            if second.is_empty() {
-                println!("[{at:6.1}s] waiting for frames ...");
-            }
-            for (robot, t) in &mut second {
-                t.lags.sort_by(f64::total_cmp);
-                let lag = if with_latents { "capture->latent" } else { "capture->frame" };
-                println!(
-                    "[{at:6.1}s] {robot:<12} frames {:>4}/s  latents {:>4}/s  {lag} p50 {:6.2} ms p99 {:6.2} ms  lost {}",
-                    t.frames,
-                    t.latents,
-                    pct(&t.lags, 0.5) * 1e3,
-                    pct(&t.lags, 0.99) * 1e3,
-                    t.lost
-                );
-            }
-            second.clear();
-            next_tick += Duration::from_secs(1);
-        }
-        let mut idle = true;
-        while let Some(r) = frames.receive()? {
-            idle = false;
-            let h = r.header();
-            let robot = h.robot().map(|r| r.to_string()).unwrap_or_default();
-            let lag = wmwatch_runtime::unix_time_ns().saturating_sub(h.capture_time_ns) as f64 * 1e-9;
-            for t in [second.entry(robot.clone()).or_default(), totals.entry(robot).or_default()] {
-                t.frames += 1;
-                t.lost += r.gap;
-                if !with_latents {
-                    t.lags.push(lag);
-                }
-            }
-        }
-        if let Some(l) = latents.as_mut() {
-            while let Some(r) = l.receive()? {
-                idle = false;
-                let h = r.header();
-                let robot = h.robot().map(|r| r.to_string()).unwrap_or_default();
-                let lag = wmwatch_runtime::unix_time_ns().saturating_sub(h.capture_time_ns) as f64 * 1e-9;
-                let s = second.entry(robot.clone()).or_default();
-                (s.latents, s.lost) = (s.latents + 1, s.lost + r.gap);
-                s.lags.push(lag);
-                let t = totals.entry(robot).or_default();
-                (t.latents, t.lost) = (t.latents + 1, t.lost + r.gap);
-            }
-        }
-        if idle {
-            std::thread::sleep(Duration::from_micros(500));
-        }
-    }
-    Ok(Totals { robots: totals, seconds: start.elapsed().as_secs_f64() })
-}
-
-pub(crate) async fn scrape(port: u16) -> Option<String> {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let fut = async {
-        let mut s = tokio::net::TcpStream::connect(("127.0.0.1", port)).await.ok()?;
-        s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").await.ok()?;
-        let mut out = String::new();
-        s.read_to_string(&mut out).await.ok()?;
-        Some(out)
-    };
-    tokio::time::timeout(Duration::from_secs(5), fut).await.ok().flatten()
 }
