@@ -447,3 +447,51 @@ pub async fn run(args: LoadArgs) -> anyhow::Result<()> {
     session.close().await.map_err(anyhow::Error::from_boxed).context("closing the Zenoh session")?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        load: LoadArgs,
+    }
+
+    fn level(robots: usize, p99: f64, sustained: bool) -> Level {
+        let by_stage = |v: f64| ["ingest", "tokenizer", "scorer", "alerter"].map(|n| (n.to_string(), v)).to_vec();
+        Level {
+            robots,
+            scores_per_s: robots as f64 * 10.0,
+            expected_per_s: robots as f64 * 10.0,
+            capture_to_score_ms: [p99 / 2.0, p99, p99 * 2.0],
+            capture_to_alarm_ms: [f64::NAN; 3],
+            alarms: 0,
+            drop_fraction: 0.0,
+            gaps: 0,
+            stage_drops: by_stage(0.0),
+            cpu_percent: by_stage(12.0),
+            rss_mib: by_stage(100.0),
+            sustained,
+        }
+    }
+
+    #[test]
+    fn quantiles_are_p50_p99_and_max() {
+        let mut v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
+        assert_eq!(quantiles(&mut v), [51.0, 99.0, 100.0]);
+        assert!(quantiles(&mut []).iter().all(|q| q.is_nan()));
+    }
+
+    #[test]
+    fn the_table_names_the_largest_sustained_level() {
+        let args = Cli::try_parse_from(["load"]).unwrap().load;
+        let table = table(&[level(2, 20.0, true), level(4, 40.0, true), level(8, 400.0, false)], &args);
+        assert_eq!(table.lines().filter(|l| l.starts_with("| ")).count(), 4, "{table}");
+        assert!(table.contains("| 4 | 40.0 (40) | 20.0 / 40.0 / 80.0 |"), "{table}");
+        assert!(table.contains("| 12, 12, 12, 12 | 100, 100, 100, 100 | no |"), "{table}");
+        assert!(table.contains("Largest sustained N (drops < 0.1 %, capture->score p99 < 100 ms): 4."), "{table}");
+        assert!(!plot(&[level(2, 20.0, true)], &args).is_empty());
+    }
+}

@@ -266,6 +266,7 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         .context("subscribing to the fleet's alarms")?;
     let mut alarm_count = 0u64;
     let mut raised_alarms: Vec<wmwatch_proto::messages::Alarm> = Vec::new();
+    let started_ns = wmwatch_runtime::unix_time_ns();
     children.insert(0, Stage::start("ingest", &ingest_args, args.metrics_port)?);
     let pids: Vec<String> =
         children.iter().map(|c| format!("{} pid {}", c.name, c.process.pid().unwrap_or(0))).collect();
@@ -373,11 +374,30 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
     let cpu: Vec<String> =
         cpu_sums.iter().map(|(n, (s, k))| format!("{n} {:.1}%", s / f64::from((*k).max(1)))).collect();
     println!("mean CPU over {:.0} s (100% = one core): {}", totals.seconds, cpu.join(", "));
-    println!("liveliness seen on Zenoh: {}", alive_keys.into_iter().collect::<Vec<_>>().join(", "));
+    let alive_keys: Vec<String> = alive_keys.into_iter().collect();
+    match (alive_keys.is_empty(), &args.zenoh_config) {
+        (true, Some(f)) => println!("liveliness seen on Zenoh: none (the identity of {} may not see it)", f.display()),
+        _ => println!("liveliness seen on Zenoh: {}", alive_keys.join(", ")),
+    }
     let restarts: Vec<String> = children.iter().map(|c| format!("{} {}", c.name, c.process.restarts())).collect();
     println!("restarts: {}", restarts.join(", "));
     if args.thresholds.is_some() {
-        println!("alarms received over Zenoh: {alarm_count} (journal {})", args.journal.display());
+        // The alerter's journal is what it raised, whoever may hear it; the Zenoh count is what
+        // this command's identity received (none where it may not receive alarms).
+        match summary::journal_alarms(&args.journal, started_ns) {
+            Ok(journaled) => {
+                println!(
+                    "alarms raised: {} (the alerter's journal {}); received over Zenoh here: {alarm_count}",
+                    journaled.len(),
+                    args.journal.display()
+                );
+                raised_alarms = journaled;
+            }
+            Err(e) => println!(
+                "alarms received over Zenoh: {alarm_count} (the journal {} could not be read: {e})",
+                args.journal.display()
+            ),
+        }
         let robots: Vec<String> = totals.robots.keys().cloned().collect();
         let live = summary::LiveRun {
             prefix: args.robot_prefix.as_deref().unwrap_or("pusht"),
@@ -395,4 +415,48 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         print!("{}", summary::tokenizer(text));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        run: RunArgs,
+    }
+
+    fn args(v: &[&str]) -> RunArgs {
+        Cli::try_parse_from(std::iter::once("run").chain(v.iter().copied())).unwrap().run
+    }
+
+    /// Tests run in the crate's folder, where no shipped model is: nothing is filled in.
+    #[test]
+    fn without_a_model_there_is_no_detection_and_no_default_faults() {
+        let mut a = args(&["--robots", "3"]);
+        assert!(plan(&mut a).unwrap().is_empty());
+        assert!(a.model.is_none() && a.thresholds.is_none() && a.fault.is_empty());
+    }
+
+    #[test]
+    fn with_thresholds_every_robot_but_the_first_gets_a_demo_fault() {
+        let mut a = args(&["--robots", "3", "--model", "m", "--thresholds", "t.json"]);
+        let p = plan(&mut a).unwrap();
+        assert_eq!(p.keys().collect::<Vec<_>>(), ["pusht-1", "pusht-2"]);
+        assert_eq!(p["pusht-1"].mode, fault_plan::DEMO_FAULTS[0]);
+        assert_eq!(p["pusht-1"].at_seconds, fault_plan::DEMO_ONSET_S);
+        // --no-faults, or faults given, replace the demo plan; a prefix names the robots.
+        let mut a = args(&["--robots", "3", "--model", "m", "--thresholds", "t.json", "--no-faults"]);
+        assert!(plan(&mut a).unwrap().is_empty());
+        let mut a = args(&["--robots", "2", "--robot-prefix", "arm", "--fault", "arm-0=camera-freeze@2"]);
+        assert_eq!(plan(&mut a).unwrap().keys().collect::<Vec<_>>(), ["arm-0"]);
+    }
+
+    #[test]
+    fn gstreamer_needs_an_ingest_config() {
+        let e = plan(&mut args(&["--source", "gstreamer"])).unwrap_err();
+        assert!(e.to_string().contains("--ingest-config"), "{e}");
+    }
 }

@@ -8,8 +8,9 @@
 
 use std::collections::BTreeMap;
 
+use wmwatch_alerter::journal::{Journal, JournalError, JournalOptions};
 use wmwatch_eval::Outcome;
-use wmwatch_proto::messages::Alarm;
+use wmwatch_proto::messages::{Alarm, AlarmKind};
 use wmwatch_sim::{FaultMode, FaultSpec, SimConfig, TimeVariation};
 
 use crate::fault_plan::PlannedFault;
@@ -141,6 +142,16 @@ pub fn detection(
     out
 }
 
+/// The alarms raised from `since_ns` on, from the alerter's journal at `dir` (read after the
+/// alerter stopped: the journal is locked while it runs). The journal is what the alerter raised
+/// whoever may hear it: under mutual TLS this command's own Zenoh identity (a robot host's) may
+/// not receive alarms at all.
+pub fn journal_alarms(dir: &std::path::Path, since_ns: u64) -> Result<Vec<Alarm>, JournalError> {
+    let journal = Journal::open(&JournalOptions::new(dir))?;
+    let alarms = journal.since(0, since_ns, None).read()?;
+    Ok(alarms.into_iter().filter(|a| a.kind == AlarmKind::Raised).collect())
+}
+
 /// The tokenizer's closing lines from its Prometheus text: each stage's latency p50/p99, and its
 /// encoder runs, views per run and frames dropped.
 pub fn tokenizer(text: &str) -> String {
@@ -223,6 +234,20 @@ mod tests {
         assert!(text.contains(&format!("yes, 4.0 s after onset, {after_ev:.1} s after evidence")), "{text}");
         assert!(text.contains("false alarms: 1 over 3 robots in 60 s (20.0 per robot-hour)"), "{text}");
         assert!(text.contains("delay from the onset: median 2.0 s, p90 4.0 s"), "{text}");
+    }
+
+    #[test]
+    fn the_journal_gives_the_alarms_raised_since_the_start() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let mut j = Journal::open(&JournalOptions::new(dir.path())).unwrap();
+            for (time_ns, kind) in [(5, AlarmKind::Raised), (15, AlarmKind::Raised), (16, AlarmKind::Cleared)] {
+                j.append(Alarm { time_ns, kind, ..alarm("pusht-1", 0, time_ns) }).unwrap();
+            }
+        }
+        let got = journal_alarms(dir.path(), 10).unwrap();
+        assert_eq!(got.len(), 1, "{got:?}");
+        assert_eq!((got[0].time_ns, got[0].kind), (15, AlarmKind::Raised));
     }
 
     #[test]
