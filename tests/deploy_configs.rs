@@ -130,7 +130,7 @@ fn the_example_tls_router_is_what_wmwatch_certs_writes() {
         serde_json::from_str(&text[text.find('{').unwrap()..]).unwrap()
     };
     let example = json(&deploy().join("zenoh/router-tls-acl.json5"));
-    let made = json(&dir.path().join("router.json5"));
+    let made = json(&dir.path().join("router/router.json5"));
     assert_eq!(example["access_control"], made["access_control"]);
     assert_eq!(example["transport"]["link"]["tls"]["enable_mtls"], true);
     assert_eq!(example["listen"], made["listen"]);
@@ -146,4 +146,102 @@ fn the_example_tls_router_is_what_wmwatch_certs_writes() {
     // A flag still overrides the file's field.
     let z = wmwatch_runtime::zenoh_session::ZenohConfig { connect: Some(vec!["tls/10.0.0.1:7448".into()]), ..z };
     assert_eq!(z.to_zenoh().unwrap().get_json("connect/endpoints").unwrap(), r#"["tls/10.0.0.1:7448"]"#);
+}
+
+/// Every file under `dir`, recursively: its path relative to `dir`, and its mode.
+fn files_under(dir: &Path) -> Vec<(std::path::PathBuf, u32)> {
+    use std::os::unix::fs::PermissionsExt;
+    let mut out = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let e = e.unwrap();
+            let meta = e.metadata().unwrap();
+            if meta.is_dir() {
+                todo.push(e.path());
+            } else {
+                out.push((e.path().strip_prefix(dir).unwrap().to_path_buf(), meta.permissions().mode() & 0o777));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// `wmwatch certs` writes one folder per machine: the CA's key alone in `ca/` (the folder its
+/// owner's only), and in each host's folder the private keys of the roles that host runs and
+/// no other (found by content, not by name), each readable by its owner only.
+#[test]
+fn wmwatch_certs_gives_each_host_only_its_own_keys() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(wmwatch_tests::bin("wmwatch"))
+        .args(["certs", "--out"])
+        .arg(dir.path())
+        .args(["--fleet", "site-a", "--router-address", "10.0.0.1", "--site-router", "s1=10.0.0.2"])
+        .args(["--robot-host", "host-a=wr1-01,wr1-02@s1", "--robot-host", "host-b=wr1-03"])
+        .args(["--scorer-host", "hq", "--alerter-host", "hq", "--technician", "alice", "--guest", "eve"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let files = files_under(dir.path());
+    let keys: Vec<(String, &str)> = files
+        .iter()
+        .filter(|(p, _)| std::fs::read_to_string(dir.path().join(p)).unwrap().contains("PRIVATE KEY"))
+        .map(|(p, _)| (p.parent().unwrap().display().to_string(), p.file_name().unwrap().to_str().unwrap()))
+        .collect();
+    let mut expected = vec![
+        ("ca".to_string(), "ca-key.pem"),
+        ("hosts/alice".into(), "technician-alice-key.pem"),
+        ("hosts/eve".into(), "guest-eve-key.pem"),
+        ("hosts/host-a".into(), "robots-host-a-key.pem"),
+        ("hosts/host-b".into(), "robots-host-b-key.pem"),
+        ("hosts/hq".into(), "alerter-hq-key.pem"),
+        ("hosts/hq".into(), "scorer-hq-key.pem"),
+        ("router".into(), "router-key.pem"),
+        ("site-router-s1".into(), "site-router-s1-key.pem"),
+    ];
+    expected.sort();
+    let mut found = keys;
+    found.sort();
+    assert_eq!(found, expected);
+    for (p, mode) in &files {
+        if p.to_str().unwrap().ends_with("-key.pem") {
+            assert_eq!(*mode, 0o600, "{}", p.display());
+        }
+        assert!(p.parent().is_some_and(|d| !d.as_os_str().is_empty()), "{} beside the folders", p.display());
+    }
+    let ca_dir = std::fs::metadata(dir.path().join("ca")).unwrap().permissions().mode() & 0o777;
+    assert_eq!(ca_dir, 0o700);
+    // What a host needs is in its folder: hq's scorer and alerter files name their own certificates there.
+    let hq = std::fs::read_to_string(dir.path().join("hosts/hq/alerter-hq.json5")).unwrap();
+    let hq_dir = dir.path().canonicalize().unwrap().join("hosts/hq");
+    assert!(hq.contains(&format!("\"{}/alerter-hq-key.pem\"", hq_dir.display())), "{hq}");
+    assert!(hq.contains(&format!("\"{}/ca.pem\"", hq_dir.display())), "{hq}");
+}
+
+/// Each router listens where `wmwatch certs` was told it is (`--router-address`, a site
+/// router's addresses), and on every interface only when asked.
+#[test]
+fn wmwatch_certs_routers_listen_on_their_addresses_unless_told_every_interface() {
+    let listen = |extra: &[&str]| {
+        let dir = tempfile::tempdir().unwrap();
+        let out = std::process::Command::new(wmwatch_tests::bin("wmwatch"))
+            .args(["certs", "--out"])
+            .arg(dir.path())
+            .args(["--fleet", "site-a", "--router-address", "127.0.0.1", "--site-router", "s1=10.0.0.2"])
+            .args(["--technician", "alice"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        ["router/router.json5", "site-router-s1/site-router-s1.json5"].map(|f| {
+            let text = std::fs::read_to_string(dir.path().join(f)).unwrap();
+            let v: serde_json::Value = serde_json::from_str(&text[text.find('{').unwrap()..]).unwrap();
+            v["listen"]["endpoints"].clone()
+        })
+    };
+    assert_eq!(listen(&[]), [serde_json::json!(["tls/127.0.0.1:7448"]), serde_json::json!(["tls/10.0.0.2:7448"])]);
+    let all = serde_json::json!(["tls/0.0.0.0:7448"]);
+    assert_eq!(listen(&["--listen-all-interfaces"]), [all.clone(), all]);
 }

@@ -190,12 +190,23 @@ fn no_certificate_file(dir: &Path, technician_file: &Path) -> PathBuf {
 
 /// The router's file with access control switched off.
 fn acl_off_file(dir: &Path) -> PathBuf {
-    let text = std::fs::read_to_string(dir.join("router.json5")).unwrap();
+    let text = std::fs::read_to_string(zenoh_file(dir, "router")).unwrap();
     let mut v: serde_json::Value = serde_json::from_str(&text[text.find('{').unwrap()..]).unwrap();
     v["access_control"]["enabled"] = false.into();
     let path = dir.join("router-acl-off.json5");
     std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
     path
+}
+
+/// `<stem>.json5` where `wmwatch certs` puts it: the router's and a site router's in their own
+/// folder, a client's (`<role>-<host>`) in its host's `hosts/<host>/`.
+fn zenoh_file(certs: &Path, stem: &str) -> String {
+    let folder = if stem == "router" || stem.starts_with("site-router-") {
+        PathBuf::from(stem)
+    } else {
+        Path::new("hosts").join(stem.split_once('-').unwrap().1)
+    };
+    s(&certs.join(folder).join(format!("{stem}.json5")))
 }
 
 /// `wmwatch certs` for `fleet` into `d/certs` (run on the technician host), the router at
@@ -228,7 +239,7 @@ fn follow_alarms(net: &Net, fleet: &str, zenoh_file: &str, log: &Path) -> ChildG
 /// Robot host `a` running every stage (`wmwatch run` with its own /dev/shm and /tmp/iceoryx2): robots
 /// pusht-0 and pusht-1, pusht-1 with a fault from 3 s on; the alerter with its own certificate.
 fn robot_host_pipeline(net: &Net, fleet: &str, certs: &Path, d: &Path) -> ChildGuard {
-    let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
+    let file = |stem: &str| zenoh_file(certs, stem);
     net.spawn_with(
         "a",
         true,
@@ -309,7 +320,7 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
             "eve",
         ],
     );
-    let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
+    let file = |stem: &str| zenoh_file(&certs, stem);
     let _router = start_router(&net, "r", &file("router"), &d.join("router.log"));
 
     // The technician follows alarms; the guest and a client without a certificate try to.
@@ -319,7 +330,7 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
     let guest_log = d.join("guest.log");
     let _guest =
         net.spawn("t", &probe(&fleet, &file("guest-eve"), &["sub", &alarm_key, "--seconds", "60"]), &guest_log);
-    let no_cert = no_certificate_file(d, &certs.join("technician-alice.json5"));
+    let no_cert = no_certificate_file(d, Path::new(&file("technician-alice")));
     let (out, ok) = net.output("t", &probe(&fleet, &s(&no_cert), &["sub", &alarm_key, "--seconds", "2"]));
     assert!(!ok, "a client without a certificate opened a session to the mTLS router:\n{out}");
 
@@ -407,7 +418,7 @@ fn central_layout_one_scorer_and_alerter_take_latents_from_two_robot_hosts() {
             "alice",
         ],
     );
-    let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
+    let file = |stem: &str| zenoh_file(&certs, stem);
     let _router = start_router(&net, "r", &file("router"), &d.join("router.log"));
     let z = |f: String| args(&["--fleet", &fleet, "--zenoh-config", &f]);
     let tech_log = d.join("technician.log");
@@ -510,7 +521,7 @@ fn site_router_chain_carries_alarms_to_a_technician_at_the_central_router_and_ke
             "alice",
         ],
     );
-    let file = |stem: &str| s(&certs.join(format!("{stem}.json5")));
+    let file = |stem: &str| zenoh_file(&certs, stem);
     let _central = start_router(&net, "r", &file("router"), &d.join("central.log"));
     let _site = start_router(&net, "s", &file("site-router-site1"), &d.join("site.log"));
     let tech_log = d.join("technician.log");

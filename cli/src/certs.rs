@@ -1,30 +1,39 @@
 //! `wmwatch certs`: the fleet's private CA, one certificate per host and role, the router's
 //! Zenoh file with mutual TLS and access control, and each host's Zenoh file for its role.
-//! What is made and why (roles, rights, site routers) is `wmwatch_deploy`'s; this parses the
-//! flags, writes the files (keys readable by their owner only) and prints what goes where.
+//! What is made and why (roles, rights, site routers, one folder per machine) is
+//! `wmwatch_deploy`'s; this parses the flags, writes the files (keys readable by their owner
+//! only, the CA's folder too) and prints what goes where.
 
-use std::path::PathBuf;
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use wmwatch_deploy::{Address, Client, Plan, Role, Site};
+use wmwatch_deploy::{Address, CA_FOLDER, Client, Plan, ROUTER_FOLDER, Role, Site, host_folder};
 use wmwatch_proto::{FleetId, RobotId};
 
 /// Flags of `wmwatch certs`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct CertsArgs {
-    /// Folder to write into (created; existing files of the same names are replaced).
+    /// Folder to write into: `ca/`, `router/`, `site-router-<name>/` and `hosts/<name>/`
+    /// (created; existing files of the same names are replaced).
     #[arg(long)]
     pub out: PathBuf,
     /// The fleet the access control is for (the `<fleet>` of every key).
     #[arg(long)]
     pub fleet: FleetId,
     /// The router's addresses, DNS names or IPs, as clients connect to it (the first goes into
-    /// the hosts' Zenoh files; all are in its certificate). Repeatable.
+    /// the hosts' Zenoh files; all are in its certificate). The router listens on those that
+    /// are IPs, or, given names only, on the first. Repeatable.
     #[arg(long = "router-address", required = true, value_name = "NAME_OR_IP")]
     pub router_addresses: Vec<String>,
     /// The router's TLS port.
     #[arg(long, default_value_t = 7448)]
     pub router_port: u16,
+    /// Every router (central and site) listens on every IPv4 interface (`0.0.0.0`) instead of
+    /// on its own addresses: for a router its clients reach at an address its host does not
+    /// have (behind NAT).
+    #[arg(long)]
+    pub listen_all_interfaces: bool,
     /// A robot host and its robots, `HOST=ROBOT[,ROBOT...]` (repeatable): role `robots`.
     #[arg(long = "robot-host", value_name = "HOST=ROBOTS")]
     pub robot_hosts: Vec<String>,
@@ -81,7 +90,8 @@ fn plan(args: &CertsArgs) -> anyhow::Result<Plan> {
         .iter()
         .map(|spec| spec.parse::<Site>().with_context(|| format!("--site-router {spec:?}")))
         .collect::<anyhow::Result<Vec<_>>>()?;
-    Ok(Plan::new(args.fleet.clone(), addresses, args.router_port, sites, clients)?)
+    Ok(Plan::new(args.fleet.clone(), addresses, args.router_port, sites, clients)?
+        .with_listen_all(args.listen_all_interfaces))
 }
 
 /// Writes everything; prints what goes where.
@@ -89,29 +99,66 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
     let plan = plan(&args)?;
     fs_err::create_dir_all(&args.out)?;
     let out = fs_err::canonicalize(&args.out)?;
-    for file in wmwatch_deploy::bundle(&plan, &out, args.days)? {
-        let path = out.join(&file.name);
+    let files = wmwatch_deploy::bundle(&plan, &out, args.days)?;
+    // Before one folder per machine, everything lay side by side, the CA's key among it.
+    if out.join("ca-key.pem").exists() {
+        eprintln!(
+            "warning: {} is a CA key beside the folders (an older `wmwatch certs`): move it off, with the files beside it",
+            out.join("ca-key.pem").display()
+        );
+    }
+    for file in &files {
+        let path = out.join(&file.path);
+        if let Some(dir) = path.parent() {
+            fs_err::create_dir_all(dir)?;
+        }
         fs_err::write(&path, &file.text)?;
         if file.private {
-            use std::os::unix::fs::PermissionsExt;
             fs_err::set_permissions(&path, std::fs::Permissions::from_mode(0o600))?;
         }
     }
+    // The CA's key issues certificates for any role: its folder is its owner's alone.
+    fs_err::set_permissions(out.join(CA_FOLDER), std::fs::Permissions::from_mode(0o700))?;
 
-    println!("wmwatch certs: CA, router certificate and router.json5 in {}", out.display());
+    println!("wmwatch certs: fleet {}, one folder per machine in {}", plan.fleet(), out.display());
+    // `<folder>/: <its files>`.
+    let folder = |dir: &Path| {
+        let names: Vec<&str> = files
+            .iter()
+            .filter(|f| f.path.parent() == Some(dir))
+            .filter_map(|f| f.path.file_name().and_then(|n| n.to_str()))
+            .collect();
+        format!("{}/: {}", dir.display(), names.join(" "))
+    };
+    println!("  {} (the CA: keep it off every host)", folder(Path::new(CA_FOLDER)));
+    let listen = plan.listen_endpoints(None).join(", ");
+    println!("  {} (the router host; listening on {listen})", folder(Path::new(ROUTER_FOLDER)));
     for site in plan.sites() {
-        let stem = site.stem();
-        println!("  {stem}: {stem}.pem, {stem}-key.pem, {stem}.json5 (up to {})", plan.central_endpoint());
-    }
-    for c in plan.clients() {
-        let robots: Vec<&str> = c.robots.iter().map(RobotId::as_str).collect();
+        let (listen, up) = (plan.listen_endpoints(Some(site)).join(", "), plan.central_endpoint());
         println!(
-            "  {}: {0}.pem, {0}-key.pem, {0}.json5{}{}",
-            c.stem(),
-            if robots.is_empty() { String::new() } else { format!(" (robots {})", robots.join(", ")) },
-            c.site.as_ref().map_or(String::new(), |s| format!(" via site router {s}"))
+            "  {} (site router {}; listening on {listen}, up to {up})",
+            folder(Path::new(&site.stem())),
+            site.name
         );
     }
-    println!("Keep ca-key.pem off the hosts; give each host only its own files and ca.pem.");
+    for host in plan.hosts() {
+        let roles: Vec<String> = plan
+            .clients_on(host)
+            .map(|c| {
+                let robots: Vec<&str> = c.robots.iter().map(RobotId::as_str).collect();
+                format!(
+                    "{}{}{}",
+                    c.common_name(),
+                    if robots.is_empty() { String::new() } else { format!(" of robots {}", robots.join(", ")) },
+                    c.site.as_ref().map_or(String::new(), |s| format!(" via site router {s}"))
+                )
+            })
+            .collect();
+        println!("  {} ({})", folder(&host_folder(host)), roles.join("; "));
+    }
+    println!(
+        "Copy each folder but {CA_FOLDER}/ to its machine, at the same path ({}/<folder>): the Zenoh files name their certificates by it.",
+        out.display()
+    );
     Ok(())
 }

@@ -30,5 +30,5 @@ pub mod pki;
 mod plan;
 pub mod zenoh_files;
 
-pub use bundle::{BundleError, OutputFile, bundle};
+pub use bundle::{BundleError, CA_FOLDER, OutputFile, ROUTER_FOLDER, bundle, host_folder};
 pub use plan::{Address, AddressError, Client, Name, NameError, Plan, PlanError, Role, Site, SpecError};

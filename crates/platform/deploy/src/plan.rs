@@ -2,7 +2,7 @@
 //! role, name and robots, checked as a whole before anything is made.
 
 use std::fmt;
-use std::net::IpAddr;
+use std::net::{IpAddr, Ipv6Addr};
 use std::str::FromStr;
 
 use wmwatch_proto::{FleetId, IdError, RobotId};
@@ -259,6 +259,16 @@ pub struct Plan {
     router_port: u16,
     sites: Vec<Site>,
     clients: Vec<Client>,
+    listen_all: bool,
+}
+
+/// `tls/<address>:<port>`, an IPv6 address in brackets.
+fn tls_endpoint(address: &Address, port: u16) -> String {
+    if address.as_str().parse::<Ipv6Addr>().is_ok() {
+        format!("tls/[{address}]:{port}")
+    } else {
+        format!("tls/{address}:{port}")
+    }
 }
 
 impl Plan {
@@ -295,7 +305,7 @@ impl Plan {
                 return Err(PlanError::UnknownSite { common_name: c.common_name(), site: site.to_string() });
             }
         }
-        Ok(Plan { fleet, router_addresses, router_port, sites, clients })
+        Ok(Plan { fleet, router_addresses, router_port, sites, clients, listen_all: false })
     }
 
     /// The fleet every key is under.
@@ -318,26 +328,67 @@ impl Plan {
         &self.clients
     }
 
+    /// Every host (or person) a client is named after, once each, in the order first named:
+    /// the machines that get a folder of their own.
+    pub fn hosts(&self) -> Vec<&Name> {
+        let mut hosts: Vec<&Name> = Vec::new();
+        for c in &self.clients {
+            if !hosts.contains(&&c.name) {
+                hosts.push(&c.name);
+            }
+        }
+        hosts
+    }
+
+    /// The clients that run on `host`, one per role.
+    pub fn clients_on<'a>(&'a self, host: &'a Name) -> impl Iterator<Item = &'a Client> + 'a {
+        self.clients.iter().filter(move |c| &c.name == host)
+    }
+
     /// The clients of one router: the central one (`None`) or a site router.
     pub fn clients_of<'a>(&'a self, site: Option<&'a Name>) -> impl Iterator<Item = &'a Client> + 'a {
         self.clients.iter().filter(move |c| c.site.as_ref() == site)
     }
 
-    /// `tls/0.0.0.0:<port>`: where every router listens.
-    pub fn listen_endpoint(&self) -> String {
-        format!("tls/0.0.0.0:{}", self.router_port)
+    /// The plan with every router listening on every IPv4 interface (`tls/0.0.0.0:<port>`)
+    /// instead of on its own addresses: for a router reached through an address its host does
+    /// not have (behind NAT, say).
+    pub fn with_listen_all(self, listen_all: bool) -> Plan {
+        Plan { listen_all, ..self }
+    }
+
+    /// Where the central router (`None`) or a site router listens: each of its addresses that
+    /// is an IP, or, given names only, the first name (where its clients connect; Zenoh binds
+    /// the address the name resolves to on the router's host). Not every name: two names of one
+    /// host, or a name and its IP, are one address, and the second listener on it would fail
+    /// to bind. Every interface with [`Plan::with_listen_all`].
+    pub fn listen_endpoints(&self, site: Option<&Site>) -> Vec<String> {
+        if self.listen_all {
+            return vec![format!("tls/0.0.0.0:{}", self.router_port)];
+        }
+        let addresses = site.map_or(self.router_addresses.as_slice(), |s| s.addresses.as_slice());
+        let mut ips: Vec<&Address> = Vec::new();
+        for a in addresses.iter().filter(|a| a.as_str().parse::<IpAddr>().is_ok()) {
+            if !ips.contains(&a) {
+                ips.push(a);
+            }
+        }
+        if ips.is_empty() {
+            ips.push(&addresses[0]);
+        }
+        ips.into_iter().map(|a| tls_endpoint(a, self.router_port)).collect()
     }
 
     /// `tls/<first address>:<port>`: where the central router's clients and site routers connect.
     pub fn central_endpoint(&self) -> String {
-        format!("tls/{}:{}", self.router_addresses[0], self.router_port)
+        tls_endpoint(&self.router_addresses[0], self.router_port)
     }
 
     /// Where `client` connects: its site router's first address, or the central router.
     pub fn endpoint_of(&self, client: &Client) -> String {
         let site = client.site.as_ref().and_then(|s| self.sites.iter().find(|site| &site.name == s));
         match site {
-            Some(site) => format!("tls/{}:{}", site.addresses[0], self.router_port),
+            Some(site) => tls_endpoint(&site.addresses[0], self.router_port),
             None => self.central_endpoint(),
         }
     }
@@ -417,6 +468,28 @@ mod tests {
     }
 
     #[test]
+    fn a_router_listens_on_its_ips_else_its_first_name_or_on_every_interface_when_asked() {
+        let tech = Client::parse_named(Role::Technician, "alice").unwrap();
+        let plan = |addresses: &[&str], sites: &[&str]| {
+            let addresses = addresses.iter().map(|a| a.parse().unwrap()).collect();
+            let sites = sites.iter().map(|s| s.parse().unwrap()).collect();
+            Plan::new(fleet(), addresses, 7448, sites, vec![tech.clone()]).unwrap()
+        };
+        let p = plan(&["127.0.0.1"], &[]);
+        assert_eq!(p.listen_endpoints(None), ["tls/127.0.0.1:7448"]);
+        assert_eq!(p.clone().with_listen_all(true).listen_endpoints(None), ["tls/0.0.0.0:7448"]);
+        // A name and IPs: the IPs (once each; IPv6 in brackets), not the name.
+        let p = plan(&["router.example", "10.0.0.1", "::1", "10.0.0.1"], &["b=b.example,site-b.example"]);
+        assert_eq!(p.listen_endpoints(None), ["tls/10.0.0.1:7448", "tls/[::1]:7448"]);
+        assert_eq!(p.central_endpoint(), "tls/router.example:7448");
+        // Names only: the first, where clients connect.
+        assert_eq!(p.listen_endpoints(Some(&p.sites()[0])), ["tls/b.example:7448"]);
+        assert_eq!(plan(&["::1"], &[]).central_endpoint(), "tls/[::1]:7448");
+        let all = p.with_listen_all(true);
+        assert_eq!(all.listen_endpoints(Some(&all.sites()[0])), ["tls/0.0.0.0:7448"]);
+    }
+
+    #[test]
     fn a_client_connects_to_its_site_router_or_the_central_one() {
         let sites = vec!["b=10.0.0.2,site-b.example".parse().unwrap()];
         let at_b = Client::parse_robot_host("h=wr1-01@b").unwrap();
@@ -431,7 +504,7 @@ mod tests {
         .unwrap();
         assert_eq!(plan.endpoint_of(&at_b), "tls/10.0.0.2:7000");
         assert_eq!(plan.endpoint_of(&central), "tls/10.0.0.1:7000");
-        assert_eq!(plan.listen_endpoint(), "tls/0.0.0.0:7000");
+        assert_eq!(plan.listen_endpoints(None), ["tls/10.0.0.1:7000"]);
         assert_eq!(plan.clients_of(None).collect::<Vec<_>>(), [&central]);
         let b: Name = "b".parse().unwrap();
         assert_eq!(plan.clients_of(Some(&b)).collect::<Vec<_>>(), [&at_b]);

@@ -46,11 +46,12 @@ pub fn site_acl(plan: &Plan, site: &Site) -> Value {
     acl::access_control(&subjects)
 }
 
-/// The central router: a TLS listener only, gossip on, access control.
+/// The central router: TLS listeners only (on its addresses, [`Plan::listen_endpoints`]),
+/// gossip on, access control.
 pub fn central_router(plan: &Plan, ca: &str, own: CertFiles<'_>) -> Value {
     json!({
         "mode": "router",
-        "listen": { "endpoints": [plan.listen_endpoint()] },
+        "listen": { "endpoints": plan.listen_endpoints(None) },
         "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
         "transport": { "link": { "tls": tls(ca, Some(own), None) } },
         "access_control": central_acl(plan),
@@ -62,7 +63,7 @@ pub fn central_router(plan: &Plan, ca: &str, own: CertFiles<'_>) -> Value {
 pub fn site_router(plan: &Plan, site: &Site, ca: &str, own: CertFiles<'_>) -> Value {
     json!({
         "mode": "router",
-        "listen": { "endpoints": [plan.listen_endpoint()] },
+        "listen": { "endpoints": plan.listen_endpoints(Some(site)) },
         "connect": { "endpoints": [plan.central_endpoint()] },
         "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
         "transport": { "link": { "tls": tls(ca, Some(own), Some(own)) } },
@@ -123,7 +124,7 @@ mod tests {
         let plan = plan();
         let site = site_router(&plan, &plan.sites()[0], "/t/ca.pem", OWN);
         assert_eq!(site["connect"]["endpoints"], json!(["tls/router.example:7448"]));
-        assert_eq!(site["listen"]["endpoints"], json!(["tls/0.0.0.0:7448"]));
+        assert_eq!(site["listen"]["endpoints"], json!(["tls/10.0.0.2:7448"]));
         let tls = &site["transport"]["link"]["tls"];
         assert_eq!(tls["listen_certificate"], "/t/own.pem");
         assert_eq!(tls["connect_certificate"], "/t/own.pem");
@@ -133,6 +134,22 @@ mod tests {
         assert!(central.get("connect").is_none());
         assert!(central["transport"]["link"]["tls"].get("connect_certificate").is_none());
         assert_eq!(central["access_control"]["default_permission"], "deny");
+    }
+
+    #[test]
+    fn each_router_listens_on_the_addresses_it_was_given() {
+        let plan = Plan::new(
+            "site-a".parse().unwrap(),
+            vec!["127.0.0.1".parse().unwrap()],
+            7448,
+            vec!["b=10.0.0.2,site-b.example".parse().unwrap()],
+            vec![Client::parse_named(Role::Technician, "alice@b").unwrap()],
+        )
+        .unwrap();
+        let central = central_router(&plan, "/t/ca.pem", OWN);
+        assert_eq!(central["listen"]["endpoints"], json!(["tls/127.0.0.1:7448"]));
+        let site = site_router(&plan, &plan.sites()[0], "/t/ca.pem", OWN);
+        assert_eq!(site["listen"]["endpoints"], json!(["tls/10.0.0.2:7448"]));
     }
 
     #[test]
