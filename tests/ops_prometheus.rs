@@ -342,3 +342,45 @@ async fn every_stage_passes_promtool_and_the_dashboard_and_rules_name_only_its_m
         );
     }
 }
+
+/// The words of `text` in backticks: "`a` or `b`" gives {a, b}.
+fn backticked(text: &str) -> BTreeSet<&str> {
+    text.split('`').skip(1).step_by(2).collect()
+}
+
+/// The alerter's drop counter means what the operator reads: the dashboard's panel of it and
+/// the rules' alert on it name, in backticks, exactly the reasons the alerter counts under
+/// (its help text is built from the same list).
+#[test]
+fn the_score_drop_panel_and_alert_name_exactly_the_reasons_the_alerter_counts() {
+    const METRIC: &str = "wmwatch_alerter_scores_dropped_total";
+    let reasons: BTreeSet<&str> = wmwatch_alerter::AlerterMetrics::SCORE_DROP_REASONS.into_iter().collect();
+    // The panels of that counter alone (the drops overview shows every stage's together).
+    fn walk(panels: &serde_json::Value, out: &mut Vec<serde_json::Value>) {
+        for p in panels.as_array().into_iter().flatten() {
+            let exprs: Vec<&str> =
+                p["targets"].as_array().into_iter().flatten().filter_map(|t| t["expr"].as_str()).collect();
+            if !exprs.is_empty() && exprs.iter().all(|e| e.contains(METRIC)) {
+                out.push(p.clone());
+            }
+            walk(&p["panels"], out);
+        }
+    }
+    let text = std::fs::read_to_string(root().join("deploy/grafana/wmwatch.json")).unwrap();
+    let mut panels = Vec::new();
+    walk(&serde_json::from_str::<serde_json::Value>(&text).unwrap()["panels"], &mut panels);
+    assert!(!panels.is_empty(), "no panel of {METRIC}");
+    for p in &panels {
+        let description =
+            p["description"].as_str().unwrap_or_else(|| panic!("panel {} has no description", p["title"]));
+        assert_eq!(backticked(description), reasons, "panel {}: {description}", p["title"]);
+    }
+    // rules.yml: the alert whose expr names the counter, its description annotation.
+    let rules = std::fs::read_to_string(root().join("deploy/prometheus/rules.yml")).unwrap();
+    let alert = rules
+        .split("- alert:")
+        .find(|a| a.lines().any(|l| l.trim_start().starts_with("expr:") && l.contains(METRIC)))
+        .unwrap_or_else(|| panic!("no alert on {METRIC}"));
+    let description = alert.lines().find_map(|l| l.trim_start().strip_prefix("description:")).unwrap();
+    assert_eq!(backticked(description), reasons, "rules.yml: {description}");
+}

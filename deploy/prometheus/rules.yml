@@ -143,4 +143,4 @@ groups:
           severity: warning
         annotations:
           summary: "{{ $labels.robot }}: the alerter refuses scores ({{ $labels.reason }})"
-          description: "model_mismatch: the scorer runs other weights than the thresholds were calibrated on; key_mismatch: a score put under another robot's key; too_many_robots (robot _overflow): more robots than max_robots; others: malformed score messages."
+          description: "`model_mismatch`: the scorer runs other weights than the thresholds were calibrated on; `key_mismatch`: a score put under another robot's key; `too_many_robots` (robot _overflow): more robots than max_robots; not a score message: `too_short`, `bad_magic`, `unsupported_version`, `wrong_kind`, `reserved`, `malformed_body`, `trailing_bytes`, `invalid`."

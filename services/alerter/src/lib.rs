@@ -46,7 +46,7 @@ use wmwatch_runtime::{SharedRegistry, Shutdown};
 
 use crate::detector::{Detector, Rule};
 use crate::journal::{Journal, JournalError};
-use crate::metrics::{RobotLabelSets, RobotScoreLabels, ScoreLabels};
+use crate::metrics::{KEY_MISMATCH, MODEL_MISMATCH, RobotLabelSets, RobotScoreLabels, ScoreLabels, TOO_MANY_ROBOTS};
 
 pub use wmwatch_runtime::metrics::OVERFLOW_ROBOT;
 
@@ -218,18 +218,18 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
         // The robot is the key's, as the router's access control checked it, not only the
         // payload's: a score put under another robot's key is refused.
         if keys::robot_of(sample.key_expr().as_str()).as_ref() != Some(&s.robot) {
-            if let Some(suppressed) = malformed_log.allow((robot, "key_mismatch")) {
+            if let Some(suppressed) = malformed_log.allow((robot, KEY_MISMATCH)) {
                 tracing::warn!(key = %sample.key_expr(), robot = %s.robot, suppressed, "a score under another robot's key; dropped");
             }
-            metrics.scores_dropped.get_or_create(&RobotReasonLabels::overflow("key_mismatch")).inc();
+            metrics.scores_dropped.get_or_create(&RobotReasonLabels::overflow(KEY_MISMATCH)).inc();
             report.dropped += 1;
             continue;
         }
         if !label_sets.contains_key(&robot) && label_sets.len() >= config.max_robots {
-            if let Some(suppressed) = malformed_log.allow((RobotKey::UNKNOWN, "too_many_robots")) {
+            if let Some(suppressed) = malformed_log.allow((RobotKey::UNKNOWN, TOO_MANY_ROBOTS)) {
                 tracing::warn!(robot = %s.robot, max_robots = config.max_robots, suppressed, "scores of one robot too many; dropped");
             }
-            metrics.scores_dropped.get_or_create(&RobotReasonLabels::overflow("too_many_robots")).inc();
+            metrics.scores_dropped.get_or_create(&RobotReasonLabels::overflow(TOO_MANY_ROBOTS)).inc();
             report.dropped += 1;
             continue;
         }
@@ -245,7 +245,7 @@ pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shut
                 );
                 warned_model = true;
             }
-            metrics.scores_dropped.get_or_create(robot_labels.reason("model_mismatch")).inc();
+            metrics.scores_dropped.get_or_create(robot_labels.reason(MODEL_MISMATCH)).inc();
             report.dropped += 1;
             continue;
         }

@@ -57,6 +57,8 @@ async fn malformed_and_foreign_scores_are_counted_and_good_ones_alarm() {
         sample(&text, r#"wmwatch_alerter_scores_dropped_total{robot="r1",reason="bad_magic"}"#).unwrap() >= 1.0,
         "{text}"
     );
+    let reasons = support::drop_reasons(&text);
+    assert!(reasons.contains("bad_magic") && reasons.contains("model_mismatch"), "{reasons:?}");
     // History: a good query gets the journal's alarm; a bad value gets an error reply naming it,
     // not the whole history.
     let history = |params: &'static str| {

@@ -64,6 +64,8 @@ async fn robots_past_max_robots_and_scores_under_another_key_are_dropped_and_cou
     .await
     .unwrap_or_else(|_| panic!("drops not counted:\n{}", render(&registry)));
     assert!(no_alarm(&alarms).await, "the mismatched score raised an alarm");
+    let reasons = support::drop_reasons(&text);
+    assert!(reasons.contains("too_many_robots") && reasons.contains("key_mismatch"), "{reasons:?}");
     let robots: std::collections::BTreeSet<&str> = text
         .lines()
         .filter(|l| l.starts_with("wmwatch_alerter_"))

@@ -56,3 +56,20 @@ pub async fn next_alarm(
         .ok()
         .map(|s| wmwatch_proto::decode::<Alarm>(&s.unwrap().payload().to_bytes()).unwrap())
 }
+
+/// The `reason`s of the page's `wmwatch_alerter_scores_dropped_total` series, each asserted to
+/// be one the counter's help lists ([`wmwatch_alerter::AlerterMetrics::SCORE_DROP_REASONS`]).
+pub fn drop_reasons(text: &str) -> std::collections::BTreeSet<String> {
+    let reasons: std::collections::BTreeSet<String> = text
+        .lines()
+        .filter(|l| l.starts_with("wmwatch_alerter_scores_dropped_total{"))
+        .filter_map(|l| Some(l.split("reason=\"").nth(1)?.split('"').next()?.to_string()))
+        .collect();
+    for r in &reasons {
+        assert!(
+            wmwatch_alerter::AlerterMetrics::SCORE_DROP_REASONS.contains(&r.as_str()),
+            "reason {r:?} is not listed"
+        );
+    }
+    reasons
+}
