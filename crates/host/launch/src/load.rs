@@ -1,14 +1,20 @@
-//! `wmwatch load`: N synthetic robots through ingest, tokenizer, scorer and alerter, each stage
-//! its own process as in `wmwatch run`, for each N of a sweep; what the pipeline sustains.
+//! `wmwatch load`: N robots through ingest, tokenizer, scorer and alerter, each stage its own
+//! process as in `wmwatch run`, for each N of a sweep; what the pipeline sustains.
 //!
-//! The robots are the pattern source's (moving patterns, `--views` views of `--image-size` px,
-//! realtime pacing at `--fps`), encoded by the bundled encoder. The scorer runs one world model
-//! of the paper's default configuration (`WorldModelConfig::default()`) for that latent shape,
-//! trained for one short epoch on synthetic data (a scoring step costs what a trained model's
-//! does: the same layers on the same shapes), and the
-//! alerter a threshold of 0 on `wm_uncertainty`, so that each robot raises one alarm per
-//! episode (`--episode-steps`): a stream of alarms to time. Neither says anything about
-//! detection; `wmwatch run` and `wmwatch eval` do.
+//! By default it runs what `scripts/run` ships: the Push-T simulator's robots (one view of 128
+//! px, realtime at `--fps`), the encoder the model was trained on (MobileNetV2), the shipped
+//! world model `models/pusht-wm` and its deployment thresholds; `--model`, `--thresholds`,
+//! `--encoder`, `--source` and `--views` choose others. The robots run nominal episodes, so
+//! alarms are what the detector raises on them (few): the capture-to-alarm figures need
+//! `--fault` (the ingest's `[ROBOT=]MODE[@SECONDS]`, e.g. `camera-blackout@10`).
+//!
+//! `--paper-model` runs the configuration of before instead: the pattern source (moving
+//! patterns, `--views` views, default 2) through the bundled encoder, one world model of the
+//! paper's default configuration (`WorldModelConfig::default()`) for that latent shape, trained
+//! one short epoch on synthetic data (a scoring step costs what a trained model's does: the
+//! same layers on the same shapes), and an alerter threshold of 0 on `wm_uncertainty`, so that
+//! each robot raises one alarm per episode (`--episode-steps`): a stream of alarms to time.
+//! Neither says anything about detection; `wmwatch run` and `wmwatch eval` do.
 //!
 //! Measured per N, over `--seconds` after a warm-up, by a Zenoh subscriber in this process:
 //! throughput (score samples per second), capture-to-score and capture-to-alarm latency (the
@@ -47,9 +53,29 @@ pub struct LoadArgs {
     /// Seconds of warm-up per level, not measured.
     #[arg(long, default_value_t = 5.0)]
     pub warmup: f64,
-    /// Camera views per robot.
-    #[arg(long, default_value_t = 2)]
-    pub views: u32,
+    /// World model folder (default: the shipped `models/pusht-wm`, from the repository root).
+    #[arg(long, value_name = "DIR", conflicts_with = "paper_model")]
+    pub model: Option<PathBuf>,
+    /// Thresholds file (default: the model's `thresholds.json`).
+    #[arg(long, value_name = "FILE", conflicts_with = "paper_model")]
+    pub thresholds: Option<PathBuf>,
+    /// The tokenizer's encoder (`bundled`, `mobilenet` or a path; default: the one the model was
+    /// trained on).
+    #[arg(long, conflicts_with = "paper_model")]
+    pub encoder: Option<String>,
+    /// The paper's single world model on synthetic latents of the bundled encoder, the pattern
+    /// source, one alarm per episode (the configuration of before; see the module docs).
+    #[arg(long)]
+    pub paper_model: bool,
+    /// Frame source (default: `sim` with a model, `pattern` with --paper-model; sim has one view).
+    #[arg(long, value_enum)]
+    pub source: Option<LoadSource>,
+    /// Camera views per robot (default: 1, or 2 with --paper-model; the pattern source only).
+    #[arg(long)]
+    pub views: Option<u32>,
+    /// Faults for the robots, the ingest's `[ROBOT=]MODE[@SECONDS]` (repeatable; the simulator only).
+    #[arg(long, value_name = "[ROBOT=]MODE[@SECONDS]")]
+    pub fault: Vec<String>,
     /// View side in pixels (the bundled encoder takes 96 or 128).
     #[arg(long, default_value_t = 128)]
     pub image_size: u32,
@@ -68,6 +94,67 @@ pub struct LoadArgs {
     /// First metrics port (one per stage from it).
     #[arg(long, default_value_t = 9181)]
     pub metrics_port: u16,
+}
+
+/// `--source` of `wmwatch load`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LoadSource {
+    /// The Push-T simulator (one view).
+    Sim,
+    /// Moving patterns (any number of views).
+    Pattern,
+}
+
+/// What a sweep runs: the model, its thresholds and encoder, the source.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Setup {
+    /// The world model folder.
+    pub model: PathBuf,
+    /// Its hash (what the alerter checks thresholds against).
+    pub model_hash: String,
+    /// The thresholds file.
+    pub thresholds: PathBuf,
+    /// The tokenizer's encoder.
+    pub encoder: String,
+    /// The frame source.
+    pub source: LoadSource,
+    /// Views per robot.
+    pub views: u32,
+}
+
+impl Setup {
+    /// The setup the flags ask for: the shipped detector, or `--paper-model`'s synthetic one
+    /// (made once per shape under `--out`).
+    pub fn resolve(args: &LoadArgs) -> anyhow::Result<Self> {
+        let views = args.views.unwrap_or(if args.paper_model { 2 } else { 1 });
+        anyhow::ensure!(views >= 1, "--views must be at least 1");
+        let source = args.source.unwrap_or(if args.paper_model { LoadSource::Pattern } else { LoadSource::Sim });
+        anyhow::ensure!(
+            source == LoadSource::Pattern || views == 1,
+            "--source sim has one view; --views {views} needs --source pattern"
+        );
+        anyhow::ensure!(source == LoadSource::Sim || args.fault.is_empty(), "--fault needs --source sim");
+        let (model, thresholds, encoder) = if args.paper_model {
+            let (m, t) = detector(&args.out, views, args.image_size)?;
+            (m, t, "bundled".to_string())
+        } else {
+            let model = args.model.clone().unwrap_or_else(|| PathBuf::from(crate::run::DEFAULT_MODEL));
+            anyhow::ensure!(
+                model.is_dir(),
+                "{}: no model folder (run from the repository root for the shipped one, or give --model DIR or --paper-model)",
+                model.display()
+            );
+            let thresholds = args.thresholds.clone().unwrap_or_else(|| model.join("thresholds.json"));
+            let encoder = match &args.encoder {
+                Some(e) => e.clone(),
+                None => crate::run::model_encoder(&model)?,
+            };
+            (model, thresholds, encoder)
+        };
+        let model_hash = wmwatch_pipeline::model_hash(&model)?;
+        Ok(Self { model, model_hash, thresholds, encoder, source, views })
+    }
 }
 
 /// Where the latents go between tokenizer and scorer.
@@ -183,13 +270,8 @@ fn detector(out: &Path, views: u32, image_size: u32) -> anyhow::Result<(PathBuf,
 }
 
 /// Runs one level.
-async fn level(
-    args: &LoadArgs,
-    session: &zenoh::Session,
-    model: &Path,
-    thresholds: &Path,
-    robots: usize,
-) -> anyhow::Result<Level> {
+async fn level(args: &LoadArgs, setup: &Setup, session: &zenoh::Session, robots: usize) -> anyhow::Result<Level> {
+    let (model, thresholds) = (&setup.model, &setup.thresholds);
     let fleet = FleetId::new(format!("load-{}-{robots}", std::process::id()))?;
     let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let scores = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.map_err(zerr)?;
@@ -217,10 +299,10 @@ async fn level(
     let mut stages: Vec<(&str, Vec<String>)> = Vec::new();
     let mut tok = common("tokenizer", port + 1);
     tok.extend(cfg.clone());
-    tok.extend(["--encoder", "bundled", "--input-size", &size, "--threads", "1"].map(String::from));
+    tok.extend(["--encoder", &setup.encoder, "--input-size", &size, "--threads", "1"].map(String::from));
     let mut scorer = common("scorer", port + 2);
     scorer.extend(cfg.clone());
-    scorer.extend(["--model".into(), model.display().to_string(), "--encoder".into(), "bundled".into()]);
+    scorer.extend(["--model".into(), model.display().to_string(), "--encoder".into(), setup.encoder.clone()]);
     scorer.extend(["--input-size".into(), size.clone()]);
     if args.layout == Layout::Central {
         tok.push("--zenoh-latents".into());
@@ -231,27 +313,31 @@ async fn level(
     alerter.extend(["--journal".into(), files.join("journal").display().to_string()]);
     let mut ingest = common("ingest", port);
     ingest.extend(cfg.clone());
-    ingest.extend(
-        [
-            "--source",
-            "pattern",
-            "--robot-prefix",
-            "load",
-            "--robots",
-            &robots.to_string(),
-            "--fps",
-            &args.fps.to_string(),
-            "--views",
-            &args.views.to_string(),
-            "--height",
-            &size,
-            "--width",
-            &size,
-            "--episode-steps",
-            &args.episode_steps.to_string(),
-        ]
-        .map(String::from),
-    );
+    let (robots_s, fps) = (robots.to_string(), args.fps.to_string());
+    ingest.extend(["--robot-prefix", "load", "--robots", &robots_s, "--fps", &fps].map(String::from));
+    match setup.source {
+        LoadSource::Sim => {
+            ingest.extend(["--source", "sim", "--image-size", &size].map(String::from));
+            for f in &args.fault {
+                ingest.extend(["--fault".to_string(), f.clone()]);
+            }
+        }
+        LoadSource::Pattern => ingest.extend(
+            [
+                "--source",
+                "pattern",
+                "--views",
+                &setup.views.to_string(),
+                "--height",
+                &size,
+                "--width",
+                &size,
+                "--episode-steps",
+                &args.episode_steps.to_string(),
+            ]
+            .map(String::from),
+        ),
+    }
     stages.push(("tokenizer", tok));
     stages.push(("scorer", scorer));
     stages.push(("alerter", alerter));
@@ -351,7 +437,7 @@ async fn level(
     })
 }
 
-fn table(levels: &[Level], args: &LoadArgs) -> String {
+fn table(levels: &[Level], args: &LoadArgs, setup: &Setup) -> String {
     let mut s = String::from(
         "| robots | scores/s (of) | capture->score p50 / p99 / max ms | capture->alarm p50 / p99 / max ms | gaps | stage drops | CPU % (ingest, tokenizer, scorer, alerter) | RSS MiB | sustained |\n|---:|---:|---|---|---:|---:|---|---|---|\n",
     );
@@ -376,10 +462,15 @@ fn table(levels: &[Level], args: &LoadArgs) -> String {
     }
     let best = levels.iter().filter(|l| l.sustained).map(|l| l.robots).max();
     s.push_str(&format!(
-        "\nLayout {:?}, {} fps, {} view(s) of {} px, bundled encoder, {} s measured after {} s of warm-up per level. Largest sustained N (drops < 0.1 %, capture->score p99 < 100 ms): {}.\n",
+        "\nModel {} ({}), thresholds {}, {} encoder, {:?} source; layout {:?}, {} fps, {} view(s) of {} px, {} s measured after {} s of warm-up per level. Largest sustained N (drops < 0.1 %, capture->score p99 < 100 ms): {}.\n",
+        setup.model.display(),
+        setup.model_hash,
+        setup.thresholds.display(),
+        setup.encoder,
+        setup.source,
         args.layout,
         args.fps,
-        args.views,
+        setup.views,
         args.image_size,
         args.seconds,
         args.warmup,
@@ -388,10 +479,17 @@ fn table(levels: &[Level], args: &LoadArgs) -> String {
     s
 }
 
-fn plot(levels: &[Level], args: &LoadArgs) -> Vec<u8> {
+fn plot(levels: &[Level], args: &LoadArgs, setup: &Setup) -> Vec<u8> {
     use wmwatch_plot::{Axes, Marker, PALETTE, Series, line_chart};
     let mut axes = Axes::new(
-        &format!("wmwatch load ({:?} layout, {} fps, {} x {} px)", args.layout, args.fps, args.views, args.image_size),
+        &format!(
+            "wmwatch load ({}, {:?} layout, {} fps, {} x {} px)",
+            setup.model.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+            args.layout,
+            args.fps,
+            setup.views,
+            args.image_size
+        ),
         "robots",
         "capture -> score (ms)",
     );
@@ -414,13 +512,22 @@ pub async fn run(args: LoadArgs) -> anyhow::Result<()> {
     anyhow::ensure!(!args.robots.is_empty() && args.robots.iter().all(|&n| n >= 1), "--robots: counts of at least 1");
     anyhow::ensure!(args.fps > 0.0 && args.fps.is_finite(), "--fps must be positive");
     fs_err::create_dir_all(&args.out)?;
-    let (model, thresholds) = tokio::task::block_in_place(|| detector(&args.out, args.views, args.image_size))?;
+    let setup = tokio::task::block_in_place(|| Setup::resolve(&args))?;
+    println!(
+        "wmwatch load: model {} ({}), thresholds {}, {} encoder, {:?} source, {} view(s)",
+        setup.model.display(),
+        setup.model_hash,
+        setup.thresholds.display(),
+        setup.encoder,
+        setup.source,
+        setup.views
+    );
     // The host's rendezvous, as `wmwatch run` holds it (or joined: each level's fleet is its own).
     let session = wmwatch_runtime::zenoh_session::hold_or_join_rendezvous().await?;
     let mut levels = Vec::new();
     for &n in &args.robots {
         println!("wmwatch load: {n} robot(s), {:?} layout, {} s ...", args.layout, args.warmup + args.seconds);
-        let l = level(&args, &session, &model, &thresholds, n).await?;
+        let l = level(&args, &setup, &session, n).await?;
         println!(
             "  {:.1} scores/s of {:.0}; capture->score p50 {:.1} p99 {:.1} max {:.1} ms; alarms {} (p99 {:.1} ms); gaps {}; {}",
             l.scores_per_s,
@@ -435,14 +542,15 @@ pub async fn run(args: LoadArgs) -> anyhow::Result<()> {
         );
         let stop = args.stop_when_unsustained && !l.sustained;
         levels.push(l);
-        fs_err::write(args.out.join("report.json"), serde_json::to_string_pretty(&levels)? + "\n")?;
+        let report = serde_json::json!({ "setup": &setup, "layout": args.layout, "fps": args.fps, "levels": &levels });
+        fs_err::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)? + "\n")?;
         if stop {
             break;
         }
     }
-    let md = table(&levels, &args);
+    let md = table(&levels, &args, &setup);
     fs_err::write(args.out.join("report.md"), &md)?;
-    fs_err::write(args.out.join("latency.png"), plot(&levels, &args))?;
+    fs_err::write(args.out.join("latency.png"), plot(&levels, &args, &setup))?;
     println!("\n{md}\nwrote {}/report.md, report.json, latency.png", args.out.display());
     session.close().await.map_err(anyhow::Error::from_boxed).context("closing the Zenoh session")?;
     Ok(())
@@ -478,6 +586,19 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_detector_is_the_default_and_sim_has_one_view() {
+        let parse = |v: &[&str]| Cli::try_parse_from(std::iter::once("load").chain(v.iter().copied())).unwrap().load;
+        // Tests run in the crate's folder, where the shipped model is not: the error says what to give.
+        let e = Setup::resolve(&parse(&[])).unwrap_err();
+        assert!(e.to_string().contains("--paper-model"), "{e}");
+        let e = Setup::resolve(&parse(&["--model", ".", "--views", "2"])).unwrap_err();
+        assert!(e.to_string().contains("--source pattern"), "{e}");
+        let e = Setup::resolve(&parse(&["--source", "pattern", "--fault", "camera-blackout@1"])).unwrap_err();
+        assert!(e.to_string().contains("--fault needs --source sim"), "{e}");
+        assert!(Cli::try_parse_from(["load", "--paper-model", "--model", "m"]).is_err());
+    }
+
+    #[test]
     fn quantiles_are_p50_p99_and_max() {
         let mut v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
         assert_eq!(quantiles(&mut v), [51.0, 99.0, 100.0]);
@@ -487,11 +608,20 @@ mod tests {
     #[test]
     fn the_table_names_the_largest_sustained_level() {
         let args = Cli::try_parse_from(["load"]).unwrap().load;
-        let table = table(&[level(2, 20.0, true), level(4, 40.0, true), level(8, 400.0, false)], &args);
+        let setup = Setup {
+            model: "models/pusht-wm".into(),
+            model_hash: "00ff".into(),
+            thresholds: "models/pusht-wm/thresholds.json".into(),
+            encoder: "mobilenet".into(),
+            source: LoadSource::Sim,
+            views: 1,
+        };
+        let table = table(&[level(2, 20.0, true), level(4, 40.0, true), level(8, 400.0, false)], &args, &setup);
+        assert!(table.contains("Model models/pusht-wm (00ff), thresholds models/pusht-wm/thresholds.json, mobilenet encoder, Sim source"), "{table}");
         assert_eq!(table.lines().filter(|l| l.starts_with("| ")).count(), 4, "{table}");
         assert!(table.contains("| 4 | 40.0 (40) | 20.0 / 40.0 / 80.0 |"), "{table}");
         assert!(table.contains("| 12, 12, 12, 12 | 100, 100, 100, 100 | no |"), "{table}");
         assert!(table.contains("Largest sustained N (drops < 0.1 %, capture->score p99 < 100 ms): 4."), "{table}");
-        assert!(!plot(&[level(2, 20.0, true)], &args).is_empty());
+        assert!(!plot(&[level(2, 20.0, true)], &args, &setup).is_empty());
     }
 }

@@ -137,7 +137,7 @@ fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
 
 /// The tokenizer's `--encoder` for a model directory: the shipped encoder its card names
 /// (`bundled` or `mobilenet`), or the encoder file's name as a path.
-fn model_encoder(model: &std::path::Path) -> anyhow::Result<String> {
+pub fn model_encoder(model: &std::path::Path) -> anyhow::Result<String> {
     let dirs = wmwatch_model::ensemble::member_dirs(model)?;
     let card = wmwatch_model::ModelCard::read(&dirs[0])?;
     Ok(wmwatch_tokenizer::shipped_encoder_name(&card.encoder.name).map_or(card.encoder.name, String::from))
