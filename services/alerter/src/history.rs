@@ -136,6 +136,16 @@ mod tests {
     }
 
     #[test]
+    fn a_repeated_parameter_counts_with_its_last_value_and_each_value_is_checked() {
+        // What docs/protocol.md says of the history's selector.
+        assert_eq!(parse("since_seq=3;since_seq=5"), Ok(HistoryQuery { since_seq: 5, ..Default::default() }));
+        let r2 = Some("r2".parse().unwrap());
+        assert_eq!(parse("robot=r1;robot=r2"), Ok(HistoryQuery { robot: r2, ..Default::default() }));
+        let e = parse("since_seq=abc;since_seq=3").unwrap_err();
+        assert!(e.contains("since_seq") && e.contains("abc"), "{e}");
+    }
+
+    #[test]
     fn bad_history_parameters_are_errors_naming_them() {
         let e = parse("since_seq=abc").unwrap_err();
         assert!(e.contains("since_seq") && e.contains("abc"), "{e}");

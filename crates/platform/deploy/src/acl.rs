@@ -149,8 +149,9 @@ pub fn rights(fleet: &FleetId, client: &Client) -> Vec<Rule> {
             Rule::new(&[LivelinessToken], Egress, scorer_tokens()),
         ],
         Role::Technician => vec![
-            Rule::new(&[DeclareSubscriber], Ingress, every(Leaf::Alarm)),
-            Rule::new(&[Put], Egress, every(Leaf::Alarm)),
+            // The alarms, and each robot stream's status (rate, drops, lag of its camera).
+            Rule::new(&[DeclareSubscriber], Ingress, [every(Leaf::Alarm), every(Leaf::Status)].concat()),
+            Rule::new(&[Put], Egress, [every(Leaf::Alarm), every(Leaf::Status)].concat()),
             Rule::new(&[Query], Ingress, vec![history.clone()]),
             Rule::new(&[Reply, DeclareQueryable], Egress, vec![history]),
             Rule::new(&[DeclareLivelinessSubscriber, LivelinessQuery], Ingress, vec![keys::fleet_liveliness(fleet)]),
@@ -250,6 +251,21 @@ mod tests {
     }
 
     #[test]
+    fn a_technician_follows_alarms_and_stream_status_and_publishes_nothing() {
+        use Flow::{Egress, Ingress};
+        use Message::{DeclareSubscriber, Put};
+        let c = Client::parse_named(Role::Technician, "alice").unwrap();
+        let rules = rights(&fleet(), &c);
+        let follows = ["wmwatch/site-a/*/alarm", "wmwatch/site-a/*/status"];
+        assert_eq!(keys_of(&rules, &[DeclareSubscriber], Ingress), follows);
+        assert_eq!(keys_of(&rules, &[Put], Egress), follows);
+        assert!(keys_of(&rules, &[Put], Ingress).is_empty());
+        // The status publishers (robot hosts) hear of its subscriber.
+        let robots = rights(&fleet(), &Client::parse_robot_host("h=wr1-01").unwrap());
+        assert!(keys_of(&robots, &[DeclareSubscriber], Egress).contains(&follows[1].to_string()));
+    }
+
+    #[test]
     fn a_guest_has_no_right_and_no_subject() {
         let guest = Client::parse_named(Role::Guest, "eve").unwrap();
         assert!(rights(&fleet(), &guest).is_empty());
@@ -268,7 +284,7 @@ mod tests {
         assert_eq!(rules[0]["id"], "technician.alice-0");
         assert_eq!(rules[0]["messages"], json!(["declare_subscriber"]));
         assert_eq!(rules[0]["flows"], json!(["ingress"]));
-        assert_eq!(rules[0]["key_exprs"], json!(["wmwatch/site-a/*/alarm"]));
+        assert_eq!(rules[0]["key_exprs"], json!(["wmwatch/site-a/*/alarm", "wmwatch/site-a/*/status"]));
         assert_eq!(rules[0]["permission"], "allow");
         assert_eq!(acl["policies"][0]["rules"].as_array().unwrap().len(), 6);
         assert_eq!(acl["policies"][0]["subjects"], json!(["subject-technician.alice"]));

@@ -13,7 +13,7 @@
 //! | `robots.<host>` | publish frames, status, latents and scores, and declare liveliness, of its own robots only |
 //! | `scorer.<host>` | take every robot's latents, publish every robot's scores |
 //! | `alerter.<host>` | take scores, publish alarms, serve the alarm history, declare its liveliness |
-//! | `technician.<name>` | subscribe to alarms, query the history, see liveliness |
+//! | `technician.<name>` | subscribe to alarms and to the robots' stream status, query the history, see liveliness |
 //! | `guest.<name>` | nothing (a valid certificate with no right: to check that access control is on) |
 //!
 //! A client with a site (`@NAME`) connects to that site router instead: it holds their rights
