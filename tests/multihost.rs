@@ -372,6 +372,24 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
     let guest = std::fs::read_to_string(&guest_log).unwrap();
     assert!(!guest.contains("first sample"), "the guest received alarms:\n{guest}");
 
+    // The run's own summary counts what the alerter raised, though the robot host's identity
+    // may not receive alarms: Ctrl-C (SIGINT to `wmwatch run` itself, not its unshare parent)
+    // and the closing summary.
+    sh(&["pkill", "-INT", "-f", &format!("^{} run .*--fleet {fleet} ", bin("wmwatch").display())]);
+    let run_log = d.join("run.log");
+    let text = wait_log("the run's summary", &run_log, Duration::from_secs(60), |t| t.contains("faults caught:"));
+    assert!(text.contains("faults caught: 1 of 1"), "{text}");
+    let raised = |t: &str| -> u64 {
+        t.lines()
+            .find_map(|l| l.strip_prefix("alarms raised: "))
+            .and_then(|r| r.split_whitespace().next()?.parse().ok())
+            .unwrap_or_else(|| panic!("no `alarms raised: N` line:\n{t}"))
+    };
+    assert!(raised(&text) >= 1, "{text}");
+    let heard = std::fs::read_to_string(&tech_log).unwrap();
+    let technician = heard.lines().filter(|l| l.contains("\"kind\":\"raised\"") && !l.contains("marker")).count();
+    assert_eq!(raised(&text), technician as u64, "the run's count and the technician's differ:\n{text}\n{heard}");
+
     // The control: the same router without access control lets the robot's forgery through.
     drop(_router);
     let _open = net.spawn("r", &args(&["router", "--config", &s(&acl_off_file(&certs))]), &d.join("router-off.log"));
