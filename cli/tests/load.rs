@@ -60,7 +60,7 @@ fn the_shipped_detector_is_what_load_runs_by_default() {
     assert_eq!(setup["model_hash"], hash.as_str());
     check_level(&report["levels"][0], &text);
     let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
-    assert!(md.contains(&format!("Model models/pusht-wm ({hash})")), "{md}");
+    assert!(md.contains(&format!("The model models/pusht-wm ({hash})")), "{md}");
 }
 
 #[test]

@@ -124,6 +124,18 @@ pub struct Setup {
 }
 
 impl Setup {
+    /// `model DIR (HASH), thresholds FILE, ENCODER encoder, SOURCE source`.
+    pub fn describe(&self) -> String {
+        format!(
+            "model {} ({}), thresholds {}, {} encoder, {:?} source",
+            self.model.display(),
+            self.model_hash,
+            self.thresholds.display(),
+            self.encoder,
+            self.source
+        )
+    }
+
     /// The setup the flags ask for: the shipped detector, or `--paper-model`'s synthetic one
     /// (made once per shape under `--out`).
     pub fn resolve(args: &LoadArgs) -> anyhow::Result<Self> {
@@ -462,12 +474,8 @@ fn table(levels: &[Level], args: &LoadArgs, setup: &Setup) -> String {
     }
     let best = levels.iter().filter(|l| l.sustained).map(|l| l.robots).max();
     s.push_str(&format!(
-        "\nModel {} ({}), thresholds {}, {} encoder, {:?} source; layout {:?}, {} fps, {} view(s) of {} px, {} s measured after {} s of warm-up per level. Largest sustained N (drops < 0.1 %, capture->score p99 < 100 ms): {}.\n",
-        setup.model.display(),
-        setup.model_hash,
-        setup.thresholds.display(),
-        setup.encoder,
-        setup.source,
+        "\nThe {}; layout {:?}, {} fps, {} view(s) of {} px, {} s measured after {} s of warm-up per level. Largest sustained N (drops < 0.1 %, capture->score p99 < 100 ms): {}.\n",
+        setup.describe(),
         args.layout,
         args.fps,
         setup.views,
@@ -513,15 +521,7 @@ pub async fn run(args: LoadArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.fps > 0.0 && args.fps.is_finite(), "--fps must be positive");
     fs_err::create_dir_all(&args.out)?;
     let setup = tokio::task::block_in_place(|| Setup::resolve(&args))?;
-    println!(
-        "wmwatch load: model {} ({}), thresholds {}, {} encoder, {:?} source, {} view(s)",
-        setup.model.display(),
-        setup.model_hash,
-        setup.thresholds.display(),
-        setup.encoder,
-        setup.source,
-        setup.views
-    );
+    println!("wmwatch load: {}, {} view(s)", setup.describe(), setup.views);
     // The host's rendezvous, as `wmwatch run` holds it (or joined: each level's fleet is its own).
     let session = wmwatch_runtime::zenoh_session::hold_or_join_rendezvous().await?;
     let mut levels = Vec::new();
@@ -617,7 +617,7 @@ mod tests {
             views: 1,
         };
         let table = table(&[level(2, 20.0, true), level(4, 40.0, true), level(8, 400.0, false)], &args, &setup);
-        assert!(table.contains("Model models/pusht-wm (00ff), thresholds models/pusht-wm/thresholds.json, mobilenet encoder, Sim source"), "{table}");
+        assert!(table.contains("The model models/pusht-wm (00ff), thresholds models/pusht-wm/thresholds.json, mobilenet encoder, Sim source"), "{table}");
         assert_eq!(table.lines().filter(|l| l.starts_with("| ")).count(), 4, "{table}");
         assert!(table.contains("| 4 | 40.0 (40) | 20.0 / 40.0 / 80.0 |"), "{table}");
         assert!(table.contains("| 12, 12, 12, 12 | 100, 100, 100, 100 | no |"), "{table}");
