@@ -73,7 +73,8 @@ async fn replay_through_scorer_and_alerter_matches_the_offline_evaluation() {
         "3",
     ]);
     wm(&["dataset", "split", &s(&data), "--weights", "2:1:11:2"]);
-    wm(&["encode", &s(&data), "--out", &s(&cache), "--threads", "1"]);
+    // The bundled encoder: the live stages below run it (not `wmwatch encode`'s default).
+    wm(&["encode", &s(&data), "--out", &s(&cache), "--encoder", "bundled", "--threads", "1"]);
     wm(&[
         "train",
         &s(&data),

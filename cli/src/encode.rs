@@ -5,14 +5,22 @@ use std::time::Instant;
 
 use wmwatch_tokenizer::EncoderConfig;
 
+/// The default `--encoder`: the one the shipped model (`models/pusht-wm`, which `wmwatch run`
+/// scores with by default) was trained on, so that a cache made with the defaults is one it
+/// can score, and a model trained on it follows the shipped model's recipe (the pretrained
+/// encoder is what made the WM uncertainty detect: docs/pusht/ablation.md).
+pub const DEFAULT_ENCODER: &str = "mobilenet";
+
 /// Flags of `wmwatch encode`.
 #[derive(Debug, clap::Args)]
 pub struct EncodeArgs {
     /// Data set folder.
     pub dataset: PathBuf,
-    /// `bundled` (the shipped 8x8 DCT encoder), `mobilenet` (the shipped pretrained MobileNetV2
-    /// trunk, 32 channels), each at the episodes' image size, or an ONNX file.
-    #[arg(long, default_value = "bundled")]
+    /// `mobilenet` (the shipped pretrained MobileNetV2 trunk, 32 channels: the encoder of the
+    /// shipped model and of the default detector), `bundled` (the shipped 8x8 DCT encoder, 16
+    /// channels, the paper-setting experiment's), each at the episodes' image size, or an ONNX
+    /// file. A model scores only a cache of the encoder it was trained on.
+    #[arg(long, default_value = DEFAULT_ENCODER)]
     pub encoder: String,
     /// Output cache folder.
     #[arg(long)]
@@ -72,4 +80,30 @@ pub fn run(a: EncodeArgs) -> anyhow::Result<()> {
         println!("skipped: {}", ids.join(", "));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)] // a test: a failed unwrap is a failed test
+
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        encode: EncodeArgs,
+    }
+
+    /// A cache made with the defaults is one the shipped model (`wmwatch run`'s default, the
+    /// README's detector) can score.
+    #[test]
+    fn the_default_encoder_is_the_one_the_shipped_model_was_trained_on() {
+        let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/pusht-wm");
+        let card = wmwatch_model::ModelCard::read(&wmwatch_model::ensemble::member_dirs(&model).unwrap()[0]).unwrap();
+        let shipped = wmwatch_tokenizer::shipped_encoder_name(&card.encoder.name).unwrap();
+        let parsed = Cli::try_parse_from(["encode", "data", "--out", "cache"]).unwrap();
+        assert_eq!(parsed.encode.encoder, shipped, "the shipped model's card: {:?}", card.encoder);
+    }
 }

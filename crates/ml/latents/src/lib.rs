@@ -52,6 +52,14 @@ pub struct EncoderIdentity {
     pub latent: [u32; 3],
 }
 
+/// `name (hash; HxW -> CxHxW)`: what an error shows of an encoder.
+impl std::fmt::Display for EncoderIdentity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let ([ih, iw], [c, h, w]) = (self.input, self.latent);
+        write!(f, "{} ({}; {ih}x{iw} -> {c}x{h}x{w})", self.name, self.hash)
+    }
+}
+
 /// The header of one episode's cache file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -140,8 +148,12 @@ pub enum CacheError {
         /// Bytes present.
         found: u64,
     },
-    /// The cache was built with another encoder (or other shapes) than expected.
-    #[error("{}: built with encoder {found:?}, expected {expected:?}; re-encode the data set", file.display())]
+    /// The cache was built with another encoder (or other shapes) than expected. Both are
+    /// named, so that a user knows which `wmwatch encode --encoder` the caller needs.
+    #[error(
+        "{}: latents of encoder {found}, but {expected} is needed; encode the data set with it into a cache of its own (wmwatch encode --encoder)",
+        file.display()
+    )]
     EncoderMismatch {
         /// The file.
         file: PathBuf,
@@ -379,6 +391,42 @@ mod tests {
         assert_eq!(fnv1a(b"foobar"), 0x8594_4171_f739_67e8);
         assert_eq!(fnv1a_extend(fnv1a(b"foo"), b"bar"), fnv1a(b"foobar"));
         assert_eq!(fnv1a_hex(b"a"), "af63dc4c8601ec8c");
+    }
+
+    #[test]
+    fn an_encoder_mismatch_names_the_caches_encoder_and_the_one_needed_in_words() {
+        let dir = tempfile::tempdir().unwrap();
+        let bundled = EncoderIdentity {
+            name: "bundled-dct8-128.onnx".into(),
+            hash: "a9b985194bf55143".into(),
+            input: [128, 128],
+            latent: [16, 16, 16],
+        };
+        let mobilenet = EncoderIdentity {
+            name: "mobilenetv2-s8-128.onnx".into(),
+            hash: "8692a863ae167578".into(),
+            input: [128, 128],
+            latent: [32, 16, 16],
+        };
+        let index = CacheIndex {
+            format_version: 1,
+            dataset: "d".into(),
+            manifest_hash: fnv1a_hex(b"m"),
+            encoder: bundled,
+            episodes: vec![],
+        };
+        LatentCache::write_index(dir.path(), &index).unwrap();
+        let e = LatentCache::open(dir.path(), Some(&mobilenet)).unwrap_err().to_string();
+        let file = dir.path().join(INDEX_FILE);
+        assert_eq!(
+            e,
+            format!(
+                "{}: latents of encoder bundled-dct8-128.onnx (a9b985194bf55143; 128x128 -> 16x16x16), \
+                 but mobilenetv2-s8-128.onnx (8692a863ae167578; 128x128 -> 32x16x16) is needed; \
+                 encode the data set with it into a cache of its own (wmwatch encode --encoder)",
+                file.display()
+            )
+        );
     }
 
     fn header(steps: u64) -> CacheHeader {
