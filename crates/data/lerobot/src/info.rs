@@ -45,7 +45,8 @@ pub const SUPPORTED: &str = "v2.0, v2.1, v3.0";
 pub struct Feature {
     /// `video`, `image`, `float32`, `float64`, `int64`, `bool`, `string`, ...
     pub dtype: String,
-    /// Shape: `[n]` for a vector, `[height, width, channels]` for images (see `names`).
+    /// Shape: `[n]` for a vector; for images height, width and channels in the order
+    /// [`ImageLayout::of`] reads from `names` or the shape.
     #[serde(default)]
     pub shape: Vec<u64>,
     /// Names of the dimensions or of the vector's elements (free form; only read for image
@@ -63,22 +64,14 @@ impl Feature {
         self.dtype == "video" || self.dtype == "image"
     }
 
-    /// (height, width) of a camera feature: from `shape` in the order `names` gives
-    /// (`height`, `width`, `channel(s)`; channels-first when named so), HWC when unnamed.
-    pub fn image_size(&self) -> Option<(u32, u32)> {
-        if self.shape.len() != 3 {
-            return None;
-        }
-        let names: Vec<String> = match &self.names {
-            Some(serde_json::Value::Array(a)) => a.iter().filter_map(|v| v.as_str().map(str::to_lowercase)).collect(),
-            _ => Vec::new(),
+    /// (height, width) of a camera feature, from `shape` laid out as [`ImageLayout::of`] reads
+    /// it.
+    pub fn image_size(&self) -> Result<(u32, u32), LayoutError> {
+        let layout = ImageLayout::of(&self.shape, self.names.as_ref())?;
+        let side = |axis: usize| {
+            u32::try_from(self.shape[axis]).map_err(|_| LayoutError::TooLarge { shape: self.shape.clone() })
         };
-        let at = |name: &str| names.iter().position(|n| n == name);
-        let (h, w) = match (at("height"), at("width")) {
-            (Some(h), Some(w)) => (self.shape[h], self.shape[w]),
-            _ => (self.shape[0], self.shape[1]),
-        };
-        Some((u32::try_from(h).ok()?, u32::try_from(w).ok()?))
+        Ok((side(layout.height)?, side(layout.width)?))
     }
 
     /// Elements of a numeric vector feature (`shape` `[n]`, or `[]` for a scalar).
@@ -120,6 +113,179 @@ pub struct Info {
     pub total_episodes: Option<u64>,
     /// Column name -> feature.
     pub features: BTreeMap<String, Feature>,
+}
+
+/// Which axis of a camera feature's `shape` is the height, the width and the channels.
+///
+/// LeRobot itself writes `[height, width, channels]` named `["height", "width", "channels"]`
+/// (`hw_to_dataset_features`), ported v2.0 data sets name the last axis `"channel"`, and
+/// channels-first features (`[3, H, W]`, named `["channels", "height", "width"]` or
+/// `["c", "h", "w"]`) are common in the wild. LeRobot's `dataset_to_policy_features` reads a
+/// shape as `(h, w, c)` when its last name is `channel(s)` and as `(c, h, w)` otherwise, and its
+/// writer accepts a frame either way round (`validate_feature_image_or_video`). So:
+///
+/// 1. **By names**, when `names` is a list of three strings: `height`/`h`, `width`/`w` and
+///    `channel`/`channels`/`c`/`rgb` (any case) place their axes. Naming the height and the width
+///    is enough (the third axis is the channels, whatever its name: LIBERO's ports say `rgb`);
+///    naming only the channels, at either end, places the other two in order.
+/// 2. **By shape** otherwise: the channel axis is the end (first or last) whose size is a
+///    channel count, 1, 3 or 4, and the other two are height then width.
+///
+/// Anything else is refused: three axes are required, a name may not place two axes, the
+/// channel axis must hold 1, 3 or 4 channels, and a shape with a channel count at both ends
+/// and no names to choose (`[3, 64, 4]`) is ambiguous.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageLayout {
+    /// The height's axis in `shape`.
+    pub height: usize,
+    /// The width's axis.
+    pub width: usize,
+    /// The channels' axis.
+    pub channels: usize,
+}
+
+/// Why a camera feature's `shape` cannot be placed ([`ImageLayout::of`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum LayoutError {
+    /// Not three axes.
+    #[error("shape {shape:?} has {} axes; a camera has 3 (height, width, channels in some order)", shape.len())]
+    Rank {
+        /// The shape.
+        shape: Vec<u64>,
+    },
+    /// The names do not give one axis each.
+    #[error("shape {shape:?} with names {names:?}: {reason}")]
+    Names {
+        /// The shape.
+        shape: Vec<u64>,
+        /// The names, as given.
+        names: Vec<String>,
+        /// What is wrong with them.
+        reason: &'static str,
+    },
+    /// The axis placed as the channels holds no channel count.
+    #[error("shape {shape:?}{}: axis {axis} would hold {channels} channels; a camera has 1, 3 or 4", named(names))]
+    Channels {
+        /// The shape.
+        shape: Vec<u64>,
+        /// The names, if any placed the axis.
+        names: Option<Vec<String>>,
+        /// The axis.
+        axis: usize,
+        /// Its size.
+        channels: u64,
+    },
+    /// Without names, the shape does not say which axis is the channels.
+    #[error(
+        "shape {shape:?} without height/width/channel names: neither names nor shape say which axis is the \
+         channels ({reason})"
+    )]
+    Ambiguous {
+        /// The shape.
+        shape: Vec<u64>,
+        /// Why the shape alone does not tell.
+        reason: &'static str,
+    },
+    /// A side does not fit in 32 bits.
+    #[error("shape {shape:?}: a side is too large")]
+    TooLarge {
+        /// The shape.
+        shape: Vec<u64>,
+    },
+}
+
+fn named(names: &Option<Vec<String>>) -> String {
+    names.as_ref().map(|n| format!(" with names {n:?}")).unwrap_or_default()
+}
+
+/// A channel count a camera frame can have: grey, RGB, RGBA.
+fn is_channel_count(n: u64) -> bool {
+    matches!(n, 1 | 3 | 4)
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Axis {
+    Height,
+    Width,
+    Channels,
+}
+
+fn axis_of(name: &str) -> Option<Axis> {
+    match name.trim().to_lowercase().as_str() {
+        "height" | "h" => Some(Axis::Height),
+        "width" | "w" => Some(Axis::Width),
+        "channel" | "channels" | "c" | "rgb" => Some(Axis::Channels),
+        _ => None,
+    }
+}
+
+impl ImageLayout {
+    /// Places the axes of a camera feature's `shape`, by its `names` where they say, else by the
+    /// shape (see the type's docs).
+    pub fn of(shape: &[u64], names: Option<&serde_json::Value>) -> Result<Self, LayoutError> {
+        if shape.len() != 3 {
+            return Err(LayoutError::Rank { shape: shape.to_vec() });
+        }
+        // Names count only as a list of strings; `null` (or any other form) is no names.
+        let names: Option<Vec<String>> = match names {
+            Some(serde_json::Value::Array(a)) if a.iter().all(serde_json::Value::is_string) => {
+                Some(a.iter().filter_map(|v| v.as_str().map(str::to_string)).collect())
+            }
+            _ => None,
+        };
+        let names_err =
+            |names: &[String], reason| LayoutError::Names { shape: shape.to_vec(), names: names.to_vec(), reason };
+        let from_names = match &names {
+            Some(n) if n.len() != 3 => return Err(names_err(n, "a camera's shape has 3 axes, so 3 names")),
+            Some(n) => {
+                let axes: Vec<Option<Axis>> = n.iter().map(|s| axis_of(s)).collect();
+                let at = |a: Axis| {
+                    let mut it = (0..3).filter(|&i| axes[i] == Some(a));
+                    (it.next(), it.next())
+                };
+                let (h, w, c) = (at(Axis::Height), at(Axis::Width), at(Axis::Channels));
+                if h.1.is_some() || w.1.is_some() || c.1.is_some() {
+                    return Err(names_err(n, "the names place one axis twice"));
+                }
+                match (h.0, w.0, c.0) {
+                    (Some(height), Some(width), _) => Some(Self { height, width, channels: 3 - height - width }),
+                    (None, None, Some(0)) => Some(Self { channels: 0, height: 1, width: 2 }),
+                    (None, None, Some(2)) => Some(Self { height: 0, width: 1, channels: 2 }),
+                    (None, None, Some(_)) => {
+                        return Err(names_err(n, "the names put the channels between the height and the width"));
+                    }
+                    (None, None, None) => None,
+                    _ => return Err(names_err(n, "the names place some of height, width and channels but not all")),
+                }
+            }
+            None => None,
+        };
+        let layout = match from_names {
+            Some(l) => l,
+            None => match (is_channel_count(shape[0]), is_channel_count(shape[2])) {
+                (false, true) => Self { height: 0, width: 1, channels: 2 },
+                (true, false) => Self { channels: 0, height: 1, width: 2 },
+                (true, true) => {
+                    return Err(LayoutError::Ambiguous {
+                        shape: shape.to_vec(),
+                        reason: "both ends are a channel count, 1, 3 or 4",
+                    });
+                }
+                (false, false) => {
+                    return Err(LayoutError::Ambiguous {
+                        shape: shape.to_vec(),
+                        reason: "neither end is a channel count, 1, 3 or 4",
+                    });
+                }
+            },
+        };
+        let channels = shape[layout.channels];
+        if !is_channel_count(channels) {
+            return Err(LayoutError::Channels { shape: shape.to_vec(), names, axis: layout.channels, channels });
+        }
+        Ok(layout)
+    }
 }
 
 /// Why `meta/info.json` could not be used.
@@ -374,7 +540,7 @@ mod tests {
             PathBuf::from("videos/chunk-001/observation.images.laptop/episode_000003.mp4")
         );
         let (key, cam) = info.cameras().next().unwrap();
-        assert_eq!((key, cam.image_size()), ("observation.images.laptop", Some((480, 640))));
+        assert_eq!((key, cam.image_size()), ("observation.images.laptop", Ok((480, 640))));
         assert_eq!(info.features["observation.state"].vector_len(), Some(6));
     }
 
@@ -431,6 +597,19 @@ mod tests {
             names: Some(serde_json::json!(["channels", "height", "width"])),
             info: None,
         };
-        assert_eq!(f.image_size(), Some((96, 128)));
+        assert_eq!(f.image_size(), Ok((96, 128)));
+        // The issue's data set: a video feature [3, 96, 128] named c, h, w is 128 wide, 96 high.
+        let chw = ImageLayout { channels: 0, height: 1, width: 2 };
+        assert_eq!(ImageLayout::of(&[3, 96, 128], Some(&serde_json::json!(["c", "h", "w"]))), Ok(chw));
+        assert_eq!(ImageLayout::of(&[3, 96, 128], None), Ok(chw));
+        assert_eq!(ImageLayout::of(&[3, 96, 128], Some(&serde_json::json!(["C", "height", "W"]))), Ok(chw));
+        // Only the channels named, first: the other two in order.
+        assert_eq!(ImageLayout::of(&[3, 96, 128], Some(&serde_json::json!(["channels", "y", "x"]))), Ok(chw));
+        let e = ImageLayout::of(&[96, 3, 128], Some(&serde_json::json!(["h", "c", "w"])));
+        assert_eq!(e, Ok(ImageLayout { height: 0, channels: 1, width: 2 }));
+        let e = ImageLayout::of(&[96, 3, 128], Some(&serde_json::json!(["x", "channels", "y"]))).unwrap_err();
+        assert!(e.to_string().contains("between the height and the width"), "{e}");
+        let e = ImageLayout::of(&[96, 128, 3], Some(&serde_json::json!(["height", "width"]))).unwrap_err();
+        assert!(e.to_string().contains("so 3 names"), "{e}");
     }
 }

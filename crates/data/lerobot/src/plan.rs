@@ -281,10 +281,10 @@ impl Plan {
             Some(s) => s,
             None => {
                 let first = &plan_cameras[0];
-                let (h, w) = info.features[&first.key].image_size().ok_or_else(|| PlanError::WrongFeature {
+                let (h, w) = info.features[&first.key].image_size().map_err(|e| PlanError::WrongFeature {
                     file: file(),
                     key: first.key.clone(),
-                    reason: "shape is not [height, width, channels]; give --size WxH".into(),
+                    reason: format!("{e}; give --size WxH"),
                 })?;
                 (w, h)
             }
