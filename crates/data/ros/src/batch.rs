@@ -338,6 +338,22 @@ pub fn summary(r: &ImportReport, dir: &Path) -> String {
                 s.push_str(&format!("\n    {e}"));
             }
         }
+        if let Some(c) = &t.resolution_change {
+            s.push_str(&format!(
+                "\n    {}: resolution changed at message {} from {}x{} to {}x{} ({} of {} messages at another size \
+                 than the first; all resized to {}x{})",
+                t.topic,
+                c.index,
+                c.first.0,
+                c.first.1,
+                c.to.0,
+                c.to.1,
+                c.messages,
+                t.messages,
+                r.meta.image_width,
+                r.meta.image_height
+            ));
+        }
     }
     if r.other_messages > 0 {
         s.push_str(&format!("\n  {:<32} {:>7} messages (other topics, ignored)", "", r.other_messages));

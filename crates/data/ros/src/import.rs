@@ -130,6 +130,8 @@ pub struct TopicStats {
     pub skipped: BTreeMap<&'static str, u64>,
     /// The first few skip messages, each naming the topic and message index.
     pub first_errors: Vec<String>,
+    /// A camera whose images change size.
+    pub resolution_change: Option<crate::topic::ResolutionChange>,
 }
 
 impl TopicStats {
@@ -520,7 +522,20 @@ fn import(
             }
             let decoder = s.decoder.as_mut().expect("built above");
             let sample = match decoder.decode(&msg.data) {
-                Ok(sample) => sample,
+                Ok(sample) => {
+                    if let (None, Some(c)) = (&s.stats.resolution_change, decoder.resolution_change()) {
+                        // Once per topic: the resize to --size stays, the summary counts them.
+                        tracing::warn!(
+                            topic = %s.stats.topic,
+                            at_message = c.index,
+                            from = %format_args!("{}x{}", c.first.0, c.first.1),
+                            to = %format_args!("{}x{}", c.to.0, c.to.1),
+                            "camera resolution changed; every image is still resized to --size"
+                        );
+                        s.stats.resolution_change = Some(c.clone());
+                    }
+                    sample
+                }
                 Err(e) if e.kind.reason() == "unknown_encoding" => {
                     return Err(ImportError::Message { bag: bag_path.to_path_buf(), source: e });
                 }
@@ -593,7 +608,13 @@ fn import(
         steps,
         gap_steps,
         gaps,
-        topics: streams.iter().map(|s| s.stats.clone()).collect(),
+        topics: streams
+            .iter()
+            .map(|s| TopicStats {
+                resolution_change: s.decoder.as_ref().and_then(|d| d.resolution_change().cloned()),
+                ..s.stats.clone()
+            })
+            .collect(),
         other_messages,
         read_errors,
         t0_ns,

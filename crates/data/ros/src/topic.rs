@@ -31,6 +31,19 @@ pub enum SampleValue {
     Vector(Vec<f32>),
 }
 
+/// A camera topic whose images are not all the size of its first.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ResolutionChange {
+    /// (width, height) of the topic's first image.
+    pub first: (u32, u32),
+    /// Index of the first message at another size.
+    pub index: u64,
+    /// Its (width, height).
+    pub to: (u32, u32),
+    /// Messages at another size than the first.
+    pub messages: u64,
+}
+
 /// Why a decoder cannot be built for a topic.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
@@ -139,6 +152,10 @@ pub struct TopicDecoder {
     msg_type: MsgType,
     role: Role,
     next_index: u64,
+    /// (width, height) of the first image decoded (cameras).
+    first_size: Option<(u32, u32)>,
+    /// Images at another size than the first (cameras).
+    resolution_change: Option<ResolutionChange>,
 }
 
 fn parse_type(topic: &str, ros_type: &str, expected: &'static str) -> Result<MsgType, TopicError> {
@@ -158,7 +175,14 @@ impl TopicDecoder {
         if !msg_type.is_image() {
             return Err(TopicError::WrongRole { topic: topic.into(), msg_type, role: "a camera" });
         }
-        Ok(Self { topic: topic.into(), msg_type, role: Role::Camera(size), next_index: 0 })
+        Ok(Self {
+            topic: topic.into(),
+            msg_type,
+            role: Role::Camera(size),
+            next_index: 0,
+            first_size: None,
+            resolution_change: None,
+        })
     }
 
     /// A numeric topic read as `spec` says (`spec.topic` names the topic).
@@ -171,7 +195,14 @@ impl TopicDecoder {
         }
         let picker = VectorPicker::new(spec, msg_type)
             .map_err(|source| TopicError::Spec { topic: spec.topic.clone(), source })?;
-        Ok(Self { topic: spec.topic.clone(), msg_type, role: Role::Vector(picker), next_index: 0 })
+        Ok(Self {
+            topic: spec.topic.clone(),
+            msg_type,
+            role: Role::Vector(picker),
+            next_index: 0,
+            first_size: None,
+            resolution_change: None,
+        })
     }
 
     /// The topic.
@@ -187,6 +218,12 @@ impl TopicDecoder {
     /// Messages given to [`TopicDecoder::decode`] so far.
     pub fn messages(&self) -> u64 {
         self.next_index
+    }
+
+    /// For a camera: whether some image decoded so far had another size than the topic's first
+    /// (each is still resized to the target size).
+    pub fn resolution_change(&self) -> Option<&ResolutionChange> {
+        self.resolution_change.as_ref()
     }
 
     /// The length of a sample's value: `W×H×3` for a camera, the vector length for a vector
@@ -221,7 +258,16 @@ impl TopicDecoder {
                     }
                 };
                 let stamp_ns = stamp_ns(stamp)?;
-                Ok(Sample { stamp_ns: Some(stamp_ns), value: SampleValue::Rgb(resize_area(&rgb, *size)) })
+                let value = SampleValue::Rgb(resize_area(&rgb, *size));
+                let now = (rgb.width, rgb.height);
+                let first = *self.first_size.get_or_insert(now);
+                if now != first {
+                    let index = self.next_index - 1;
+                    self.resolution_change
+                        .get_or_insert(ResolutionChange { first, index, to: now, messages: 0 })
+                        .messages += 1;
+                }
+                Ok(Sample { stamp_ns: Some(stamp_ns), value })
             }
             Role::Vector(picker) => {
                 let (stamp_ns, v) = decode_vector(picker, payload)?;
@@ -308,6 +354,18 @@ mod tests {
         assert_eq!(s.stamp_ns, Some(1_500_000_000));
         assert_eq!(s.value, SampleValue::Rgb([10, 20, 30].repeat(4)));
         assert_eq!(d.dim(), Some(12));
+    }
+
+    #[test]
+    fn camera_size_changes_are_counted_from_the_first_image() {
+        let size = ImageSize { width: 2, height: 2 };
+        let mut d = TopicDecoder::camera("/cam", "sensor_msgs/msg/Image", size).unwrap();
+        for (w, h) in [(8, 6), (8, 6), (4, 4), (8, 6), (2, 2)] {
+            let s = d.decode(&rgb8(1, w, h, [10, 20, 30])).unwrap();
+            assert_eq!(s.value, SampleValue::Rgb([10, 20, 30].repeat(4)), "resized all the same");
+        }
+        let c = d.resolution_change().unwrap();
+        assert_eq!((c.first, c.index, c.to, c.messages), ((8, 6), 2, (4, 4), 2));
     }
 
     #[test]
