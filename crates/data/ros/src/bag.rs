@@ -3,21 +3,27 @@
 //! A bag is a folder holding `metadata.yaml` and one or more `*.mcap` files (rosbag2 splits a
 //! long recording into `<name>_0.mcap`, `<name>_1.mcap`, …), or a single `.mcap` file. The
 //! files are read in the order `metadata.yaml`'s `relative_file_paths` lists them (else by
-//! the number at the end of their name), each from start to end with `mcap`'s streaming
-//! reader: memory holds one chunk at a time, never the bag. rosbag2 writes messages in the
-//! order it receives them, which is log-time order.
+//! the number at the end of their name), each from start to end ([`read`]): memory holds one
+//! chunk at a time, never the bag, and no length in a file is trusted before it is checked
+//! against the bytes there. rosbag2 writes messages in the order it receives them, which is
+//! log-time order.
+//!
+//! A file without a footer (a recorder killed mid-way leaves no summary and no footer) is read
+//! as far as its records are whole, and where it was cut comes back as a [`CutShort`]. A file
+//! with a footer that does not read to its end is corrupt ([`BagError::Corrupt`]).
 //!
 //! Refused with a one-line reason: a folder with no MCAP file (an `sqlite3` bag names
-//! `ros2 bag convert`), a file-compressed bag (`.mcap.zstd`), a file that is not MCAP.
+//! `ros2 bag convert`), a file-compressed bag (`.mcap.zstd`), a file that is not MCAP, a
+//! corrupt file.
 
-use std::cell::Cell;
 use std::fs::File;
-use std::io::{BufReader, Read, Seek};
+use std::io::BufReader;
 use std::path::{Path, PathBuf};
-use std::rc::Rc;
 use std::sync::Arc;
 
-use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+pub mod read;
+
+pub use read::Corruption;
 
 /// Why a bag could not be opened or read.
 #[derive(Debug, thiserror::Error)]
@@ -39,14 +45,97 @@ pub enum BagError {
         /// What the folder seems to hold instead.
         hint: String,
     },
-    /// The MCAP reader failed (not MCAP, corrupt, cut short).
-    #[error("{}: {source}", path.display())]
-    Mcap {
+    /// The file does not start with the MCAP magic.
+    #[error("{}: not an MCAP file (it does not start with the MCAP magic bytes)", path.display())]
+    NotMcap {
         /// The file.
         path: PathBuf,
-        /// The cause.
-        source: mcap::McapError,
     },
+    /// The file's bytes are not a whole MCAP file: a length past the end, a chunk that does
+    /// not decompress or fails its CRC, a message on an undefined channel, ...
+    #[error("{}: corrupt MCAP at byte {at}: {what}", path.display())]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// Where the record concerned starts.
+        at: u64,
+        /// What is wrong.
+        what: Corruption,
+    },
+    /// A chunk compressed with something other than zstd or lz4.
+    #[error("{}: the chunk at byte {at} is compressed with {compression:?}; wmwatch reads zstd, lz4 and none", path.display())]
+    Compression {
+        /// The file.
+        path: PathBuf,
+        /// Where the chunk starts.
+        at: u64,
+        /// Its compression.
+        compression: String,
+    },
+}
+
+/// A file without a footer: a recorder killed mid-way leaves no data end record, no summary
+/// and no footer. Its whole records before the cut are read; this says where the cut is and
+/// what is not read.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CutShort {
+    /// The file.
+    pub file: PathBuf,
+    /// Its length.
+    pub file_len: u64,
+    /// Where the record the file ends in starts (for [`CutAt::Between`], the file's length;
+    /// for [`CutAt::Summary`], the end of the data end record).
+    pub at: u64,
+    /// What the file ends in.
+    pub cut: CutAt,
+}
+
+/// Where in its records a file cut short ends ([`CutShort`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CutAt {
+    /// Between two records, before the data end record.
+    Between,
+    /// Inside a record's 9-byte opcode and length.
+    Frame,
+    /// Inside a record: its kind (`chunk`, `message`, ...) and declared body length.
+    Record {
+        /// The record's kind.
+        kind: &'static str,
+        /// Its declared body length.
+        len: u64,
+    },
+    /// At bytes that are no MCAP record (opcode 0x00: zeros, as some file systems leave
+    /// after a crash).
+    NotARecord,
+    /// In the summary section, after the data end record: every message was read.
+    Summary,
+}
+
+impl CutShort {
+    /// Bytes after the last whole record, not read.
+    pub fn unread(&self) -> u64 {
+        self.file_len.saturating_sub(self.at)
+    }
+}
+
+impl std::fmt::Display for CutShort {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "cut short (steps before it kept): {}: no footer; ", self.file.display())?;
+        let (at, unread) = (self.at, self.unread());
+        match self.cut {
+            CutAt::Between => write!(f, "the file ends after a whole record at byte {at}, before its data end record"),
+            CutAt::Frame => {
+                write!(f, "the file ends inside a record's opcode and length at byte {at} ({unread} bytes, not read)")
+            }
+            CutAt::Record { kind, len } => write!(
+                f,
+                "the file ends inside a {kind} record at byte {at} ({unread} of its {} bytes there, not read)",
+                len.saturating_add(9)
+            ),
+            CutAt::NotARecord => write!(f, "the bytes from {at} on are no MCAP record ({unread} bytes, not read)"),
+            CutAt::Summary => write!(f, "the file ends in its summary section, after every message (nothing lost)"),
+        }
+    }
 }
 
 /// One topic of a bag, from the MCAP summaries.
@@ -212,20 +301,14 @@ impl Bag {
         let mut complete = true;
         let mut counts_known = true;
         for path in &self.files {
-            let Some(summary) = read_summary(path)? else {
+            let Some(topics) = read::summary_topics(path)? else {
                 complete = false;
                 continue;
             };
-            let counts = summary.stats.as_ref().map(|s| &s.channel_message_counts);
-            counts_known &= counts.is_some();
-            for (id, ch) in &summary.channels {
-                let n = counts.and_then(|c| c.get(id)).copied().unwrap_or(0);
-                let e = by_topic.entry(ch.topic.clone()).or_insert_with(|| TopicInfo {
-                    topic: ch.topic.clone(),
-                    ros_type: ch.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
-                    message_encoding: ch.message_encoding.clone(),
-                    messages: Some(0),
-                });
+            for t in topics {
+                counts_known &= t.messages.is_some();
+                let n = t.messages.unwrap_or(0);
+                let e = by_topic.entry(t.topic.clone()).or_insert_with(|| TopicInfo { messages: Some(0), ..t });
                 e.messages = e.messages.map(|m| m + n);
             }
         }
@@ -243,67 +326,45 @@ impl Bag {
         self.files.iter().filter_map(|p| std::fs::metadata(p).ok()).map(|m| m.len()).sum()
     }
 
-    /// Every message, file after file, each file in its own order. `read` counts the bytes
-    /// read so far (for a progress bar).
+    /// Every message, file after file, each file in its own order; a file cut short ends
+    /// where its records stop ([`Messages::cut_short`]), and reading goes on with the next.
     pub fn messages(&self) -> Messages {
-        Messages { files: self.files.clone().into_iter(), current: None, read: Rc::new(Cell::new(0)), done: 0 }
+        Messages { files: self.files.clone().into_iter(), current: None, done: 0, cut_short: Vec::new(), failed: false }
     }
 }
 
-fn read_summary(path: &Path) -> Result<Option<mcap::Summary>, BagError> {
-    let mut file = File::open(path).map_err(io(path))?;
-    let size = file.metadata().map_err(io(path))?.len();
-    let mcap_err = |source| BagError::Mcap { path: path.to_path_buf(), source };
-    let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
-    while let Some(event) = reader.next_event() {
-        match event.map_err(mcap_err)? {
-            SummaryReadEvent::ReadRequest(n) => {
-                let read = file.read(reader.insert(n)).map_err(io(path))?;
-                reader.notify_read(read);
-            }
-            SummaryReadEvent::SeekRequest(to) => {
-                let pos = file.seek(to).map_err(io(path))?;
-                reader.notify_seeked(pos);
-            }
-        }
-    }
-    Ok(reader.finish())
-}
-
-/// Counts bytes read, for progress.
-#[derive(Debug)]
-struct Counting<R> {
-    inner: R,
-    read: Rc<Cell<u64>>,
-}
-
-impl<R: Read> Read for Counting<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        self.read.set(self.read.get() + n as u64);
-        Ok(n)
-    }
-}
-
-/// The messages of a bag ([`Bag::messages`]); after an error in a file, reading goes on with
-/// the next file.
+/// The messages of a bag ([`Bag::messages`]). After an error (a corrupt file) it ends.
 pub struct Messages {
     files: std::vec::IntoIter<PathBuf>,
-    current: Option<(PathBuf, mcap::io::MessageReader<Counting<BufReader<File>>>)>,
-    read: Rc<Cell<u64>>,
+    current: Option<read::FileMessages<BufReader<File>>>,
+    /// Bytes of the files finished.
     done: u64,
+    cut_short: Vec<CutShort>,
+    failed: bool,
 }
 
 impl std::fmt::Debug for Messages {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Messages").field("file", &self.current.as_ref().map(|c| &c.0)).finish()
+        f.debug_struct("Messages").field("file", &self.current).finish()
     }
 }
 
 impl Messages {
     /// Bytes of the bag's files read so far.
     pub fn bytes_read(&self) -> u64 {
-        self.done + self.read.get()
+        self.done + self.current.as_ref().map_or(0, |c| c.bytes_read())
+    }
+
+    /// The files found cut short so far, in reading order.
+    pub fn cut_short(&self) -> &[CutShort] {
+        &self.cut_short
+    }
+
+    fn open(path: PathBuf) -> Result<read::FileMessages<BufReader<File>>, BagError> {
+        let io = |source| BagError::Io { path: path.clone(), source };
+        let file = File::open(&path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        read::FileMessages::new(BufReader::new(file), &path, len)
     }
 }
 
@@ -312,35 +373,30 @@ impl Iterator for Messages {
 
     fn next(&mut self) -> Option<Self::Item> {
         loop {
-            if self.current.is_none() {
-                let path = self.files.next()?;
-                self.done += self.read.replace(0);
-                let file = match File::open(&path) {
-                    Ok(f) => f,
-                    Err(source) => return Some(Err(BagError::Io { path, source })),
-                };
-                let reader = Counting { inner: BufReader::new(file), read: self.read.clone() };
-                self.current = Some((path, mcap::io::MessageReader::new(reader)));
+            if self.failed {
+                return None;
             }
-            let (path, reader) = self.current.as_mut().expect("set above");
-            match reader.next() {
-                Some(Ok(m)) => {
-                    let ch = &m.channel;
-                    return Some(Ok(BagMessage {
-                        topic: Arc::from(ch.topic.as_str()),
-                        ros_type: Arc::from(ch.schema.as_ref().map_or("", |s| s.name.as_str())),
-                        message_encoding: Arc::from(ch.message_encoding.as_str()),
-                        log_time: m.log_time,
-                        publish_time: m.publish_time,
-                        data: m.data.into_owned(),
-                    }));
+            let current = match &mut self.current {
+                Some(c) => c,
+                None => match Self::open(self.files.next()?) {
+                    Ok(c) => self.current.insert(c),
+                    Err(e) => {
+                        self.failed = true;
+                        return Some(Err(e));
+                    }
+                },
+            };
+            match current.next() {
+                Some(Ok(m)) => return Some(Ok(m)),
+                Some(Err(e)) => {
+                    self.failed = true;
+                    return Some(Err(e));
                 }
-                Some(Err(source)) => {
-                    let path = path.clone();
+                None => {
+                    self.cut_short.extend(current.cut_short().cloned());
+                    self.done += current.file_len();
                     self.current = None;
-                    return Some(Err(BagError::Mcap { path, source }));
                 }
-                None => self.current = None,
             }
         }
     }

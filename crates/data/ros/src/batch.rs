@@ -317,8 +317,8 @@ pub fn check_new(jobs: &[(Bag, EpisodeId, EpisodeLabel)], ds: &Dataset) -> Resul
 }
 
 /// The summary of one bag's import, several lines: steps, file (relative to the data set
-/// folder `dir`), per topic the messages used and skipped (with the first errors), the gaps and
-/// any read error.
+/// folder `dir`), per topic the messages used and skipped (with the first errors) and a camera's
+/// change of resolution, the gaps and any file cut short.
 pub fn summary(r: &ImportReport, dir: &Path) -> String {
     let rel = r.file.strip_prefix(dir).unwrap_or(&r.file);
     let mut s = format!(
@@ -369,8 +369,8 @@ pub fn summary(r: &ImportReport, dir: &Path) -> String {
             g.last_step - g.first_step + 1
         ));
     }
-    for e in &r.read_errors {
-        s.push_str(&format!("\n  read error (steps before it kept): {e}"));
+    for c in &r.cut_short {
+        s.push_str(&format!("\n  {c}"));
     }
     s
 }

@@ -16,7 +16,7 @@ use wmwatch_dataset::{EpisodeMeta, EpisodeWriter, ImageEncoding, Label};
 use wmwatch_proto::{CameraId, EpisodeId, RobotId};
 
 use crate::align::{AlignPolicy, ClockError, Gap, PushError, StepClock};
-use crate::bag::{Bag, BagError, Topics};
+use crate::bag::{Bag, BagError, CutShort, Topics};
 use crate::image::ImageSize;
 use crate::topic::{DecodeError, SampleValue, TopicDecoder, TopicError};
 use crate::vector::VectorSpec;
@@ -175,8 +175,8 @@ pub struct ImportReport {
     pub topics: Vec<TopicStats>,
     /// Messages of other topics (ignored).
     pub other_messages: u64,
-    /// Errors reading the files (a bag cut short): the steps before were kept.
-    pub read_errors: Vec<String>,
+    /// Files cut short (a recorder killed mid-way): the whole steps before each cut were kept.
+    pub cut_short: Vec<CutShort>,
     /// `t0`, ns.
     pub t0_ns: u64,
     /// From `t0` to the last step written, s.
@@ -201,12 +201,29 @@ pub enum ImportError {
         available: Vec<String>,
     },
     /// An asked topic has no messages.
-    #[error("{}: topic {topic} has no messages", bag.display())]
+    #[error("{}: topic {topic} has no messages{}", bag.display(), cut_note(cut_short.as_ref()))]
     NoMessages {
         /// The bag.
         bag: PathBuf,
         /// The topic.
         topic: String,
+        /// The first of the bag's files that was cut short, if any.
+        cut_short: Option<CutShort>,
+    },
+    /// The files hold another number of an asked topic's messages than their summaries count.
+    #[error(
+        "{}: topic {topic}: {read} messages read, but the MCAP summary counts {summary}: the bag is damaged",
+        bag.display()
+    )]
+    Counts {
+        /// The bag.
+        bag: PathBuf,
+        /// The topic.
+        topic: String,
+        /// Messages read.
+        read: u64,
+        /// Messages the summaries' statistics count.
+        summary: u64,
     },
     /// A topic's messages are not CDR.
     #[error("{}: topic {topic} has message encoding {encoding:?}, not cdr", bag.display())]
@@ -281,6 +298,11 @@ pub enum ImportError {
     Write(#[from] WriteError),
 }
 
+/// ` (FILE has no footer: cut short at byte N)`, for an error about a bag cut short.
+fn cut_note(c: Option<&CutShort>) -> String {
+    c.map(|c| format!(" ({} has no footer: cut short at byte {})", c.file.display(), c.at)).unwrap_or_default()
+}
+
 /// How many skip messages a topic's stats keep.
 const FIRST_ERRORS: usize = 3;
 
@@ -329,7 +351,11 @@ fn check_topics(bag: &Path, topics: &Topics, streams: &[Stream]) -> Result<(), I
             }
             None => {}
             Some(t) if t.messages == Some(0) => {
-                return Err(ImportError::NoMessages { bag: bag.to_path_buf(), topic: s.stats.topic.clone() });
+                return Err(ImportError::NoMessages {
+                    bag: bag.to_path_buf(),
+                    topic: s.stats.topic.clone(),
+                    cut_short: None,
+                });
             }
             Some(t) if t.message_encoding != "cdr" => {
                 return Err(ImportError::MessageEncoding {
@@ -423,7 +449,6 @@ fn import(
     let mut gap_steps = 0u64;
     let mut last_step_ns = None;
     let mut other_messages = 0u64;
-    let mut read_errors = Vec::new();
     let mut messages = bag.messages();
     let mut n = 0u64;
 
@@ -496,13 +521,9 @@ fn import(
         if n.is_multiple_of(64) {
             progress(messages.bytes_read());
         }
-        let msg = match msg {
-            Ok(m) => m,
-            Err(e) => {
-                read_errors.push(e.to_string());
-                continue;
-            }
-        };
+        // A corrupt file fails the bag: what it holds after the damage cannot be trusted, nor
+        // can the steps it would leave out.
+        let msg = msg?;
         let Some(indices) = by_topic.get(&*msg.topic) else {
             other_messages += 1;
             continue;
@@ -572,7 +593,23 @@ fn import(
 
     for s in streams.iter() {
         if s.stats.messages == 0 {
-            return Err(ImportError::NoMessages { bag: bag_path.to_path_buf(), topic: s.stats.topic.clone() });
+            return Err(ImportError::NoMessages {
+                bag: bag_path.to_path_buf(),
+                topic: s.stats.topic.clone(),
+                cut_short: messages.cut_short().first().cloned(),
+            });
+        }
+        // A record damaged into another kind (a chunk's opcode flipped) is skipped unread;
+        // the summaries' counts tell.
+        if let Some(summary) = topics.get(&s.stats.topic).and_then(|t| t.messages)
+            && summary != s.stats.messages
+        {
+            return Err(ImportError::Counts {
+                bag: bag_path.to_path_buf(),
+                topic: s.stats.topic.clone(),
+                read: s.stats.messages,
+                summary,
+            });
         }
         let bad = s.stats.bad();
         if bad as f64 > opts.max_bad_fraction * s.stats.messages as f64 {
@@ -596,6 +633,7 @@ fn import(
             Some(_) if gap_steps > 0 => format!("all {gap_steps} steps were gaps"),
             Some(_) => "the topics do not overlap in time".into(),
         };
+        let reason = reason + &cut_note(messages.cut_short().first());
         return Err(ImportError::NoSteps { bag: bag_path.to_path_buf(), reason });
     };
     let steps = writer.steps();
@@ -616,7 +654,7 @@ fn import(
             })
             .collect(),
         other_messages,
-        read_errors,
+        cut_short: messages.cut_short().to_vec(),
         t0_ns,
         duration_s: last_step_ns.map_or(0.0, |t| (t - t0_ns) as f64 / 1e9),
     })
