@@ -317,8 +317,8 @@ pub fn check_new(jobs: &[(Bag, EpisodeId, EpisodeLabel)], ds: &Dataset) -> Resul
 }
 
 /// The summary of one bag's import, several lines: steps, file (relative to the data set
-/// folder `dir`), per topic the messages used and skipped (with the first errors), the gaps and
-/// any read error.
+/// folder `dir`), per topic the messages used and skipped (with the first errors) and a camera's
+/// change of resolution, the gaps and any file cut short.
 pub fn summary(r: &ImportReport, dir: &Path) -> String {
     let rel = r.file.strip_prefix(dir).unwrap_or(&r.file);
     let mut s = format!(
@@ -338,6 +338,22 @@ pub fn summary(r: &ImportReport, dir: &Path) -> String {
                 s.push_str(&format!("\n    {e}"));
             }
         }
+        if let Some(c) = &t.resolution_change {
+            s.push_str(&format!(
+                "\n    {}: resolution changed at message {} from {}x{} to {}x{} ({} of {} messages at another size \
+                 than the first; all resized to {}x{})",
+                t.topic,
+                c.index,
+                c.first.0,
+                c.first.1,
+                c.to.0,
+                c.to.1,
+                c.messages,
+                t.messages,
+                r.meta.image_width,
+                r.meta.image_height
+            ));
+        }
     }
     if r.other_messages > 0 {
         s.push_str(&format!("\n  {:<32} {:>7} messages (other topics, ignored)", "", r.other_messages));
@@ -353,8 +369,8 @@ pub fn summary(r: &ImportReport, dir: &Path) -> String {
             g.last_step - g.first_step + 1
         ));
     }
-    for e in &r.read_errors {
-        s.push_str(&format!("\n  read error (steps before it kept): {e}"));
+    for c in &r.cut_short {
+        s.push_str(&format!("\n  {c}"));
     }
     s
 }
