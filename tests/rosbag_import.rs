@@ -323,3 +323,78 @@ fn bad_bags_fail_with_one_line_naming_bag_topic_and_message() {
         std::fs::read_dir(&episodes).unwrap().collect::<Vec<_>>()
     );
 }
+
+/// The MCAP record offsets of a file: (offset, opcode), from after the magic to the footer.
+fn records(bytes: &[u8]) -> Vec<(usize, u8)> {
+    let mut at = 8;
+    let mut out = Vec::new();
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        out.push((at, bytes[at]));
+        at += 9 + len;
+    }
+    out
+}
+
+/// What a killed recorder and a damaged disk leave, in one command with a good bag: the bag cut
+/// short imports its whole steps and says so, the corrupt one is refused in one line with
+/// nothing left behind, the good one imports, and the new data set's manifest holds the two.
+#[test]
+fn a_cut_bag_imports_a_corrupt_one_is_refused_and_the_next_bag_imports() {
+    let scratch = tempfile::Builder::new().prefix("wmwatch-rosbag-damaged-").tempdir().unwrap();
+    let dir = scratch.path().to_path_buf();
+    let bags = dir.join("bags");
+    write_bags(&bags);
+    // A bag is a folder with its metadata.yaml and one MCAP file; the damaged ones are files.
+    let mcap = std::fs::read_dir(bags.join("nominal-0"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .unwrap();
+    // Rewritten by Python `mcap` in 16 KiB chunks, as a recorder writes a long bag: a cut at half
+    // its size then leaves whole chunks before it.
+    let chunked = bags.join("chunked.mcap");
+    let rewrite = "import sys\nfrom mcap.reader import make_reader\nfrom mcap.writer import Writer\n\
+        r = make_reader(open(sys.argv[1], 'rb'))\nw = Writer(open(sys.argv[2], 'wb'), chunk_size=16384)\n\
+        w.start(profile='ros2')\nschemas, channels = {}, {}\n\
+        for schema, channel, m in r.iter_messages():\n\
+        \x20   if schema.id not in schemas:\n\
+        \x20       schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)\n\
+        \x20   if channel.id not in channels:\n\
+        \x20       channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding, schemas[schema.id])\n\
+        \x20   w.add_message(channels[channel.id], m.log_time, m.data, m.publish_time)\nw.finish()\n";
+    let py = root().join(".local/venv/bin/python");
+    let o = Command::new(py).args(["-c", rewrite]).arg(&mcap).arg(&chunked).output().unwrap();
+    assert!(o.status.success(), "rewriting in chunks: {}", String::from_utf8_lossy(&o.stderr));
+    let whole = std::fs::read(&chunked).unwrap();
+    let chunks: Vec<usize> = records(&whole).into_iter().filter(|(_, op)| *op == 0x06).map(|(at, _)| at).collect();
+    assert!(chunks.len() >= 2, "the fixture bag is chunked: {} chunks", chunks.len());
+    std::fs::write(bags.join("cut.mcap"), &whole[..whole.len() / 2]).unwrap();
+    let mut corrupt = whole.clone();
+    corrupt[chunks[1]..chunks[1] + 16].fill(0xff);
+    std::fs::write(bags.join("corrupt.mcap"), &corrupt).unwrap();
+
+    let out = s(&dir.join("data"));
+    let mut args = import_args(&out, &[]);
+    let paths = ["cut.mcap", "corrupt.mcap", "nominal-1"].map(|b| s(&bags.join(b)));
+    args.extend(paths.iter().map(String::as_str));
+    let o = wmwatch(&args);
+    let (stdout, stderr) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(!o.status.success(), "a failed bag fails the command:\n{stdout}\n{stderr}");
+    assert_ne!(o.status.code(), Some(101), "a panic:\n{stderr}");
+    assert!(stdout.contains("cut short"), "{stdout}");
+    let refused: Vec<&str> = stderr.lines().filter(|l| l.contains("bags/corrupt.mcap")).collect();
+    assert!(!refused.is_empty() && refused[0].contains("corrupt MCAP at byte"), "{stderr}");
+    assert!(stdout.contains("imported 2 of 3 bags"), "{stdout}");
+    let ds = Dataset::open(&dir.join("data")).unwrap();
+    assert_eq!(ds.manifest.episodes.len(), 2, "{:?}", ds.manifest.episodes);
+    let cut_steps = ds.manifest.episodes.iter().find(|e| e.file.contains("cut")).map(|e| e.steps).unwrap();
+    let full_steps = ds.manifest.episodes.iter().find(|e| e.file.contains("nominal-1")).map(|e| e.steps).unwrap();
+    assert!(cut_steps > 0 && cut_steps < full_steps, "cut {cut_steps} steps, whole {full_steps}");
+    let left: Vec<_> = std::fs::read_dir(dir.join("data/episodes"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
