@@ -102,7 +102,9 @@ pub enum ModelError {
         what: String,
     },
     /// The model was trained on latents of another encoder than the caller's.
-    #[error("model trained on encoder {expected:?}, the data come from {found:?}")]
+    #[error(
+        "model trained on latents of encoder {expected}, the data are latents of {found}; use a cache of the model's encoder (wmwatch encode --encoder)"
+    )]
     EncoderMismatch {
         /// The model card's encoder.
         expected: Box<wmwatch_latents::EncoderIdentity>,

@@ -85,6 +85,9 @@ pub fn train_ensemble(
         let done = ModelCard::read(&path).ok().filter(|c| c.stopped.is_some());
         let card = match done {
             Some(card) if cfg.resume => {
+                // Kept only on latents of the encoder it was trained on (else the nominal
+                // statistics fitted next read latents of another shape).
+                card.check_encoder(&data.encoder)?;
                 progress(MemberEvent::Kept { member: k, seed });
                 card
             }
@@ -156,6 +159,14 @@ mod tests {
         .unwrap();
         assert_eq!(kept, 2);
         assert_eq!(cards2, cards);
+        // A resume on latents of another encoder is refused, naming both; nothing is kept.
+        let mut other = tiny().1;
+        other.encoder.name = "other".into();
+        let e = train_ensemble(&resumed, 2, dir.path(), &other, &mut |e| {
+            assert!(!matches!(e, MemberEvent::Kept { .. }), "kept a member of another encoder");
+        })
+        .unwrap_err();
+        assert!(matches!(e, TrainError::Model(ModelError::EncoderMismatch { .. })), "{e:?}");
     }
 
     #[test]
