@@ -89,18 +89,22 @@ pub fn train(
     autoencoder: Option<&Path>,
     out: &Path,
 ) -> anyhow::Result<Baseline> {
-    let method = config.method();
-    println!("{method}: {} train / {} val episodes", nominal.train_ids.len(), nominal.val_ids.len());
     let bars = crate::Bars::default();
     let baseline = wmwatch_pipeline::baselines::train_baseline(config, dataset, nominal, autoencoder, out, &bars)?;
+    trained(config.method(), nominal, &baseline);
+    Ok(baseline)
+}
+
+/// What a trained method came out as: its data, parameters, steps and time.
+pub fn trained(method: Method, nominal: &NominalData, baseline: &Baseline) {
     let card = baseline.card();
     println!(
-        "{method}: {} trainable parameters, {} train / {} val steps, {:.1} s -> {}",
+        "{method}: {} train / {} val episodes, {} trainable parameters, {} train / {} val steps, {:.1} s",
+        nominal.train_ids.len(),
+        nominal.val_ids.len(),
         card.param_count,
         card.train_steps,
         card.val_steps,
         card.training_seconds,
-        out.display()
     );
-    Ok(baseline)
 }

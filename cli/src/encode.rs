@@ -63,18 +63,7 @@ pub fn run(a: EncodeArgs) -> anyhow::Result<()> {
         r.reused,
         r.skipped.len()
     );
-    let id = &r.encoder;
-    println!(
-        "encoder {} ({}; input {}x{}, latent {}x{}x{}) -> {}",
-        id.name,
-        id.hash,
-        id.input[0],
-        id.input[1],
-        id.latent[0],
-        id.latent[1],
-        id.latent[2],
-        a.out.display()
-    );
+    println!("encoder {} -> {}", r.encoder, a.out.display());
     if !r.skipped.is_empty() {
         let ids: Vec<&str> = r.skipped.iter().map(|s| s.id.as_str()).collect();
         println!("skipped: {}", ids.join(", "));

@@ -385,36 +385,27 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
 
 /// The method directories `--methods` names, trained first where missing.
 fn method_dirs(a: &EvalArgs) -> anyhow::Result<Vec<PathBuf>> {
-    if a.methods.is_empty() {
-        return Ok(Vec::new());
-    }
     let methods: Vec<Method> = if a.methods.iter().any(|m| m == "all") {
         Method::ALL.to_vec()
     } else {
         a.methods.iter().map(|m| m.parse::<Method>().context("--methods")).collect::<Result<_, _>>()?
     };
     let root = a.baseline_dir.clone().unwrap_or_else(|| a.out.join("baselines"));
-    let mut nominal = None;
-    let mut dirs = Vec::new();
-    for method in methods {
-        let dir = root.join(method.name());
-        if !dir.join(wmwatch_baselines::CARD_FILE).exists() {
-            println!("{method}: no method directory in {}; training one with the default settings", dir.display());
-            let inputs = NominalArgs { dataset: a.inputs.dataset.clone(), cache: a.inputs.cache.clone() };
-            let nominal = match &mut nominal {
-                Some(n) => n,
-                None => nominal.insert(inputs.open()?),
-            };
-            // ae-zsim embeds with ae-recon's autoencoder where there is one.
-            let recon = root.join(Method::AeRecon.name());
-            let shared =
-                (method == Method::AeZsim && recon.join(wmwatch_baselines::CARD_FILE).exists()).then_some(recon);
-            let config = wmwatch_baselines::MethodConfig::default_for(method);
-            crate::baseline::train(&config, &a.inputs.dataset, nominal, shared.as_deref(), &dir)?;
-        }
-        dirs.push(dir);
-    }
-    Ok(dirs)
+    let inputs = NominalArgs { dataset: a.inputs.dataset.clone(), cache: a.inputs.cache.clone() };
+    let mut open = || wmwatch_pipeline::NominalData::open(&inputs.dataset, &inputs.cache);
+    let mut say = |method, nominal: &wmwatch_pipeline::NominalData, b: Option<&wmwatch_baselines::Baseline>| match b {
+        None => println!("{method}: no method directory in {}; training one with the default settings", root.display()),
+        Some(b) => crate::baseline::trained(method, nominal, b),
+    };
+    let dirs = wmwatch_pipeline::baselines::method_dirs(
+        &methods,
+        &root,
+        &a.inputs.dataset,
+        &mut open,
+        &Bars::default(),
+        &mut say,
+    );
+    Ok(dirs?)
 }
 
 /// `wmwatch eval --thresholds`: the event tables of a thresholds file's rules over a data set.

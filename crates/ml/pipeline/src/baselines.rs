@@ -253,6 +253,51 @@ pub fn train_baseline(
     Ok(baseline)
 }
 
+/// Why [`method_dirs`] failed.
+#[derive(Debug, thiserror::Error)]
+pub enum MethodDirsError {
+    /// The nominal data to train a missing method on could not be opened.
+    #[error(transparent)]
+    Nominal(#[from] crate::NominalError),
+    /// A missing method could not be trained.
+    #[error(transparent)]
+    Train(#[from] TrainBaselineError),
+}
+
+/// The method directories `root/<method>` of `methods`, in order, each trained first with its
+/// default settings where it holds none: on the nominal data `nominal` opens (once, at the
+/// first method to train), ae-zsim on the autoencoder of `root/ae-recon` where that directory
+/// holds one (so trained before it in [`Method::ALL`]'s order). `trained` hears of each method
+/// trained, before (`None`) and after (`Some`).
+pub fn method_dirs(
+    methods: &[Method],
+    root: &Path,
+    dataset: &Path,
+    nominal: &mut dyn FnMut() -> Result<NominalData, crate::NominalError>,
+    progress: &dyn Progress,
+    trained: &mut dyn FnMut(Method, &NominalData, Option<&Baseline>),
+) -> Result<Vec<PathBuf>, MethodDirsError> {
+    let mut data = None;
+    let mut dirs = Vec::new();
+    for &method in methods {
+        let dir = root.join(method.name());
+        if !dir.join(CARD_FILE).exists() {
+            let data = match &mut data {
+                Some(d) => d,
+                None => data.insert(nominal()?),
+            };
+            let recon = root.join(Method::AeRecon.name());
+            let shared = (method == Method::AeZsim && recon.join(CARD_FILE).exists()).then_some(recon);
+            trained(method, data, None);
+            let config = wmwatch_baselines::MethodConfig::default_for(method);
+            let b = train_baseline(&config, dataset, data, shared.as_deref(), &dir, progress)?;
+            trained(method, data, Some(&b));
+        }
+        dirs.push(dir);
+    }
+    Ok(dirs)
+}
+
 /// Why baselines cannot score a data set.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -502,6 +547,36 @@ mod tests {
             let input = StepInput { latents: &[], state: &[], images: step };
             assert_eq!(file.episodes[0].scores["ae_recon"][t], recon.step(&mut state, &input).unwrap(), "step {t}");
         }
+    }
+
+    #[test]
+    fn method_dirs_train_what_is_missing_once_on_one_opening_of_the_data() {
+        let f = Fixture::new();
+        let root = f.cache.parent().unwrap().join("methods");
+        let (mut opened, mut heard) = (0, Vec::new());
+        let methods = [Method::Sparc, Method::PcaKmeans];
+        let mut open = || {
+            opened += 1;
+            NominalData::open(&f.dataset, &f.cache)
+        };
+        let dirs = method_dirs(&methods, &root, &f.dataset, &mut open, &crate::Silent, &mut |m, _, b| {
+            heard.push((m, b.is_some()));
+        })
+        .unwrap();
+        assert_eq!(dirs, [root.join("sparc"), root.join("pca-kmeans")]);
+        assert!(dirs.iter().all(|d| d.join(CARD_FILE).is_file()));
+        assert_eq!(opened, 1);
+        assert_eq!(
+            heard,
+            [(Method::Sparc, false), (Method::Sparc, true), (Method::PcaKmeans, false), (Method::PcaKmeans, true)]
+        );
+        // Again: every directory is there, nothing is trained or opened.
+        let mut open = || -> Result<NominalData, crate::NominalError> { panic!("opened the data again") };
+        let again = method_dirs(&methods, &root, &f.dataset, &mut open, &crate::Silent, &mut |m, _, _| {
+            panic!("trained {m} again")
+        })
+        .unwrap();
+        assert_eq!(again, dirs);
     }
 
     #[test]
