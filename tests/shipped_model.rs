@@ -55,6 +55,7 @@ fn shipped_model_files_agree() {
     let [d] = deployment.detectors.as_slice() else { panic!("one detector, not {}", deployment.detectors.len()) };
     assert_eq!((d.name.as_str(), d.alpha), (wmwatch_conformal::detector::EVENT_DETECTOR, 0.01));
     assert!(d.n >= 99, "alpha 0.01 on {} calibration episodes", d.n);
+    assert!(d.context.waiting, "a robot waiting to start has a motion bin of its own");
     let thresholds = ThresholdsFile::load(&dir.join("thresholds-paper.json")).unwrap();
     assert_eq!(thresholds.model_hash(), hash);
     let names: Vec<&str> = thresholds.thresholds.iter().map(|t| t.score.as_str()).collect();
@@ -80,7 +81,7 @@ fn time_varied_model_files_agree() {
     let t = ThresholdsFile::load(&dir.join("thresholds.json")).unwrap();
     assert_eq!(t.model_hash(), Some(wmwatch_model::ensemble::model_hash(&dir).unwrap()));
     let [d] = t.detectors.as_slice() else { panic!("one detector") };
-    assert_eq!((d.alpha, d.n >= 99, t.thresholds.is_empty()), (0.01, true, true));
+    assert_eq!((d.alpha, d.n >= 99, t.thresholds.is_empty(), d.context.waiting), (0.01, true, true, true));
 }
 
 #[test]

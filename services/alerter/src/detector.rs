@@ -368,7 +368,7 @@ mod tests {
             alpha: 0.01,
             n: 10,
             reference: 10,
-            context: MotionContext { measurement: "agent_motion".into(), edges: vec![0.0] },
+            context: MotionContext { measurement: "agent_motion".into(), edges: vec![0.0], waiting: false },
             channels: vec![Channel {
                 name: "s:cusum1".into(),
                 input: ChannelInput::Score { score: "s".into(), center: vec![0.0, 1.0], scale: vec![1.0, 2.0] },

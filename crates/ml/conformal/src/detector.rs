@@ -13,7 +13,10 @@
 //!   scaled by the nominal score's median and upper spread in that bin. A still robot is
 //!   compared with still robots, a moving one with moving ones; no step index is involved, so
 //!   a task that starts late or runs slower is not mistaken for a fault (Mondrian conformal
-//!   prediction, with the taxonomy read from proprioception);
+//!   prediction, with the taxonomy read from proprioception). The steps before the robot first
+//!   moves in an episode have a bin of their own ([`MotionContext::waiting`]): a robot waiting
+//!   to start shows the scene of an episode's first frame, which the world model meets once per
+//!   training episode, and is compared with that, not with a robot pausing mid-task;
 //! - a channel either takes the standardised value as it is ([`Accumulate::None`], a spike: a
 //!   recoloured block is one wildly improbable frame) or accumulates it in a one-sided CUSUM
 //!   (`C_t = max(0, C_{t-1} + u_t - drift)`, Page 1954), which adds up small persistent excesses
@@ -42,14 +45,20 @@ pub const AGENT_MOTION: &str = "agent_motion";
 /// The measurement the stillness channel reads.
 pub const LATENT_MOTION: &str = "latent_motion";
 
-/// Bins of the robot's motion: bin `b` holds the values above `b` of the edges.
+/// Bins of the robot's motion: bin `b` holds the values above `b` of the edges; with
+/// [`waiting`](Self::waiting), one more bin, the last, for the steps before the robot first
+/// moves in the episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MotionContext {
     /// The measurement binned.
     pub measurement: String,
-    /// Increasing bin edges.
+    /// Increasing bin edges (the first, 0, parts the still steps from the moving ones).
     pub edges: Vec<f64>,
+    /// The steps of an episode before its first moving step are a bin of their own (files of
+    /// before have none: `false`).
+    #[serde(default)]
+    pub waiting: bool,
 }
 
 impl MotionContext {
@@ -58,9 +67,20 @@ impl MotionContext {
         x.map_or(0, |x| self.edges.iter().filter(|&&e| x > e).count())
     }
 
+    /// The bin of a step with value `x` in an episode whose robot has (`moved`) or has not yet
+    /// moved, this step included.
+    pub fn bin_at(&self, x: Option<f64>, moved: bool) -> usize {
+        if self.waiting && !moved { self.edges.len() + 1 } else { self.bin(x) }
+    }
+
+    /// Whether a step with value `x` moves the robot (is above the first edge).
+    pub fn moves(&self, x: Option<f64>) -> bool {
+        x.is_some_and(|x| x > self.edges.first().copied().unwrap_or(0.0))
+    }
+
     /// Number of bins.
     pub fn bins(&self) -> usize {
-        self.edges.len() + 1
+        self.edges.len() + 1 + usize::from(self.waiting)
     }
 }
 
@@ -140,6 +160,8 @@ pub struct Detector {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct DetectorState {
     cusum: Vec<f64>,
+    /// Whether the robot has moved yet in this episode.
+    moved: bool,
 }
 
 impl DetectorState {
@@ -158,7 +180,9 @@ impl DetectorState {
     /// As [`DetectorState::push`], each channel's excess over its threshold.
     pub fn push_channels(&mut self, d: &Detector, get: &dyn Fn(&str) -> Option<f64>) -> Vec<Option<f64>> {
         self.cusum.resize(d.channels.len(), 0.0);
-        let bin = d.context.bin(get(&d.context.measurement));
+        let motion = get(&d.context.measurement);
+        self.moved |= d.context.moves(motion);
+        let bin = d.context.bin_at(motion, self.moved);
         d.channels
             .iter()
             .zip(self.cusum.iter_mut())
@@ -281,6 +305,8 @@ pub struct DetectorSpec {
     pub alpha: f64,
     /// Its channels.
     pub channels: Vec<ChannelSpec>,
+    /// A bin of its own for the steps before the robot first moves ([`MotionContext::waiting`]).
+    pub waiting_bin: bool,
 }
 
 /// The deployment detector's name.
@@ -289,11 +315,12 @@ pub const EVENT_DETECTOR: &str = "wm_event";
 impl DetectorSpec {
     /// The default detector (screened in docs/pusht/ablation.md, "Deployment detector"): the
     /// stillness channel, the WM surprise as a spike and in a CUSUM of drift 2, and the WM
-    /// disagreement in a CUSUM of drift 2.
+    /// disagreement in a CUSUM of drift 2, with the waiting-to-start bin.
     pub fn default_at(alpha: f64) -> Self {
         Self {
             name: EVENT_DETECTOR.into(),
             alpha,
+            waiting_bin: true,
             channels: vec![
                 ChannelSpec::Stillness,
                 ChannelSpec::Spike { score: "wm_surprise".into() },
@@ -385,7 +412,9 @@ pub fn fit_detector<E: EpisodeSeries>(
     calibration: &[E],
 ) -> Result<Detector, FitDetectorError> {
     let name = &spec.name;
-    let values = |input: &str| -> Result<Vec<(Option<f64>, f64)>, FitDetectorError> {
+    // Each reference value with its step's motion and whether the robot had moved yet (a
+    // motion above 0, the first edge, at this step or before).
+    let values = |input: &str| -> Result<Vec<(Option<f64>, bool, f64)>, FitDetectorError> {
         let mut out = Vec::new();
         for (index, e) in reference.iter().enumerate() {
             let motion = e.series(AGENT_MOTION);
@@ -395,9 +424,12 @@ pub fn fit_detector<E: EpisodeSeries>(
                 index,
                 input: input.into(),
             })?;
+            let mut moved = false;
             for (t, v) in s.iter().enumerate() {
+                let m = motion.and_then(|m| m.get(t).copied().flatten());
+                moved |= m.is_some_and(|m| m > 0.0);
                 if let Some(v) = v.filter(|v| v.is_finite()) {
-                    out.push((motion.and_then(|m| m.get(t).copied().flatten()), v));
+                    out.push((m, moved, v));
                 }
             }
         }
@@ -407,7 +439,7 @@ pub fn fit_detector<E: EpisodeSeries>(
         Ok(out)
     };
     // Motion bins: still (0) apart, then the quartiles of the moving steps.
-    let mut moving: Vec<f64> = values(AGENT_MOTION)?.into_iter().map(|(_, v)| v).filter(|&v| v > 0.0).collect();
+    let mut moving: Vec<f64> = values(AGENT_MOTION)?.into_iter().map(|(_, _, v)| v).filter(|&v| v > 0.0).collect();
     moving.sort_by(f64::total_cmp);
     let mut edges = vec![0.0];
     if !moving.is_empty() {
@@ -418,11 +450,11 @@ pub fn fit_detector<E: EpisodeSeries>(
             }
         }
     }
-    let context = MotionContext { measurement: AGENT_MOTION.into(), edges };
+    let context = MotionContext { measurement: AGENT_MOTION.into(), edges, waiting: spec.waiting_bin };
     let binned = |input: &str| -> Result<Vec<Vec<f64>>, FitDetectorError> {
         let mut bins = vec![Vec::new(); context.bins()];
-        for (m, v) in values(input)? {
-            bins[context.bin(m)].push(v);
+        for (m, moved, v) in values(input)? {
+            bins[context.bin_at(m, moved)].push(v);
         }
         for b in &mut bins {
             b.sort_by(f64::total_cmp);
@@ -539,7 +571,7 @@ mod tests {
             alpha: 0.1,
             n: 0,
             reference: 0,
-            context: MotionContext { measurement: AGENT_MOTION.into(), edges: vec![0.0, 1.0] },
+            context: MotionContext { measurement: AGENT_MOTION.into(), edges: vec![0.0, 1.0], waiting: false },
             channels: vec![
                 Channel {
                     name: "s:spike".into(),
@@ -610,8 +642,12 @@ mod tests {
         // Calibration: constant scores; each episode's spike maximum is its still value's.
         let calibration: Vec<Ep> =
             (0..19).map(|i| ep(&[(AGENT_MOTION, vec![0.0; 5]), ("s", vec![1.0 + 0.1 * i as f64; 5])])).collect();
-        let spec =
-            DetectorSpec { name: "d".into(), alpha: 0.2, channels: vec![ChannelSpec::Spike { score: "s".into() }] };
+        let spec = DetectorSpec {
+            name: "d".into(),
+            alpha: 0.2,
+            channels: vec![ChannelSpec::Spike { score: "s".into() }],
+            waiting_bin: false,
+        };
         let d = fit_detector(&spec, &reference, &calibration).unwrap();
         // Moving values are all 2: one positive quartile edge, 2 (the quartiles coincide).
         assert_eq!(d.context.edges, vec![0.0, 2.0]);
@@ -664,6 +700,58 @@ mod tests {
 
     /// On exchangeable episodes the union of the channels' thresholds keeps the false-alarm rate
     /// at or below alpha: fit on n calibration episodes, test a fresh one, many times.
+    /// A robot that waits to start is compared with the first steps of the reference episodes,
+    /// not with a robot pausing mid-task: its score, plain at a start, is no outlier there,
+    /// while the same value in a pause mid-episode is.
+    #[test]
+    fn the_steps_before_the_first_move_have_a_bin_of_their_own() {
+        // Reference: one still first step (score 10), then moving (score 1) with pauses (score 0).
+        let reference: Vec<Ep> = (0..150)
+            .map(|i| {
+                let f = f64::from(i % 7) * 0.01;
+                let motion = vec![0.0, 1.0, 1.0, 0.0, 1.0, 0.0];
+                let s = vec![10.0 + f, 1.0 + f, 1.0 - f, f, 1.0 + f, -f];
+                ep(&[(AGENT_MOTION, motion), ("s", s)])
+            })
+            .collect();
+        let spec = |waiting_bin| DetectorSpec {
+            name: "d".into(),
+            alpha: 0.5,
+            channels: vec![ChannelSpec::Spike { score: "s".into() }],
+            waiting_bin,
+        };
+        let d = fit_detector(&spec(true), &reference, &reference).unwrap();
+        assert_eq!((d.context.bins(), d.context.bin_at(Some(0.0), false)), (4, 3));
+        // A robot waiting four steps before it moves: its steps are the waiting bin's, as the
+        // reference's first steps; after its first move a still step is a pause again.
+        let waits = ep(&[(AGENT_MOTION, vec![0.0, 0.0, 0.0, 0.0, 1.0, 0.0]), ("s", vec![10.0; 6])]);
+        let mut st = DetectorState::new();
+        let values: Vec<f64> = (0..6)
+            .map(|t| {
+                let get = |n: &str| waits.series(n).and_then(|s| s.get(t).copied().flatten());
+                st.push_channels(&d, &get)[0].unwrap() + d.channels[0].threshold
+            })
+            .collect();
+        assert!(values[..4].iter().all(|v| v.abs() < 0.5), "waiting steps are like the reference's first: {values:?}");
+        assert!(values[5] > 3.0, "a pause with the start's score is an outlier: {values:?}");
+        // Without the bin the first steps and the pauses share one still bin: a pause with a
+        // start's score stands out less (the bin mixes both).
+        let plain = fit_detector(&spec(false), &reference, &reference).unwrap();
+        assert_eq!(plain.context.bins(), 3);
+        let mut st = DetectorState::new();
+        let pause = (0..6)
+            .map(|t| {
+                let get = |n: &str| waits.series(n).and_then(|s| s.get(t).copied().flatten());
+                st.push_channels(&plain, &get)[0].unwrap() + plain.channels[0].threshold
+            })
+            .last()
+            .unwrap();
+        assert!(pause < values[5] / 2.0, "{pause} against {}", values[5]);
+        // A thresholds file of before (no `waiting`) reads as without the bin.
+        let old: MotionContext = serde_json::from_str(r#"{"measurement":"agent_motion","edges":[0.0]}"#).unwrap();
+        assert!(!old.waiting);
+    }
+
     #[test]
     fn the_union_of_channels_holds_alpha_by_simulation() {
         let mut rng = SplitMix64::new(7);
@@ -682,6 +770,7 @@ mod tests {
                 ChannelSpec::Cusum { score: "s".into(), drift: 1.0 },
                 ChannelSpec::Stillness,
             ],
+            waiting_bin: true,
         };
         let (draws, n) = (1500, 29);
         let mut alarms = 0;

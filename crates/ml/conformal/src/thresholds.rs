@@ -213,7 +213,7 @@ mod tests {
             alpha: 0.01,
             n: 400,
             reference: 148,
-            context: MotionContext { measurement: "agent_motion".into(), edges: vec![0.0, 0.5] },
+            context: MotionContext { measurement: "agent_motion".into(), edges: vec![0.0, 0.5], waiting: false },
             channels: vec![Channel {
                 name: "s:spike".into(),
                 input: ChannelInput::Score { score: "s".into(), center: vec![0.0; 3], scale: vec![1.0; 3] },
