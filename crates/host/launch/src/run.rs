@@ -387,9 +387,10 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
         match summary::journal_alarms(&args.journal, started_ns) {
             Ok(journaled) => {
                 println!(
-                    "alarms raised: {} (the alerter's journal {}); received over Zenoh here: {alarm_count}",
+                    "alarms raised: {} (the alerter's journal {}); received over Zenoh here: {} raised, {alarm_count} with the clearings",
                     journaled.len(),
-                    args.journal.display()
+                    args.journal.display(),
+                    raised_alarms.len()
                 );
                 raised_alarms = journaled;
             }
