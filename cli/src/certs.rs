@@ -4,7 +4,7 @@
 //! `wmwatch_deploy`'s; this parses the flags, writes the files (keys readable by their owner
 //! only, the CA's folder too) and prints what goes where.
 
-use std::os::unix::fs::PermissionsExt;
+use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -107,18 +107,19 @@ pub fn run(args: CertsArgs) -> anyhow::Result<()> {
             out.join("ca-key.pem").display()
         );
     }
+    // The CA's key issues certificates for any role: its folder is its owner's alone, from
+    // before the key is in it; keys are created 0600, never readable by others in between.
+    std::fs::DirBuilder::new().mode(0o700).recursive(true).create(out.join(CA_FOLDER))?;
+    fs_err::set_permissions(out.join(CA_FOLDER), std::fs::Permissions::from_mode(0o700))?;
     for file in &files {
         let path = out.join(&file.path);
-        if let Some(dir) = path.parent() {
-            fs_err::create_dir_all(dir)?;
-        }
-        fs_err::write(&path, &file.text)?;
-        if file.private {
-            fs_err::set_permissions(&path, std::fs::Permissions::from_mode(0o600))?;
-        }
+        fs_err::create_dir_all(path.parent().unwrap_or(&out))?;
+        let mode = if file.private { 0o600 } else { 0o644 };
+        let open = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(mode).open(&path);
+        let mut f = open.with_context(|| path.display().to_string())?;
+        fs_err::set_permissions(&path, std::fs::Permissions::from_mode(mode))?;
+        std::io::Write::write_all(&mut f, file.text.as_ref()).with_context(|| path.display().to_string())?;
     }
-    // The CA's key issues certificates for any role: its folder is its owner's alone.
-    fs_err::set_permissions(out.join(CA_FOLDER), std::fs::Permissions::from_mode(0o700))?;
 
     println!("wmwatch certs: fleet {}, one folder per machine in {}", plan.fleet(), out.display());
     // `<folder>/: <its files>`.
