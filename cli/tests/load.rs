@@ -7,9 +7,14 @@
 
 use std::process::Command;
 
+/// One `wmwatch load` at a time: each puts its four stages' metrics on consecutive ports, and two
+/// at once could pick overlapping ones.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// `wmwatch load --robots 1 --seconds 4 --warmup 3 ARGS`: its text and report.json.
 fn load(dir: &std::path::Path, args: &[&str]) -> (String, serde_json::Value) {
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let port = wmwatch_test_support::free_ports(4);
     let out = Command::new(env!("CARGO_BIN_EXE_wmwatch"))
         .args(["load", "--robots", "1", "--seconds", "4", "--warmup", "3"])
         .args(args)
