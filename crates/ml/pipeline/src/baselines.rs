@@ -440,19 +440,7 @@ mod tests {
     /// A scores file of `split`'s episodes with no series yet.
     fn unscored(dataset: &std::path::Path, split: Split) -> ScoreFile {
         let ds = Dataset::open(dataset).unwrap();
-        let episodes = ds
-            .split(split)
-            .map(|e| wmwatch_eval::EpisodeScores {
-                id: e.id.clone(),
-                split: e.split,
-                label: e.label,
-                fault_mode: e.fault_mode.clone(),
-                fault_onset_step: e.fault_onset_step,
-                first_evidence_step: e.first_evidence_step,
-                fps: e.fps,
-                scores: BTreeMap::new(),
-            })
-            .collect();
+        let episodes = ds.split(split).map(crate::score::unscored).collect();
         ScoreFile { model: "m".into(), model_hash: "0".into(), dataset: "d".into(), episodes }
     }
 

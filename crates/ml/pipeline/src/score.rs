@@ -125,7 +125,12 @@ pub fn score_episode(
             scores.insert(name.to_string(), series);
         }
     }
-    Ok(EpisodeScores {
+    Ok(EpisodeScores { scores, ..unscored(e) })
+}
+
+/// An episode's entry in a scores file, its series still to be added.
+pub(crate) fn unscored(e: &EpisodeEntry) -> EpisodeScores {
+    EpisodeScores {
         id: e.id.clone(),
         split: e.split,
         label: e.label,
@@ -133,8 +138,8 @@ pub fn score_episode(
         fault_onset_step: e.fault_onset_step,
         first_evidence_step: e.first_evidence_step,
         fps: e.fps,
-        scores,
-    })
+        scores: BTreeMap::new(),
+    }
 }
 
 /// What scoring a method cost: wall-clock seconds per step of its streaming path on this
