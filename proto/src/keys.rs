@@ -21,6 +21,8 @@ pub enum ServiceKind {
     Scorer,
     /// Conformal alerter.
     Alerter,
+    /// Alarm clip recorder.
+    Recorder,
 }
 
 impl ServiceKind {
@@ -31,6 +33,7 @@ impl ServiceKind {
             ServiceKind::Tokenizer => "tokenizer",
             ServiceKind::Scorer => "scorer",
             ServiceKind::Alerter => "alerter",
+            ServiceKind::Recorder => "recorder",
         }
     }
 }
@@ -121,6 +124,33 @@ pub fn alarm_history_key(fleet: &FleetId) -> String {
     format!("{ROOT}/{fleet}/alarms/history")
 }
 
+/// `wmwatch/<fleet>/<robot>/clip/<seq>`: the clip cut for alarm `seq` of the alerter's journal,
+/// served by the recorder of the robot's host.
+pub fn clip_key(fleet: &FleetId, robot: &RobotId, seq: u64) -> String {
+    format!("{ROOT}/{fleet}/{robot}/clip/{seq}")
+}
+
+/// `wmwatch/<fleet>/<robot>/clip/*`: every clip of one robot (a recorder's queryable).
+pub fn robot_clips(fleet: &FleetId, robot: &RobotId) -> String {
+    format!("{ROOT}/{fleet}/{robot}/clip/*")
+}
+
+/// `wmwatch/<fleet>/*/clip/*`: every clip of a fleet.
+pub fn fleet_clips(fleet: &FleetId) -> String {
+    format!("{ROOT}/{fleet}/*/clip/*")
+}
+
+/// The robot and alarm sequence number of a key built by [`clip_key`], if it is one.
+pub fn clip_of(key: &str) -> Option<(RobotId, u64)> {
+    let mut parts = key.split('/');
+    (parts.next()? == ROOT).then_some(())?;
+    parts.next()?;
+    let robot = parts.next()?.parse().ok()?;
+    (parts.next()? == "clip").then_some(())?;
+    let seq = parts.next()?.parse().ok()?;
+    parts.next().is_none().then_some((robot, seq))
+}
+
 /// iceoryx2 service carrying the fleet's frames (one publisher per robot stream).
 pub fn shm_frames_service(fleet: &FleetId) -> String {
     format!("{ROOT}/{fleet}/frames")
@@ -140,6 +170,13 @@ mod tests {
         assert_eq!(robot_of("wmwatch/site-a/wr1-07/alive/ingest"), Some(r));
         assert_eq!(robot_of("other/site-a/wr1-07"), None);
         assert_eq!(shm_frames_service(&f), "wmwatch/site-a/frames");
+        assert_eq!(clip_key(&f, &r, 12), "wmwatch/site-a/wr1-07/clip/12");
+        assert_eq!(clip_of("wmwatch/site-a/wr1-07/clip/12"), Some((r.clone(), 12)));
+        assert_eq!(clip_of("wmwatch/site-a/wr1-07/clip/x"), None);
+        assert_eq!(clip_of("wmwatch/site-a/wr1-07/clip/12/more"), None);
+        assert_eq!(clip_of("wmwatch/site-a/wr1-07/alarm"), None);
+        assert_eq!(robot_clips(&f, &r), "wmwatch/site-a/wr1-07/clip/*");
+        assert_eq!(fleet_clips(&f), "wmwatch/site-a/*/clip/*");
     }
 
     #[test]
@@ -156,7 +193,13 @@ mod tests {
     #[test]
     fn a_service_token_is_a_liveliness_key_under_the_service_name() {
         let f: FleetId = "site-a".parse().unwrap();
-        for s in [ServiceKind::Ingest, ServiceKind::Tokenizer, ServiceKind::Scorer, ServiceKind::Alerter] {
+        for s in [
+            ServiceKind::Ingest,
+            ServiceKind::Tokenizer,
+            ServiceKind::Scorer,
+            ServiceKind::Alerter,
+            ServiceKind::Recorder,
+        ] {
             let me: RobotId = s.as_str().parse().unwrap();
             assert_eq!(service_liveliness_key(&f, s), liveliness_key(&f, &me, s));
             assert_eq!(robot_of(&service_liveliness_key(&f, s)), Some(me));
