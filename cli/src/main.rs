@@ -3,6 +3,7 @@
 mod alarms;
 mod baseline;
 mod certs;
+mod clip;
 mod dataset;
 mod encode;
 mod eval;
@@ -76,6 +77,9 @@ enum Command {
     /// Data sets: summarise, index, split.
     #[command(subcommand)]
     Dataset(dataset::DatasetCmd),
+    /// Alarm clips: draw one as a PNG contact sheet, print what one holds.
+    #[command(subcommand)]
+    Clip(clip::ClipCommand),
 }
 
 fn main() -> std::process::ExitCode {
@@ -120,6 +124,7 @@ async fn run_command(command: Command) -> Exit {
         Command::Probe(a) => probe::run(*a).await,
         Command::Frames(a) => frames::frames(a).await,
         Command::Dataset(c) => dataset::run(c),
+        Command::Clip(c) => clip::run(c),
         Command::Sim(c) => sim::run(c),
         Command::Encode(a) => encode::run(a),
         Command::Train(a) => train::train(*a),

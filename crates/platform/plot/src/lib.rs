@@ -7,6 +7,7 @@
 mod bitmap;
 mod canvas;
 pub mod font;
+pub mod sheet;
 
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
