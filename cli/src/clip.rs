@@ -3,6 +3,7 @@
 //! description and what each topic holds (`info`).
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -233,11 +234,18 @@ fn info(file: &Path) -> anyhow::Result<()> {
     let bytes = fs_err::read(file)?;
     let clip = Clip::from_bytes(file, &bytes)?;
     let m = &clip.meta;
+    let mut out = String::new();
     let counts = topic_counts(&bytes).with_context(|| format!("{}: counting messages", file.display()))?;
-    println!("{} ({} bytes, clip format {})", file.display(), bytes.len(), m.format_version);
-    println!("  robot      {} (fleet {}), episode {}", m.robot, m.fleet, m.episode);
-    println!("  alarm      {} by rule {} at step {}, {}", m.alarm_seq, m.rule, m.alarm_step, utc(m.alarm_capture_ns));
-    println!("  statistic  {:.4} against threshold {:.4}", m.filtered, m.threshold);
+    out += &format!("{} ({} bytes, clip format {})\n", file.display(), bytes.len(), m.format_version);
+    out += &format!("  robot      {} (fleet {}), episode {}\n", m.robot, m.fleet, m.episode);
+    out += &format!(
+        "  alarm      {} by rule {} at step {}, {}\n",
+        m.alarm_seq,
+        m.rule,
+        m.alarm_step,
+        utc(m.alarm_capture_ns)
+    );
+    out += &format!("  statistic  {:.4} against threshold {:.4}\n", m.filtered, m.threshold);
     let span = match (clip.frames.first(), clip.frames.last()) {
         (Some(a), Some(b)) => format!(
             "steps {}..{}, {} to {}",
@@ -249,25 +257,29 @@ fn info(file: &Path) -> anyhow::Result<()> {
         _ => "no frames".into(),
     };
     let complete = if m.complete { "complete" } else { "incomplete" };
-    println!("  window     {} s before, {} s after ({complete}): {span}", m.pre_s, m.post_s);
-    println!(
-        "  frames     {}, {} view(s) ({}) of {}x{} px",
+    out += &format!("  window     {} s before, {} s after ({complete}): {span}\n", m.pre_s, m.post_s);
+    out += &format!(
+        "  frames     {}, {} view(s) ({}) of {}x{} px\n",
         m.frames,
         m.cameras.len(),
         m.cameras.join(", "),
         m.width,
         m.height
     );
-    println!("  state      {} values, action {} values", m.state_dim, m.action_dim);
-    println!("  scores     {} samples, model {:016x}", m.scores, m.model);
+    out += &format!("  state      {} values, action {} values\n", m.state_dim, m.action_dim);
+    out += &format!("  scores     {} samples, model {:016x}\n", m.scores, m.model);
     let alarms: Vec<String> =
         clip.alarms.iter().map(|a| format!("{} {} ({})", a.kind.as_str(), a.seq, a.score)).collect();
-    println!("  alarms     {}", if alarms.is_empty() { "none".into() } else { alarms.join(", ") });
-    println!("  topics     messages  schema");
+    out += &format!("  alarms     {}\n", if alarms.is_empty() { "none".into() } else { alarms.join(", ") });
+    out += "  topics     messages  schema\n";
     for (topic, (schema, n)) in &counts {
-        println!("    {topic:<28} {n:>6}  {schema}");
+        out += &format!("    {topic:<28} {n:>6}  {schema}\n");
     }
-    Ok(())
+    // Ended by a closed pipe (`| head`): what was read is all the reader wanted.
+    match std::io::stdout().write_all(out.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
 }
 
 /// Messages per topic, with the topic's schema name: from the file's statistics record, or by
