@@ -15,6 +15,7 @@ mod router;
 mod score;
 mod sim;
 mod train;
+mod view;
 
 use clap::{Parser, Subcommand};
 
@@ -50,6 +51,9 @@ enum Command {
     Alarms(Box<alarms::AlarmsArgs>),
     /// Print what arrives on the shared-memory frame path: rate, sizes, lag, losses.
     Frames(frames::FramesArgs),
+    /// The live view in Foxglove: a Foxglove WebSocket server streaming each robot's scores
+    /// against their thresholds, alarms, liveliness and (on the robot's host) camera frames.
+    View(Box<view::ViewArgs>),
     /// The Push-T simulator: record data sets, check the expert and faults, contact sheets.
     #[command(subcommand)]
     Sim(sim::SimCmd),
@@ -123,6 +127,7 @@ async fn run_command(command: Command) -> Exit {
         Command::Router(a) => router::run(a).await,
         Command::Probe(a) => probe::run(*a).await,
         Command::Frames(a) => frames::frames(a).await,
+        Command::View(a) => view::run(*a).await,
         Command::Dataset(c) => dataset::run(c),
         Command::Clip(c) => clip::run(c),
         Command::Sim(c) => sim::run(c),
