@@ -343,16 +343,18 @@ async fn a_stalled_viewer_slows_neither_the_view_nor_another_viewer() {
     }
     // 200 frames of 768 KiB for a client that reads none: far past the socket buffers and its
     // queue of 16 in the server.
-    let stalled_from = step;
+    let (stalled_from, images_before) = (step, metrics.sent("image"));
     for _ in 0..200 {
         publish(step, &mut frames).await;
         step += 1;
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
-    let images_sent = metrics.sent("image");
+    // Handed to the server all the while (a quarter of them at least: the frame thread of a
+    // loaded machine may miss some, which shared memory then overwrites).
+    let images_sent = metrics.sent("image") - images_before;
     assert!(
-        images_sent >= 100,
-        "the view handed only {images_sent} images to the server while a client stalled ({} frames read)",
+        images_sent >= 50,
+        "the view handed only {images_sent} of 200 images to the server while a client stalled ({} frames read)",
         metrics.received("frame")
     );
     // A second viewer gets scores published after all that, at once.
