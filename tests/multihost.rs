@@ -284,6 +284,15 @@ fn after_forgeries(net: &Net, fleet: &str, alerter_file: &str, tech_log: &Path) 
     })
 }
 
+/// The journal sequence number of `robot`'s first raised alarm in a log of JSON alarm lines.
+fn first_raised_seq(log: &str, robot: &str) -> u64 {
+    log.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["robot"] == robot && v["kind"] == "raised")
+        .and_then(|v| v["seq"].as_u64())
+        .unwrap_or_else(|| panic!("no raised alarm of {robot} in:\n{log}"))
+}
+
 /// The history as the technician gets it holds pusht-1's alarm.
 fn assert_history_has_pusht1(net: &Net, fleet: &str, zenoh_file: &str) {
     let (hist, ok) = net.output("t", &args(&["alarms", "--json", "--fleet", fleet, "--zenoh-config", zenoh_file]));
@@ -364,6 +373,46 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
     assert!(count(&out, "tokens") >= 4, "ingest, tokenizer and scorer of 2 robots and the alerter:\n{out}");
     let (out, _) = net.output("t", &probe(&fleet, &file("guest-eve"), &["liveliness", &alive]));
     assert_eq!(count(&out, "tokens"), 0, "{out}");
+
+    // The alarm's clip, cut on the robot host by its recorder: the technician fetches it over
+    // the router (mutual TLS), a guest's and a robot host's certificates get nothing.
+    let seq = first_raised_seq(&std::fs::read_to_string(&tech_log).unwrap(), "pusht-1");
+    let clips = d.join("clips-at-technician");
+    let (out, ok) = net.output(
+        "t",
+        &args(&[
+            "alarms",
+            "--json",
+            "--robot",
+            "pusht-1",
+            "--since-seq",
+            &(seq - 1).to_string(),
+            "--fleet",
+            &fleet,
+            "--zenoh-config",
+            &file("technician-alice"),
+            "--clips",
+            &s(&clips),
+            "--clip-wait",
+            "60",
+        ]),
+    );
+    assert!(ok && out.contains(&format!("clip of #{seq} (pusht-1) saved:")), "{out}");
+    let clip = wmwatch_clip::Clip::read(&clips.join("pusht-1").join(format!("{seq}.mcap"))).unwrap();
+    assert_eq!(
+        (clip.meta.robot.as_str(), clip.meta.alarm_seq, clip.meta.fleet.as_str()),
+        ("pusht-1", seq, fleet.as_str())
+    );
+    assert!(clip.alarm_frame().is_some(), "the clip has no frame at the alarm's step: {:?}", clip.meta);
+    assert!(clip.alarms.iter().any(|a| a.seq == seq), "{:?}", clip.alarms);
+    let clip_key = format!("wmwatch/{fleet}/pusht-1/clip/{seq}");
+    for (host, who) in [("t", "guest-eve"), ("a", "robots-host-a")] {
+        let (out, _) = net.output(host, &probe(&fleet, &file(who), &["query", &clip_key]));
+        assert!(
+            out.contains(&format!("replies 0 errors 0 for {clip_key}")),
+            "{who} got an answer for the clip:\n{out}"
+        );
+    }
 
     // Nothing forged arrived (the forgeries are pusht-0's); the guest saw no alarm at all.
     let text = after_forgeries(&net, &fleet, &file("alerter-host-a"), &tech_log);

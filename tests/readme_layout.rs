@@ -30,7 +30,7 @@ fn the_readme_layout_names_every_crate_folder() {
     let readme = std::fs::read_to_string(root.join("README.md")).expect("README.md");
     let names = layout_block(&readme);
     let mut want: Vec<String> = crate_dirs(root, "services");
-    assert_eq!(want, ["alerter", "ingest", "scorer", "tokenizer"], "services/ holds the four services");
+    assert_eq!(want, ["alerter", "ingest", "recorder", "scorer", "tokenizer"], "services/ holds the five services");
     for group in crate_dirs_any(root, "crates") {
         want.extend(crate_dirs(root, &format!("crates/{group}")).into_iter().map(|c| format!("{group}/{c}")));
     }

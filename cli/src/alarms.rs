@@ -40,6 +40,14 @@ pub struct AlarmsArgs {
     /// Stop following after this many seconds.
     #[arg(long)]
     pub seconds: Option<f64>,
+    /// Save each raised alarm's clip (from the recorder of the robot's host, over Zenoh) as
+    /// `DIR/<robot>/<seq>.mcap`, and say where; `wmwatch clip show FILE` draws one.
+    #[arg(long, value_name = "DIR")]
+    pub clips: Option<std::path::PathBuf>,
+    /// How long to wait for a clip: a clip is written once its seconds after the alarm have
+    /// passed (the recorder's post window, 5 s by default).
+    #[arg(long, default_value_t = 30.0, value_name = "SECONDS")]
+    pub clip_wait: f64,
 }
 
 fn line(a: &Alarm, json: bool) -> String {
@@ -62,10 +70,52 @@ fn line(a: &Alarm, json: bool) -> String {
     )
 }
 
-/// Prints the alarms `shown` has not shown yet.
-fn print_new(shown: &mut Shown, alarms: impl IntoIterator<Item = Alarm>, json: bool) {
+/// Prints the alarms `shown` has not shown yet, and with `--clips` starts fetching the clip of
+/// each raised one.
+fn print_new(shown: &mut Shown, alarms: impl IntoIterator<Item = Alarm>, json: bool, clips: &mut Option<ClipSaver>) {
     for alarm in shown.take_new(alarms) {
         println!("{}", line(&alarm, json));
+        if let Some(saver) = clips
+            && alarm.kind == AlarmKind::Raised
+        {
+            saver.fetch(&alarm);
+        }
+    }
+}
+
+/// Fetches and saves alarms' clips in the background.
+struct ClipSaver {
+    session: zenoh::Session,
+    fleet: FleetId,
+    dir: std::path::PathBuf,
+    wait: Duration,
+    tasks: tokio::task::JoinSet<()>,
+}
+
+impl ClipSaver {
+    fn fetch(&mut self, alarm: &Alarm) {
+        let (session, fleet, dir, wait) = (self.session.clone(), self.fleet.clone(), self.dir.clone(), self.wait);
+        let (robot, seq) = (alarm.robot.clone(), alarm.seq);
+        self.tasks.spawn(async move {
+            use wmwatch_recorder::client::{Fetched, fetch_clip, save_clip};
+            match fetch_clip(&session, &fleet, &robot, seq, wait).await {
+                Ok(Fetched::Clip(bytes)) => match save_clip(&dir, &robot, seq, &bytes) {
+                    Ok(path) => println!("clip of #{seq} ({robot}) saved: {} ({} bytes)", path.display(), bytes.len()),
+                    Err(e) => eprintln!("clip of #{seq} ({robot}): {e:#}"),
+                },
+                Ok(Fetched::Refused(why)) => eprintln!("no clip of #{seq} ({robot}): {why}"),
+                Ok(Fetched::NoAnswer) => eprintln!(
+                    "no clip of #{seq} ({robot}): no recorder answered in {:.0} s (none runs for the robot, or this identity may not ask for clips)",
+                    wait.as_secs_f64()
+                ),
+                Err(e) => eprintln!("no clip of #{seq} ({robot}): {e:#}"),
+            }
+        });
+    }
+
+    /// Waits for the fetches under way.
+    async fn finish(mut self) {
+        while self.tasks.join_next().await.is_some() {}
     }
 }
 
@@ -119,11 +169,26 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
     // The alerter may not be reachable at once (starting, or the route not yet known): retry
     // for up to about 20 s.
     let mut shown = Shown::default();
+    anyhow::ensure!(
+        a.clip_wait.is_finite() && (0.0..=3600.0).contains(&a.clip_wait),
+        "--clip-wait {} is out of range 0..=3600",
+        a.clip_wait
+    );
+    let mut clips = a.clips.clone().map(|dir| ClipSaver {
+        session: session.clone(),
+        fleet: fleet.clone(),
+        dir,
+        wait: Duration::from_secs_f64(a.clip_wait),
+        tasks: tokio::task::JoinSet::new(),
+    });
     match history(&session, &fleet, &asked, 40).await? {
-        Some(alarms) => print_new(&mut shown, alarms, a.json),
+        Some(alarms) => print_new(&mut shown, alarms, a.json, &mut clips),
         None => eprintln!("no alerter answered the history query (it may have no alarms yet, or be unreachable)"),
     }
     if !a.follow {
+        if let Some(c) = clips {
+            c.finish().await;
+        }
         return Ok(());
     }
     let stop = wmwatch_runtime::Shutdown::new();
@@ -147,7 +212,7 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
                     // meanwhile wait in the subscriber's queue and are printed after).
                     let since = HistoryQuery { since_seq: shown.last_seq().max(a.since_seq), ..asked.clone() };
                     match history(&session, &fleet, &since, 3).await {
-                        Ok(Some(alarms)) => print_new(&mut shown, alarms, a.json),
+                        Ok(Some(alarms)) => print_new(&mut shown, alarms, a.json, &mut clips),
                         // Nothing missed (an empty answer and none look the same).
                         Ok(None) => {}
                         Err(e) => eprintln!("the alerter is back; {e:#}"),
@@ -158,9 +223,12 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
         };
         match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
             // Skip what the history already printed (the live subscription overlaps it).
-            Ok(alarm) => print_new(&mut shown, [alarm], a.json),
+            Ok(alarm) => print_new(&mut shown, [alarm], a.json, &mut clips),
             Err(e) => eprintln!("skipping a malformed alarm: {e}"),
         }
+    }
+    if let Some(c) = clips {
+        c.finish().await;
     }
     session.close().await.ok();
     Ok(())

@@ -47,6 +47,9 @@ enum Command {
     Scorer(Box<wmwatch_scorer::cli::ScorerArgs>),
     /// Run the alerter service in this process (same as the wmwatch-alerter binary).
     Alerter(Box<wmwatch_alerter::AlerterArgs>),
+    /// Run the recorder service in this process (same as the wmwatch-recorder binary): alarm
+    /// clips of what the robot saw, cut from shared memory on the robot's host.
+    Recorder(Box<wmwatch_recorder::RecorderArgs>),
     /// The technician's client: alarm history from the alerter's journal, then live alarms.
     Alarms(Box<alarms::AlarmsArgs>),
     /// Print what arrives on the shared-memory frame path: rate, sizes, lag, losses.
@@ -102,6 +105,7 @@ fn main() -> std::process::ExitCode {
             return wmwatch_scorer::launch("wmwatch scorer", *a).into();
         }
         Command::Alerter(a) => return wmwatch_alerter::launch("wmwatch alerter", *a).into(),
+        Command::Recorder(a) => return wmwatch_recorder::launch("wmwatch recorder", *a).into(),
         other => other,
     };
     // The offline commands that score episodes on one worker per core: one matmul thread each
@@ -119,7 +123,11 @@ async fn run_command(command: Command) -> Exit {
     let result = match command {
         Command::Run(a) => wmwatch_launch::run::run(*a).await,
         Command::Load(a) => wmwatch_launch::load::run(a).await,
-        Command::Ingest(_) | Command::Tokenizer(_) | Command::Scorer(_) | Command::Alerter(_) => {
+        Command::Ingest(_)
+        | Command::Tokenizer(_)
+        | Command::Scorer(_)
+        | Command::Alerter(_)
+        | Command::Recorder(_) => {
             unreachable!("main launches the services")
         }
         Command::Alarms(a) => alarms::run(*a).await,

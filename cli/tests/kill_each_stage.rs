@@ -121,7 +121,7 @@ fn each_stage_killed_in_turn_is_restarted_and_loses_no_alarm() {
     let fleet: FleetId = format!("kill{}", std::process::id()).parse().unwrap();
     let model = repo().join("models/pusht-wm");
     let journal = dir.path().join("journal");
-    let metrics = free_ports(4);
+    let metrics = free_ports(5);
 
     // This test's Zenoh session is the run's rendezvous.
     let rendezvous = free_ports(1);

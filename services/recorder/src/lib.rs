@@ -18,6 +18,7 @@
 //! has none for that alarm.
 
 pub mod cli;
+pub mod client;
 pub mod config;
 mod launch;
 pub mod metrics;

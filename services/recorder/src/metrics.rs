@@ -95,9 +95,8 @@ impl RecorderMetrics {
             m.clips_limit_bytes.clone(),
         );
         r.register("wmwatch_recorder_clip_queries", "Clip queries answered, by result", m.clip_queries.clone());
-        for reason in ["memory"] {
-            let _ = m.frames_evicted.get_or_create(&ReasonLabels::of(reason));
-        }
+        // Present from the start, at 0.
+        let _ = m.frames_evicted.get_or_create(&ReasonLabels::of("memory"));
         m
     }
 }

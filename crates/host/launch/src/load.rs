@@ -91,6 +91,12 @@ pub struct LoadArgs {
     /// Folder of the report (report.json, report.md, latency.png) and the load-test detector.
     #[arg(long, default_value = "out/load")]
     pub out: PathBuf,
+    /// What runs beside the pipeline at each level, one run per entry, in this order: `none`,
+    /// `recorder` (the alarm clip recorder), `viewer` (the Foxglove live view with frames, and a
+    /// client subscribed to every channel) or `recorder+viewer`; e.g. `none,recorder+viewer`
+    /// measures what the two cost the pipeline in one run.
+    #[arg(long, value_delimiter = ',', default_value = "none", value_parser = parse_attach)]
+    pub attach: Vec<Attach>,
     /// First metrics port (one per stage from it).
     #[arg(long, default_value_t = 9181)]
     pub metrics_port: u16,
@@ -184,6 +190,8 @@ pub enum Layout {
 pub struct Level {
     /// Robots.
     pub robots: usize,
+    /// What ran beside the pipeline.
+    pub attached: Attach,
     /// Score samples per second received.
     pub scores_per_s: f64,
     /// What the robots sent per second (robots x fps).
@@ -206,6 +214,40 @@ pub struct Level {
     pub rss_mib: Vec<(String, f64)>,
     /// Drops < 0.1 % and capture-to-score p99 < 100 ms.
     pub sustained: bool,
+}
+
+/// What runs beside the pipeline at a level.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct Attach {
+    /// The alarm clip recorder.
+    pub recorder: bool,
+    /// The Foxglove live view with a client.
+    pub viewer: bool,
+}
+
+impl Attach {
+    /// `none`, `recorder`, `viewer` or `recorder+viewer`.
+    pub fn name(&self) -> &'static str {
+        match (self.recorder, self.viewer) {
+            (false, false) => "none",
+            (true, false) => "recorder",
+            (false, true) => "viewer",
+            (true, true) => "recorder+viewer",
+        }
+    }
+}
+
+fn parse_attach(s: &str) -> Result<Attach, String> {
+    let mut a = Attach::default();
+    for part in s.split('+') {
+        match part {
+            "none" => {}
+            "recorder" => a.recorder = true,
+            "viewer" => a.viewer = true,
+            other => return Err(format!("{other:?}: expected none, recorder, viewer or recorder+viewer")),
+        }
+    }
+    Ok(a)
 }
 
 /// p50, p99 and max (NaN when empty).
@@ -282,14 +324,23 @@ fn detector(out: &Path, views: u32, image_size: u32) -> anyhow::Result<(PathBuf,
 }
 
 /// Runs one level.
-async fn level(args: &LoadArgs, setup: &Setup, session: &zenoh::Session, robots: usize) -> anyhow::Result<Level> {
+async fn level(
+    args: &LoadArgs,
+    setup: &Setup,
+    session: &zenoh::Session,
+    robots: usize,
+    attached: Attach,
+) -> anyhow::Result<Level> {
     let (model, thresholds) = (&setup.model, &setup.thresholds);
     let fleet = FleetId::new(format!("load-{}-{robots}", std::process::id()))?;
     let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let scores = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.map_err(zerr)?;
     let alarms = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.map_err(zerr)?;
     // This level's files: the shared-memory limits and the alerter's journal.
-    let files = args.out.join(format!("level-{robots}"));
+    let files = match attached.name() {
+        "none" => args.out.join(format!("level-{robots}")),
+        other => args.out.join(format!("level-{robots}-{other}")),
+    };
     if files.exists() {
         fs_err::remove_dir_all(&files)?;
     }
@@ -353,6 +404,20 @@ async fn level(args: &LoadArgs, setup: &Setup, session: &zenoh::Session, robots:
     stages.push(("tokenizer", tok));
     stages.push(("scorer", scorer));
     stages.push(("alerter", alerter));
+    if attached.recorder {
+        let mut recorder = common("recorder", port + 4);
+        recorder.extend(cfg.clone());
+        recorder.extend(["--thresholds".into(), thresholds.display().to_string()]);
+        recorder.extend(["--clips".into(), files.join("clips").display().to_string()]);
+        stages.push(("recorder", recorder));
+    }
+    if attached.viewer {
+        let mut view = common("view", port + 5);
+        view.extend(cfg.clone());
+        view.extend(["--thresholds".into(), thresholds.display().to_string(), "--frames".into()]);
+        view.extend(["--listen".into(), format!("127.0.0.1:{}", port + 6)]);
+        stages.push(("view", view));
+    }
     stages.push(("ingest", ingest));
     let mut children = Vec::new();
     for (name, a) in &stages {
@@ -362,6 +427,28 @@ async fn level(args: &LoadArgs, setup: &Setup, session: &zenoh::Session, robots:
         if *name != "ingest" {
             // Each stage up before the next, ingest last, so the first frames find their path.
             tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+    }
+    // A viewer: the Foxglove ecosystem's client (tests/foxglove-client, node), subscribed to the
+    // scores and camera of the first four robots, reading all the time.
+    let mut viewer_client = None;
+    if attached.viewer {
+        let client = std::env::current_dir()?.join("tests/foxglove-client/client.js");
+        if client.is_file() {
+            let mut cmd = tokio::process::Command::new("node");
+            cmd.arg(&client).args(["--url", &format!("ws://127.0.0.1:{}", port + 6)]);
+            for i in 0..robots.min(4) {
+                cmd.args(["--topic", &format!("/load-{i}/scores"), "--topic", &format!("/load-{i}/camera/0")]);
+            }
+            let timeout = (args.warmup + args.seconds + 60.0).to_string();
+            cmd.args(["--count", "100000000", "--timeout-s", &timeout]).kill_on_drop(true);
+            cmd.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+            match cmd.spawn() {
+                Ok(c) => viewer_client = Some(c),
+                Err(e) => println!("  (no viewer client: node: {e}; the view runs without one)"),
+            }
+        } else {
+            println!("  (no viewer client: {} is missing; the view runs without one)", client.display());
         }
     }
     let started = Instant::now();
@@ -421,6 +508,9 @@ async fn level(args: &LoadArgs, setup: &Setup, session: &zenoh::Session, robots:
             stage_drops.push((name.to_string(), wmwatch_runtime::exposition::dropped_total(&text)));
         }
     }
+    if let Some(mut c) = viewer_client {
+        c.kill().await.ok();
+    }
     crate::stage::stop(&mut children.iter_mut().map(|(_, c, _)| c).collect::<Vec<_>>()).await;
     let capture_to_score_ms = quantiles(&mut score_ms);
     let drop_fraction = if received + gaps == 0 { 1.0 } else { gaps as f64 / (received + gaps) as f64 };
@@ -435,6 +525,7 @@ async fn level(args: &LoadArgs, setup: &Setup, session: &zenoh::Session, robots:
     let sustained = drops < 1e-3 && capture_to_score_ms[1] < 100.0;
     Ok(Level {
         robots,
+        attached,
         scores_per_s,
         expected_per_s,
         capture_to_score_ms,
@@ -451,18 +542,21 @@ async fn level(args: &LoadArgs, setup: &Setup, session: &zenoh::Session, robots:
 
 fn table(levels: &[Level], args: &LoadArgs, setup: &Setup) -> String {
     let mut s = String::from(
-        "| robots | scores/s (of) | capture->score p50 / p99 / max ms | capture->alarm p50 / p99 / max ms | gaps | stage drops | CPU % (ingest, tokenizer, scorer, alerter) | RSS MiB | sustained |\n|---:|---:|---|---|---:|---:|---|---|---|\n",
+        "| robots | beside | scores/s (of) | capture->score p50 / p99 / max ms | capture->alarm p50 / p99 / max ms | gaps | stage drops | CPU % (ingest, tokenizer, scorer, alerter[, recorder][, view]) | RSS MiB | sustained |\n|---:|---|---:|---|---|---:|---:|---|---|---|\n",
     );
     let by = |v: &[(String, f64)], name: &str| v.iter().find(|(n, _)| n == name).map_or(f64::NAN, |(_, x)| *x);
     for l in levels {
-        let names = ["ingest", "tokenizer", "scorer", "alerter"];
+        let mut names = vec!["ingest", "tokenizer", "scorer", "alerter"];
+        names.extend(l.attached.recorder.then_some("recorder"));
+        names.extend(l.attached.viewer.then_some("view"));
         let cpu: Vec<String> = names.iter().map(|n| format!("{:.0}", by(&l.cpu_percent, n))).collect();
         let rss: Vec<String> = names.iter().map(|n| format!("{:.0}", by(&l.rss_mib, n))).collect();
         let [a, b, c] = l.capture_to_score_ms;
         let [d, e, f] = l.capture_to_alarm_ms;
         s.push_str(&format!(
-            "| {} | {:.1} ({:.0}) | {a:.1} / {b:.1} / {c:.1} | {d:.1} / {e:.1} / {f:.1} | {} | {:.0} | {} | {} | {} |\n",
+            "| {} | {} | {:.1} ({:.0}) | {a:.1} / {b:.1} / {c:.1} | {d:.1} / {e:.1} / {f:.1} | {} | {:.0} | {} | {} | {} |\n",
             l.robots,
+            l.attached.name(),
             l.scores_per_s,
             l.expected_per_s,
             l.gaps,
@@ -525,9 +619,11 @@ pub async fn run(args: LoadArgs) -> anyhow::Result<()> {
     // The host's rendezvous, as `wmwatch run` holds it (or joined: each level's fleet is its own).
     let session = wmwatch_runtime::zenoh_session::hold_or_join_rendezvous().await?;
     let mut levels = Vec::new();
-    for &n in &args.robots {
-        println!("wmwatch load: {n} robot(s), {:?} layout, {} s ...", args.layout, args.warmup + args.seconds);
-        let l = level(&args, &setup, &session, n).await?;
+    for (&n, &attached) in args.robots.iter().flat_map(|n| args.attach.iter().map(move |a| (n, a))) {
+        let beside =
+            if attached == Attach::default() { String::new() } else { format!(", with the {}", attached.name()) };
+        println!("wmwatch load: {n} robot(s), {:?} layout{beside}, {} s ...", args.layout, args.warmup + args.seconds);
+        let l = level(&args, &setup, &session, n, attached).await?;
         println!(
             "  {:.1} scores/s of {:.0}; capture->score p50 {:.1} p99 {:.1} max {:.1} ms; alarms {} (p99 {:.1} ms); gaps {}; {}",
             l.scores_per_s,
@@ -571,6 +667,7 @@ mod tests {
         let by_stage = |v: f64| ["ingest", "tokenizer", "scorer", "alerter"].map(|n| (n.to_string(), v)).to_vec();
         Level {
             robots,
+            attached: Attach::default(),
             scores_per_s: robots as f64 * 10.0,
             expected_per_s: robots as f64 * 10.0,
             capture_to_score_ms: [p99 / 2.0, p99, p99 * 2.0],

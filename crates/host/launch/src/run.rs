@@ -85,6 +85,20 @@ pub struct RunArgs {
     /// Alarm journal of the alerter stage.
     #[arg(long, default_value = "out/run-alarms.journal")]
     pub journal: std::path::PathBuf,
+    /// Folder of the recorder stage's alarm clips, `<robot>/<alarm seq>.mcap` (the recorder
+    /// runs beside the alerter: on every alarm, the robot's frames, state, scores and the
+    /// alarm from --clip-pre seconds before to --clip-post after, in Foxglove's schemas).
+    #[arg(long, default_value = "out/run-clips")]
+    pub clips: std::path::PathBuf,
+    /// Seconds of frames a clip keeps before its alarm.
+    #[arg(long, default_value_t = 10.0)]
+    pub clip_pre: f64,
+    /// Seconds a clip keeps after its alarm (it is written once they have passed).
+    #[arg(long, default_value_t = 5.0)]
+    pub clip_post: f64,
+    /// No recorder stage: no alarm clips.
+    #[arg(long)]
+    pub no_clips: bool,
     /// Fleet name (default: a fresh one per run, so runs never share segments).
     #[arg(long)]
     pub fleet: Option<FleetId>,
@@ -257,6 +271,17 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
                 args.journal.display().to_string(),
             ]);
             children.push(Stage::start("alerter", &a, args.metrics_port + 3)?);
+            if !args.no_clips {
+                let mut a = stage_args("recorder", args.metrics_port + 4);
+                a.extend([
+                    "--thresholds".into(),
+                    t.display().to_string(),
+                    "--clips".into(),
+                    args.clips.display().to_string(),
+                ]);
+                a.extend(["--pre".into(), args.clip_pre.to_string(), "--post".into(), args.clip_post.to_string()]);
+                children.push(Stage::start("recorder", &a, args.metrics_port + 4)?);
+            }
         }
     }
     let alarms = rendezvous
@@ -409,6 +434,9 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
             timing: wmwatch_sim::TimeVariation { max_start_delay_s: args.max_start_delay, pace: args.pace },
         };
         print!("{}", summary::detection(&robots, &faults, &raised_alarms, &live));
+        if !args.no_clips {
+            print!("{}", summary::clips(&args.clips, &raised_alarms));
+        }
     } else if args.model.is_none() {
         println!("(no --model/--thresholds: scorer and alerter not started; see the README for training one)");
     }

@@ -179,6 +179,38 @@ pub fn tokenizer(text: &str) -> String {
     )
 }
 
+/// The clip of each raised alarm in the recorder's folder: its file, frames, window and
+/// whether it holds the frame at the alarm's step.
+pub fn clips(dir: &std::path::Path, raised: &[Alarm]) -> String {
+    let mut out = String::new();
+    let mut found = 0;
+    for a in raised.iter().filter(|a| a.kind == AlarmKind::Raised) {
+        let path = dir.join(a.robot.as_str()).join(format!("{}.mcap", a.seq));
+        let line = match wmwatch_clip::Clip::read(&path) {
+            Ok(c) => {
+                found += 1;
+                let rel = |t: u64| (t as f64 - a.capture_time_ns as f64) / 1e9;
+                let (from, to) = match (c.frames.first(), c.frames.last()) {
+                    (Some(f), Some(l)) => (rel(f.capture_time_ns), rel(l.capture_time_ns)),
+                    _ => (0.0, 0.0),
+                };
+                format!(
+                    "{}: {} frames, {from:+.1} s to {to:+.1} s around the alarm, {} score samples{}{}",
+                    path.display(),
+                    c.frames.len(),
+                    c.scores.len(),
+                    if c.alarm_frame().is_some() { ", the alarm's frame in it" } else { ", WITHOUT the alarm's frame" },
+                    if c.meta.complete { "" } else { " (incomplete)" },
+                )
+            }
+            Err(e) => format!("alarm #{} of {}: no clip ({e})", a.seq, a.robot),
+        };
+        out.push_str(&format!("  {line}\n"));
+    }
+    let raised = raised.iter().filter(|a| a.kind == AlarmKind::Raised).count();
+    format!("alarm clips: {found} of {raised} alarms (wmwatch clip show FILE draws one)\n{out}")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -234,6 +266,57 @@ mod tests {
         assert!(text.contains(&format!("yes, 4.0 s after onset, {after_ev:.1} s after evidence")), "{text}");
         assert!(text.contains("false alarms: 1 over 3 robots in 60 s (20.0 per robot-hour)"), "{text}");
         assert!(text.contains("delay from the onset: median 2.0 s, p90 4.0 s"), "{text}");
+    }
+
+    #[test]
+    fn the_clip_lines_name_each_alarms_clip_or_why_there_is_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = Alarm { seq: 4, capture_time_ns: 2_000_000_000, step: 20, ..alarm("pusht-1", 0, 20) };
+        let frames: Vec<wmwatch_clip::ClipFrame> = (0..5u64)
+            .map(|i| wmwatch_clip::ClipFrame {
+                step: 18 + i,
+                capture_time_ns: 1_800_000_000 + i * 100_000_000,
+                images: vec![vec![0; 12]],
+                state: vec![],
+                action: vec![],
+            })
+            .collect();
+        let meta = wmwatch_clip::ClipMeta {
+            format_version: wmwatch_clip::FORMAT_VERSION,
+            fleet: "f".into(),
+            robot: "pusht-1".into(),
+            episode: a.episode.to_string(),
+            alarm_seq: 4,
+            rule: a.score.clone(),
+            alarm_step: 20,
+            alarm_capture_ns: 2_000_000_000,
+            filtered: 1.0,
+            threshold: 0.5,
+            pre_s: 0.2,
+            post_s: 0.2,
+            cameras: vec!["view0".into()],
+            width: 2,
+            height: 2,
+            state_dim: 0,
+            action_dim: 0,
+            frames: 5,
+            scores: 0,
+            complete: true,
+            model: 0,
+        };
+        std::fs::create_dir_all(dir.path().join("pusht-1")).unwrap();
+        let clip = wmwatch_clip::Clip { meta, frames, scores: vec![], alarms: vec![a.clone()] };
+        wmwatch_clip::write(&dir.path().join("pusht-1/4.mcap"), &clip).unwrap();
+        let other = Alarm { seq: 5, ..alarm("pusht-2", 0, 30) };
+        let text = clips(dir.path(), &[a, other]);
+        assert!(text.starts_with("alarm clips: 1 of 2 alarms"), "{text}");
+        assert!(
+            text.contains(
+                "4.mcap: 5 frames, -0.2 s to +0.2 s around the alarm, 0 score samples, the alarm's frame in it"
+            ),
+            "{text}"
+        );
+        assert!(text.contains("alarm #5 of pusht-2: no clip ("), "{text}");
     }
 
     #[test]

@@ -123,10 +123,21 @@ pub fn rights(fleet: &FleetId, client: &Client) -> Vec<Rule> {
             // Subscribers declare the fleet's pattern (`<fleet>/*/score`): the declaration must
             // be allowed to reach the robot as that pattern, not only its own keys.
             let patterns = ROBOT_LEAVES.map(|leaf| keys::fleet_key(fleet, leaf)).to_vec();
+            // The recorder: its own robots' scores and alarms in, their clips served out.
+            let heard: Vec<String> = client
+                .robots
+                .iter()
+                .flat_map(|r| [Leaf::Score, Leaf::Alarm].map(|leaf| keys::robot_key(fleet, r, leaf)))
+                .collect();
+            let clips: Vec<String> = client.robots.iter().map(|r| keys::robot_clips(fleet, r)).collect();
             vec![
                 Rule::new(&[Put], Ingress, data),
                 Rule::new(&[DeclareSubscriber], Egress, patterns),
                 Rule::new(&[LivelinessToken], Ingress, alive),
+                Rule::new(&[DeclareSubscriber], Ingress, heard.clone()),
+                Rule::new(&[Put], Egress, heard),
+                Rule::new(&[DeclareQueryable, Reply], Ingress, clips.clone()),
+                Rule::new(&[Query], Egress, clips),
             ]
         }
         Role::Scorer => vec![
@@ -149,13 +160,21 @@ pub fn rights(fleet: &FleetId, client: &Client) -> Vec<Rule> {
             Rule::new(&[LivelinessToken], Egress, scorer_tokens()),
         ],
         Role::Technician => vec![
-            // The alarms, and each robot stream's status (rate, drops, lag of its camera).
-            Rule::new(&[DeclareSubscriber], Ingress, [every(Leaf::Alarm), every(Leaf::Status)].concat()),
-            Rule::new(&[Put], Egress, [every(Leaf::Alarm), every(Leaf::Status)].concat()),
+            // The alarms, each robot stream's status (rate, drops, lag of its camera) and the
+            // scores (the live view plots them against their thresholds).
+            Rule::new(
+                &[DeclareSubscriber],
+                Ingress,
+                [every(Leaf::Alarm), every(Leaf::Status), every(Leaf::Score)].concat(),
+            ),
+            Rule::new(&[Put], Egress, [every(Leaf::Alarm), every(Leaf::Status), every(Leaf::Score)].concat()),
             Rule::new(&[Query], Ingress, vec![history.clone()]),
             Rule::new(&[Reply, DeclareQueryable], Egress, vec![history]),
             Rule::new(&[DeclareLivelinessSubscriber, LivelinessQuery], Ingress, vec![keys::fleet_liveliness(fleet)]),
             Rule::new(&[LivelinessToken], Egress, vec![keys::fleet_liveliness(fleet)]),
+            // Alarm clips, from the recorders of the robot hosts.
+            Rule::new(&[Query], Ingress, vec![keys::fleet_clips(fleet)]),
+            Rule::new(&[Reply, DeclareQueryable], Egress, vec![keys::fleet_clips(fleet)]),
         ],
         Role::Guest => Vec::new(),
     }
@@ -256,13 +275,37 @@ mod tests {
         use Message::{DeclareSubscriber, Put};
         let c = Client::parse_named(Role::Technician, "alice").unwrap();
         let rules = rights(&fleet(), &c);
-        let follows = ["wmwatch/site-a/*/alarm", "wmwatch/site-a/*/status"];
+        let follows = ["wmwatch/site-a/*/alarm", "wmwatch/site-a/*/status", "wmwatch/site-a/*/score"];
         assert_eq!(keys_of(&rules, &[DeclareSubscriber], Ingress), follows);
         assert_eq!(keys_of(&rules, &[Put], Egress), follows);
         assert!(keys_of(&rules, &[Put], Ingress).is_empty());
         // The status publishers (robot hosts) hear of its subscriber.
         let robots = rights(&fleet(), &Client::parse_robot_host("h=wr1-01").unwrap());
         assert!(keys_of(&robots, &[DeclareSubscriber], Egress).contains(&follows[1].to_string()));
+    }
+
+    #[test]
+    fn a_robot_host_serves_its_own_robots_clips_and_a_technician_may_ask_for_any() {
+        use Flow::{Egress, Ingress};
+        use Message::{DeclareQueryable, DeclareSubscriber, Put, Query, Reply};
+        let robots = rights(&fleet(), &Client::parse_robot_host("h=wr1-01").unwrap());
+        assert_eq!(keys_of(&robots, &[DeclareQueryable, Reply], Ingress), ["wmwatch/site-a/wr1-01/clip/*"]);
+        assert_eq!(keys_of(&robots, &[Query], Egress), ["wmwatch/site-a/wr1-01/clip/*"]);
+        // Its recorder hears its own robots' scores and alarms, no other robot's.
+        let heard = ["wmwatch/site-a/wr1-01/score", "wmwatch/site-a/wr1-01/alarm"];
+        assert_eq!(keys_of(&robots, &[DeclareSubscriber], Ingress), heard);
+        assert_eq!(keys_of(&robots, &[Put], Egress), heard);
+        assert!(keys_of(&robots, &[Query], Ingress).is_empty(), "a robot host may not ask for clips");
+        let tech = rights(&fleet(), &Client::parse_named(Role::Technician, "alice").unwrap());
+        assert_eq!(keys_of(&tech, &[Query], Ingress), ["wmwatch/site-a/alarms/history", "wmwatch/site-a/*/clip/*"]);
+        assert_eq!(
+            keys_of(&tech, &[Reply, DeclareQueryable], Egress),
+            ["wmwatch/site-a/alarms/history", "wmwatch/site-a/*/clip/*"]
+        );
+        for role in [Role::Scorer, Role::Alerter, Role::Guest] {
+            let r = rights(&fleet(), &Client::parse_named(role, "x").unwrap());
+            assert!(r.iter().flat_map(|r| &r.key_exprs).all(|k| !k.contains("/clip")), "{role:?}");
+        }
     }
 
     #[test]
@@ -280,13 +323,16 @@ mod tests {
         assert_eq!(acl["subjects"][0]["cert_common_names"][0], "technician.alice");
         assert_eq!(acl["subjects"][0]["link_protocols"][0], "tls");
         let rules = acl["rules"].as_array().unwrap();
-        assert_eq!(rules.len(), 6);
+        assert_eq!(rules.len(), 8);
         assert_eq!(rules[0]["id"], "technician.alice-0");
         assert_eq!(rules[0]["messages"], json!(["declare_subscriber"]));
         assert_eq!(rules[0]["flows"], json!(["ingress"]));
-        assert_eq!(rules[0]["key_exprs"], json!(["wmwatch/site-a/*/alarm", "wmwatch/site-a/*/status"]));
+        assert_eq!(
+            rules[0]["key_exprs"],
+            json!(["wmwatch/site-a/*/alarm", "wmwatch/site-a/*/status", "wmwatch/site-a/*/score"])
+        );
         assert_eq!(rules[0]["permission"], "allow");
-        assert_eq!(acl["policies"][0]["rules"].as_array().unwrap().len(), 6);
+        assert_eq!(acl["policies"][0]["rules"].as_array().unwrap().len(), 8);
         assert_eq!(acl["policies"][0]["subjects"], json!(["subject-technician.alice"]));
     }
 
