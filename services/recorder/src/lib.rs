@@ -494,13 +494,40 @@ async fn record(
         }
     };
     let (n, incomplete) = (clip.frames.len(), !clip.meta.complete);
+    // Encoded in memory first: its size is known, and room is made for it on disk before any
+    // byte of it is there, so the folder never holds more than its bound.
+    let encoded = {
+        let path = path.clone();
+        tokio::task::spawn_blocking(move || wmwatch_clip::encode(&path, &clip)).await
+    };
+    let bytes = match encoded {
+        Ok(Ok(b)) => b,
+        Ok(Err(e)) => {
+            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "cannot encode the clip");
+            fail("encode", report);
+            return;
+        }
+        Err(e) => {
+            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "the clip encoder panicked");
+            fail("panic", report);
+            return;
+        }
+    };
+    if !store.fits(bytes.len() as u64) {
+        tracing::warn!(robot = %alarm.robot, seq = alarm.seq, bytes = bytes.len(), limit = config.disk_bytes, "the clip alone is larger than the disk bound; not written");
+        fail("too_large", report);
+        return;
+    }
+    let mut removed = store.make_room(bytes.len() as u64);
+    let size = bytes.len() as u64;
     let written = {
         let path = path.clone();
-        tokio::task::spawn_blocking(move || wmwatch_clip::write(&path, &clip)).await
+        tokio::task::spawn_blocking(move || wmwatch_clip::write_file(&path, &bytes)).await
     };
     match written {
-        Ok(Ok(bytes)) => {
-            for r in store.add(alarm.robot.as_str(), alarm.seq, bytes) {
+        Ok(Ok(())) => {
+            removed.extend(store.add(alarm.robot.as_str(), alarm.seq, size));
+            for r in removed.drain(..) {
                 tracing::info!(robot = r.robot, seq = r.seq, bytes = r.bytes, "clip removed: past the disk bound");
                 metrics.clips_removed.inc();
             }
@@ -511,9 +538,11 @@ async fn record(
                 metrics.clips_incomplete.inc();
                 report.incomplete += 1;
             }
-            tracing::info!(robot = %alarm.robot, seq = alarm.seq, frames = n, bytes, incomplete, file = %path.display(), "clip written");
+            tracing::info!(robot = %alarm.robot, seq = alarm.seq, frames = n, bytes = size, incomplete, file = %path.display(), "clip written");
         }
         Ok(Err(e)) => {
+            metrics.clips_removed.inc_by(removed.len() as u64);
+            metrics.clips_bytes.set(store.bytes() as i64);
             tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "cannot write the clip");
             fail("io", report);
         }

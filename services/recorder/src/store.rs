@@ -77,6 +77,21 @@ impl ClipStore {
         Ok(d.join(format!("{seq}.mcap")))
     }
 
+    /// Removes the oldest clips until `bytes` more fit within the bound (all of them, when
+    /// `bytes` alone is more than the bound).
+    pub fn make_room(&mut self, bytes: u64) -> Vec<Removed> {
+        let mut removed = Vec::new();
+        while self.total + bytes > self.max_bytes && !self.clips.is_empty() {
+            removed.extend(self.remove_oldest());
+        }
+        removed
+    }
+
+    /// Whether `bytes` fit within the bound at all.
+    pub fn fits(&self, bytes: u64) -> bool {
+        bytes <= self.max_bytes
+    }
+
     /// Counts a clip just written, then removes the oldest while over the bound (the new one
     /// too, if it alone is larger).
     pub fn add(&mut self, robot: &str, seq: u64, bytes: u64) -> Vec<Removed> {
@@ -89,18 +104,22 @@ impl ClipStore {
 
     fn enforce(&mut self) -> Vec<Removed> {
         let mut removed = Vec::new();
-        while self.total > self.max_bytes {
-            let Some((_, (robot, seq, bytes))) = self.clips.pop_first() else { break };
-            self.total -= bytes;
-            let path = self.dir.join(&robot).join(format!("{seq}.mcap"));
-            if let Err(e) = std::fs::remove_file(&path)
-                && e.kind() != std::io::ErrorKind::NotFound
-            {
-                tracing::warn!(file = %path.display(), error = %e, "cannot remove a clip past the disk bound");
-            }
-            removed.push(Removed { robot, seq, bytes });
+        while self.total > self.max_bytes && !self.clips.is_empty() {
+            removed.extend(self.remove_oldest());
         }
         removed
+    }
+
+    fn remove_oldest(&mut self) -> Option<Removed> {
+        let (_, (robot, seq, bytes)) = self.clips.pop_first()?;
+        self.total -= bytes;
+        let path = self.dir.join(&robot).join(format!("{seq}.mcap"));
+        if let Err(e) = std::fs::remove_file(&path)
+            && e.kind() != std::io::ErrorKind::NotFound
+        {
+            tracing::warn!(file = %path.display(), error = %e, "cannot remove a clip past the disk bound");
+        }
+        Some(Removed { robot, seq, bytes })
     }
 
     /// Bytes of the clips held.
@@ -134,10 +153,13 @@ impl ClipStore {
 mod tests {
     use super::*;
 
+    /// As the recorder does: room first, then the file, then counted.
     fn put(store: &mut ClipStore, robot: &str, seq: u64, bytes: usize) -> Vec<Removed> {
+        let mut removed = store.make_room(bytes as u64);
         let p = store.path_for(robot, seq).unwrap();
         std::fs::write(&p, vec![7u8; bytes]).unwrap();
-        store.add(robot, seq, bytes as u64)
+        removed.extend(store.add(robot, seq, bytes as u64));
+        removed
     }
 
     fn files(dir: &Path) -> usize {

@@ -16,7 +16,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
 use base64::Engine;
@@ -233,10 +233,31 @@ fn stamp(time_ns: u64) -> Value {
 /// Writes `clip` to `path` atomically: into `<path>.tmp`, synced, then renamed, so a reader
 /// never sees half a clip. Returns the bytes written.
 pub fn write(path: &Path, clip: &Clip) -> Result<u64, ClipError> {
+    let bytes = encode(path, clip)?;
+    write_file(path, &bytes)?;
+    Ok(bytes.len() as u64)
+}
+
+/// Writes a clip's `bytes` (from [`encode`]) to `path` atomically, as [`write`] does.
+pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ClipError> {
     let io = |file: &Path| {
         let file = file.to_path_buf();
         move |source| ClipError::Io { file, source }
     };
+    let tmp = path.with_extension("mcap.tmp");
+    let mut file = File::create(&tmp).map_err(io(&tmp))?;
+    let written = std::io::Write::write_all(&mut file, bytes).and_then(|()| file.sync_all());
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(ClipError::Io { file: tmp, source: e });
+    }
+    drop(file);
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+/// The bytes of `clip` as an MCAP file, in memory (so that their size is known before any of
+/// them is on disk); `path` names the clip in errors.
+pub fn encode(path: &Path, clip: &Clip) -> Result<Vec<u8>, ClipError> {
     let mc = |source| ClipError::Mcap { file: path.to_path_buf(), source };
     let meta = &clip.meta;
     let (w, h) = (meta.width as usize, meta.height as usize);
@@ -255,14 +276,12 @@ pub fn write(path: &Path, clip: &Clip) -> Result<u64, ClipError> {
         shape("state", meta.state_dim as usize, f.state.len())?;
         shape("action", meta.action_dim as usize, f.action.len())?;
     }
-    let tmp = path.with_extension("mcap.tmp");
-    let file = File::create(&tmp).map_err(io(&tmp))?;
     let mut writer = mcap::WriteOptions::new()
         .profile(PROFILE)
         .library("wmwatch-clip")
         .compression(Some(mcap::Compression::Zstd))
         .chunk_size(Some(wmwatch_dataset::writer::CHUNK_SIZE))
-        .create(BufWriter::new(file))
+        .create(Cursor::new(Vec::new()))
         .map_err(mc)?;
     let described = serde_json::to_string(meta).expect("a clip's description serialises");
     let mut record = BTreeMap::new();
@@ -270,7 +289,7 @@ pub fn write(path: &Path, clip: &Clip) -> Result<u64, ClipError> {
     writer.write_metadata(&mcap::records::Metadata { name: METADATA_NAME.into(), metadata: record }).map_err(mc)?;
 
     let none = BTreeMap::new();
-    let json_schema = |writer: &mut mcap::Writer<BufWriter<File>>, name: &str, text: String| {
+    let json_schema = |writer: &mut mcap::Writer<Cursor<Vec<u8>>>, name: &str, text: String| {
         writer.add_schema(name, "jsonschema", text.as_bytes())
     };
     let image =
@@ -301,7 +320,7 @@ pub fn write(path: &Path, clip: &Clip) -> Result<u64, ClipError> {
     events.extend(clip.alarms.iter().enumerate().map(|(i, a)| (a.capture_time_ns, 2, i)));
     events.sort();
     let mut sequence = 0u32;
-    let mut put = |writer: &mut mcap::Writer<BufWriter<File>>, channel: u16, time: u64, msg: Value| {
+    let mut put = |writer: &mut mcap::Writer<Cursor<Vec<u8>>>, channel: u16, time: u64, msg: Value| {
         let header = mcap::records::MessageHeader { channel_id: channel, sequence, log_time: time, publish_time: time };
         sequence = sequence.wrapping_add(1);
         writer.write_to_known_channel(&header, msg.to_string().as_bytes())
@@ -391,13 +410,7 @@ pub fn write(path: &Path, clip: &Clip) -> Result<u64, ClipError> {
         }
     }
     writer.finish().map_err(mc)?;
-    let file =
-        writer.into_inner().into_inner().map_err(|e| ClipError::Io { file: tmp.clone(), source: e.into_error() })?;
-    file.sync_all().map_err(io(&tmp))?;
-    let bytes = file.metadata().map_err(io(&tmp))?.len();
-    drop(file);
-    std::fs::rename(&tmp, path).map_err(io(path))?;
-    Ok(bytes)
+    Ok(writer.into_inner().into_inner())
 }
 
 /// The frame of capture time `time`, made empty if it is the first message of it.

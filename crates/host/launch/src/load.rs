@@ -716,7 +716,7 @@ mod tests {
         let table = table(&[level(2, 20.0, true), level(4, 40.0, true), level(8, 400.0, false)], &args, &setup);
         assert!(table.contains("The model models/pusht-wm (00ff), thresholds models/pusht-wm/thresholds.json, mobilenet encoder, Sim source"), "{table}");
         assert_eq!(table.lines().filter(|l| l.starts_with("| ")).count(), 4, "{table}");
-        assert!(table.contains("| 4 | 40.0 (40) | 20.0 / 40.0 / 80.0 |"), "{table}");
+        assert!(table.contains("| 4 | none | 40.0 (40) | 20.0 / 40.0 / 80.0 |"), "{table}");
         assert!(table.contains("| 12, 12, 12, 12 | 100, 100, 100, 100 | no |"), "{table}");
         assert!(table.contains("Largest sustained N (drops < 0.1 %, capture->score p99 < 100 ms): 4."), "{table}");
         assert!(!plot(&[level(2, 20.0, true)], &args, &setup).is_empty());
