@@ -37,16 +37,26 @@ fn every_stage_has_a_config_that_parses() {
         r#"{"format_version":1,"dataset":"d","model":"m","model_hash":"00000000000000aa","thresholds":[{"score":"wm_uncertainty","alpha":0.15,"threshold":0.5,"n":7,"window":1}]}"#,
     )
     .unwrap();
-    wmwatch_alerter::AlerterConfig { thresholds, ..a.clone() }.validate().unwrap();
+    wmwatch_alerter::AlerterConfig { thresholds: thresholds.clone(), ..a.clone() }.validate().unwrap();
+    let r: wmwatch_recorder::RecorderConfig = wmwatch_runtime::config::load_toml(&dir.join("recorder.toml")).unwrap();
+    assert!(r.clips.starts_with("/var/lib/wmwatch"), "the clips are in the recorder unit's StateDirectory");
+    assert_eq!((r.pre_s, r.post_s, r.memory_bytes, r.disk_bytes), (10.0, 5.0, 512 << 20, 2 << 30));
+    wmwatch_recorder::RecorderConfig { thresholds: Some(thresholds), ..r.clone() }.validate().unwrap();
+    assert_ne!(r.service.metrics_listen, a.service.metrics_listen, "one metrics port per stage");
     assert_eq!((a.journal_segment_bytes, a.journal_max_bytes), (8 << 20, 64 << 20));
     // One fleet, and one iceoryx2 limit set on the host.
     let ingest: wmwatch_ingest::IngestConfig = wmwatch_runtime::config::load_toml(&dir.join("ingest.toml")).unwrap();
-    for (name, fleet) in [("tokenizer", &t.service.fleet), ("scorer", &s.service.fleet), ("alerter", &a.service.fleet)]
-    {
+    for (name, fleet) in [
+        ("tokenizer", &t.service.fleet),
+        ("scorer", &s.service.fleet),
+        ("alerter", &a.service.fleet),
+        ("recorder", &r.service.fleet),
+    ] {
         assert_eq!(fleet, &ingest.service.fleet, "{name}");
     }
     assert_eq!(t.shm, ingest.shm);
     assert_eq!(s.shm, ingest.shm);
+    assert_eq!(r.shm, ingest.shm);
 }
 
 /// `Key=value` lines of a unit's `[Service]` section.
@@ -62,7 +72,7 @@ fn service_section(text: &str) -> Vec<(String, String)> {
 
 #[test]
 fn every_stage_has_a_systemd_unit_that_restarts_but_not_on_a_bad_config() {
-    for stage in ["ingest", "tokenizer", "scorer", "alerter"] {
+    for stage in ["ingest", "tokenizer", "scorer", "alerter", "recorder"] {
         let path = deploy().join(format!("systemd/wmwatch-{stage}.service"));
         let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         let kv = service_section(&text);

@@ -37,7 +37,7 @@ pub struct RecorderConfig {
 impl Default for RecorderConfig {
     fn default() -> Self {
         Self {
-            service: ServiceCommon::with_metrics_port(9104),
+            service: ServiceCommon::with_metrics_port(9105),
             shm: ShmConfig::default(),
             clips: PathBuf::from("out/clips"),
             pre_s: 10.0,
