@@ -19,3 +19,8 @@ scrape_configs:
   - job_name: wmwatch-alerter
     static_configs:
       - targets: ["127.0.0.1:9104"]
+  # The clip recorder of a robot host (its ring buffers' and clip folder's bytes, clips written,
+  # removed by the disk bound, frames evicted by the memory bound); no rule or panel reads it yet.
+  - job_name: wmwatch-recorder
+    static_configs:
+      - targets: ["127.0.0.1:9105"]
