@@ -167,7 +167,7 @@ mod tests {
         assert_eq!(robot_key(&f, &r, Leaf::Alarm), "wmwatch/site-a/wr1-07/alarm");
         assert_eq!(fleet_key(&f, Leaf::Score), "wmwatch/site-a/*/score");
         assert_eq!(liveliness_key(&f, &r, ServiceKind::Ingest), "wmwatch/site-a/wr1-07/alive/ingest");
-        assert_eq!(robot_of("wmwatch/site-a/wr1-07/alive/ingest"), Some(r));
+        assert_eq!(robot_of("wmwatch/site-a/wr1-07/alive/ingest"), Some(r.clone()));
         assert_eq!(robot_of("other/site-a/wr1-07"), None);
         assert_eq!(shm_frames_service(&f), "wmwatch/site-a/frames");
         assert_eq!(clip_key(&f, &r, 12), "wmwatch/site-a/wr1-07/clip/12");
