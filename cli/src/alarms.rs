@@ -90,14 +90,24 @@ struct ClipSaver {
     dir: std::path::PathBuf,
     wait: Duration,
     tasks: tokio::task::JoinSet<()>,
+    /// A few fetches at a time: a long history does not flood the recorders.
+    at_once: std::sync::Arc<tokio::sync::Semaphore>,
 }
 
 impl ClipSaver {
     fn fetch(&mut self, alarm: &Alarm) {
         let (session, fleet, dir, wait) = (self.session.clone(), self.fleet.clone(), self.dir.clone(), self.wait);
         let (robot, seq) = (alarm.robot.clone(), alarm.seq);
+        let path = dir.join(robot.as_str()).join(format!("{seq}.mcap"));
+        if path.is_file() {
+            println!("clip of #{seq} ({robot}) already saved: {}", path.display());
+            return;
+        }
+        while self.tasks.try_join_next().is_some() {}
+        let at_once = self.at_once.clone();
         self.tasks.spawn(async move {
             use wmwatch_recorder::client::{Fetched, fetch_clip, save_clip};
+            let _permit = at_once.acquire_owned().await;
             match fetch_clip(&session, &fleet, &robot, seq, wait).await {
                 Ok(Fetched::Clip(bytes)) => match save_clip(&dir, &robot, seq, &bytes) {
                     Ok(path) => println!("clip of #{seq} ({robot}) saved: {} ({} bytes)", path.display(), bytes.len()),
@@ -180,6 +190,7 @@ pub async fn run(a: AlarmsArgs) -> anyhow::Result<()> {
         dir,
         wait: Duration::from_secs_f64(a.clip_wait),
         tasks: tokio::task::JoinSet::new(),
+        at_once: std::sync::Arc::new(tokio::sync::Semaphore::new(4)),
     });
     match history(&session, &fleet, &asked, 40).await? {
         Some(alarms) => print_new(&mut shown, alarms, a.json, &mut clips),

@@ -151,6 +151,18 @@ fn each_alarm_of_a_run_has_a_clip_whose_frames_scores_and_times_are_the_pipeline
             assert_eq!(f.state, seen.state, "step {}", f.step);
             assert!((from..=to).contains(&f.capture_time_ns), "step {} outside the window", f.step);
         }
+        // ... and fill it: from `pre` before the alarm (or the episode's first frame) to `post`
+        // after, scores as far as frames.
+        let period = 150_000_000;
+        let (first, last) = (clip.frames.first().unwrap(), clip.frames.last().unwrap());
+        assert!(
+            first.capture_time_ns <= from + period || first.step == 0,
+            "the window starts late: step {}",
+            first.step
+        );
+        assert!(last.capture_time_ns + period >= to, "the window ends early: step {}", last.step);
+        let last_score = clip.scores.iter().map(|s| s.capture_time_ns).max().unwrap();
+        assert!(last_score + period >= to, "the scores end before the window does");
         let steps: Vec<u64> = clip.frames.iter().map(|f| f.step).collect();
         assert!(steps.windows(2).all(|w| w[1] == w[0] + 1), "frames missing from the window: {steps:?}");
         assert!(m.complete, "the window was all there: {m:?}");

@@ -32,8 +32,10 @@ pub async fn fetch_clip(
 ) -> anyhow::Result<Fetched> {
     let key = keys::clip_key(fleet, robot, seq);
     let deadline = tokio::time::Instant::now() + wait;
-    let mut last = Fetched::NoAnswer;
     loop {
+        // This round's answer only: a round that nobody answers (a busy recorder) after one
+        // that said "being recorded" is asked again, not taken as a refusal.
+        let mut last = Fetched::NoAnswer;
         let replies = session
             .get(key.as_str())
             .timeout(Duration::from_secs(5))
@@ -46,7 +48,7 @@ pub async fn fetch_clip(
                 Ok(sample) => return Ok(Fetched::Clip(sample.payload().to_bytes().to_vec())),
                 Err(e) => {
                     let text = e.payload().try_to_string().map(|s| s.to_string()).unwrap_or_default();
-                    recording |= text.contains("being recorded");
+                    recording |= text.contains(crate::BEING_RECORDED);
                     last = Fetched::Refused(text);
                 }
             }

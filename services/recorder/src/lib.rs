@@ -61,22 +61,31 @@ pub struct RecorderReport {
 
 /// Seconds of slack a robot's ring keeps beyond `pre_s + post_s`.
 const RING_SLACK_S: f64 = 2.0;
-/// Alarms remembered per robot for the clips' `/alarm` channel.
+/// Alarms remembered per robot for the clips' `/alarm` channel, and raised alarms remembered
+/// per robot so that one published twice gets one clip.
 const ALARMS_KEPT: usize = 64;
-/// Zenoh messages waiting for the recorder at most; past it they are dropped and counted.
-const EVENT_QUEUE: usize = 4096;
-
-enum Event {
-    Score(zenoh::sample::Sample),
-    Alarm(zenoh::sample::Sample),
-    Query(zenoh::query::Query),
-}
+/// Score samples waiting for the recorder at most; past it they are dropped and counted.
+const SCORE_QUEUE: usize = 4096;
+/// Alarm messages waiting at most (an alarm is rare; one is never dropped unless the alerter
+/// floods this many faster than the recorder reads them).
+const ALARM_QUEUE: usize = 65_536;
+/// Clip queries waiting at most; past it a query gets no answer (counted).
+const QUERY_QUEUE: usize = 64;
+/// Clip files being read for queries at once.
+const QUERIES_AT_ONCE: usize = 4;
 
 /// An alarm whose clip waits for its seconds after.
 #[derive(Debug)]
 struct Pending {
     alarm: Alarm,
     arrived: Instant,
+}
+
+/// A clip to cut and write: its alarm and the robot's alarms around it.
+#[derive(Debug)]
+struct Job {
+    alarm: Alarm,
+    kept: Vec<Alarm>,
 }
 
 /// What one robot's Zenoh declarations and liveliness token hold.
@@ -86,6 +95,17 @@ struct RobotLinks {
     _clips: zenoh::query::Queryable<()>,
     _alive: Option<zenoh::liveliness::LivelinessToken>,
 }
+
+/// The queues the Zenoh callbacks put on; they never wait, a full one drops and counts.
+#[derive(Clone)]
+struct Queues {
+    scores: tokio::sync::mpsc::Sender<zenoh::sample::Sample>,
+    alarms: tokio::sync::mpsc::Sender<zenoh::sample::Sample>,
+    queries: tokio::sync::mpsc::Sender<zenoh::query::Query>,
+}
+
+/// The alarms whose clips are waiting or being written: a query for one is told so.
+type Recording = Arc<Mutex<HashSet<(RobotId, u64)>>>;
 
 /// Runs the recorder until `shutdown`; the clips still waiting then are written with what
 /// there is.
@@ -111,12 +131,14 @@ pub async fn run(
     };
     // The statistic only: alarms are the alerter's (its clear time does not matter here).
     let mut detector = Detector::new(rules, 0.0);
-    let (mut store, removed) = ClipStore::open(&config.clips, config.disk_bytes)?;
+    let (store, removed) = ClipStore::open(&config.clips, config.disk_bytes)?;
     let metrics = RecorderMetrics::register(&mut registry.lock().unwrap_or_else(|p| p.into_inner()));
     metrics.ring_limit_bytes.set(config.memory_bytes as i64);
     metrics.clips_limit_bytes.set(config.disk_bytes as i64);
     metrics.clips_removed.inc_by(removed.len() as u64);
     metrics.clips_bytes.set(store.bytes() as i64);
+    let held = store.len();
+    let store = Arc::new(Mutex::new(store));
     if let Some(addr) = config.service.metrics_listen {
         wmwatch_runtime::metrics::serve(addr, registry.clone(), shutdown.clone()).await?;
     }
@@ -143,122 +165,166 @@ pub async fn run(
         post_s = config.post_s,
         memory_mib = config.memory_bytes >> 20,
         disk_mib = config.disk_bytes >> 20,
-        held = store.len(),
+        held,
         "recorder running"
     );
 
-    let (events_tx, mut events_rx) = tokio::sync::mpsc::channel::<Event>(EVENT_QUEUE);
+    // The clips are cut and written by a task of their own, so that this loop keeps taking
+    // scores, alarms and queries while one is encoded.
+    let recording: Recording = Arc::default();
+    let (jobs_tx, jobs_rx) = tokio::sync::mpsc::unbounded_channel::<Job>();
+    let writer = tokio::spawn(write_clips(
+        jobs_rx,
+        Writer {
+            fleet: fleet.clone(),
+            config: config.clone(),
+            rings: rings.clone(),
+            store: store.clone(),
+            recording: recording.clone(),
+            metrics: metrics.clone(),
+        },
+    ));
+    let (scores_tx, mut scores_rx) = tokio::sync::mpsc::channel(SCORE_QUEUE);
+    let (alarms_tx, mut alarms_rx) = tokio::sync::mpsc::channel(ALARM_QUEUE);
+    let (queries_tx, mut queries_rx) = tokio::sync::mpsc::channel(QUERY_QUEUE);
+    let queues = Queues { scores: scores_tx, alarms: alarms_tx, queries: queries_tx };
+    let reading = Arc::new(tokio::sync::Semaphore::new(QUERIES_AT_ONCE));
     let mut links: HashMap<RobotId, RobotLinks> = HashMap::new();
+    let mut unlinked: Vec<RobotId> = Vec::new();
     let mut pending: Vec<Pending> = Vec::new();
-    let mut seen: HashSet<(RobotId, u64, u64)> = HashSet::new();
+    let mut raised: HashMap<RobotId, VecDeque<(u64, u64)>> = HashMap::new();
     let mut alarms: HashMap<RobotId, VecDeque<Alarm>> = HashMap::new();
-    let mut report = RecorderReport::default();
     let log = LogLimit::every(PER_SAMPLE_INTERVAL);
     let mut tick = tokio::time::interval(Duration::from_millis(100));
-    let (pre_ns, post_ns) = ((config.pre_s * 1e9) as u64, (config.post_s * 1e9) as u64);
-    let grace = Duration::from_secs_f64(config.post_s + config.post_grace_s);
+    let mut full_seen: HashMap<&'static str, f64> = HashMap::new();
+    let (post_ns, grace) = ((config.post_s * 1e9) as u64, Duration::from_secs_f64(config.post_s + config.post_grace_s));
     loop {
         tokio::select! {
             _ = shutdown.wait() => break,
             robot = robots_rx.recv() => {
                 let Some(robot) = robot else { break };
-                match link_robot(&session, &fleet, &robot, &events_tx, &metrics).await {
+                match link_robot(&session, &fleet, &robot, &queues, &metrics).await {
                     Ok(l) => {
                         links.insert(robot, l);
                     }
-                    Err(e) => tracing::warn!(robot = %robot, error = format!("{e:#}"), "cannot subscribe to the robot's scores and alarms"),
+                    Err(e) => {
+                        tracing::warn!(robot = %robot, error = format!("{e:#}"), "cannot subscribe to the robot's scores and alarms; trying again");
+                        unlinked.push(robot);
+                    }
                 }
             }
-            event = events_rx.recv() => {
-                let Some(event) = event else { break };
-                match event {
-                    Event::Score(sample) => {
-                        let s = match wmwatch_proto::decode::<ScoreSample>(&sample.payload().to_bytes()) {
-                            Ok(s) => s,
-                            Err(e) => {
-                                metrics.messages_dropped.get_or_create(&ReasonLabels::of("malformed_score")).inc();
-                                if let Some(suppressed) = log.allow((wmwatch_proto::RobotKey::UNKNOWN, "malformed_score")) {
-                                    tracing::warn!(key = %sample.key_expr(), error = %e, suppressed, "dropping a malformed score message");
-                                }
-                                continue;
-                            }
-                        };
-                        if keys::robot_of(sample.key_expr().as_str()).as_ref() != Some(&s.robot) {
-                            metrics.messages_dropped.get_or_create(&ReasonLabels::of("key_mismatch")).inc();
-                            continue;
-                        }
-                        let filtered = if want_model.is_none() || Some(s.model) == want_model {
-                            detector
-                                .push(&s)
-                                .into_iter()
-                                .map(|f| Filtered { rule: f.rule.name().to_string(), value: f.value, threshold: f.rule.threshold() })
-                                .collect()
-                        } else {
-                            Vec::new()
-                        };
-                        let score = StoredScore {
-                            episode: s.episode.to_string(),
-                            model: s.model,
-                            score: ClipScore {
-                                step: s.step,
-                                capture_time_ns: s.capture_time_ns,
-                                scores: s.scores.iter().map(|x| (x.name.clone(), x.value)).collect(),
-                                filtered,
-                            },
-                        };
-                        lock(&rings).push_score(s.robot.as_str(), score);
+            sample = scores_rx.recv() => {
+                let Some(sample) = sample else { break };
+                let s = match wmwatch_proto::decode::<ScoreSample>(&sample.payload().to_bytes()) {
+                    Ok(s) => s,
+                    Err(e) => {
+                        dropped(&metrics, &log, "malformed_score", &format!("{} ({e})", sample.key_expr()));
+                        continue;
                     }
-                    Event::Alarm(sample) => {
-                        let a = match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
-                            Ok(a) => a,
-                            Err(e) => {
-                                metrics.messages_dropped.get_or_create(&ReasonLabels::of("malformed_alarm")).inc();
-                                if let Some(suppressed) = log.allow((wmwatch_proto::RobotKey::UNKNOWN, "malformed_alarm")) {
-                                    tracing::warn!(key = %sample.key_expr(), error = %e, suppressed, "dropping a malformed alarm message");
-                                }
-                                continue;
-                            }
-                        };
-                        if keys::robot_of(sample.key_expr().as_str()).as_ref() != Some(&a.robot) {
-                            metrics.messages_dropped.get_or_create(&ReasonLabels::of("key_mismatch")).inc();
-                            continue;
-                        }
-                        let kept = alarms.entry(a.robot.clone()).or_default();
-                        kept.push_back(a.clone());
-                        if kept.len() > ALARMS_KEPT {
-                            kept.pop_front();
-                        }
-                        // Once per alarm (an alarm published again, e.g. after an alerter restart).
-                        if a.kind == AlarmKind::Raised && seen.insert((a.robot.clone(), a.seq, a.time_ns)) {
-                            tracing::info!(robot = %a.robot, seq = a.seq, rule = a.score, step = a.step, "alarm: recording its clip");
-                            pending.push(Pending { alarm: a, arrived: Instant::now() });
-                        }
-                    }
-                    Event::Query(query) => answer(query, &store, &pending, &metrics),
+                };
+                if keys::robot_of(sample.key_expr().as_str()).as_ref() != Some(&s.robot) {
+                    dropped(&metrics, &log, "key_mismatch", &format!("a score of {} under {}", s.robot, sample.key_expr()));
+                    continue;
                 }
+                let filtered = if want_model.is_none() || Some(s.model) == want_model {
+                    detector
+                        .push(&s)
+                        .into_iter()
+                        .filter(|f| f.value.is_finite())
+                        .map(|f| Filtered { rule: f.rule.name().to_string(), value: f.value, threshold: f.rule.threshold() })
+                        .collect()
+                } else {
+                    Vec::new()
+                };
+                let score = StoredScore {
+                    episode: s.episode.to_string(),
+                    model: s.model,
+                    score: ClipScore {
+                        step: s.step,
+                        capture_time_ns: s.capture_time_ns,
+                        scores: s.scores.iter().map(|x| (x.name.clone(), x.value)).collect(),
+                        filtered,
+                    },
+                };
+                lock(&rings).push_score(s.robot.as_str(), score);
+            }
+            sample = alarms_rx.recv() => {
+                let Some(sample) = sample else { break };
+                let a = match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
+                    Ok(a) => a,
+                    Err(e) => {
+                        dropped(&metrics, &log, "malformed_alarm", &format!("{} ({e})", sample.key_expr()));
+                        continue;
+                    }
+                };
+                if keys::robot_of(sample.key_expr().as_str()).as_ref() != Some(&a.robot) {
+                    dropped(&metrics, &log, "key_mismatch", &format!("an alarm of {} under {}", a.robot, sample.key_expr()));
+                    continue;
+                }
+                let kept = alarms.entry(a.robot.clone()).or_default();
+                kept.push_back(a.clone());
+                if kept.len() > ALARMS_KEPT {
+                    kept.pop_front();
+                }
+                // Once per alarm (one published again, e.g. after an alerter restart, is the
+                // same seq and decision time).
+                let seen = raised.entry(a.robot.clone()).or_default();
+                if a.kind == AlarmKind::Raised && !seen.contains(&(a.seq, a.time_ns)) {
+                    seen.push_back((a.seq, a.time_ns));
+                    if seen.len() > ALARMS_KEPT {
+                        seen.pop_front();
+                    }
+                    tracing::info!(robot = %a.robot, seq = a.seq, rule = a.score, step = a.step, "alarm: recording its clip");
+                    lock(&recording).insert((a.robot.clone(), a.seq));
+                    pending.push(Pending { alarm: a, arrived: Instant::now() });
+                }
+            }
+            query = queries_rx.recv() => {
+                let Some(query) = query else { break };
+                answer(query, &store, &recording, &reading, &metrics);
             }
             _ = tick.tick() => {
+                // Due: frames and scores reach `post_s` past the alarm, or the grace has passed.
                 let due: Vec<Pending> = {
                     let r = lock(&rings);
                     let (due, waiting) = pending.drain(..).partition(|p: &Pending| {
-                        r.newest_ns(p.alarm.robot.as_str()).is_some_and(|t| t >= p.alarm.capture_time_ns.saturating_add(post_ns))
-                            || p.arrived.elapsed() >= grace
+                        let (robot, end) = (p.alarm.robot.as_str(), p.alarm.capture_time_ns.saturating_add(post_ns));
+                        let reached = |t: Option<u64>| t.is_some_and(|t| t >= end);
+                        (reached(r.newest_ns(robot)) && reached(r.newest_score_ns(robot))) || p.arrived.elapsed() >= grace
                     });
                     pending = waiting;
                     due
                 };
                 for p in due {
-                    let kept = alarms.get(&p.alarm.robot).cloned().unwrap_or_default();
-                    record(&fleet, &p.alarm, &kept, (pre_ns, post_ns), (&config, &rings, &mut store), &metrics, &mut report).await;
+                    let kept = alarms.get(&p.alarm.robot).map(|k| k.iter().cloned().collect()).unwrap_or_default();
+                    let _ = jobs_tx.send(Job { alarm: p.alarm, kept });
+                }
+                for robot in std::mem::take(&mut unlinked) {
+                    match link_robot(&session, &fleet, &robot, &queues, &metrics).await {
+                        Ok(l) => {
+                            links.insert(robot, l);
+                        }
+                        Err(_) => unlinked.push(robot),
+                    }
+                }
+                // What the callbacks dropped since the last tick, in the log too.
+                for reason in ["queue_full_scores", "queue_full_alarms", "queue_full_queries"] {
+                    let n = metrics.messages_dropped.get_or_create(&ReasonLabels::of(reason)).get() as f64;
+                    let before = full_seen.insert(reason, n).unwrap_or(0.0);
+                    if n > before {
+                        tracing::warn!(reason, dropped = n - before, "the recorder's queue was full: messages dropped");
+                    }
                 }
             }
         }
     }
     // What waits is written with what there is.
     for p in std::mem::take(&mut pending) {
-        let kept = alarms.get(&p.alarm.robot).cloned().unwrap_or_default();
-        record(&fleet, &p.alarm, &kept, (pre_ns, post_ns), (&config, &rings, &mut store), &metrics, &mut report).await;
+        let kept = alarms.get(&p.alarm.robot).map(|k| k.iter().cloned().collect()).unwrap_or_default();
+        let _ = jobs_tx.send(Job { alarm: p.alarm, kept });
     }
+    drop(jobs_tx);
+    let report = writer.await.map_err(|e| anyhow::anyhow!("the clip writer failed: {e}"))?;
     shutdown.trigger();
     drop(links);
     match reader.join() {
@@ -269,8 +335,16 @@ pub async fn run(
     Ok(report)
 }
 
-fn lock(rings: &Mutex<Rings>) -> std::sync::MutexGuard<'_, Rings> {
-    rings.lock().unwrap_or_else(|p| p.into_inner())
+/// A message dropped: counted by `reason`, and logged (rate-limited).
+fn dropped(metrics: &RecorderMetrics, log: &LogLimit<&'static str>, reason: &'static str, what: &str) {
+    metrics.messages_dropped.get_or_create(&ReasonLabels::of(reason)).inc();
+    if let Some(suppressed) = log.allow(reason) {
+        tracing::warn!(reason, suppressed, "dropping a message: {what}");
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 /// Copies every frame of the host out of shared memory into the rings, until `stop`.
@@ -337,39 +411,42 @@ async fn link_robot(
     session: &zenoh::Session,
     fleet: &FleetId,
     robot: &RobotId,
-    events: &tokio::sync::mpsc::Sender<Event>,
+    queues: &Queues,
     metrics: &RecorderMetrics,
 ) -> anyhow::Result<RobotLinks> {
-    let full = metrics.messages_dropped.get_or_create(&ReasonLabels::of("queue_full")).clone();
-    let forward = |wrap: fn(zenoh::sample::Sample) -> Event| {
-        let (events, full) = (events.clone(), full.clone());
-        move |s: zenoh::sample::Sample| {
-            if events.try_send(wrap(s)).is_err() {
-                full.inc();
-            }
-        }
-    };
+    let full =
+        |what: &str| metrics.messages_dropped.get_or_create(&ReasonLabels::of(&format!("queue_full_{what}"))).clone();
     let key = keys::robot_key(fleet, robot, Leaf::Score);
+    let (q, n) = (queues.scores.clone(), full("scores"));
     let scores = session
         .declare_subscriber(key.clone())
-        .callback(forward(Event::Score))
+        .callback(move |s| {
+            if q.try_send(s).is_err() {
+                n.inc();
+            }
+        })
         .await
         .map_err(anyhow::Error::from_boxed)
         .with_context(|| format!("subscriber {key}"))?;
     let key = keys::robot_key(fleet, robot, Leaf::Alarm);
+    let (q, n) = (queues.alarms.clone(), full("alarms"));
     let alarms = session
         .declare_subscriber(key.clone())
-        .callback(forward(Event::Alarm))
+        .callback(move |s| {
+            if q.try_send(s).is_err() {
+                n.inc();
+            }
+        })
         .await
         .map_err(anyhow::Error::from_boxed)
         .with_context(|| format!("subscriber {key}"))?;
     let key = keys::robot_clips(fleet, robot);
-    let (events, full) = (events.clone(), full.clone());
+    let (q, n) = (queues.queries.clone(), full("queries"));
     let clips = session
         .declare_queryable(key.clone())
-        .callback(move |q| {
-            if events.try_send(Event::Query(q)).is_err() {
-                full.inc();
+        .callback(move |query| {
+            if q.try_send(query).is_err() {
+                n.inc();
             }
         })
         .await
@@ -386,17 +463,28 @@ async fn link_robot(
     Ok(RobotLinks { _scores: scores, _alarms: alarms, _clips: clips, _alive: alive })
 }
 
-/// Answers a clip query: the file's bytes, or an error reply saying why there is none.
-fn answer(query: zenoh::query::Query, store: &ClipStore, pending: &[Pending], metrics: &RecorderMetrics) {
+/// The error reply's words while a clip is waiting or being written ([`client::fetch_clip`]
+/// asks again on them).
+pub const BEING_RECORDED: &str = "is being recorded";
+
+/// Answers a clip query: the file's bytes, or an error reply saying why there is none. The
+/// file is read off the async threads, a few at a time.
+fn answer(
+    query: zenoh::query::Query,
+    store: &Mutex<ClipStore>,
+    recording: &Recording,
+    reading: &Arc<tokio::sync::Semaphore>,
+    metrics: &RecorderMetrics,
+) {
     let key = query.key_expr().as_str().to_string();
     let asked = keys::clip_of(&key);
     let path: Result<PathBuf, String> = match &asked {
         None => Err(format!("{key}: not a clip key (wmwatch/<fleet>/<robot>/clip/<alarm seq>)")),
-        Some((robot, seq)) => match store.path_if_held(robot.as_str(), *seq) {
-            Some(p) => Ok(p),
-            None if pending.iter().any(|p| p.alarm.robot == *robot && p.alarm.seq == *seq) => Err(format!(
-                "clip {seq} of {robot} is being recorded (written once its seconds after the alarm have passed)"
+        Some((robot, seq)) => match lock(store).path_if_held(robot.as_str(), *seq) {
+            _ if lock(recording).contains(&(robot.clone(), *seq)) => Err(format!(
+                "clip {seq} of {robot} {BEING_RECORDED} (written once its seconds after the alarm have passed)"
             )),
+            Some(p) => Ok(p),
             None => Err(format!(
                 "no clip of alarm {seq} for {robot} on this host (never raised here, or removed by the disk bound)"
             )),
@@ -405,20 +493,24 @@ fn answer(query: zenoh::query::Query, store: &ClipStore, pending: &[Pending], me
     let result = match &path {
         Ok(_) => "served",
         Err(_) if asked.is_none() => "error",
-        Err(m) if m.contains("being recorded") => "pending",
+        Err(m) if m.contains(BEING_RECORDED) => "pending",
         Err(_) => "unknown",
     };
     metrics.clip_queries.get_or_create(&ReasonLabels::of(result)).inc();
+    let reading = reading.clone();
     tokio::spawn(async move {
         let reply = match path {
-            Ok(p) => match tokio::task::spawn_blocking(move || {
-                std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))
-            })
-            .await
-            {
-                Ok(r) => r,
-                Err(e) => Err(format!("cannot read the clip: {e}")),
-            },
+            Ok(p) => {
+                let _permit = reading.acquire_owned().await;
+                match tokio::task::spawn_blocking(move || {
+                    std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))
+                })
+                .await
+                {
+                    Ok(r) => r,
+                    Err(e) => Err(format!("cannot read the clip: {e}")),
+                }
+            }
             Err(m) => Err(m),
         };
         let sent = match reply {
@@ -431,26 +523,127 @@ fn answer(query: zenoh::query::Query, store: &ClipStore, pending: &[Pending], me
     });
 }
 
-/// Cuts and writes the clip of `alarm`.
-async fn record(
-    fleet: &FleetId,
-    alarm: &Alarm,
-    kept: &VecDeque<Alarm>,
-    (pre_ns, post_ns): (u64, u64),
-    (config, rings, store): (&RecorderConfig, &Mutex<Rings>, &mut ClipStore),
-    metrics: &RecorderMetrics,
-    report: &mut RecorderReport,
-) {
-    let cut = lock(rings).cut(alarm.robot.as_str(), alarm.episode.as_str(), alarm.capture_time_ns, pre_ns, post_ns);
+/// What the clip writer works with.
+struct Writer {
+    fleet: FleetId,
+    config: RecorderConfig,
+    rings: Arc<Mutex<Rings>>,
+    store: Arc<Mutex<ClipStore>>,
+    recording: Recording,
+    metrics: RecorderMetrics,
+}
+
+/// Cuts and writes each job's clip, in order, until the jobs end; what it did.
+async fn write_clips(mut jobs: tokio::sync::mpsc::UnboundedReceiver<Job>, w: Writer) -> RecorderReport {
+    let mut report = RecorderReport::default();
+    while let Some(job) = jobs.recv().await {
+        let (robot, seq) = (job.alarm.robot.clone(), job.alarm.seq);
+        record(job, &w, &mut report).await;
+        lock(&w.recording).remove(&(robot, seq));
+    }
+    report
+}
+
+/// Cuts and writes the clip of `job.alarm`.
+async fn record(job: Job, w: &Writer, report: &mut RecorderReport) {
+    let Job { alarm, kept } = job;
     let fail = |reason: &str, report: &mut RecorderReport| {
-        metrics.clip_errors.get_or_create(&ReasonLabels::of(reason)).inc();
+        w.metrics.clip_errors.get_or_create(&ReasonLabels::of(reason)).inc();
         report.errors += 1;
     };
-    let Some(first) = cut.frames.first() else {
-        tracing::warn!(robot = %alarm.robot, seq = alarm.seq, "no frames of the alarm's episode in the ring; no clip");
-        fail("no_frames", report);
-        return;
+    let path = match lock(&w.store).path_for(alarm.robot.as_str(), alarm.seq) {
+        Ok(p) => p,
+        Err(e) => {
+            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "cannot make the robot's clip folder");
+            fail("io", report);
+            return;
+        }
     };
+    // Cut, copied and encoded off the async threads: the clip's size is known before any byte
+    // of it is on disk, so room is made for it first and the folder never holds more than its
+    // bound.
+    let built = {
+        let (fleet, config, rings, path, alarm) =
+            (w.fleet.clone(), w.config.clone(), w.rings.clone(), path.clone(), alarm.clone());
+        tokio::task::spawn_blocking(move || build(&fleet, &config, &rings, &alarm, &kept, &path)).await
+    };
+    let (bytes, frames, incomplete) = match built {
+        Ok(Ok(Some(b))) => b,
+        Ok(Ok(None)) => {
+            tracing::warn!(robot = %alarm.robot, seq = alarm.seq, "no frames of the alarm's episode in the ring; no clip");
+            fail("no_frames", report);
+            return;
+        }
+        Ok(Err(e)) => {
+            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "cannot encode the clip");
+            fail("encode", report);
+            return;
+        }
+        Err(e) => {
+            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "the clip encoder panicked");
+            fail("panic", report);
+            return;
+        }
+    };
+    let size = bytes.len() as u64;
+    let removed = {
+        let mut store = lock(&w.store);
+        if !store.fits(size) {
+            drop(store);
+            tracing::warn!(robot = %alarm.robot, seq = alarm.seq, bytes = size, limit = w.config.disk_bytes, "the clip alone is larger than the disk bound; not written");
+            fail("too_large", report);
+            return;
+        }
+        // A clip of the same alarm number (a journal started over) is replaced, not counted twice.
+        store.forget(alarm.robot.as_str(), alarm.seq);
+        store.make_room(size)
+    };
+    let written = {
+        let path = path.clone();
+        tokio::task::spawn_blocking(move || wmwatch_clip::write_file(&path, &bytes)).await
+    };
+    let mut store = lock(&w.store);
+    let mut removed = removed;
+    match written {
+        Ok(Ok(())) => {
+            removed.extend(store.add(alarm.robot.as_str(), alarm.seq, size));
+            w.metrics.clips_written.inc();
+            report.clips += 1;
+            if incomplete {
+                w.metrics.clips_incomplete.inc();
+                report.incomplete += 1;
+            }
+            tracing::info!(robot = %alarm.robot, seq = alarm.seq, frames, bytes = size, incomplete, file = %path.display(), "clip written");
+        }
+        Ok(Err(e)) => {
+            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "cannot write the clip");
+            fail("io", report);
+        }
+        Err(e) => {
+            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "the clip writer panicked");
+            fail("panic", report);
+        }
+    }
+    for r in &removed {
+        tracing::info!(robot = r.robot, seq = r.seq, bytes = r.bytes, "clip removed: past the disk bound");
+    }
+    w.metrics.clips_removed.inc_by(removed.len() as u64);
+    w.metrics.clips_bytes.set(store.bytes() as i64);
+}
+
+/// The clip of `alarm` from the rings, encoded: its bytes, frames and whether it is
+/// incomplete; `None` without a frame of the alarm's episode.
+fn build(
+    fleet: &FleetId,
+    config: &RecorderConfig,
+    rings: &Mutex<Rings>,
+    alarm: &Alarm,
+    kept: &[Alarm],
+    path: &std::path::Path,
+) -> Result<Option<(Vec<u8>, usize, bool)>, wmwatch_clip::ClipError> {
+    let (pre_ns, post_ns) = ((config.pre_s * 1e9) as u64, (config.post_s * 1e9) as u64);
+    let cut = lock(rings).cut(alarm.robot.as_str(), alarm.episode.as_str(), alarm.capture_time_ns, pre_ns, post_ns);
+    let Some(first) = cut.frames.first() else { return Ok(None) };
     let shape = first.shape;
     // One shape in a clip: frames of another (a resolution change mid-episode) are left out.
     let frames: Vec<ClipFrame> = cut.frames.iter().filter(|f| f.shape == shape).map(|f| f.frame.clone()).collect();
@@ -460,7 +653,9 @@ async fn record(
         .filter(|a| a.episode == alarm.episode && (from..=to).contains(&a.capture_time_ns))
         .cloned()
         .collect();
-    let complete = cut.complete_before && cut.complete_after && frames.len() == cut.frames.len();
+    // Every step of the window there: none lost in shared memory, none of another shape.
+    let consecutive = frames.windows(2).all(|p| p[1].step == p[0].step + 1);
+    let complete = cut.complete_before && cut.complete_after && consecutive && frames.len() == cut.frames.len();
     let meta = ClipMeta {
         format_version: wmwatch_clip::FORMAT_VERSION,
         fleet: fleet.to_string(),
@@ -484,71 +679,7 @@ async fn record(
         complete,
         model: cut.scores.last().map_or(0, |s| s.model),
     };
+    let n = frames.len();
     let clip = Clip { meta, frames, scores: cut.scores.into_iter().map(|s| s.score).collect(), alarms };
-    let path = match store.path_for(alarm.robot.as_str(), alarm.seq) {
-        Ok(p) => p,
-        Err(e) => {
-            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "cannot make the robot's clip folder");
-            fail("io", report);
-            return;
-        }
-    };
-    let (n, incomplete) = (clip.frames.len(), !clip.meta.complete);
-    // Encoded in memory first: its size is known, and room is made for it on disk before any
-    // byte of it is there, so the folder never holds more than its bound.
-    let encoded = {
-        let path = path.clone();
-        tokio::task::spawn_blocking(move || wmwatch_clip::encode(&path, &clip)).await
-    };
-    let bytes = match encoded {
-        Ok(Ok(b)) => b,
-        Ok(Err(e)) => {
-            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "cannot encode the clip");
-            fail("encode", report);
-            return;
-        }
-        Err(e) => {
-            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "the clip encoder panicked");
-            fail("panic", report);
-            return;
-        }
-    };
-    if !store.fits(bytes.len() as u64) {
-        tracing::warn!(robot = %alarm.robot, seq = alarm.seq, bytes = bytes.len(), limit = config.disk_bytes, "the clip alone is larger than the disk bound; not written");
-        fail("too_large", report);
-        return;
-    }
-    let mut removed = store.make_room(bytes.len() as u64);
-    let size = bytes.len() as u64;
-    let written = {
-        let path = path.clone();
-        tokio::task::spawn_blocking(move || wmwatch_clip::write_file(&path, &bytes)).await
-    };
-    match written {
-        Ok(Ok(())) => {
-            removed.extend(store.add(alarm.robot.as_str(), alarm.seq, size));
-            for r in removed.drain(..) {
-                tracing::info!(robot = r.robot, seq = r.seq, bytes = r.bytes, "clip removed: past the disk bound");
-                metrics.clips_removed.inc();
-            }
-            metrics.clips_bytes.set(store.bytes() as i64);
-            metrics.clips_written.inc();
-            report.clips += 1;
-            if incomplete {
-                metrics.clips_incomplete.inc();
-                report.incomplete += 1;
-            }
-            tracing::info!(robot = %alarm.robot, seq = alarm.seq, frames = n, bytes = size, incomplete, file = %path.display(), "clip written");
-        }
-        Ok(Err(e)) => {
-            metrics.clips_removed.inc_by(removed.len() as u64);
-            metrics.clips_bytes.set(store.bytes() as i64);
-            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "cannot write the clip");
-            fail("io", report);
-        }
-        Err(e) => {
-            tracing::error!(robot = %alarm.robot, seq = alarm.seq, error = %e, "the clip writer panicked");
-            fail("panic", report);
-        }
-    }
+    Ok(Some((wmwatch_clip::encode(path, &clip)?, n, !complete)))
 }

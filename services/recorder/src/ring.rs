@@ -118,9 +118,19 @@ impl Rings {
         self.robots.get(robot)?.frames.back().map(|f| f.frame.capture_time_ns)
     }
 
+    /// Capture time of the frame of `robot`'s newest score.
+    pub fn newest_score_ns(&self, robot: &str) -> Option<u64> {
+        self.robots.get(robot)?.scores.back().map(|s| s.score.capture_time_ns)
+    }
+
     /// Frames held for `robot`.
     pub fn frames_of(&self, robot: &str) -> usize {
         self.robots.get(robot).map_or(0, |r| r.frames.len())
+    }
+
+    /// Score samples held for `robot`.
+    pub fn scores_of(&self, robot: &str) -> usize {
+        self.robots.get(robot).map_or(0, |r| r.scores.len())
     }
 
     /// Takes a frame; drops what is older than the window behind it, then, while the host is
@@ -163,14 +173,13 @@ impl Rings {
     /// Takes a score sample of a robot of this host (others' are ignored: `false`).
     pub fn push_score(&mut self, robot: &str, score: StoredScore) -> bool {
         let Some(ring) = self.robots.get_mut(robot) else { return false };
+        let newest = score.score.capture_time_ns;
         ring.scores.push_back(score);
-        // Scores arrive after their frames; bounded by the frames' window, and by count for a
-        // robot whose frames stopped.
-        let cutoff = ring.frames.front().map(|f| f.frame.capture_time_ns).unwrap_or(0);
-        while ring.scores.len() > 1 && ring.scores.front().is_some_and(|s| s.score.capture_time_ns < cutoff) {
-            ring.scores.pop_front();
-        }
-        while ring.scores.len() > 100_000 {
+        // The same window as the frames', behind the newest of either (a robot whose frames
+        // stopped keeps no more than its window of scores either).
+        let newest = ring.frames.back().map_or(newest, |f| f.frame.capture_time_ns.max(newest));
+        let cutoff = newest.saturating_sub(self.keep_ns);
+        while ring.scores.front().is_some_and(|s| s.score.capture_time_ns < cutoff) {
             ring.scores.pop_front();
         }
         true
@@ -240,6 +249,23 @@ mod tests {
         // 2 s at 10 fps behind the newest (5.9 s): 3.9 s .. 5.9 s.
         assert_eq!(r.frames_of("a"), 21);
         assert!(!r.push_score("b", score("e1", 1, 1000)), "not a robot of this host");
+        assert_eq!(r.scores_of("a"), 21, "scores keep the frames' window");
+        assert_eq!(r.newest_score_ns("a"), Some(5_900 * MS));
+        // Scores go on after the frames stopped: still no more than the window's.
+        for step in 50..200u64 {
+            r.push_score("a", score("e1", step, 1000 + step * 100));
+        }
+        assert_eq!(r.scores_of("a"), 21);
+        // The same ring as before the extra scores, for the cuts.
+        let mut r = {
+            let mut fresh = Rings::new(2.0, 1 << 30);
+            fresh.push_frame("a", frame("e1", 0, 1000, 10));
+            for step in 1..50u64 {
+                fresh.push_frame("a", frame("e1", step, 1000 + step * 100, 10));
+                fresh.push_score("a", score("e1", step, 1000 + step * 100));
+            }
+            fresh
+        };
         let c = r.cut("a", "e1", 5_000 * MS, 1_000 * MS, 500 * MS);
         assert_eq!(c.frames.first().unwrap().frame.step, 30);
         assert_eq!(c.frames.last().unwrap().frame.step, 45);

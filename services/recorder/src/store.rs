@@ -36,13 +36,18 @@ impl ClipStore {
         let mut store = Self { dir: dir.to_path_buf(), max_bytes, clips: BTreeMap::new(), next: 0, total: 0 };
         let mut found = Vec::new();
         for robot in std::fs::read_dir(dir).map_err(|e| anyhow::anyhow!("clips folder {}: {e}", dir.display()))? {
-            let robot = robot?;
-            if !robot.file_type()?.is_dir() {
+            // An entry that cannot be read is left out (and not counted), not a reason to stop.
+            let Ok(robot) = robot else { continue };
+            if !robot.file_type().is_ok_and(|t| t.is_dir()) {
                 continue;
             }
             let Some(name) = robot.file_name().to_str().map(str::to_string) else { continue };
-            for f in std::fs::read_dir(robot.path())? {
-                let f = f?;
+            let Ok(files) = std::fs::read_dir(robot.path()) else {
+                tracing::warn!(folder = %robot.path().display(), "cannot read a robot's clip folder; its clips are not counted");
+                continue;
+            };
+            for f in files {
+                let Ok(f) = f else { continue };
                 let path = f.path();
                 let file = f.file_name().to_string_lossy().to_string();
                 if file.ends_with(".mcap.tmp") {
@@ -50,7 +55,7 @@ impl ClipStore {
                     continue;
                 }
                 let Some(seq) = file.strip_suffix(".mcap").and_then(|s| s.parse::<u64>().ok()) else { continue };
-                let meta = f.metadata()?;
+                let Ok(meta) = f.metadata() else { continue };
                 let at = meta.modified().unwrap_or(SystemTime::UNIX_EPOCH);
                 let at = at.duration_since(SystemTime::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
                 found.push((at, name.clone(), seq, meta.len()));
@@ -85,6 +90,17 @@ impl ClipStore {
             removed.extend(self.remove_oldest());
         }
         removed
+    }
+
+    /// Stops counting `robot`'s clip `seq` (its file is about to be replaced: an alarm number
+    /// given again, by a journal started over), so that it is not counted twice.
+    pub fn forget(&mut self, robot: &str, seq: u64) {
+        let key = self.clips.iter().find(|(_, (r, s, _))| r == robot && *s == seq).map(|(k, _)| *k);
+        if let Some(k) = key
+            && let Some((_, _, bytes)) = self.clips.remove(&k)
+        {
+            self.total -= bytes;
+        }
     }
 
     /// Whether `bytes` fit within the bound at all.
@@ -180,9 +196,10 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let (mut s, removed) = ClipStore::open(d.path(), 1000).unwrap();
         assert!(removed.is_empty() && s.is_empty());
-        for seq in 1..=4 {
-            assert!(put(&mut s, "a", seq, 300).is_empty() || seq == 4);
+        for seq in 1..=3 {
+            assert!(put(&mut s, "a", seq, 300).is_empty());
         }
+        assert_eq!(put(&mut s, "a", 4, 300).iter().map(|r| r.seq).collect::<Vec<_>>(), vec![1]);
         // 4 x 300 > 1000: the first went.
         assert_eq!(s.len(), 3);
         assert_eq!(s.bytes(), 900);
@@ -198,6 +215,13 @@ mod tests {
         assert_eq!(removed.len(), 1, "{removed:?}");
         assert_eq!(s.len(), 1);
         assert_eq!(files(d.path()), 1, "the temporary file is gone too");
+        // An alarm number given again (a journal started over) replaces its clip, counted once.
+        let (mut s, _) = ClipStore::open(d.path(), 600).unwrap();
+        let before = s.bytes();
+        s.forget("b", 9);
+        put(&mut s, "b", 9, 400);
+        assert_eq!((s.len(), s.bytes()), (1, 400), "was {before}");
+        assert_eq!(walk(d.path()).iter().map(|p| std::fs::metadata(p).unwrap().len()).sum::<u64>(), 400);
         // A flood of clips never holds more than the bound.
         let (mut s, _) = ClipStore::open(d.path(), 2000).unwrap();
         for seq in 100..300 {

@@ -131,6 +131,27 @@ async fn a_flood_of_alarms_stays_within_memory_and_disk_and_every_clip_kept_is_s
                 journaled: true,
             };
             alarms.put(wmwatch_proto::encode(&a).unwrap()).await.unwrap();
+            if seq == 1 {
+                // Published twice (an alerter restarted): one clip.
+                alarms.put(wmwatch_proto::encode(&a).unwrap()).await.unwrap();
+            }
+        }
+        if step == 66 {
+            // Its seconds after have not passed: the first clip is being recorded.
+            let key = keys::clip_key(&fleet, &robot, 1);
+            let replies = hub.get(key.as_str()).timeout(Duration::from_secs(5)).await.unwrap();
+            let reply = replies.recv_async().await.unwrap();
+            let text = reply.result().err().map(|e| e.payload().try_to_string().unwrap().to_string());
+            assert!(
+                text.as_deref().is_some_and(|t| t.contains(wmwatch_recorder::BEING_RECORDED)),
+                "a clip still waiting for its seconds after: {text:?}"
+            );
+        }
+        if step == 101 {
+            // A malformed score, and one of another robot under r1's key: dropped and counted.
+            scores.put(b"not a score".to_vec()).await.unwrap();
+            let other = ScoreSample { robot: "r2".parse().unwrap(), ..s.clone() };
+            scores.put(wmwatch_proto::encode(&other).unwrap()).await.unwrap();
         }
         if step == 100 {
             // A malformed alarm: dropped and counted, nothing else changes.
@@ -162,11 +183,11 @@ async fn a_flood_of_alarms_stays_within_memory_and_disk_and_every_clip_kept_is_s
     let removed = sample(&text, "wmwatch_recorder_clips_removed_total").unwrap();
     assert!(removed > 0.0, "the disk bound never removed a clip:\n{text}");
     assert!(bytes_under(&clips) <= 8 * MIB);
-    assert_eq!(
-        sample(&text, "wmwatch_recorder_messages_dropped_total{reason=\"malformed_alarm\"}"),
-        Some(1.0),
-        "{text}"
-    );
+    for reason in ["malformed_alarm", "malformed_score", "key_mismatch"] {
+        let series = format!("wmwatch_recorder_messages_dropped_total{{reason=\"{reason}\"}}");
+        assert_eq!(sample(&text, &series), Some(1.0), "{reason}:\n{text}");
+    }
+    assert_eq!(sample(&text, "wmwatch_recorder_clip_queries_total{reason=\"pending\"}"), Some(1.0), "{text}");
     // Incomplete: the memory bound took frames of the second before the alarms.
     assert!(sample(&text, "wmwatch_recorder_clips_incomplete_total").unwrap() > 0.0, "{text}");
 

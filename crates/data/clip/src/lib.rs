@@ -426,7 +426,7 @@ fn frame_at(frames: &mut BTreeMap<u64, ClipFrame>, time: u64, views: usize) -> &
 
 fn time_of(msg: &Value) -> Option<u64> {
     let t = msg.get("timestamp")?;
-    Some(t.get("sec")?.as_u64()? * 1_000_000_000 + t.get("nsec")?.as_u64()?)
+    t.get("sec")?.as_u64()?.checked_mul(1_000_000_000)?.checked_add(t.get("nsec")?.as_u64()?)
 }
 
 impl Clip {

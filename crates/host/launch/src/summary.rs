@@ -187,6 +187,10 @@ pub fn clips(dir: &std::path::Path, raised: &[Alarm]) -> String {
     for a in raised.iter().filter(|a| a.kind == AlarmKind::Raised) {
         let path = dir.join(a.robot.as_str()).join(format!("{}.mcap", a.seq));
         let line = match wmwatch_clip::Clip::read(&path) {
+            // A file of the same name from another run (its journal started over).
+            Ok(c) if c.meta.alarm_capture_ns != a.capture_time_ns || c.meta.robot != a.robot.as_str() => {
+                format!("alarm #{} of {}: no clip ({} is another alarm's)", a.seq, a.robot, path.display())
+            }
             Ok(c) => {
                 found += 1;
                 let rel = |t: u64| (t as f64 - a.capture_time_ns as f64) / 1e9;
