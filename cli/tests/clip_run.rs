@@ -76,16 +76,7 @@ fn each_alarm_of_a_run_has_a_clip_whose_frames_scores_and_times_are_the_pipeline
     is_open.recv_timeout(Duration::from_secs(30)).unwrap();
 
     // The scores of pusht-1, as the scorer publishes them, on this test's rendezvous.
-    let rendezvous = free_ports(1);
-    let zenoh_file = dir.path().join("zenoh.json5");
-    std::fs::write(
-        &zenoh_file,
-        format!(
-            "{{ mode: \"peer\", listen: {{ endpoints: [\"tcp/127.0.0.1:0\"] }}, connect: {{ endpoints: [\"tcp/127.0.0.1:{rendezvous}\"] }}, \
-             scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: true }} }} }}"
-        ),
-    )
-    .unwrap();
+    let (rendezvous, zenoh_file) = support::rendezvous_file(dir.path());
     let rt = tokio::runtime::Runtime::new().unwrap();
     let session =
         rt.block_on(wmwatch_runtime::zenoh_session::loopback(Some(rendezvous), &[]).open()).expect("the rendezvous");

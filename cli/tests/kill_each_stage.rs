@@ -124,16 +124,7 @@ fn each_stage_killed_in_turn_is_restarted_and_loses_no_alarm() {
     let metrics = free_ports(5);
 
     // This test's Zenoh session is the run's rendezvous.
-    let rendezvous = free_ports(1);
-    let zenoh_file = dir.path().join("zenoh.json5");
-    std::fs::write(
-        &zenoh_file,
-        format!(
-            "{{ mode: \"peer\", listen: {{ endpoints: [\"tcp/127.0.0.1:0\"] }}, connect: {{ endpoints: [\"tcp/127.0.0.1:{rendezvous}\"] }}, \
-             scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: true }} }} }}"
-        ),
-    )
-    .unwrap();
+    let (rendezvous, zenoh_file) = support::rendezvous_file(dir.path());
     let rt = tokio::runtime::Runtime::new().unwrap();
     let session =
         rt.block_on(wmwatch_runtime::zenoh_session::loopback(Some(rendezvous), &[]).open()).expect("the rendezvous");

@@ -111,6 +111,22 @@ pub fn pid_of(line: &str, name: &str) -> i32 {
     rest.split(|c: char| !c.is_ascii_digit()).next().unwrap().parse().unwrap()
 }
 
+/// A free loopback port for this test's Zenoh session to be the run's rendezvous on, and a Zenoh
+/// file (`dir/zenoh.json5`) for the run's stages to join it with.
+pub fn rendezvous_file(dir: &Path) -> (u16, PathBuf) {
+    let rendezvous = free_ports(1);
+    let zenoh_file = dir.join("zenoh.json5");
+    std::fs::write(
+        &zenoh_file,
+        format!(
+            "{{ mode: \"peer\", listen: {{ endpoints: [\"tcp/127.0.0.1:0\"] }}, connect: {{ endpoints: [\"tcp/127.0.0.1:{rendezvous}\"] }}, \
+             scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: true }} }} }}"
+        ),
+    )
+    .unwrap();
+    (rendezvous, zenoh_file)
+}
+
 /// The first of `n` consecutive free loopback ports (`wmwatch run` puts its stages' metrics
 /// on consecutive ports).
 pub use wmwatch_test_support::free_ports;

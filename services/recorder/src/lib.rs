@@ -215,17 +215,7 @@ pub async fn run(
             }
             sample = scores_rx.recv() => {
                 let Some(sample) = sample else { break };
-                let s = match wmwatch_proto::decode::<ScoreSample>(&sample.payload().to_bytes()) {
-                    Ok(s) => s,
-                    Err(e) => {
-                        dropped(&metrics, &log, "malformed_score", &format!("{} ({e})", sample.key_expr()));
-                        continue;
-                    }
-                };
-                if keys::robot_of(sample.key_expr().as_str()).as_ref() != Some(&s.robot) {
-                    dropped(&metrics, &log, "key_mismatch", &format!("a score of {} under {}", s.robot, sample.key_expr()));
-                    continue;
-                }
+                let Some(s) = checked::<ScoreSample>(&sample, "score", |s| &s.robot, (&metrics, &log)) else { continue };
                 let filtered = if want_model.is_none() || Some(s.model) == want_model {
                     detector
                         .push(&s)
@@ -250,17 +240,7 @@ pub async fn run(
             }
             sample = alarms_rx.recv() => {
                 let Some(sample) = sample else { break };
-                let a = match wmwatch_proto::decode::<Alarm>(&sample.payload().to_bytes()) {
-                    Ok(a) => a,
-                    Err(e) => {
-                        dropped(&metrics, &log, "malformed_alarm", &format!("{} ({e})", sample.key_expr()));
-                        continue;
-                    }
-                };
-                if keys::robot_of(sample.key_expr().as_str()).as_ref() != Some(&a.robot) {
-                    dropped(&metrics, &log, "key_mismatch", &format!("an alarm of {} under {}", a.robot, sample.key_expr()));
-                    continue;
-                }
+                let Some(a) = checked::<Alarm>(&sample, "alarm", |a| &a.robot, (&metrics, &log)) else { continue };
                 let kept = alarms.entry(a.robot.clone()).or_default();
                 kept.push_back(a.clone());
                 if kept.len() > ALARMS_KEPT {
@@ -333,6 +313,32 @@ pub async fn run(
     }
     tracing::info!(clips = report.clips, incomplete = report.incomplete, errors = report.errors, "recorder stopped");
     Ok(report)
+}
+
+/// The message a sample carries, if it decodes and its robot is its key's; otherwise dropped
+/// (`malformed_<what>` or `key_mismatch`: counted and logged).
+fn checked<M: wmwatch_proto::messages::WireMessage + serde::de::DeserializeOwned>(
+    sample: &zenoh::sample::Sample,
+    what: &'static str,
+    robot: impl Fn(&M) -> &RobotId,
+    (metrics, log): (&RecorderMetrics, &LogLimit<&'static str>),
+) -> Option<M> {
+    let reason = match what {
+        "score" => "malformed_score",
+        _ => "malformed_alarm",
+    };
+    let m = match wmwatch_proto::decode::<M>(&sample.payload().to_bytes()) {
+        Ok(m) => m,
+        Err(e) => {
+            dropped(metrics, log, reason, &format!("{} ({e})", sample.key_expr()));
+            return None;
+        }
+    };
+    if keys::robot_of(sample.key_expr().as_str()).as_ref() != Some(robot(&m)) {
+        dropped(metrics, log, "key_mismatch", &format!("{what} of {} under {}", robot(&m), sample.key_expr()));
+        return None;
+    }
+    Some(m)
 }
 
 /// A message dropped: counted by `reason`, and logged (rate-limited).
