@@ -121,9 +121,14 @@ impl Net {
 
     /// `wmwatch ARGS` in a host's namespace to the end; its stdout and whether it succeeded.
     fn output(&self, host: &str, args: &[String]) -> (String, bool) {
+        self.program_output(host, &bin("wmwatch"), args)
+    }
+
+    /// `program ARGS` in a host's namespace to the end; its stdout and whether it succeeded.
+    fn program_output(&self, host: &str, program: &Path, args: &[String]) -> (String, bool) {
         let out = Command::new("ip")
             .args(["netns", "exec", &self.ns(host)])
-            .arg(bin("wmwatch"))
+            .arg(program)
             .args(args)
             .current_dir(repo())
             .output()
@@ -413,6 +418,56 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
             "{who} got an answer for the clip:\n{out}"
         );
     }
+
+    // The live view where the technician is: pusht-1's scores with the detector's statistic and
+    // threshold, over the router's mutual TLS with the technician's certificate, decoded by the
+    // Foxglove ecosystem's client.
+    let thresholds = repo().join("models/pusht-wm/thresholds.json");
+    let view_log = d.join("view.log");
+    let _view = net.spawn(
+        "t",
+        &args(&[
+            "view",
+            "--fleet",
+            &fleet,
+            "--zenoh-config",
+            &file("technician-alice"),
+            "--robot",
+            "pusht-1",
+            "--thresholds",
+            &s(&thresholds),
+            "--seconds",
+            "120",
+        ]),
+        &view_log,
+    );
+    wait_log("the live view", &view_log, Duration::from_secs(30), |t| t.contains("live view of fleet"));
+    let client = repo().join("tests/foxglove-client/client.js");
+    let (out, ok) = net.program_output(
+        "t",
+        Path::new("node"),
+        &args(&[
+            &s(&client),
+            "--url",
+            "ws://127.0.0.1:8765",
+            "--topic",
+            "/pusht-1/scores",
+            "--count",
+            "3",
+            "--timeout-s",
+            "60",
+        ]),
+    );
+    assert!(ok, "the technician's live view gave no scores:\n{out}");
+    let score = out
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["topic"] == "/pusht-1/scores")
+        .find(|v| v["message"]["threshold"]["wm_event"].is_number())
+        .unwrap_or_else(|| panic!("no score with the detector's threshold:\n{out}"));
+    let m = &score["message"];
+    assert!(m["scores"]["wm_uncertainty"].is_number() && m["filtered"]["wm_event"].is_number(), "{score}");
+    drop(_view);
 
     // Nothing forged arrived (the forgeries are pusht-0's); the guest saw no alarm at all.
     let text = after_forgeries(&net, &fleet, &file("alerter-host-a"), &tech_log);
