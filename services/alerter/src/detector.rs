@@ -9,7 +9,7 @@ use std::borrow::Borrow;
 use std::collections::HashMap;
 
 use wmwatch_conformal::detector::{Detector as EventDetector, DetectorState};
-use wmwatch_conformal::thresholds::Threshold;
+use wmwatch_conformal::thresholds::{Threshold, ThresholdsFile};
 use wmwatch_conformal::{AlarmChange, AlarmState, TriangularFilter};
 use wmwatch_proto::EpisodeId;
 use wmwatch_proto::RobotKey;
@@ -25,6 +25,16 @@ pub enum Rule {
 }
 
 impl Rule {
+    /// Every rule of a thresholds file: its thresholds (the paper's rule), then its detectors.
+    pub fn all_of(file: &ThresholdsFile) -> Vec<Rule> {
+        file.thresholds
+            .iter()
+            .cloned()
+            .map(Rule::Score)
+            .chain(file.detectors.iter().cloned().map(Rule::Detector))
+            .collect()
+    }
+
     /// The name alarms of the rule carry as their score.
     pub fn name(&self) -> &str {
         match self {

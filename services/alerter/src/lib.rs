@@ -65,12 +65,8 @@ pub struct AlerterReport {
 pub async fn run(config: AlerterConfig, registry: SharedRegistry, shutdown: Shutdown) -> anyhow::Result<AlerterReport> {
     let thresholds = config.validate()?;
     let journal = open_journal(&config)?;
-    let rules: Vec<Rule> = thresholds
-        .thresholds
-        .iter()
-        .cloned()
-        .map(Rule::Score)
-        .chain(thresholds.detectors.iter().cloned().map(Rule::Detector))
+    let rules: Vec<Rule> = Rule::all_of(&thresholds)
+        .into_iter()
         .filter(|r| config.scores.is_empty() || config.scores.iter().any(|s| s == r.name()))
         .collect();
     // Alarms the journal leaves open stay open after a restart, and clear normally; so do

@@ -61,13 +61,12 @@ pub async fn fetch_clip(
     }
 }
 
-/// Writes `bytes` as `<dir>/<robot>/<seq>.mcap` through a temporary file; returns the path.
+/// Writes `bytes` as `<dir>/<robot>/<seq>.mcap` atomically ([`wmwatch_clip::write_file`]);
+/// returns the path.
 pub fn save_clip(dir: &Path, robot: &RobotId, seq: u64, bytes: &[u8]) -> anyhow::Result<PathBuf> {
     let folder = dir.join(robot.as_str());
     std::fs::create_dir_all(&folder).with_context(|| format!("clip folder {}", folder.display()))?;
     let path = folder.join(format!("{seq}.mcap"));
-    let tmp = path.with_extension("mcap.tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    wmwatch_clip::write_file(&path, bytes)?;
     Ok(path)
 }

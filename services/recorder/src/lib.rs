@@ -45,7 +45,7 @@ use wmwatch_runtime::{SharedRegistry, Shutdown};
 use wmwatch_shm::frames::FrameSubscriber;
 
 use crate::metrics::{ReasonLabels, RecorderMetrics};
-use crate::ring::{Rings, Shape, StoredFrame, StoredScore};
+use crate::ring::{Rings, StoredFrame, StoredScore};
 use crate::store::ClipStore;
 
 /// What the recorder did.
@@ -118,14 +118,7 @@ pub async fn run(
     let (rules, want_model) = match &config.thresholds {
         Some(t) => {
             let file = wmwatch_conformal::thresholds::ThresholdsFile::load(t)?;
-            let rules: Vec<Rule> = file
-                .thresholds
-                .iter()
-                .cloned()
-                .map(Rule::Score)
-                .chain(file.detectors.iter().cloned().map(Rule::Detector))
-                .collect();
-            (rules, file.model_hash())
+            (Rule::all_of(&file), file.model_hash())
         }
         None => (Vec::new(), None),
     };
@@ -215,7 +208,7 @@ pub async fn run(
             }
             sample = scores_rx.recv() => {
                 let Some(sample) = sample else { break };
-                let Some(s) = checked::<ScoreSample>(&sample, "score", |s| &s.robot, (&metrics, &log)) else { continue };
+                let Some(s) = checked::<ScoreSample>(&sample, ("score", "malformed_score"), |s| &s.robot, (&metrics, &log)) else { continue };
                 let filtered = if want_model.is_none() || Some(s.model) == want_model {
                     detector
                         .push(&s)
@@ -240,7 +233,7 @@ pub async fn run(
             }
             sample = alarms_rx.recv() => {
                 let Some(sample) = sample else { break };
-                let Some(a) = checked::<Alarm>(&sample, "alarm", |a| &a.robot, (&metrics, &log)) else { continue };
+                let Some(a) = checked::<Alarm>(&sample, ("alarm", "malformed_alarm"), |a| &a.robot, (&metrics, &log)) else { continue };
                 let kept = alarms.entry(a.robot.clone()).or_default();
                 kept.push_back(a.clone());
                 if kept.len() > ALARMS_KEPT {
@@ -316,21 +309,17 @@ pub async fn run(
 }
 
 /// The message a sample carries, if it decodes and its robot is its key's; otherwise dropped
-/// (`malformed_<what>` or `key_mismatch`: counted and logged).
+/// (`malformed` or `key_mismatch`: counted and logged).
 fn checked<M: wmwatch_proto::messages::WireMessage + serde::de::DeserializeOwned>(
     sample: &zenoh::sample::Sample,
-    what: &'static str,
+    (what, malformed): (&str, &'static str),
     robot: impl Fn(&M) -> &RobotId,
     (metrics, log): (&RecorderMetrics, &LogLimit<&'static str>),
 ) -> Option<M> {
-    let reason = match what {
-        "score" => "malformed_score",
-        _ => "malformed_alarm",
-    };
     let m = match wmwatch_proto::decode::<M>(&sample.payload().to_bytes()) {
         Ok(m) => m,
         Err(e) => {
-            dropped(metrics, log, reason, &format!("{} ({e})", sample.key_expr()));
+            dropped(metrics, log, malformed, &format!("{} ({e})", sample.key_expr()));
             return None;
         }
     };
@@ -388,13 +377,7 @@ fn read_frames(
                 state: view.state().collect(),
                 action: view.action().collect(),
             },
-            shape: Shape {
-                width: shape.width,
-                height: shape.height,
-                views: shape.views,
-                state_dim: shape.state_dim,
-                action_dim: shape.action_dim,
-            },
+            shape,
         };
         drop(r);
         let new = {
@@ -412,6 +395,22 @@ fn read_frames(
     Ok(())
 }
 
+/// A Zenoh callback that puts on `queue` and never waits: a full queue drops and counts
+/// (`queue_full_<what>`).
+fn forward<T: Send + 'static>(
+    queue: &tokio::sync::mpsc::Sender<T>,
+    metrics: &RecorderMetrics,
+    what: &str,
+) -> impl Fn(T) + Send + Sync + 'static {
+    let q = queue.clone();
+    let full = metrics.messages_dropped.get_or_create(&ReasonLabels::of(&format!("queue_full_{what}"))).clone();
+    move |m| {
+        if q.try_send(m).is_err() {
+            full.inc();
+        }
+    }
+}
+
 /// Subscribes to a robot's scores and alarms, serves its clips and declares its token.
 async fn link_robot(
     session: &zenoh::Session,
@@ -420,41 +419,24 @@ async fn link_robot(
     queues: &Queues,
     metrics: &RecorderMetrics,
 ) -> anyhow::Result<RobotLinks> {
-    let full =
-        |what: &str| metrics.messages_dropped.get_or_create(&ReasonLabels::of(&format!("queue_full_{what}"))).clone();
     let key = keys::robot_key(fleet, robot, Leaf::Score);
-    let (q, n) = (queues.scores.clone(), full("scores"));
     let scores = session
         .declare_subscriber(key.clone())
-        .callback(move |s| {
-            if q.try_send(s).is_err() {
-                n.inc();
-            }
-        })
+        .callback(forward(&queues.scores, metrics, "scores"))
         .await
         .map_err(anyhow::Error::from_boxed)
         .with_context(|| format!("subscriber {key}"))?;
     let key = keys::robot_key(fleet, robot, Leaf::Alarm);
-    let (q, n) = (queues.alarms.clone(), full("alarms"));
     let alarms = session
         .declare_subscriber(key.clone())
-        .callback(move |s| {
-            if q.try_send(s).is_err() {
-                n.inc();
-            }
-        })
+        .callback(forward(&queues.alarms, metrics, "alarms"))
         .await
         .map_err(anyhow::Error::from_boxed)
         .with_context(|| format!("subscriber {key}"))?;
     let key = keys::robot_clips(fleet, robot);
-    let (q, n) = (queues.queries.clone(), full("queries"));
     let clips = session
         .declare_queryable(key.clone())
-        .callback(move |query| {
-            if q.try_send(query).is_err() {
-                n.inc();
-            }
-        })
+        .callback(forward(&queues.queries, metrics, "queries"))
         .await
         .map_err(anyhow::Error::from_boxed)
         .with_context(|| format!("queryable {key}"))?;

@@ -11,6 +11,7 @@ use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
 
 use wmwatch_clip::{ClipFrame, ClipScore};
+use wmwatch_proto::shm::FrameShape;
 
 /// One received frame, copied out of shared memory.
 #[derive(Debug, Clone, PartialEq)]
@@ -20,22 +21,7 @@ pub struct StoredFrame {
     /// The frame (step, capture time, views, state, action).
     pub frame: ClipFrame,
     /// Width, height, views, state and action dimensions.
-    pub shape: Shape,
-}
-
-/// A frame's dimensions.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Shape {
-    /// Width, px.
-    pub width: u32,
-    /// Height, px.
-    pub height: u32,
-    /// Views.
-    pub views: u32,
-    /// State dimension.
-    pub state_dim: u32,
-    /// Action dimension.
-    pub action_dim: u32,
+    pub shape: FrameShape,
 }
 
 impl StoredFrame {
@@ -106,11 +92,6 @@ impl Rings {
     /// Frames evicted by the memory bound so far.
     pub fn evicted_for_memory(&self) -> u64 {
         self.evicted_memory
-    }
-
-    /// Whether frames of `robot` came here (it is a robot of this host).
-    pub fn has_robot(&self, robot: &str) -> bool {
-        self.robots.contains_key(robot)
     }
 
     /// Capture time of `robot`'s newest frame.
@@ -221,7 +202,7 @@ mod tests {
                 state: vec![0.0; 2],
                 action: vec![0.0; 2],
             },
-            shape: Shape { width: 1, height: 1, views: 1, state_dim: 2, action_dim: 2 },
+            shape: FrameShape { width: 1, height: 1, views: 1, state_dim: 2, action_dim: 2 },
         }
     }
 

@@ -23,6 +23,7 @@ use base64::Engine;
 use base64::engine::general_purpose::STANDARD as B64;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
+use wmwatch_dataset::format::{TIME, stamp};
 use wmwatch_proto::messages::Alarm;
 
 /// Value of [`ClipMeta::format_version`].
@@ -193,8 +194,6 @@ pub enum ClipError {
     },
 }
 
-const TIME: &str = r#"{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}}"#;
-
 fn vector_schema(title: &str) -> String {
     format!(
         r#"{{"title":"{title}","type":"object","properties":{{"timestamp":{TIME},"step":{{"type":"integer","minimum":0}},"values":{{"type":"array","items":{{"type":"number"}}}}}}}}"#
@@ -224,10 +223,6 @@ fn log_schema() -> String {
     format!(
         r#"{{"title":"foxglove.Log","description":"A log message","type":"object","properties":{{"timestamp":{TIME},"level":{{"type":"integer","minimum":0,"maximum":5}},"message":{{"type":"string"}},"name":{{"type":"string"}},"file":{{"type":"string"}},"line":{{"type":"integer","minimum":0}}}}}}"#
     )
-}
-
-fn stamp(time_ns: u64) -> Value {
-    json!({ "sec": time_ns / 1_000_000_000, "nsec": time_ns % 1_000_000_000 })
 }
 
 /// Writes `clip` to `path` atomically: into `<path>.tmp`, synced, then renamed, so a reader

@@ -27,7 +27,8 @@ pub const STATE_SCHEMA: &str = "wmwatch.Proprioception";
 /// Schema name of the action messages.
 pub const ACTION_SCHEMA: &str = "wmwatch.Action";
 
-const TIME: &str = r#"{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}}"#;
+/// JSON schema of a Foxglove `time` (`{"sec", "nsec"}`), for the `timestamp` field of a schema.
+pub const TIME: &str = r#"{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}}"#;
 
 /// JSON schema of `foxglove.CompressedImage` (as Foxglove defines it).
 pub fn compressed_image_schema() -> String {
@@ -48,4 +49,9 @@ pub fn vector_schema(title: &str) -> String {
     format!(
         r#"{{"title":"{title}","type":"object","properties":{{"timestamp":{TIME},"values":{{"type":"array","items":{{"type":"number"}}}}}},"required":["values"]}}"#
     )
+}
+
+/// A Foxglove `time` (`{"sec", "nsec"}`) of `time_ns`, ns since the Unix epoch.
+pub fn stamp(time_ns: u64) -> serde_json::Value {
+    serde_json::json!({ "sec": time_ns / 1_000_000_000, "nsec": time_ns % 1_000_000_000 })
 }

@@ -102,10 +102,6 @@ fn put(
         .map_err(|source| WriteError::Mcap { file: file.to_path_buf(), source })
 }
 
-fn stamp(time_ns: u64) -> serde_json::Value {
-    serde_json::json!({ "sec": time_ns / 1_000_000_000, "nsec": time_ns % 1_000_000_000 })
-}
-
 impl EpisodeWriter {
     /// Creates `path` (via `path.tmp`), writing the header, the metadata record and the channels.
     pub fn create(path: &Path, meta: &EpisodeMeta, encoding: ImageEncoding) -> Result<Self, WriteError> {

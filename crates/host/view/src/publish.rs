@@ -104,15 +104,10 @@ impl Publisher {
         max_robots: usize,
         thresholds: Option<&ThresholdsFile>,
     ) -> Self {
-        let rules = thresholds.map(|t| {
-            let rules: Vec<Rule> = t
-                .thresholds
-                .iter()
-                .cloned()
-                .map(Rule::Score)
-                .chain(t.detectors.iter().cloned().map(Rule::Detector))
-                .collect();
-            Rules { detector: Detector::new(rules, 0.0), model: t.model_hash(), warned_model: false }
+        let rules = thresholds.map(|t| Rules {
+            detector: Detector::new(Rule::all_of(t), 0.0),
+            model: t.model_hash(),
+            warned_model: false,
         });
         let alarms_log = ChannelBuilder::new(ALARMS_LOG_TOPIC).context(&ctx).build::<Log>();
         Self {
