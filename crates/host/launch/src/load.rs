@@ -329,7 +329,7 @@ async fn level(
     setup: &Setup,
     session: &zenoh::Session,
     robots: usize,
-    attached: Attach,
+    (attached, repeat): (Attach, usize),
 ) -> anyhow::Result<Level> {
     let (model, thresholds) = (&setup.model, &setup.thresholds);
     let fleet = FleetId::new(format!("load-{}-{robots}", std::process::id()))?;
@@ -337,9 +337,12 @@ async fn level(
     let scores = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Score)).await.map_err(zerr)?;
     let alarms = session.declare_subscriber(keys::fleet_key(&fleet, Leaf::Alarm)).await.map_err(zerr)?;
     // This level's files: the shared-memory limits and the alerter's journal.
+    // A level asked for again in the same run (`--attach none,viewer,none`) keeps the files of
+    // the first: `-2`, `-3`, ... after its name.
+    let again = if repeat == 0 { String::new() } else { format!("-{}", repeat + 1) };
     let files = match attached.name() {
-        "none" => args.out.join(format!("level-{robots}")),
-        other => args.out.join(format!("level-{robots}-{other}")),
+        "none" => args.out.join(format!("level-{robots}{again}")),
+        other => args.out.join(format!("level-{robots}-{other}{again}")),
     };
     if files.exists() {
         fs_err::remove_dir_all(&files)?;
@@ -619,11 +622,15 @@ pub async fn run(args: LoadArgs) -> anyhow::Result<()> {
     // The host's rendezvous, as `wmwatch run` holds it (or joined: each level's fleet is its own).
     let session = wmwatch_runtime::zenoh_session::hold_or_join_rendezvous().await?;
     let mut levels = Vec::new();
+    // How often each level has run so far.
+    let mut runs: HashMap<(usize, &str), usize> = HashMap::new();
     for (&n, &attached) in args.robots.iter().flat_map(|n| args.attach.iter().map(move |a| (n, a))) {
         let beside =
             if attached == Attach::default() { String::new() } else { format!(", with the {}", attached.name()) };
         println!("wmwatch load: {n} robot(s), {:?} layout{beside}, {} s ...", args.layout, args.warmup + args.seconds);
-        let l = level(&args, &setup, &session, n, attached).await?;
+        let repeat = runs.entry((n, attached.name())).or_insert(0usize);
+        let l = level(&args, &setup, &session, n, (attached, *repeat)).await?;
+        *repeat += 1;
         println!(
             "  {:.1} scores/s of {:.0}; capture->score p50 {:.1} p99 {:.1} max {:.1} ms; alarms {} (p99 {:.1} ms); gaps {}; {}",
             l.scores_per_s,
