@@ -1,25 +1,12 @@
 //! The recorder's Prometheus metrics.
 
-use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::registry::Registry;
 use wmwatch_shm::frames::SubscriberMetrics;
 
-/// A reason label.
-#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
-pub struct ReasonLabels {
-    /// Why.
-    pub reason: String,
-}
-
-impl ReasonLabels {
-    /// The label set of `reason`.
-    pub fn of(reason: &str) -> Self {
-        Self { reason: reason.to_string() }
-    }
-}
+pub use wmwatch_runtime::metrics::ReasonLabels;
 
 /// Every recorder metric.
 #[derive(Debug, Clone)]

@@ -12,11 +12,7 @@ pub(crate) struct KindLabels {
     pub(crate) kind: String,
 }
 
-/// Why a message was dropped.
-#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
-pub(crate) struct ReasonLabels {
-    pub(crate) reason: String,
-}
+use wmwatch_runtime::metrics::ReasonLabels;
 
 /// The intake queue was full: its oldest message made room for the newest.
 pub(crate) const QUEUE_FULL: &str = "queue_full";
@@ -69,19 +65,19 @@ impl ViewMetrics {
         r.register("clients", "Foxglove clients connected", m.clients.clone());
         r.register("robots", "Robots with channels", m.robots.clone());
         for reason in Self::DROP_REASONS {
-            let _ = m.dropped.get_or_create(&ReasonLabels { reason: reason.into() });
+            let _ = m.dropped.get_or_create(&ReasonLabels::of(reason));
         }
         m
     }
 
     /// Counts one drop of `reason`.
     pub(crate) fn drop_one(&self, reason: &str) {
-        self.dropped.get_or_create(&ReasonLabels { reason: reason.into() }).inc();
+        self.dropped.get_or_create(&ReasonLabels::of(reason)).inc();
     }
 
     /// The drops of `reason` so far.
     pub fn dropped(&self, reason: &str) -> u64 {
-        self.dropped.get_or_create(&ReasonLabels { reason: reason.into() }).get()
+        self.dropped.get_or_create(&ReasonLabels::of(reason)).get()
     }
 
     /// Messages of `kind` read so far.

@@ -103,6 +103,20 @@ pub async fn serve(listen: SocketAddr, registry: SharedRegistry, shutdown: Shutd
     Ok(bound)
 }
 
+/// Labels of a metric with a reason and no robot.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct ReasonLabels {
+    /// Why.
+    pub reason: String,
+}
+
+impl ReasonLabels {
+    /// The label set of `reason`.
+    pub fn of(reason: &str) -> Self {
+        Self { reason: reason.to_string() }
+    }
+}
+
 /// Labels of per-robot metrics with a reason.
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct RobotReasonLabels {
