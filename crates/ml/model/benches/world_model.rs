@@ -47,6 +47,23 @@ fn default_detector_ensemble(member: &WorldModelConfig) -> Ensemble {
     ensemble.with_nominal(stats).unwrap()
 }
 
+/// One core's single-precision peak where the CPU has AVX2 and FMA: two 8-lane fused
+/// multiply-adds a cycle (32 flops) at the clock `/proc/cpuinfo` reports (its first `cpu MHz`;
+/// a turbo clock above it raises the real peak). `None` where either is unknown.
+fn one_core_peak_gflops() -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
+            return None;
+        }
+        let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+        let mhz: f64 = info.lines().find(|l| l.starts_with("cpu MHz"))?.split(':').nth(1)?.trim().parse().ok()?;
+        Some(32.0 * mhz / 1e3)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    None
+}
+
 /// The thread count of this run: `RAYON_NUM_THREADS`, set to 1 if unset (see the module docs).
 fn threads() -> usize {
     match std::env::var("RAYON_NUM_THREADS").ok().and_then(|v| v.parse::<usize>().ok()).filter(|&n| n > 0) {
@@ -81,10 +98,49 @@ fn scoring(c: &mut Criterion) {
         member.fixed_param_count(),
         member.param_breakdown()
     );
+    // Each model through the scoring engine (the default) and through candle's ops, the code
+    // before the engine, in the same run.
+    let paper_model = Ensemble::single(WorldModel::new(paper.clone(), 0, &Device::Cpu).unwrap()).unwrap();
+    let detector = default_detector_ensemble(&member);
     let cases = [
-        ("paper", Ensemble::single(WorldModel::new(paper.clone(), 0, &Device::Cpu).unwrap()).unwrap(), &paper),
-        ("default_detector", default_detector_ensemble(&member), &member),
+        ("paper", paper_model.clone(), &paper),
+        ("paper_candle", paper_model.with_engine(false).unwrap(), &paper),
+        ("default_detector", detector.clone(), &member),
+        ("default_detector_candle", detector.with_engine(false).unwrap(), &member),
     ];
+    let peak = one_core_peak_gflops();
+    // WM_BENCH_RATES=0 skips these (for a profile of criterion's cases alone).
+    let rates = std::env::var("WM_BENCH_RATES").map_or(true, |v| v != "0");
+    for (name, model, cfg) in cases.iter().filter(|_| rates) {
+        let flops = model.step_flops() as f64;
+        let eps = episodes(cfg, 64, 2);
+        let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();
+        let mut states: Vec<ScoreState> = (0..64).map(|_| ScoreState::new()).collect();
+        // A second of batches of 64 after two of warm-up, timed here (criterion's figures below).
+        let mut per_robot = f64::INFINITY;
+        for round in 0..3 {
+            let (start, mut steps) = (std::time::Instant::now(), 0u64);
+            while start.elapsed().as_secs_f64() < 1.0 {
+                let inputs: Vec<StepInput<'_>> = (0..64)
+                    .map(|r| StepInput { step: steps, ..input(&ids[r], eps[r].as_ref(), (steps % 2) as usize) })
+                    .collect();
+                let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
+                score_batch(model, &mut refs, &inputs).unwrap();
+                steps += 1;
+            }
+            if round > 0 {
+                per_robot = per_robot.min(start.elapsed().as_secs_f64() / (steps * 64) as f64);
+            }
+        }
+        let gflops = flops / per_robot / 1e9;
+        println!(
+            "{name}: {:.1} MFLOP a robot-step; batch 64: {:.3} ms a robot-step, {gflops:.1} GFLOP/s{}",
+            flops / 1e6,
+            per_robot * 1e3,
+            peak.map(|p| format!(" ({:.0} % of one core's AVX2/FMA peak, {p:.0} GFLOP/s)", 100.0 * gflops / p))
+                .unwrap_or_default()
+        );
+    }
     let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();
     let mut g = c.benchmark_group("score");
     for (name, model, cfg) in &cases {

@@ -24,6 +24,7 @@ use wmwatch_latents::{EncoderIdentity, fnv1a_extend};
 
 use crate::card::{self, ModelCard};
 use crate::config::WorldModelConfig;
+use crate::engine::Engine;
 use crate::error::ModelError;
 use crate::model::WorldModel;
 use crate::net::{MemberPredictions, Net, check_window};
@@ -109,6 +110,8 @@ pub fn model_hash(dir: &Path) -> Result<u64, ModelError> {
 pub struct Ensemble {
     members: Vec<WorldModel>,
     net: Net,
+    /// The scoring engine ([`crate::engine`]), for weights that do not train, on the CPU.
+    engine: Option<Engine>,
     nominal: Option<NominalStats>,
 }
 
@@ -127,7 +130,49 @@ impl Ensemble {
         }
         let tensors: Vec<&[Tensor]> = members.iter().map(WorldModel::tensors).collect();
         let net = Net::new(first.config(), first.specs(), &tensors, first.device())?;
-        Ok(Self { members, net, nominal: None })
+        let fixed = tensors.iter().all(|m| m.iter().all(|t| !t.is_variable()));
+        let engine = (fixed && first.device().is_cpu())
+            .then(|| Engine::new(first.config(), first.specs(), &tensors))
+            .transpose()?;
+        Ok(Self { members, net, engine, nominal: None })
+    }
+
+    /// Scores through candle's ops instead of the scoring engine (`false`), or back through the
+    /// engine where the weights allow it (`true`, the default): the two compute the same
+    /// scores; the choice is for measuring one against the other (the world-model bench).
+    pub fn with_engine(mut self, on: bool) -> Result<Self, ModelError> {
+        self.engine = None;
+        if on {
+            let tensors: Vec<&[Tensor]> = self.members.iter().map(WorldModel::tensors).collect();
+            let fixed = tensors.iter().all(|m| m.iter().all(|t| !t.is_variable()));
+            if fixed && self.device().is_cpu() {
+                self.engine = Some(Engine::new(self.config(), self.members[0].specs(), &tensors)?);
+            }
+        }
+        Ok(self)
+    }
+
+    /// The scoring engine, if this ensemble scores through it.
+    pub(crate) fn engine(&self) -> Option<&Engine> {
+        self.engine.as_ref()
+    }
+
+    /// Whether scoring runs through the scoring engine ([`crate::engine`]) rather than
+    /// candle's ops.
+    pub fn scores_through_engine(&self) -> bool {
+        self.engine.is_some()
+    }
+
+    /// Floating-point operations of one robot-step of scoring (every member's embedding of the
+    /// new step and its forward pass over the window; elementwise work not counted): what a
+    /// bench divides by its time for the rate achieved.
+    pub fn step_flops(&self) -> u64 {
+        match &self.engine {
+            Some(e) => e.step_flops(),
+            None => Engine::new(self.config(), self.members[0].specs(), &[self.members[0].tensors()])
+                .map(|e| e.step_flops() * self.members() as u64)
+                .unwrap_or(0),
+        }
     }
 
     /// One model as an ensemble of one.

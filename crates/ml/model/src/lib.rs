@@ -19,6 +19,7 @@ pub mod adamw;
 pub mod card;
 pub mod config;
 pub mod data;
+mod engine;
 pub mod ensemble;
 pub mod error;
 pub mod fastmath;

@@ -431,30 +431,32 @@ pub fn score_batch(
             layout.state_action_into(input.state, input.action, &mut sa);
             errors.push(st.begin_step(input, &tokens[from..], &sa[at..at + c.state_dim]));
         }
-        let tokens = Tensor::from_vec(tokens, (rows, n, f), dev)?;
-        let sa = Tensor::from_vec(sa, (rows, sa_dim), dev)?;
-        // [K, rows, N, d]: row r's embedding is member-major [K, N, d] in its window.
-        let embedded = model.embed_steps(&tokens, &sa)?.flatten_all()?.to_vec1::<f32>()?;
         let nd = n * d;
-        for (r, st) in states.iter_mut().enumerate() {
-            let e: Vec<f32> =
-                (0..k).flat_map(|m| &embedded[(m * rows + r) * nd..(m * rows + r + 1) * nd]).copied().collect();
-            st.push_embedding(e, hist);
-        }
-        // [K, rows, H, N, d].
-        let mut windows: Vec<f32> = Vec::with_capacity(k * rows * hist * nd);
-        for m in 0..k {
-            for st in states.iter() {
-                for step in &st.window {
-                    windows.extend_from_slice(&step[m * nd..(m + 1) * nd]);
-                }
+        let (mu, logits, features) = match model.engine() {
+            Some(engine) => {
+                // [K, rows, N, d]: row r's embedding is member-major [K, N, d] in its window.
+                let mut embedded = vec![0.0f32; k * rows * nd];
+                engine.embed(&tokens, &sa, rows, &mut embedded);
+                push_embeddings(states, &embedded, k, nd, hist);
+                let windows = stack_windows(states, k, nd, hist);
+                let (mut mu, mut logits) = (vec![0.0f32; k * rows * l], vec![0.0f32; k * rows * l]);
+                let mut features = vec![0.0f32; k * rows * d];
+                engine.heads(&windows, &tokens, rows, &mut mu, &mut logits, &mut features);
+                (mu, logits, model.nominal().map(|_| features))
             }
-        }
-        let windows = Tensor::from_vec(windows, (k, rows, hist, n, d), dev)?;
-        let heads = model.heads(&windows, &tokens, &sa)?;
-        let mu = heads.mu.flatten_all()?.to_vec1::<f32>()?;
-        let logits = heads.sigma_logits.flatten_all()?.to_vec1::<f32>()?;
-        let features = model.nominal().map(|_| heads.features.flatten_all()?.to_vec1::<f32>()).transpose()?;
+            None => {
+                let tokens = Tensor::from_vec(tokens, (rows, n, f), dev)?;
+                let sa = Tensor::from_vec(sa, (rows, sa_dim), dev)?;
+                let embedded = model.embed_steps(&tokens, &sa)?.flatten_all()?.to_vec1::<f32>()?;
+                push_embeddings(states, &embedded, k, nd, hist);
+                let windows = Tensor::from_vec(stack_windows(states, k, nd, hist), (k, rows, hist, n, d), dev)?;
+                let heads = model.heads(&windows, &tokens, &sa)?;
+                let mu = heads.mu.flatten_all()?.to_vec1::<f32>()?;
+                let logits = heads.sigma_logits.flatten_all()?.to_vec1::<f32>()?;
+                let features = model.nominal().map(|_| heads.features.flatten_all()?.to_vec1::<f32>()).transpose()?;
+                (mu, logits, features)
+            }
+        };
         let bound = SigmaBound::new(model);
         for (r, (st, input)) in states.iter_mut().zip(inputs).enumerate() {
             let mut p = Predicted {
@@ -475,6 +477,30 @@ pub fn score_batch(
         }
     }
     Ok(out)
+}
+
+/// Appends each row's step embedding (member-major `[K, N, d]`, taken out of `embedded
+/// [K, rows, N, d]`) to its window.
+fn push_embeddings(states: &mut [&mut ScoreState], embedded: &[f32], k: usize, nd: usize, hist: usize) {
+    let rows = states.len();
+    for (r, st) in states.iter_mut().enumerate() {
+        let e: Vec<f32> =
+            (0..k).flat_map(|m| &embedded[(m * rows + r) * nd..(m * rows + r + 1) * nd]).copied().collect();
+        st.push_embedding(e, hist);
+    }
+}
+
+/// The rows' windows of step embeddings, `[K, rows, H, N, d]`.
+fn stack_windows(states: &[&mut ScoreState], k: usize, nd: usize, hist: usize) -> Vec<f32> {
+    let mut windows: Vec<f32> = Vec::with_capacity(k * states.len() * hist * nd);
+    for m in 0..k {
+        for st in states {
+            for step in &st.window {
+                windows.extend_from_slice(&step[m * nd..(m + 1) * nd]);
+            }
+        }
+    }
+    windows
 }
 
 /// The sigma head's bound, `log_sigma = lo + (hi - lo) (tanh(raw) + 1) / 2`, written as

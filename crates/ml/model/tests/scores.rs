@@ -315,3 +315,45 @@ fn ensemble_directories_load_hash_and_refuse_mixed_members() {
     assert!(e.to_string().contains("member 1"), "{e}");
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn the_scoring_engine_gives_the_candle_path_scores_on_the_shipped_model() {
+    // The shipped detector (5 members, randomized prior, nominal statistics) scores 3 robots
+    // of a synthetic episode each through the scoring engine and through candle's ops: every
+    // score and measurement agrees within 1e-4 relative, so the engine changes no decision.
+    let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../models/pusht-wm");
+    let (engine, _) = Ensemble::load(&dir).unwrap();
+    let candle = engine.clone().with_engine(false).unwrap();
+    assert!(engine.scores_through_engine() && !candle.scores_through_engine());
+    assert!(engine.step_flops() > 10_000_000, "{}", engine.step_flops());
+    assert_eq!(engine.step_flops(), candle.step_flops());
+    let shape = wmwatch_model::DataShape::of_config(engine.config());
+    let eps: Vec<_> = (0..3).map(|s| wmwatch_model::synthetic::blob_episode(shape, 12, s)).collect();
+    let run = |model: &Ensemble| -> Vec<StepScores> {
+        let mut states: Vec<ScoreState> = (0..eps.len()).map(|_| ScoreState::new()).collect();
+        let mut out = Vec::new();
+        for t in 0..12 {
+            let ids: Vec<String> = (0..eps.len()).map(|i| format!("r{i}")).collect();
+            let inputs: Vec<StepInput<'_>> = eps.iter().zip(&ids).map(|(e, id)| input(id, e, t)).collect();
+            let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
+            out.extend(score_batch(model, &mut refs, &inputs).unwrap());
+        }
+        out
+    };
+    let (a, b) = (run(&engine), run(&candle));
+    let close = |x: f64, y: f64| (x - y).abs() <= 1e-4 * x.abs().max(y.abs()).max(1.0);
+    let mut compared = 0;
+    for (x, y) in a.iter().zip(&b) {
+        for (p, q) in x.values().iter().zip(y.values()).chain(x.measurements().iter().zip(y.measurements())) {
+            match (p, q) {
+                (Some(p), Some(q)) => {
+                    assert!(close(*p, q), "step {}: {x:?} vs {y:?}", x.step);
+                    compared += 1;
+                }
+                (p, q) => assert_eq!(*p, q),
+            }
+        }
+    }
+    // Every score of the detector was there to compare after the first step.
+    assert!(compared >= 3 * 11 * 9, "{compared}");
+}

@@ -1,0 +1,828 @@
+//! The scoring engine: the world model's forward pass for weights that do not change, written
+//! as one gemm call per layer and member and plain loops for the rest, on buffers a thread
+//! keeps from one call to the next. It computes what [`crate::net::Net`] computes on the CPU
+//! (the step embeddings and the heads that scoring reads: `mu`, the sigma logits and the last
+//! hidden features), without candle's per-op dispatch, broadcast copies and allocations, which
+//! were more than half of a scoring step (the README's world-model bench). Training never uses
+//! it: it has no backward pass.
+//!
+//! Each member runs on its own weights, one after the other, so a member's weights stay in
+//! cache while every window of the pass goes through them. Each `Linear` is `y = b + x W^T`
+//! with `W^T` stored `[in, out]` and the bias written into `y` first (gemm accumulates into it).
+//! LayerNorm, SiLU and attention are loops over contiguous rows, compiled for AVX2 and FMA where
+//! the CPU has them ([`crate::fastmath::simd`]).
+//!
+//! Work: [`Engine::step_flops`] counts the floating-point operations of one robot-step (every
+//! member's embedding of the new step and its forward pass over the window) from the layer
+//! shapes, so a bench can print the rate it achieved.
+
+use std::cell::RefCell;
+
+use candle_core::Tensor;
+
+use crate::config::{ParamSpec, WorldModelConfig};
+use crate::error::ModelError;
+use crate::fastmath;
+
+/// LayerNorm epsilon (as [`crate::net`]'s).
+const NORM_EPS: f32 = 1e-5;
+
+/// A layer's weights as the engine reads them.
+#[derive(Debug, Clone)]
+struct Lin {
+    /// `W^T`, `[in, out]` row-major.
+    wt: Vec<f32>,
+    /// `[out]`.
+    b: Vec<f32>,
+    inp: usize,
+    out: usize,
+}
+
+#[derive(Debug, Clone)]
+struct Norm {
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+#[derive(Debug, Clone)]
+struct Block {
+    norm1: Norm,
+    /// `[d, 3d]`: the query, key and value projections side by side (columns `[0, d)`,
+    /// `[d, 2d)`, `[2d, 3d)`; head `h` is columns `h dh .. (h + 1) dh` of each).
+    qkv: Lin,
+    out: Lin,
+    norm2: Norm,
+    fc1: Lin,
+    fc2: Lin,
+}
+
+/// One member's weights.
+#[derive(Debug, Clone)]
+struct Member {
+    patch: Lin,
+    state_action: Lin,
+    /// `[N, d]`.
+    pos_space: Vec<f32>,
+    /// `[H, d]`.
+    pos_time: Vec<f32>,
+    blocks: Vec<Block>,
+    head_norm: Norm,
+    mu1: Lin,
+    mu2: Lin,
+    sigma1: Lin,
+    sigma2: Lin,
+    /// The randomized prior's two layers.
+    prior: Option<(Lin, Lin)>,
+}
+
+/// The fixed-weight forward pass of K members of one config.
+#[derive(Debug, Clone)]
+pub(crate) struct Engine {
+    members: Vec<Member>,
+    hist: usize,
+    /// Tokens per step N.
+    n: usize,
+    /// Features per token `C p p`.
+    f: usize,
+    d: usize,
+    heads: usize,
+    sa_dim: usize,
+    residual: bool,
+}
+
+/// Per-thread working memory, grown to the largest pass seen and reused.
+#[derive(Debug, Default)]
+struct Scratch {
+    x: Vec<f32>,
+    h: Vec<f32>,
+    qkv: Vec<f32>,
+    q: Vec<f32>,
+    att: Vec<f32>,
+    mlp: Vec<f32>,
+    kt: Vec<f32>,
+    last: Vec<f32>,
+    logits: Vec<f32>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+/// `buf` with at least `len` elements, its first `len` returned.
+fn sized(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    if buf.len() < len {
+        buf.resize(len, 0.0);
+    }
+    &mut buf[..len]
+}
+
+impl Engine {
+    /// The engine of the members whose weights are `members[k]`, each in
+    /// [`WorldModelConfig::param_specs`] order (already checked against the specs).
+    pub(crate) fn new(c: &WorldModelConfig, specs: &[ParamSpec], members: &[&[Tensor]]) -> Result<Self, ModelError> {
+        let members = members
+            .iter()
+            .map(|tensors| {
+                let get = |name: &str| -> Result<Vec<f32>, ModelError> {
+                    let i = specs.iter().position(|s| s.name == name).expect("a name from param_specs");
+                    Ok(tensors[i].flatten_all()?.to_vec1::<f32>()?)
+                };
+                let lin = |name: &str| -> Result<Lin, ModelError> {
+                    let i = specs.iter().position(|s| s.name == format!("{name}.weight")).expect("a param_specs name");
+                    let (out, inp) = (specs[i].shape[0], specs[i].shape[1]);
+                    let w = get(&format!("{name}.weight"))?;
+                    let mut wt = vec![0.0f32; inp * out];
+                    for o in 0..out {
+                        for j in 0..inp {
+                            wt[j * out + o] = w[o * inp + j];
+                        }
+                    }
+                    Ok(Lin { wt, b: get(&format!("{name}.bias"))?, inp, out })
+                };
+                let norm = |name: &str| -> Result<Norm, ModelError> {
+                    Ok(Norm { w: get(&format!("{name}.weight"))?, b: get(&format!("{name}.bias"))? })
+                };
+                Ok(Member {
+                    patch: lin("embed.patch")?,
+                    state_action: lin("embed.state_action")?,
+                    pos_space: get("embed.pos_space")?,
+                    pos_time: get("embed.pos_time")?,
+                    blocks: (0..c.blocks)
+                        .map(|b| {
+                            Ok(Block {
+                                norm1: norm(&format!("blocks.{b}.norm1"))?,
+                                qkv: lin(&format!("blocks.{b}.attn.qkv"))?,
+                                out: lin(&format!("blocks.{b}.attn.out"))?,
+                                norm2: norm(&format!("blocks.{b}.norm2"))?,
+                                fc1: lin(&format!("blocks.{b}.mlp.fc1"))?,
+                                fc2: lin(&format!("blocks.{b}.mlp.fc2"))?,
+                            })
+                        })
+                        .collect::<Result<Vec<_>, ModelError>>()?,
+                    head_norm: norm("head.norm")?,
+                    mu1: lin("head.mu.fc1")?,
+                    mu2: lin("head.mu.fc2")?,
+                    sigma1: lin("head.sigma.fc1")?,
+                    sigma2: lin("head.sigma.fc2")?,
+                    // The prior's output scale folded into its second layer.
+                    prior: if c.prior_scale != 0.0 {
+                        let mut p2 = lin("prior.fc2")?;
+                        for v in p2.wt.iter_mut().chain(p2.b.iter_mut()) {
+                            *v *= c.prior_scale;
+                        }
+                        Some((lin("prior.fc1")?, p2))
+                    } else {
+                        None
+                    },
+                })
+            })
+            .collect::<Result<Vec<_>, ModelError>>()?;
+        Ok(Self {
+            members,
+            hist: c.history,
+            n: c.tokens_per_step(),
+            f: c.token_features(),
+            d: c.d_model,
+            heads: c.heads,
+            sa_dim: c.state_dim + c.action_dim,
+            residual: c.residual,
+        })
+    }
+
+    /// Members K.
+    pub(crate) fn members(&self) -> usize {
+        self.members.len()
+    }
+
+    /// Floating-point operations of one robot-step, every member: the new step's embedding and
+    /// the forward pass over its window up to the heads scoring reads (two per multiply-add,
+    /// attention counted over every key, masked or not; the elementwise work not counted).
+    pub(crate) fn step_flops(&self) -> u64 {
+        let (t, n, d) = (self.hist * self.n, self.n, self.d);
+        let lin = |rows: usize, l: &Lin| (rows * l.inp * l.out) as u64;
+        let m = &self.members[0];
+        let mut macs = lin(n, &m.patch) + lin(1, &m.state_action);
+        let last = m.blocks.len() - 1;
+        for (i, b) in m.blocks.iter().enumerate() {
+            let tq = if i == last { n } else { t };
+            // q for tq rows, k and v for t; logits and their product with v.
+            macs += (tq * d * d + 2 * t * d * d + 2 * tq * t * d) as u64;
+            macs += lin(tq, &b.out) + lin(tq, &b.fc1) + lin(tq, &b.fc2);
+        }
+        macs += lin(n, &m.mu1) + lin(n, &m.mu2) + lin(n, &m.sigma1) + lin(n, &m.sigma2);
+        if let Some((p1, p2)) = &m.prior {
+            macs += lin(n, p1) + lin(n, p2);
+        }
+        2 * macs * self.members.len() as u64
+    }
+
+    /// Every member's step embeddings of `rows` steps: `tokens [R, N, f]`, `state_action
+    /// [R, P + A]` into `out [K, R, N, d]`.
+    pub(crate) fn embed(&self, tokens: &[f32], state_action: &[f32], rows: usize, out: &mut [f32]) {
+        let (n, d) = (self.n, self.d);
+        let per = rows * n * d;
+        assert_eq!(tokens.len(), rows * n * self.f, "engine: step tokens");
+        assert_eq!(state_action.len(), rows * self.sa_dim, "engine: step state-action");
+        assert_eq!(out.len(), self.members() * per, "engine: embedding output");
+        SCRATCH.with(|s| {
+            let s = &mut *s.borrow_mut();
+            for (m, out) in self.members.iter().zip(out.chunks_exact_mut(per)) {
+                let sa = sized(&mut s.h, rows * d);
+                linear(&m.state_action, state_action, rows, sa);
+                linear(&m.patch, tokens, rows * n, out);
+                fastmath::simd(
+                    #[inline(always)]
+                    || {
+                        for (r, out) in out.chunks_exact_mut(n * d).enumerate() {
+                            let sa = &sa[r * d..(r + 1) * d];
+                            for tok in out.chunks_exact_mut(d) {
+                                for (o, &v) in tok.iter_mut().zip(sa) {
+                                    *o += v;
+                                }
+                            }
+                        }
+                    },
+                );
+            }
+        });
+    }
+
+    /// The heads scoring reads for `rows` windows: `windows [K, R, H, N, d]` (step embeddings,
+    /// [`Self::embed`]) and each window's last step's tokens `last_tokens [R, N, f]` give `mu`
+    /// and the sigma logits `[K, R, N, f]` and the last hidden features `[K, R, d]`.
+    pub(crate) fn heads(
+        &self,
+        windows: &[f32],
+        last_tokens: &[f32],
+        rows: usize,
+        mu: &mut [f32],
+        sigma_logits: &mut [f32],
+        features: &mut [f32],
+    ) {
+        let (hist, n, f, d) = (self.hist, self.n, self.f, self.d);
+        let t = hist * n;
+        let k = self.members();
+        assert_eq!(windows.len(), k * rows * t * d, "engine: windows");
+        assert_eq!(last_tokens.len(), rows * n * f, "engine: last tokens");
+        assert_eq!(mu.len(), k * rows * n * f, "engine: mu output");
+        assert_eq!(sigma_logits.len(), k * rows * n * f, "engine: sigma output");
+        assert_eq!(features.len(), k * rows * d, "engine: features output");
+        SCRATCH.with(|s| {
+            let s = &mut *s.borrow_mut();
+            for (m, member) in self.members.iter().enumerate() {
+                let per_window = rows * t * d;
+                let x = sized(&mut s.x, rows * t * d);
+                // x = embedding + pos_space[token] + pos_time[step].
+                x.copy_from_slice(&windows[m * per_window..(m + 1) * per_window]);
+                fastmath::simd(
+                    #[inline(always)]
+                    || {
+                        for win in x.chunks_exact_mut(t * d) {
+                            for (i, tok) in win.chunks_exact_mut(d).enumerate() {
+                                let (step, at) = (i / n, i % n);
+                                let ps = &member.pos_space[at * d..(at + 1) * d];
+                                let pt = &member.pos_time[step * d..(step + 1) * d];
+                                for ((o, &a), &b) in tok.iter_mut().zip(ps).zip(pt) {
+                                    *o = *o + a + b;
+                                }
+                            }
+                        }
+                    },
+                );
+                let last = member.blocks.len() - 1;
+                for (i, blk) in member.blocks.iter().enumerate() {
+                    self.block(blk, s, rows, i == last);
+                }
+                // s.last: [R N, d], the last step's tokens after the last block.
+                let y = sized(&mut s.h, rows * n * d);
+                layer_norm(&member.head_norm, &s.last[..rows * n * d], y);
+                // mu = last tokens (residual) + mu2(silu(mu1(y))) + scale prior(last tokens),
+                // the biases written first and both products accumulated onto them (the prior's
+                // second layer holds its scale, see `Engine::new`).
+                let mu = &mut mu[m * rows * n * f..(m + 1) * rows * n * f];
+                let prior_bias = member.prior.as_ref().map(|(_, p2)| &p2.b[..]);
+                fastmath::simd(
+                    #[inline(always)]
+                    || {
+                        for (row, tok) in mu.chunks_exact_mut(f).zip(last_tokens.chunks_exact(f)) {
+                            row.copy_from_slice(&member.mu2.b);
+                            if self.residual {
+                                for (o, &v) in row.iter_mut().zip(tok) {
+                                    *o += v;
+                                }
+                            }
+                            if let Some(b) = prior_bias {
+                                for (o, &v) in row.iter_mut().zip(b) {
+                                    *o += v;
+                                }
+                            }
+                        }
+                    },
+                );
+                let hid = sized(&mut s.mlp, rows * n * member.mu1.out);
+                linear(&member.mu1, y, rows * n, hid);
+                silu(hid);
+                accumulate(&member.mu2, hid, rows * n, mu);
+                if let Some((p1, p2)) = &member.prior {
+                    let ph = sized(&mut s.q, rows * n * p1.out);
+                    linear(p1, last_tokens, rows * n, ph);
+                    for v in ph.iter_mut() {
+                        *v = v.max(0.0);
+                    }
+                    accumulate(p2, ph, rows * n, mu);
+                }
+                let hid = sized(&mut s.mlp, rows * n * member.sigma1.out);
+                linear(&member.sigma1, y, rows * n, hid);
+                silu(hid);
+                linear(&member.sigma2, hid, rows * n, &mut sigma_logits[m * rows * n * f..(m + 1) * rows * n * f]);
+                // The mean over the last step's N normalised tokens.
+                for (r, out) in features[m * rows * d..(m + 1) * rows * d].chunks_exact_mut(d).enumerate() {
+                    out.fill(0.0);
+                    for tok in y[r * n * d..(r + 1) * n * d].chunks_exact(d) {
+                        for (o, &v) in out.iter_mut().zip(tok) {
+                            *o += v;
+                        }
+                    }
+                    for o in out.iter_mut() {
+                        *o /= n as f32;
+                    }
+                }
+            }
+        });
+    }
+
+    /// One pre-norm block over the residual stream `s.x [R T, d]`. The last block computes
+    /// queries for each window's last step only and leaves its output in `s.last [R N, d]`;
+    /// earlier blocks update `s.x` in place.
+    fn block(&self, blk: &Block, s: &mut Scratch, rows: usize, last_only: bool) {
+        let (n, d) = (self.n, self.d);
+        let t = self.hist * n;
+        let (nh, dh) = (self.heads, d / self.heads);
+        let tq = if last_only { n } else { t };
+        let x = &s.x[..rows * t * d];
+        let h = sized(&mut s.h, rows * t * d);
+        layer_norm(&blk.norm1, x, h);
+        // Keys of every token transposed, `kt [d, R T]` (a query's logits are then passes over
+        // contiguous keys), values of every token `v [R T, d]`, and queries `q [R tq, d]` of
+        // every token or of each window's last step only.
+        let kt = sized(&mut s.kt, d * rows * t);
+        linear_cols_t(&blk.qkv, d, d, h, rows * t, kt);
+        let v = sized(&mut s.qkv, rows * t * d);
+        linear_cols(&blk.qkv, 2 * d, d, h, rows * t, v, d, 0);
+        let q = sized(&mut s.q, rows * tq * d);
+        if last_only {
+            let hq = sized(&mut s.last, rows * n * d);
+            for r in 0..rows {
+                hq[r * n * d..(r + 1) * n * d].copy_from_slice(&h[(r * t + t - n) * d..(r * t + t) * d]);
+            }
+            linear_cols(&blk.qkv, 0, d, hq, rows * n, q, d, 0);
+        } else {
+            linear_cols(&blk.qkv, 0, d, h, rows * t, q, d, 0);
+        }
+        let att = sized(&mut s.att, rows * tq * d);
+        let p = sized(&mut s.logits, 4 * t);
+        let scale = 1.0 / (dh as f32).sqrt();
+        let (kt, v, q) = (&*kt, &*v, &*q);
+        fastmath::simd(
+            #[inline(always)]
+            || {
+                for r in 0..rows {
+                    for hd in 0..nh {
+                        // Head hd of window r: its keys are rows hd dh .. of kt from column
+                        // r t; its values columns hd dh .. of v's rows r t ...
+                        let kt = &kt[hd * dh * rows * t + r * t..];
+                        let v = &v[r * t * d + hd * dh..];
+                        for i in (0..tq).step_by(4) {
+                            let queries = (tq - i).min(4);
+                            // The keys query i sees: steps up to its own (all, for the last step).
+                            let mut keys = [0usize; 4];
+                            for (qi, k) in keys.iter_mut().enumerate().take(queries) {
+                                *k = if last_only { t } else { ((i + qi) / n + 1) * n };
+                            }
+                            let at = (r * tq + i) * d + hd * dh;
+                            let io = Attend4 {
+                                q: &q[at..],
+                                q_stride: d,
+                                queries,
+                                kt,
+                                kt_stride: rows * t,
+                                v,
+                                v_stride: d,
+                                keys,
+                                scale,
+                            };
+                            let out = &mut att[at..];
+                            match dh {
+                                8 => io.run::<8>(p, t, out, d),
+                                16 => io.run::<16>(p, t, out, d),
+                                32 => io.run::<32>(p, t, out, d),
+                                64 => io.run::<64>(p, t, out, d),
+                                _ => io.run_any(dh, p, out, d),
+                            }
+                        }
+                    }
+                }
+            },
+        );
+        // The residual stream of the queries' tokens, then + out(att), + mlp(norm2(.)).
+        let res: &mut [f32] = if last_only {
+            let last = sized(&mut s.last, rows * n * d);
+            for r in 0..rows {
+                last[r * n * d..(r + 1) * n * d].copy_from_slice(&s.x[(r * t + t - n) * d..(r * t + t) * d]);
+            }
+            last
+        } else {
+            &mut s.x[..rows * t * d]
+        };
+        let y = sized(&mut s.h, rows * tq * d);
+        linear(&blk.out, att, rows * tq, y);
+        add(res, y);
+        layer_norm(&blk.norm2, res, y);
+        let hid = sized(&mut s.mlp, rows * tq * blk.fc1.out);
+        linear(&blk.fc1, y, rows * tq, hid);
+        silu(hid);
+        let y = sized(&mut s.h, rows * tq * d);
+        linear(&blk.fc2, hid, rows * tq, y);
+        add(res, y);
+    }
+}
+
+/// Attention of up to 4 queries of one head at once: query `qi`'s row at `q[qi q_stride ..]
+/// [..dh]`; key `j`'s element `c` at `kt[c kt_stride + j]`; value `j` at `v[j v_stride ..]
+/// [..dh]`; query `qi` sees the first `keys[qi]` keys (non-decreasing); its output goes to
+/// `out[qi out_stride ..][..dh]`.
+#[derive(Debug)]
+struct Attend4<'a> {
+    q: &'a [f32],
+    q_stride: usize,
+    queries: usize,
+    kt: &'a [f32],
+    kt_stride: usize,
+    v: &'a [f32],
+    v_stride: usize,
+    keys: [usize; 4],
+    scale: f32,
+}
+
+impl Attend4<'_> {
+    /// `out = softmax(scale q K^T) V` for heads of `DH` elements, with `p` as room for the
+    /// logits (at least `4 t` elements, rows of `t`). Four queries share each load of a key and
+    /// of a value, and their accumulators are independent (so the loops are bound by
+    /// multiply-add throughput, not latency).
+    // Indexed loops over fixed-size arrays: the form that keeps the accumulators in registers.
+    #[allow(clippy::needless_range_loop)]
+    #[inline(always)]
+    fn run<const DH: usize>(&self, p: &mut [f32], t: usize, out: &mut [f32], out_stride: usize) {
+        let kmax = self.keys[self.queries - 1];
+        let mut q = [[0.0f32; DH]; 4];
+        for (qi, row) in q.iter_mut().enumerate().take(self.queries) {
+            for (o, &v) in row.iter_mut().zip(&self.q[qi * self.q_stride..][..DH]) {
+                *o = v * self.scale;
+            }
+        }
+        // Logits of 16 keys for the 4 queries at a time: 8 accumulators of 8 lanes.
+        let mut j = 0;
+        while j + 16 <= kmax {
+            let mut acc = [[0.0f32; 16]; 4];
+            for c in 0..DH {
+                let k: &[f32; 16] = self.kt[c * self.kt_stride + j..][..16].try_into().expect("16 keys");
+                for qi in 0..4 {
+                    let qc = q[qi][c];
+                    for l in 0..16 {
+                        acc[qi][l] += qc * k[l];
+                    }
+                }
+            }
+            for (qi, acc) in acc.iter().enumerate() {
+                p[qi * t + j..qi * t + j + 16].copy_from_slice(acc);
+            }
+            j += 16;
+        }
+        for jj in j..kmax {
+            for qi in 0..4 {
+                p[qi * t + jj] = (0..DH).map(|c| q[qi][c] * self.kt[c * self.kt_stride + jj]).sum();
+            }
+        }
+        // Each query's softmax over its own keys; the keys it does not see weigh 0.
+        for qi in 0..self.queries {
+            let row = &mut p[qi * t..qi * t + kmax];
+            let (seen, unseen) = row.split_at_mut(self.keys[qi]);
+            softmax_in_place(seen);
+            unseen.fill(0.0);
+        }
+        for qi in self.queries..4 {
+            p[qi * t..qi * t + kmax].fill(0.0);
+        }
+        // The weighted values: one load of value j for the 4 queries.
+        let mut acc = [[0.0f32; DH]; 4];
+        for jj in 0..kmax {
+            let vj: &[f32; DH] = self.v[jj * self.v_stride..][..DH].try_into().expect("a value row");
+            for qi in 0..4 {
+                let pj = p[qi * t + jj];
+                for c in 0..DH {
+                    acc[qi][c] += pj * vj[c];
+                }
+            }
+        }
+        for (qi, acc) in acc.iter().enumerate().take(self.queries) {
+            out[qi * out_stride..qi * out_stride + DH].copy_from_slice(acc);
+        }
+    }
+
+    /// [`Self::run`] for any head size, one query at a time.
+    fn run_any(&self, dh: usize, p: &mut [f32], out: &mut [f32], out_stride: usize) {
+        for qi in 0..self.queries {
+            let (keys, q) = (self.keys[qi], &self.q[qi * self.q_stride..][..dh]);
+            let p = &mut p[..keys];
+            for (j, l) in p.iter_mut().enumerate() {
+                *l = (0..dh).map(|c| q[c] * self.scale * self.kt[c * self.kt_stride + j]).sum();
+            }
+            softmax_in_place(p);
+            let out = &mut out[qi * out_stride..qi * out_stride + dh];
+            out.fill(0.0);
+            for (j, &pj) in p.iter().enumerate() {
+                for (o, &v) in out.iter_mut().zip(&self.v[j * self.v_stride..][..dh]) {
+                    *o += pj * v;
+                }
+            }
+        }
+    }
+}
+
+/// Softmax of `x` in place, its max and sum in 8 interleaved lanes (so that they vectorise).
+#[inline(always)]
+fn softmax_in_place(x: &mut [f32]) {
+    let top = lanes(x, f32::NEG_INFINITY, f32::max);
+    for v in x.iter_mut() {
+        *v = fastmath::exp(*v - top);
+    }
+    let inv = 1.0 / lanes(x, 0.0, |a, b| a + b);
+    for v in x.iter_mut() {
+        *v *= inv;
+    }
+}
+
+/// The reduction of `xs` by `f` from `init` in 8 interleaved lanes.
+#[inline(always)]
+fn lanes(xs: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut acc = [init; 8];
+    let chunks = xs.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..8 {
+            acc[i] = f(acc[i], c[i]);
+        }
+    }
+    let mut out = acc.into_iter().fold(init, &f);
+    for &v in rest {
+        out = f(out, v);
+    }
+    out
+}
+
+/// `sum (x - mean)^2` in 8 interleaved lanes.
+#[inline(always)]
+fn square_deviations(xs: &[f32], mean: f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = xs.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..8 {
+            acc[i] += (c[i] - mean) * (c[i] - mean);
+        }
+    }
+    acc.iter().sum::<f32>() + rest.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>()
+}
+
+/// Columns `[from, from + cols)` of the layer for `rows` rows, transposed: `yt[c rows + i] =
+/// b[from + c] + (x W^T)[i, from + c]`.
+fn linear_cols_t(l: &Lin, from: usize, cols: usize, x: &[f32], rows: usize, yt: &mut [f32]) {
+    assert!(from + cols <= l.out && yt.len() >= cols * rows && x.len() >= rows * l.inp, "engine: layer buffers");
+    for (c, col) in yt.chunks_exact_mut(rows).take(cols).enumerate() {
+        col.fill(l.b[from + c]);
+    }
+    if rows == 0 {
+        return;
+    }
+    // SAFETY: dst element (i, c) is yt[c rows + i], inside `yt` (asserted); lhs is `rows x inp`
+    // row-major inside `x`; rhs is `inp` rows of `l.out` elements from column `from`, `cols`
+    // wide, inside `l.wt`. No overlap (`yt` is borrowed mutably, the others shared).
+    unsafe {
+        gemm::gemm(
+            rows,
+            cols,
+            l.inp,
+            yt.as_mut_ptr(),
+            rows as isize,
+            1,
+            true,
+            x.as_ptr(),
+            1,
+            l.inp as isize,
+            l.wt.as_ptr().add(from),
+            1,
+            l.out as isize,
+            1.0f32,
+            1.0f32,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// `y [rows, out] += x [rows, in] W^T` (no bias).
+fn accumulate(l: &Lin, x: &[f32], rows: usize, y: &mut [f32]) {
+    gemm_into(l, 0, l.out, x, rows, y, l.out, 0);
+}
+
+/// `y [rows, out] = b + x [rows, in] W^T`.
+fn linear(l: &Lin, x: &[f32], rows: usize, y: &mut [f32]) {
+    linear_cols(l, 0, l.out, x, rows, y, l.out, 0);
+}
+
+/// Columns `[from, from + cols)` of the layer: `y[r, at + c] = b[from + c] + (x W^T)[r, from + c]`
+/// for `y` rows of `y_stride` elements.
+#[allow(clippy::too_many_arguments)]
+fn linear_cols(l: &Lin, from: usize, cols: usize, x: &[f32], rows: usize, y: &mut [f32], y_stride: usize, at: usize) {
+    assert!(from + cols <= l.out && at + cols <= y_stride, "engine: layer columns");
+    for row in y.chunks_exact_mut(y_stride).take(rows) {
+        row[at..at + cols].copy_from_slice(&l.b[from..from + cols]);
+    }
+    gemm_into(l, from, cols, x, rows, y, y_stride, at);
+}
+
+/// `y[r, at + c] += (x W^T)[r, from + c]` for columns `c` in `[0, cols)`, `y` rows of
+/// `y_stride` elements.
+#[allow(clippy::too_many_arguments)]
+fn gemm_into(l: &Lin, from: usize, cols: usize, x: &[f32], rows: usize, y: &mut [f32], y_stride: usize, at: usize) {
+    assert!(from + cols <= l.out && at + cols <= y_stride, "engine: layer columns");
+    assert!(x.len() >= rows * l.inp && y.len() >= rows * y_stride, "engine: layer buffers");
+    if rows == 0 {
+        return;
+    }
+    // SAFETY: dst is `rows` rows of `y_stride` elements from column `at`, `cols` wide, inside
+    // `y` (asserted above); lhs is `rows x inp` row-major inside `x`; rhs is `inp` rows of
+    // `l.out` elements from column `from`, `cols` wide, inside `l.wt` (`inp * out` elements).
+    // The three do not overlap (`y` is borrowed mutably, the others shared).
+    unsafe {
+        gemm::gemm(
+            rows,
+            cols,
+            l.inp,
+            y.as_mut_ptr().add(at),
+            1,
+            y_stride as isize,
+            true,
+            x.as_ptr(),
+            1,
+            l.inp as isize,
+            l.wt.as_ptr().add(from),
+            1,
+            l.out as isize,
+            1.0f32,
+            1.0f32,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// LayerNorm of every row of `x` (rows of `norm.w.len()`) into `y`.
+fn layer_norm(norm: &Norm, x: &[f32], y: &mut [f32]) {
+    let d = norm.w.len();
+    fastmath::simd(
+        #[inline(always)]
+        || {
+            for (xs, ys) in x.chunks_exact(d).zip(y.chunks_exact_mut(d)) {
+                let mean = lanes(xs, 0.0, |a, b| a + b) / d as f32;
+                let var = square_deviations(xs, mean) / d as f32;
+                let inv = 1.0 / (var + NORM_EPS).sqrt();
+                for (((o, &v), &w), &b) in ys.iter_mut().zip(xs).zip(&norm.w).zip(&norm.b) {
+                    *o = (v - mean) * inv * w + b;
+                }
+            }
+        },
+    );
+}
+
+/// SiLU in place, as [`crate::fused`]'s.
+fn silu(x: &mut [f32]) {
+    fastmath::simd(
+        #[inline(always)]
+        || {
+            for v in x.iter_mut() {
+                *v /= 1.0 + fastmath::exp(-*v);
+            }
+        },
+    );
+}
+
+/// `a += b`, elementwise (`b` repeated if shorter, as a broadcast over rows).
+fn add(a: &mut [f32], b: &[f32]) {
+    fastmath::simd(
+        #[inline(always)]
+        || {
+            for chunk in a.chunks_mut(b.len()) {
+                for (o, &v) in chunk.iter_mut().zip(b) {
+                    *o += v;
+                }
+            }
+        },
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::Device;
+
+    use super::*;
+    use crate::WorldModel;
+    use crate::net::Net;
+    use crate::net::tests::tiny;
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    }
+
+    /// Inputs of `b` windows for a config: tokens `[B H, N, f]`, state-action `[B H, P + A]`.
+    fn inputs(c: &WorldModelConfig, b: usize) -> (Vec<f32>, Vec<f32>) {
+        let (h, n, f, sa) = (c.history, c.tokens_per_step(), c.token_features(), c.state_dim + c.action_dim);
+        let tok = (0..b * h * n * f).map(|i| ((i * 13 % 29) as f32 / 14.0) - 1.0).collect();
+        let sav = (0..b * h * sa).map(|i| ((i * 7 % 11) as f32 / 5.0) - 1.0).collect();
+        (tok, sav)
+    }
+
+    #[test]
+    fn the_engine_computes_what_the_network_computes() {
+        // Three members with the randomized prior and residual heads, two windows: the step
+        // embeddings, mu, the sigma logits and the features agree with candle's forward pass.
+        let mut c = tiny();
+        c.prior_scale = 0.7;
+        c.prior_hidden = 8;
+        let ms: Vec<WorldModel> = (0..3).map(|s| WorldModel::new(c.clone(), 40 + s, &Device::Cpu).unwrap()).collect();
+        let ts: Vec<&[Tensor]> = ms.iter().map(|m| m.tensors()).collect();
+        let net = Net::new(&c, ms[0].specs(), &ts, &Device::Cpu).unwrap();
+        let engine = Engine::new(&c, ms[0].specs(), &ts).unwrap();
+        let (k, h, n, f, d, sa) =
+            (3, c.history, c.tokens_per_step(), c.token_features(), c.d_model, c.state_dim + c.action_dim);
+        let b = 2;
+        let (tok, sav) = inputs(&c, b);
+        // Embeddings of the B H steps.
+        let tokens = Tensor::from_vec(tok.clone(), (b * h, n, f), &Device::Cpu).unwrap();
+        let state_action = Tensor::from_vec(sav.clone(), (b * h, sa), &Device::Cpu).unwrap();
+        let want = net.embed_steps(&tokens, &state_action).unwrap();
+        let mut got = vec![0.0f32; k * b * h * n * d];
+        engine.embed(&tok, &sav, b * h, &mut got);
+        let want_v = want.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert!(max_diff(&got, &want_v) < 1e-5, "embeddings {}", max_diff(&got, &want_v));
+        // The heads on those windows.
+        let windows = want.reshape((k, b, h, n, d)).unwrap();
+        let last_t = tokens.reshape((b, h, n, f)).unwrap().narrow(1, h - 1, 1).unwrap().squeeze(1).unwrap();
+        let last_sa = state_action.reshape((b, h, sa)).unwrap().narrow(1, h - 1, 1).unwrap().squeeze(1).unwrap();
+        let heads = net.heads(&windows, &last_t, &last_sa).unwrap();
+        let last_v = last_t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let (mut mu, mut logits, mut feats) =
+            (vec![0.0f32; k * b * n * f], vec![0.0f32; k * b * n * f], vec![0.0f32; k * b * d]);
+        engine.heads(&want_v, &last_v, b, &mut mu, &mut logits, &mut feats);
+        for (what, got, want) in [
+            ("mu", &mu, &heads.mu),
+            ("sigma logits", &logits, &heads.sigma_logits),
+            ("features", &feats, &heads.features),
+        ] {
+            let want = want.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let diff = max_diff(got, &want);
+            assert!(diff < 1e-4, "{what}: {diff}");
+        }
+        // The outputs moved off their initial zeros (the check is not vacuous).
+        assert!(mu.iter().any(|&v| v.abs() > 1e-3) && feats.iter().any(|&v| v.abs() > 1e-3));
+        // Windows do not mix: a pass of one window gives the first window's outputs.
+        let (mut mu1, mut lg1, mut ft1) = (vec![0.0f32; k * n * f], vec![0.0f32; k * n * f], vec![0.0f32; k * d]);
+        let one: Vec<f32> = (0..k).flat_map(|m| want_v[m * b * h * n * d..][..h * n * d].to_vec()).collect();
+        engine.heads(&one, &last_v[..n * f], 1, &mut mu1, &mut lg1, &mut ft1);
+        for m in 0..k {
+            assert!(max_diff(&mu1[m * n * f..(m + 1) * n * f], &mu[m * b * n * f..][..n * f]) < 1e-5);
+            assert!(max_diff(&ft1[m * d..(m + 1) * d], &feats[m * b * d..][..d]) < 1e-5);
+        }
+    }
+
+    #[test]
+    fn the_flop_count_follows_the_layer_shapes() {
+        // By hand for the tiny config (N 12 tokens, T 36, d 16, hidden 32, f 8, P + A 5, one
+        // member, no prior), in multiply-adds: embed 12*8*16 + 5*16 = 1616; block 0 (36
+        // queries): q 36*16*16 + k, v 2*36*16*16 + logits and values 2*36*36*16 + out 36*16*16
+        // + mlp 2*36*16*32 = 9216 + 18432 + 41472 + 9216 + 36864 = 115200; block 1 (12
+        // queries): 3072 + 18432 + 13824 + 3072 + 12288 = 50688; heads 2*(12*16*16 + 12*16*8)
+        // = 9216. Total 176720, two flops each; a second member doubles it.
+        let c = tiny();
+        let m = WorldModel::new(c.clone(), 1, &Device::Cpu).unwrap();
+        let e = Engine::new(&c, m.specs(), &[m.tensors()]).unwrap();
+        assert_eq!(e.step_flops(), 353_440);
+        let e2 = Engine::new(&c, m.specs(), &[m.tensors(), m.tensors()]).unwrap();
+        assert_eq!(e2.step_flops(), 2 * 353_440);
+    }
+}
