@@ -24,6 +24,9 @@ pub struct ScorerArgs {
     /// Most robots per scoring batch (overrides `max_batch`).
     #[arg(long)]
     pub max_batch: Option<usize>,
+    /// Threads a batch's robots are scored on (overrides `threads`).
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// A baseline's method directory to score beside the world model (repeatable; replaces
     /// `baselines`): any `wmwatch baseline train` directory trained on the same encoder's latents (ae-recon and ae-zsim: the scorer then reads the frames too).
     #[arg(long = "baseline", value_name = "DIR")]
@@ -50,6 +53,9 @@ impl ScorerArgs {
         }
         if let Some(b) = self.max_batch {
             c.max_batch = b;
+        }
+        if let Some(t) = self.threads {
+            c.threads = t;
         }
         if !self.baselines.is_empty() {
             c.baselines = self.baselines;

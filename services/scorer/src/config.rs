@@ -25,6 +25,9 @@ pub struct ScorerConfig {
     pub max_batch: usize,
     /// Longest a latent waits for its batch, in milliseconds.
     pub max_wait_ms: f64,
+    /// Threads a batch's robots are scored on (shards of the batch, one per thread): more
+    /// than 1 only where the host has cores to spare beside the other services.
+    pub threads: usize,
     /// Baseline method directories (`wmwatch baseline train`) scored beside the world model on
     /// the same latents, each under its score name (e.g. `logpzo`) in every score sample.
     /// For a method in pixel space (ae-recon, ae-zsim) the scorer subscribes to the frames too.
@@ -63,6 +66,7 @@ impl Default for ScorerConfig {
             encoder: None,
             max_batch: 64,
             max_wait_ms: 5.0,
+            threads: 1,
             baselines: Vec::new(),
             latents_from: LatentSource::Shm,
             zenoh_queue: 1024,
@@ -87,6 +91,12 @@ impl ScorerConfig {
             (1..=4096).contains(&self.max_batch),
             "max_batch = {} is out of range 1..=4096",
             self.max_batch
+        );
+        anyhow::ensure!(
+            (1..=wmwatch_model::MAX_SCORING_THREADS).contains(&self.threads),
+            "threads = {} is out of range 1..={}",
+            self.threads,
+            wmwatch_model::MAX_SCORING_THREADS
         );
         anyhow::ensure!(
             self.max_wait_ms.is_finite() && (0.0..=10_000.0).contains(&self.max_wait_ms),

@@ -6,7 +6,7 @@ use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
 
 use wmwatch_baselines::{Baseline, NonConformity};
-use wmwatch_model::{Ensemble, ScoreState, StepInput, score_batch};
+use wmwatch_model::{Ensemble, ScoreState, ScoringThreads, StepInput};
 use wmwatch_proto::RobotKey;
 use wmwatch_proto::latent::{LATENT_LAYOUT_VERSION, LatentView, ScoreHeader};
 use wmwatch_proto::messages::{LatentSample, Score, ScoreSample};
@@ -96,7 +96,8 @@ pub(crate) fn run_worker_ready(
     let mut oldest: Option<Instant> = None;
     let max_wait = Duration::from_secs_f64(config.max_wait_ms / 1e3);
     let mut report = ScorerReport::default();
-    tracing::info!(model = %config.model.display(), shape = ?want, "scorer running");
+    let threads = ScoringThreads::new(config.threads)?;
+    tracing::info!(model = %config.model.display(), shape = ?want, threads = config.threads, "scorer running");
     on_ready();
     while !shutdown.is_triggered() {
         let mut took = false;
@@ -223,6 +224,7 @@ pub(crate) fn run_worker_ready(
                 due.iter().filter_map(|r| queue.get_mut(r).and_then(VecDeque::pop_front)).collect();
             score_and_emit(
                 model,
+                &threads,
                 baselines,
                 &mut recent_frames,
                 &batch,
@@ -245,6 +247,7 @@ pub(crate) fn run_worker_ready(
 #[allow(clippy::too_many_arguments)]
 fn score_and_emit(
     model: &Ensemble,
+    threads: &ScoringThreads,
     baselines: &[Baseline],
     recent_frames: &mut HashMap<RobotKey, VecDeque<RecentFrame>>,
     batch: &[Pending],
@@ -276,7 +279,7 @@ fn score_and_emit(
         })
         .collect();
     let t = Instant::now();
-    let result = score_batch(model, &mut refs, &inputs);
+    let result = threads.score(model, &mut refs, &inputs);
     metrics.forward_seconds.observe(t.elapsed().as_secs_f64());
     metrics.batch_robots.observe(batch.len() as f64);
     report.batches += 1;

@@ -100,6 +100,9 @@ pub struct LoadArgs {
     /// First metrics port (one per stage from it).
     #[arg(long, default_value_t = 9181)]
     pub metrics_port: u16,
+    /// Threads the scorer scores a batch's robots on (its `--threads`).
+    #[arg(long, default_value_t = 1)]
+    pub scorer_threads: usize,
 }
 
 /// `--source` of `wmwatch load`.
@@ -127,24 +130,34 @@ pub struct Setup {
     pub source: LoadSource,
     /// Views per robot.
     pub views: u32,
+    /// The scorer's scoring threads.
+    pub scorer_threads: usize,
 }
 
 impl Setup {
-    /// `model DIR (HASH), thresholds FILE, ENCODER encoder, SOURCE source`.
+    /// `model DIR (HASH), thresholds FILE, ENCODER encoder, SOURCE source, N scoring thread(s)`.
     pub fn describe(&self) -> String {
         format!(
-            "model {} ({}), thresholds {}, {} encoder, {:?} source",
+            "model {} ({}), thresholds {}, {} encoder, {:?} source, {} scoring thread{}",
             self.model.display(),
             self.model_hash,
             self.thresholds.display(),
             self.encoder,
-            self.source
+            self.source,
+            self.scorer_threads,
+            if self.scorer_threads == 1 { "" } else { "s" }
         )
     }
 
     /// The setup the flags ask for: the shipped detector, or `--paper-model`'s synthetic one
     /// (made once per shape under `--out`).
     pub fn resolve(args: &LoadArgs) -> anyhow::Result<Self> {
+        anyhow::ensure!(
+            (1..=wmwatch_model::MAX_SCORING_THREADS).contains(&args.scorer_threads),
+            "--scorer-threads {} is out of range 1..={}",
+            args.scorer_threads,
+            wmwatch_model::MAX_SCORING_THREADS
+        );
         let views = args.views.unwrap_or(if args.paper_model { 2 } else { 1 });
         anyhow::ensure!(views >= 1, "--views must be at least 1");
         let source = args.source.unwrap_or(if args.paper_model { LoadSource::Pattern } else { LoadSource::Sim });
@@ -171,7 +184,7 @@ impl Setup {
             (model, thresholds, encoder)
         };
         let model_hash = wmwatch_pipeline::model_hash(&model)?;
-        Ok(Self { model, model_hash, thresholds, encoder, source, views })
+        Ok(Self { model, model_hash, thresholds, encoder, source, views, scorer_threads: args.scorer_threads })
     }
 }
 
@@ -370,6 +383,7 @@ async fn level(
     scorer.extend(cfg.clone());
     scorer.extend(["--model".into(), model.display().to_string(), "--encoder".into(), setup.encoder.clone()]);
     scorer.extend(["--input-size".into(), size.clone()]);
+    scorer.extend(["--threads".into(), setup.scorer_threads.to_string()]);
     if args.layout == Layout::Central {
         tok.push("--zenoh-latents".into());
         scorer.extend(["--latents-from".into(), "zenoh".into()]);
@@ -700,6 +714,8 @@ mod tests {
         let e = Setup::resolve(&parse(&["--source", "pattern", "--fault", "camera-blackout@1"])).unwrap_err();
         assert!(e.to_string().contains("--fault needs --source sim"), "{e}");
         assert!(Cli::try_parse_from(["load", "--paper-model", "--model", "m"]).is_err());
+        let e = Setup::resolve(&parse(&["--scorer-threads", "0"])).unwrap_err();
+        assert!(e.to_string().contains("--scorer-threads 0 is out of range"), "{e}");
     }
 
     #[test]
@@ -719,6 +735,7 @@ mod tests {
             encoder: "mobilenet".into(),
             source: LoadSource::Sim,
             views: 1,
+            scorer_threads: 1,
         };
         let table = table(&[level(2, 20.0, true), level(4, 40.0, true), level(8, 400.0, false)], &args, &setup);
         assert!(table.contains("The model models/pusht-wm (00ff), thresholds models/pusht-wm/thresholds.json, mobilenet encoder, Sim source"), "{table}");

@@ -56,6 +56,10 @@ pub enum ConfigError {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ModelError {
+    /// A scoring thread count out of range, or a pool the system refused
+    /// ([`crate::shard::ScoringThreads`]).
+    #[error("scoring threads: {0}")]
+    Threads(String),
     /// The configuration is invalid.
     #[error(transparent)]
     Config(#[from] ConfigError),

@@ -33,6 +33,7 @@ pub mod nominal_fit;
 mod params;
 pub mod preset;
 pub mod score;
+pub mod shard;
 pub mod synthetic;
 pub mod train;
 pub mod train_config;
@@ -52,6 +53,7 @@ pub use preset::{Preset, PresetValues};
 pub use score::{
     FORWARD_ROWS, MEASUREMENT_NAMES, SCORE_NAMES, ScoreState, StepInput, StepScores, score_batch, score_episode,
 };
+pub use shard::{MAX_SCORING_THREADS, ScoringThreads};
 pub use train::{Curriculum, FedBackState, TrainConfig, TrainEvent, TrainOutcome, Trainer, train};
 
 /// Makes glibc's allocator keep memory it gets back instead of returning it to the kernel
