@@ -27,6 +27,9 @@ pub struct ScorerArgs {
     /// Threads a batch's robots are scored on (overrides `threads`).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// `engine` or `candle` (overrides `scoring_path`).
+    #[arg(long, value_enum)]
+    pub scoring_path: Option<crate::ScoringPath>,
     /// A baseline's method directory to score beside the world model (repeatable; replaces
     /// `baselines`): any `wmwatch baseline train` directory trained on the same encoder's latents (ae-recon and ae-zsim: the scorer then reads the frames too).
     #[arg(long = "baseline", value_name = "DIR")]
@@ -56,6 +59,9 @@ impl ScorerArgs {
         }
         if let Some(t) = self.threads {
             c.threads = t;
+        }
+        if let Some(p) = self.scoring_path {
+            c.scoring_path = p;
         }
         if !self.baselines.is_empty() {
             c.baselines = self.baselines;

@@ -28,6 +28,10 @@ pub struct ScorerConfig {
     /// Threads a batch's robots are scored on (shards of the batch, one per thread): more
     /// than 1 only where the host has cores to spare beside the other services.
     pub threads: usize,
+    /// How a step is computed: `engine` (wmwatch-model's scoring engine, the default) or
+    /// `candle` (candle's ops, the path before the engine; the same scores, kept to measure
+    /// one against the other, e.g. `wmwatch load --scoring-path candle`).
+    pub scoring_path: ScoringPath,
     /// Baseline method directories (`wmwatch baseline train`) scored beside the world model on
     /// the same latents, each under its score name (e.g. `logpzo`) in every score sample.
     /// For a method in pixel space (ae-recon, ae-zsim) the scorer subscribes to the frames too.
@@ -44,6 +48,17 @@ pub struct ScorerConfig {
     /// Most steps of one robot waiting to be scored; past it a step is dropped
     /// (`reason="queue_full"`).
     pub max_queue: usize,
+}
+
+/// How the scorer computes a step ([`ScorerConfig::scoring_path`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ScoringPath {
+    /// wmwatch-model's scoring engine.
+    #[default]
+    Engine,
+    /// candle's ops.
+    Candle,
 }
 
 /// Where the scorer takes its latents.
@@ -67,6 +82,7 @@ impl Default for ScorerConfig {
             max_batch: 64,
             max_wait_ms: 5.0,
             threads: 1,
+            scoring_path: ScoringPath::Engine,
             baselines: Vec::new(),
             latents_from: LatentSource::Shm,
             zenoh_queue: 1024,

@@ -37,7 +37,7 @@ use wmwatch_proto::messages::ScoreSample;
 use wmwatch_runtime::log_limit::{LogLimit, PER_SAMPLE_INTERVAL};
 use wmwatch_runtime::{SharedRegistry, Shutdown};
 
-pub use config::{LatentSource, ScorerConfig};
+pub use config::{LatentSource, ScorerConfig, ScoringPath};
 pub use load::{load, load_baselines};
 pub use metrics::{DROP_REASONS, ScorerMetrics};
 pub use subscription::subscribe_latents;

@@ -18,6 +18,7 @@ fn parse_hash(hex: &str) -> Option<u64> {
 pub fn load(config: &ScorerConfig) -> anyhow::Result<(Ensemble, Option<u64>, u64)> {
     let (model, cards) =
         Ensemble::load(&config.model).with_context(|| format!("cannot load the model {}", config.model.display()))?;
+    let model = model.with_engine(config.scoring_path == crate::config::ScoringPath::Engine)?;
     let card = &cards[0];
     let encoder_hash = parse_hash(&card.encoder.hash);
     if let Some(enc) = &config.encoder {

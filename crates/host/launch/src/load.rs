@@ -103,6 +103,20 @@ pub struct LoadArgs {
     /// Threads the scorer scores a batch's robots on (its `--threads`).
     #[arg(long, default_value_t = 1)]
     pub scorer_threads: usize,
+    /// How the scorer computes a step: `engine` (the default) or `candle` (the path before
+    /// the scoring engine, to measure one against the other).
+    #[arg(long, value_enum, default_value = "engine")]
+    pub scoring_path: ScoringPath,
+}
+
+/// `--scoring-path` of `wmwatch load`: the scorer's `--scoring-path`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScoringPath {
+    /// wmwatch-model's scoring engine.
+    Engine,
+    /// candle's ops.
+    Candle,
 }
 
 /// `--source` of `wmwatch load`.
@@ -132,20 +146,24 @@ pub struct Setup {
     pub views: u32,
     /// The scorer's scoring threads.
     pub scorer_threads: usize,
+    /// The scorer's scoring path.
+    pub scoring_path: ScoringPath,
 }
 
 impl Setup {
-    /// `model DIR (HASH), thresholds FILE, ENCODER encoder, SOURCE source, N scoring thread(s)`.
+    /// `model DIR (HASH), thresholds FILE, ENCODER encoder, SOURCE source, N scoring thread(s)
+    /// (PATH)`.
     pub fn describe(&self) -> String {
         format!(
-            "model {} ({}), thresholds {}, {} encoder, {:?} source, {} scoring thread{}",
+            "model {} ({}), thresholds {}, {} encoder, {:?} source, {} scoring thread{} ({:?})",
             self.model.display(),
             self.model_hash,
             self.thresholds.display(),
             self.encoder,
             self.source,
             self.scorer_threads,
-            if self.scorer_threads == 1 { "" } else { "s" }
+            if self.scorer_threads == 1 { "" } else { "s" },
+            self.scoring_path
         )
     }
 
@@ -184,7 +202,16 @@ impl Setup {
             (model, thresholds, encoder)
         };
         let model_hash = wmwatch_pipeline::model_hash(&model)?;
-        Ok(Self { model, model_hash, thresholds, encoder, source, views, scorer_threads: args.scorer_threads })
+        Ok(Self {
+            model,
+            model_hash,
+            thresholds,
+            encoder,
+            source,
+            views,
+            scorer_threads: args.scorer_threads,
+            scoring_path: args.scoring_path,
+        })
     }
 }
 
@@ -384,6 +411,11 @@ async fn level(
     scorer.extend(["--model".into(), model.display().to_string(), "--encoder".into(), setup.encoder.clone()]);
     scorer.extend(["--input-size".into(), size.clone()]);
     scorer.extend(["--threads".into(), setup.scorer_threads.to_string()]);
+    let path = match setup.scoring_path {
+        ScoringPath::Engine => "engine",
+        ScoringPath::Candle => "candle",
+    };
+    scorer.extend(["--scoring-path".into(), path.into()]);
     if args.layout == Layout::Central {
         tok.push("--zenoh-latents".into());
         scorer.extend(["--latents-from".into(), "zenoh".into()]);
@@ -736,6 +768,7 @@ mod tests {
             source: LoadSource::Sim,
             views: 1,
             scorer_threads: 1,
+            scoring_path: ScoringPath::Engine,
         };
         let table = table(&[level(2, 20.0, true), level(4, 40.0, true), level(8, 400.0, false)], &args, &setup);
         assert!(table.contains("The model models/pusht-wm (00ff), thresholds models/pusht-wm/thresholds.json, mobilenet encoder, Sim source"), "{table}");
