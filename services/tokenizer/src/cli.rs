@@ -20,9 +20,13 @@ pub struct TokenizerArgs {
     /// ONNX Runtime threads, 0 = one per core (overrides `encoder.threads`).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Most views per encoder run (overrides `max_batch`).
+    /// Most views per batch (overrides `max_batch`).
     #[arg(long)]
     pub max_batch: Option<usize>,
+    /// Most frames per ONNX Runtime run inside a batch (overrides `encoder.run_frames`; default:
+    /// 4 for mobilenet, the whole batch for the others).
+    #[arg(long)]
+    pub run_frames: Option<usize>,
     /// Longest wait for a batch to fill, ms (overrides `max_wait_ms`).
     #[arg(long)]
     pub max_wait_ms: Option<f64>,
@@ -46,6 +50,9 @@ impl TokenizerArgs {
         }
         if let Some(b) = self.max_batch {
             c.max_batch = b;
+        }
+        if let Some(r) = self.run_frames {
+            c.encoder.run_frames = Some(r);
         }
         if let Some(w) = self.max_wait_ms {
             c.max_wait_ms = w;

@@ -100,6 +100,10 @@ pub struct LoadArgs {
     /// First metrics port (one per stage from it).
     #[arg(long, default_value_t = 9181)]
     pub metrics_port: u16,
+    /// Frames per ONNX Runtime run inside a tokenizer batch (the tokenizer's `--run-frames`;
+    /// default: the encoder's own, 4 for mobilenet).
+    #[arg(long)]
+    pub encoder_run_frames: Option<usize>,
     /// Threads the scorer scores a batch's robots on (its `--threads`).
     #[arg(long, default_value_t = 1)]
     pub scorer_threads: usize,
@@ -406,6 +410,9 @@ async fn level(
     let mut tok = common("tokenizer", port + 1);
     tok.extend(cfg.clone());
     tok.extend(["--encoder", &setup.encoder, "--input-size", &size, "--threads", "1"].map(String::from));
+    if let Some(r) = args.encoder_run_frames {
+        tok.extend(["--run-frames".into(), r.to_string()]);
+    }
     let mut scorer = common("scorer", port + 2);
     scorer.extend(cfg.clone());
     scorer.extend(["--model".into(), model.display().to_string(), "--encoder".into(), setup.encoder.clone()]);

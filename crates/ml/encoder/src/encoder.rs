@@ -44,6 +44,13 @@ pub struct EncoderOptions {
     /// Most frames per run. `None`: the model's fixed batch, else [`DEFAULT_MAX_BATCH`]. A model
     /// with a fixed batch runs exactly that many frames per run (short batches are padded).
     pub batch: Option<usize>,
+    /// Most frames per ONNX Runtime run inside one batch ([`Encoder::encode_batch`],
+    /// [`Encoder::encode`]): a batch of more is run in pieces of this many, and the latents are
+    /// the same. `None`: a batch is one run. For a model with a fixed batch it has no effect.
+    /// Some models run slower per frame in large runs: MobileNetV2 at 128 px gave about 1,450
+    /// frames/s at runs of 1-4 frames and 800-880 at 16-32 on the project's 2-core machine
+    /// (the README's encoder bench), its activations no longer in cache.
+    pub run_frames: Option<usize>,
     /// Input `(height, width)`. `None`: the model's fixed size. Required for a model whose
     /// height or width is dynamic; must equal a fixed one.
     pub input_size: Option<(usize, usize)>,
@@ -72,6 +79,8 @@ pub struct Encoder {
     max_batch: usize,
     /// Reused by [`Encoder::encode`].
     scratch: Option<InputBatch>,
+    /// Most frames per ONNX Runtime run (`EncoderOptions::run_frames`, at most `max_batch`).
+    run_frames: usize,
 }
 
 impl std::fmt::Debug for Encoder {
@@ -105,6 +114,9 @@ impl Encoder {
         let file = path.as_ref().to_path_buf();
         if options.batch == Some(0) {
             return Err(OptionsError::ZeroBatch.into());
+        }
+        if options.run_frames == Some(0) {
+            return Err(OptionsError::ZeroRunFrames.into());
         }
         if options.downsample == Some(0) {
             return Err(OptionsError::ZeroDownsample.into());
@@ -164,6 +176,11 @@ impl Encoder {
             model_batch,
             output_name: declared.output_name,
             max_batch,
+            // A fixed-batch model always runs its whole batch.
+            run_frames: match model_batch {
+                Some(_) => max_batch,
+                None => options.run_frames.unwrap_or(max_batch).min(max_batch),
+            },
             scratch: None,
         })
     }
@@ -196,6 +213,12 @@ impl Encoder {
     /// Most frames per ONNX Runtime run (the capacity of [`input_batch`](Self::input_batch)).
     pub fn max_batch(&self) -> usize {
         self.max_batch
+    }
+
+    /// Most frames per ONNX Runtime run ([`EncoderOptions::run_frames`], at most
+    /// [`max_batch`](Self::max_batch); a fixed-batch model's batch).
+    pub fn run_frames(&self) -> usize {
+        self.run_frames
     }
 
     /// The model's fixed batch, or `None` if its batch dimension is dynamic.
@@ -237,7 +260,7 @@ impl Encoder {
             return Ok(out);
         }
         let mut inputs = self.scratch.take().unwrap_or_else(|| self.input_batch());
-        let result = if views.len() <= self.max_batch {
+        let result = if views.len() <= self.run_frames {
             // One run: keep ONNX Runtime's output buffer.
             self.encode_chunk(&mut inputs, views, src_h, src_w)
                 .map(|value| out.set_runtime(value, [views.len(), out.shape[1], out.shape[2], out.shape[3]]))
@@ -247,7 +270,7 @@ impl Encoder {
             let data = out.set_owned(shape);
             data.clear();
             data.reserve(views.len() * frame_len);
-            views.chunks(self.max_batch).try_for_each(|chunk| {
+            views.chunks(self.run_frames).try_for_each(|chunk| {
                 let value = self.encode_chunk(&mut inputs, chunk, src_h, src_w)?;
                 let (_, latents) = value.try_extract_tensor::<f32>().map_err(|source| EncodeError::Run { source })?;
                 data.extend_from_slice(&latents[..chunk.len() * frame_len]);
@@ -289,6 +312,20 @@ impl Encoder {
         let (c, h, w) = self.latent_shape();
         if inputs.is_empty() {
             out.set_owned([0, c, h, w]).clear();
+        } else if inputs.len() > self.run_frames {
+            // Runs of `run_frames` frames, their latents copied into `out` one after another.
+            let (ih, iw) = self.input_size;
+            let (frame_in, frame_out) = (INPUT_CHANNELS * ih * iw, c * h * w);
+            let frames = inputs.len();
+            let data = out.set_owned([frames, c, h, w]);
+            data.clear();
+            data.reserve(frames * frame_out);
+            for chunk in inputs.as_slice()[..frames * frame_in].chunks(self.run_frames * frame_in) {
+                let n = chunk.len() / frame_in;
+                let value = self.run_slice(chunk, n)?;
+                let (_, latents) = value.try_extract_tensor::<f32>().map_err(|source| EncodeError::Run { source })?;
+                data.extend_from_slice(&latents[..n * frame_out]);
+            }
         } else {
             // The output stays in ONNX Runtime's buffer: no copy (Python's onnxruntime hands out
             // its outputs the same way).
@@ -305,12 +342,17 @@ impl Encoder {
         let frames = inputs.len();
         // A fixed-batch model always gets its full batch; the padding frames are zeros.
         let run_frames = self.model_batch.unwrap_or(frames);
-        let (h, w) = self.input_size;
-        let (c, lh, lw) = self.latent_shape();
         let data = match self.model_batch {
             Some(n) => inputs.padded(n),
             None => inputs.as_slice(),
         };
+        self.run_slice(data, run_frames)
+    }
+
+    /// One run of `run_frames` planar frames `data` (`[run_frames, 3, H, W]`).
+    fn run_slice(&mut self, data: &[f32], run_frames: usize) -> Result<DynValue, EncodeError> {
+        let (h, w) = self.input_size;
+        let (c, lh, lw) = self.latent_shape();
         let run_error = |source| EncodeError::Run { source };
         let tensor = TensorRef::from_array_view(([run_frames, INPUT_CHANNELS, h, w], data)).map_err(run_error)?;
         let mut outputs = self.session.run(ort::inputs![tensor]).map_err(run_error)?;

@@ -219,6 +219,9 @@ pub enum OptionsError {
     /// A batch of zero frames was configured.
     #[error("batch must be at least 1")]
     ZeroBatch,
+    /// Runs of zero frames were configured.
+    #[error("run_frames must be at least 1")]
+    ZeroRunFrames,
     /// A downsampling factor of zero was configured.
     #[error("downsample factor must be at least 1")]
     ZeroDownsample,

@@ -111,3 +111,40 @@ fn encode_batch_reuses_buffers_and_varies_its_batch() {
     encoder.encode_batch(&mut inputs, &mut latents).unwrap();
     assert!(latents.is_empty());
 }
+
+#[test]
+fn runs_of_fewer_frames_than_the_batch_give_the_same_latents() {
+    // A batch of 8 (and of 5) through encode_batch in runs of 3 frames (3 + 3 + 2, 3 + 2), and
+    // 11 frames through encode in runs of 3, against one run of the whole batch and the
+    // reference.
+    let options = EncoderOptions { threads: 1, batch: Some(8), run_frames: Some(3), ..EncoderOptions::default() };
+    let mut pieces = Encoder::load(bundled(128), &options).unwrap();
+    assert_eq!((pieces.max_batch(), pieces.run_frames()), (8, 3));
+    let mut whole = load(128, Some(8));
+    assert_eq!(whole.run_frames(), 8);
+    let frames = scenes(128, 128, 11);
+    for n in [8, 5, 3, 1] {
+        let (mut inputs, mut a, mut b) = (pieces.input_batch(), pieces.latents(), whole.latents());
+        for f in &frames[..n] {
+            inputs.push_rgb8(&f.rgb, 128, 128).unwrap();
+        }
+        pieces.encode_batch(&mut inputs, &mut a).unwrap();
+        whole.encode_batch(&mut inputs, &mut b).unwrap();
+        assert_eq!(a.shape(), [n, 16, 16, 16]);
+        for i in 0..n {
+            assert_latents_close(a.frame(i), b.frame(i), 1e-6, &format!("batch {n}, frame {i}"));
+            let input = &inputs.as_slice()[i * 3 * 128 * 128..(i + 1) * 3 * 128 * 128];
+            assert_latents_close(a.frame(i), &reference_latent(input, 128, 128), TOL, &format!("frame {i}"));
+        }
+    }
+    let views: Vec<&[u8]> = frames.iter().map(|f| f.rgb.as_slice()).collect();
+    let all = pieces.encode(&views, 128, 128).unwrap();
+    let mut single = load(128, Some(1));
+    for (i, view) in views.iter().enumerate() {
+        assert_latents_close(all.frame(i), single.encode(&[view], 128, 128).unwrap().as_slice(), 1e-5, "encode");
+    }
+    // Runs of 0 frames are refused.
+    let zero = EncoderOptions { run_frames: Some(0), ..EncoderOptions::default() };
+    let e = Encoder::load(bundled(128), &zero).unwrap_err();
+    assert!(e.to_string().contains("run_frames must be at least 1"), "{e}");
+}
