@@ -24,7 +24,7 @@ pub struct TokenizerArgs {
     #[arg(long)]
     pub max_batch: Option<usize>,
     /// Most frames per ONNX Runtime run inside a batch (overrides `encoder.run_frames`; default:
-    /// 4 for mobilenet, the whole batch for the others).
+    /// the whole batch).
     #[arg(long)]
     pub run_frames: Option<usize>,
     /// Longest wait for a batch to fill, ms (overrides `max_wait_ms`).

@@ -42,7 +42,7 @@ pub fn load_encoder(cfg: &EncoderConfig, max_batch: usize) -> anyhow::Result<Enc
         threads: cfg.threads,
         provider,
         batch: Some(max_batch),
-        run_frames: cfg.run_frames.or_else(|| wmwatch_encoder_config::default_run_frames(&cfg.model)),
+        run_frames: cfg.run_frames,
         ort_library: cfg.ort_library.clone(),
         ..EncoderOptions::default()
     };

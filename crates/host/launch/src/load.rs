@@ -101,7 +101,7 @@ pub struct LoadArgs {
     #[arg(long, default_value_t = 9181)]
     pub metrics_port: u16,
     /// Frames per ONNX Runtime run inside a tokenizer batch (the tokenizer's `--run-frames`;
-    /// default: the encoder's own, 4 for mobilenet).
+    /// default: the whole batch).
     #[arg(long)]
     pub encoder_run_frames: Option<usize>,
     /// Threads the scorer scores a batch's robots on (its `--threads`).

@@ -37,8 +37,10 @@ pub struct EncoderConfig {
     pub provider: String,
     /// ONNX Runtime library; default: ORT_DYLIB_PATH, then the project's .local/onnxruntime.
     pub ort_library: Option<PathBuf>,
-    /// Most frames per ONNX Runtime run inside one batch; absent: the encoder's own
-    /// ([`default_run_frames`]: 4 for `mobilenet`, else the whole batch in one run).
+    /// Most frames per ONNX Runtime run inside one batch; absent: the whole batch in one run.
+    /// MobileNetV2 alone runs faster per frame in runs of 1-4 than of 16-32 (the README's
+    /// encoder bench), but in the live pipeline runs of 4 made the 40-robot load level worse
+    /// (README, "Load"), so the default stays one run per batch.
     pub run_frames: Option<usize>,
 }
 
@@ -53,14 +55,6 @@ impl Default for EncoderConfig {
             run_frames: None,
         }
     }
-}
-
-/// Frames per ONNX Runtime run for a shipped encoder, by its config name: MobileNetV2 runs
-/// about 1,450 frames/s at runs of 1 to 4 frames of 128 px and 800-880 at 16-32 (one thread,
-/// the README's encoder bench), so 4; the bundled encoder gains from whole batches (1.5x at 32
-/// against 1), so `None`, as for any other model.
-pub fn default_run_frames(model: &str) -> Option<usize> {
-    (model == "mobilenet").then_some(4)
 }
 
 /// A shipped encoder named at an input size it does not come in.
@@ -173,13 +167,6 @@ pub fn model_path(cfg: &EncoderConfig) -> Result<PathBuf, ModelPathError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn mobilenet_runs_in_fours_and_other_encoders_whole_batches() {
-        assert_eq!(default_run_frames("mobilenet"), Some(4));
-        assert_eq!(default_run_frames("bundled"), None);
-        assert_eq!(default_run_frames("/m/cosmos.onnx"), None);
-    }
 
     #[test]
     fn a_card_s_encoder_file_maps_back_to_its_config_name() {
