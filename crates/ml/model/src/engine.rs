@@ -22,7 +22,7 @@ use candle_core::Tensor;
 
 use crate::config::{ParamSpec, WorldModelConfig};
 use crate::error::ModelError;
-use crate::fastmath;
+use crate::fastmath::{self, lanes};
 
 /// LayerNorm epsilon (as [`crate::net`]'s).
 const NORM_EPS: f32 = 1e-5;
@@ -562,24 +562,6 @@ fn softmax_in_place(x: &mut [f32]) {
     }
 }
 
-/// The reduction of `xs` by `f` from `init` in 8 interleaved lanes.
-#[inline(always)]
-fn lanes(xs: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
-    let mut acc = [init; 8];
-    let chunks = xs.chunks_exact(8);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for i in 0..8 {
-            acc[i] = f(acc[i], c[i]);
-        }
-    }
-    let mut out = acc.into_iter().fold(init, &f);
-    for &v in rest {
-        out = f(out, v);
-    }
-    out
-}
-
 /// `sum (x - mean)^2` in 8 interleaved lanes.
 #[inline(always)]
 fn square_deviations(xs: &[f32], mean: f32) -> f32 {
@@ -604,32 +586,7 @@ fn linear_cols_t(l: &Lin, from: usize, cols: usize, x: &[f32], rows: usize, yt: 
     if rows == 0 {
         return;
     }
-    // SAFETY: dst element (i, c) is yt[c rows + i], inside `yt` (asserted); lhs is `rows x inp`
-    // row-major inside `x`; rhs is `inp` rows of `l.out` elements from column `from`, `cols`
-    // wide, inside `l.wt`. No overlap (`yt` is borrowed mutably, the others shared).
-    unsafe {
-        gemm::gemm(
-            rows,
-            cols,
-            l.inp,
-            yt.as_mut_ptr(),
-            rows as isize,
-            1,
-            true,
-            x.as_ptr(),
-            1,
-            l.inp as isize,
-            l.wt.as_ptr().add(from),
-            1,
-            l.out as isize,
-            1.0f32,
-            1.0f32,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
+    gemm_cols(l, from, cols, x, rows, yt, (1, rows), 0);
 }
 
 /// `y [rows, out] += x [rows, in] W^T` (no bias).
@@ -657,23 +614,40 @@ fn linear_cols(l: &Lin, from: usize, cols: usize, x: &[f32], rows: usize, y: &mu
 /// `y_stride` elements.
 #[allow(clippy::too_many_arguments)]
 fn gemm_into(l: &Lin, from: usize, cols: usize, x: &[f32], rows: usize, y: &mut [f32], y_stride: usize, at: usize) {
-    assert!(from + cols <= l.out && at + cols <= y_stride, "engine: layer columns");
-    assert!(x.len() >= rows * l.inp && y.len() >= rows * y_stride, "engine: layer buffers");
-    if rows == 0 {
+    assert!(at + cols <= y_stride, "engine: layer columns");
+    gemm_cols(l, from, cols, x, rows, y, (y_stride, 1), at);
+}
+
+/// `dst[at + r rs + c cs] += (x W^T)[r, from + c]` for rows `r < rows` and columns `c < cols`,
+/// `(rs, cs)` the destination's row and column strides: the one gemm call of the engine's layers.
+#[allow(clippy::too_many_arguments)]
+fn gemm_cols(
+    l: &Lin,
+    from: usize,
+    cols: usize,
+    x: &[f32],
+    rows: usize,
+    dst: &mut [f32],
+    (rs, cs): (usize, usize),
+    at: usize,
+) {
+    assert!(from + cols <= l.out && x.len() >= rows * l.inp, "engine: layer input");
+    if rows == 0 || cols == 0 {
         return;
     }
-    // SAFETY: dst is `rows` rows of `y_stride` elements from column `at`, `cols` wide, inside
-    // `y` (asserted above); lhs is `rows x inp` row-major inside `x`; rhs is `inp` rows of
-    // `l.out` elements from column `from`, `cols` wide, inside `l.wt` (`inp * out` elements).
-    // The three do not overlap (`y` is borrowed mutably, the others shared).
+    assert!(at + (rows - 1) * rs + (cols - 1) * cs < dst.len(), "engine: layer output");
+    // SAFETY: every destination element `at + r rs + c cs` is inside `dst` (asserted above);
+    // lhs is `rows x inp` row-major inside `x`; rhs is `inp` rows of `l.out` elements from
+    // column `from`, `cols` wide, inside `l.wt` (`inp * out` elements). `dst` is borrowed
+    // mutably and the others shared, so they do not overlap.
     unsafe {
         gemm::gemm(
             rows,
             cols,
             l.inp,
-            y.as_mut_ptr().add(at),
-            1,
-            y_stride as isize,
+            dst.as_mut_ptr().add(at),
+            cs as isize,
+            rs as isize,
             true,
             x.as_ptr(),
             1,

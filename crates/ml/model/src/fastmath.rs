@@ -46,6 +46,25 @@ pub fn simd<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// The reduction of `xs` by `f` from `init` in 8 interleaved lanes, so that it vectorises (for
+/// a sum, the order of additions differs from a plain loop's).
+#[inline(always)]
+pub(crate) fn lanes(xs: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut acc = [init; 8];
+    let chunks = xs.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..8 {
+            acc[i] = f(acc[i], c[i]);
+        }
+    }
+    let mut out = acc.into_iter().fold(init, &f);
+    for &v in rest {
+        out = f(out, v);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

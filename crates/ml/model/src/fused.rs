@@ -7,7 +7,7 @@
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 
-use crate::fastmath;
+use crate::fastmath::{self, lanes};
 
 /// The f32 elements of a contiguous input, or an error naming the op.
 fn contiguous_f32<'a>(op: &str, storage: &'a CpuStorage, layout: &Layout) -> candle_core::Result<&'a [f32]> {
@@ -126,25 +126,6 @@ impl CustomOp1 for Softmax {
         );
         Ok((CpuStorage::F32(y), layout.shape().clone()))
     }
-}
-
-/// The reduction of `xs` by `f` from `init`, in 8 interleaved lanes (so that it vectorises;
-/// for a sum the order of additions differs from a plain loop's).
-#[inline(always)]
-fn lanes(xs: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
-    let mut acc = [init; 8];
-    let chunks = xs.chunks_exact(8);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for i in 0..8 {
-            acc[i] = f(acc[i], c[i]);
-        }
-    }
-    let mut out = acc.into_iter().fold(init, &f);
-    for &v in rest {
-        out = f(out, v);
-    }
-    out
 }
 
 #[cfg(test)]
