@@ -12,7 +12,7 @@
 //! LayerNorm, SiLU and attention are loops over contiguous rows, compiled for AVX2 and FMA where
 //! the CPU has them ([`crate::fastmath::simd`]).
 //!
-//! Work: [`Engine::step_flops`] counts the floating-point operations of one robot-step (every
+//! Work: [`step_flops`] counts the floating-point operations of one robot-step (every
 //! member's embedding of the new step and its forward pass over the window) from the layer
 //! shapes, so a bench can print the rate it achieved.
 
@@ -88,6 +88,27 @@ pub(crate) struct Engine {
     heads: usize,
     sa_dim: usize,
     residual: bool,
+}
+
+/// Floating-point operations of one robot-step of `members` members of config `c`: the new
+/// step's embedding and the forward pass over its window up to the heads scoring reads (two per
+/// multiply-add, attention counted over every key, masked or not; the elementwise work not
+/// counted), from the layer shapes.
+pub(crate) fn step_flops(c: &WorldModelConfig, members: usize) -> u64 {
+    let (n, d, f) = (c.tokens_per_step(), c.d_model, c.token_features());
+    let (t, hidden, sa) = (c.history * n, c.mlp_ratio * d, c.state_dim + c.action_dim);
+    let mut macs = n * f * d + sa * d;
+    for i in 0..c.blocks {
+        let tq = if i + 1 == c.blocks { n } else { t };
+        // q for tq rows, k and v for t; logits and their product with v; out; the MLP.
+        macs += tq * d * d + 2 * t * d * d + 2 * tq * t * d + tq * d * d + 2 * tq * d * hidden;
+    }
+    // mu and sigma heads (d -> d -> f), the prior (f -> hidden -> f).
+    macs += 2 * (n * d * d + n * d * f);
+    if c.prior_scale != 0.0 {
+        macs += 2 * n * f * c.prior_hidden;
+    }
+    2 * macs as u64 * members as u64
 }
 
 /// Per-thread working memory, grown to the largest pass seen and reused.
@@ -192,28 +213,6 @@ impl Engine {
     /// Members K.
     pub(crate) fn members(&self) -> usize {
         self.members.len()
-    }
-
-    /// Floating-point operations of one robot-step, every member: the new step's embedding and
-    /// the forward pass over its window up to the heads scoring reads (two per multiply-add,
-    /// attention counted over every key, masked or not; the elementwise work not counted).
-    pub(crate) fn step_flops(&self) -> u64 {
-        let (t, n, d) = (self.hist * self.n, self.n, self.d);
-        let lin = |rows: usize, l: &Lin| (rows * l.inp * l.out) as u64;
-        let m = &self.members[0];
-        let mut macs = lin(n, &m.patch) + lin(1, &m.state_action);
-        let last = m.blocks.len() - 1;
-        for (i, b) in m.blocks.iter().enumerate() {
-            let tq = if i == last { n } else { t };
-            // q for tq rows, k and v for t; logits and their product with v.
-            macs += (tq * d * d + 2 * t * d * d + 2 * tq * t * d) as u64;
-            macs += lin(tq, &b.out) + lin(tq, &b.fc1) + lin(tq, &b.fc2);
-        }
-        macs += lin(n, &m.mu1) + lin(n, &m.mu2) + lin(n, &m.sigma1) + lin(n, &m.sigma2);
-        if let Some((p1, p2)) = &m.prior {
-            macs += lin(n, p1) + lin(n, p2);
-        }
-        2 * macs * self.members.len() as u64
     }
 
     /// Every member's step embeddings of `rows` steps: `tokens [R, N, f]`, `state_action
@@ -793,10 +792,7 @@ mod tests {
         // queries): 3072 + 18432 + 13824 + 3072 + 12288 = 50688; heads 2*(12*16*16 + 12*16*8)
         // = 9216. Total 176720, two flops each; a second member doubles it.
         let c = tiny();
-        let m = WorldModel::new(c.clone(), 1, &Device::Cpu).unwrap();
-        let e = Engine::new(&c, m.specs(), &[m.tensors()]).unwrap();
-        assert_eq!(e.step_flops(), 353_440);
-        let e2 = Engine::new(&c, m.specs(), &[m.tensors(), m.tensors()]).unwrap();
-        assert_eq!(e2.step_flops(), 2 * 353_440);
+        assert_eq!(step_flops(&c, 1), 353_440);
+        assert_eq!(step_flops(&c, 2), 2 * 353_440);
     }
 }

@@ -105,6 +105,19 @@ pub fn model_hash(dir: &Path) -> Result<u64, ModelError> {
     Ok(h)
 }
 
+/// The scoring engine of these members (one config), where it applies: weights that do not
+/// train, on the CPU.
+fn engine_for(members: &[WorldModel]) -> Result<Option<Engine>, ModelError> {
+    let tensors: Vec<&[Tensor]> = members.iter().map(WorldModel::tensors).collect();
+    let fixed = tensors.iter().all(|m| m.iter().all(|t| !t.is_variable()));
+    let first = &members[0];
+    if fixed && first.device().is_cpu() {
+        Ok(Some(Engine::new(first.config(), first.specs(), &tensors)?))
+    } else {
+        Ok(None)
+    }
+}
+
 /// K world models of one config, run as one.
 #[derive(Debug, Clone)]
 pub struct Ensemble {
@@ -130,10 +143,7 @@ impl Ensemble {
         }
         let tensors: Vec<&[Tensor]> = members.iter().map(WorldModel::tensors).collect();
         let net = Net::new(first.config(), first.specs(), &tensors, first.device())?;
-        let fixed = tensors.iter().all(|m| m.iter().all(|t| !t.is_variable()));
-        let engine = (fixed && first.device().is_cpu())
-            .then(|| Engine::new(first.config(), first.specs(), &tensors))
-            .transpose()?;
+        let engine = engine_for(&members)?;
         Ok(Self { members, net, engine, nominal: None })
     }
 
@@ -141,14 +151,7 @@ impl Ensemble {
     /// engine where the weights allow it (`true`, the default): the two compute the same
     /// scores; the choice is for measuring one against the other (the world-model bench).
     pub fn with_engine(mut self, on: bool) -> Result<Self, ModelError> {
-        self.engine = None;
-        if on {
-            let tensors: Vec<&[Tensor]> = self.members.iter().map(WorldModel::tensors).collect();
-            let fixed = tensors.iter().all(|m| m.iter().all(|t| !t.is_variable()));
-            if fixed && self.device().is_cpu() {
-                self.engine = Some(Engine::new(self.config(), self.members[0].specs(), &tensors)?);
-            }
-        }
+        self.engine = if on { engine_for(&self.members)? } else { None };
         Ok(self)
     }
 
@@ -167,12 +170,7 @@ impl Ensemble {
     /// new step and its forward pass over the window; elementwise work not counted): what a
     /// bench divides by its time for the rate achieved.
     pub fn step_flops(&self) -> u64 {
-        match &self.engine {
-            Some(e) => e.step_flops(),
-            None => Engine::new(self.config(), self.members[0].specs(), &[self.members[0].tensors()])
-                .map(|e| e.step_flops() * self.members() as u64)
-                .unwrap_or(0),
-        }
+        crate::engine::step_flops(self.config(), self.members())
     }
 
     /// One model as an ensemble of one.
