@@ -110,17 +110,7 @@ pub struct LoadArgs {
     /// How the scorer computes a step: `engine` (the default) or `candle` (the path before
     /// the scoring engine, to measure one against the other).
     #[arg(long, value_enum, default_value = "engine")]
-    pub scoring_path: ScoringPath,
-}
-
-/// `--scoring-path` of `wmwatch load`: the scorer's `--scoring-path`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ScoringPath {
-    /// wmwatch-model's scoring engine.
-    Engine,
-    /// candle's ops.
-    Candle,
+    pub scoring_path: wmwatch_scorer::ScoringPath,
 }
 
 /// `--source` of `wmwatch load`.
@@ -151,7 +141,7 @@ pub struct Setup {
     /// The scorer's scoring threads.
     pub scorer_threads: usize,
     /// The scorer's scoring path.
-    pub scoring_path: ScoringPath,
+    pub scoring_path: wmwatch_scorer::ScoringPath,
 }
 
 impl Setup {
@@ -418,11 +408,8 @@ async fn level(
     scorer.extend(["--model".into(), model.display().to_string(), "--encoder".into(), setup.encoder.clone()]);
     scorer.extend(["--input-size".into(), size.clone()]);
     scorer.extend(["--threads".into(), setup.scorer_threads.to_string()]);
-    let path = match setup.scoring_path {
-        ScoringPath::Engine => "engine",
-        ScoringPath::Candle => "candle",
-    };
-    scorer.extend(["--scoring-path".into(), path.into()]);
+    let path = clap::ValueEnum::to_possible_value(&setup.scoring_path).expect("every path has a flag value");
+    scorer.extend(["--scoring-path".into(), path.get_name().into()]);
     if args.layout == Layout::Central {
         tok.push("--zenoh-latents".into());
         scorer.extend(["--latents-from".into(), "zenoh".into()]);
@@ -775,7 +762,7 @@ mod tests {
             source: LoadSource::Sim,
             views: 1,
             scorer_threads: 1,
-            scoring_path: ScoringPath::Engine,
+            scoring_path: wmwatch_scorer::ScoringPath::Engine,
         };
         let table = table(&[level(2, 20.0, true), level(4, 40.0, true), level(8, 400.0, false)], &args, &setup);
         assert!(table.contains("The model models/pusht-wm (00ff), thresholds models/pusht-wm/thresholds.json, mobilenet encoder, Sim source"), "{table}");
