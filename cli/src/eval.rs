@@ -100,13 +100,24 @@ pub struct CalibrateArgs {
     #[command(flatten)]
     pub detector: DetectorArgs,
     /// Calibrate from the series of a `wmwatch score` output (its calibration split's nominal
-    /// episodes) instead of scoring the data set again; its model must be --model.
+    /// episodes) instead of scoring the data set again; its model must be --model. Repeatable:
+    /// the calibration episodes of every file are pooled (e.g. a recording of nominal runs for
+    /// calibration only, `wmwatch dataset split DIR --weights 0:0:1:0`, beside the data set's own).
     #[arg(long, value_name = "FILE", conflicts_with = "baselines")]
-    pub scores_file: Option<PathBuf>,
+    pub scores_file: Vec<PathBuf>,
     /// With --scores-file: the detector's reference series (the train split's nominal episodes
     /// of this scores.json, e.g. `wmwatch score REF --splits train`).
     #[arg(long, value_name = "FILE", requires = "scores_file")]
     pub reference_scores: Option<PathBuf>,
+    /// The deployment detector's thresholds with a training-conditional guarantee: with this
+    /// probability over the draw of the calibration set, the fitted detector's own false-alarm
+    /// rate is at most alpha (e.g. 0.9). Without it, the marginal guarantee of split conformal
+    /// (the paper's): at most alpha on average over calibration draws, which one set of
+    /// thresholds may miss. Needs more calibration episodes: at least
+    /// ln(1 - confidence') / ln(1 - alpha / J) for J channels and confidence' = 1 - (1 -
+    /// confidence) / J (1,474 for alpha 0.01, confidence 0.9 and the four default channels).
+    #[arg(long, value_name = "C")]
+    pub confidence: Option<f64>,
 }
 
 /// Flags of the deployment detector, shared by `calibrate` and `eval`.
@@ -188,8 +199,23 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     // model's own nominal data) the detector's standardisation. Nothing else is scored.
     let baselines = load_all(&i.baselines).context("--baseline")?;
     let hash = model_hash(&i.model)?;
-    let file = match &a.scores_file {
-        Some(path) => {
+    if let Some(c) = a.confidence {
+        anyhow::ensure!(c > 0.0 && c < 1.0, "--confidence {c} must be in (0, 1)");
+    }
+    let files = if a.scores_file.is_empty() {
+        let mut f = score_dataset(&i.dataset, &i.model, &i.cache, &[Split::Calibration], &Bars::default())?;
+        add_scores(&mut f, &baselines, &i.dataset, &i.cache, &Bars::default())?;
+        vec![f]
+    } else {
+        let mut files = Vec::new();
+        let mut seen = std::collections::BTreeSet::new();
+        for path in &a.scores_file {
+            let canonical = path.canonicalize().with_context(|| format!("--scores-file {}", path.display()))?;
+            anyhow::ensure!(
+                seen.insert(canonical),
+                "--scores-file {} is given twice: its episodes would count twice",
+                path.display()
+            );
             let f = ScoreFile::load(path)?;
             anyhow::ensure!(
                 f.model_hash == hash,
@@ -198,16 +224,15 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
                 f.model_hash,
                 i.model.display()
             );
-            f
+            files.push(f);
         }
-        None => {
-            let mut f = score_dataset(&i.dataset, &i.model, &i.cache, &[Split::Calibration], &Bars::default())?;
-            add_scores(&mut f, &baselines, &i.dataset, &i.cache, &Bars::default())?;
-            f
-        }
+        files
     };
-    let cal: Vec<&EpisodeScores> =
-        file.episodes.iter().filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal).collect();
+    let cal: Vec<&EpisodeScores> = files
+        .iter()
+        .flat_map(|f| &f.episodes)
+        .filter(|e| e.split == Some(Split::Calibration) && e.label == Label::Nominal)
+        .collect();
     let reference_scores = match (&a.reference_scores, with_detector) {
         (_, false) => Vec::new(),
         (Some(path), true) => train_nominal(path)?,
@@ -218,7 +243,7 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     let names = wmwatch_eval::rule_scores(&provided, &a.scores).context("--scores")?;
     let thresholds = wmwatch_eval::score_thresholds(&cal, &names, i.alpha, i.filter())?;
     let detectors = if with_detector {
-        let spec = a.detector.spec(i.alpha, &provided)?;
+        let spec = DetectorSpec { confidence: a.confidence, ..a.detector.spec(i.alpha, &provided)? };
         vec![wmwatch_eval::detector(&spec, &reference, &cal)?]
     } else {
         Vec::new()
@@ -239,8 +264,12 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
         );
     }
     for d in &t.detectors {
+        let guarantee = match d.confidence {
+            Some(c) => format!(", false-alarm rate at most alpha with confidence {c} (training-conditional)"),
+            None => ", false-alarm rate at most alpha on average over calibration draws (marginal)".into(),
+        };
         println!(
-            "{} alpha {:.3}: {} channels, standardised on {} train episodes in {} motion bins, thresholds on {} calibration episodes",
+            "{} alpha {:.3}: {} channels, standardised on {} train episodes in {} motion bins, thresholds on {} calibration episodes{guarantee}",
             d.name,
             d.alpha,
             d.channels.len(),

@@ -31,6 +31,11 @@
 //! threshold is the split-conformal `(1 - alpha / J)` quantile of its per-episode maximum over
 //! the *calibration* nominal episodes, for `J` channels. By the union bound a nominal episode
 //! exchangeable with the calibration ones raises an alarm with probability at most alpha.
+//! With a confidence ([`DetectorSpec::confidence`]), each channel's threshold is instead the
+//! training-conditional one at `1 - (1 - confidence) / J` ([`crate::Guarantee`]): with
+//! probability at least `confidence` over the calibration draw, the fitted detector's own
+//! false-alarm rate is at most alpha (union bound over the channels, both for alpha and for
+//! the miss).
 //!
 //! The statistic a detector reports per step ([`DetectorState::push`]) is the largest excess of
 //! a channel's value over its threshold (in the channel's standardised units): above 0 is an
@@ -38,7 +43,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{CalibrateError, conformal_threshold};
+use crate::{CalibrateError, Guarantee, threshold_with};
 
 /// The measurement the motion context reads (published by the scorer with every score).
 pub const AGENT_MOTION: &str = "agent_motion";
@@ -148,6 +153,11 @@ pub struct Detector {
     pub alpha: f64,
     /// Calibration trajectories the thresholds were fitted on.
     pub n: usize,
+    /// With a training-conditional guarantee: the confidence, over the calibration draw, that
+    /// the thresholds' false-alarm rate is at most alpha ([`Guarantee::Conditional`]; none:
+    /// the marginal guarantee of split conformal).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub confidence: Option<f64>,
     /// Reference episodes the standardisation was fitted on.
     pub reference: usize,
     /// The motion bins.
@@ -307,6 +317,9 @@ pub struct DetectorSpec {
     pub channels: Vec<ChannelSpec>,
     /// A bin of its own for the steps before the robot first moves ([`MotionContext::waiting`]).
     pub waiting_bin: bool,
+    /// A training-conditional guarantee at this confidence instead of the marginal one; each
+    /// channel gets `(1 - confidence) / channels` of the miss, as it gets its share of alpha.
+    pub confidence: Option<f64>,
 }
 
 /// The deployment detector's name.
@@ -321,6 +334,7 @@ impl DetectorSpec {
             name: EVENT_DETECTOR.into(),
             alpha,
             waiting_bin: true,
+            confidence: None,
             channels: vec![
                 ChannelSpec::Stillness,
                 ChannelSpec::Spike { score: "wm_surprise".into() },
@@ -500,6 +514,7 @@ pub fn fit_detector<E: EpisodeSeries>(
         name: name.clone(),
         alpha: spec.alpha,
         n: calibration.len(),
+        confidence: spec.confidence,
         reference: reference.len(),
         context,
         channels,
@@ -531,8 +546,14 @@ pub fn fit_detector<E: EpisodeSeries>(
             maxima[k].push(v);
         }
     }
+    let guarantee = match spec.confidence {
+        None => Guarantee::Marginal,
+        Some(confidence) => {
+            Guarantee::Conditional { confidence: 1.0 - (1.0 - confidence) / detector.channels.len().max(1) as f64 }
+        }
+    };
     for (c, m) in detector.channels.iter_mut().zip(&maxima) {
-        c.threshold = conformal_threshold(m, c.alpha).map_err(|source| FitDetectorError::Calibrate {
+        c.threshold = threshold_with(m, c.alpha, guarantee).map_err(|source| FitDetectorError::Calibrate {
             detector: name.clone(),
             channel: c.name.clone(),
             source,
@@ -570,6 +591,7 @@ mod tests {
             name: "d".into(),
             alpha: 0.1,
             n: 0,
+            confidence: None,
             reference: 0,
             context: MotionContext { measurement: AGENT_MOTION.into(), edges: vec![0.0, 1.0], waiting: false },
             channels: vec![
@@ -647,6 +669,7 @@ mod tests {
             alpha: 0.2,
             channels: vec![ChannelSpec::Spike { score: "s".into() }],
             waiting_bin: false,
+            confidence: None,
         };
         let d = fit_detector(&spec, &reference, &calibration).unwrap();
         // Moving values are all 2: one positive quartile edge, 2 (the quartiles coincide).
@@ -679,6 +702,18 @@ mod tests {
         // alpha 0.2 on 19: the ceil(20 * 0.8) = 16th smallest maximum, i = 15: u = 1.5 / scale[0].
         let want = (1.0 + 0.1 * 15.0 - 1.0) / scale[0];
         assert!((d.channels[0].threshold - want).abs() < 1e-9 * want, "{} {want}", d.channels[0].threshold);
+        // At a confidence of 0.8 (one channel, so all of the miss is its own): the
+        // conditional_rank(19, 0.2, 0.8)-th smallest maximum, recorded in the detector.
+        let confident = fit_detector(&DetectorSpec { confidence: Some(0.8), ..spec.clone() }, &reference, &calibration);
+        let confident = confident.unwrap();
+        let r = crate::conditional_rank(19, 0.2, 0.8).unwrap();
+        let want = (0.1 * (r - 1) as f64) / scale[0];
+        assert!((confident.channels[0].threshold - want).abs() < 1e-9 * want, "rank {r}");
+        assert_eq!(confident.confidence, Some(0.8));
+        assert_eq!(d.confidence, None);
+        // Too few for a confidence of 0.99: an error naming the channel.
+        let e = fit_detector(&DetectorSpec { confidence: Some(0.99), ..spec.clone() }, &reference, &calibration);
+        assert!(e.unwrap_err().to_string().contains("channel s:spike"));
         // Too few calibration episodes for the share: an error naming the channel.
         let strict = DetectorSpec { alpha: 0.01, ..spec };
         let e = fit_detector(&strict, &reference, &calibration).unwrap_err().to_string();
@@ -719,6 +754,7 @@ mod tests {
             alpha: 0.5,
             channels: vec![ChannelSpec::Spike { score: "s".into() }],
             waiting_bin,
+            confidence: None,
         };
         let d = fit_detector(&spec(true), &reference, &reference).unwrap();
         assert_eq!((d.context.bins(), d.context.bin_at(Some(0.0), false)), (4, 3));
@@ -771,6 +807,7 @@ mod tests {
                 ChannelSpec::Stillness,
             ],
             waiting_bin: true,
+            confidence: None,
         };
         let (draws, n) = (1500, 29);
         let mut alarms = 0;

@@ -7,7 +7,9 @@
 //!   default, or with renormalised weights at an episode's start ([`FilterStart`]).
 //! - [`trajectory_statistic`]: the maximum of the filtered series.
 //! - [`conformal_threshold`]: the split-conformal (1 - alpha) quantile of calibration
-//!   statistics with the finite-sample correction.
+//!   statistics with the finite-sample correction; [`threshold_with`] and [`Guarantee`] for a
+//!   training-conditional threshold (false-alarm rate at most alpha with a stated confidence
+//!   over the calibration draw).
 //! - [`jackknife`]: the delete-d jackknife over K random half splits of the held-out nominal
 //!   set, reporting nominal, failure and count-weighted accuracy as mean ± std.
 //! - [`AlarmState`]: when an alarm is raised and cleared, for the alerter and the evaluation.
@@ -150,6 +152,28 @@ pub enum CalibrateError {
         /// The smallest n that works.
         needed: usize,
     },
+    /// The confidence of a training-conditional threshold is not in (0, 1).
+    #[error("confidence = {confidence} must be in (0, 1)")]
+    Confidence {
+        /// The confidence given.
+        confidence: f64,
+    },
+    /// Too few calibration trajectories for a training-conditional threshold: even the
+    /// largest of them exceeds a fraction alpha of the nominal law with probability over
+    /// 1 - confidence.
+    #[error(
+        "{n} calibration trajectories are too few for alpha = {alpha} at confidence {confidence}: (1 - alpha)^n exceeds 1 - confidence; at least {needed} are needed"
+    )]
+    TooFewForConfidence {
+        /// Trajectories given.
+        n: usize,
+        /// The alpha asked for.
+        alpha: f64,
+        /// The confidence asked for.
+        confidence: f64,
+        /// The smallest n that works.
+        needed: usize,
+    },
     /// A calibration statistic is NaN.
     #[error("calibration statistic {index} is NaN")]
     NaN {
@@ -189,6 +213,96 @@ pub fn conformal_threshold(statistics: &[f64], alpha: f64) -> Result<f64, Calibr
     let mut sorted = statistics.to_vec();
     sorted.sort_by(f64::total_cmp);
     Ok(sorted[k - 1])
+}
+
+/// What a calibrated threshold promises about its false-alarm rate on nominal trajectories.
+///
+/// The split-conformal threshold ([`conformal_threshold`], the paper's) holds alpha *on
+/// average over the draw of the calibration set*: one calibration set may give a threshold
+/// whose false-alarm rate is above alpha, another one below. For n calibration trajectories
+/// and the threshold at rank `r` (the `n - r` largest statistics above it), the false-alarm
+/// rate the fitted threshold has is a random variable, `Beta(n - r + 1, r)` for continuous
+/// statistics, whose mean is `1 - r / (n + 1)`. A fleet that keeps one set of thresholds for
+/// months lives with that one draw, so deployment can ask instead for a *training-conditional*
+/// guarantee (Vovk 2012, "Conditional validity of inductive conformal predictors"; the PAC
+/// prediction sets of Park et al. 2020 and Bates et al. 2021): with probability at least
+/// `confidence` over the calibration draw, the fitted threshold's false-alarm rate is at most
+/// alpha.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Guarantee {
+    /// `P(alarm) <= alpha` over both the calibration draw and the new trajectory.
+    #[default]
+    Marginal,
+    /// `P(false-alarm rate of the threshold <= alpha) >= confidence` over the calibration draw.
+    Conditional {
+        /// `1 - delta`, e.g. 0.9.
+        confidence: f64,
+    },
+}
+
+/// ln P(Binomial(n, p) <= k), summed in log space (n up to millions, p small).
+fn ln_binomial_cdf(n: usize, p: f64, k: usize) -> f64 {
+    let (lp, lq) = (p.ln(), (-p).ln_1p());
+    let mut ln_pmf = n as f64 * lq; // j = 0
+    let mut acc = ln_pmf;
+    for j in 0..k.min(n) {
+        // pmf(j + 1) = pmf(j) * (n - j) / (j + 1) * p / (1 - p)
+        ln_pmf += ((n - j) as f64).ln() - ((j + 1) as f64).ln() + lp - lq;
+        let (hi, lo) = if acc > ln_pmf { (acc, ln_pmf) } else { (ln_pmf, acc) };
+        acc = hi + (lo - hi).exp().ln_1p();
+    }
+    acc
+}
+
+/// The rank (1-based) of the training-conditional threshold among n sorted statistics: the
+/// smallest `r` whose threshold exceeds a fraction alpha of the nominal law with probability at
+/// most `1 - confidence`. The `k = n - r` statistics above the threshold are the largest `k`
+/// with `P(Binomial(n, alpha) <= k) <= 1 - confidence` (the fitted threshold's false-alarm
+/// rate is above alpha exactly when at most `k` of the n calibration statistics fall in the
+/// top alpha of the law). `None` when even `k = 0` fails: `(1 - alpha)^n > 1 - confidence`.
+pub fn conditional_rank(n: usize, alpha: f64, confidence: f64) -> Option<usize> {
+    let ln_delta = (1.0 - confidence).ln();
+    if n == 0 || ln_binomial_cdf(n, alpha, 0) > ln_delta {
+        return None;
+    }
+    // The cdf grows with k: the last k that keeps it at most delta.
+    let k = (1..n).take_while(|&k| ln_binomial_cdf(n, alpha, k) <= ln_delta).last().unwrap_or(0);
+    Some(n - k)
+}
+
+/// The smallest calibration set that allows `alpha` at `confidence`:
+/// `ceil(ln(1 - confidence) / ln(1 - alpha))`.
+pub fn min_conditional_calibration_size(alpha: f64, confidence: f64) -> usize {
+    let n = ((1.0 - confidence).ln() / (-alpha).ln_1p()).ceil().max(1.0) as usize;
+    // Rounding of the logs: step to the first n that the rank accepts.
+    (n.saturating_sub(1).max(1)..).find(|&m| conditional_rank(m, alpha, confidence).is_some()).unwrap_or(n)
+}
+
+/// The threshold of `statistics` at `alpha` under `guarantee`: [`conformal_threshold`] for
+/// [`Guarantee::Marginal`], the [`conditional_rank`]-th smallest for [`Guarantee::Conditional`].
+pub fn threshold_with(statistics: &[f64], alpha: f64, guarantee: Guarantee) -> Result<f64, CalibrateError> {
+    let Guarantee::Conditional { confidence } = guarantee else {
+        return conformal_threshold(statistics, alpha);
+    };
+    if !(alpha > 0.0 && alpha < 1.0) {
+        return Err(CalibrateError::Alpha { alpha });
+    }
+    if !(confidence > 0.0 && confidence < 1.0) {
+        return Err(CalibrateError::Confidence { confidence });
+    }
+    if let Some(index) = statistics.iter().position(|s| s.is_nan()) {
+        return Err(CalibrateError::NaN { index });
+    }
+    let n = statistics.len();
+    let r = conditional_rank(n, alpha, confidence).ok_or(CalibrateError::TooFewForConfidence {
+        n,
+        alpha,
+        confidence,
+        needed: min_conditional_calibration_size(alpha, confidence),
+    })?;
+    let mut sorted = statistics.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    Ok(sorted[r - 1])
 }
 
 /// Whether a trajectory statistic is flagged against a threshold (strictly above).
@@ -328,6 +442,56 @@ mod tests {
             let exact = 1.0 - conformal_rank(n, alpha) as f64 / (n as f64 + 1.0);
             assert!((rate - exact).abs() < 4.0 * sigma + 1e-9, "n {n} alpha {alpha}: rate {rate}, theory {exact}");
         }
+    }
+
+    #[test]
+    fn conditional_rank_by_hand() {
+        // n = 1500, alpha = 0.0025, confidence 0.975: P(Bin <= 0) = 0.9975^1500 = 0.0234 <= 0.025,
+        // P(Bin <= 1) = 0.0234 * (1 + 1500 * 0.0025 / 0.9975) = 0.111 > 0.025 -> the largest.
+        assert_eq!(conditional_rank(1500, 0.0025, 0.975), Some(1500));
+        // The marginal rank of the same set is the third largest.
+        assert_eq!(conformal_rank(1500, 0.0025), 1498);
+        // n = 400: 0.9975^400 = 0.368 > 0.025: no threshold at all.
+        assert_eq!(conditional_rank(400, 0.0025, 0.975), None);
+        assert_eq!(min_conditional_calibration_size(0.0025, 0.975), 1474);
+        assert_eq!(conditional_rank(1473, 0.0025, 0.975), None);
+        assert_eq!(conditional_rank(1474, 0.0025, 0.975), Some(1474));
+        // n = 100, alpha = 0.1, confidence 0.9: P(Bin(100, 0.1) <= 5) = 0.0576, <= 6 = 0.1172.
+        assert_eq!(conditional_rank(100, 0.1, 0.9), Some(95));
+        let stats: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(threshold_with(&stats, 0.1, Guarantee::Conditional { confidence: 0.9 }).unwrap(), 95.0);
+        assert_eq!(
+            threshold_with(&stats, 0.1, Guarantee::Marginal).unwrap(),
+            conformal_threshold(&stats, 0.1).unwrap()
+        );
+        let e = threshold_with(&stats[..10], 0.1, Guarantee::Conditional { confidence: 0.9 });
+        assert_eq!(e, Err(CalibrateError::TooFewForConfidence { n: 10, alpha: 0.1, confidence: 0.9, needed: 22 }));
+        let e = threshold_with(&stats, 0.1, Guarantee::Conditional { confidence: 1.0 });
+        assert_eq!(e, Err(CalibrateError::Confidence { confidence: 1.0 }));
+    }
+
+    /// The fitted threshold's own false-alarm rate (a property of one calibration draw) is above
+    /// alpha in at most 1 - confidence of the draws for the conditional threshold; the marginal
+    /// one exceeds alpha far more often, though it holds alpha on average. Uniform statistics,
+    /// so the rate of threshold `t` is `1 - t` exactly.
+    #[test]
+    fn the_conditional_guarantee_holds_by_simulation() {
+        let mut rng = SplitMix64::new(7);
+        let (n, alpha, confidence, draws) = (200, 0.05, 0.9, 4_000);
+        let (mut over_conditional, mut over_marginal, mut mean_marginal) = (0, 0, 0.0);
+        for _ in 0..draws {
+            let cal: Vec<f64> = (0..n).map(|_| rng.next_f64()).collect();
+            let c = threshold_with(&cal, alpha, Guarantee::Conditional { confidence }).unwrap();
+            let m = conformal_threshold(&cal, alpha).unwrap();
+            over_conditional += (1.0 - c > alpha) as u32;
+            over_marginal += (1.0 - m > alpha) as u32;
+            mean_marginal += (1.0 - m) / f64::from(draws);
+        }
+        let (pc, pm) = (f64::from(over_conditional) / f64::from(draws), f64::from(over_marginal) / f64::from(draws));
+        let sigma = (0.1f64 * 0.9 / f64::from(draws)).sqrt();
+        assert!(pc <= 1.0 - confidence + 3.0 * sigma, "conditional: rate above alpha in {pc} of draws");
+        assert!(pm > 0.3, "marginal: rate above alpha in only {pm} of draws");
+        assert!(mean_marginal <= alpha + 0.002, "marginal: mean rate {mean_marginal}");
     }
 
     #[test]

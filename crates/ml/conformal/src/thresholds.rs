@@ -212,6 +212,7 @@ mod tests {
             name: "wm_event".into(),
             alpha: 0.01,
             n: 400,
+            confidence: Some(0.9),
             reference: 148,
             context: MotionContext { measurement: "agent_motion".into(), edges: vec![0.0, 0.5], waiting: false },
             channels: vec![Channel {
