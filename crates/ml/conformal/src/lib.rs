@@ -240,20 +240,6 @@ pub enum Guarantee {
     },
 }
 
-/// ln P(Binomial(n, p) <= k), summed in log space (n up to millions, p small).
-fn ln_binomial_cdf(n: usize, p: f64, k: usize) -> f64 {
-    let (lp, lq) = (p.ln(), (-p).ln_1p());
-    let mut ln_pmf = n as f64 * lq; // j = 0
-    let mut acc = ln_pmf;
-    for j in 0..k.min(n) {
-        // pmf(j + 1) = pmf(j) * (n - j) / (j + 1) * p / (1 - p)
-        ln_pmf += ((n - j) as f64).ln() - ((j + 1) as f64).ln() + lp - lq;
-        let (hi, lo) = if acc > ln_pmf { (acc, ln_pmf) } else { (ln_pmf, acc) };
-        acc = hi + (lo - hi).exp().ln_1p();
-    }
-    acc
-}
-
 /// The rank (1-based) of the training-conditional threshold among n sorted statistics: the
 /// smallest `r` whose threshold exceeds a fraction alpha of the nominal law with probability at
 /// most `1 - confidence`. The `k = n - r` statistics above the threshold are the largest `k`
@@ -262,11 +248,24 @@ fn ln_binomial_cdf(n: usize, p: f64, k: usize) -> f64 {
 /// top alpha of the law). `None` when even `k = 0` fails: `(1 - alpha)^n > 1 - confidence`.
 pub fn conditional_rank(n: usize, alpha: f64, confidence: f64) -> Option<usize> {
     let ln_delta = (1.0 - confidence).ln();
-    if n == 0 || ln_binomial_cdf(n, alpha, 0) > ln_delta {
+    let (lp, lq) = (alpha.ln(), (-alpha).ln_1p());
+    // ln P(Bin <= k), accumulated term by term in log space (n up to millions, alpha small).
+    let mut ln_pmf = n as f64 * lq;
+    let mut ln_cdf = ln_pmf;
+    if n == 0 || ln_cdf > ln_delta {
         return None;
     }
-    // The cdf grows with k: the last k that keeps it at most delta.
-    let k = (1..n).take_while(|&k| ln_binomial_cdf(n, alpha, k) <= ln_delta).last().unwrap_or(0);
+    let mut k = 0;
+    while k + 1 < n {
+        // pmf(k + 1) = pmf(k) * (n - k) / (k + 1) * alpha / (1 - alpha)
+        ln_pmf += ((n - k) as f64).ln() - ((k + 1) as f64).ln() + lp - lq;
+        let (hi, lo) = if ln_cdf > ln_pmf { (ln_cdf, ln_pmf) } else { (ln_pmf, ln_cdf) };
+        let next = hi + (lo - hi).exp().ln_1p();
+        if next > ln_delta {
+            break;
+        }
+        (ln_cdf, k) = (next, k + 1);
+    }
     Some(n - k)
 }
 
