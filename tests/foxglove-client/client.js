@@ -12,7 +12,8 @@
 //
 //   node client.js --url ws://127.0.0.1:8765 --topic /r1/scores --topic /r1/camera/0
 //        [--count N] [--timeout-s S] [--ca FILE]    (--ca: trust this PEM for wss://)
-//        [--stall]   (subscribe, then never read again: a slow viewer; runs until killed)
+//        [--stall]   (subscribe, and once a message of every topic came never read again: a slow
+//                     viewer; runs until killed)
 
 "use strict";
 
@@ -83,6 +84,7 @@ const timer = setTimeout(
   () => finish(1, `timed out after ${args.timeoutS} s; messages per topic: ${JSON.stringify([...counts])}`),
   args.timeoutS * 1000,
 );
+let stalled = false;
 if (args.stall) {
   clearTimeout(timer);
   // A paused socket holds the event loop no more: stay until killed.
@@ -91,21 +93,33 @@ if (args.stall) {
 
 client.on("error", (e) => finish(1, `error: ${e && e.message ? e.message : e}`));
 client.on("close", () => finish(1, "the server closed the connection"));
+function subscribeTo(c) {
+  const id = client.subscribe(c.id);
+  subscriptions.set(id, { channel: c, decode: decoderFor(c) });
+  out({ subscribed: c.topic, schemaName: c.schemaName, encoding: c.encoding });
+}
+
 client.on("advertise", (channels) => {
   for (const c of channels) {
     advertised.set(c.id, c);
-    if (counts.has(c.topic)) {
-      const id = client.subscribe(c.id);
-      subscriptions.set(id, { channel: c, decode: decoderFor(c) });
-      out({ subscribed: c.topic, schemaName: c.schemaName, encoding: c.encoding });
-      if (args.stall && [...counts.keys()].every((t) => [...subscriptions.values()].some((s) => s.channel.topic === t))) {
-        // Subscribed to everything: stop reading the socket, as a viewer on a link too slow
-        // for what it asked for. The server's queue for this client fills.
-        ws._socket.pause();
-        out({ stalled: true });
-      }
-    }
+    if (counts.has(c.topic)) subscribeTo(c);
   }
+});
+// The server (foxglove SDK 0.30) sends a channel's advertisement before it records the channel
+// as advertised to this client: a subscription answered that fast (a loaded machine) is refused
+// with "Unknown channel ID". Subscribe again, once the server has caught up.
+client.on("status", (status) => {
+  const m = /Unknown channel ID: (\d+)/.exec((status && status.message) || "");
+  if (!m) return;
+  const channelId = Number(m[1]);
+  for (const [id, sub] of subscriptions) {
+    if (sub.channel.id === channelId) subscriptions.delete(id);
+  }
+  out({ refused: channelId });
+  setTimeout(() => {
+    const c = advertised.get(channelId);
+    if (c && ![...subscriptions.values()].some((s) => s.channel.id === channelId)) subscribeTo(c);
+  }, 50);
 });
 client.on("unadvertise", (ids) => ids.forEach((id) => advertised.delete(id)));
 client.on("message", ({ subscriptionId, timestamp, data }) => {
@@ -121,5 +135,12 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
     message: sub.decode(bytes),
   });
   counts.set(topic, counts.get(topic) + 1);
+  if (args.stall && !stalled && [...counts.values()].every((n) => n >= 1)) {
+    // A message of every topic: the subscriptions hold. Stop reading the socket, as a viewer
+    // on a link too slow for what it asked for. The server's queue for this client fills.
+    stalled = true;
+    ws._socket.pause();
+    out({ stalled: true });
+  }
   if (!args.stall && [...counts.values()].every((n) => n >= args.count)) finish(0);
 });
