@@ -24,7 +24,11 @@
 //! - the **stillness** channel ([`ChannelInput::Stillness`]) reads how much the scene changed
 //!   (`latent_motion`) against the least change nominal steps of the same motion bin show:
 //!   `ln((floor_b + eps) / (latent_motion + eps))`. A frozen camera delivers the same frame
-//!   while the robot moves, something no nominal step does.
+//!   while the robot moves, something no nominal step does;
+//! - the **scene's jump** is the other side of the same measurement: `latent_motion` read as a
+//!   score and standardised in its motion bin (`latent_motion:spike`). A block recoloured
+//!   between two frames changes the latent far more than the robot's motion does, whether or
+//!   not the world model's prediction of the next latent is surprised by it.
 //!
 //! Calibration ([`fit_detector`]): the context bins, centres, scales and stillness floors come
 //! from *reference* nominal episodes (the world model's training split), and each channel's
@@ -327,8 +331,11 @@ pub const EVENT_DETECTOR: &str = "wm_event";
 
 impl DetectorSpec {
     /// The default detector (screened in docs/pusht/ablation.md, "Deployment detector"): the
-    /// stillness channel, the WM surprise as a spike and in a CUSUM of drift 2, and the WM
-    /// disagreement in a CUSUM of drift 2, with the waiting-to-start bin.
+    /// stillness channel, the WM surprise as a spike and in a CUSUM of drift 2, the WM
+    /// disagreement in a CUSUM of drift 2, and the scene's jump (`latent_motion` as a spike:
+    /// the latent changing more than the robot's motion explains, as at a recolour), with the
+    /// waiting-to-start bin. Five channels at alpha / 5 each: alpha 0.01 needs at least 499
+    /// calibration episodes.
     pub fn default_at(alpha: f64) -> Self {
         Self {
             name: EVENT_DETECTOR.into(),
@@ -340,6 +347,7 @@ impl DetectorSpec {
                 ChannelSpec::Spike { score: "wm_surprise".into() },
                 ChannelSpec::Cusum { score: "wm_surprise".into(), drift: 2.0 },
                 ChannelSpec::Cusum { score: "wm_disagreement".into(), drift: 2.0 },
+                ChannelSpec::Spike { score: LATENT_MOTION.into() },
             ],
         }
     }
