@@ -115,7 +115,7 @@ pub struct CalibrateArgs {
     /// (the paper's): at most alpha on average over calibration draws, which one set of
     /// thresholds may miss. Needs more calibration episodes: at least
     /// ln(1 - confidence') / ln(1 - alpha / J) for J channels and confidence' = 1 - (1 -
-    /// confidence) / J (1,955 for alpha 0.01, confidence 0.9 and the five default channels).
+    /// confidence) / J (2,972 for alpha 0.01, confidence 0.9 and the seven default channels).
     #[arg(long, value_name = "C")]
     pub confidence: Option<f64>,
 }
@@ -130,8 +130,9 @@ pub struct DetectorArgs {
     #[arg(long)]
     pub detector: bool,
     /// The detector's channels: `SCORE:spike`, `SCORE:cusumDRIFT`, `stillness` (default:
-    /// stillness, wm_surprise:spike, wm_surprise:cusum2, wm_disagreement:cusum2, latent_motion:spike; channels whose
-    /// score the model lacks are left out).
+    /// stillness, wm_surprise:spike, wm_surprise:cusum2, wm_disagreement:cusum2,
+    /// latent_motion:spike, wm_surprise:cusum1, wm_disagreement:cusum1; channels whose score the
+    /// model lacks are left out).
     #[arg(long, value_delimiter = ',', value_name = "CHANNEL,...")]
     pub channels: Vec<String>,
 }

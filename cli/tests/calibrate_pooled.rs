@@ -64,6 +64,8 @@ fn calibrate(dir: &Path, args: &[&str]) -> Output {
     let model = repo().join("models/pusht-wm");
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_wmwatch"));
     cmd.current_dir(dir).env_remove("RUST_LOG").args(["calibrate", "data", "--cache", "cache", "--alpha", "0.01"]);
+    // Four channels, whatever the default: the figures below are theirs (alpha 0.01 / 4).
+    cmd.args(["--channels", "stillness,wm_surprise:spike,wm_surprise:cusum2,wm_disagreement:cusum2"]);
     cmd.arg("--model").arg(&model).args(args);
     cmd.output().unwrap()
 }
@@ -72,26 +74,25 @@ fn calibrate(dir: &Path, args: &[&str]) -> Output {
 fn calibration_episodes_pool_over_files_and_a_confidence_needs_enough_of_them() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let own = write_scores(d, "own", 1, 40, 600);
-    let extra = write_scores(d, "extra", 2, 0, 1400);
+    let own = write_scores(d, "own", 1, 40, 400);
+    let extra = write_scores(d, "extra", 2, 0, 1100);
     let (own, extra) = (own.to_str().unwrap(), extra.to_str().unwrap());
 
-    // The data set's own 600 (the five default channels at alpha 0.01 / 5 need 499): the
-    // marginal guarantee.
+    // The data set's own 400: the marginal guarantee.
     let out = calibrate(d, &["--scores-file", own, "--reference-scores", own, "--out", "own.json"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let marginal = ThresholdsFile::load(&d.join("own.json")).unwrap();
-    assert_eq!((marginal.detectors[0].n, marginal.detectors[0].confidence), (600, None));
+    assert_eq!((marginal.detectors[0].n, marginal.detectors[0].confidence), (400, None));
 
-    // At confidence 0.9, 600 are too few: the error says how many are needed.
+    // At confidence 0.9, 400 are too few: the error says how many are needed.
     let out =
         calibrate(d, &["--scores-file", own, "--reference-scores", own, "--confidence", "0.9", "--out", "x.json"]);
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("at least 1955 are needed"), "{err}");
+    assert!(err.contains("at least 1474 are needed"), "{err}");
     assert!(!d.join("x.json").exists());
 
-    // Pooled with the calibration recording: 2,000 episodes, marginal and conditional.
+    // Pooled with the calibration recording: 1,500 episodes, marginal and conditional.
     let pooled = ["--scores-file", own, "--scores-file", extra, "--reference-scores", own];
     let out = calibrate(d, &[&pooled[..], &["--out", "pooled.json"]].concat());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -102,10 +103,9 @@ fn calibration_episodes_pool_over_files_and_a_confidence_needs_enough_of_them() 
     let pooled = ThresholdsFile::load(&d.join("pooled.json")).unwrap();
     let conditional = ThresholdsFile::load(&d.join("conditional.json")).unwrap();
     let (p, c) = (&pooled.detectors[0], &conditional.detectors[0]);
-    assert_eq!((p.n, c.n, c.confidence), (2000, 2000, Some(0.9)));
-    // Each channel: the marginal threshold is the 1997th of 2000 maxima, the conditional one
-    // (1 - 0.1 / 5 = 0.98 per channel: 0.998^2000 = 0.018) the largest; the same
-    // standardisation for both.
+    assert_eq!((p.n, c.n, c.confidence), (1500, 1500, Some(0.9)));
+    // Each channel: the marginal threshold is the 1498th of 1500 maxima, the conditional one
+    // (1 - 0.1 / 4 = 0.975 per channel) the largest; the same standardisation for both.
     for (pc, cc) in p.channels.iter().zip(&c.channels) {
         assert_eq!(pc.input, cc.input);
         assert!(cc.threshold > pc.threshold, "{}: {} against {}", cc.name, cc.threshold, pc.threshold);

@@ -330,11 +330,12 @@ pub struct DetectorSpec {
 pub const EVENT_DETECTOR: &str = "wm_event";
 
 impl DetectorSpec {
-    /// The default detector (screened in docs/pusht/ablation.md, "Deployment detector"): the
-    /// stillness channel, the WM surprise as a spike and in a CUSUM of drift 2, the WM
-    /// disagreement in a CUSUM of drift 2, and the scene's jump (`latent_motion` as a spike:
-    /// the latent changing more than the robot's motion explains, as at a recolour), with the
-    /// waiting-to-start bin. Five channels at alpha / 5 each: alpha 0.01 needs at least 499
+    /// The default detector (screened in docs/pusht/ablation.md, "Deployment detector" and
+    /// "Pooled calibration, a conditional guarantee, the scene's jump"): the stillness
+    /// channel, the WM surprise as a spike and in CUSUMs of drift 2 and 1, the WM disagreement
+    /// in CUSUMs of drift 2 and 1, and the scene's jump (`latent_motion` as a spike: the latent
+    /// changing more than the robot's motion explains, as at a recolour), with the
+    /// waiting-to-start bin. Seven channels at alpha / 7 each: alpha 0.01 needs at least 699
     /// calibration episodes.
     pub fn default_at(alpha: f64) -> Self {
         Self {
@@ -348,6 +349,8 @@ impl DetectorSpec {
                 ChannelSpec::Cusum { score: "wm_surprise".into(), drift: 2.0 },
                 ChannelSpec::Cusum { score: "wm_disagreement".into(), drift: 2.0 },
                 ChannelSpec::Spike { score: LATENT_MOTION.into() },
+                ChannelSpec::Cusum { score: "wm_surprise".into(), drift: 1.0 },
+                ChannelSpec::Cusum { score: "wm_disagreement".into(), drift: 1.0 },
             ],
         }
     }

@@ -202,9 +202,9 @@ mod tests {
     fn the_detector_keeps_the_default_channels_the_model_provides() {
         let provided = names(&["wm_surprise", AGENT_MOTION, LATENT_MOTION]);
         let spec = detector_spec(0.01, &provided, &[]).unwrap();
-        // stillness, the two wm_surprise channels and the scene's jump; wm_disagreement is not
-        // provided.
-        assert_eq!(spec.channels.len(), 4, "{:?}", spec.channels);
+        // stillness, the three wm_surprise channels and the scene's jump; wm_disagreement is
+        // not provided.
+        assert_eq!(spec.channels.len(), 5, "{:?}", spec.channels);
         assert!(spec.channels.contains(&ChannelSpec::Stillness));
         assert!(spec.channels.contains(&ChannelSpec::Spike { score: LATENT_MOTION.into() }));
         let one = detector_spec(0.01, &provided, &names(&["wm_surprise:spike"])).unwrap();
