@@ -377,6 +377,7 @@ mod tests {
             name: "wm_event".into(),
             alpha: 0.01,
             n: 10,
+            confidence: None,
             reference: 10,
             context: MotionContext { measurement: "agent_motion".into(), edges: vec![0.0], waiting: false },
             channels: vec![Channel {
