@@ -210,9 +210,14 @@ pub fn conformal_threshold(statistics: &[f64], alpha: f64) -> Result<f64, Calibr
     if k > n || n == 0 {
         return Err(CalibrateError::TooFew { n, alpha, needed: min_calibration_size(alpha) });
     }
+    Ok(order_statistic(statistics, k))
+}
+
+/// The `r`-th smallest (1-based) of `statistics`.
+fn order_statistic(statistics: &[f64], r: usize) -> f64 {
     let mut sorted = statistics.to_vec();
     sorted.sort_by(f64::total_cmp);
-    Ok(sorted[k - 1])
+    sorted[r - 1]
 }
 
 /// What a calibrated threshold promises about its false-alarm rate on nominal trajectories.
@@ -299,9 +304,7 @@ pub fn threshold_with(statistics: &[f64], alpha: f64, guarantee: Guarantee) -> R
         confidence,
         needed: min_conditional_calibration_size(alpha, confidence),
     })?;
-    let mut sorted = statistics.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    Ok(sorted[r - 1])
+    Ok(order_statistic(statistics, r))
 }
 
 /// Whether a trajectory statistic is flagged against a threshold (strictly above).
