@@ -199,18 +199,24 @@ pub fn min_calibration_size(alpha: f64) -> usize {
 /// statistic. A trajectory whose statistic exceeds it is flagged; for exchangeable
 /// trajectories the false-alarm probability is at most alpha.
 pub fn conformal_threshold(statistics: &[f64], alpha: f64) -> Result<f64, CalibrateError> {
-    if !(alpha > 0.0 && alpha < 1.0) {
-        return Err(CalibrateError::Alpha { alpha });
-    }
-    if let Some(index) = statistics.iter().position(|s| s.is_nan()) {
-        return Err(CalibrateError::NaN { index });
-    }
+    check(statistics, alpha)?;
     let n = statistics.len();
     let k = conformal_rank(n, alpha);
     if k > n || n == 0 {
         return Err(CalibrateError::TooFew { n, alpha, needed: min_calibration_size(alpha) });
     }
     Ok(order_statistic(statistics, k))
+}
+
+/// Alpha in (0, 1) and no NaN among the statistics.
+fn check(statistics: &[f64], alpha: f64) -> Result<(), CalibrateError> {
+    if !(alpha > 0.0 && alpha < 1.0) {
+        return Err(CalibrateError::Alpha { alpha });
+    }
+    if let Some(index) = statistics.iter().position(|s| s.is_nan()) {
+        return Err(CalibrateError::NaN { index });
+    }
+    Ok(())
 }
 
 /// The `r`-th smallest (1-based) of `statistics`.
@@ -288,14 +294,9 @@ pub fn threshold_with(statistics: &[f64], alpha: f64, guarantee: Guarantee) -> R
     let Guarantee::Conditional { confidence } = guarantee else {
         return conformal_threshold(statistics, alpha);
     };
-    if !(alpha > 0.0 && alpha < 1.0) {
-        return Err(CalibrateError::Alpha { alpha });
-    }
+    check(statistics, alpha)?;
     if !(confidence > 0.0 && confidence < 1.0) {
         return Err(CalibrateError::Confidence { confidence });
-    }
-    if let Some(index) = statistics.iter().position(|s| s.is_nan()) {
-        return Err(CalibrateError::NaN { index });
     }
     let n = statistics.len();
     let r = conditional_rank(n, alpha, confidence).ok_or(CalibrateError::TooFewForConfidence {
