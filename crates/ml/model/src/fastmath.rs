@@ -28,15 +28,24 @@ pub fn exp(x: f32) -> f32 {
     p * f32::from_bits(((n + 127) as u32) << 23)
 }
 
-/// Runs `f` compiled for AVX2 and FMA where the CPU has them (8 lanes and fused multiply-adds
-/// for the loops inlined into it), else as it is: the build targets baseline x86-64.
+/// Runs `f` compiled for AVX-512 where the CPU has it (16 lanes), else for AVX2 and FMA where
+/// it has those (8 lanes and fused multiply-adds for the loops inlined into it), else as it is:
+/// the build targets baseline x86-64.
 #[inline(always)]
 pub fn simd<R>(f: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
     {
+        #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+        fn with_avx512<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
         #[target_feature(enable = "avx2,fma")]
         fn with_avx2<R>(f: impl FnOnce() -> R) -> R {
             f()
+        }
+        if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512vl") {
+            // SAFETY: the CPU has the features.
+            return unsafe { with_avx512(f) };
         }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has both features.
