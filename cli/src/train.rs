@@ -61,6 +61,15 @@ pub struct TrainArgs {
     /// Transformer width (detector: 64, paper: 128).
     #[arg(long)]
     pub d_model: Option<usize>,
+    /// Blocks of the world model (detector and paper: 2).
+    #[arg(long, default_value_t = 2)]
+    pub blocks: usize,
+    /// How many of the first blocks attend within each step only, with the time embedding
+    /// added after them: a scorer then runs them once per step and keeps their output, and
+    /// each scoring step computes only the blocks across time (0: every block across time, the
+    /// shipped model's form).
+    #[arg(long, default_value_t = 0)]
+    pub step_local_blocks: usize,
     /// Lower bound of the predicted log-sigma (default: the model config's, -0.5).
     #[arg(long, allow_hyphen_values = true)]
     pub log_sigma_min: Option<f32>,
@@ -163,6 +172,8 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         history: a.history,
         patch: a.patch,
         d_model: r.d_model,
+        blocks: a.blocks,
+        step_local_blocks: a.step_local_blocks,
         log_sigma_min: a.log_sigma_min.unwrap_or(WorldModelConfig::default().log_sigma_min),
         prior_scale: r.prior_scale,
         prior_hidden: a.prior_hidden,
@@ -190,7 +201,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     };
     anyhow::ensure!(r.members >= 1, "--members must be at least 1");
     println!(
-        "world model: {} trainable parameters ({} views, latent {c}x{lh}x{lw}, P {}, A {}, history {}, patch {}, d {}); \
+        "world model: {} trainable parameters ({} views, latent {c}x{lh}x{lw}, P {}, A {}, history {}, patch {}, d {}, {} blocks ({} step-local)); \
          {} train / {} val episodes",
         model.param_count(),
         model.views,
@@ -199,6 +210,8 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         model.history,
         model.patch,
         model.d_model,
+        model.blocks,
+        model.step_local_blocks,
         train_ids.len(),
         val_ids.len()
     );

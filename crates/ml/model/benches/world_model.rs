@@ -1,8 +1,11 @@
 //! World model benches: one scoring step for one robot and one batched scoring step for 64
 //! robots (robots/s), for the paper's single model (16x16x16 latents, H = 4, ~0.55 M parameters)
 //! and for the default detector (an ensemble of 5 smaller members on the pretrained encoder's
-//! 32x16x16 latents, one stacked pass), both in the same run; and one training step at batch
-//! 64, horizon 1 (samples/s).
+//! 32x16x16 latents, one stacked pass), both in the same run, with two cheaper forms of the
+//! default detector beside it: its members with a step-local first block (`step_local_blocks`
+//! 1, whose output the step's cached embedding keeps, so a scoring step runs only the last
+//! block) and three of its five members; and one training step at batch 64, horizon 1
+//! (samples/s).
 //!
 //! Threads: candle's CPU matmul (gemm, on rayon) reads `RAYON_NUM_THREADS` at every call, and
 //! its elementwise ops on 64 Ki elements or more run on a spinning thread pool sized once, at
@@ -37,8 +40,13 @@ fn default_detector() -> WorldModelConfig {
 /// distance, sigma deviation and the phase-normalised uncertainty's step profile), here fitted
 /// on synthetic episodes.
 fn default_detector_ensemble(member: &WorldModelConfig) -> Ensemble {
+    ensemble_of(member, ENSEMBLE)
+}
+
+/// [`default_detector_ensemble`] with `members` members.
+fn ensemble_of(member: &WorldModelConfig, members: usize) -> Ensemble {
     let ensemble = Ensemble::new(
-        (0..ENSEMBLE).map(|s| WorldModel::new(member.clone(), s as u64, &Device::Cpu).unwrap()).collect(),
+        (0..members).map(|s| WorldModel::new(member.clone(), s as u64, &Device::Cpu).unwrap()).collect(),
     )
     .unwrap();
     let eps = episodes(member, 4, 20);
@@ -144,11 +152,14 @@ fn scoring(c: &mut Criterion) {
     // before the engine, in the same run.
     let paper_model = Ensemble::single(WorldModel::new(paper.clone(), 0, &Device::Cpu).unwrap()).unwrap();
     let detector = default_detector_ensemble(&member);
+    let step_local = WorldModelConfig { step_local_blocks: 1, ..member.clone() };
     let cases = [
         ("paper", paper_model.clone(), &paper),
         ("paper_candle", paper_model.with_engine(false).unwrap(), &paper),
         ("default_detector", detector.clone(), &member),
         ("default_detector_candle", detector.with_engine(false).unwrap(), &member),
+        ("default_detector_step_local", default_detector_ensemble(&step_local), &step_local),
+        ("default_detector_3_members", ensemble_of(&member, 3), &member),
     ];
     let peak = one_core_peak_gflops();
     // WM_BENCH_RATES=0 skips these (for a profile of criterion's cases alone).

@@ -56,6 +56,15 @@ pub struct WorldModelConfig {
     pub heads: usize,
     /// Transformer blocks (at least 1).
     pub blocks: usize,
+    /// How many of the first blocks are step-local: their attention stays within each step's
+    /// own `N` tokens, and the time embedding is added only after them, at the input of the
+    /// first block that attends across steps. A step-local block's output depends on its step
+    /// alone, so a scorer computes it once per step, when the step arrives, and keeps it in the
+    /// step's cached embedding, like a key-value cache: each scoring step then runs only the
+    /// blocks that attend across time (issue 25's "do less work per step"). 0 (the default, and
+    /// every model trained before): every block attends across the window, causally in time.
+    /// Must be less than `blocks`.
+    pub step_local_blocks: usize,
     /// MLP hidden width as a multiple of `d_model`.
     pub mlp_ratio: usize,
     /// Lower bound of the predicted log-sigma (sigma = exp of it). The default -0.5 (sigma >=
@@ -100,6 +109,7 @@ impl Default for WorldModelConfig {
             d_model: 128,
             heads: 4,
             blocks: 2,
+            step_local_blocks: 0,
             mlp_ratio: 4,
             log_sigma_min: -0.5,
             log_sigma_max: 2.0,
@@ -183,6 +193,9 @@ impl WorldModelConfig {
                 height: self.latent_height,
                 width: self.latent_width,
             });
+        }
+        if self.step_local_blocks >= self.blocks {
+            return Err(ConfigError::StepLocalBlocks { step_local: self.step_local_blocks, blocks: self.blocks });
         }
         if !self.d_model.is_multiple_of(self.heads) {
             return Err(ConfigError::HeadsDoNotDivide { d_model: self.d_model, heads: self.heads });
@@ -365,6 +378,10 @@ mod tests {
         assert!(matches!(bad.validate(), Err(ConfigError::PatchDoesNotDivide { patch: 5, height: 12, width: 12 })));
         let bad = WorldModelConfig { heads: 3, ..c.clone() };
         assert!(matches!(bad.validate(), Err(ConfigError::HeadsDoNotDivide { .. })));
+        // At least one block must attend across steps.
+        WorldModelConfig { step_local_blocks: 1, ..c.clone() }.validate().unwrap();
+        let bad = WorldModelConfig { step_local_blocks: 2, ..c.clone() };
+        assert!(matches!(bad.validate(), Err(ConfigError::StepLocalBlocks { step_local: 2, blocks: 2 })));
         let bad = WorldModelConfig { log_sigma_min: 1.0, log_sigma_max: 1.0, ..c.clone() };
         assert!(matches!(bad.validate(), Err(ConfigError::LogSigmaBounds { .. })));
         // P = 2: a state std of one entry, or one that is zero, is refused and named.

@@ -88,6 +88,19 @@ pub(crate) struct Engine {
     heads: usize,
     sa_dim: usize,
     residual: bool,
+    /// Step-local blocks ([`WorldModelConfig::step_local_blocks`]): run in [`Self::embed`].
+    local: usize,
+}
+
+/// What a block's queries attend to (as [`crate::net`]'s).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Attention {
+    /// Every token of the window, each to the steps up to its own.
+    Causal,
+    /// The last step's tokens only, over the whole window.
+    LastStep,
+    /// Each step's tokens among themselves.
+    StepLocal,
 }
 
 /// Floating-point operations of one robot-step of `members` members of config `c`: the new
@@ -99,7 +112,15 @@ pub(crate) fn step_flops(c: &WorldModelConfig, members: usize) -> u64 {
     let (t, hidden, sa) = (c.history * n, c.mlp_ratio * d, c.state_dim + c.action_dim);
     let mut macs = n * f * d + sa * d;
     for i in 0..c.blocks {
-        let tq = if i + 1 == c.blocks { n } else { t };
+        // Queries tq (keys t): a step-local block's run once, on the new step (N of N); the last
+        // block's on the last step (N of T); the others' on the window (T of T).
+        let (tq, t) = if i < c.step_local_blocks {
+            (n, n)
+        } else if i + 1 == c.blocks {
+            (n, t)
+        } else {
+            (t, t)
+        };
         // q for tq rows, k and v for t; logits and their product with v; out; the MLP.
         macs += tq * d * d + 2 * t * d * d + 2 * tq * t * d + tq * d * d + 2 * tq * d * hidden;
     }
@@ -207,6 +228,7 @@ impl Engine {
             heads: c.heads,
             sa_dim: c.state_dim + c.action_dim,
             residual: c.residual,
+            local: c.step_local_blocks,
         })
     }
 
@@ -216,7 +238,8 @@ impl Engine {
     }
 
     /// Every member's step embeddings of `rows` steps: `tokens [R, N, f]`, `state_action
-    /// [R, P + A]` into `out [K, R, N, d]`.
+    /// [R, P + A]` into `out [K, R, N, d]` (through the step-local blocks, if any, with
+    /// `pos_space` added before them).
     pub(crate) fn embed(&self, tokens: &[f32], state_action: &[f32], rows: usize, out: &mut [f32]) {
         let (n, d) = (self.n, self.d);
         let per = rows * n * d;
@@ -234,14 +257,23 @@ impl Engine {
                     || {
                         for (r, out) in out.chunks_exact_mut(n * d).enumerate() {
                             let sa = &sa[r * d..(r + 1) * d];
-                            for tok in out.chunks_exact_mut(d) {
-                                for (o, &v) in tok.iter_mut().zip(sa) {
-                                    *o += v;
+                            for (at, tok) in out.chunks_exact_mut(d).enumerate() {
+                                let ps = &m.pos_space[at * d..(at + 1) * d];
+                                for ((o, &v), &p) in tok.iter_mut().zip(sa).zip(ps) {
+                                    *o += v + if self.local > 0 { p } else { 0.0 };
                                 }
                             }
                         }
                     },
                 );
+                if self.local > 0 {
+                    // Each step a window of its own N tokens.
+                    sized(&mut s.x, per).copy_from_slice(out);
+                    for blk in &m.blocks[..self.local] {
+                        self.block(blk, s, rows, n, Attention::StepLocal);
+                    }
+                    out.copy_from_slice(&s.x[..per]);
+                }
             }
         });
     }
@@ -279,18 +311,20 @@ impl Engine {
                         for win in x.chunks_exact_mut(t * d) {
                             for (i, tok) in win.chunks_exact_mut(d).enumerate() {
                                 let (step, at) = (i / n, i % n);
+                                // pos_space is in the embedding already after step-local blocks.
                                 let ps = &member.pos_space[at * d..(at + 1) * d];
                                 let pt = &member.pos_time[step * d..(step + 1) * d];
                                 for ((o, &a), &b) in tok.iter_mut().zip(ps).zip(pt) {
-                                    *o = *o + a + b;
+                                    *o = *o + if self.local == 0 { a } else { 0.0 } + b;
                                 }
                             }
                         }
                     },
                 );
                 let last = member.blocks.len() - 1;
-                for (i, blk) in member.blocks.iter().enumerate() {
-                    self.block(blk, s, rows, i == last);
+                for (i, blk) in member.blocks.iter().enumerate().skip(self.local) {
+                    let attention = if i == last { Attention::LastStep } else { Attention::Causal };
+                    self.block(blk, s, rows, t, attention);
                 }
                 // s.last: [R N, d], the last step's tokens after the last block.
                 let y = sized(&mut s.h, rows * n * d);
@@ -350,12 +384,13 @@ impl Engine {
         });
     }
 
-    /// One pre-norm block over the residual stream `s.x [R T, d]`. The last block computes
-    /// queries for each window's last step only and leaves its output in `s.last [R N, d]`;
-    /// earlier blocks update `s.x` in place.
-    fn block(&self, blk: &Block, s: &mut Scratch, rows: usize, last_only: bool) {
+    /// One pre-norm block over the residual stream `s.x [R T, d]` of R windows of `t` tokens
+    /// (a step-local block: R steps, `t = N`). The last block computes queries for each
+    /// window's last step only and leaves its output in `s.last [R N, d]`; other blocks update
+    /// `s.x` in place.
+    fn block(&self, blk: &Block, s: &mut Scratch, rows: usize, t: usize, attention: Attention) {
         let (n, d) = (self.n, self.d);
-        let t = self.hist * n;
+        let last_only = attention == Attention::LastStep;
         let (nh, dh) = (self.heads, d / self.heads);
         let tq = if last_only { n } else { t };
         let x = &s.x[..rows * t * d];
@@ -393,10 +428,11 @@ impl Engine {
                         let v = &v[r * t * d + hd * dh..];
                         for i in (0..tq).step_by(4) {
                             let queries = (tq - i).min(4);
-                            // The keys query i sees: steps up to its own (all, for the last step).
+                            // The keys query i sees: steps up to its own (all, for the last step
+                            // and in a step-local block).
                             let mut keys = [0usize; 4];
                             for (qi, k) in keys.iter_mut().enumerate().take(queries) {
-                                *k = if last_only { t } else { ((i + qi) / n + 1) * n };
+                                *k = if attention == Attention::Causal { ((i + qi) / n + 1) * n } else { t };
                             }
                             let at = (r * tq + i) * d + hd * dh;
                             let io = Attend4 {
@@ -737,6 +773,25 @@ mod tests {
         let mut c = tiny();
         c.prior_scale = 0.7;
         c.prior_hidden = 8;
+        engine_agrees_with_the_network(&c);
+    }
+
+    #[test]
+    fn with_step_local_blocks_too() {
+        // One step-local block before the last (its output inside the step embeddings), and
+        // one before a causal block and the last.
+        for (blocks, local) in [(2, 1), (3, 1)] {
+            let mut c = tiny();
+            c.prior_scale = 0.7;
+            c.prior_hidden = 8;
+            c.blocks = blocks;
+            c.step_local_blocks = local;
+            engine_agrees_with_the_network(&c);
+        }
+    }
+
+    fn engine_agrees_with_the_network(c: &WorldModelConfig) {
+        let c = c.clone();
         let ms: Vec<WorldModel> = (0..3).map(|s| WorldModel::new(c.clone(), 40 + s, &Device::Cpu).unwrap()).collect();
         let ts: Vec<&[Tensor]> = ms.iter().map(|m| m.tensors()).collect();
         let net = Net::new(&c, ms[0].specs(), &ts, &Device::Cpu).unwrap();
@@ -794,5 +849,9 @@ mod tests {
         let c = tiny();
         assert_eq!(step_flops(&c, 1), 353_440);
         assert_eq!(step_flops(&c, 2), 2 * 353_440);
+        // Block 0 step-local: the new step's 12 queries over its 12 keys, 3072 + 6144 + 4608 +
+        // 3072 + 12288 = 29184 in place of 115200: 90704 multiply-adds.
+        let local = WorldModelConfig { step_local_blocks: 1, ..tiny() };
+        assert_eq!(step_flops(&local, 1), 181_408);
     }
 }

@@ -22,6 +22,14 @@ pub enum ConfigError {
         /// Latent width.
         width: usize,
     },
+    /// No block would attend across steps.
+    #[error("world model config: step_local_blocks {step_local} must be less than blocks {blocks} (at least one block attends across steps)")]
+    StepLocalBlocks {
+        /// Step-local blocks asked for.
+        step_local: usize,
+        /// Blocks.
+        blocks: usize,
+    },
     /// The heads do not divide the model width.
     #[error("world model config: heads {heads} must divide d_model {d_model}")]
     HeadsDoNotDivide {

@@ -7,7 +7,10 @@
 //! `(c, di, dj)`. A step is `N = V (h/p)(w/p)` tokens; the model sees `H N` tokens, step-major.
 //! Every token of step `i` gets `Linear(patch) + Linear([state_i, action_i]) + pos_space[n] +
 //! pos_time[i]`. Attention is causal in time: a token of step `i` sees every token of steps
-//! `<= i`. The last block computes queries for the last step's tokens only (the heads read
+//! `<= i`. With `step_local_blocks` (`L`) above 0 the first `L` blocks are step-local instead: a
+//! token sees only its own step's `N` tokens, and `pos_time[i]` is added after them, so those
+//! blocks run once per step, inside [`Net::embed_steps`], and a window's cached step
+//! embeddings already hold their output. The last block computes queries for the last step's tokens only (the heads read
 //! nothing else, so this equals the full computation at a fraction of the cost). Heads on the
 //! last step's tokens give `mu` and `log_sigma = lo + (hi - lo) (tanh(raw) + 1) / 2` per latent
 //! element, and the mean-pooled last-step tokens (the model's last hidden features) give the
@@ -160,9 +163,9 @@ pub(crate) struct Net {
     /// `[T, T]`: 0 where the key's step is at most the query's, -inf elsewhere.
     mask: Tensor,
     /// With fixed weights (no training variables): the fused scoring ops of [`crate::fused`]
-    /// for SiLU and the first blocks' attention softmax (`[T, T]`, masked) and the last
-    /// block's (`[N, T]`, unmasked).
-    fused: Option<(fused::Softmax, fused::Softmax)>,
+    /// for SiLU and the attention softmax of the blocks across time (`[T, T]`, masked), of the
+    /// last block (`[N, T]`, unmasked) and of the step-local blocks (`[N, N]`, unmasked).
+    fused: Option<(fused::Softmax, fused::Softmax, fused::Softmax)>,
     /// The sigma head reads its input through a stop-gradient (the "faithful" split of
     /// [`crate::VarianceLoss::Faithful`]); no effect on values.
     sigma_stop_gradient: bool,
@@ -230,7 +233,11 @@ impl Net {
             },
             fused: fixed.then(|| {
                 let scale = 1.0 / ((c.d_model / c.heads) as f32).sqrt();
-                (fused::Softmax::new(scale, t, t, Some(&mask)), fused::Softmax::new(scale, n, t, None))
+                (
+                    fused::Softmax::new(scale, t, t, Some(&mask)),
+                    fused::Softmax::new(scale, n, t, None),
+                    fused::Softmax::new(scale, n, n, None),
+                )
             }),
             mask: Tensor::from_vec(mask, (t, t), device)?,
             sigma_stop_gradient: false,
@@ -248,8 +255,9 @@ impl Net {
     }
 
     /// The part of the input that depends on one step alone, `Linear(patch) + Linear([state,
-    /// action])` for each token and member: `tokens [R, N, C p p]` and `state_action [R, P + A]`
-    /// of R steps (the same for every member) give `[K, R, N, d]`.
+    /// action])` for each token and member (and, with step-local blocks, `+ pos_space` through
+    /// those blocks): `tokens [R, N, C p p]` and `state_action [R, P + A]` of R steps (the same
+    /// for every member) give `[K, R, N, d]`.
     pub(crate) fn embed_steps(&self, tokens: &Tensor, state_action: &Tensor) -> Result<Tensor, ModelError> {
         let c = &self.config;
         let (n, f, d, k) = (c.tokens_per_step(), c.token_features(), c.d_model, self.members);
@@ -262,7 +270,14 @@ impl Net {
         // A broadcast input: gemm reads the same rows for every member, nothing is copied.
         let x = self.patch.forward(&tokens.reshape((1, r * n, f))?.broadcast_as((k, r * n, f))?)?;
         let sa = self.state_action.forward(&state_action.unsqueeze(0)?.broadcast_as((k, r, sa_dim))?)?;
-        Ok(x.reshape((k, r, n, d))?.broadcast_add(&sa.reshape((k, r, 1, d))?)?)
+        let mut x = x.reshape((k, r, n, d))?.broadcast_add(&sa.reshape((k, r, 1, d))?)?;
+        if c.step_local_blocks > 0 {
+            x = x.broadcast_add(&self.pos_space.reshape((k, 1, n, d))?)?;
+            for blk in &self.blocks[..c.step_local_blocks] {
+                x = self.block(blk, &x, Attention::StepLocal)?;
+            }
+        }
+        Ok(x)
     }
 
     /// Predicts the step after B windows given as step embeddings `embedded [K, B, H, N, d]`
@@ -303,13 +318,16 @@ impl Net {
             ("last step tokens [B, N, C p p]", last_tokens, vec![b, n, f]),
             ("last step state-action [B, P + A]", last_state_action, vec![b, sa_dim]),
         ])?;
-        let mut x = embedded
-            .broadcast_add(&self.pos_space.reshape((k, 1, 1, n, d))?)?
-            .broadcast_add(&self.pos_time.reshape((k, 1, hist, 1, d))?)?
-            .reshape((k, b, hist * n, d))?;
+        // pos_space is in the embeddings already after step-local blocks.
+        let mut x = if c.step_local_blocks == 0 {
+            embedded.broadcast_add(&self.pos_space.reshape((k, 1, 1, n, d))?)?
+        } else {
+            embedded.clone()
+        };
+        x = x.broadcast_add(&self.pos_time.reshape((k, 1, hist, 1, d))?)?.reshape((k, b, hist * n, d))?;
         let last = self.blocks.len() - 1;
-        for (i, blk) in self.blocks.iter().enumerate() {
-            x = self.block(blk, &x, i == last)?;
+        for (i, blk) in self.blocks.iter().enumerate().skip(c.step_local_blocks) {
+            x = self.block(blk, &x, if i == last { Attention::LastStep } else { Attention::Causal })?;
         }
         // x: [K, B, N, d], the last step's tokens.
         let y = self.head_norm.forward(&x.reshape((k, b * n, d))?)?;
@@ -337,9 +355,11 @@ impl Net {
         if self.fused.is_some() { fused::silu(x) } else { x.silu() }
     }
 
-    /// One pre-norm transformer block over `x [K, B, T, d]`. With `last_only`, queries (and the
-    /// output) are the last step's `N` tokens only: `[K, B, N, d]`.
-    fn block(&self, blk: &Block, x: &Tensor, last_only: bool) -> candle_core::Result<Tensor> {
+    /// One pre-norm transformer block over `x [K, B, T, d]`. With [`Attention::LastStep`],
+    /// queries (and the output) are the last step's `N` tokens only: `[K, B, N, d]`; with
+    /// [`Attention::StepLocal`], `x` is `[K, R, N, d]`, R steps each on its own.
+    fn block(&self, blk: &Block, x: &Tensor, attention: Attention) -> candle_core::Result<Tensor> {
+        let last_only = attention == Attention::LastStep;
         let c = &self.config;
         let (k, b, t, d) = x.dims4()?;
         let (nh, dh, n) = (c.heads, d / c.heads, c.tokens_per_step());
@@ -360,10 +380,14 @@ impl Net {
         // q, k, v: [K B, heads, T(q), dh].
         let logits = q.matmul(&kk.t()?)?;
         let att = match &self.fused {
-            Some((all, last)) => logits.apply_op1_no_bwd(if last_only { last } else { all })?,
+            Some((all, last, local)) => logits.apply_op1_no_bwd(match attention {
+                Attention::Causal => all,
+                Attention::LastStep => last,
+                Attention::StepLocal => local,
+            })?,
             None => {
                 let mut att = (logits * (1.0 / (dh as f64).sqrt()))?;
-                if !last_only {
+                if attention == Attention::Causal {
                     att = att.broadcast_add(&self.mask)?;
                 }
                 candle_nn::ops::softmax(&att, D::Minus1)?
@@ -377,6 +401,17 @@ impl Net {
         let h = blk.fc2.forward(&self.silu(&blk.fc1.forward(&h)?)?)?;
         x + h.reshape((k, b, tq, d))?
     }
+}
+
+/// What a block's tokens attend to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Attention {
+    /// Every token of the window, each to the steps up to its own.
+    Causal,
+    /// Only the last step's tokens are queries, over the whole window (the last block).
+    LastStep,
+    /// Each step's tokens among themselves (a step-local block).
+    StepLocal,
 }
 
 /// Checks a window of inputs against the configuration (`tokens [B, H, N, C p p]`,
@@ -451,8 +486,8 @@ pub(crate) mod tests {
         let vals: Vec<f32> = (0..2 * 2 * t * d).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
         let x = Tensor::from_vec(vals, (2, 2, t, d), &Device::Cpu).unwrap();
         let blk = &net.blocks[0];
-        let full = net.block(blk, &x, false).unwrap().narrow(2, t - n, n).unwrap();
-        let pruned = net.block(blk, &x, true).unwrap();
+        let full = net.block(blk, &x, Attention::Causal).unwrap().narrow(2, t - n, n).unwrap();
+        let pruned = net.block(blk, &x, Attention::LastStep).unwrap();
         let diff = max_diff(&full, &pruned);
         assert!(diff < 1e-5, "{diff}");
     }
@@ -472,7 +507,7 @@ pub(crate) mod tests {
         }
         let run = |v: Vec<f32>| {
             let x = Tensor::from_vec(v, (1, 1, t, d), &Device::Cpu).unwrap();
-            net.block(&net.blocks[0], &x, false).unwrap().narrow(2, 0, n).unwrap().flatten_all().unwrap()
+            net.block(&net.blocks[0], &x, Attention::Causal).unwrap().narrow(2, 0, n).unwrap().flatten_all().unwrap()
         };
         assert_eq!(max_diff(&run(a), &run(bvals)), 0.0);
     }

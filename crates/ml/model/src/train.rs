@@ -475,6 +475,9 @@ mod tests {
             let cfg = TrainConfig { model: model.clone(), fed_back_state, variance_loss, ..Default::default() };
             gradients_reach_every_trainable_variable(&cfg, &data);
         }
+        // A step-local first block (pos_time after it).
+        let local = WorldModelConfig { step_local_blocks: 1, ..model.clone() };
+        gradients_reach_every_trainable_variable(&TrainConfig { model: local, ..Default::default() }, &data);
         // With a randomized prior: the prior's weights get no update, everything else trains.
         let with_prior = WorldModelConfig { prior_scale: 1.0, prior_hidden: 8, ..model };
         let cfg = TrainConfig { model: with_prior, ..Default::default() };
