@@ -18,7 +18,15 @@ pub struct TokenizerConfig {
     pub shm: ShmConfig,
     /// The encoder.
     pub encoder: EncoderConfig,
-    /// Most camera views per encoder run (frames are batched across views and robots).
+    /// Most camera views per encoder run (frames are batched across views and robots). A batch
+    /// is run once the next frame might not fit (a frame has up to `MAX_VIEWS` = 8 views), and
+    /// its latents are published when the whole batch is encoded. The default, 8, is therefore
+    /// one frame per run, published at once: on this project's 2-core machine with the shipped
+    /// detector (`wmwatch load`, README "Load") it sustained 56 robots (capture->score p99 57.8
+    /// ms, tokenizer 55 % of a core) where 32 (batches of up to 29 views) failed at 48 (p99
+    /// 147 ms, tokenizer 78 %): a MobileNetV2 pass over one 128 px frame keeps its activations
+    /// in the core's cache, a batch of many does not, and the scorer starts on the first robots
+    /// while the tokenizer encodes the next.
     pub max_batch: usize,
     /// Longest a view waits for its batch to fill, in milliseconds.
     pub max_wait_ms: f64,
@@ -37,7 +45,7 @@ impl Default for TokenizerConfig {
             service: ServiceCommon::with_metrics_port(9102),
             shm: ShmConfig::default(),
             encoder: EncoderConfig::default(),
-            max_batch: 32,
+            max_batch: wmwatch_proto::shm::MAX_VIEWS as usize,
             max_wait_ms: 5.0,
             zenoh_latents: false,
             zenoh_queue: 256,

@@ -104,6 +104,11 @@ pub struct LoadArgs {
     /// default: the whole batch).
     #[arg(long)]
     pub encoder_run_frames: Option<usize>,
+    /// Most views in one tokenizer batch (the tokenizer's `--max-batch`, default 8, one frame): a batch's
+    /// latents are published when the whole batch is encoded, so smaller batches let the
+    /// scorer start on the first robots while the tokenizer encodes the next.
+    #[arg(long)]
+    pub encoder_max_batch: Option<usize>,
     /// Threads the scorer scores a batch's robots on (its `--threads`).
     #[arg(long, default_value_t = 1)]
     pub scorer_threads: usize,
@@ -402,6 +407,9 @@ async fn level(
     tok.extend(["--encoder", &setup.encoder, "--input-size", &size, "--threads", "1"].map(String::from));
     if let Some(r) = args.encoder_run_frames {
         tok.extend(["--run-frames".into(), r.to_string()]);
+    }
+    if let Some(b) = args.encoder_max_batch {
+        tok.extend(["--max-batch".into(), b.to_string()]);
     }
     let mut scorer = common("scorer", port + 2);
     scorer.extend(cfg.clone());
