@@ -45,10 +45,9 @@ fn default_detector_ensemble(member: &WorldModelConfig) -> Ensemble {
 
 /// [`default_detector_ensemble`] with `members` members.
 fn ensemble_of(member: &WorldModelConfig, members: usize) -> Ensemble {
-    let ensemble = Ensemble::new(
-        (0..members).map(|s| WorldModel::new(member.clone(), s as u64, &Device::Cpu).unwrap()).collect(),
-    )
-    .unwrap();
+    let ensemble =
+        Ensemble::new((0..members).map(|s| WorldModel::new(member.clone(), s as u64, &Device::Cpu).unwrap()).collect())
+            .unwrap();
     let eps = episodes(member, 4, 20);
     let mut stats = NominalStats::fit(&ensemble, &eps, 64, 64, &mut |_, _| {}).unwrap();
     stats.step_profile = wmwatch_model::nominal_fit::fit_step_profile(&ensemble, &eps).unwrap();
@@ -89,7 +88,9 @@ fn one_core_peak_gflops() -> Option<(f64, &'static str)> {
             }
             let mut out = [0.0f32; 8];
             // SAFETY: out holds 8 floats.
-            unsafe { _mm256_storeu_ps(out.as_mut_ptr(), a.iter().fold(_mm256_setzero_ps(), |s, &x| _mm256_add_ps(s, x))) };
+            unsafe {
+                _mm256_storeu_ps(out.as_mut_ptr(), a.iter().fold(_mm256_setzero_ps(), |s, &x| _mm256_add_ps(s, x)))
+            };
             out.iter().sum()
         }
         let (lanes, name, run): (f64, &'static str, fn() -> f32) = if std::is_x86_feature_detected!("avx512f") {
@@ -190,8 +191,11 @@ fn scoring(c: &mut Criterion) {
             "{name}: {:.1} MFLOP a robot-step; batch 64: {:.3} ms a robot-step, {gflops:.1} GFLOP/s{}",
             flops / 1e6,
             per_robot * 1e3,
-            peak.map(|(p, width)| format!(" ({:.0} % of one core's {width} peak, {p:.0} GFLOP/s measured)", 100.0 * gflops / p))
-                .unwrap_or_default()
+            peak.map(|(p, width)| format!(
+                " ({:.0} % of one core's {width} peak, {p:.0} GFLOP/s measured)",
+                100.0 * gflops / p
+            ))
+            .unwrap_or_default()
         );
     }
     let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();

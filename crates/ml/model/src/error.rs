@@ -23,7 +23,9 @@ pub enum ConfigError {
         width: usize,
     },
     /// No block would attend across steps.
-    #[error("world model config: step_local_blocks {step_local} must be less than blocks {blocks} (at least one block attends across steps)")]
+    #[error(
+        "world model config: step_local_blocks {step_local} must be less than blocks {blocks} (at least one block attends across steps)"
+    )]
     StepLocalBlocks {
         /// Step-local blocks asked for.
         step_local: usize,
