@@ -23,6 +23,7 @@ use candle_core::Tensor;
 use crate::config::{ParamSpec, WorldModelConfig};
 use crate::error::ModelError;
 use crate::fastmath::{self, lanes};
+use crate::net::Attention;
 
 /// LayerNorm epsilon (as [`crate::net`]'s).
 const NORM_EPS: f32 = 1e-5;
@@ -90,17 +91,6 @@ pub(crate) struct Engine {
     residual: bool,
     /// Step-local blocks ([`WorldModelConfig::step_local_blocks`]): run in [`Self::embed`].
     local: usize,
-}
-
-/// What a block's queries attend to (as [`crate::net`]'s).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Attention {
-    /// Every token of the window, each to the steps up to its own.
-    Causal,
-    /// The last step's tokens only, over the whole window.
-    LastStep,
-    /// Each step's tokens among themselves.
-    StepLocal,
 }
 
 /// Floating-point operations of one robot-step of `members` members of config `c`: the new

@@ -403,9 +403,9 @@ impl Net {
     }
 }
 
-/// What a block's tokens attend to.
+/// What a block's tokens attend to (the network's and the scoring engine's blocks alike).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Attention {
+pub(crate) enum Attention {
     /// Every token of the window, each to the steps up to its own.
     Causal,
     /// Only the last step's tokens are queries, over the whole window (the last block).
