@@ -23,7 +23,7 @@ pub struct TokenizerConfig {
     /// its latents are published when the whole batch is encoded. The default, 8, is therefore
     /// one frame per run, published at once: on this project's 2-core machine with the shipped
     /// detector (`wmwatch load`, README "Load") it sustained 56 robots (capture->score p99 57.8
-    /// ms, tokenizer 55 % of a core) where 32 (batches of up to 29 views) failed at 48 (p99
+    /// ms, tokenizer 55 % of a core) where 32 (a run once 25 single-view frames wait) failed at 48 (p99
     /// 147 ms, tokenizer 78 %): a MobileNetV2 pass over one 128 px frame keeps its activations
     /// in the core's cache, a batch of many does not, and the scorer starts on the first robots
     /// while the tokenizer encodes the next.
