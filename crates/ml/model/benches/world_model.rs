@@ -165,7 +165,9 @@ fn scoring(c: &mut Criterion) {
     let peak = one_core_peak_gflops();
     // WM_BENCH_RATES=0 skips these (for a profile of criterion's cases alone).
     let rates = std::env::var("WM_BENCH_RATES").map_or(true, |v| v != "0");
-    for (name, model, cfg) in cases.iter().filter(|_| rates) {
+    // WM_BENCH_CASE=name times that case's rate alone (for a profile of it).
+    let only = std::env::var("WM_BENCH_CASE").ok();
+    for (name, model, cfg) in cases.iter().filter(|(name, ..)| rates && only.as_deref().is_none_or(|o| o == *name)) {
         let flops = model.step_flops() as f64;
         let eps = episodes(cfg, 64, 2);
         let ids: Vec<String> = (0..64).map(|i| format!("robot{i}")).collect();

@@ -1,4 +1,4 @@
-//! `exp` for the scoring loops, written so that the compiler vectorises a loop over it (the C
+//! `exp` and `ln` for the scoring loops, written so that the compiler vectorises a loop over it (the C
 //! library's `expf` is a call per element, most of a scoring step's elementwise time at the
 //! default detector's 5 x 8192 elements).
 //!
@@ -6,6 +6,12 @@
 //! polynomial of `exp(r)` (truncation error `r^7 / 7! < 1.2e-7` relative), scaled by `2^n`
 //! through the exponent bits. Inputs are clamped to `[-87, 88]`, so the result is never
 //! subnormal nor infinite: below `e^-87` it returns about `1.6e-38`, above `e^88` about `1.7e38`.
+//!
+//! `ln`: `x = 2^e m` with `m` in `[sqrt(1/2), sqrt(2))` from the float's bits, and
+//! `ln m = 2 atanh(s)`, `s = (m - 1) / (m + 1)`, `|s| < 0.172`, by its odd series to `s^11`
+//! (truncation `2 s^13 / 13 < 2e-11`): a few ulps of the C library's `logf` for positive normal
+//! `x`. It is NaN for `x <= 0` and NaN, and wrong for subnormal and infinite `x` (the scores
+//! never take it of those).
 
 /// `1 / ln 2`.
 const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -26,6 +32,36 @@ pub fn exp(x: f32) -> f32 {
     let r = (x - nf * LN2_HI) - nf * LN2_LO;
     let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
     p * f32::from_bits(((n + 127) as u32) << 23)
+}
+
+/// `ln x` to a few ulps for positive normal `x` (see the module docs); NaN for `x <= 0` or NaN.
+#[inline(always)]
+pub fn ln(x: f32) -> f32 {
+    let bits = x.to_bits() as i32;
+    // The exponent with m in [sqrt(1/2), sqrt(2)): shift the mantissa range by sqrt(1/2)'s bits.
+    let offset = bits.wrapping_sub(0x3f35_04f3);
+    let e = offset >> 23;
+    let m = f32::from_bits(bits.wrapping_sub(e << 23) as u32);
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let series = 1.0 + s2 * (1.0 / 3.0 + s2 * (1.0 / 5.0 + s2 * (1.0 / 7.0 + s2 * (1.0 / 9.0 + s2 * (1.0 / 11.0)))));
+    let y = e as f32 * std::f32::consts::LN_2 + 2.0 * s * series;
+    if x > 0.0 { y } else { f32::NAN }
+}
+
+/// Sum of `f(a[i], b[i])` in f64, in 8 interleaved lanes (so that it vectorises; the order of
+/// additions differs from a plain loop's).
+#[inline(always)]
+pub(crate) fn sum2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f64) -> f64 {
+    assert_eq!(a.len(), b.len(), "sum2: lengths");
+    let mut acc = [0.0f64; 8];
+    for (a, b) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+        for i in 0..8 {
+            acc[i] += f(a[i], b[i]);
+        }
+    }
+    let rest = a.len() / 8 * 8;
+    acc.iter().sum::<f64>() + a[rest..].iter().zip(&b[rest..]).map(|(&a, &b)| f(a, b)).sum::<f64>()
 }
 
 /// Runs `f` compiled for AVX-512 where the CPU has it (16 lanes), else for AVX2 and FMA where
@@ -97,6 +133,40 @@ mod tests {
             assert!(y.is_normal(), "{x} -> {y}");
         }
         assert!(exp(f32::NEG_INFINITY).is_normal() && exp(f32::INFINITY).is_normal());
+    }
+
+    #[test]
+    fn ln_matches_the_c_library() {
+        let mut worst = 0.0f64;
+        let mut x = f32::MIN_POSITIVE;
+        while x < 1e38 {
+            let want = f64::from(x).ln();
+            let got = f64::from(ln(x));
+            // Relative where ln x is away from 0, absolute near x = 1.
+            worst = worst.max((got - want).abs() / want.abs().max(1.0));
+            x *= 1.000_173;
+        }
+        assert!(worst < 3e-7, "worst error {worst}");
+        assert_eq!(ln(1.0), 0.0);
+        assert!((ln(std::f32::consts::E) - 1.0).abs() < 2e-7);
+        for x in [0.0f32, -1.0, f32::NAN, f32::NEG_INFINITY] {
+            assert!(ln(x).is_nan(), "ln({x})");
+        }
+        // Vectorised, the same values.
+        let xs: Vec<f32> = (1..2000).map(|i| i as f32 * 0.37).collect();
+        let fast: Vec<f32> = simd(|| xs.iter().map(|&x| ln(x)).collect());
+        for (&x, &y) in xs.iter().zip(&fast) {
+            assert!((y - ln(x)).abs() <= 2.0 * f32::EPSILON * ln(x).abs().max(1.0), "{x}");
+        }
+    }
+
+    #[test]
+    fn sum2_is_the_sum() {
+        let a: Vec<f32> = (0..1003).map(|i| i as f32 * 0.5).collect();
+        let b: Vec<f32> = (0..1003).map(|i| 1.0 - i as f32).collect();
+        let want: f64 = a.iter().zip(&b).map(|(&x, &y)| f64::from(x) * f64::from(y)).sum();
+        let got = sum2(&a, &b, |x, y| f64::from(x) * f64::from(y));
+        assert!((got - want).abs() < 1e-9 * want.abs(), "{got} vs {want}");
     }
 
     #[test]

@@ -165,6 +165,26 @@ impl NominalStats {
         s / n.max(1) as f64
     }
 
+    /// [`Self::sigma_deviation`] of a slice, in f64 lanes (so that it vectorises).
+    pub fn sigma_deviation_of(&self, log_std: &[f32]) -> f64 {
+        let n = log_std.len().min(self.log_std_mean.len());
+        let (v, m, sd) = (&log_std[..n], &self.log_std_mean[..n], &self.log_std_std[..n]);
+        let s = crate::fastmath::simd(
+            #[inline(always)]
+            || {
+                let mut acc = [0.0f64; 8];
+                for ((v, m), sd) in v.chunks_exact(8).zip(m.chunks_exact(8)).zip(sd.chunks_exact(8)) {
+                    for i in 0..8 {
+                        acc[i] += (f64::from(v[i]) - m[i]).abs() / sd[i];
+                    }
+                }
+                let rest = n / 8 * 8;
+                acc.iter().sum::<f64>() + (rest..n).map(|i| (f64::from(v[i]) - m[i]).abs() / sd[i]).sum::<f64>()
+            },
+        );
+        s / n.max(1) as f64
+    }
+
     /// Writes the statistics to a safetensors file.
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
         let (k, d, l) = (self.members, self.width, self.log_std_mean.len());

@@ -152,6 +152,8 @@ pub struct ScoreState {
     window: VecDeque<Vec<f32>>,
     /// The prediction for the next step.
     predicted: Option<Predicted>,
+    /// The buffers of the prediction before, once read, for the next one.
+    spare: Option<Predicted>,
     /// The last step's standardised tokens and state, for the step's motion measurements.
     last_tokens: Vec<f32>,
     last_state: Vec<f32>,
@@ -280,7 +282,9 @@ impl ScoreState {
                     let (drift5, drift10) = (drift(5), drift(10));
                     self.tokens = Some(TokenScores { error, surprise, drift5, drift10, residuals });
                 }
-                (Some(mse(&p.mean, tokens)), Some(surprise_of(&p.mu, &p.log_sigma, &p.inv_sigma, tokens)))
+                let errors = (Some(mse(&p.mean, tokens)), Some(surprise_of(&p.mu, &p.log_sigma, &p.inv_sigma, tokens)));
+                self.spare = Some(p);
+                errors
             }
             None => (None, None),
         }
@@ -301,7 +305,6 @@ impl ScoreState {
     }
 }
 
-/// Mean of `(a - b)^2`.
 /// A step's motion measurements from its standardised tokens and state and the last step's:
 /// `(agent_motion, latent_motion)` (see [`MEASUREMENT_NAMES`]); the agent's motion is 0 without
 /// a state.
@@ -315,8 +318,12 @@ pub fn motion_measurements(tokens: &[f32], last_tokens: &[f32], state: &[f32], l
     (agent, mse(tokens, last_tokens))
 }
 
+/// Mean of `(a - b)^2`, summed in f64.
 fn mse(a: &[f32], b: &[f32]) -> f32 {
-    let sum: f64 = a.iter().zip(b).map(|(m, z)| f64::from(m - z).powi(2)).sum();
+    let sum = fastmath::simd(
+        #[inline(always)]
+        || fastmath::sum2(a, b, |m, z| f64::from(m - z).powi(2)),
+    );
     (sum / b.len() as f64) as f32
 }
 
@@ -328,7 +335,7 @@ pub fn surprise(mu: &[f32], sigma: &[f32], z: &[f32]) -> f32 {
 }
 
 /// [`surprise`] from `log sigma_k` and `1 / sigma_k` (what a step keeps of its prediction):
-/// per element one `exp` per member and one `ln`, in f32, summed in f64.
+/// per element one `exp` per member and one `ln`, in f32 ([`fastmath`]'s), summed in f64.
 fn surprise_of(mu: &[f32], log_sigma: &[f32], inv_sigma: &[f32], z: &[f32]) -> f32 {
     fastmath::simd(
         #[inline(always)]
@@ -357,7 +364,7 @@ fn surprise_loops(mu: &[f32], log_sigma: &[f32], inv_sigma: &[f32], z: &[f32]) -
             *t = t.max(v);
         }
     }
-    let mut total = -top.iter().map(|&t| f64::from(t)).sum::<f64>();
+    let mut total = -fastmath::sum2(&top, &top, |t, _| f64::from(t));
     if k > 1 {
         let mut sum = vec![0.0f32; l];
         for m in 0..k {
@@ -365,7 +372,10 @@ fn surprise_loops(mu: &[f32], log_sigma: &[f32], inv_sigma: &[f32], z: &[f32]) -
                 *s += fastmath::exp(v - t);
             }
         }
-        total -= sum.iter().map(|s| f64::from(s.ln())).sum::<f64>();
+        for s in sum.iter_mut() {
+            *s = fastmath::ln(*s);
+        }
+        total -= fastmath::sum2(&sum, &sum, |s, _| f64::from(s));
         total += l as f64 * (k as f64).ln();
     }
     (total / l as f64 + HALF_LN_TAU) as f32
@@ -459,12 +469,15 @@ pub fn score_batch(
         };
         let bound = SigmaBound::new(model);
         for (r, (st, input)) in states.iter_mut().zip(inputs).enumerate() {
-            let mut p = Predicted {
-                mean: vec![0.0; l],
+            let mut p = st.spare.take().unwrap_or_else(|| Predicted {
+                mean: Vec::with_capacity(l),
                 mu: Vec::with_capacity(k * l),
                 log_sigma: Vec::with_capacity(k * l),
                 inv_sigma: Vec::with_capacity(k * l),
-            };
+            });
+            p.mean.resize(l, 0.0);
+            p.mu.clear();
+            p.log_sigma.clear();
             for m in 0..k {
                 let at = (m * rows + r) * l..(m * rows + r + 1) * l;
                 p.mu.extend_from_slice(&mu[at.clone()]);
@@ -549,8 +562,6 @@ fn step_scores(
     let k = p.mu.len() / l;
     let kf = k as f64;
     let nominal = model.nominal();
-    let (mut std_sum, mut spread_sum) = (0.0f64, 0.0f64);
-    let mut log_std = nominal.map(|_| Vec::with_capacity(l));
     // Member by member over contiguous elements (so the loops vectorise): the mixture mean,
     // then the members' spread of mu and mean sigma^2.
     let kr = 1.0 / k as f32;
@@ -565,21 +576,38 @@ fn step_scores(
                 }
             }
             for (mu, inv) in p.mu.chunks_exact(l).zip(p.inv_sigma.chunks_exact(l)) {
-                for e in 0..l {
-                    spread[e] += (mu[e] - p.mean[e]).powi(2) * kr;
-                    aleatoric[e] += kr / (inv[e] * inv[e]);
+                for (((s, a), (&mu, &mean)), &inv) in
+                    spread.iter_mut().zip(aleatoric.iter_mut()).zip(mu.iter().zip(&p.mean)).zip(inv)
+                {
+                    *s += (mu - mean).powi(2) * kr;
+                    *a += kr / (inv * inv);
                 }
             }
         },
     );
-    for (&spread, &aleatoric) in spread.iter().zip(&aleatoric) {
-        let var = aleatoric + spread;
-        std_sum += f64::from(var.sqrt());
-        spread_sum += f64::from(spread.sqrt());
-        if let Some(v) = log_std.as_mut() {
-            v.push(0.5 * f64::from(var.ln()));
-        }
-    }
+    // Per element the predictive std and the members' spread of mu, and the log-std where
+    // the nominal statistics read it; summed in f64 lanes.
+    let log_std = nominal.map(|_| {
+        let mut v = vec![0.0f32; l];
+        fastmath::simd(
+            #[inline(always)]
+            || {
+                for ((o, &s), &a) in v.iter_mut().zip(&spread).zip(&aleatoric) {
+                    *o = 0.5 * fastmath::ln(a + s);
+                }
+            },
+        );
+        v
+    });
+    let (std_sum, spread_sum) = fastmath::simd(
+        #[inline(always)]
+        || {
+            (
+                fastmath::sum2(&spread, &aleatoric, |s, a| f64::from((a + s).sqrt())),
+                fastmath::sum2(&spread, &spread, |s, _| f64::from(s.sqrt())),
+            )
+        },
+    );
     let feature_distance = match (nominal, features) {
         (Some(stats), Some((fv, rows, r))) => {
             let d = model.config().d_model;
@@ -590,7 +618,7 @@ fn step_scores(
         _ => None,
     };
     let sigma_deviation = match (nominal, log_std) {
-        (Some(stats), Some(v)) => Some(stats.sigma_deviation(v.into_iter()) as f32),
+        (Some(stats), Some(v)) => Some(stats.sigma_deviation_of(&v) as f32),
         _ => None,
     };
     let uncertainty = (std_sum / l as f64) as f32;
