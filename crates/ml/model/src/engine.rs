@@ -268,12 +268,13 @@ impl Engine {
         });
     }
 
-    /// The heads scoring reads for `rows` windows: `windows [K, R, H, N, d]` (step embeddings,
-    /// [`Self::embed`]) and each window's last step's tokens `last_tokens [R, N, f]` give `mu`
-    /// and the sigma logits `[K, R, N, f]` and the last hidden features `[K, R, d]`.
+    /// The heads scoring reads for `rows` windows: `steps`, the windows' step embeddings in
+    /// order (`R H` of them, window by window, each every member's `[K, N, d]`, as
+    /// [`Self::embed`] gives them), and each window's last step's tokens `last_tokens [R, N, f]`
+    /// give `mu` and the sigma logits `[K, R, N, f]` and the last hidden features `[K, R, d]`.
     pub(crate) fn heads(
         &self,
-        windows: &[f32],
+        steps: &[&[f32]],
         last_tokens: &[f32],
         rows: usize,
         mu: &mut [f32],
@@ -283,7 +284,8 @@ impl Engine {
         let (hist, n, f, d) = (self.hist, self.n, self.f, self.d);
         let t = hist * n;
         let k = self.members();
-        assert_eq!(windows.len(), k * rows * t * d, "engine: windows");
+        assert_eq!(steps.len(), rows * hist, "engine: window steps");
+        assert!(steps.iter().all(|e| e.len() == k * n * d), "engine: step embeddings");
         assert_eq!(last_tokens.len(), rows * n * f, "engine: last tokens");
         assert_eq!(mu.len(), k * rows * n * f, "engine: mu output");
         assert_eq!(sigma_logits.len(), k * rows * n * f, "engine: sigma output");
@@ -291,10 +293,12 @@ impl Engine {
         SCRATCH.with(|s| {
             let s = &mut *s.borrow_mut();
             for (m, member) in self.members.iter().enumerate() {
-                let per_window = rows * t * d;
+                let nd = n * d;
                 let x = sized(&mut s.x, rows * t * d);
                 // x = embedding + pos_space[token] + pos_time[step].
-                x.copy_from_slice(&windows[m * per_window..(m + 1) * per_window]);
+                for (x, step) in x.chunks_exact_mut(nd).zip(steps) {
+                    x.copy_from_slice(&step[m * nd..(m + 1) * nd]);
+                }
                 fastmath::simd(
                     #[inline(always)]
                     || {
@@ -514,7 +518,7 @@ impl Attend4<'_> {
                 for qi in 0..4 {
                     let qc = q[qi][c];
                     for l in 0..16 {
-                        acc[qi][l] += qc * k[l];
+                        acc[qi][l] = qc.mul_add(k[l], acc[qi][l]);
                     }
                 }
             }
@@ -545,7 +549,7 @@ impl Attend4<'_> {
             for qi in 0..4 {
                 let pj = p[qi * t + jj];
                 for c in 0..DH {
-                    acc[qi][c] += pj * vj[c];
+                    acc[qi][c] = pj.mul_add(vj[c], acc[qi][c]);
                 }
             }
         }
@@ -806,7 +810,12 @@ mod tests {
         let last_v = last_t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         let (mut mu, mut logits, mut feats) =
             (vec![0.0f32; k * b * n * f], vec![0.0f32; k * b * n * f], vec![0.0f32; k * b * d]);
-        engine.heads(&want_v, &last_v, b, &mut mu, &mut logits, &mut feats);
+        // Each step's [K, N, d] out of the embeddings' [K, B H, N, d].
+        let nd = n * d;
+        let steps: Vec<Vec<f32>> =
+            (0..b * h).map(|i| (0..k).flat_map(|m| want_v[(m * b * h + i) * nd..][..nd].to_vec()).collect()).collect();
+        let step_refs: Vec<&[f32]> = steps.iter().map(|v| &v[..]).collect();
+        engine.heads(&step_refs, &last_v, b, &mut mu, &mut logits, &mut feats);
         for (what, got, want) in [
             ("mu", &mu, &heads.mu),
             ("sigma logits", &logits, &heads.sigma_logits),
@@ -820,8 +829,7 @@ mod tests {
         assert!(mu.iter().any(|&v| v.abs() > 1e-3) && feats.iter().any(|&v| v.abs() > 1e-3));
         // Windows do not mix: a pass of one window gives the first window's outputs.
         let (mut mu1, mut lg1, mut ft1) = (vec![0.0f32; k * n * f], vec![0.0f32; k * n * f], vec![0.0f32; k * d]);
-        let one: Vec<f32> = (0..k).flat_map(|m| want_v[m * b * h * n * d..][..h * n * d].to_vec()).collect();
-        engine.heads(&one, &last_v[..n * f], 1, &mut mu1, &mut lg1, &mut ft1);
+        engine.heads(&step_refs[..h], &last_v[..n * f], 1, &mut mu1, &mut lg1, &mut ft1);
         for m in 0..k {
             assert!(max_diff(&mu1[m * n * f..(m + 1) * n * f], &mu[m * b * n * f..][..n * f]) < 1e-5);
             assert!(max_diff(&ft1[m * d..(m + 1) * d], &feats[m * b * d..][..d]) < 1e-5);

@@ -442,17 +442,24 @@ pub fn score_batch(
             errors.push(st.begin_step(input, &tokens[from..], &sa[at..at + c.state_dim]));
         }
         let nd = n * d;
+        let mut pass = PASS.with(|p| std::mem::take(&mut *p.borrow_mut()));
         let (mu, logits, features) = match model.engine() {
             Some(engine) => {
                 // [K, rows, N, d]: row r's embedding is member-major [K, N, d] in its window.
-                let mut embedded = vec![0.0f32; k * rows * nd];
-                engine.embed(&tokens, &sa, rows, &mut embedded);
-                push_embeddings(states, &embedded, k, nd, hist);
-                let windows = stack_windows(states, k, nd, hist);
-                let (mut mu, mut logits) = (vec![0.0f32; k * rows * l], vec![0.0f32; k * rows * l]);
-                let mut features = vec![0.0f32; k * rows * d];
-                engine.heads(&windows, &tokens, rows, &mut mu, &mut logits, &mut features);
-                (mu, logits, model.nominal().map(|_| features))
+                let PassBuffers { embedded, mu, logits, features } = &mut pass;
+                for (buf, len) in [
+                    (&mut *embedded, k * rows * nd),
+                    (mu, k * rows * l),
+                    (logits, k * rows * l),
+                    (features, k * rows * d),
+                ] {
+                    buf.resize(len, 0.0);
+                }
+                engine.embed(&tokens, &sa, rows, embedded);
+                push_embeddings(states, embedded, k, nd, hist);
+                let steps: Vec<&[f32]> = states.iter().flat_map(|st| st.window.iter().map(|e| &e[..])).collect();
+                engine.heads(&steps, &tokens, rows, mu, logits, features);
+                (&pass.mu[..], &pass.logits[..], model.nominal().map(|_| &pass.features[..]))
             }
             None => {
                 let tokens = Tensor::from_vec(tokens, (rows, n, f), dev)?;
@@ -461,10 +468,10 @@ pub fn score_batch(
                 push_embeddings(states, &embedded, k, nd, hist);
                 let windows = Tensor::from_vec(stack_windows(states, k, nd, hist), (k, rows, hist, n, d), dev)?;
                 let heads = model.heads(&windows, &tokens, &sa)?;
-                let mu = heads.mu.flatten_all()?.to_vec1::<f32>()?;
-                let logits = heads.sigma_logits.flatten_all()?.to_vec1::<f32>()?;
-                let features = model.nominal().map(|_| heads.features.flatten_all()?.to_vec1::<f32>()).transpose()?;
-                (mu, logits, features)
+                pass.mu = heads.mu.flatten_all()?.to_vec1::<f32>()?;
+                pass.logits = heads.sigma_logits.flatten_all()?.to_vec1::<f32>()?;
+                pass.features = heads.features.flatten_all()?.to_vec1::<f32>()?;
+                (&pass.mu[..], &pass.logits[..], model.nominal().map(|_| &pass.features[..]))
             }
         };
         let bound = SigmaBound::new(model);
@@ -484,12 +491,30 @@ pub fn score_batch(
                 p.log_sigma.extend_from_slice(&logits[at]);
             }
             bound.apply(&mut p.log_sigma, &mut p.inv_sigma);
-            let scores = step_scores(model, input.step, p, errors[r], features.as_deref().map(|fv| (fv, rows, r)));
+            let scores = step_scores(model, input.step, p, errors[r], features.map(|fv| (fv, rows, r)));
             st.predicted = Some(scores.1);
             out.push(scores.0);
         }
+        PASS.with(|p| *p.borrow_mut() = pass);
     }
     Ok(out)
+}
+
+/// A forward pass's outputs, kept by each thread from one pass to the next (sized to the pass).
+#[derive(Debug, Default)]
+struct PassBuffers {
+    /// `[K, rows, N, d]`.
+    embedded: Vec<f32>,
+    /// `[K, rows, N, f]`.
+    mu: Vec<f32>,
+    /// `[K, rows, N, f]`.
+    logits: Vec<f32>,
+    /// `[K, rows, d]`.
+    features: Vec<f32>,
+}
+
+thread_local! {
+    static PASS: std::cell::RefCell<PassBuffers> = std::cell::RefCell::new(PassBuffers::default());
 }
 
 /// Appends each row's step embedding (member-major `[K, N, d]`, taken out of `embedded
@@ -497,8 +522,12 @@ pub fn score_batch(
 fn push_embeddings(states: &mut [&mut ScoreState], embedded: &[f32], k: usize, nd: usize, hist: usize) {
     let rows = states.len();
     for (r, st) in states.iter_mut().enumerate() {
-        let e: Vec<f32> =
-            (0..k).flat_map(|m| &embedded[(m * rows + r) * nd..(m * rows + r + 1) * nd]).copied().collect();
+        // The oldest step's buffer, when the window is full, for the new one.
+        let mut e = if st.window.len() >= hist { st.window.pop_front().unwrap_or_default() } else { Vec::new() };
+        e.clear();
+        for m in 0..k {
+            e.extend_from_slice(&embedded[(m * rows + r) * nd..(m * rows + r + 1) * nd]);
+        }
         st.push_embedding(e, hist);
     }
 }
