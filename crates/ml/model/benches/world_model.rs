@@ -140,9 +140,6 @@ fn scoring(c: &mut Criterion) {
     // As the scorer process runs (`wmwatch_scorer::prepare_scoring_process`).
     let threads = threads();
     assert!(wmwatch_model::retain_freed_memory(), "mallopt refused");
-    if let Ok(v) = std::env::var("WM_GEMM_LHS_PACK") {
-        gemm::set_lhs_packing_threshold_single_thread(v.parse().unwrap());
-    }
     let paper = WorldModelConfig::default();
     let member = default_detector();
     println!("paper world model: {} parameters {:?}", paper.param_count(), paper.param_breakdown());
