@@ -154,19 +154,9 @@ impl NominalStats {
         y.iter().map(|v| v * v).sum::<f64>() / d as f64
     }
 
-    /// Mean over elements of `|log_std - nominal mean| / nominal std`.
-    pub fn sigma_deviation(&self, log_std: impl Iterator<Item = f64>) -> f64 {
-        let mut s = 0.0;
-        let mut n = 0usize;
-        for ((v, m), sd) in log_std.zip(&self.log_std_mean).zip(&self.log_std_std) {
-            s += (v - m).abs() / sd;
-            n += 1;
-        }
-        s / n.max(1) as f64
-    }
-
-    /// [`Self::sigma_deviation`] of a slice, in f64 lanes (so that it vectorises).
-    pub fn sigma_deviation_of(&self, log_std: &[f32]) -> f64 {
+    /// Mean over elements of `|log_std - nominal mean| / nominal std`, summed in f64 lanes (so
+    /// that it vectorises).
+    pub fn sigma_deviation(&self, log_std: &[f32]) -> f64 {
         let n = log_std.len().min(self.log_std_mean.len());
         let (v, m, sd) = (&log_std[..n], &self.log_std_mean[..n], &self.log_std_std[..n]);
         let s = crate::fastmath::simd(

@@ -189,9 +189,9 @@ mod tests {
         let d = s.feature_distance(0, &[3.0, 1.0]);
         assert!((d - 4.0 / 1.001 / 2.0).abs() < 1e-9, "{d}");
         // log-std element 0: mean 1, std 1; element 1: constant 1, std floored at 1e-3.
-        // (3, 1.001): |3 - 1| / 1 = 2 and |1.001 - 1| / 1e-3 = 1; mean 1.5.
-        let dev = s.sigma_deviation([3.0, 1.001].into_iter());
-        assert!((dev - 1.5).abs() < 1e-6, "{dev}");
+        // (3, 1 + 2^-10): |3 - 1| / 1 = 2 and 2^-10 / 1e-3 = 0.9765625; mean 1.48828125.
+        let dev = s.sigma_deviation(&[3.0, 1.0 + 1.0 / 1024.0]);
+        assert!((dev - 1.488_281_25).abs() < 1e-6, "{dev}");
         // Save and load keep them (as f32).
         // Removed when the test ends.
         let scratch_dir = tempfile::Builder::new().prefix("wmwatch-nominal-").tempdir().unwrap();

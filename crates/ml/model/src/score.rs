@@ -647,7 +647,7 @@ fn step_scores(
         _ => None,
     };
     let sigma_deviation = match (nominal, log_std) {
-        (Some(stats), Some(v)) => Some(stats.sigma_deviation_of(&v) as f32),
+        (Some(stats), Some(v)) => Some(stats.sigma_deviation(&v) as f32),
         _ => None,
     };
     let uncertainty = (std_sum / l as f64) as f32;
