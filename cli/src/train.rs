@@ -61,9 +61,9 @@ pub struct TrainArgs {
     /// Transformer width (detector: 64, paper: 128).
     #[arg(long)]
     pub d_model: Option<usize>,
-    /// Blocks of the world model (detector and paper: 2).
-    #[arg(long, default_value_t = 2)]
-    pub blocks: usize,
+    /// Blocks of the world model (default: the model config's, 2, for detector and paper).
+    #[arg(long)]
+    pub blocks: Option<usize>,
     /// How many of the first blocks attend within each step only, with the time embedding
     /// added after them: a scorer then runs them once per step and keeps their output, and
     /// each scoring step computes only the blocks across time (0: every block across time, the
@@ -172,7 +172,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         history: a.history,
         patch: a.patch,
         d_model: r.d_model,
-        blocks: a.blocks,
+        blocks: a.blocks.unwrap_or(WorldModelConfig::default().blocks),
         step_local_blocks: a.step_local_blocks,
         log_sigma_min: a.log_sigma_min.unwrap_or(WorldModelConfig::default().log_sigma_min),
         prior_scale: r.prior_scale,

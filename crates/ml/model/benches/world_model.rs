@@ -59,7 +59,8 @@ fn ensemble_of(member: &WorldModelConfig, members: usize) -> Ensemble {
 /// second, at whatever clock the core runs now. Measured rather than computed from
 /// `/proc/cpuinfo`'s clock, because whether a core issues two full-width 512-bit FMAs a cycle
 /// (or splits each in two 256-bit halves) is not in cpuinfo: on this project's machine it
-/// measured 216-234 GFLOP/s with AVX-512 (a C loop of the same shape: 82 at AVX2's 8 lanes). Returns the figure and the width's name; `None` without FMA.
+/// measured 216-234 GFLOP/s with AVX-512 (a C loop of the same shape: 82 at AVX2's 8 lanes).
+/// Returns the figure and the width's name; `None` without FMA.
 fn one_core_peak_gflops() -> Option<(f64, &'static str)> {
     #[cfg(target_arch = "x86_64")]
     {

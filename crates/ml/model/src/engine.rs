@@ -9,8 +9,8 @@
 //! Each member runs on its own weights, one after the other, so a member's weights stay in
 //! cache while every window of the pass goes through them. Each `Linear` is `y = b + x W^T`
 //! with `W^T` stored `[in, out]` and the bias written into `y` first (gemm accumulates into it).
-//! LayerNorm, SiLU and attention are loops over contiguous rows, compiled for AVX2 and FMA where
-//! the CPU has them ([`crate::fastmath::simd`]).
+//! LayerNorm, SiLU and attention are loops over contiguous rows, compiled for AVX-512, or AVX2 and
+//! FMA, where the CPU has them ([`crate::fastmath::simd`]).
 //!
 //! Work: [`step_flops`] counts the floating-point operations of one robot-step (every
 //! member's embedding of the new step and its forward pass over the window) from the layer

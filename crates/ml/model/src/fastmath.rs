@@ -64,6 +64,12 @@ pub(crate) fn sum2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f64) -> f64 {
     acc.iter().sum::<f64>() + a[rest..].iter().zip(&b[rest..]).map(|(&a, &b)| f(a, b)).sum::<f64>()
 }
 
+/// Sum of `f(a[i])` in f64, in 8 interleaved lanes ([`sum2`] of one slice).
+#[inline(always)]
+pub(crate) fn sum(a: &[f32], f: impl Fn(f32) -> f64) -> f64 {
+    sum2(a, a, |x, _| f(x))
+}
+
 /// Runs `f` compiled for AVX-512 where the CPU has it (16 lanes), else for AVX2 and FMA where
 /// it has those (8 lanes and fused multiply-adds for the loops inlined into it), else as it is:
 /// the build targets baseline x86-64.

@@ -10,10 +10,10 @@
 //! `<= i`. With `step_local_blocks` (`L`) above 0 the first `L` blocks are step-local instead: a
 //! token sees only its own step's `N` tokens, and `pos_time[i]` is added after them, so those
 //! blocks run once per step, inside [`Net::embed_steps`], and a window's cached step
-//! embeddings already hold their output. The last block computes queries for the last step's tokens only (the heads read
-//! nothing else, so this equals the full computation at a fraction of the cost). Heads on the
-//! last step's tokens give `mu` and `log_sigma = lo + (hi - lo) (tanh(raw) + 1) / 2` per latent
-//! element, and the mean-pooled last-step tokens (the model's last hidden features) give the
+//! embeddings already hold their output. The last block computes queries for the last step's
+//! tokens only (the heads read nothing else, so this equals the full computation at a fraction
+//! of the cost). Heads on the last step's tokens give `mu` and `log_sigma = lo + (hi - lo)
+//! (tanh(raw) + 1) / 2` per latent element, and the mean-pooled last-step tokens (the model's last hidden features) give the
 //! next state.
 //!
 //! Training uses only ops with a backward pass (`softmax` rather than `softmax_last_dim`, a

@@ -364,7 +364,7 @@ fn surprise_loops(mu: &[f32], log_sigma: &[f32], inv_sigma: &[f32], z: &[f32]) -
             *t = t.max(v);
         }
     }
-    let mut total = -fastmath::sum2(&top, &top, |t, _| f64::from(t));
+    let mut total = -fastmath::sum(&top, f64::from);
     if k > 1 {
         let mut sum = vec![0.0f32; l];
         for m in 0..k {
@@ -375,7 +375,7 @@ fn surprise_loops(mu: &[f32], log_sigma: &[f32], inv_sigma: &[f32], z: &[f32]) -
         for s in sum.iter_mut() {
             *s = fastmath::ln(*s);
         }
-        total -= fastmath::sum2(&sum, &sum, |s, _| f64::from(s));
+        total -= fastmath::sum(&sum, f64::from);
         total += l as f64 * (k as f64).ln();
     }
     (total / l as f64 + HALF_LN_TAU) as f32
@@ -470,7 +470,9 @@ pub fn score_batch(
                 let heads = model.heads(&windows, &tokens, &sa)?;
                 pass.mu = heads.mu.flatten_all()?.to_vec1::<f32>()?;
                 pass.logits = heads.sigma_logits.flatten_all()?.to_vec1::<f32>()?;
-                pass.features = heads.features.flatten_all()?.to_vec1::<f32>()?;
+                if model.nominal().is_some() {
+                    pass.features = heads.features.flatten_all()?.to_vec1::<f32>()?;
+                }
                 (&pass.mu[..], &pass.logits[..], model.nominal().map(|_| &pass.features[..]))
             }
         };
@@ -633,7 +635,7 @@ fn step_scores(
         || {
             (
                 fastmath::sum2(&spread, &aleatoric, |s, a| f64::from((a + s).sqrt())),
-                fastmath::sum2(&spread, &spread, |s, _| f64::from(s.sqrt())),
+                fastmath::sum(&spread, |s| f64::from(s.sqrt())),
             )
         },
     );
