@@ -18,9 +18,18 @@ What it does:
     of its latents against the float encoder's on held-out nominal frames (the `val` split).
 
 The int8 encoder is a different encoder: a model card names the encoder's content hash, so a
-world model trained on the float encoder's latents refuses its latents. Whether it may replace
-the float encoder is a detection question, answered by encoding and scoring the data sets
-with it (docs/load/README.md, "The int8 encoder").
+world model trained on the float encoder's latents refuses its latents, and a model for it is
+trained on its latents (README, "Load": "The int8 encoder and a step-local first block"). The
+shipped copies were written by
+
+    scripts/quantize_encoder.py --encoder models/mobilenetv2-s8-128.onnx --dataset out/pusht \\
+        --out models/mobilenetv2-s8-128-int8.onnx
+    scripts/quantize_encoder.py --encoder models/mobilenetv2-s8-96.onnx --dataset out/pusht96 \\
+        --out models/mobilenetv2-s8-96-int8.onnx
+
+with out/pusht data set 1 (`wmwatch sim record --out out/pusht --seed 1 --size 128 --nominal
+240` and its four faults, README "The Push-T experiment") and out/pusht96 the same command at
+`--size 96`; two runs gave byte-identical files (ONNX Runtime 1.31.1).
 
 No PIL is needed: the PNG decoder below handles what the simulator writes (8-bit RGB or RGBA,
 no interlace, the five row filters).

@@ -1,5 +1,6 @@
-//! The world model that ships in `models/pusht-wm` (what `wmwatch run` and the README's main
-//! command detect with):
+//! The world models that ship in `models/pusht-wm-fast` (what `wmwatch run` and the README's
+//! main command detect with: a step-local first block, on the int8 MobileNetV2's latents) and
+//! `models/pusht-wm` (the default before it, on the float encoder's), each:
 //! - its files agree with each other: every member loads with the parameter counts its card
 //!   states, the thresholds belong to these exact weights (model hash), and the encoder the
 //!   members were trained on is a file of `models/` with the content hash the cards record;
@@ -24,7 +25,15 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
 }
 
+/// The default detector: `wmwatch run`'s and `wmwatch load`'s (`wmwatch_launch::run::DEFAULT_MODEL`;
+/// `cli/tests/load.rs` checks that `wmwatch load` runs it).
 fn shipped() -> PathBuf {
+    root().join("models/pusht-wm-fast")
+}
+
+/// The default before it, on the float encoder's latents (the README's detection tables before
+/// issue 25's int8 encoder were made with it).
+fn float_default() -> PathBuf {
     root().join("models/pusht-wm")
 }
 
@@ -35,20 +44,26 @@ fn wm(args: &[&str]) -> String {
 
 #[test]
 fn shipped_model_files_agree() {
-    let dir = shipped();
-    let (model, cards) = Ensemble::load(&dir).unwrap();
+    files_agree(&shipped(), 1, "mobilenetv2-s8-128-int8.onnx");
+    files_agree(&float_default(), 0, "mobilenetv2-s8-128.onnx");
+}
+
+fn files_agree(dir: &Path, step_local_blocks: usize, encoder_file: &str) {
+    let (model, cards) = Ensemble::load(dir).unwrap();
     assert_eq!(model.members(), 5, "the default detector has 5 members");
     assert!(dir.join(wmwatch_model::nominal::NOMINAL_FILE).is_file(), "nominal statistics ship with the model");
     for card in &cards {
         assert_eq!(card.param_count, card.config.param_count());
         assert_eq!(card.fixed_param_count, card.config.fixed_param_count());
         assert!(card.config.prior_scale > 0.0, "members carry a randomized prior");
+        assert_eq!(card.config.step_local_blocks, step_local_blocks, "{}", dir.display());
+        assert_eq!(card.encoder.name, encoder_file, "{}", dir.display());
         let encoder = root().join("models").join(&card.encoder.name);
         let bytes = std::fs::read(&encoder).unwrap_or_else(|e| panic!("{}: {e}", encoder.display()));
         assert_eq!(format!("{:016x}", wmwatch_dataset::latent_cache::fnv1a(&bytes)), card.encoder.hash);
         assert_eq!(card.encoder.latent[0] as usize, card.config.channels);
     }
-    let hash = Some(wmwatch_model::ensemble::model_hash(&dir).unwrap());
+    let hash = Some(wmwatch_model::ensemble::model_hash(dir).unwrap());
     let deployment = ThresholdsFile::load(&dir.join("thresholds.json")).unwrap();
     assert_eq!(deployment.model_hash(), hash);
     assert!(deployment.thresholds.is_empty(), "the deployment thresholds hold the detector only");
@@ -86,6 +101,15 @@ fn time_varied_model_files_agree() {
 
 #[test]
 fn shipped_model_ranks_friction_half_above_nominal_and_its_detector_sees_a_recolor_at_once() {
+    detects(&shipped(), "mobilenet-int8");
+}
+
+#[test]
+fn float_default_ranks_friction_half_above_nominal_and_its_detector_sees_a_recolor_at_once() {
+    detects(&float_default(), "mobilenet");
+}
+
+fn detects(model: &Path, encoder: &str) {
     // Removed when the test ends.
     let scratch_dir = tempfile::Builder::new().prefix("wmwatch-shipped-").tempdir().unwrap();
     let dir = scratch_dir.path().to_path_buf();
@@ -110,13 +134,12 @@ fn shipped_model_ranks_friction_half_above_nominal_and_its_detector_sees_a_recol
         "--fault",
         "recolor-orange:3@30",
     ]);
-    wm(&["encode", &s(&data), "--out", &s(&cache), "--encoder", "mobilenet", "--threads", "1"]);
-    let model = shipped();
+    wm(&["encode", &s(&data), "--out", &s(&cache), "--encoder", encoder, "--threads", "1"]);
     wm(&[
         "score",
         &s(&data),
         "--model",
-        &s(&model),
+        &s(model),
         "--cache",
         &s(&cache),
         "--out",

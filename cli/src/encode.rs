@@ -5,21 +5,23 @@ use std::time::Instant;
 
 use wmwatch_tokenizer::EncoderConfig;
 
-/// The default `--encoder`: the one the shipped model (`models/pusht-wm`, which `wmwatch run`
-/// scores with by default) was trained on, so that a cache made with the defaults is one it
-/// can score, and a model trained on it follows the shipped model's recipe (the pretrained
-/// encoder is what made the WM uncertainty detect: docs/pusht/ablation.md).
-pub const DEFAULT_ENCODER: &str = "mobilenet";
+/// The default `--encoder`: the one the shipped model (`models/pusht-wm-fast`, which `wmwatch
+/// run` scores with by default) was trained on, so that a cache made with the defaults is one
+/// it can score, and a model trained on it follows the shipped model's recipe (the pretrained
+/// encoder is what made the WM uncertainty detect: docs/pusht/ablation.md; its int8 copy is
+/// what the default runs since issue 25).
+pub const DEFAULT_ENCODER: &str = "mobilenet-int8";
 
 /// Flags of `wmwatch encode`.
 #[derive(Debug, clap::Args)]
 pub struct EncodeArgs {
     /// Data set folder.
     pub dataset: PathBuf,
-    /// `mobilenet` (the shipped pretrained MobileNetV2 trunk, 32 channels: the encoder of the
-    /// shipped model and of the default detector), `bundled` (the shipped 8x8 DCT encoder, 16
-    /// channels, the paper-setting experiment's), each at the episodes' image size, or an ONNX
-    /// file. A model scores only a cache of the encoder it was trained on.
+    /// `mobilenet-int8` (the int8 copy of the shipped pretrained MobileNetV2 trunk, 32 channels:
+    /// the encoder of the default detector `models/pusht-wm-fast`), `mobilenet` (the
+    /// float trunk: `models/pusht-wm`'s), `bundled` (the shipped 8x8 DCT encoder, 16 channels,
+    /// the paper-setting experiment's), each at the episodes' image size, or an ONNX file. A
+    /// model scores only a cache of the encoder it was trained on.
     #[arg(long, default_value = DEFAULT_ENCODER)]
     pub encoder: String,
     /// Output cache folder.
@@ -89,7 +91,7 @@ mod tests {
     /// README's detector) can score.
     #[test]
     fn the_default_encoder_is_the_one_the_shipped_model_was_trained_on() {
-        let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/pusht-wm");
+        let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/pusht-wm-fast");
         let card = wmwatch_model::ModelCard::read(&wmwatch_model::ensemble::member_dirs(&model).unwrap()[0]).unwrap();
         let shipped = wmwatch_tokenizer::shipped_encoder_name(&card.encoder.name).unwrap();
         let parsed = Cli::try_parse_from(["encode", "data", "--out", "cache"]).unwrap();

@@ -57,15 +57,15 @@ fn the_shipped_detector_is_what_load_runs_by_default() {
     // shipped detector raises its alarm within a step or two.
     let (text, report) = load(dir.path(), &["--fault", "camera-blackout@4"]);
     let setup = &report["setup"];
-    assert_eq!(setup["model"], "models/pusht-wm", "{text}");
-    assert_eq!(setup["encoder"], "mobilenet", "{text}");
+    assert_eq!(setup["model"], "models/pusht-wm-fast", "{text}");
+    assert_eq!(setup["encoder"], "mobilenet-int8", "{text}");
     assert_eq!(setup["source"], "sim", "{text}");
     let root = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
-    let hash = format!("{:016x}", wmwatch_model::model_hash(&root.join("models/pusht-wm")).unwrap());
+    let hash = format!("{:016x}", wmwatch_model::model_hash(&root.join("models/pusht-wm-fast")).unwrap());
     assert_eq!(setup["model_hash"], hash.as_str());
     check_level(&report["levels"][0], &text);
     let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
-    assert!(md.contains(&format!("The model models/pusht-wm ({hash})")), "{md}");
+    assert!(md.contains(&format!("The model models/pusht-wm-fast ({hash})")), "{md}");
 }
 
 #[test]

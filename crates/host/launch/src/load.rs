@@ -2,8 +2,8 @@
 //! process as in `wmwatch run`, for each N of a sweep; what the pipeline sustains.
 //!
 //! By default it runs what `scripts/run` ships: the Push-T simulator's robots (one view of 128
-//! px, realtime at `--fps`), the encoder the model was trained on (MobileNetV2), the shipped
-//! world model `models/pusht-wm` and its deployment thresholds; `--model`, `--thresholds`,
+//! px, realtime at `--fps`), the encoder the model was trained on (the int8 MobileNetV2), the
+//! shipped world model `models/pusht-wm-fast` and its deployment thresholds; `--model`, `--thresholds`,
 //! `--encoder`, `--source` and `--views` choose others. The robots run nominal episodes, so
 //! alarms are what the detector raises on them (few): the capture-to-alarm figures need
 //! `--fault` (the ingest's `[ROBOT=]MODE[@SECONDS]`, e.g. `camera-blackout@10`).
@@ -53,13 +53,13 @@ pub struct LoadArgs {
     /// Seconds of warm-up per level, not measured.
     #[arg(long, default_value_t = 5.0)]
     pub warmup: f64,
-    /// World model folder (default: the shipped `models/pusht-wm`, from the repository root).
+    /// World model folder (default: the shipped `models/pusht-wm-fast`, from the repository root).
     #[arg(long, value_name = "DIR", conflicts_with = "paper_model")]
     pub model: Option<PathBuf>,
     /// Thresholds file (default: the model's `thresholds.json`).
     #[arg(long, value_name = "FILE", conflicts_with = "paper_model")]
     pub thresholds: Option<PathBuf>,
-    /// The tokenizer's encoder (`bundled`, `mobilenet` or a path; default: the one the model was
+    /// The tokenizer's encoder (`bundled`, `mobilenet`, `mobilenet-int8` or a path; default: the one the model was
     /// trained on).
     #[arg(long, conflicts_with = "paper_model")]
     pub encoder: Option<String>,

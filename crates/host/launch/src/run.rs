@@ -70,7 +70,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub ingest_only: bool,
     /// World model folder (`wmwatch train`): adds the scorer stage. Default: the shipped
-    /// models/pusht-wm when run from the repository (and the frames are 128 px Push-T).
+    /// models/pusht-wm-fast when run from the repository (and the frames are 128 px Push-T).
     #[arg(long)]
     pub model: Option<std::path::PathBuf>,
     /// Thresholds file (`wmwatch calibrate`): adds the alerter stage (needs --model). Default
@@ -113,7 +113,7 @@ pub struct RunArgs {
     /// The alerter's own Zenoh file (its certificate), when it is not --zenoh-config's.
     #[arg(long, value_name = "FILE", requires = "zenoh_config")]
     pub alerter_zenoh_config: Option<std::path::PathBuf>,
-    /// The tokenizer's encoder (`bundled`, `mobilenet` or a path; default: the one --model was
+    /// The tokenizer's encoder (`bundled`, `mobilenet`, `mobilenet-int8` or a path; default: the one --model was
     /// trained on, else `bundled`), e.g. for a robot host whose scorer runs elsewhere.
     #[arg(long)]
     pub encoder: Option<String>,
@@ -124,7 +124,7 @@ pub struct RunArgs {
 
 /// The world model that ships with the repository, and its thresholds, relative to the
 /// repository root (where `scripts/run` runs).
-pub const DEFAULT_MODEL: &str = "models/pusht-wm";
+pub const DEFAULT_MODEL: &str = "models/pusht-wm-fast";
 
 /// Fills in the shipped model, the default fault plan, and returns the fault of each robot.
 fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
@@ -150,7 +150,7 @@ fn plan(args: &mut RunArgs) -> anyhow::Result<BTreeMap<String, PlannedFault>> {
 }
 
 /// The tokenizer's `--encoder` for a model directory: the shipped encoder its card names
-/// (`bundled` or `mobilenet`), or the encoder file's name as a path.
+/// (`bundled`, `mobilenet` or `mobilenet-int8`), or the encoder file's name as a path.
 pub fn model_encoder(model: &std::path::Path) -> anyhow::Result<String> {
     let dirs = wmwatch_model::ensemble::member_dirs(model)?;
     let card = wmwatch_model::ModelCard::read(&dirs[0])?;

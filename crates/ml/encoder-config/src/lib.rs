@@ -18,16 +18,24 @@ pub const BUNDLED_ENCODERS: [(usize, &str); 2] =
 pub const PRETRAINED_ENCODERS: [(usize, &str); 2] =
     [(128, "models/mobilenetv2-s8-128.onnx"), (96, "models/mobilenetv2-s8-96.onnx")];
 
+/// The int8 copies of the pretrained encoders: the same network statically quantised by ONNX
+/// Runtime's own tools (`scripts/quantize_encoder.py`: QDQ, int8 weights per output channel,
+/// uint8 activations, MinMax ranges from nominal training frames of data set 1 at that size).
+/// Their latents are not the float encoder's, so a model trained on one refuses the other's.
+pub const INT8_ENCODERS: [(usize, &str); 2] =
+    [(128, "models/mobilenetv2-s8-128-int8.onnx"), (96, "models/mobilenetv2-s8-96-int8.onnx")];
+
 /// The shipped encoders by the name a config gives them, each with its files by input size.
-const SHIPPED_ENCODERS: [(&str, &[(usize, &str)]); 2] =
-    [("bundled", &BUNDLED_ENCODERS), ("mobilenet", &PRETRAINED_ENCODERS)];
+const SHIPPED_ENCODERS: [(&str, &[(usize, &str)]); 3] =
+    [("bundled", &BUNDLED_ENCODERS), ("mobilenet", &PRETRAINED_ENCODERS), ("mobilenet-int8", &INT8_ENCODERS)];
 
 /// Which encoder to run.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EncoderConfig {
-    /// `bundled` (the shipped 8x8 DCT encoder at `input_size`) or a path to an ONNX encoder
-    /// (e.g. a Cosmos export).
+    /// `bundled` (the shipped 8x8 DCT encoder at `input_size`), `mobilenet` (the pretrained
+    /// MobileNetV2 trunk), `mobilenet-int8` (its int8 copy) or a path to an ONNX
+    /// encoder (e.g. a Cosmos export).
     pub model: String,
     /// Input size of the bundled encoder (96 or 128); ignored for a model path with a fixed size.
     pub input_size: u32,
@@ -137,7 +145,7 @@ pub enum ModelPathError {
     NoModelsDir(#[from] NoModelsDir),
 }
 
-/// The config name (`bundled`, `mobilenet`) of the shipped encoder whose file is called
+/// The config name (`bundled`, `mobilenet`, `mobilenet-int8`) of the shipped encoder whose file is called
 /// `file_name` (as a model card records it), if it is one.
 pub fn shipped_encoder_name(file_name: &str) -> Option<&'static str> {
     SHIPPED_ENCODERS.iter().find_map(|(name, table)| {
@@ -172,6 +180,7 @@ mod tests {
     fn a_card_s_encoder_file_maps_back_to_its_config_name() {
         assert_eq!(shipped_encoder_name("mobilenetv2-s8-128.onnx"), Some("mobilenet"));
         assert_eq!(shipped_encoder_name("bundled-dct8-96.onnx"), Some("bundled"));
+        assert_eq!(shipped_encoder_name("mobilenetv2-s8-128-int8.onnx"), Some("mobilenet-int8"));
         assert_eq!(shipped_encoder_name("cosmos-ci8x8.onnx"), None);
     }
 
@@ -179,6 +188,8 @@ mod tests {
     fn a_config_names_a_shipped_file_or_a_path() {
         let cfg = EncoderConfig { model: "mobilenet".into(), input_size: 96, ..EncoderConfig::default() };
         assert_eq!(model_path(&cfg).unwrap().file_name().unwrap(), "mobilenetv2-s8-96.onnx");
+        let cfg = EncoderConfig { model: "mobilenet-int8".into(), input_size: 128, ..EncoderConfig::default() };
+        assert_eq!(model_path(&cfg).unwrap().file_name().unwrap(), "mobilenetv2-s8-128-int8.onnx");
         let cfg = EncoderConfig { model: "/m/cosmos.onnx".into(), input_size: 7, ..EncoderConfig::default() };
         assert_eq!(model_path(&cfg).unwrap(), PathBuf::from("/m/cosmos.onnx"));
         let cfg = EncoderConfig { input_size: 64, ..EncoderConfig::default() };
@@ -228,6 +239,11 @@ mod tests {
     fn the_build_tree_holds_the_shipped_models() {
         let dir = first_models_dir(models_candidates(None, None, workspace_root().join("models"))).unwrap();
         assert!(dir.join(MODELS_MARKER).is_file(), "{}", dir.display());
+        for (name, table) in SHIPPED_ENCODERS {
+            for (_, rel) in table {
+                assert!(workspace_root().join(rel).is_file(), "{name}: {rel} is not in the source tree");
+            }
+        }
     }
 
     #[test]

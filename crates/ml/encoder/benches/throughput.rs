@@ -1,5 +1,6 @@
-//! Encoder throughput on CPU: the bundled 128x128 encoder and the MobileNetV2 one at batch 1, 8
-//! and 32, in frames/s, and pre-processing alone (a 1280x720 camera view, a 128x128 one) per
+//! Encoder throughput on CPU: the bundled 128x128 encoder, the MobileNetV2 one and its int8 copy
+//! at batch 1, 8 and 32, in frames/s (criterion also prints the time per run: divide by the
+//! batch for ms a view), and pre-processing alone (a 1280x720 camera view, a 128x128 one) per
 //! frame.
 //!
 //! The inputs are pre-processed once; the bench measures ONNX Runtime runs (plus the latent
@@ -25,6 +26,7 @@ fn throughput(c: &mut Criterion) {
     for (name, file) in [
         ("bundled_dct8_128_cpu", "models/bundled-dct8-128.onnx"),
         ("mobilenetv2_s8_128_cpu", "models/mobilenetv2-s8-128.onnx"),
+        ("mobilenetv2_s8_128_int8_cpu", "models/mobilenetv2-s8-128-int8.onnx"),
     ] {
         encoder_runs(c, name, &workspace_root().join(file));
     }
