@@ -421,8 +421,9 @@ fn local_layout_alarms_reach_a_technician_over_mtls_and_nobody_else_can_read_or_
 
     // The live view where the technician is: pusht-1's scores with the detector's statistic and
     // threshold, over the router's mutual TLS with the technician's certificate, decoded by the
-    // Foxglove ecosystem's client.
-    let thresholds = repo().join("models/pusht-wm/thresholds.json");
+    // Foxglove ecosystem's client. The robot host runs the default detector (`wmwatch run`'s
+    // DEFAULT_MODEL): its thresholds are the ones whose model hash the scores carry.
+    let thresholds = repo().join("models/pusht-wm-fast/thresholds.json");
     let view_log = d.join("view.log");
     let _view = net.spawn(
         "t",
