@@ -13,8 +13,8 @@
 //! embeddings already hold their output. The last block computes queries for the last step's
 //! tokens only (the heads read nothing else, so this equals the full computation at a fraction
 //! of the cost). Heads on the last step's tokens give `mu` and `log_sigma = lo + (hi - lo)
-//! (tanh(raw) + 1) / 2` per latent element, and the mean-pooled last-step tokens (the model's last hidden features) give the
-//! next state.
+//! (tanh(raw) + 1) / 2` per latent element, and the mean-pooled last-step tokens (the model's
+//! last hidden features) give the next state.
 //!
 //! Training uses only ops with a backward pass (`softmax` rather than `softmax_last_dim`, a
 //! LayerNorm written from `mean`/`sqr`, `silu`); a network whose weights are fixed (loaded for
