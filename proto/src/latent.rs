@@ -252,8 +252,8 @@ impl<'a> LatentView<'a> {
             return Err(LatentError::SizeMismatch { declared: shape.payload_len(), slot: payload.len() });
         }
         check_ids(&header.robot, &header.episode)?;
-        if let Some((index, value)) = payload.iter().copied().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(LatentError::NonFinite { index, value });
+        if let Some(index) = crate::finite::first_non_finite(payload) {
+            return Err(LatentError::NonFinite { index, value: payload[index] });
         }
         Ok(Self { header, shape, payload })
     }

@@ -14,6 +14,7 @@
 //! `iceoryx2::ZeroCopySend` impls, which only the processes on the shared-memory path need.
 
 pub mod codec;
+pub mod finite;
 pub mod ids;
 pub mod keys;
 pub mod latent;

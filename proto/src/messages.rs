@@ -30,8 +30,12 @@ pub enum MessageKind {
     /// scores); it is never reused, so a reader of either version refuses the other with a
     /// wrong-kind error rather than misreading it.
     ScoreSample = 5,
-    /// [`LatentSample`].
-    LatentSample = 6,
+    /// [`LatentSample`], version 2: the latents as one byte string (a `u64` byte count, then
+    /// the floats' IEEE-754 little-endian bytes), which encodes and decodes as a copy rather
+    /// than float by float. Kind 6 was version 1 (the latents as a `Vec<f32>`: an element
+    /// count, then the floats); it is never reused, so a reader of either version refuses the
+    /// other with a wrong-kind error.
+    LatentSample = 8,
 }
 
 /// A message's sizes or values break its limits.
@@ -117,7 +121,7 @@ pub trait WireMessage {
 }
 
 fn finite(field: &'static str, values: &[f32]) -> Result<(), ValidationError> {
-    match values.iter().position(|v| !v.is_finite()) {
+    match crate::finite::first_non_finite(values) {
         Some(index) => Err(ValidationError::NonFinite { field, index }),
         None => Ok(()),
     }
@@ -214,7 +218,9 @@ pub struct LatentSample {
     pub flags: u32,
     /// Dimensions.
     pub shape: LatentShape,
-    /// `shape.latents_len()` floats, view-major, each `[C, h, w]`.
+    /// `shape.latents_len()` floats, view-major, each `[C, h, w]`; on the wire one byte string
+    /// of their little-endian bytes ([`f32_bytes`]).
+    #[serde(with = "f32_bytes")]
     pub latents: Vec<f32>,
     /// Proprioceptive state (`shape.state_dim` floats).
     pub state: Vec<f32>,
@@ -279,6 +285,47 @@ impl WireMessage for LatentSample {
 
     fn size_hint(&self) -> usize {
         256 + 4 * (self.latents.len() + self.state.len() + self.action.len())
+    }
+}
+
+/// A float vector as one byte string: a `u64` byte count (four per float), then each float's
+/// IEEE-754 little-endian bytes. For a payload of thousands of floats (a step's latents) this
+/// is a copy each way, where a `Vec<f32>` is encoded and decoded float by float (the codec
+/// bench: `cargo bench -p wmwatch-benches --bench codec`). A byte count that is not a multiple
+/// of four does not decode.
+pub mod f32_bytes {
+    use serde::de::{self, Deserializer, Visitor};
+    use serde::ser::Serializer;
+
+    /// Serializes `values` as the byte string of their little-endian bytes.
+    pub fn serialize<S: Serializer>(values: &[f32], s: S) -> Result<S::Ok, S::Error> {
+        let mut bytes = vec![0u8; values.len() * 4];
+        for (out, v) in bytes.chunks_exact_mut(4).zip(values) {
+            out.copy_from_slice(&v.to_le_bytes());
+        }
+        s.serialize_bytes(&bytes)
+    }
+
+    /// Deserializes a byte string of little-endian floats.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        d.deserialize_bytes(FloatBytes)
+    }
+
+    struct FloatBytes;
+
+    impl Visitor<'_> for FloatBytes {
+        type Value = Vec<f32>;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("a byte string of little-endian f32s")
+        }
+
+        fn visit_bytes<E: de::Error>(self, bytes: &[u8]) -> Result<Vec<f32>, E> {
+            if !bytes.len().is_multiple_of(4) {
+                return Err(E::invalid_length(bytes.len(), &"a multiple of 4 bytes"));
+            }
+            Ok(bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+        }
     }
 }
 

@@ -384,8 +384,30 @@ fn latent_sample_round_trips_and_gives_back_its_shared_memory_layout() {
         state: vec![1.0, -2.0],
         action: vec![3.5],
     };
-    let back: LatentSample = decode(&encode(&s).unwrap()).unwrap();
+    let bytes = encode(&s).unwrap();
+    let back: LatentSample = decode(&bytes).unwrap();
     assert_eq!(back, s);
+    assert_eq!(encode(&back).unwrap(), bytes, "canonical");
+    // Version 2 (kind 8): the latents are one byte string, a u64 byte count then the floats'
+    // little-endian bytes, right after the shape's six u32s.
+    assert_eq!(bytes[5], 8, "version 2 is kind 8");
+    let n = shape.latents_len();
+    let at = bytes.len() - (8 + 4 * n) - (8 + 4 * 2) - (8 + 4);
+    assert_eq!(bytes[at..at + 8], ((4 * n) as u64).to_le_bytes(), "byte count");
+    assert_eq!(bytes[at + 8 + 4..at + 8 + 8], 0.5f32.to_le_bytes(), "latents[1]");
+    // A byte count that is not a multiple of four is a malformed body, not a short vector.
+    let mut odd = bytes.clone();
+    odd[at..at + 8].copy_from_slice(&((4 * n - 1) as u64).to_le_bytes());
+    odd.remove(at + 8);
+    assert!(
+        matches!(decode::<LatentSample>(&odd), Err(DecodeError::Body { .. })),
+        "{:?}",
+        decode::<LatentSample>(&odd)
+    );
+    // Version 1 travelled as kind 6 (the latents as a Vec<f32>): refused by its kind.
+    let mut v1 = bytes.clone();
+    v1[5] = 6;
+    assert!(matches!(decode::<LatentSample>(&v1), Err(DecodeError::WrongKind { found: 6, .. })));
     // The shared-memory form parses as a checked view with the same content.
     let (h, payload) = s.to_shm();
     let v = LatentView::parse(&h, &payload).unwrap();

@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use wmwatch_proto::messages::{Alarm, Frame, ScoreSample, StreamStatus};
+use wmwatch_proto::messages::{Alarm, Frame, LatentSample, ScoreSample, StreamStatus};
 use wmwatch_proto::{decode, encode};
 
 fuzz_target!(|data: &[u8]| {
@@ -18,5 +18,8 @@ fuzz_target!(|data: &[u8]| {
     }
     if let Ok(a) = decode::<Alarm>(data) {
         assert_eq!(encode(&a).expect("a decoded alarm is valid"), data);
+    }
+    if let Ok(s) = decode::<LatentSample>(data) {
+        assert_eq!(encode(&s).expect("a decoded latent sample is valid"), data);
     }
 });
