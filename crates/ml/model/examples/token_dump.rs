@@ -5,8 +5,9 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::io::Write;
 use std::path::Path;
+
+mod dump;
 
 fn main() {
     let a: Vec<String> = std::env::args().collect();
@@ -15,49 +16,30 @@ fn main() {
     let ids: Vec<String> = std::fs::read_to_string(&a[3]).unwrap().lines().map(str::to_string).collect();
     let f = model.config().token_features();
     let n = model.config().tokens_per_step();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let out = std::sync::Mutex::new(vec![Vec::new(); ids.len()]);
-    std::thread::scope(|s| {
-        for _ in 0..2 {
-            s.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(id) = ids.get(i) else { break };
-                    let lat = cache.episode(id).unwrap();
-                    let mut st = wmwatch_model::ScoreState::with_token_scores(f);
-                    let mut buf = Vec::with_capacity(lat.steps() * 4 * n);
-                    for t in 0..lat.steps() {
-                        let input = wmwatch_model::StepInput {
-                            episode_id: id,
-                            step: t as u64,
-                            latents: lat.latents(t),
-                            state: lat.state(t),
-                            action: lat.action(t),
-                        };
-                        st.push(&model, input).unwrap();
-                        match st.token_scores() {
-                            Some(ts) => {
-                                buf.extend_from_slice(&ts.error);
-                                buf.extend_from_slice(&ts.surprise);
-                                buf.extend_from_slice(&ts.drift5);
-                                buf.extend_from_slice(&ts.drift10);
-                            }
-                            None => buf.extend(std::iter::repeat_n(f32::NAN, 4 * n)),
-                        }
-                    }
-                    out.lock().unwrap()[i] = buf;
-                    if i.is_multiple_of(50) {
-                        eprintln!("{i}/{}", ids.len());
-                    }
+    let out = dump::on_two_threads(&ids, 50, |_, id| {
+        let lat = cache.episode(id).unwrap();
+        let mut st = wmwatch_model::ScoreState::with_token_scores(f);
+        let mut buf = Vec::with_capacity(lat.steps() * 4 * n);
+        for t in 0..lat.steps() {
+            let input = wmwatch_model::StepInput {
+                episode_id: id,
+                step: t as u64,
+                latents: lat.latents(t),
+                state: lat.state(t),
+                action: lat.action(t),
+            };
+            st.push(&model, input).unwrap();
+            match st.token_scores() {
+                Some(ts) => {
+                    buf.extend_from_slice(&ts.error);
+                    buf.extend_from_slice(&ts.surprise);
+                    buf.extend_from_slice(&ts.drift5);
+                    buf.extend_from_slice(&ts.drift10);
                 }
-            });
+                None => buf.extend(std::iter::repeat_n(f32::NAN, 4 * n)),
+            }
         }
+        buf
     });
-    let mut w = std::io::BufWriter::new(std::fs::File::create(&a[4]).unwrap());
-    for buf in out.into_inner().unwrap() {
-        for v in buf {
-            w.write_all(&v.to_le_bytes()).unwrap();
-        }
-    }
-    w.flush().unwrap();
+    dump::write_f32s(Path::new(&a[4]), &out);
 }

@@ -183,6 +183,23 @@ impl WorldModel {
         map
     }
 
+    /// Standardised tokens `[N, C p p]` back to the encoder's `[V, C, h, w]` latent map: the
+    /// inverse of [`Self::patchify_into`] (so a predicted step can be fed back as an observed
+    /// one, as in an open-loop rollout).
+    pub fn latents_of_tokens(&self, tokens: &[f32]) -> Vec<f32> {
+        let mut map = vec![0.0; tokens.len()];
+        if self.standardise.is_empty() {
+            for (&i, &v) in self.patch_index.iter().zip(tokens) {
+                map[i as usize] = v;
+            }
+        } else {
+            for ((&i, &v), &(m, k)) in self.patch_index.iter().zip(tokens).zip(&self.standardise) {
+                map[i as usize] = v / k + m;
+            }
+        }
+        map
+    }
+
     /// Token layout `[B, N, C p p]` to maps `[B, V, C, h, w]`, on the device (for a pixel decoder).
     pub fn tokens_to_maps(&self, tokens: &Tensor) -> candle_core::Result<Tensor> {
         let c = &self.config;
@@ -310,6 +327,31 @@ mod tests {
         let t = Tensor::from_vec(tok, (1, c.tokens_per_step(), c.token_features()), &Device::Cpu).unwrap();
         let back = m.tokens_to_maps(&t).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
         assert_eq!(back, map);
+    }
+
+    #[test]
+    fn standardised_tokens_go_back_to_the_encoders_latents() {
+        // Without statistics the inverse is the layout's alone; with them, each channel's
+        // standardisation is undone.
+        let c = tiny();
+        let map: Vec<f32> = (0..c.latent_len()).map(|i| (i % 37) as f32 * 0.25 - 3.0).collect();
+        let raw = WorldModel::new(c.clone(), 1, &Device::Cpu).unwrap();
+        let mut tok = Vec::new();
+        raw.patchify_into(&map, &mut tok);
+        assert_eq!(raw.latents_of_tokens(&tok), map);
+        // One (mean, std) per view and channel.
+        let channels = c.views * c.channels;
+        let c = WorldModelConfig {
+            latent_mean: (0..channels).map(|k| k as f32 - 1.0).collect(),
+            latent_std: (0..channels).map(|k| 0.5 + k as f32).collect(),
+            ..c
+        };
+        let m = WorldModel::new(c, 1, &Device::Cpu).unwrap();
+        tok.clear();
+        m.patchify_into(&map, &mut tok);
+        assert_ne!(m.unpatchify(&tok), map, "the tokens are standardised");
+        let back = m.latents_of_tokens(&tok);
+        assert!(back.iter().zip(&map).all(|(a, b)| (a - b).abs() < 1e-5), "{:?}", &back[..8]);
     }
 
     #[test]

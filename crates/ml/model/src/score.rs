@@ -205,6 +205,13 @@ impl ScoreState {
         self.predicted.as_ref().map(|p| model.layout().unpatchify(&p.mean))
     }
 
+    /// The latents predicted (the mixture mean) for the step after the last one pushed, in the
+    /// encoder's units `[V, C, h, w]`: what an observed step would carry, so that the
+    /// prediction can be pushed back as the next step (an open-loop rollout).
+    pub fn predicted_encoder_latents(&self, model: &Ensemble) -> Option<Vec<f32>> {
+        self.predicted.as_ref().map(|p| model.layout().latents_of_tokens(&p.mean))
+    }
+
     /// Per token of the last prediction: the mean over its elements of the mixture's standard
     /// deviation and of the members' disagreement (`std_k mu_k`), for diagnostics.
     pub fn last_token_spread(&self, model: &Ensemble) -> Option<(Vec<f32>, Vec<f32>)> {
