@@ -1,11 +1,11 @@
-//! World model benches: one scoring step for one robot and one batched scoring step for 64
-//! robots (robots/s), for the paper's single model (16x16x16 latents, H = 4, ~0.55 M parameters)
-//! and for the 5-member detector (`default_detector`: `models/pusht-wm`'s form, 5 smaller
-//! members on the pretrained encoder's 32x16x16 latents, one stacked pass), both in the same
-//! run, with two cheaper forms beside it: its members with a step-local first block
-//! (`default_detector_step_local`, `step_local_blocks` 1, whose output the step's cached
-//! embedding keeps, so a scoring step runs only the last block; the form of the shipped default
-//! `models/pusht-wm-fast`, here with synthetic weights) and three of its five members; and one training step at batch 64, horizon 1
+//! World model benches: one scoring step for one robot and one batched scoring step for 64 robots
+//! (robots/s), for the paper's single model (16x16x16 latents, H = 4, ~0.55 M parameters) and for
+//! the 5-member detector (`default_detector`: `models/pusht-wm`'s form, 5 smaller members on the
+//! pretrained encoder's 32x16x16 latents, one stacked pass), both in the same run, with two cheaper
+//! forms beside it: its members with a step-local first block (`default_detector_step_local`,
+//! `step_local_blocks` 1, whose output the step's cached embedding keeps, so a scoring step runs
+//! only the last block; the form of the shipped default `models/pusht-wm-fast`, here with synthetic
+//! weights) and three of its five members; and one training step at batch 64, horizon 1
 //! (samples/s).
 //!
 //! Threads: candle's CPU matmul (gemm, on rayon) reads `RAYON_NUM_THREADS` at every call, and

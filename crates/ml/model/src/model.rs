@@ -187,15 +187,12 @@ impl WorldModel {
     /// inverse of [`Self::patchify_into`] (so a predicted step can be fed back as an observed
     /// one, as in an open-loop rollout).
     pub fn latents_of_tokens(&self, tokens: &[f32]) -> Vec<f32> {
-        let mut map = vec![0.0; tokens.len()];
         if self.standardise.is_empty() {
-            for (&i, &v) in self.patch_index.iter().zip(tokens) {
-                map[i as usize] = v;
-            }
-        } else {
-            for ((&i, &v), &(m, k)) in self.patch_index.iter().zip(tokens).zip(&self.standardise) {
-                map[i as usize] = v / k + m;
-            }
+            return self.unpatchify(tokens);
+        }
+        let mut map = vec![0.0; tokens.len()];
+        for ((&i, &v), &(m, k)) in self.patch_index.iter().zip(tokens).zip(&self.standardise) {
+            map[i as usize] = v / k + m;
         }
         map
     }
