@@ -14,6 +14,7 @@ fn service_configs_parse_and_validate() {
         wmwatch_runtime::config::load_toml(&deploy().join("config/ingest.toml")).unwrap();
     cfg.validate().unwrap();
     assert_eq!(cfg.streams.len(), 2);
+    assert_eq!((cfg.streams[0].phase, cfg.streams[1].phase), (0.0, 0.5));
     assert_eq!(cfg.service.fleet.as_str(), "site-a");
 }
 

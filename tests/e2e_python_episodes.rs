@@ -77,6 +77,7 @@ fn python_written_episodes_are_indexed_read_and_replayed() {
             pacing: Pacing::Realtime,
             max_frames: None,
             episode_steps: 0,
+            phase: 0.0,
         }],
         ..IngestConfig::default()
     };

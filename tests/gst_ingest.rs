@@ -76,6 +76,7 @@ fn config(fleet: &FleetId, robot: &str, camera: GstSourceConfig, max_frames: Opt
             pacing: Pacing::Fast,
             max_frames,
             episode_steps: 0,
+            phase: 0.0,
         }],
         ..IngestConfig::default()
     };

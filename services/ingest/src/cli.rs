@@ -50,6 +50,11 @@ pub struct IngestArgs {
     /// New episode every N steps (0: never).
     #[arg(long, value_name = "N")]
     pub episode_steps: Option<u64>,
+    /// Where each generated stream's frames fall in the frame period: `aligned` (every robot
+    /// captures at the same instant, the worst case for the stages after), `even` (robot i of N
+    /// at i / N of the period) or `random` (drawn from --seed, as free-running cameras are).
+    #[arg(long, value_enum, default_value_t = Phases::Aligned)]
+    pub phases: Phases,
     /// Pattern source: views.
     #[arg(long, default_value_t = 1)]
     pub views: u32,
@@ -93,6 +98,37 @@ pub struct IngestArgs {
     #[arg(long, value_enum, default_value_t = crate::gst::CameraMode::Live)]
     pub camera_mode: crate::gst::CameraMode,
 }
+
+/// `--phases`: how generated streams' schedules sit within the frame period.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Phases {
+    /// Every stream at phase 0: all robots capture together.
+    Aligned,
+    /// Stream i of n at phase i / n.
+    Even,
+    /// Each stream at a phase drawn uniformly from the seed.
+    Random,
+}
+
+impl Phases {
+    /// Stream `i`'s phase of `n`, in `[0, 1)` (`random`: SplitMix64 of `seed`, the `i`-th draw).
+    pub fn phase(self, i: usize, n: usize, seed: u64) -> f64 {
+        match self {
+            Self::Aligned => 0.0,
+            Self::Even => i as f64 / n as f64,
+            Self::Random => {
+                let mut rng = wmwatch_rng::SplitMix64::new(seed ^ PHASE_STREAM);
+                (0..i).for_each(|_| {
+                    rng.next_u64();
+                });
+                rng.next_f64()
+            }
+        }
+    }
+}
+
+/// Mixed into `--seed` for the phases, so that they are not the simulator's first draws.
+const PHASE_STREAM: u64 = 0x7068_6173_6573_0001;
 
 /// Parses `MIN:MAX` (or one number for both) as a pace range inside the simulator's limits.
 pub fn parse_pace(s: &str) -> Result<[f32; 2], String> {
@@ -199,7 +235,8 @@ impl IngestArgs {
                         anyhow::ensure!(mine.len() <= 1, "--fault: more than one fault for robot {robot}");
                         c.fault = mine.first().map(|(_, f)| f.clone());
                     }
-                    Ok(StreamConfig { robot, source, pacing, ..StreamConfig::default() })
+                    let phase = self.phases.phase(i, n, self.seed);
+                    Ok(StreamConfig { robot, source, pacing, phase, ..StreamConfig::default() })
                 })
                 .collect::<anyhow::Result<_>>()?;
             for (r, _) in &faults {
@@ -228,5 +265,40 @@ impl IngestArgs {
         }
         cfg.validate()?;
         Ok(cfg)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        ingest: IngestArgs,
+    }
+
+    fn phases_of(flags: &[&str]) -> Vec<f64> {
+        let args =
+            Cli::try_parse_from(["ingest", "--source", "pattern", "--robots", "50"].iter().chain(flags)).unwrap();
+        args.ingest.into_config().unwrap().streams.iter().map(|s| s.phase).collect()
+    }
+
+    #[test]
+    fn generated_streams_get_the_phases_asked_for() {
+        assert!(phases_of(&[]).iter().all(|&p| p == 0.0), "aligned is the default");
+        let even = phases_of(&["--phases", "even"]);
+        assert_eq!((even[0], even[25], even[49]), (0.0, 0.5, 0.98));
+        let random = phases_of(&["--phases", "random", "--seed", "7"]);
+        assert!(random.iter().all(|p| (0.0..1.0).contains(p)), "{random:?}");
+        assert_eq!(random, phases_of(&["--phases", "random", "--seed", "7"]), "a seed gives the same phases");
+        assert_ne!(random, phases_of(&["--phases", "random", "--seed", "8"]));
+        // Spread over the period: every quarter of it holds some of the 50.
+        for q in 0..4 {
+            let inside = random.iter().filter(|&&p| (p * 4.0) as usize == q).count();
+            assert!((5..=20).contains(&inside), "quarter {q}: {inside} of 50 in {random:?}");
+        }
     }
 }

@@ -117,6 +117,11 @@ pub struct StreamConfig {
     pub max_frames: Option<u64>,
     /// Start a new episode every this many steps (0: one endless episode).
     pub episode_steps: u64,
+    /// Where in its frame period this stream's schedule sits, as a fraction of the period in
+    /// `[0, 1)`: its first frame is due `phase / fps` seconds after the stream starts. The
+    /// cameras of a fleet are not triggered together; streams generated with `--phases random`
+    /// or `even` get one each (`--phases aligned`, all 0, is every robot capturing at once).
+    pub phase: f64,
 }
 
 impl Default for StreamConfig {
@@ -128,6 +133,7 @@ impl Default for StreamConfig {
             pacing: Pacing::Realtime,
             max_frames: None,
             episode_steps: 0,
+            phase: 0.0,
         }
     }
 }
@@ -197,6 +203,11 @@ impl IngestConfig {
                     "{at}: fps = {fps} is out of range (0, 10000]"
                 );
             }
+            anyhow::ensure!(
+                s.phase.is_finite() && (0.0..1.0).contains(&s.phase),
+                "{at}: phase = {} is out of range [0, 1)",
+                s.phase
+            );
             if let SourceSpec::Replay { path, .. } = &s.source {
                 anyhow::ensure!(path.exists(), "{at}: replay path {} does not exist", path.display());
             }
@@ -291,6 +302,13 @@ mod tests {
         let mut c = IngestConfig::default();
         c.streams[0].fps = Some(0.0);
         assert!(c.validate().unwrap_err().to_string().contains("fps = 0"));
+
+        for phase in [1.0, -0.1, f64::NAN] {
+            let mut c = IngestConfig::default();
+            c.streams[0].phase = phase;
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.starts_with(&format!("streams[0] (robot wr1-0): phase = {phase} is out of range [0, 1)")), "{e}");
+        }
 
         let e =
             wmwatch_runtime::config::parse_toml::<IngestConfig>("[[streams]]\nsource = { kind = \"cam\" }\n", "f.toml")

@@ -90,9 +90,10 @@ pub fn run_stream(
 
     let fps = cfg.fps.unwrap_or_else(|| source.native_fps());
     let period = Duration::from_secs_f64(1.0 / fps);
-    let start = Instant::now();
+    // Slot 0 is due `phase` of a period after the stream starts (see `StreamConfig::phase`).
+    let start = Instant::now() + period.mul_f64(cfg.phase);
     let mut slot: u64 = 0;
-    tracing::info!(robot, shape = ?source.shape(), fps, pacing = ?cfg.pacing, "stream started");
+    tracing::info!(robot, shape = ?source.shape(), fps, pacing = ?cfg.pacing, phase = cfg.phase, "stream started");
     report.ended = loop {
         if shutdown.is_triggered() {
             break "shutdown".into();
@@ -246,5 +247,39 @@ mod tests {
         // One line for the burst (two if the machine is slow enough for the 10 s interval to pass).
         assert!((1..=2).contains(&warned.len()), "{log}");
         assert!(warned[0].contains("suppressed=0") && warned[0].contains("record 39 is corrupt"), "{log}");
+    }
+
+    #[test]
+    fn a_stream_keeps_its_phase_of_the_frame_period() {
+        // At 20 fps (50 ms a frame) and phase 0.5, the two frames are due 25 and 75 ms after the
+        // start; at phase 0 they would be due at 0 and 50 ms.
+        let fleet =
+            FleetId::new(format!("ig{}-phase-{}", std::process::id(), wmwatch_runtime::monotonic_ns() % 1_000_000))
+                .unwrap();
+        let robot: wmwatch_proto::RobotId = "phase-bot".parse().unwrap();
+        let cfg = StreamConfig {
+            robot: robot.clone(),
+            fps: Some(20.0),
+            max_frames: Some(2),
+            phase: 0.5,
+            ..StreamConfig::default()
+        };
+        let shape = FrameShape { views: 1, height: 8, width: 8, state_dim: 2, action_dim: 2 };
+        let mut registry = Registry::default();
+        let metrics = IngestMetrics::register(&mut registry);
+        let counters = Arc::new(StreamCounters::default());
+        let start = Instant::now();
+        let report = run_stream(
+            &fleet,
+            &ShmConfig::default(),
+            &cfg,
+            Box::new(crate::source::pattern::PatternSource::new(&robot, shape, 0)),
+            &metrics,
+            &counters,
+            &Shutdown::new(),
+        );
+        let took = start.elapsed();
+        assert_eq!((report.ended.as_str(), report.published), ("max_frames", 2), "{report:?}");
+        assert!(took >= Duration::from_millis(75), "the second frame went out {took:?} after the start");
     }
 }

@@ -67,6 +67,7 @@ fn stream(robot: &str, fps: f64, max_frames: u64) -> StreamConfig {
         pacing: Pacing::Realtime,
         max_frames: Some(max_frames),
         episode_steps: 0,
+        phase: 0.0,
     }
 }
 
@@ -351,6 +352,7 @@ async fn a_fault_scheduled_into_the_live_simulator_shows_from_its_frame_on() {
         pacing: Pacing::Realtime,
         max_frames: Some(60),
         episode_steps: 0,
+        phase: 0.0,
     };
     let report = tokio::time::timeout(
         Duration::from_secs(60),

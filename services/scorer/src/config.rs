@@ -59,6 +59,11 @@ pub enum ScoringPath {
     Engine,
     /// candle's ops.
     Candle,
+    /// The scoring engine with its large matrix products in bf16 (AVX512-BF16 CPUs only; the
+    /// scorer refuses to start elsewhere): faster, and the scores differ from f32's in the
+    /// third or fourth digit (README, "Load").
+    #[serde(rename = "engine-bf16")]
+    EngineBf16,
 }
 
 /// Where the scorer takes its latents.
@@ -148,5 +153,27 @@ impl ScorerConfig {
             );
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_scoring_path_has_its_config_and_flag_name() {
+        for (name, path) in
+            [("engine", ScoringPath::Engine), ("candle", ScoringPath::Candle), ("engine-bf16", ScoringPath::EngineBf16)]
+        {
+            let c: ScorerConfig =
+                wmwatch_runtime::config::parse_toml(&format!("scoring_path = \"{name}\"\n"), "scorer.toml").unwrap();
+            assert_eq!(c.scoring_path, path);
+            let flag = clap::ValueEnum::to_possible_value(&path).unwrap();
+            assert_eq!(flag.get_name(), name);
+        }
+        let e = wmwatch_runtime::config::parse_toml::<ScorerConfig>("scoring_path = \"bf16\"\n", "scorer.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("scorer.toml:1:"), "{e}");
     }
 }

@@ -7,7 +7,7 @@ use wmwatch_dataset::latent_cache;
 use wmwatch_model::Ensemble;
 
 use crate::SCORE_NAMES;
-use crate::config::ScorerConfig;
+use crate::config::{ScorerConfig, ScoringPath};
 
 /// The hash a model card records (hex), as the number latent headers carry; at start-up.
 fn parse_hash(hex: &str) -> Option<u64> {
@@ -18,7 +18,9 @@ fn parse_hash(hex: &str) -> Option<u64> {
 pub fn load(config: &ScorerConfig) -> anyhow::Result<(Ensemble, Option<u64>, u64)> {
     let (model, cards) =
         Ensemble::load(&config.model).with_context(|| format!("cannot load the model {}", config.model.display()))?;
-    let model = model.with_engine(config.scoring_path == crate::config::ScoringPath::Engine)?;
+    let model = model
+        .with_engine(config.scoring_path != ScoringPath::Candle)?
+        .with_bf16(config.scoring_path == ScoringPath::EngineBf16)?;
     let card = &cards[0];
     let encoder_hash = parse_hash(&card.encoder.hash);
     if let Some(enc) = &config.encoder {

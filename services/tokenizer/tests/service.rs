@@ -121,6 +121,7 @@ async fn latents_equal_an_independent_encoding_of_each_frame() {
                 pacing: Pacing::Realtime,
                 max_frames: Some(15),
                 episode_steps: 0,
+                phase: 0.0,
             })
             .collect(),
         ..IngestConfig::default()

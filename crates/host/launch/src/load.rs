@@ -85,6 +85,12 @@ pub struct LoadArgs {
     /// `local`: latents through shared memory; `central`: latents over Zenoh.
     #[arg(long, value_enum, default_value = "local")]
     pub layout: Layout,
+    /// Where each robot's frames fall in the frame period (the ingest's `--phases`): `aligned`
+    /// (every robot captures at the same instant, so the fleet's frames arrive as one burst a
+    /// period: the worst case), `random` (drawn per robot, as the free-running cameras of
+    /// separate robots are) or `even` (robot i of N at i / N).
+    #[arg(long, value_enum, default_value_t = wmwatch_ingest::cli::Phases::Aligned)]
+    pub phases: wmwatch_ingest::cli::Phases,
     /// Stop the sweep at the first level that is not sustained.
     #[arg(long)]
     pub stop_when_unsustained: bool,
@@ -147,19 +153,22 @@ pub struct Setup {
     pub scorer_threads: usize,
     /// The scorer's scoring path.
     pub scoring_path: wmwatch_scorer::ScoringPath,
+    /// The robots' capture phases (`--phases`).
+    pub phases: String,
 }
 
 impl Setup {
-    /// `model DIR (HASH), thresholds FILE, ENCODER encoder, SOURCE source, N scoring thread(s)
-    /// (PATH)`.
+    /// `model DIR (HASH), thresholds FILE, ENCODER encoder, SOURCE source, PHASES capture
+    /// phases, N scoring thread(s) (PATH)`.
     pub fn describe(&self) -> String {
         format!(
-            "model {} ({}), thresholds {}, {} encoder, {:?} source, {} scoring thread{} ({:?})",
+            "model {} ({}), thresholds {}, {} encoder, {:?} source, {} capture phases, {} scoring thread{} ({:?})",
             self.model.display(),
             self.model_hash,
             self.thresholds.display(),
             self.encoder,
             self.source,
+            self.phases,
             self.scorer_threads,
             if self.scorer_threads == 1 { "" } else { "s" },
             self.scoring_path
@@ -210,6 +219,10 @@ impl Setup {
             views,
             scorer_threads: args.scorer_threads,
             scoring_path: args.scoring_path,
+            phases: clap::ValueEnum::to_possible_value(&args.phases)
+                .expect("every phase option has a flag value")
+                .get_name()
+                .to_string(),
         })
     }
 }
@@ -429,6 +442,7 @@ async fn level(
     ingest.extend(cfg.clone());
     let (robots_s, fps) = (robots.to_string(), args.fps.to_string());
     ingest.extend(["--robot-prefix", "load", "--robots", &robots_s, "--fps", &fps].map(String::from));
+    ingest.extend(["--phases".to_string(), setup.phases.clone()]);
     match setup.source {
         LoadSource::Sim => {
             ingest.extend(["--source", "sim", "--image-size", &size].map(String::from));
@@ -771,9 +785,10 @@ mod tests {
             views: 1,
             scorer_threads: 1,
             scoring_path: wmwatch_scorer::ScoringPath::Engine,
+            phases: "aligned".into(),
         };
         let table = table(&[level(2, 20.0, true), level(4, 40.0, true), level(8, 400.0, false)], &args, &setup);
-        assert!(table.contains("The model models/pusht-wm (00ff), thresholds models/pusht-wm/thresholds.json, mobilenet encoder, Sim source"), "{table}");
+        assert!(table.contains("The model models/pusht-wm (00ff), thresholds models/pusht-wm/thresholds.json, mobilenet encoder, Sim source, aligned capture phases"), "{table}");
         assert_eq!(table.lines().filter(|l| l.starts_with("| ")).count(), 4, "{table}");
         assert!(table.contains("| 4 | none | 40.0 (40) | 20.0 / 40.0 / 80.0 |"), "{table}");
         assert!(table.contains("| 12, 12, 12, 12 | 100, 100, 100, 100 | no |"), "{table}");

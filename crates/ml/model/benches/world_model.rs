@@ -156,7 +156,7 @@ fn scoring(c: &mut Criterion) {
     let paper_model = Ensemble::single(WorldModel::new(paper.clone(), 0, &Device::Cpu).unwrap()).unwrap();
     let detector = default_detector_ensemble(&member);
     let step_local = WorldModelConfig { step_local_blocks: 1, ..member.clone() };
-    let cases = [
+    let mut cases = vec![
         ("paper", paper_model.clone(), &paper),
         ("paper_candle", paper_model.with_engine(false).unwrap(), &paper),
         ("default_detector", detector.clone(), &member),
@@ -164,6 +164,11 @@ fn scoring(c: &mut Criterion) {
         ("default_detector_step_local", default_detector_ensemble(&step_local), &step_local),
         ("default_detector_3_members", ensemble_of(&member, 3), &member),
     ];
+    // pusht-wm-fast's form with the engine's products in bf16, where the CPU has AVX512-BF16.
+    match default_detector_ensemble(&step_local).with_bf16(true) {
+        Ok(bf16) => cases.push(("default_detector_step_local_bf16", bf16, &step_local)),
+        Err(e) => println!("no bf16 case: {e}"),
+    }
     let peak = one_core_peak_gflops();
     // WM_BENCH_RATES=0 skips these (for a profile of criterion's cases alone).
     let rates = std::env::var("WM_BENCH_RATES").map_or(true, |v| v != "0");

@@ -20,6 +20,7 @@ use std::cell::RefCell;
 
 use candle_core::Tensor;
 
+use crate::bf16::PackedBf16;
 use crate::config::{ParamSpec, WorldModelConfig};
 use crate::error::ModelError;
 use crate::fastmath::{self, lanes};
@@ -37,6 +38,9 @@ struct Lin {
     b: Vec<f32>,
     inp: usize,
     out: usize,
+    /// The weights in bf16 for [`crate::bf16`]'s products, when the engine runs in bf16 and the
+    /// shape suits it.
+    bf16: Option<PackedBf16>,
 }
 
 #[derive(Debug, Clone)]
@@ -138,6 +142,8 @@ struct Scratch {
 
 thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+    /// A bf16 product's input, rounded ([`crate::bf16`]).
+    static BF16_INPUT: RefCell<Vec<u32>> = const { RefCell::new(Vec::new()) };
 }
 
 /// `buf` with at least `len` elements, its first `len` returned.
@@ -169,7 +175,7 @@ impl Engine {
                             wt[j * out + o] = w[o * inp + j];
                         }
                     }
-                    Ok(Lin { wt, b: get(&format!("{name}.bias"))?, inp, out })
+                    Ok(Lin { wt, b: get(&format!("{name}.bias"))?, inp, out, bf16: None })
                 };
                 let norm = |name: &str| -> Result<Norm, ModelError> {
                     Ok(Norm { w: get(&format!("{name}.weight"))?, b: get(&format!("{name}.bias"))? })
@@ -225,6 +231,35 @@ impl Engine {
     /// Members K.
     pub(crate) fn members(&self) -> usize {
         self.members.len()
+    }
+
+    /// This engine with every layer whose shape suits [`crate::bf16`] (inputs a multiple of
+    /// 32, outputs of 16) multiplying in bf16 (`on`), or all in f32 again. The caller checks
+    /// [`crate::bf16::available`].
+    pub(crate) fn with_bf16(mut self, on: bool) -> Self {
+        let pack = |l: &mut Lin| l.bf16 = if on { PackedBf16::new(&l.wt, l.inp, l.out) } else { None };
+        for m in &mut self.members {
+            pack(&mut m.patch);
+            pack(&mut m.state_action);
+            for b in &mut m.blocks {
+                for l in [&mut b.qkv, &mut b.out, &mut b.fc1, &mut b.fc2] {
+                    pack(l);
+                }
+            }
+            for l in [&mut m.mu1, &mut m.mu2, &mut m.sigma1, &mut m.sigma2] {
+                pack(l);
+            }
+            if let Some((p1, p2)) = &mut m.prior {
+                pack(p1);
+                pack(p2);
+            }
+        }
+        self
+    }
+
+    /// Whether any layer multiplies in bf16 ([`Self::with_bf16`]).
+    pub(crate) fn uses_bf16(&self) -> bool {
+        self.members.iter().any(|m| m.patch.bf16.is_some() || m.mu2.bf16.is_some())
     }
 
     /// Every member's step embeddings of `rows` steps: `tokens [R, N, f]`, `state_action
@@ -578,14 +613,38 @@ impl Attend4<'_> {
     }
 }
 
-/// Softmax of `x` in place, its max and sum in 8 interleaved lanes (so that they vectorise).
+/// Softmax of `x` in place, its max and sum in 16 interleaved lanes. The max is a comparison,
+/// not `f32::max` (whose NaN rule kept it from vectorising: a scalar chain of compares per
+/// element, the largest part of attention's time in the scorer's profile); the logits are
+/// finite.
 #[inline(always)]
 fn softmax_in_place(x: &mut [f32]) {
-    let top = lanes(x, f32::NEG_INFINITY, f32::max);
-    for v in x.iter_mut() {
-        *v = fastmath::exp(*v - top);
+    let mut top = [f32::NEG_INFINITY; 16];
+    let chunks = x.chunks_exact(16);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..16 {
+            top[i] = if c[i] > top[i] { c[i] } else { top[i] };
+        }
     }
-    let inv = 1.0 / lanes(x, 0.0, |a, b| a + b);
+    let mut m = f32::NEG_INFINITY;
+    for &v in top.iter().chain(rest) {
+        m = if v > m { v } else { m };
+    }
+    let mut sum = [0.0f32; 16];
+    let mut chunks = x.chunks_exact_mut(16);
+    for c in &mut chunks {
+        for i in 0..16 {
+            c[i] = fastmath::exp(c[i] - m);
+            sum[i] += c[i];
+        }
+    }
+    let mut total = sum.iter().sum::<f32>();
+    for v in chunks.into_remainder() {
+        *v = fastmath::exp(*v - m);
+        total += *v;
+    }
+    let inv = 1.0 / total;
     for v in x.iter_mut() {
         *v *= inv;
     }
@@ -665,6 +724,10 @@ fn gemm_cols(
         return;
     }
     assert!(at + (rows - 1) * rs + (cols - 1) * cs < dst.len(), "engine: layer output");
+    if let Some(packed) = l.bf16.as_ref().filter(|p| cs == 1 && p.covers(from, cols)) {
+        BF16_INPUT.with(|xb| packed.gemm(from, cols, x, rows, dst, rs, at, &mut xb.borrow_mut()));
+        return;
+    }
     // SAFETY: every destination element `at + r rs + c cs` is inside `dst` (asserted above);
     // lhs is `rows x inp` row-major inside `x`; rhs is `inp` rows of `l.out` elements from
     // column `from`, `cols` wide, inside `l.wt` (`inp * out` elements). `dst` is borrowed
@@ -746,6 +809,21 @@ mod tests {
     use crate::WorldModel;
     use crate::net::Net;
     use crate::net::tests::tiny;
+
+    #[test]
+    fn softmax_in_place_is_the_softmax() {
+        for len in [1, 7, 16, 21, 64, 100] {
+            let x: Vec<f32> = (0..len).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.9).collect();
+            let top = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let total: f64 = x.iter().map(|&v| f64::from(v - top).exp()).sum();
+            let mut got = x.clone();
+            softmax_in_place(&mut got);
+            for (g, &v) in got.iter().zip(&x) {
+                let want = (f64::from(v - top).exp() / total) as f32;
+                assert!((g - want).abs() < 1e-6, "length {len}: {g} vs {want}");
+            }
+        }
+    }
 
     fn max_diff(a: &[f32], b: &[f32]) -> f32 {
         assert_eq!(a.len(), b.len());

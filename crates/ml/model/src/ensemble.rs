@@ -118,6 +118,10 @@ fn engine_for(members: &[WorldModel]) -> Result<Option<Engine>, ModelError> {
     }
 }
 
+/// `WMWATCH_SCORING_BF16=1`: [`Ensemble::load`] gives an ensemble that scores in bf16
+/// ([`Ensemble::with_bf16`]).
+pub const BF16_VAR: &str = "WMWATCH_SCORING_BF16";
+
 /// K world models of one config, run as one.
 #[derive(Debug, Clone)]
 pub struct Ensemble {
@@ -153,6 +157,34 @@ impl Ensemble {
     pub fn with_engine(mut self, on: bool) -> Result<Self, ModelError> {
         self.engine = if on { engine_for(&self.members)? } else { None };
         Ok(self)
+    }
+
+    /// Scores through the scoring engine with its large matrix products in bf16
+    /// ([`crate::bf16`]: the weights and each product's input rounded to bf16, accumulated in
+    /// f32), or back in f32 (`false`). An error where the CPU lacks AVX512-BF16 or the weights
+    /// cannot go through the engine (training, or not on the CPU). `wmwatch score`, `eval` and
+    /// the world-model bench read `WMWATCH_SCORING_BF16=1` to ask for it; the scorer has its
+    /// `scoring_path = "engine-bf16"`.
+    pub fn with_bf16(mut self, on: bool) -> Result<Self, ModelError> {
+        if !on {
+            self.engine = self.engine.map(|e| e.with_bf16(false));
+            return Ok(self);
+        }
+        if !crate::bf16::available() {
+            return Err(ModelError::Bf16("this CPU has no AVX512-BF16".into()));
+        }
+        let engine = match self.engine.take() {
+            Some(e) => e,
+            None => engine_for(&self.members)?
+                .ok_or_else(|| ModelError::Bf16("the weights are training or not on the CPU".into()))?,
+        };
+        self.engine = Some(engine.with_bf16(true));
+        Ok(self)
+    }
+
+    /// Whether scoring multiplies in bf16 ([`Self::with_bf16`]).
+    pub fn scores_in_bf16(&self) -> bool {
+        self.engine.as_ref().is_some_and(Engine::uses_bf16)
     }
 
     /// The scoring engine, if this ensemble scores through it.
@@ -285,6 +317,9 @@ impl Ensemble {
         let stats = dir.join(nominal::NOMINAL_FILE);
         if stats.is_file() {
             e = e.with_nominal(NominalStats::load(&stats)?)?;
+        }
+        if std::env::var(BF16_VAR).is_ok_and(|v| v == "1") {
+            e = e.with_bf16(true)?;
         }
         Ok((e, cards))
     }

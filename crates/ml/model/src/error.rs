@@ -70,6 +70,9 @@ pub enum ModelError {
     /// ([`crate::shard::ScoringThreads`]).
     #[error("scoring threads: {0}")]
     Threads(String),
+    /// Scoring in bf16 asked for where it cannot run ([`crate::Ensemble::with_bf16`]).
+    #[error("bf16 scoring: {0}")]
+    Bf16(String),
     /// The configuration is invalid.
     #[error(transparent)]
     Config(#[from] ConfigError),

@@ -16,6 +16,7 @@
 //! ```
 
 pub mod adamw;
+mod bf16;
 pub mod card;
 pub mod config;
 pub mod data;

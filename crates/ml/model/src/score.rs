@@ -354,39 +354,57 @@ fn surprise_of(mu: &[f32], log_sigma: &[f32], inv_sigma: &[f32], z: &[f32]) -> f
 fn surprise_loops(mu: &[f32], log_sigma: &[f32], inv_sigma: &[f32], z: &[f32]) -> f32 {
     let l = z.len();
     let k = mu.len() / l;
-    // Per member and element, the log-density less 0.5 ln(2 pi): `[K, L]`, member-major so
-    // that each pass runs over contiguous elements.
-    let mut logs = vec![0.0f32; k * l];
-    for m in 0..k {
-        let at = m * l..(m + 1) * l;
-        let (mu, ls, inv, out) = (&mu[at.clone()], &log_sigma[at.clone()], &inv_sigma[at.clone()], &mut logs[at]);
-        for e in 0..l {
-            let r = (z[e] - mu[e]) * inv[e];
-            out[e] = -ls[e] - 0.5 * r * r;
-        }
-    }
-    let mut top = logs[..l].to_vec();
-    for m in 1..k {
-        for (t, &v) in top.iter_mut().zip(&logs[m * l..(m + 1) * l]) {
-            *t = t.max(v);
-        }
-    }
-    let mut total = -fastmath::sum(&top, f64::from);
-    if k > 1 {
-        let mut sum = vec![0.0f32; l];
+    // A block of elements at a time (so that the members' log-densities stay in the L1 cache
+    // and nothing of the size of the prediction is allocated): per member and element the
+    // log-density less 0.5 ln(2 pi), `[K, SURPRISE_BLOCK]` member-major, each pass over
+    // contiguous elements.
+    let mut logs = vec![0.0f32; k * SURPRISE_BLOCK];
+    let mut top = [0.0f32; SURPRISE_BLOCK];
+    let mut sum = [0.0f32; SURPRISE_BLOCK];
+    let (mut top_sum, mut ln_sum) = (0.0f64, 0.0f64);
+    for from in (0..l).step_by(SURPRISE_BLOCK) {
+        let n = SURPRISE_BLOCK.min(l - from);
+        let z = &z[from..from + n];
         for m in 0..k {
-            for ((s, &v), &t) in sum.iter_mut().zip(&logs[m * l..(m + 1) * l]).zip(&top) {
-                *s += fastmath::exp(v - t);
+            let at = m * l + from..m * l + from + n;
+            let (mu, ls, inv) = (&mu[at.clone()], &log_sigma[at.clone()], &inv_sigma[at]);
+            let out = &mut logs[m * SURPRISE_BLOCK..m * SURPRISE_BLOCK + n];
+            for e in 0..n {
+                let r = (z[e] - mu[e]) * inv[e];
+                out[e] = -ls[e] - 0.5 * r * r;
             }
         }
-        for s in sum.iter_mut() {
-            *s = fastmath::ln(*s);
+        let (top, sum) = (&mut top[..n], &mut sum[..n]);
+        top.copy_from_slice(&logs[..n]);
+        for m in 1..k {
+            for (t, &v) in top.iter_mut().zip(&logs[m * SURPRISE_BLOCK..m * SURPRISE_BLOCK + n]) {
+                *t = t.max(v);
+            }
         }
-        total -= fastmath::sum(&sum, f64::from);
+        top_sum += fastmath::sum(top, f64::from);
+        if k > 1 {
+            sum.fill(0.0);
+            for m in 0..k {
+                for ((s, &v), &t) in sum.iter_mut().zip(&logs[m * SURPRISE_BLOCK..m * SURPRISE_BLOCK + n]).zip(&*top) {
+                    *s += fastmath::exp(v - t);
+                }
+            }
+            for s in sum.iter_mut() {
+                *s = fastmath::ln(*s);
+            }
+            ln_sum += fastmath::sum(sum, f64::from);
+        }
+    }
+    let mut total = -top_sum;
+    if k > 1 {
+        total -= ln_sum;
         total += l as f64 * (k as f64).ln();
     }
     (total / l as f64 + HALF_LN_TAU) as f32
 }
+
+/// Elements per block of [`surprise_loops`] (a multiple of the 8 lanes of [`fastmath::sum`]).
+const SURPRISE_BLOCK: usize = 256;
 
 /// Checks one input's sizes against the model.
 fn check_input(model: &Ensemble, input: &StepInput<'_>) -> Result<(), ModelError> {
@@ -450,7 +468,7 @@ pub fn score_batch(
         }
         let nd = n * d;
         let mut pass = PASS.with(|p| std::mem::take(&mut *p.borrow_mut()));
-        let (mu, logits, features) = match model.engine() {
+        match model.engine() {
             Some(engine) => {
                 // [K, rows, N, d]: row r's embedding is member-major [K, N, d] in its window.
                 let PassBuffers { embedded, mu, logits, features } = &mut pass;
@@ -466,7 +484,6 @@ pub fn score_batch(
                 push_embeddings(states, embedded, k, nd, hist);
                 let steps: Vec<&[f32]> = states.iter().flat_map(|st| st.window.iter().map(|e| &e[..])).collect();
                 engine.heads(&steps, &tokens, rows, mu, logits, features);
-                (&pass.mu[..], &pass.logits[..], model.nominal().map(|_| &pass.features[..]))
             }
             None => {
                 let tokens = Tensor::from_vec(tokens, (rows, n, f), dev)?;
@@ -480,9 +497,10 @@ pub fn score_batch(
                 if model.nominal().is_some() {
                     pass.features = heads.features.flatten_all()?.to_vec1::<f32>()?;
                 }
-                (&pass.mu[..], &pass.logits[..], model.nominal().map(|_| &pass.features[..]))
             }
-        };
+        }
+        let PassBuffers { mu, logits, features, .. } = &mut pass;
+        let features = model.nominal().map(|_| &features[..]);
         let bound = SigmaBound::new(model);
         for (r, (st, input)) in states.iter_mut().zip(inputs).enumerate() {
             let mut p = st.spare.take().unwrap_or_else(|| Predicted {
@@ -492,14 +510,22 @@ pub fn score_batch(
                 inv_sigma: Vec::with_capacity(k * l),
             });
             p.mean.resize(l, 0.0);
-            p.mu.clear();
-            p.log_sigma.clear();
-            for m in 0..k {
-                let at = (m * rows + r) * l..(m * rows + r + 1) * l;
-                p.mu.extend_from_slice(&mu[at.clone()]);
-                p.log_sigma.extend_from_slice(&logits[at]);
+            p.log_sigma.resize(k * l, 0.0);
+            p.inv_sigma.resize(k * l, 0.0);
+            if rows == 1 {
+                // The pass's mu is this row's `[K, L]`: taken, not copied (the pass gets the
+                // row's old buffer to fill next time).
+                std::mem::swap(&mut p.mu, mu);
+            } else {
+                p.mu.clear();
+                for m in 0..k {
+                    p.mu.extend_from_slice(&mu[(m * rows + r) * l..(m * rows + r + 1) * l]);
+                }
             }
-            bound.apply(&mut p.log_sigma, &mut p.inv_sigma);
+            for m in 0..k {
+                let (at, to) = ((m * rows + r) * l, m * l);
+                bound.apply(&logits[at..at + l], &mut p.log_sigma[to..to + l], &mut p.inv_sigma[to..to + l]);
+            }
             let scores = step_scores(model, input.step, p, errors[r], features.map(|fv| (fv, rows, r)));
             st.predicted = Some(scores.1);
             out.push(scores.0);
@@ -568,18 +594,15 @@ impl SigmaBound {
         Self { lo: c.log_sigma_min, span: c.log_sigma_max - c.log_sigma_min }
     }
 
-    /// Turns the logits in `log_sigma` into log-sigma in place, and sets `inv_sigma` to `1 / sigma`.
-    fn apply(self, log_sigma: &mut [f32], inv_sigma: &mut Vec<f32>) {
-        inv_sigma.clear();
-        inv_sigma.resize(log_sigma.len(), 0.0);
+    /// Writes the log-sigma of the sigma logits `logits` into `log_sigma` and `1 / sigma` into
+    /// `inv_sigma` (all three of one length), in one pass.
+    fn apply(self, logits: &[f32], log_sigma: &mut [f32], inv_sigma: &mut [f32]) {
         fastmath::simd(
             #[inline(always)]
             || {
-                for v in log_sigma.iter_mut() {
-                    *v = self.lo + self.span / (1.0 + fastmath::exp(-2.0 * *v));
-                }
-                for (inv, &ls) in inv_sigma.iter_mut().zip(log_sigma.iter()) {
-                    *inv = fastmath::exp(-ls);
+                for ((&v, ls), inv) in logits.iter().zip(log_sigma.iter_mut()).zip(inv_sigma.iter_mut()) {
+                    *ls = self.lo + self.span / (1.0 + fastmath::exp(-2.0 * v));
+                    *inv = fastmath::exp(-*ls);
                 }
             },
         )
@@ -715,5 +738,33 @@ mod tests {
         let s = surprise(&[0.0, 0.0, 4.0, 0.0], &[1.0; 4], &[0.0, 0.0]);
         let want = (1.611_750 + HALF_LN_TAU) / 2.0;
         assert!((f64::from(s) - want).abs() < 1e-5, "{s} vs {want}");
+    }
+
+    #[test]
+    fn surprise_in_blocks_is_the_mixture_nll_of_every_element() {
+        // 700 elements (two whole blocks and a part), five members and one: against the NLL
+        // computed element by element in f64.
+        let mut rng = wmwatch_rng::SplitMix64::new(11);
+        let l = 700;
+        for k in [5, 1] {
+            let mu: Vec<f32> = (0..k * l).map(|_| rng.normal() as f32).collect();
+            let sigma: Vec<f32> = (0..k * l).map(|_| rng.range(0.3, 3.0) as f32).collect();
+            let z: Vec<f32> = (0..l).map(|_| 2.0 * rng.normal() as f32).collect();
+            let want = (0..l)
+                .map(|e| {
+                    let density: f64 = (0..k)
+                        .map(|m| {
+                            let (mu, s) = (f64::from(mu[m * l + e]), f64::from(sigma[m * l + e]));
+                            (-0.5 * ((f64::from(z[e]) - mu) / s).powi(2)).exp() / (s * std::f64::consts::TAU.sqrt())
+                        })
+                        .sum::<f64>()
+                        / k as f64;
+                    -density.ln()
+                })
+                .sum::<f64>()
+                / l as f64;
+            let got = f64::from(surprise(&mu, &sigma, &z));
+            assert!((got - want).abs() < 1e-5 * want.abs().max(1.0), "{k} members: {got} vs {want}");
+        }
     }
 }

@@ -357,3 +357,56 @@ fn the_scoring_engine_gives_the_candle_path_scores_on_the_shipped_model() {
     // Every score of the detector was there to compare after the first step.
     assert!(compared >= 3 * 11 * 9, "{compared}");
 }
+
+#[test]
+fn bf16_scoring_stays_near_the_f32_scores_on_the_shipped_model() {
+    // `models/pusht-wm-fast` (the default) scores 3 robots of a synthetic episode in f32 and with
+    // the engine's products in bf16: every score and measurement within 1 % (relative; the
+    // README's bf16 rows measure what that does to detection), and the bf16 path is really
+    // taken. Where the CPU lacks AVX512-BF16 the ensemble refuses it with a clear error.
+    let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../models/pusht-wm-fast");
+    let (f32_model, _) = Ensemble::load(&dir).unwrap();
+    let bf16 = match f32_model.clone().with_bf16(true) {
+        Ok(m) => m,
+        Err(e) => {
+            assert!(e.to_string().contains("no AVX512-BF16"), "{e}");
+            eprintln!("skipped: {e}");
+            return;
+        }
+    };
+    assert!(bf16.scores_in_bf16() && !f32_model.scores_in_bf16());
+    assert!(!bf16.clone().with_bf16(false).unwrap().scores_in_bf16());
+    let shape = wmwatch_model::DataShape::of_config(f32_model.config());
+    let eps: Vec<_> = (0..3).map(|s| wmwatch_model::synthetic::blob_episode(shape, 12, s)).collect();
+    let run = |model: &Ensemble| -> Vec<StepScores> {
+        let mut states: Vec<ScoreState> = (0..eps.len()).map(|_| ScoreState::new()).collect();
+        let mut out = Vec::new();
+        for t in 0..12 {
+            let ids: Vec<String> = (0..eps.len()).map(|i| format!("r{i}")).collect();
+            let inputs: Vec<StepInput<'_>> = eps.iter().zip(&ids).map(|(e, id)| input(id, e, t)).collect();
+            let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
+            out.extend(score_batch(model, &mut refs, &inputs).unwrap());
+        }
+        out
+    };
+    let (a, b) = (run(&f32_model), run(&bf16));
+    let (mut compared, mut worst, mut differ) = (0, 0.0f64, false);
+    for (x, y) in a.iter().zip(&b) {
+        for (p, q) in x.values().iter().zip(y.values()).chain(x.measurements().iter().zip(y.measurements())) {
+            match (p, q) {
+                (Some(p), Some(q)) => {
+                    let (p, q) = (*p, q);
+                    let rel = (p - q).abs() / p.abs().max(q.abs()).max(1e-3);
+                    worst = worst.max(rel);
+                    differ |= p != q;
+                    compared += 1;
+                }
+                (p, q) => assert_eq!(*p, q),
+            }
+        }
+    }
+    eprintln!("bf16 against f32: largest relative difference {worst:.2e} over {compared} values");
+    assert!(worst < 0.01, "bf16 scores {worst} away from f32's");
+    assert!(differ, "bf16 gave the f32 scores exactly: the bf16 products did not run");
+    assert!(compared >= 3 * 11 * 9, "{compared}");
+}

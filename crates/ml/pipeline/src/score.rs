@@ -62,6 +62,9 @@ pub fn score_dataset(
 ) -> Result<ScoreFile, ScoreDatasetError> {
     let ds = Dataset::open(dataset)?;
     let (model, cards) = Ensemble::load(model_dir)?;
+    if model.scores_in_bf16() {
+        eprintln!("scoring with the engine's products in bf16 ({}=1)", wmwatch_model::ensemble::BF16_VAR);
+    }
     let cache = LatentCache::open(cache, Some(&cards[0].encoder))?;
     let episodes: Vec<_> =
         ds.manifest.episodes.iter().filter(|e| e.split.is_some_and(|s| splits.contains(&s))).collect();
