@@ -97,7 +97,7 @@ pub(crate) fn run_worker_ready(
     let max_wait = Duration::from_secs_f64(config.max_wait_ms / 1e3);
     let mut report = ScorerReport::default();
     let threads = ScoringThreads::new(config.threads)?;
-    tracing::info!(model = %config.model.display(), shape = ?want, threads = config.threads, "scorer running");
+    tracing::info!(model = %config.model.display(), shape = ?want, threads = config.threads, scoring_path = ?config.scoring_path, "scorer running");
     on_ready();
     while !shutdown.is_triggered() {
         let mut took = false;

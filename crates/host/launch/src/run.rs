@@ -120,6 +120,10 @@ pub struct RunArgs {
     /// The tokenizer publishes the latents on Zenoh too, for a scorer on another host.
     #[arg(long)]
     pub zenoh_latents: bool,
+    /// How the scorer computes a step: `engine` (f32, the default), `engine-bf16` (its large
+    /// matrix products in bf16, on CPUs with AVX512-BF16: README "Load") or `candle`.
+    #[arg(long, value_enum, default_value = "engine")]
+    pub scoring_path: wmwatch_scorer::ScoringPath,
 }
 
 /// The world model that ships with the repository, and its thresholds, relative to the
@@ -260,6 +264,8 @@ pub async fn run(mut args: RunArgs) -> anyhow::Result<()> {
             for b in &args.baselines {
                 a.extend(["--baseline".into(), b.display().to_string()]);
             }
+            let path = clap::ValueEnum::to_possible_value(&args.scoring_path).expect("every path has a flag value");
+            a.extend(["--scoring-path".into(), path.get_name().into()]);
             children.push(Stage::start("scorer", &a, args.metrics_port + 2)?);
         }
         if let Some(t) = &args.thresholds {
@@ -481,6 +487,13 @@ mod tests {
         assert!(plan(&mut a).unwrap().is_empty());
         let mut a = args(&["--robots", "2", "--robot-prefix", "arm", "--fault", "arm-0=camera-freeze@2"]);
         assert_eq!(plan(&mut a).unwrap().keys().collect::<Vec<_>>(), ["arm-0"]);
+    }
+
+    #[test]
+    fn the_scorer_runs_in_f32_unless_asked_for_bf16() {
+        assert_eq!(args(&[]).scoring_path, wmwatch_scorer::ScoringPath::Engine);
+        assert_eq!(args(&["--scoring-path", "engine-bf16"]).scoring_path, wmwatch_scorer::ScoringPath::EngineBf16);
+        assert!(Cli::try_parse_from(["run", "--scoring-path", "bf16"]).is_err());
     }
 
     #[test]
