@@ -16,6 +16,20 @@ fn input<'a>(id: &'a str, e: &'a dyn EpisodeSource, t: usize) -> StepInput<'a> {
     StepInput { episode_id: id, step: t as u64, latents: e.latents(t), state: e.state(t), action: e.action(t) }
 }
 
+/// Every step of `steps` of each episode, one robot per episode, all robots in one
+/// `score_batch` call a step.
+fn robots_in_batches(model: &Ensemble, eps: &[impl EpisodeSource], steps: usize) -> Vec<StepScores> {
+    let mut states: Vec<ScoreState> = (0..eps.len()).map(|_| ScoreState::new()).collect();
+    let ids: Vec<String> = (0..eps.len()).map(|i| format!("r{i}")).collect();
+    let mut out = Vec::new();
+    for t in 0..steps {
+        let inputs: Vec<StepInput<'_>> = eps.iter().zip(&ids).map(|(e, id)| input(id, e, t)).collect();
+        let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
+        out.extend(score_batch(model, &mut refs, &inputs).unwrap());
+    }
+    out
+}
+
 fn assert_agree(a: &[StepScores], b: &[StepScores]) {
     assert_eq!(a.len(), b.len());
     for (x, y) in a.iter().zip(b) {
@@ -329,17 +343,7 @@ fn the_scoring_engine_gives_the_candle_path_scores_on_the_shipped_model() {
     assert_eq!(engine.step_flops(), candle.step_flops());
     let shape = wmwatch_model::DataShape::of_config(engine.config());
     let eps: Vec<_> = (0..3).map(|s| wmwatch_model::synthetic::blob_episode(shape, 12, s)).collect();
-    let run = |model: &Ensemble| -> Vec<StepScores> {
-        let mut states: Vec<ScoreState> = (0..eps.len()).map(|_| ScoreState::new()).collect();
-        let mut out = Vec::new();
-        for t in 0..12 {
-            let ids: Vec<String> = (0..eps.len()).map(|i| format!("r{i}")).collect();
-            let inputs: Vec<StepInput<'_>> = eps.iter().zip(&ids).map(|(e, id)| input(id, e, t)).collect();
-            let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
-            out.extend(score_batch(model, &mut refs, &inputs).unwrap());
-        }
-        out
-    };
+    let run = |model: &Ensemble| robots_in_batches(model, &eps, 12);
     let (a, b) = (run(&engine), run(&candle));
     let close = |x: f64, y: f64| (x - y).abs() <= 1e-4 * x.abs().max(y.abs()).max(1.0);
     let mut compared = 0;
@@ -378,17 +382,7 @@ fn bf16_scoring_stays_near_the_f32_scores_on_the_shipped_model() {
     assert!(!bf16.clone().with_bf16(false).unwrap().scores_in_bf16());
     let shape = wmwatch_model::DataShape::of_config(f32_model.config());
     let eps: Vec<_> = (0..3).map(|s| wmwatch_model::synthetic::blob_episode(shape, 12, s)).collect();
-    let run = |model: &Ensemble| -> Vec<StepScores> {
-        let mut states: Vec<ScoreState> = (0..eps.len()).map(|_| ScoreState::new()).collect();
-        let mut out = Vec::new();
-        for t in 0..12 {
-            let ids: Vec<String> = (0..eps.len()).map(|i| format!("r{i}")).collect();
-            let inputs: Vec<StepInput<'_>> = eps.iter().zip(&ids).map(|(e, id)| input(id, e, t)).collect();
-            let mut refs: Vec<&mut ScoreState> = states.iter_mut().collect();
-            out.extend(score_batch(model, &mut refs, &inputs).unwrap());
-        }
-        out
-    };
+    let run = |model: &Ensemble| robots_in_batches(model, &eps, 12);
     let (a, b) = (run(&f32_model), run(&bf16));
     let (mut compared, mut worst, mut differ) = (0, 0.0f64, false);
     for (x, y) in a.iter().zip(&b) {
