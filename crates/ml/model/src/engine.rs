@@ -614,9 +614,9 @@ impl Attend4<'_> {
 }
 
 /// Softmax of `x` in place, its max and sum in 16 interleaved lanes. The max is a comparison,
-/// not `f32::max` (whose NaN rule kept it from vectorising: a scalar chain of compares per
-/// element, the largest part of attention's time in the scorer's profile); the logits are
-/// finite.
+/// not `f32::max`, whose NaN rule kept it from vectorising (a scalar chain of compares per
+/// element in the disassembly; the bench did not measure a gain from the change); the logits
+/// are finite.
 #[inline(always)]
 fn softmax_in_place(x: &mut [f32]) {
     let mut top = [f32::NEG_INFINITY; 16];

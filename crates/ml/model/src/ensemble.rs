@@ -162,9 +162,9 @@ impl Ensemble {
     /// Scores through the scoring engine with its large matrix products in bf16
     /// ([`crate::bf16`]: the weights and each product's input rounded to bf16, accumulated in
     /// f32), or back in f32 (`false`). An error where the CPU lacks AVX512-BF16 or the weights
-    /// cannot go through the engine (training, or not on the CPU). `wmwatch score`, `eval` and
-    /// the world-model bench read `WMWATCH_SCORING_BF16=1` to ask for it; the scorer has its
-    /// `scoring_path = "engine-bf16"`.
+    /// cannot go through the engine (training, or not on the CPU). [`Self::load`] asks for it
+    /// under `WMWATCH_SCORING_BF16=1` (so `wmwatch score` and `eval` do); the scorer has its
+    /// `scoring_path = "engine-bf16"`, the world-model bench a case of its own.
     pub fn with_bf16(mut self, on: bool) -> Result<Self, ModelError> {
         if !on {
             self.engine = self.engine.map(|e| e.with_bf16(false));

@@ -499,7 +499,7 @@ pub fn score_batch(
                 }
             }
         }
-        let PassBuffers { mu, logits, features, .. } = &mut pass;
+        let PassBuffers { mu, logits, features, .. } = &pass;
         let features = model.nominal().map(|_| &features[..]);
         let bound = SigmaBound::new(model);
         for (r, (st, input)) in states.iter_mut().zip(inputs).enumerate() {
@@ -512,18 +512,10 @@ pub fn score_batch(
             p.mean.resize(l, 0.0);
             p.log_sigma.resize(k * l, 0.0);
             p.inv_sigma.resize(k * l, 0.0);
-            if rows == 1 {
-                // The pass's mu is this row's `[K, L]`: taken, not copied (the pass gets the
-                // row's old buffer to fill next time).
-                std::mem::swap(&mut p.mu, mu);
-            } else {
-                p.mu.clear();
-                for m in 0..k {
-                    p.mu.extend_from_slice(&mu[(m * rows + r) * l..(m * rows + r + 1) * l]);
-                }
-            }
+            p.mu.clear();
             for m in 0..k {
                 let (at, to) = ((m * rows + r) * l, m * l);
+                p.mu.extend_from_slice(&mu[at..at + l]);
                 bound.apply(&logits[at..at + l], &mut p.log_sigma[to..to + l], &mut p.inv_sigma[to..to + l]);
             }
             let scores = step_scores(model, input.step, p, errors[r], features.map(|fv| (fv, rows, r)));
